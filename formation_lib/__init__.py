@@ -1,0 +1,67 @@
+"""formation_lib: the pure library of *formation*.
+
+Kinematics, the formation graph and the control laws of Belkhouche et al.,
+*Robot formation modeling and control based on the relative kinematics
+equations*. Pure: it never imports zenoh or msgpack (a test checks it); pymunk
+is imported only by the simulation edge module.
+
+Conventions (the full text is ``docs/conventions.md``):
+
+* angles in radians, wrapped to (-pi, pi];
+* a pose is ``(x, y, theta)``, a stack of poses an ``(N, 3)`` array;
+* ``x_ij = x_i - x_j`` (eq. 2): ``s_ij, gamma_ij`` are the range and angle of the
+  vector from robot j to robot i. In a leader-follower pair i is the leader and
+  j the follower, so ``gamma_ij`` is the line of sight from the follower to its
+  leader.
+* every law outputs a commanded speed and heading ``(v_cmd, theta_cmd)``;
+  :func:`track` turns them into the unicycle's ``(v, omega)``.
+"""
+
+from .angles import angle_diff, wrap
+from .errors import FormationError, ParameterError
+from .kinematics import (
+    chord_velocity,
+    polar,
+    polar_rates,
+    relative_geometry,
+    relative_rates,
+    unicycle_step,
+)
+from .lnf import (
+    LNFExecutor,
+    LNFLeg,
+    LNFPlan,
+    PlannerParams,
+    lnf_command,
+    lnf_constants,
+    lnf_heading,
+    plan_lnf,
+    plan_lnf_many,
+)
+from .tracking import TrackerParams, track
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "FormationError",
+    "LNFExecutor",
+    "LNFLeg",
+    "LNFPlan",
+    "ParameterError",
+    "PlannerParams",
+    "TrackerParams",
+    "angle_diff",
+    "chord_velocity",
+    "lnf_command",
+    "lnf_constants",
+    "lnf_heading",
+    "plan_lnf",
+    "plan_lnf_many",
+    "polar",
+    "polar_rates",
+    "relative_geometry",
+    "relative_rates",
+    "track",
+    "unicycle_step",
+    "wrap",
+]

@@ -1,0 +1,33 @@
+"""Angle helpers. All angles are radians, wrapped to (-pi, pi]."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["wrap", "angle_diff"]
+
+
+def wrap(angle: ArrayLike) -> NDArray[np.float64]:
+    """Wrap angles to the half-open interval (-pi, pi].
+
+    Examples
+    --------
+    >>> float(wrap(np.pi)), float(wrap(-np.pi)), round(float(wrap(3 * np.pi / 2)), 6)
+    (3.141592653589793, 3.141592653589793, -1.570796)
+    """
+    a = np.asarray(angle, dtype=float)
+    # -pi maps to +pi: the interval is closed at +pi so that wrap is idempotent.
+    w = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    return w
+
+
+def angle_diff(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
+    """Signed smallest difference ``a - b``, wrapped to (-pi, pi].
+
+    Examples
+    --------
+    >>> round(float(angle_diff(np.radians(170), np.radians(-170))), 6)
+    -0.349066
+    """
+    return wrap(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))

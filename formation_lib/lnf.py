@@ -1,0 +1,548 @@
+"""Linear navigation functions (paper §4, eqs. 9-16): static initialization.
+
+A robot at range ``s_p`` and line-of-sight angle ``gamma_p`` from its target
+point P (``gamma_p`` is the direction from the robot to P, eq. 9) is driven by
+
+    v = m * s_p                                         (10)
+    theta = 2 * gamma_p + c0 * exp(-a t) + c1           (11)
+
+with ``c1 = -theta_f`` and ``c0`` from continuity at ``t = 0`` (12). The closed
+loop (14) for ``gamma_p`` does not depend on ``s_p``: with ``u = gamma_p + c1``,
+``u' = -m sin(u + c0 exp(-a t))``. So the whole path, scaled by ``s_0``, is fixed by
+``(u_0, c0, a/m)`` before the robot moves, and ``m`` can be *chosen* to satisfy the
+paper's condition ``m * s_max < v_max`` exactly, instead of clipping the speed
+(which breaks the law's time scaling and makes the robot loop far out).
+
+For ``c0 = 0`` the path is a circular arc, ``s = s_0 |sin u| / |sin u_0|``, so the
+excursion ``s_max / s_0`` is 1 for ``|u_0| <= pi/2`` and ``1/|sin u_0|`` otherwise,
+unbounded as ``|u_0| -> pi``. :func:`plan_lnf` picks the representative of ``c0``
+(mod 2 pi) and the ratio ``a/m`` that arrive soonest within the excursion bound,
+and where no choice does, it plans one intermediate waypoint. It also keeps the
+commanded heading rate ``|theta_cmd'| <= m (2 + (a/m) |c0|)`` below the robot's
+turn-rate limit, so a real unicycle with limited ``omega`` can track it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .angles import wrap
+from .errors import ParameterError
+
+__all__ = [
+    "lnf_heading",
+    "lnf_command",
+    "lnf_constants",
+    "lnf_excursion_c0_zero",
+    "predict_unit_path",
+    "LNFLeg",
+    "LNFPlan",
+    "PlannerParams",
+    "plan_lnf",
+    "plan_lnf_many",
+    "plan_leg",
+    "LNFExecutor",
+]
+
+Array = NDArray[np.float64]
+
+
+def lnf_heading(gamma_p: ArrayLike, t: ArrayLike, *, a: ArrayLike, c0: ArrayLike,
+                c1: ArrayLike) -> Array:
+    """Commanded heading of the linear navigation function (eq. 11).
+
+    ``theta = 2 gamma_p + c0 exp(-a t) + c1``, wrapped to (-pi, pi].
+
+    Examples
+    --------
+    >>> round(float(lnf_heading(0.5, 0.0, a=1.0, c0=0.2, c1=-0.3)), 6)
+    0.9
+    """
+    g = np.asarray(gamma_p, dtype=float)
+    return wrap(2.0 * g + np.asarray(c0) * np.exp(-np.asarray(a) * np.asarray(t)) + np.asarray(c1))
+
+
+def _los(pose: Array, target: Array) -> tuple[Array, Array]:
+    dx = target[..., 0] - pose[..., 0]
+    dy = target[..., 1] - pose[..., 1]
+    return np.hypot(dx, dy), np.arctan2(dy, dx)
+
+
+def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLike,
+                a: ArrayLike, c0: ArrayLike, c1: ArrayLike, s_stop: ArrayLike = 0.0
+                ) -> tuple[Array, Array]:
+    """Speed and heading commands of the static LNF (eqs. 10-11), vectorised.
+
+    Parameters
+    ----------
+    pose : array_like, shape (..., 3)
+        Robot poses ``(x, y, theta)``.
+    target : array_like, shape (..., 2)
+        Target points P, m.
+    t : array_like
+        Time since the law started, s.
+    m, a : array_like
+        Gains, 1/s.
+    c0, c1 : array_like
+        Constants of eq. 12, rad.
+    s_stop : array_like
+        Arrival radius, m: inside it the robot stops (``v = 0``) and holds the
+        final heading ``-c1``. The line of sight is ill-conditioned as
+        ``s_p -> 0`` (it is a difference of nearly equal coordinates), so the
+        law needs an end; 0 runs the printed law forever.
+
+    Returns
+    -------
+    v_cmd, theta_cmd : ndarray
+        ``m * s_p`` (m/s) and eq. 11 (rad).
+
+    Examples
+    --------
+    >>> v, th = lnf_command([0.0, 0.0, 0.0], [2.0, 0.0], 0.0, m=0.5, a=1.0, c0=0.0, c1=0.0)
+    >>> float(v), float(th)
+    (1.0, 0.0)
+    """
+    p = np.asarray(pose, dtype=float)
+    s, g = _los(p, np.asarray(target, dtype=float))
+    stop = s <= np.asarray(s_stop)
+    v = np.where(stop, 0.0, np.asarray(m) * s)
+    th = np.where(stop, wrap(-np.asarray(c1, dtype=float)), lnf_heading(g, t, a=a, c0=c0, c1=c1))
+    return v, th
+
+
+def lnf_constants(pose: ArrayLike, target: ArrayLike, theta_f: ArrayLike,
+                  k: ArrayLike = 0) -> tuple[Array, Array]:
+    """Constants ``(c0, c1)`` of eq. 12.
+
+    ``c1 = -theta_f`` and ``theta_0 = 2 gamma_p0 + c0 + c1`` holds modulo 2 pi;
+    ``k`` picks the representative ``c0 = wrap(theta_0 - 2 gamma_p0 - c1) + 2 pi k``.
+
+    Examples
+    --------
+    >>> c0, c1 = lnf_constants([0.0, 0.0, 0.0], [1.0, 0.0], np.pi / 4)
+    >>> round(float(c0), 6), round(float(c1), 6)
+    (0.785398, -0.785398)
+    """
+    p = np.asarray(pose, dtype=float)
+    _, g = _los(p, np.asarray(target, dtype=float))
+    c1 = -np.asarray(theta_f, dtype=float)
+    c0 = wrap(p[..., 2] - 2.0 * g - c1) + 2.0 * np.pi * np.asarray(k)
+    return c0, c1 + 0.0 * c0
+
+
+def lnf_excursion_c0_zero(u0: ArrayLike) -> Array:
+    """Closed-form excursion ``s_max / s_0`` of the LNF with ``c0 = 0``.
+
+    With ``u = gamma_p + c1`` the path is ``s = s_0 |sin u| / |sin u_0|`` and ``u``
+    goes monotonically to 0, so ``s`` first grows only if ``|u_0| > pi/2``.
+
+    Examples
+    --------
+    >>> lnf_excursion_c0_zero([0.3, np.pi / 2, 5 * np.pi / 6]).round(6).tolist()
+    [1.0, 1.0, 2.0]
+    """
+    u = np.abs(wrap(u0))
+    return np.where(u <= np.pi / 2, 1.0, 1.0 / np.maximum(np.abs(np.sin(u)), 1e-300))
+
+
+def predict_unit_path(gamma0: ArrayLike, c0: ArrayLike, c1: ArrayLike, alpha: ArrayLike, *,
+                      tau_max: float = 16.0, dtau: float = 0.05, arrive: float = 1e-3,
+                      arrive_heading: float = math.radians(0.25)
+                      ) -> tuple[Array, Array, Array]:
+    """Ideal LNF path in units of ``s_0`` and dimensionless time ``tau = m t``.
+
+    The robot starts at unit range with line of sight ``gamma0`` to the target at
+    the origin, and follows eq. 11 with ``a = alpha * m`` exactly (heading equals
+    the command). Integrated with RK4 on the Cartesian state, vectorised.
+
+    Returns
+    -------
+    rel : ndarray, shape (steps + 1, ..., 2)
+        Position relative to the target, in units of ``s_0``.
+    s_max : ndarray
+        Excursion ``max s / s_0``.
+    tau_arrive : ndarray
+        First ``tau`` from which on ``s <= arrive`` and the heading is within
+        ``arrive_heading`` of ``-c1`` (``inf`` if not within ``tau_max``). The
+        heading converges at the slower of ``m`` and ``a``, so a small ``a/m``
+        arrives in place long before it arrives in heading.
+
+    Examples
+    --------
+    For ``c0 = 0`` the excursion matches the closed form:
+
+    >>> _, smax, _ = predict_unit_path(np.pi - 0.0 + np.pi / 3, 0.0, 0.0, 1.0)
+    >>> round(float(smax), 3), round(float(lnf_excursion_c0_zero(np.pi / 3 - np.pi)), 3)
+    (1.155, 1.155)
+    """
+    g0, c0a, c1a, al = np.broadcast_arrays(*(np.asarray(x, dtype=float)
+                                            for x in (gamma0, c0, c1, alpha)))
+    r = np.stack([-np.cos(g0), -np.sin(g0)], axis=-1)
+
+    def f(rr: Array, tau: float) -> Array:
+        s = np.hypot(rr[..., 0], rr[..., 1])
+        g = np.arctan2(-rr[..., 1], -rr[..., 0])
+        th = 2.0 * g + c0a * np.exp(-al * tau) + c1a
+        return np.stack([s * np.cos(th), s * np.sin(th)], axis=-1)
+
+    steps = int(math.ceil(tau_max / dtau))
+    out = np.empty((steps + 1,) + r.shape)
+    herr = np.empty((steps + 1,) + g0.shape)
+    out[0] = r
+    herr[0] = np.pi
+    tau = 0.0
+    for k in range(steps):
+        k1 = f(r, tau)
+        k2 = f(r + 0.5 * dtau * k1, tau + 0.5 * dtau)
+        k3 = f(r + 0.5 * dtau * k2, tau + 0.5 * dtau)
+        k4 = f(r + dtau * k3, tau + dtau)
+        r = r + (dtau / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        tau += dtau
+        out[k + 1] = r
+        g = np.arctan2(-r[..., 1], -r[..., 0])
+        herr[k + 1] = np.abs(wrap(2.0 * g + c0a * np.exp(-al * tau) + 2.0 * c1a))
+    s = np.hypot(out[..., 0], out[..., 1])
+    s_max = s.max(axis=0)
+    bad = (s > arrive) | (herr > arrive_heading)
+    # Last step that is still outside the tolerance, counted from the end.
+    last_bad = steps - np.argmax(bad[::-1], axis=0)
+    tau_arrive = np.where(bad[-1], np.inf, last_bad * dtau)
+    return out, s_max, tau_arrive
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannerParams:
+    """How :func:`plan_lnf` chooses the LNF constants.
+
+    Attributes
+    ----------
+    v_max : float
+        Robot speed limit, m/s.
+    omega_max : float
+        Robot turn-rate limit, rad/s.
+    excursion_bound : float
+        Largest allowed ``max s_p / s_0`` over the whole plan (dimensionless).
+    speed_margin : float
+        ``m = speed_margin * v_max / s_max``: the paper's ``m s_max < v_max``.
+    turn_margin : float
+        Fraction of ``omega_max`` the commanded heading may turn at.
+    alphas : tuple of float
+        Candidate ratios ``a / m`` (dimensionless).
+    waypoint_switch : float
+        A waypoint counts as reached at this fraction of its leg's ``s_0``.
+    stop_fraction : float
+        The last leg stops at this fraction of its ``s_0`` (its arrival radius).
+    """
+
+    v_max: float = 1.0
+    omega_max: float = 2.0
+    excursion_bound: float = 3.0
+    speed_margin: float = 0.98
+    turn_margin: float = 0.5
+    alphas: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+    waypoint_switch: float = 0.05
+    stop_fraction: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "omega_max"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"PlannerParams.{name} must be finite and > 0, got {val!r}")
+        if not self.excursion_bound >= 1.0:
+            raise ParameterError("PlannerParams.excursion_bound must be >= 1")
+        if not (0 < self.speed_margin <= 1 and 0 < self.turn_margin <= 1):
+            raise ParameterError("PlannerParams margins must be in (0, 1]")
+        if not self.alphas or any(not (a > 0 and math.isfinite(a)) for a in self.alphas):
+            raise ParameterError("PlannerParams.alphas must be positive and finite")
+
+
+@dataclass(frozen=True, kw_only=True)
+class LNFLeg:
+    """One leg of an LNF plan: drive to ``target`` arriving with heading ``theta_f``.
+
+    Attributes
+    ----------
+    target : tuple of float
+        Point P, m.
+    theta_f : float
+        Final heading, rad.
+    m, a : float
+        Gains, 1/s (eqs. 10-11).
+    c0, c1 : float
+        Constants of eq. 12, rad.
+    s0 : float
+        Range to the target when the leg starts, m.
+    s_max : float
+        Predicted largest range to the target on this leg, m.
+    duration : float
+        Predicted time to reach ``1e-3 s0``, s.
+    switch_range : float
+        The next leg starts once the range is below this, m (0 for the last leg).
+    stop_range : float
+        Arrival radius of the last leg, m (see :func:`lnf_command`).
+    """
+
+    target: tuple[float, float]
+    theta_f: float
+    m: float
+    a: float
+    c0: float
+    c1: float
+    s0: float
+    s_max: float
+    duration: float
+    switch_range: float = 0.0
+    stop_range: float = 0.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class LNFPlan:
+    """A static LNF plan: one leg, or two when a waypoint bounds the excursion.
+
+    Attributes
+    ----------
+    legs : tuple of LNFLeg
+    s0 : float
+        Initial range to the final target, m.
+    excursion : float
+        Predicted ``max s_p / s_0`` over the plan, measured from the final target.
+    duration : float
+        Predicted time to arrival, s.
+    """
+
+    legs: tuple[LNFLeg, ...]
+    s0: float
+    excursion: float
+    duration: float
+    params: PlannerParams = field(repr=False, default_factory=PlannerParams)
+
+
+_KS = (-1, 0, 1)
+
+
+def _limits(p: PlannerParams | Sequence[PlannerParams], n: int) -> dict[str, Array]:
+    ps = [p] * n if isinstance(p, PlannerParams) else list(p)
+    if len(ps) != n:
+        raise ParameterError(f"need one PlannerParams or {n} of them, got {len(ps)}")
+    if len({q.alphas for q in ps}) > 1:
+        raise ParameterError("PlannerParams in one batch must share their alphas")
+    names = ("v_max", "omega_max", "speed_margin", "turn_margin", "excursion_bound")
+    return {k: np.array([getattr(q, k) for q in ps], dtype=float) for k in names}
+
+
+def _plan_legs(poses: Array, targets: Array, theta_f: Array,
+               p: PlannerParams | Sequence[PlannerParams],
+               switch_fraction: float = 0.0) -> list[LNFLeg]:
+    """Best single leg for each of K (pose, target, theta_f): one vectorised prediction."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    lim = _limits(p, len(poses))
+    first = p if isinstance(p, PlannerParams) else p[0]
+    targets = np.asarray(targets, dtype=float).reshape(-1, 2)
+    theta_f = np.broadcast_to(np.asarray(theta_f, dtype=float), (len(poses),))
+    s0, g0 = _los(poses, targets)
+    if not np.all(s0 > 0):
+        raise ParameterError("LNF leg needs the robot away from its target (s_0 > 0)")
+    c1 = -theta_f
+    base = wrap(poses[:, 2] - 2.0 * g0 - c1)
+    ks = np.array(_KS, dtype=float)
+    al = np.array(first.alphas, dtype=float)
+    # Candidate grid (K, len(ks), len(alphas)).
+    c0 = base[:, None, None] + 2.0 * np.pi * ks[None, :, None] + 0.0 * al[None, None, :]
+    alpha = np.broadcast_to(al[None, None, :], c0.shape)
+    _, rho, tau = predict_unit_path(np.broadcast_to(g0[:, None, None], c0.shape), c0,
+                                    np.broadcast_to(c1[:, None, None], c0.shape), alpha)
+    col = {k: v[:, None, None] for k, v in lim.items()}
+    m_speed = col["speed_margin"] * col["v_max"] / (rho * s0[:, None, None])
+    m_turn = col["turn_margin"] * col["omega_max"] / (2.0 + alpha * np.abs(c0))
+    m = np.minimum(m_speed, m_turn)
+    dur = tau / m
+    # The soonest arrival among the loops close to the smallest one (a user wants
+    # the tight path; a much wider loop that arrives a little sooner is not it),
+    # and always inside the bound when any candidate is.
+    best_rho = rho.min(axis=(1, 2), keepdims=True)
+    wide = rho > np.minimum(col["excursion_bound"], np.maximum(1.25 * best_rho, 1.0 + 1e-9))
+    key = np.where(wide, 1e300, 0.0) + np.where(np.isfinite(dur), dur, 1e299) + 1e-9 * rho
+    legs = []
+    for i in range(len(poses)):
+        j = np.unravel_index(np.argmin(key[i]), key[i].shape)
+        legs.append(LNFLeg(
+            target=(float(targets[i, 0]), float(targets[i, 1])), theta_f=float(theta_f[i]),
+            m=float(m[i][j]), a=float(alpha[i][j] * m[i][j]), c0=float(c0[i][j]),
+            c1=float(c1[i]), s0=float(s0[i]), s_max=float(rho[i][j] * s0[i]),
+            duration=float(dur[i][j]), switch_range=float(switch_fraction * s0[i]),
+            stop_range=0.0 if switch_fraction else float(first.stop_fraction * s0[i])))
+    return legs
+
+
+def plan_leg(pose: ArrayLike, target: ArrayLike, theta_f: float, params: PlannerParams,
+             *, switch_fraction: float = 0.0) -> LNFLeg:
+    """Best single LNF leg from ``pose`` to ``target``: the soonest predicted arrival.
+
+    Examples
+    --------
+    >>> leg = plan_leg([5.0, -4.0, 2.5], [1.0, 1.0], -np.pi / 4, PlannerParams(v_max=1.0))
+    >>> round(leg.s_max / leg.s0, 3), leg.m * leg.s_max <= 1.0
+    (1.0, True)
+    """
+    return _plan_legs(np.asarray(pose, dtype=float), np.asarray(target, dtype=float),
+                      np.asarray([theta_f], dtype=float), params, switch_fraction)[0]
+
+
+def _waypoint_plans(pose: Array, target: Array, theta_f: float, s0: float,
+                    p: PlannerParams) -> list[tuple[float, float, tuple[LNFLeg, LNFLeg]]]:
+    d = np.array([0.5, 1.0]) * s0
+    phi = np.linspace(-np.pi, np.pi, 8, endpoint=False)
+    th_w = np.linspace(-np.pi, np.pi, 8, endpoint=False)
+    D, PHI, TH = (x.ravel() for x in np.meshgrid(d, phi, th_w, indexing="ij"))
+    w = target[None, :] + D[:, None] * np.stack([np.cos(PHI), np.sin(PHI)], axis=-1)
+    keep = np.hypot(*(w - pose[None, :2]).T) > 1e-9 * s0
+    w, TH = w[keep], TH[keep]
+    legs1 = _plan_legs(np.broadcast_to(pose, (len(w), 3)), w, TH, p, p.waypoint_switch)
+    legs2 = _plan_legs(np.column_stack([w, TH]), np.broadcast_to(target, w.shape),
+                       np.full(len(w), theta_f), p)
+    plans = []
+    for wi, l1, l2 in zip(w, legs1, legs2, strict=True):
+        # Leg 1's loop measured from the final target, bounded through the
+        # waypoint by the triangle inequality (cheap and conservative).
+        exc = max(float(np.hypot(*(wi - target))) + l1.s_max, l2.s_max) / s0
+        plans.append((exc, l1.duration + l2.duration, (l1, l2)))
+    return plans
+
+
+def _check_inputs(poses: Array, targets: Array, theta_f: Array) -> None:
+    if poses.ndim != 2 or poses.shape[1] != 3 or targets.shape != (len(poses), 2):
+        raise ParameterError(
+            f"LNF planning needs poses (N, 3) and targets (N, 2), got {poses.shape} and "
+            f"{targets.shape}")
+    if theta_f.shape != (len(poses),):
+        raise ParameterError(f"theta_f must have shape ({len(poses)},), got {theta_f.shape}")
+    bad = ~(np.isfinite(poses).all(axis=1) & np.isfinite(targets).all(axis=1)
+            & np.isfinite(theta_f))
+    if bad.any():
+        raise ParameterError(f"non-finite pose, target or theta_f at index {np.flatnonzero(bad)}")
+
+
+def plan_lnf_many(poses: ArrayLike, targets: ArrayLike, theta_f: ArrayLike,
+                  params: PlannerParams | Sequence[PlannerParams] | None = None
+                  ) -> list[LNFPlan]:
+    """:func:`plan_lnf` for N robots at once (one vectorised prediction).
+
+    ``params`` is one :class:`PlannerParams` for all, or one per robot (robots
+    with different limits; the candidate ``alphas`` must be shared).
+    """
+    pz = np.asarray(poses, dtype=float).reshape(-1, 3)
+    tg = np.asarray(targets, dtype=float).reshape(-1, 2)
+    th = np.broadcast_to(np.asarray(theta_f, dtype=float), (len(pz),)).copy()
+    _check_inputs(pz, tg, th)
+    pp = params or PlannerParams()
+    plist = [pp] * len(pz) if isinstance(pp, PlannerParams) else list(pp)
+    plans = []
+    for i, leg in enumerate(_plan_legs(pz, tg, th, plist)):
+        p = plist[i]
+        s0 = leg.s0
+        single = LNFPlan(legs=(leg,), s0=s0, excursion=leg.s_max / s0,
+                         duration=leg.duration, params=p)
+        if single.excursion <= p.excursion_bound:
+            plans.append(single)
+            continue
+        cands = _waypoint_plans(pz[i], tg[i], float(th[i]), s0, p)
+        inside = [c for c in cands if c[0] <= p.excursion_bound]
+        exc, dur, legs = (min(inside, key=lambda c: (c[1], c[0])) if inside
+                          else min(cands, key=lambda c: (c[0], c[1])))
+        plans.append(single if exc >= single.excursion else
+                     LNFPlan(legs=legs, s0=s0, excursion=exc, duration=dur, params=p))
+    return plans
+
+
+def plan_lnf(pose: ArrayLike, target: ArrayLike, theta_f: float,
+             params: PlannerParams | None = None) -> LNFPlan:
+    """Plan a static LNF initialization (eqs. 10-12) with a bounded excursion.
+
+    Chooses ``c0`` (its representative mod 2 pi), ``a/m`` and ``m`` so that the
+    paper's condition ``m s_max < v_max`` holds for the predicted ``s_max`` and the
+    commanded heading turns no faster than the robot can; if no single leg stays
+    within ``params.excursion_bound``, plans one waypoint.
+
+    Parameters
+    ----------
+    pose : array_like, shape (3,)
+        Start pose.
+    target : array_like, shape (2,)
+        Point P, m.
+    theta_f : float
+        Final heading, rad.
+    params : PlannerParams, optional
+
+    Examples
+    --------
+    The robot starts ahead of P, facing away: the printed law would loop out.
+
+    >>> plan = plan_lnf([10.0, 0.0, 0.0], [0.0, 0.0], 0.0, PlannerParams(v_max=1.0))
+    >>> plan.excursion <= 3.0
+    True
+    """
+    return plan_lnf_many(np.asarray(pose, dtype=float)[None], np.asarray(target,
+                         dtype=float)[None], [theta_f], params)[0]
+
+
+class LNFExecutor:
+    """Runs LNF plans for N robots: commands, leg switches, re-planning.
+
+    A later leg is re-planned from the pose the robot actually has when it
+    switches (so ``c0`` keeps the heading continuous, eq. 12), with the planned
+    waypoint target and heading.
+
+    Parameters
+    ----------
+    plans : sequence of LNFPlan
+        One plan per robot.
+    t0 : float
+        Time the plans start, s.
+    """
+
+    def __init__(self, plans: list[LNFPlan], t0: float = 0.0) -> None:
+        self.plans = list(plans)
+        n = len(self.plans)
+        self.leg_index = np.zeros(n, dtype=int)
+        self._legs = [pl.legs[0] for pl in self.plans]
+        self.t_start = np.full(n, float(t0))
+        self._refresh()
+
+    def _refresh(self) -> None:
+        legs = self._legs
+        self.target = np.array([lg.target for lg in legs], dtype=float).reshape(-1, 2)
+        self.m = np.array([lg.m for lg in legs])
+        self.a = np.array([lg.a for lg in legs])
+        self.c0 = np.array([lg.c0 for lg in legs])
+        self.c1 = np.array([lg.c1 for lg in legs])
+        self.switch = np.array([lg.switch_range for lg in legs])
+        self.stop = np.array([lg.stop_range for lg in legs])
+
+    def command(self, poses: ArrayLike, t: float) -> tuple[Array, Array]:
+        """Commands ``(v_cmd, theta_cmd)`` for poses ``(N, 3)`` at time ``t``."""
+        p = np.asarray(poses, dtype=float).reshape(-1, 3)
+        s, _ = _los(p, self.target)
+        switching = np.nonzero(s <= self.switch)[0]
+        for i in switching:
+            k = int(self.leg_index[i]) + 1
+            nxt = self.plans[i].legs[k]
+            last = k == len(self.plans[i].legs) - 1
+            frac = 0.0 if last else self.plans[i].params.waypoint_switch
+            self._legs[i] = plan_leg(p[i], nxt.target, nxt.theta_f, self.plans[i].params,
+                                     switch_fraction=frac)
+            self.leg_index[i] = k
+            self.t_start[i] = t
+        if len(switching):
+            self._refresh()
+        return lnf_command(p, self.target, t - self.t_start, m=self.m, a=self.a, c0=self.c0,
+                           c1=self.c1, s_stop=self.stop)
+
+    @property
+    def final_targets(self) -> Array:
+        """The last leg's target of every robot, ``(N, 2)``."""
+        return np.array([pl.legs[-1].target for pl in self.plans], dtype=float).reshape(-1, 2)

@@ -1,0 +1,95 @@
+"""Heading and speed tracking: from a law's ``(v_cmd, theta_cmd)`` to ``(v, omega)``.
+
+A real robot's heading is a state, not an input: every law in this package
+outputs a commanded speed and heading, and the tracker turns them into the
+unicycle's inputs ``omega = sat(k_theta * wrap(theta_cmd - theta), omega_max)``
+and ``v`` limited to ``[0, v_max]`` (and, optionally, by an acceleration limit).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .angles import wrap
+from .errors import ParameterError
+
+__all__ = ["TrackerParams", "track"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackerParams:
+    """Limits and gain of the heading/speed tracker.
+
+    Attributes
+    ----------
+    v_max : float
+        Maximum linear speed, m/s (> 0).
+    omega_max : float
+        Maximum turn rate, rad/s (> 0).
+    k_theta : float
+        Heading gain, 1/s (> 0): the turn rate per radian of heading error.
+    a_max : float or None
+        Maximum linear acceleration, m/s^2; ``None`` for no limit.
+    """
+
+    v_max: float = 1.0
+    omega_max: float = 2.0
+    k_theta: float = 4.0
+    a_max: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("v_max", "omega_max", "k_theta"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"TrackerParams.{name} must be finite and > 0, got {val!r}")
+        if self.a_max is not None and not (math.isfinite(self.a_max) and self.a_max > 0):
+            raise ParameterError(f"TrackerParams.a_max must be None or > 0, got {self.a_max!r}")
+
+
+def track(
+    theta: ArrayLike,
+    v_cmd: ArrayLike,
+    theta_cmd: ArrayLike,
+    params: TrackerParams,
+    *,
+    v_prev: ArrayLike | None = None,
+    dt: float | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Unicycle inputs ``(v, omega)`` that track a commanded speed and heading.
+
+    Parameters
+    ----------
+    theta : array_like
+        Current headings, rad.
+    v_cmd, theta_cmd : array_like
+        Commanded speed (m/s) and heading (rad). A non-finite command means
+        "no command": the robot brakes (``v -> 0``) and holds its heading.
+    params : TrackerParams
+    v_prev : array_like, optional
+        Previous speed, m/s; with ``dt`` and ``params.a_max`` limits the change.
+    dt : float, optional
+        Step, s.
+
+    Examples
+    --------
+    >>> v, w = track(0.0, 5.0, np.pi / 2, TrackerParams(v_max=1.0, omega_max=0.5))
+    >>> float(v), float(w)
+    (1.0, 0.5)
+    """
+    th = np.asarray(theta, dtype=float)
+    vc = np.asarray(v_cmd, dtype=float)
+    tc = np.asarray(theta_cmd, dtype=float)
+    ok = np.isfinite(vc) & np.isfinite(tc)
+    err = np.where(ok, wrap(np.where(ok, tc, 0.0) - th), 0.0)
+    omega = np.clip(params.k_theta * err, -params.omega_max, params.omega_max)
+    v = np.clip(np.where(ok, vc, 0.0), 0.0, params.v_max)
+    if params.a_max is not None and v_prev is not None and dt is not None:
+        vp = np.asarray(v_prev, dtype=float)
+        dv = params.a_max * dt
+        v = np.clip(v, vp - dv, vp + dv)
+        v = np.clip(v, 0.0, params.v_max)
+    return v, omega

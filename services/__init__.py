@@ -1,0 +1,1 @@
+"""Zenoh services of *formation*: thin adapters over :mod:`formation_lib`."""
