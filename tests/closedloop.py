@@ -1,0 +1,48 @@
+"""A closed-loop unicycle for the law tests: eq. 1 integrated exactly, the tracker in
+the loop (limited turn rate and speed), the law evaluated every step."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from formation_lib import TrackerParams, track, unicycle_step
+
+Law = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class Run:
+    t: np.ndarray  # (K,)
+    poses: np.ndarray  # (K, N, 3)
+    v: np.ndarray  # (K, N) applied speeds
+
+
+def run(law: Law, poses0: np.ndarray, tracker: TrackerParams | list[TrackerParams],
+        t_end: float, dt: float = 0.05) -> Run:
+    P = np.array(poses0, dtype=float).reshape(-1, 3)
+    n = len(P)
+    trk = tracker if isinstance(tracker, list) else [tracker] * n
+    vmax = np.array([q.v_max for q in trk])
+    wmax = np.array([q.omega_max for q in trk])
+    kth = np.array([q.k_theta for q in trk])
+    steps = int(round(t_end / dt))
+    ts = np.arange(steps + 1) * dt
+    out = np.empty((steps + 1, n, 3))
+    vs = np.zeros((steps + 1, n))
+    out[0] = P
+    for k in range(steps):
+        v_cmd, th_cmd = law(P, ts[k])
+        if len(set(map(id, trk))) == 1:
+            v, w = track(P[:, 2], v_cmd, th_cmd, trk[0])
+        else:
+            v, w = track(P[:, 2], v_cmd, th_cmd, TrackerParams(v_max=1e9, omega_max=1e9,
+                                                              k_theta=1.0))
+            w = np.clip(kth * (w), -wmax, wmax)
+            v = np.clip(v, 0, vmax)
+        P = unicycle_step(P, v, w, dt)
+        out[k + 1] = P
+        vs[k + 1] = v
+    return Run(ts, out, vs)
