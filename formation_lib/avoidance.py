@@ -1,0 +1,181 @@
+"""Collision-cone avoidance (paper §1 and §2: the pair ``(s_ib, gamma_ib)``).
+
+For robot i and a circular obstacle or another robot b at range ``s_ib`` and
+visibility angle ``gamma_ib``, with combined radius ``R = r_i + r_b``, the
+collision cone is the set of relative velocities ``V_i - V_b`` whose direction
+lies within ``asin(R / s_ib)`` of ``gamma_ib``: a relative velocity inside it means
+the two circles will touch. Within a time horizon the commanded velocity is
+deflected to the nearer cone edge plus a margin, keeping the commanded speed;
+with several obstacles the admissible velocity closest to the command is
+chosen among the cone edges of every threat (and a ring of headings), and if
+none is admissible the robot brakes. Ties turn right (clockwise), so two robots
+meeting head-on pass each other on the right.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ParameterError
+
+__all__ = ["AvoidanceParams", "collision_cone", "avoid"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class AvoidanceParams:
+    """Collision-cone parameters.
+
+    Attributes
+    ----------
+    horizon : float
+        Threats that would touch later than this are ignored, s.
+    margin : float
+        Extra angle beyond the cone edge, rad.
+    clearance : float
+        Added to every combined radius, m.
+    ring : int
+        Extra candidate headings spread evenly around the circle.
+    """
+
+    horizon: float = 4.0
+    margin: float = math.radians(5.0)
+    clearance: float = 0.05
+    ring: int = 36
+
+    def __post_init__(self) -> None:
+        if not (self.horizon > 0 and self.margin >= 0 and self.clearance >= 0 and self.ring >= 0):
+            raise ParameterError("AvoidanceParams need horizon > 0, margin, clearance, ring >= 0")
+
+
+def collision_cone(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: ArrayLike
+                   ) -> tuple[Array, Array, Array]:
+    """Cone test for relative positions ``p_b - p_i`` and velocities ``V_i - V_b``.
+
+    Returns
+    -------
+    inside : ndarray of bool
+        The relative velocity points into the cone (a collision ahead).
+    t_hit : ndarray
+        Time until the circles touch (``inf`` when they do not; 0 if they overlap).
+    half_angle : ndarray
+        ``asin(R / s_ib)``, rad (``pi/2`` when overlapping).
+
+    Examples
+    --------
+    Head-on at 2 m/s from 5 m with R = 1: touch after 2 s.
+
+    >>> inside, t, half = collision_cone([5.0, 0.0], [2.0, 0.0], 1.0)
+    >>> bool(inside), float(t), round(float(half), 6)
+    (True, 2.0, 0.201358)
+    """
+    d = np.asarray(rel_pos, dtype=float)
+    w = np.asarray(rel_vel, dtype=float)
+    R = np.asarray(radius, dtype=float)
+    s2 = np.sum(d * d, axis=-1)
+    s = np.sqrt(s2)
+    half = np.arcsin(np.clip(R / np.maximum(s, 1e-300), 0.0, 1.0))
+    dw = np.sum(d * w, axis=-1)
+    ww = np.sum(w * w, axis=-1)
+    disc = dw * dw - ww * (s2 - R * R)
+    approaching = (dw > 0) & (disc >= 0) & (ww > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(approaching, (dw - np.sqrt(np.maximum(disc, 0.0))) / ww, np.inf)
+    overlap = s <= R
+    t = np.where(overlap, 0.0, t)
+    return approaching | overlap, t, np.where(overlap, np.pi / 2, half)
+
+
+def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
+          obstacles: ArrayLike, obstacle_radii: ArrayLike,
+          obstacle_vel: ArrayLike | None = None,
+          params: AvoidanceParams | None = None) -> tuple[float, float, bool]:
+    """Deflect one robot's command out of every collision cone within the horizon.
+
+    Parameters
+    ----------
+    pose : array_like, shape (3,)
+        Robot pose.
+    v_cmd, theta_cmd : float
+        The law's command, m/s and rad.
+    radius : float
+        Robot radius, m.
+    obstacles : array_like, shape (K, 2)
+        Obstacle (or other robots') centres, m.
+    obstacle_radii : array_like, shape (K,)
+        Their radii, m.
+    obstacle_vel : array_like, shape (K, 2), optional
+        Their velocities, m/s (static if omitted).
+    params : AvoidanceParams, optional
+
+    Returns
+    -------
+    v, theta, active : float, float, bool
+        The command to track, and whether it was changed.
+
+    Examples
+    --------
+    An obstacle dead ahead: turn right past its cone edge.
+
+    >>> v, th, active = avoid([0.0, 0.0, 0.0], 1.0, 0.0, 0.2, obstacles=[[3.0, 0.0]],
+    ...                       obstacle_radii=[0.5])
+    >>> active, v, bool(th < -np.arcsin(0.75 / 3.0))
+    (True, 1.0, True)
+    """
+    prm = params or AvoidanceParams()
+    p = np.asarray(pose, dtype=float)
+    obs = np.asarray(obstacles, dtype=float).reshape(-1, 2)
+    if len(obs) == 0 or not v_cmd > 0:
+        return float(v_cmd), float(theta_cmd), False
+    vb = (np.zeros_like(obs) if obstacle_vel is None
+          else np.asarray(obstacle_vel, dtype=float).reshape(-1, 2))
+    R = np.asarray(obstacle_radii, dtype=float).reshape(-1) + radius + prm.clearance
+    d = obs - p[None, :2]
+    s = np.hypot(d[:, 0], d[:, 1])
+    # Only obstacles that could be reached within the horizon matter.
+    reach = s - R <= (v_cmd + np.hypot(vb[:, 0], vb[:, 1])) * prm.horizon
+    d, vb, R, s = d[reach], vb[reach], R[reach], s[reach]
+    if len(d) == 0:
+        return float(v_cmd), float(theta_cmd), False
+
+    def threatened(vel: Array) -> Array:
+        # vel: (C, 2) candidate robot velocities -> (C,) any threat within horizon.
+        rel = vel[:, None, :] - vb[None, :, :]
+        inside, t, _ = collision_cone(np.broadcast_to(d, rel.shape), rel, R[None, :])
+        # Overlapping already: a velocity that still closes the range is a threat.
+        closing = np.sum(rel * d[None], axis=-1) > 0
+        over = s[None, :] <= R[None, :]
+        return np.any((inside & (t <= prm.horizon) & ~over) | (over & closing), axis=1)
+
+    want = v_cmd * np.array([math.cos(theta_cmd), math.sin(theta_cmd)])
+    if not threatened(want[None])[0]:
+        return float(v_cmd), float(theta_cmd), False
+    gamma = np.arctan2(d[:, 1], d[:, 0])
+    half = np.arcsin(np.clip(R / np.maximum(s, 1e-300), 0.0, 1.0))
+    edges = np.concatenate([gamma + half + prm.margin, gamma - half - prm.margin])
+    vb2 = np.concatenate([vb, vb])
+    # Robot velocity v_cmd e(theta) with relative velocity along edge psi:
+    # |vb + lam e(psi)| = v_cmd, lam >= 0.
+    e = np.stack([np.cos(edges), np.sin(edges)], axis=-1)
+    be = np.sum(vb2 * e, axis=-1)
+    disc = be * be - np.sum(vb2 * vb2, axis=-1) + v_cmd * v_cmd
+    lam = -be + np.sqrt(np.maximum(disc, 0.0))
+    ok = (disc >= 0) & (lam >= 0)
+    cand = vb2[ok] + lam[ok, None] * e[ok]
+    ring = np.linspace(-math.pi, math.pi, prm.ring, endpoint=False) + theta_cmd
+    cand = np.concatenate([cand, v_cmd * np.stack([np.cos(ring), np.sin(ring)], axis=-1)])
+    free = ~threatened(cand)
+    if not free.any():
+        return 0.0, float(theta_cmd), True
+    cand = cand[free]
+    turn = np.arctan2(cand[:, 1], cand[:, 0]) - theta_cmd
+    turn = (turn + math.pi) % (2 * math.pi) - math.pi
+    # Closest to the command; ties (within 1e-9) broken towards a right turn.
+    cost = np.sum((cand - want) ** 2, axis=1) + 1e-9 * (turn > 0)
+    best = cand[int(np.argmin(cost))]
+    return float(np.hypot(*best)), float(math.atan2(best[1], best[0])), True

@@ -1,0 +1,68 @@
+"""Formation keeping by proportional angle (paper §6, eqs. 24-25).
+
+The follower's heading is proportional to its line of sight to the leader,
+``theta_j = K gamma_ij`` with ``1 <= K <= 2`` (24).
+
+Erratum: the printed speed law (25) divides by ``cos(K gamma_ij)``. From eq. 8,
+``s_ij' = v_i cos(theta_i - gamma_ij) - v_j cos(theta_j - gamma_ij)`` and
+``theta_j - gamma_ij = (K - 1) gamma_ij``, so a constant range needs
+
+    v_j = v_i cos(theta_i - gamma_ij) / cos((K - 1) gamma_ij).
+
+:func:`proportional_angle` implements the derived law (with our range term
+``+ k_s (s_ij - s_des) / cos((K-1) gamma_ij)``); :func:`proportional_angle_printed`
+keeps eq. 25 as printed, to show it does not hold the range.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ParameterError
+from .kinematics import relative_geometry
+
+__all__ = ["proportional_angle", "proportional_angle_printed"]
+
+Array = NDArray[np.float64]
+
+
+def _check_k(K: Array) -> None:
+    if not np.all((K >= 1.0) & (K <= 2.0)):
+        raise ParameterError("proportional angle needs 1 <= K <= 2 (eq. 24)")
+
+
+def proportional_angle(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike, *,
+                       K: ArrayLike, k_s: ArrayLike = 0.0, s_des: ArrayLike = 0.0,
+                       cos_min: float = 0.05) -> tuple[Array, Array]:
+    """Commands ``(v_j, theta_j)`` of the proportional-angle law (24), derived speed law.
+
+    Where ``cos((K-1) gamma_ij)`` falls below ``cos_min`` (the follower's heading
+    nearly perpendicular to the line of sight) no finite speed holds the range;
+    the denominator is floored there and the speed saturates in the tracker.
+
+    Examples
+    --------
+    >>> v, th = proportional_angle([-2.0, 0.0, 0.0], [0.0, 0.0, 0.0], 1.0, K=1.5)
+    >>> float(v), float(th)
+    (1.0, 0.0)
+    """
+    Ka = np.asarray(K, dtype=float)
+    _check_k(Ka)
+    li = np.asarray(leader, dtype=float)
+    s, g = relative_geometry(li, follower)
+    den = np.maximum(np.cos((Ka - 1.0) * g), cos_min)
+    v = (np.asarray(leader_v, dtype=float) * np.cos(li[..., 2] - g)
+         + np.asarray(k_s, dtype=float) * (s - np.asarray(s_des, dtype=float))) / den
+    return v, Ka * g
+
+
+def proportional_angle_printed(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike, *,
+                               K: ArrayLike) -> tuple[Array, Array]:
+    """Eq. 25 as printed: ``v_j = v_i cos(theta_i - gamma_ij) / cos(K gamma_ij)`` (erratum)."""
+    Ka = np.asarray(K, dtype=float)
+    _check_k(Ka)
+    li = np.asarray(leader, dtype=float)
+    _, g = relative_geometry(li, follower)
+    v = np.asarray(leader_v, dtype=float) * np.cos(li[..., 2] - g) / np.cos(Ka * g)
+    return v, Ka * g

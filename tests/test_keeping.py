@@ -1,0 +1,142 @@
+"""Formation keeping: deviated pursuit (eqs. 21-23) and proportional angle (eqs. 24-25).
+
+The invariants are checked on the paper's idealised model (the follower's heading
+equals the commanded one), integrated with RK4 at dt = 0.01 s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from formation_lib import ParameterError, relative_geometry, relative_rates, wrap
+from formation_lib.proportional import proportional_angle, proportional_angle_printed
+from formation_lib.pursuit import PursuitParams, deviated_pursuit
+
+Law = Callable[[np.ndarray, np.ndarray, float], tuple[np.ndarray, np.ndarray]]
+
+
+def integrate_pair(law: Law, leader0: np.ndarray, follower0: np.ndarray,
+                   v_i: Callable[[float], float], w_i: Callable[[float], float],
+                   T: float, dt: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """RK4 on (leader pose, follower position); the follower's heading is the law's."""
+
+    def f(x: np.ndarray, t: float) -> np.ndarray:
+        li, fj = x[:3], x[3:5]
+        vj, thj = law(np.r_[fj, 0.0], li, v_i(t))
+        return np.array([v_i(t) * np.cos(li[2]), v_i(t) * np.sin(li[2]), w_i(t),
+                         vj * np.cos(thj), vj * np.sin(thj)])
+
+    x = np.r_[leader0, follower0[:2]]
+    n = int(round(T / dt))
+    out = np.empty((n + 1, 5))
+    out[0] = x
+    t = 0.0
+    for k in range(n):
+        k1 = f(x, t)
+        k2 = f(x + dt / 2 * k1, t + dt / 2)
+        k3 = f(x + dt / 2 * k2, t + dt / 2)
+        k4 = f(x + dt * k3, t + dt)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += dt
+        out[k + 1] = x
+    ts = np.arange(n + 1) * dt
+    return ts, out
+
+
+def _geom(out: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return relative_geometry(out[:, :3], np.c_[out[:, 3:5], np.zeros(len(out))])
+
+
+def test_deviated_pursuit_keeps_range_on_a_curving_leader() -> None:
+    c0 = 0.4
+    _, out = integrate_pair(lambda f, li, vi: deviated_pursuit(f, li, vi, c0=c0),
+                            np.array([0.0, 0.0, 0.3]), np.array([-3.0, -1.0]),
+                            lambda t: 1.0 + 0.2 * np.sin(t), lambda t: 0.3 * np.cos(0.7 * t), 20.0)
+    s, _ = _geom(out)
+    assert_allclose(s, s[0], rtol=1e-9)  # s_ij' = 0 (eq. 22)
+
+
+@settings(max_examples=40, deadline=None)
+@given(c0=st.floats(-1.3, 1.3), gx=st.floats(-5, 5), gy=st.floats(-5, 5),
+       th_i=st.floats(-np.pi, np.pi), v_i=st.floats(0.1, 3))
+def test_deviated_pursuit_range_rate_is_zero_eq8(c0: float, gx: float, gy: float,
+                                                 th_i: float, v_i: float) -> None:
+    leader = np.array([gx, gy, th_i])
+    follower = np.array([0.0, 0.0, 0.0])
+    if np.hypot(gx, gy) < 0.1:
+        return
+    vj, thj = deviated_pursuit(follower, leader, v_i, c0=c0)
+    s, g = relative_geometry(leader, follower)
+    sdot, _ = relative_rates(s, g, v_i, th_i, vj, thj)
+    assert_allclose(sdot, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.5, -0.9])
+def test_deviated_pursuit_bearing_converges_behind_straight_leader(beta: float) -> None:
+    c0 = -beta  # a desired bearing beta of the leader in its own frame
+    _, out = integrate_pair(lambda f, li, vi: deviated_pursuit(f, li, vi, c0=c0),
+                            np.array([0.0, 0.0, 0.2]), np.array([-2.0, 1.5]),
+                            lambda t: 1.0, lambda t: 0.0, 60.0)
+    _, g = _geom(out)
+    assert_allclose(wrap(g[-1] - (0.2 - c0)), 0.0, atol=1e-4)  # gamma -> theta_i - c0
+
+
+def test_deviated_pursuit_range_term_converges_exponentially() -> None:
+    k_s, s_des = 0.5, 2.0
+    ts, out = integrate_pair(
+        lambda f, li, vi: deviated_pursuit(f, li, vi, c0=0.3, k_s=k_s, s_des=s_des),
+        np.array([0.0, 0.0, 0.0]), np.array([-5.0, -1.0]), lambda t: 1.0,
+        lambda t: 0.1, 30.0)
+    s, _ = _geom(out)
+    # s' = -k_s (s - s_des) exactly.
+    assert_allclose(s - s_des, (s[0] - s_des) * np.exp(-k_s * ts), atol=1e-8)
+
+
+def test_deviated_pursuit_rejects_c0_at_right_angle() -> None:
+    with pytest.raises(ParameterError, match="pi/2"):
+        PursuitParams(c0=np.pi / 2)
+    with pytest.raises(ParameterError, match="pi/2"):
+        deviated_pursuit([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], 1.0, c0=[0.1, -1.6])
+    with pytest.raises(ParameterError, match="s_des"):
+        PursuitParams(c0=0.1, k_s=1.0)
+
+
+@pytest.mark.parametrize("K", [1.0, 1.3, 2.0])
+def test_proportional_angle_derived_law_keeps_range(K: float) -> None:
+    _, out = integrate_pair(lambda f, li, vi: proportional_angle(f, li, vi, K=K),
+                            np.array([0.0, 0.0, 0.4]), np.array([-3.0, -0.5]),
+                            lambda t: 1.0, lambda t: 0.05, 15.0)
+    s, g = _geom(out)
+    assert np.all(np.abs((K - 1) * g) < np.pi / 2 - 0.05)  # the floor never engaged
+    assert_allclose(s, s[0], rtol=1e-9)
+
+
+def test_proportional_angle_printed_law_does_not_keep_range() -> None:
+    # Erratum: eq. 25 divides by cos(K gamma) instead of cos((K-1) gamma).
+    K = 1.5
+    follower = np.array([-3.0, -0.5, 0.0])
+    leader = np.array([0.0, 0.0, 0.4])
+    vj, thj = proportional_angle_printed(follower, leader, 1.0, K=K)
+    s, g = relative_geometry(leader, follower)
+    sdot, _ = relative_rates(s, g, 1.0, leader[2], vj, thj)
+    assert abs(float(sdot)) > 0.01
+    _, out = integrate_pair(lambda f, li, vi: proportional_angle_printed(f, li, vi, K=K),
+                            leader, follower[:2], lambda t: 1.0, lambda t: 0.05, 5.0)
+    s_t, _ = _geom(out)
+    assert np.ptp(s_t) > 0.05
+
+
+def test_proportional_angle_range_term_and_bounds() -> None:
+    _, out = integrate_pair(
+        lambda f, li, vi: proportional_angle(f, li, vi, K=1.2, k_s=1.0, s_des=1.5),
+        np.array([0.0, 0.0, 0.0]), np.array([-4.0, 0.3]), lambda t: 1.0, lambda t: 0.0, 20.0)
+    s, _ = _geom(out)
+    assert_allclose(s[-1], 1.5, atol=1e-6)
+    with pytest.raises(ParameterError, match="1 <= K <= 2"):
+        proportional_angle([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], 1.0, K=2.5)
