@@ -18,6 +18,15 @@ Conventions (the full text is ``docs/conventions.md``):
 """
 
 from .angles import angle_diff, wrap
+from .approach import (
+    direct_command,
+    plan_direct,
+    relative_command,
+    relative_command_printed,
+    slot_error,
+    slot_point,
+)
+from .avoidance import AvoidanceParams, avoid, collision_cone
 from .errors import FormationError, ParameterError
 from .kinematics import (
     chord_velocity,
@@ -38,29 +47,44 @@ from .lnf import (
     plan_lnf,
     plan_lnf_many,
 )
+from .proportional import proportional_angle, proportional_angle_printed
+from .pursuit import PursuitParams, deviated_pursuit
 from .tracking import TrackerParams, track
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "AvoidanceParams",
     "FormationError",
     "LNFExecutor",
     "LNFLeg",
     "LNFPlan",
     "ParameterError",
     "PlannerParams",
+    "PursuitParams",
     "TrackerParams",
     "angle_diff",
+    "avoid",
     "chord_velocity",
+    "collision_cone",
+    "deviated_pursuit",
+    "direct_command",
     "lnf_command",
     "lnf_constants",
     "lnf_heading",
+    "plan_direct",
     "plan_lnf",
     "plan_lnf_many",
     "polar",
     "polar_rates",
+    "proportional_angle",
+    "proportional_angle_printed",
+    "relative_command",
+    "relative_command_printed",
     "relative_geometry",
     "relative_rates",
+    "slot_error",
+    "slot_point",
     "track",
     "unicycle_step",
     "wrap",

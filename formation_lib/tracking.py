@@ -58,6 +58,7 @@ def track(
     *,
     v_prev: ArrayLike | None = None,
     dt: float | None = None,
+    omega_ff: ArrayLike = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Unicycle inputs ``(v, omega)`` that track a commanded speed and heading.
 
@@ -73,6 +74,11 @@ def track(
         Previous speed, m/s; with ``dt`` and ``params.a_max`` limits the change.
     dt : float, optional
         Step, s.
+    omega_ff : array_like
+        Feed-forward turn rate, rad/s: the rate of the commanded heading (e.g. its
+        change since the last step over dt). Without it a first-order tracker
+        lags a turning command by ``rate / k_theta``, and a low-gain law such as
+        the LNF turns that lag into a standing position error.
 
     Examples
     --------
@@ -85,7 +91,8 @@ def track(
     tc = np.asarray(theta_cmd, dtype=float)
     ok = np.isfinite(vc) & np.isfinite(tc)
     err = np.where(ok, wrap(np.where(ok, tc, 0.0) - th), 0.0)
-    omega = np.clip(params.k_theta * err, -params.omega_max, params.omega_max)
+    ff = np.where(ok, np.asarray(omega_ff, dtype=float), 0.0)
+    omega = np.clip(ff + params.k_theta * err, -params.omega_max, params.omega_max)
     v = np.clip(np.where(ok, vc, 0.0), 0.0, params.v_max)
     if params.a_max is not None and v_prev is not None and dt is not None:
         vp = np.asarray(v_prev, dtype=float)

@@ -15,9 +15,11 @@ def _floats(text: str, n: int) -> list[float]:
     try:
         vals = [float(v) for v in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {n} comma-separated numbers, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected {n} comma-separated numbers, got {text!r}") from None
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"expected {n} finite comma-separated numbers, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"expected {n} finite comma-separated numbers, got {text!r}")
     return vals
 
 
@@ -48,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"formation {fl.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("plan", help="plan a static LNF initialization (eqs. 10-12) and print it")
-    p.add_argument("--pose", type=lambda s: _floats(s, 3), required=True, help="X,Y,THETA (m, m, rad)")
+    p.add_argument("--pose", type=lambda s: _floats(s, 3), required=True,
+                   help="X,Y,THETA (m, m, rad)")
     p.add_argument("--target", type=lambda s: _floats(s, 2), required=True, help="X,Y (m)")
     p.add_argument("--heading", type=float, default=0.0, help="final heading, degrees")
     p.add_argument("--v-max", type=float, default=1.0, help="speed limit, m/s")

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_lib import TrackerParams, track, unicycle_step
+from formation_lib import TrackerParams, track, unicycle_step, wrap
 
 Law = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
 
@@ -21,7 +21,7 @@ class Run:
 
 
 def run(law: Law, poses0: np.ndarray, tracker: TrackerParams | list[TrackerParams],
-        t_end: float, dt: float = 0.05) -> Run:
+        t_end: float, dt: float = 0.05, feedforward: bool = False) -> Run:
     P = np.array(poses0, dtype=float).reshape(-1, 3)
     n = len(P)
     trk = tracker if isinstance(tracker, list) else [tracker] * n
@@ -33,10 +33,15 @@ def run(law: Law, poses0: np.ndarray, tracker: TrackerParams | list[TrackerParam
     out = np.empty((steps + 1, n, 3))
     vs = np.zeros((steps + 1, n))
     out[0] = P
+    th_prev = None
     for k in range(steps):
         v_cmd, th_cmd = law(P, ts[k])
+        ff = 0.0
+        if feedforward and th_prev is not None:
+            ff = wrap(th_cmd - th_prev) / dt
+        th_prev = th_cmd
         if len(set(map(id, trk))) == 1:
-            v, w = track(P[:, 2], v_cmd, th_cmd, trk[0])
+            v, w = track(P[:, 2], v_cmd, th_cmd, trk[0], omega_ff=ff)
         else:
             v, w = track(P[:, 2], v_cmd, th_cmd, TrackerParams(v_max=1e9, omega_max=1e9,
                                                               k_theta=1.0))

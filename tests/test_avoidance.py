@@ -1,0 +1,146 @@
+"""Collision-cone avoidance: the cone itself, a head-on swap, an obstacle field."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from formation_lib import (
+    LNFExecutor,
+    PlannerParams,
+    TrackerParams,
+    plan_lnf,
+    plan_lnf_many,
+    track,
+    unicycle_step,
+    wrap,
+)
+from formation_lib.avoidance import AvoidanceParams, avoid, collision_cone
+
+TRK = TrackerParams(v_max=1.0, omega_max=2.0)
+PLN = PlannerParams(v_max=1.0, omega_max=2.0)
+
+
+@given(s=st.floats(1.5, 20), R=st.floats(0.1, 1.0), off=st.floats(-1.5, 1.5),
+       speed=st.floats(0.1, 3))
+def test_cone_matches_closest_approach(s: float, R: float, off: float, speed: float) -> None:
+    # Obstacle at (s, 0); relative velocity at angle `off` to the line of sight.
+    d = np.array([s, 0.0])
+    w = speed * np.array([np.cos(off), np.sin(off)])
+    inside, t, half = collision_cone(d, w, R)
+    assert_allclose(half, np.arcsin(R / s))
+    # Closest approach of the straight relative motion decides it.
+    tc = max(float(d @ w) / float(w @ w), 0.0)
+    miss = np.hypot(*(d - w * tc))
+    if abs(miss - R) > 1e-9:
+        assert bool(inside) == (miss < R and tc > 0)
+    if inside:
+        assert_allclose(np.hypot(*(d - w * t)), R, rtol=1e-9)  # they touch at t_hit
+
+
+def test_static_obstacle_dead_ahead_is_deflected_to_cone_edge() -> None:
+    p = AvoidanceParams(margin=0.1, clearance=0.0)
+    v, th, active = avoid([0.0, 0.0, 0.0], 1.0, 0.0, 0.2, obstacles=[[3.0, 0.0]],
+                          obstacle_radii=[0.5], params=p)
+    assert active and v == 1.0
+    assert_allclose(th, -(np.arcsin(0.7 / 3.0) + 0.1), atol=1e-12)  # right edge + margin
+    # Out of the horizon, nothing happens.
+    v, th, active = avoid([0.0, 0.0, 0.0], 1.0, 0.0, 0.2, obstacles=[[30.0, 0.0]],
+                          obstacle_radii=[0.5], params=p)
+    assert not active and th == 0.0
+
+
+def _drive(P: np.ndarray, goals: np.ndarray, headings: np.ndarray, radius: float,
+           obstacles: np.ndarray, obstacle_radii: np.ndarray, dt: float = 0.05
+           ) -> tuple[np.ndarray, float]:
+    """Every robot runs its LNF plan through `avoid`, the others as moving obstacles."""
+    plans = plan_lnf_many(P, goals, headings, PLN)
+    ex = LNFExecutor(plans)
+    n = len(P)
+    v = np.zeros(n)
+    clearance = np.inf
+    t = 0.0
+    while t < 1.3 * max(p.duration for p in plans):
+        vc, thc = ex.command(P, t)
+        vv = np.zeros(n)
+        ww = np.zeros(n)
+        vel = v[:, None] * np.c_[np.cos(P[:, 2]), np.sin(P[:, 2])]
+        for i in range(n):
+            o = np.arange(n) != i
+            obs = np.r_[P[o, :2], obstacles]
+            rad = np.r_[np.full(n - 1, radius), obstacle_radii]
+            ovel = np.r_[vel[o], np.zeros_like(obstacles)]
+            av, ath, _ = avoid(P[i], float(min(vc[i], TRK.v_max)), float(thc[i]), radius,
+                               obstacles=obs, obstacle_radii=rad, obstacle_vel=ovel)
+            vv[i], ww[i] = track(P[i, 2], av, ath, TRK)
+        P = unicycle_step(P, vv, ww, dt)
+        v = vv
+        t += dt
+        gaps = [np.hypot(*(obstacles - P[i, :2]).T) - obstacle_radii - radius
+                for i in range(n) if len(obstacles)]
+        for i in range(n):
+            for j in range(i + 1, n):
+                gaps.append(np.atleast_1d(np.hypot(*(P[i, :2] - P[j, :2])) - 2 * radius))
+        if gaps:
+            clearance = min(clearance, float(np.min(np.concatenate(gaps))))
+    return P, clearance
+
+
+def test_head_on_swap_passes_without_contact() -> None:
+    P = np.array([[-5.0, 0.0, 0.0], [5.0, 0.0, np.pi]])
+    goals = np.array([[5.0, 0.0], [-5.0, 0.0]])
+    final, clearance = _drive(P, goals, np.array([0.0, np.pi]), 0.3, np.empty((0, 2)),
+                              np.empty(0))
+    assert clearance >= 0.0  # distance >= r_i + r_b throughout
+    s = np.hypot(*(goals - final[:, :2]).T)
+    assert np.all(s <= 1e-3 * 10 + 1e-3)
+    assert np.all(np.degrees(np.abs(wrap(final[:, 2] - [0.0, np.pi]))) <= 0.5)
+
+
+def _field(seed: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    obs: list[np.ndarray] = []
+    rad: list[float] = []
+    while len(obs) < 25:
+        c = rng.uniform([-8, -5], [8, 5])
+        r = rng.uniform(0.3, 0.9)
+        if all(np.hypot(*(c - o)) > r + q + 1.0 for o, q in zip(obs, rad, strict=True)):
+            obs.append(c)
+            rad.append(r)
+    return np.array(obs), np.array(rad)
+
+
+@pytest.mark.parametrize("start,goal", [([-12.0, 0.0, 0.0], [12.0, 0.0]),
+                                        ([0.0, -9.0, 1.57], [1.0, 9.0])])
+def test_crossing_an_obstacle_field(start: list[float], goal: list[float]) -> None:
+    obs, rad = _field()
+    P = np.array([start])
+    g = np.array([goal])
+    heading = np.arctan2(g[0, 1] - start[1], g[0, 0] - start[0])
+    # Without avoidance the straight-ish LNF path would hit something.
+    plan = plan_lnf(P[0], g[0], heading, PLN)
+    assert plan.excursion < 1.5
+    final, clearance = _drive(P, g, np.array([heading]), 0.3, obs, rad)
+    assert clearance >= 0.0
+    s0 = np.hypot(*(g[0] - P[0, :2]))
+    assert np.hypot(*(g[0] - final[0, :2])) <= 1e-3 * s0 + 1e-3
+
+
+def test_crossing_without_avoidance_would_collide() -> None:
+    # The field is a real test: the undeflected LNF path touches an obstacle.
+    obs, rad = _field()
+    P = np.array([[-12.0, 0.0, 0.0]])
+    g = np.array([12.0, 0.0])
+    plan = plan_lnf(P[0], g, 0.0, PLN)
+    ex = LNFExecutor([plan])
+    t, worst = 0.0, np.inf
+    while t < plan.duration:
+        vc, thc = ex.command(P, t)
+        v, w = track(P[:, 2], vc, thc, TRK)
+        P = unicycle_step(P, v, w, 0.05)
+        t += 0.05
+        worst = min(worst, float(np.min(np.hypot(*(obs - P[0, :2]).T) - rad - 0.3)))
+    assert worst < 0.0
