@@ -1,0 +1,514 @@
+"""The formation as a leader-follower graph and its A/D/Gamma matrices (paper §3.3).
+
+Nodes are robot ids; edges run leader -> follower and carry the desired range
+(D) and visibility angle (Gamma, in the leader's frame; see
+``docs/conventions.md``). A graph is immutable: every change returns a new graph
+with ``version + 1`` and a rejected change raises :class:`FormationError` and
+changes nothing. Validation runs every check and reports every problem at once.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import networkx as nx
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .angles import wrap
+from .errors import FormationError
+from .ids import id_problem, validate_id
+
+__all__ = ["FormationGraph", "validate_matrices"]
+
+Array = NDArray[np.float64]
+Pose = tuple[float, float, float]
+
+
+def _as_matrix(name: str, value: object, n: int, problems: list[str]) -> Array | None:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        problems.append(f"{name} is not a numeric matrix")
+        return None
+    if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:
+        problems.append(f"{name} must be square, got shape {arr.shape}")
+        return None
+    if arr.shape != (n, n):
+        problems.append(f"{name} has shape {arr.shape} but there are {n} ids")
+        return None
+    bad = np.argwhere(~np.isfinite(arr))
+    for i, j in bad[:10]:
+        problems.append(f"{name}[{i}, {j}] is not finite ({arr[i, j]})")
+    if len(bad) > 10:
+        problems.append(f"{name} has {len(bad)} non-finite entries in all")
+    return arr
+
+
+def validate_matrices(ids: object, A: object, D: object, Gamma: object) -> list[str]:
+    """Every problem with a formation given as ids and A/D/Gamma matrices.
+
+    Returns an empty list for a valid formation. Checks: ids (type, allowlist,
+    duplicates), shapes (square, n x n), finite numbers, A in {0, 1}, self-loops,
+    followers with two leaders, cycles (named), ``D <= 0`` on an edge, non-zero
+    D or Gamma off the edges, Gamma outside (-pi, pi].
+
+    Examples
+    --------
+    >>> validate_matrices(["a", "b"], [[0, 1], [1, 0]], [[0, 1], [1, 0]], [[0, 0], [0, 0]])
+    ['cycle a -> b -> a']
+    """
+    problems: list[str] = []
+    if not isinstance(ids, (list, tuple)):
+        return [f"ids must be a list of robot ids, got {type(ids).__name__}"]
+    seen: set[str] = set()
+    for k, rid in enumerate(ids):
+        p = id_problem(rid)
+        if p is not None:
+            problems.append(f"ids[{k}]: {p}")
+        elif rid in seen:
+            problems.append(f"duplicate id {rid!r} (ids[{k}])")
+        else:
+            seen.add(rid)
+    n = len(ids)
+    a = _as_matrix("A", A, n, problems)
+    d = _as_matrix("D", D, n, problems)
+    g = _as_matrix("Gamma", Gamma, n, problems)
+    if a is None or d is None or g is None:
+        return problems
+    names = [str(x) for x in ids]
+    fin_a = np.where(np.isfinite(a), a, 0.0)
+    not01 = np.argwhere((fin_a != 0) & (fin_a != 1))
+    for i, j in not01:
+        problems.append(f"A[{i}, {j}] = {a[i, j]} must be 0 or 1")
+    edge = fin_a == 1
+    for i in np.flatnonzero(np.diag(edge)):
+        problems.append(f"self-loop on {names[i]!r} (A[{i}, {i}] = 1)")
+    for j in np.flatnonzero(edge.sum(axis=0) > 1):
+        leaders = [names[i] for i in np.flatnonzero(edge[:, j])]
+        problems.append(f"follower {names[j]!r} has {len(leaders)} leaders {leaders} "
+                        f"(column {j} of A sums to {len(leaders)})")
+    dg = nx.DiGraph()
+    dg.add_nodes_from(range(n))
+    dg.add_edges_from((int(i), int(j)) for i, j in np.argwhere(edge) if i != j)
+    for cyc in nx.simple_cycles(dg):
+        problems.append("cycle " + " -> ".join(names[k] for k in [*cyc, cyc[0]]))
+        if sum(p.startswith("cycle") for p in problems) >= 10:
+            problems.append("(more cycles not listed)")
+            break
+    for i, j in np.argwhere(edge & ~(d > 0)):
+        problems.append(f"D[{i}, {j}] = {d[i, j]} on edge {names[i]!r} -> {names[j]!r} "
+                        "must be > 0")
+    for name, m in (("D", d), ("Gamma", g)):
+        off = np.argwhere(~edge & np.isfinite(m) & (m != 0))
+        for i, j in off[:10]:
+            problems.append(f"{name}[{i}, {j}] = {m[i, j]} is off the edges (A[{i}, {j}] = 0) "
+                            "and must be 0")
+        if len(off) > 10:
+            problems.append(f"{name} has {len(off)} non-zero entries off the edges in all")
+    for i, j in np.argwhere(edge & np.isfinite(g) & ((g <= -math.pi) | (g > math.pi))):
+        problems.append(f"Gamma[{i}, {j}] = {g[i, j]} on edge {names[i]!r} -> {names[j]!r} "
+                        "is outside (-pi, pi]")
+    return problems
+
+
+class FormationGraph:
+    """An immutable leader-follower formation: robots, edges with (range, angle), version.
+
+    Build one from matrices (:meth:`from_matrices`), from edges (the
+    constructor), from a dict (:meth:`from_dict`) or from a named shape
+    (:meth:`from_shape`).
+
+    Parameters
+    ----------
+    ids : sequence of str
+        Robot ids, in the matrix order.
+    edges : mapping (leader, follower) -> (range, angle)
+        Range in m (> 0), angle (Gamma) in rad, in the leader's frame.
+    version : int
+        Starts at 0; every change adds 1.
+
+    Examples
+    --------
+    >>> g = FormationGraph(["L", "f1"], {("L", "f1"): (2.0, 0.0)})
+    >>> g.leader_of("f1"), g.roots, g.version
+    ('L', ('L',), 0)
+    """
+
+    __slots__ = ("_ids", "_g", "_version")
+
+    def __init__(self, ids: Sequence[str], edges: Mapping[tuple[str, str], tuple[float, float]],
+                 version: int = 0) -> None:
+        ids_l = list(ids)
+        problems: list[str] = []
+        index = {rid: k for k, rid in enumerate(ids_l) if isinstance(rid, str)}
+        for (li, fj) in edges:
+            for role, rid in (("leader", li), ("follower", fj)):
+                if rid not in index:
+                    problems.append(f"edge {li!r} -> {fj!r}: unknown {role} id {rid!r}")
+        if not isinstance(version, int) or isinstance(version, bool) or version < 0:
+            problems.append(f"version must be an integer >= 0, got {version!r}")
+        n = len(ids_l)
+        A = np.zeros((n, n))
+        D = np.zeros((n, n))
+        G = np.zeros((n, n))
+        if not problems:
+            for (li, fj), value in edges.items():
+                i, j = index[li], index[fj]
+                try:
+                    rng, ang = (float(value[0]), float(value[1]))
+                except (TypeError, ValueError, IndexError):
+                    problems.append(f"edge {li!r} -> {fj!r}: (range, angle) must be two numbers")
+                    continue
+                A[i, j], D[i, j], G[i, j] = 1.0, rng, ang
+        if not problems:
+            problems = validate_matrices(ids_l, A, D, G)
+        if problems:
+            raise FormationError("invalid formation graph", problems)
+        g = nx.DiGraph()
+        g.add_nodes_from(ids_l)
+        for (li, fj), value in edges.items():
+            g.add_edge(li, fj, range=float(value[0]), angle=float(value[1]))
+        self._ids: tuple[str, ...] = tuple(ids_l)
+        self._g = g
+        self._version = int(version)
+
+    # ----------------------------------------------------------------- builders
+    @classmethod
+    def from_matrices(cls, ids: Sequence[str], A: ArrayLike, D: ArrayLike, Gamma: ArrayLike,
+                      version: int = 0) -> FormationGraph:
+        """Build from the paper's matrices (``A[i, j] = 1``: i leads j)."""
+        problems = validate_matrices(list(ids) if isinstance(ids, (list, tuple)) else ids,
+                                     A, D, Gamma)
+        if problems:
+            raise FormationError("invalid formation matrices", problems)
+        a, d, g = (np.asarray(m, dtype=float) for m in (A, D, Gamma))
+        ids_l = list(ids)
+        edges = {(ids_l[i], ids_l[j]): (float(d[i, j]), float(g[i, j]))
+                 for i, j in np.argwhere(a == 1)}
+        return cls(ids_l, edges, version)
+
+    @classmethod
+    def from_dict(cls, data: object) -> FormationGraph:
+        """Build from :meth:`to_dict` output (plain types; msgpack/JSON safe).
+
+        Keys: ``ids``, ``A``, ``D``, ``Gamma`` (nested lists), optional
+        ``version``. The alias ``G`` is accepted for ``Gamma``.
+        """
+        if not isinstance(data, Mapping):
+            raise FormationError("invalid formation dict",
+                                 [f"expected a map, got {type(data).__name__}"])
+        missing = [k for k in ("ids", "A", "D") if k not in data]
+        if "Gamma" not in data and "G" not in data:
+            missing.append("Gamma")
+        if missing:
+            raise FormationError("invalid formation dict", [f"missing field {k!r}"
+                                                            for k in missing])
+        version = data.get("version", 0)
+        return cls.from_matrices(data["ids"], data["A"], data["D"],
+                                 data["Gamma"] if "Gamma" in data else data["G"], version)
+
+    @classmethod
+    def from_shape(cls, ids: Sequence[str], shape: str, *, spacing: float = 1.0,
+                   architecture: str = "global", version: int = 0,
+                   **options: Any) -> FormationGraph:
+        """A named shape (see :mod:`formation_lib.shapes`) over ``ids``; ``ids[0]`` leads."""
+        from .shapes import make_shape
+
+        spec = make_shape(shape, len(ids), spacing=spacing, architecture=architecture,
+                          **options)
+        return cls(list(ids), spec.edges(list(ids)), version)
+
+    # ----------------------------------------------------------------- reading
+    @property
+    def ids(self) -> tuple[str, ...]:
+        """Robot ids in matrix order."""
+        return self._ids
+
+    @property
+    def version(self) -> int:
+        """Version: 0 when built, +1 per change."""
+        return self._version
+
+    @property
+    def digraph(self) -> nx.DiGraph:
+        """A read-only view of the graph (edges carry ``range`` and ``angle``)."""
+        return self._g.copy(as_view=True)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def __contains__(self, rid: object) -> bool:
+        return rid in self._g
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, FormationGraph):
+            return NotImplemented
+        return (self._ids == other._ids and self._version == other._version
+                and self.edges == other.edges)
+
+    def __hash__(self) -> int:
+        return hash((self._ids, self._version))
+
+    def __repr__(self) -> str:
+        return (f"FormationGraph(v{self._version}, {len(self._ids)} robots, "
+                f"roots={list(self.roots)})")
+
+    @property
+    def edges(self) -> dict[tuple[str, str], tuple[float, float]]:
+        """``{(leader, follower): (range, angle)}``."""
+        return {(u, v): (d["range"], d["angle"]) for u, v, d in self._g.edges(data=True)}
+
+    @property
+    def roots(self) -> tuple[str, ...]:
+        """Robots without a leader, in id order (several after a split)."""
+        return tuple(r for r in self._ids if self._g.in_degree(r) == 0)
+
+    @property
+    def architecture(self) -> str:
+        """``"global"`` (one leader, every other robot follows it), else ``"local"``."""
+        roots = self.roots
+        if len(roots) == 1 and all(self._g.in_degree(r) == 1 and self.leader_of(r) == roots[0]
+                                   for r in self._ids if r != roots[0]):
+            return "global"
+        return "local"
+
+    def _known(self, rid: object, role: str = "robot") -> str:
+        validate_id(rid)
+        if rid not in self._g:
+            raise FormationError(f"unknown {role} id", [f"{role} {rid!r} is not in the formation"])
+        assert isinstance(rid, str)
+        return rid
+
+    def leader_of(self, rid: str) -> str | None:
+        """The leader of ``rid``, or ``None`` for a root."""
+        self._known(rid)
+        preds = list(self._g.predecessors(rid))
+        return preds[0] if preds else None
+
+    def followers_of(self, rid: str) -> tuple[str, ...]:
+        """Direct followers of ``rid``, in id order."""
+        self._known(rid)
+        succ = set(self._g.successors(rid))
+        return tuple(r for r in self._ids if r in succ)
+
+    def edge(self, leader: str, follower: str) -> tuple[float, float]:
+        """``(range, angle)`` of an edge."""
+        self._known(leader, "leader")
+        self._known(follower, "follower")
+        if not self._g.has_edge(leader, follower):
+            raise FormationError("no such edge", [f"{leader!r} does not lead {follower!r}"])
+        d = self._g.edges[leader, follower]
+        return d["range"], d["angle"]
+
+    def root_of(self, rid: str) -> str:
+        """The root of the tree that holds ``rid``."""
+        self._known(rid)
+        r = rid
+        while (up := self.leader_of(r)) is not None:
+            r = up
+        return r
+
+    def subtree(self, rid: str) -> tuple[str, ...]:
+        """``rid`` and everything below it, in id order."""
+        self._known(rid)
+        below = nx.descendants(self._g, rid) | {rid}
+        return tuple(r for r in self._ids if r in below)
+
+    def order(self) -> tuple[str, ...]:
+        """Leaders before followers (a topological order, ties in id order)."""
+        pos = {r: k for k, r in enumerate(self._ids)}
+        return tuple(nx.lexicographical_topological_sort(self._g, key=pos.__getitem__))
+
+    def to_matrices(self) -> tuple[list[str], Array, Array, Array]:
+        """``(ids, A, D, Gamma)`` in id order."""
+        n = len(self._ids)
+        index = {r: k for k, r in enumerate(self._ids)}
+        A, D, G = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+        for (u, v), (rng, ang) in self.edges.items():
+            i, j = index[u], index[v]
+            A[i, j], D[i, j], G[i, j] = 1.0, rng, ang
+        return list(self._ids), A, D, G
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types only (str, int, float, nested lists): safe for msgpack and JSON."""
+        ids, A, D, G = self.to_matrices()
+        return {"version": self._version, "ids": ids, "A": A.astype(int).tolist(),
+                "D": D.tolist(), "Gamma": G.tolist(), "roots": list(self.roots)}
+
+    # ----------------------------------------------------------------- geometry
+    def slots(self, root_poses: Mapping[str, ArrayLike]) -> dict[str, Pose]:
+        """Desired pose of every robot, given the poses of the roots.
+
+        Offsets chain down each tree in the formation frame: every slot's
+        heading is its root's, and follower j of leader i sits at
+        ``x_i - D_ij e(theta + Gamma_ij)``.
+
+        Examples
+        --------
+        >>> g = FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.0)})
+        >>> [round(v, 9) for v in g.slots({"L": (1.0, 1.0, np.pi / 2)})["f"]]
+        [1.0, -1.0, 1.570796327]
+        """
+        missing = [r for r in self.roots if r not in root_poses]
+        if missing:
+            raise FormationError("slots need a pose for every root",
+                                 [f"no pose for root {r!r}" for r in missing])
+        out: dict[str, Pose] = {}
+        for r in self.order():
+            lead = self.leader_of(r)
+            if lead is None:
+                p = np.asarray(root_poses[r], dtype=float)
+                if p.shape != (3,) or not np.isfinite(p).all():
+                    raise FormationError("bad root pose", [f"root {r!r}: {p!r}"])
+                out[r] = (float(p[0]), float(p[1]), float(wrap(p[2])))
+                continue
+            x, y, th = out[lead]
+            rng, ang = self._g.edges[lead, r]["range"], self._g.edges[lead, r]["angle"]
+            out[r] = (x - rng * math.cos(th + ang), y - rng * math.sin(th + ang), th)
+        return out
+
+    def offsets(self) -> dict[str, tuple[float, float]]:
+        """Slot positions in each root's frame (root at the origin heading +x)."""
+        s = self.slots({r: (0.0, 0.0, 0.0) for r in self.roots})
+        return {r: (p[0], p[1]) for r, p in s.items()}
+
+    # ----------------------------------------------------------------- changes
+    def _changed(self, ids: Iterable[str],
+                 edges: Mapping[tuple[str, str], tuple[float, float]]) -> FormationGraph:
+        return FormationGraph(list(ids), dict(edges), self._version + 1)
+
+    def reshape(self, D: ArrayLike | None = None, Gamma: ArrayLike | None = None
+                ) -> FormationGraph:
+        """New ranges and/or angles on the same edges (A unchanged)."""
+        ids, A, D0, G0 = self.to_matrices()
+        d = D0 if D is None else D
+        g = G0 if Gamma is None else Gamma
+        problems = validate_matrices(ids, A, d, g)
+        if problems:
+            raise FormationError("invalid reshape", problems)
+        return FormationGraph.from_matrices(ids, A, d, g, self._version + 1)
+
+    def reshape_to(self, shape: str, *, spacing: float = 1.0, architecture: str | None = None,
+                   order: Sequence[str] | None = None, **options: Any) -> FormationGraph:
+        """The same robots in a named shape; ``order[0]`` (default: the first root) leads.
+
+        ``architecture`` defaults to the current one.
+        """
+        from .shapes import make_shape
+
+        if order is None:
+            first = self.roots[0]
+            order = [first] + [r for r in self.order() if r != first]
+        order = list(order)
+        if sorted(order) != sorted(self._ids):
+            raise FormationError("reshape order must list every robot once",
+                                 [f"got {order}, robots are {list(self._ids)}"])
+        spec = make_shape(shape, len(order), spacing=spacing,
+                          architecture=architecture or self.architecture, **options)
+        return self._changed(self._ids, spec.edges(order))
+
+    def split(self, at: str) -> FormationGraph:
+        """The subtree under ``at`` becomes its own formation with ``at`` as its leader."""
+        self._known(at)
+        lead = self.leader_of(at)
+        if lead is None:
+            raise FormationError("cannot split", [f"{at!r} is already a root"])
+        edges = self.edges
+        del edges[(lead, at)]
+        return self._changed(self._ids, edges)
+
+    def rejoin(self, sub_leader: str, leader: str, range_: float, angle: float
+               ) -> FormationGraph:
+        """Merge the formation rooted at ``sub_leader`` under ``leader``."""
+        self._known(sub_leader, "sub_leader")
+        self._known(leader, "leader")
+        if self.leader_of(sub_leader) is not None:
+            raise FormationError("cannot rejoin", [f"{sub_leader!r} is not a root"])
+        if leader in self.subtree(sub_leader):
+            raise FormationError("cannot rejoin", [
+                f"{leader!r} is in the formation of {sub_leader!r}: that would be a cycle"])
+        edges = self.edges
+        edges[(leader, sub_leader)] = (range_, angle)
+        return self._changed(self._ids, edges)
+
+    def add_robot(self, rid: str, leader: str | None, range_: float = 0.0,
+                  angle: float = 0.0) -> FormationGraph:
+        """A new robot following ``leader`` (or a new root if ``leader`` is None)."""
+        validate_id(rid)
+        if rid in self._g:
+            raise FormationError("cannot add", [f"duplicate id {rid!r}: already in the formation"])
+        edges = self.edges
+        if leader is not None:
+            self._known(leader, "leader")
+            edges[(leader, rid)] = (range_, angle)
+        return self._changed([*self._ids, rid], edges)
+
+    def set_leader(self, follower: str, new_leader: str, range_: float, angle: float
+                   ) -> FormationGraph:
+        """Make ``new_leader`` the leader of ``follower`` (the subtree comes along)."""
+        self._known(follower, "follower")
+        self._known(new_leader, "leader")
+        if new_leader == follower:
+            raise FormationError("cannot set leader", [f"self-loop on {follower!r}"])
+        if new_leader in self.subtree(follower):
+            raise FormationError("cannot set leader", [
+                f"{new_leader!r} follows {follower!r} (directly or not): that would be a cycle"])
+        edges = self.edges
+        old = self.leader_of(follower)
+        if old is not None:
+            del edges[(old, follower)]
+        edges[(new_leader, follower)] = (range_, angle)
+        return self._changed(self._ids, edges)
+
+    def remove_robot(self, rid: str) -> FormationGraph:
+        """Remove a robot; every remaining robot keeps its absolute slot.
+
+        Its followers re-attach to its leader with composed offsets (vector sum in
+        the formation frame). Removing a root promotes its follower nearest the
+        root's slot; the root's other followers re-attach to the promoted robot,
+        whose slot (from the old root pose) then anchors the tree.
+        """
+        self._known(rid)
+        edges = self.edges
+        lead = self.leader_of(rid)
+        kids = self.followers_of(rid)
+        for k in kids:
+            del edges[(rid, k)]
+        problems: list[str] = []
+
+        def vec(rng: float, ang: float) -> np.ndarray:
+            # Vector from a follower to its leader, in the formation frame.
+            return rng * np.array([math.cos(ang), math.sin(ang)])
+
+        def attach(new_lead: str, k: str, v: np.ndarray) -> None:
+            rng = float(np.hypot(*v))
+            if not rng > 1e-9:
+                problems.append(f"{k!r} would sit on the slot of {new_lead!r} (range 0)")
+                return
+            edges[(new_lead, k)] = (rng, float(wrap(math.atan2(v[1], v[0]))))
+
+        if lead is not None:
+            del edges[(lead, rid)]
+            up = vec(*self.edge(lead, rid))
+            for k in kids:
+                attach(lead, k, up + vec(*self.edge(rid, k)))
+        elif (heir := self.heir_of(rid)) is not None:
+            to_heir = vec(*self.edge(rid, heir))
+            for k in kids:
+                if k != heir:
+                    attach(heir, k, vec(*self.edge(rid, k)) - to_heir)
+        if problems:
+            raise FormationError(f"cannot remove {rid!r}", problems)
+        return self._changed([r for r in self._ids if r != rid], edges)
+
+    def heir_of(self, root: str) -> str | None:
+        """The follower :meth:`remove_robot` promotes when ``root`` goes (None if none)."""
+        self._known(root)
+        kids = self.followers_of(root)
+        if self.leader_of(root) is not None or not kids:
+            return None
+        pos = {r: i for i, r in enumerate(self._ids)}
+        return min(kids, key=lambda k: (self.edge(root, k)[0], pos[k]))

@@ -1,0 +1,182 @@
+"""Initialization plans (paper §4): slot assignment and the sequential strategy.
+
+A plan is data: an ordered list of steps ``(robot, target pose, start
+condition)`` that the engines and the coordinator execute, plus the final
+formation graph with the robots placed in the slots they were assigned.
+
+* Assignment minimises the total travel (sum of straight-line distances) with
+  :func:`scipy.optimize.linear_sum_assignment`.
+* The sequential strategy builds a line first, moving robots "one after one",
+  then the circle, arc or polygon from the line (paper §4.0.1-4.0.3, Fig. 4).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import linear_sum_assignment
+
+from .errors import FormationError
+from .graph import FormationGraph
+from .ids import id_problem
+from .shapes import make_shape
+
+__all__ = ["PlanStep", "InitPlan", "assign_slots", "plan_initialization", "VIA_LINE"]
+
+Array = NDArray[np.float64]
+
+#: Shapes the paper builds from a line (Fig. 4 and §4.0.2-4.0.3).
+VIA_LINE = frozenset({"circle", "arc", "half_circle", "polygon", "diamond"})
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlanStep:
+    """Drive ``robot`` to ``target`` once ``after`` has arrived (``None``: at once).
+
+    Attributes
+    ----------
+    robot : str
+    target : tuple of float
+        ``(x, y, theta)``, m, m, rad.
+    after : str or None
+        The robot whose previous step must be finished first.
+    phase : str
+        ``"line"`` or ``"shape"``.
+    """
+
+    robot: str
+    target: tuple[float, float, float]
+    after: str | None
+    phase: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"robot": self.robot, "target": list(self.target), "after": self.after,
+                "phase": self.phase}
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitPlan:
+    """Steps in execution order, and the formation they end in."""
+
+    steps: tuple[PlanStep, ...]
+    graph: FormationGraph
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"steps": [s.to_dict() for s in self.steps], "graph": self.graph.to_dict()}
+
+    def final_targets(self) -> dict[str, tuple[float, float, float]]:
+        """Each robot's last target."""
+        out: dict[str, tuple[float, float, float]] = {}
+        for s in self.steps:
+            out[s.robot] = s.target
+        return out
+
+
+def assign_slots(positions: ArrayLike, slots: ArrayLike) -> NDArray[np.intp]:
+    """Robot k goes to slot ``result[k]``, minimising the total distance travelled.
+
+    Examples
+    --------
+    >>> assign_slots([[0.0, 0.0], [10.0, 0.0]], [[9.0, 0.0], [1.0, 0.0]]).tolist()
+    [1, 0]
+    """
+    p = np.asarray(positions, dtype=float).reshape(-1, 2)
+    q = np.asarray(slots, dtype=float).reshape(-1, 2)
+    if len(p) != len(q):
+        raise FormationError("assignment needs as many slots as robots",
+                             [f"{len(p)} robots, {len(q)} slots"])
+    if not (np.isfinite(p).all() and np.isfinite(q).all()):
+        raise FormationError("assignment needs finite positions", ["non-finite input"])
+    cost = np.hypot(*(p[:, None, :] - q[None, :, :]).transpose(2, 0, 1))
+    rows, cols = linear_sum_assignment(cost)
+    out = np.empty(len(p), dtype=np.intp)
+    out[rows] = cols
+    return out
+
+
+def _world(anchor: Sequence[float], offsets: Array) -> Array:
+    x, y, th = anchor
+    c, s = math.cos(th), math.sin(th)
+    return np.column_stack([x + c * offsets[:, 0] - s * offsets[:, 1],
+                            y + s * offsets[:, 0] + c * offsets[:, 1]])
+
+
+def _sequence(ids: Sequence[str], start: Array, goal: Array, heading: float, phase: str,
+              sequential: bool, after: str | None) -> list[PlanStep]:
+    # One after one, nearest first: short moves clear the way early.
+    dist = np.hypot(*(goal - start).T)
+    steps = []
+    prev = after
+    for k in np.argsort(dist, kind="stable"):
+        steps.append(PlanStep(robot=ids[k], target=(float(goal[k, 0]), float(goal[k, 1]),
+                                                     float(heading)),
+                              after=prev if sequential else after, phase=phase))
+        prev = ids[k]
+    return steps
+
+
+def plan_initialization(robot_poses: Mapping[str, ArrayLike], shape: str, *,
+                        anchor: Sequence[float], spacing: float = 1.0,
+                        architecture: str = "global", sequential: bool = True,
+                        via_line: bool | None = None, version: int = 0,
+                        **options: Any) -> InitPlan:
+    """Plan a static initialization into a named shape.
+
+    Parameters
+    ----------
+    robot_poses : mapping id -> (x, y, theta)
+        Where the robots are now.
+    shape : str
+        A name from :data:`formation_lib.shapes.SHAPES`.
+    anchor : (x, y, theta)
+        The leader's slot and the formation heading (every robot's final heading).
+    spacing : float
+        Neighbour spacing, m.
+    architecture : {"global", "local"}
+    sequential : bool
+        Move robots one after one (the paper's strategy) or all at once.
+    via_line : bool, optional
+        Build a line abreast first (default: for circle, arc, half circle,
+        polygon and diamond, as the paper does).
+
+    Examples
+    --------
+    >>> plan = plan_initialization({"a": (0, 0, 0), "b": (0, 5, 0), "c": (0, -5, 0)}, "column",
+    ...                            anchor=(10.0, 0.0, 0.0), spacing=2.0)
+    >>> [(s.robot, s.target[:2], s.after) for s in plan.steps]
+    [('a', (6.0, 0.0), None), ('b', (8.0, 0.0), 'a'), ('c', (10.0, 0.0), 'b')]
+    """
+    problems = [p for rid in robot_poses if (p := id_problem(rid)) is not None]
+    if problems:
+        raise FormationError("invalid robot ids", problems)
+    ids = list(robot_poses)
+    if not ids:
+        raise FormationError("nothing to plan", ["no robots"])
+    pos = np.array([np.asarray(robot_poses[r], dtype=float)[:2] for r in ids])
+    anc = [float(v) for v in anchor]
+    if len(anc) != 3 or not all(math.isfinite(v) for v in anc):
+        raise FormationError("bad anchor", [f"anchor must be finite (x, y, theta), got {anchor}"])
+    spec = make_shape(shape, len(ids), spacing=spacing, architecture=architecture, **options)
+    goal = _world(anc, spec.offsets)
+    use_line = (shape in VIA_LINE) if via_line is None else via_line
+    steps: list[PlanStep] = []
+    start = pos
+    if use_line and shape != "line":
+        line = _world(anc, make_shape("line", len(ids), spacing=spacing).offsets)
+        to_line = assign_slots(pos, line)
+        steps += _sequence(ids, pos, line[to_line], anc[2], "line", sequential, None)
+        start = line[to_line]
+    to_goal = assign_slots(start, goal)
+    steps += _sequence(ids, start, goal[to_goal], anc[2], "shape", sequential,
+                       steps[-1].robot if steps and sequential else None)
+    # Robot in slot k plays shape role k: slot 0's robot leads.
+    by_slot = [""] * len(ids)
+    for k, slot in enumerate(to_goal):
+        by_slot[int(slot)] = ids[k]
+    graph = FormationGraph(by_slot, spec.edges(by_slot), version)
+    return InitPlan(steps=tuple(steps), graph=graph)

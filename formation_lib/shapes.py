@@ -1,0 +1,263 @@
+"""Named formation shapes: slot offsets and a leader-follower tree over them.
+
+Every shape is laid out in the formation frame: the leader (robot 0) at the
+origin, the formation heading along +x (so "behind" is -x and "left" is +y).
+``orientation`` rotates the layout in that frame (a column at
+``orientation = pi/2`` runs to the left). Two architectures (paper §3.1-3.2):
+
+* ``"global"``: every follower follows robot 0 (a star);
+* ``"local"``: each robot follows its nearest neighbour already in the tree,
+  growing out from the leader (chains for a column or a line, two chains for a
+  wedge or a circle, a tree for a grid).
+
+Offsets become edges with ``D = |o_i - o_j|`` and ``Gamma = angle(o_i - o_j)``: the
+vector from follower j to its leader i, in the leader's frame.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .angles import wrap
+from .errors import FormationError
+
+__all__ = ["SHAPES", "ShapeSpec", "make_shape", "shape_offsets"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ShapeSpec:
+    """A laid-out shape.
+
+    Attributes
+    ----------
+    name : str
+    offsets : ndarray, shape (n, 2)
+        Slot of robot k in the formation frame, m (robot 0 at the origin).
+    parents : tuple of int or None
+        Leader index of each robot (``None`` for robot 0).
+    """
+
+    name: str
+    offsets: Array
+    parents: tuple[int | None, ...]
+
+    def edges(self, ids: Sequence[str]) -> dict[tuple[str, str], tuple[float, float]]:
+        """``{(leader, follower): (range, angle)}`` with ``ids[k]`` in slot k."""
+        if len(ids) != len(self.offsets):
+            raise FormationError("shape size mismatch",
+                                 [f"{self.name} has {len(self.offsets)} slots, got {len(ids)} ids"])
+        out = {}
+        for j, i in enumerate(self.parents):
+            if i is None:
+                continue
+            v = self.offsets[i] - self.offsets[j]
+            out[(ids[i], ids[j])] = (float(np.hypot(*v)), float(wrap(math.atan2(v[1], v[0]))))
+        return out
+
+
+def _alternate(n: int) -> list[int]:
+    # 0, +1, -1, +2, -2, ...: slot k's signed index along a symmetric layout.
+    return [0] + [(k + 1) // 2 * (1 if k % 2 else -1) for k in range(1, n)]
+
+
+def _line(n: int, s: float) -> Array:
+    """Line abreast: side by side, perpendicular to the heading (paper Fig. 2a)."""
+    return np.array([[0.0, k * s] for k in _alternate(n)])
+
+
+def _column(n: int, s: float) -> Array:
+    """Column / convoy: one behind the other (paper Fig. 2b)."""
+    return np.array([[-k * s, 0.0] for k in range(n)])
+
+
+def _ring(n: int, s: float, span: float) -> Array:
+    # Leader at the front of a circle of radius R, others alternating both ways
+    # around; neighbours `s` apart along the chord.
+    if n == 1:
+        return np.zeros((1, 2))
+    step = span / n if span >= 2 * math.pi - 1e-12 else span / (n - 1)
+    R = s / (2 * math.sin(step / 2))
+    if span < 2 * math.pi - 1e-12:
+        ks = [k - (n - 1) / 2 for k in range(n)]
+        lead = int(np.argmin(np.abs(ks)))
+        ks = [ks[lead]] + [k for i, k in enumerate(ks) if i != lead]
+    else:
+        ks = _alternate(n)
+    ang = np.array([k * step for k in ks])
+    pts = np.stack([R * np.cos(ang) - R, R * np.sin(ang)], axis=-1)
+    return pts - pts[0]
+
+
+def _circle(n: int, s: float) -> Array:
+    """Circle: n robots evenly on a circle, neighbours ``s`` apart (paper Fig. 4)."""
+    return _ring(n, s, 2 * math.pi)
+
+
+def _arc(n: int, s: float, span: float = math.pi) -> Array:
+    """Arc of ``span`` rad opening backwards, leader in the middle; neighbours ``s`` apart."""
+    if not 0 < span <= 2 * math.pi:
+        raise FormationError("bad shape option", [f"arc span must be in (0, 2 pi], got {span}"])
+    return _ring(n, s, span)
+
+
+def _half_circle(n: int, s: float) -> Array:
+    """Half circle: an arc of pi."""
+    return _ring(n, s, math.pi)
+
+
+def _polygon(n: int, s: float, sides: int | None = None) -> Array:
+    """Regular polygon of ``sides`` sides (default n); robots evenly along the perimeter.
+
+    With ``sides == n`` robots stand on the vertices and ``s`` is the side.
+    Otherwise ``s`` is the spacing along the perimeter.
+    """
+    k = n if sides is None else int(sides)
+    if k < 3:
+        raise FormationError("bad shape option", [f"a polygon needs >= 3 sides, got {k}"])
+    if n == 1:
+        return np.zeros((1, 2))
+    side = s * n / k  # perimeter n*s shared by k sides
+    R = side / (2 * math.sin(math.pi / k))
+    verts = np.array([[R * math.cos(2 * math.pi * i / k) - R, R * math.sin(2 * math.pi * i / k)]
+                      for i in range(k)])
+    pts = []
+    for m in _alternate(n):
+        d = (m * s) % (k * side)
+        e = int(d // side) % k
+        f = (d - e * side) / side
+        pts.append(verts[e] + f * (verts[(e + 1) % k] - verts[e]))
+    return np.array(pts)
+
+
+def _diamond(n: int, s: float) -> Array:
+    """Diamond (paper Fig. 5): a k x k grid turned 45 deg, leader at the front vertex.
+
+    ``n`` must be a square (4, 9, 16, ...); ``s`` is the side of a cell. For
+    n = 4: front, left, right, back.
+    """
+    k = math.isqrt(n)
+    if k * k != n:
+        raise FormationError("bad shape size", [f"a diamond needs a square number of robots "
+                                                f"(4, 9, 16, ...), got {n}"])
+    a = s / math.sqrt(2)
+    pts = [(-(i + j) * a, (i - j) * a) for i in range(k) for j in range(k)]
+    # Front to back, left before right: 4 robots are front, left, right, back.
+    pts.sort(key=lambda p: (-p[0], -p[1]))
+    return np.array(pts, dtype=float)
+
+
+def _wedge(n: int, s: float, angle: float = math.radians(30)) -> Array:
+    """Wedge / V: leader at the apex, arms swept back by ``angle`` rad from -x."""
+    if not 0 < angle < math.pi / 2 + 1e-12:
+        raise FormationError("bad shape option", [f"wedge angle must be in (0, pi/2], got {angle}"])
+    return np.array([[-abs(k) * s * math.cos(angle), math.copysign(abs(k) * s * math.sin(angle), k)]
+                     for k in _alternate(n)])
+
+
+def _grid(n: int, s: float, cols: int | None = None) -> Array:
+    """Grid of ``cols`` columns (default ceil(sqrt(n))), rows behind the front row."""
+    c = cols if cols is not None else math.ceil(math.sqrt(n))
+    if c < 1:
+        raise FormationError("bad shape option", [f"grid needs cols >= 1, got {c}"])
+    mid = (c - 1) // 2
+    return np.array([[-(k // c) * s, -((k % c) - mid) * s] for k in range(n)], dtype=float)
+
+
+SHAPES: dict[str, Callable[..., Array]] = {
+    "line": _line,
+    "column": _column,
+    "circle": _circle,
+    "arc": _arc,
+    "half_circle": _half_circle,
+    "polygon": _polygon,
+    "diamond": _diamond,
+    "wedge": _wedge,
+    "grid": _grid,
+}
+
+
+def shape_offsets(name: str, n: int, *, spacing: float = 1.0, orientation: float = 0.0,
+                  **options: Any) -> Array:
+    """Slot offsets ``(n, 2)`` of a named shape (robot 0 at the origin).
+
+    Examples
+    --------
+    >>> shape_offsets("column", 3, spacing=2.0).tolist()
+    [[0.0, 0.0], [-2.0, 0.0], [-4.0, 0.0]]
+    """
+    if name not in SHAPES:
+        raise FormationError("unknown shape", [f"{name!r}; known: {sorted(SHAPES)}"])
+    if not isinstance(n, int) or n < 1:
+        raise FormationError("bad shape size", [f"need >= 1 robot, got {n!r}"])
+    if not (isinstance(spacing, (int, float)) and math.isfinite(spacing) and spacing > 0):
+        raise FormationError("bad shape option", [f"spacing must be > 0, got {spacing!r}"])
+    if not math.isfinite(orientation):
+        raise FormationError("bad shape option", [f"orientation must be finite, got {orientation}"])
+    try:
+        pts = SHAPES[name](n, float(spacing), **options)
+    except TypeError as exc:
+        raise FormationError("bad shape option", [f"{name}: {exc}"]) from None
+    c, s = math.cos(orientation), math.sin(orientation)
+    rot = np.array([[c, -s], [s, c]])
+    return (pts @ rot.T) + 0.0
+
+
+def _tree(offsets: Array, architecture: str) -> tuple[int | None, ...]:
+    n = len(offsets)
+    if architecture == "global":
+        return (None,) + (0,) * (n - 1)
+    if architecture != "local":
+        raise FormationError("unknown architecture", [f"{architecture!r}; use 'global' or 'local'"])
+    # Grow out from the leader: each robot, nearest the tree first, follows its
+    # nearest robot already in the tree (ties to the lower index).
+    parents: list[int | None] = [None] * n
+    inside = [0]
+    rest = list(range(1, n))
+    while rest:
+        d = np.hypot(*(offsets[rest][:, None, :] - offsets[inside][None, :, :]).transpose(2, 0, 1))
+        # Rounded so that float noise does not break ties (first: lowest index).
+        r, c = np.unravel_index(np.argmin(np.round(d, 9)), d.shape)
+        j = rest.pop(int(r))
+        parents[j] = inside[int(c)]
+        inside.append(j)
+    return tuple(parents)
+
+
+def make_shape(name: str, n: int, *, spacing: float = 1.0, architecture: str = "global",
+               orientation: float = 0.0, **options: Any) -> ShapeSpec:
+    """Lay out a named shape and its leader-follower tree.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`SHAPES`: line, column, circle, arc (``span``), half_circle,
+        polygon (``sides``), diamond, wedge (``angle``), grid (``cols``).
+    n : int
+        Number of robots.
+    spacing : float
+        Neighbour spacing, m.
+    architecture : {"global", "local"}
+    orientation : float
+        Rotation of the layout in the formation frame, rad.
+
+    Examples
+    --------
+    >>> spec = make_shape("column", 3, spacing=2.0, architecture="local")
+    >>> spec.parents
+    (None, 0, 1)
+    >>> spec.edges(["a", "b", "c"])[("b", "c")]
+    (2.0, 0.0)
+    """
+    offsets = shape_offsets(name, n, spacing=spacing, orientation=orientation, **options)
+    if len({(round(x, 9), round(y, 9)) for x, y in offsets}) != n:
+        raise FormationError("bad shape", [f"{name} with these options puts two robots "
+                                           "on one slot"])
+    return ShapeSpec(name=name, offsets=offsets, parents=_tree(offsets, architecture))
