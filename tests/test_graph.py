@@ -1,0 +1,291 @@
+"""The A/D/Gamma formation graph: model, validation, geometry, transformations."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from formation_lib import FormationError
+from formation_lib.graph import FormationGraph, validate_matrices
+
+ID = st.from_regex(r"[A-Za-z0-9_-]{1,8}", fullmatch=True)
+
+
+@st.composite
+def forests(draw: st.DrawFn, min_n: int = 1, max_n: int = 10) -> FormationGraph:
+    ids = draw(st.lists(ID, min_size=min_n, max_size=max_n, unique=True))
+    edges = {}
+    for k in range(1, len(ids)):
+        parent = draw(st.integers(-1, k - 1))
+        if parent >= 0:
+            edges[(ids[parent], ids[k])] = (
+                draw(st.floats(0.1, 10.0)),
+                draw(st.one_of(st.floats(-math.pi, math.pi, exclude_min=True), st.just(math.pi))))
+    perm = draw(st.permutations(ids))
+    return FormationGraph(perm, edges, draw(st.integers(0, 1000)))
+
+
+def _slots_array(g: FormationGraph, poses: dict) -> dict:  # type: ignore[type-arg]
+    return {k: np.array(v) for k, v in g.slots(poses).items()}
+
+
+# ------------------------------------------------------------------ round trips
+@given(forests())
+def test_forest_round_trips_through_matrices_and_dicts(g: FormationGraph) -> None:
+    ids, A, D, G = g.to_matrices()
+    assert validate_matrices(ids, A, D, G) == []
+    assert FormationGraph.from_matrices(ids, A, D, G, g.version) == g
+    d = g.to_dict()
+    assert FormationGraph.from_dict(json.loads(json.dumps(d))) == g
+    assert FormationGraph.from_dict(msgpack.unpackb(msgpack.packb(d))) == g
+    assert all(isinstance(x, int) for row in d["A"] for x in row)
+
+
+@given(forests())
+def test_matrix_semantics(g: FormationGraph) -> None:
+    ids, A, D, G = g.to_matrices()
+    for (u, v), (rng, ang) in g.edges.items():
+        i, j = ids.index(u), ids.index(v)
+        assert A[i, j] == 1 and D[i, j] == rng and G[i, j] == ang
+        assert g.leader_of(v) == u
+    assert np.all(A.sum(axis=0) <= 1)
+    assert A.sum() == len(g) - len(g.roots)
+
+
+def test_diamond_of_four_matches_the_paper_entry_by_entry() -> None:
+    # Fig. 5: R1 leads; R2 left-behind, R3 right-behind, R4 behind; side s = 2 m.
+    g = FormationGraph.from_shape(["R1", "R2", "R3", "R4"], "diamond", spacing=2.0)
+    ids, A, D, G = g.to_matrices()
+    assert ids == ["R1", "R2", "R3", "R4"]
+    assert_allclose(A, [[0, 1, 1, 1], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]])
+    # s1 = s2 = side, s3 = diagonal; gamma seen from each follower towards R1.
+    assert_allclose(D, [[0, 2, 2, 2 * math.sqrt(2)], [0] * 4, [0] * 4, [0] * 4], atol=1e-12)
+    assert_allclose(G, [[0, -math.pi / 4, math.pi / 4, 0], [0] * 4, [0] * 4, [0] * 4],
+                    atol=1e-12)
+    slots = g.slots({"R1": (0.0, 0.0, 0.0)})
+    a = math.sqrt(2)
+    assert_allclose([slots[r][:2] for r in ids], [[0, 0], [-a, a], [-a, -a], [-2 * a, 0]],
+                    atol=1e-12)
+    assert g.architecture == "global"
+    loc = FormationGraph.from_shape(["R1", "R2", "R3", "R4"], "diamond", spacing=2.0,
+                                    architecture="local")
+    assert loc.architecture == "local" and loc.leader_of("R4") == "R2"
+    # R4 sees R2 ahead and to its left.
+    assert_allclose(loc.edge("R2", "R4"), (2.0, math.pi / 4), atol=1e-12)
+
+
+def test_gamma_is_in_the_leader_frame() -> None:
+    # The formation turns with its leader: a follower straight behind stays behind.
+    g = FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.0)})
+    for th in (0.0, 1.0, -2.5):
+        x, y, _ = g.slots({"L": (1.0, 2.0, th)})["f"]
+        assert_allclose([x, y], [1 - 2 * math.cos(th), 2 - 2 * math.sin(th)], atol=1e-12)
+
+
+# ------------------------------------------------------------------ validation
+def _valid() -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray]:
+    ids, A, D, G = FormationGraph.from_shape(["a", "b", "c", "d"], "column", spacing=1.5,
+                                             architecture="local").to_matrices()
+    return ids, A, D, G
+
+
+@pytest.mark.parametrize("corrupt,expect", [
+    (lambda i, A, D, G: A.__setitem__((0, 2), 1) or D.__setitem__((0, 2), 1.0), "2 leaders"),
+    (lambda i, A, D, G: A.__setitem__((3, 0), 1) or D.__setitem__((3, 0), 1.0),
+     "cycle a -> b -> c -> d -> a"),
+    (lambda i, A, D, G: A.__setitem__((1, 1), 1), "self-loop on 'b'"),
+    (lambda i, A, D, G: D.__setitem__((0, 1), -1.0), "must be > 0"),
+    (lambda i, A, D, G: D.__setitem__((2, 0), 4.0), "off the edges"),
+    (lambda i, A, D, G: G.__setitem__((2, 0), 0.1), "off the edges"),
+    (lambda i, A, D, G: G.__setitem__((0, 1), -math.pi), "outside (-pi, pi]"),
+    (lambda i, A, D, G: D.__setitem__((0, 1), math.nan), "not finite"),
+    (lambda i, A, D, G: A.__setitem__((0, 1), 0.5), "must be 0 or 1"),
+    (lambda i, A, D, G: i.__setitem__(2, "a/b"), "bad id 'a/b'"),
+    (lambda i, A, D, G: i.__setitem__(2, "*"), "bad id '*'"),
+    (lambda i, A, D, G: i.__setitem__(2, "a"), "duplicate id 'a'"),
+])
+def test_corruptions_are_named(corrupt, expect: str) -> None:  # type: ignore[no-untyped-def]
+    ids, A, D, G = _valid()
+    corrupt(ids, A, D, G)
+    with pytest.raises(FormationError) as info:
+        FormationGraph.from_matrices(ids, A, D, G)
+    assert any(expect in p for p in info.value.problems), info.value.problems
+    assert expect in str(info.value)
+
+
+def test_all_problems_reported_together() -> None:
+    ids, A, D, G = _valid()
+    A[1, 1] = 1
+    D[0, 1] = 0.0
+    G[3, 3] = 9.0
+    ids[0] = "$x"
+    problems = validate_matrices(ids, A, D, G)
+    assert len(problems) >= 4
+    text = "\n".join(problems)
+    for piece in ("self-loop", "must be > 0", "off the edges", "bad id '$x'"):
+        assert piece in text
+
+
+def test_shape_problems() -> None:
+    with pytest.raises(FormationError, match="must be square"):
+        FormationGraph.from_matrices(["a", "b"], [[0, 1]], [[0, 1]], [[0, 0]])
+    with pytest.raises(FormationError, match="there are 3 ids"):
+        FormationGraph.from_matrices(["a", "b", "c"], np.zeros((2, 2)), np.zeros((2, 2)),
+                                     np.zeros((2, 2)))
+    with pytest.raises(FormationError, match="not a numeric matrix"):
+        FormationGraph.from_matrices(["a"], [["x"]], [[0]], [[0]])
+    with pytest.raises(FormationError, match="missing field 'Gamma'"):
+        FormationGraph.from_dict({"ids": ["a"], "A": [[0]], "D": [[0]]})
+    with pytest.raises(FormationError, match="unknown follower id 'zz'"):
+        FormationGraph(["a"], {("a", "zz"): (1.0, 0.0)})
+
+
+@settings(max_examples=60)
+@given(g=forests(min_n=2), data=st.data())
+def test_random_corruption_is_rejected(g: FormationGraph, data: st.DataObject) -> None:
+    ids, A, D, G = g.to_matrices()
+    n = len(ids)
+    kind = data.draw(st.sampled_from(["two_leaders", "cycle", "self", "dneg", "off", "nan"]))
+    i, j = data.draw(st.integers(0, n - 1)), data.draw(st.integers(0, n - 1))
+    if kind == "two_leaders":
+        col = data.draw(st.sampled_from([c for c in range(n)]))
+        lead = [r for r in range(n) if r != col and A[r, col] == 0]
+        assume(A[:, col].sum() == 1 and lead)
+        r = data.draw(st.sampled_from(lead))
+        A[r, col], D[r, col] = 1, 1.0
+        expect = "leaders"
+    elif kind == "cycle":
+        edges = [(int(a), int(b)) for a, b in np.argwhere(A == 1)]
+        assume(edges)
+        a, b = data.draw(st.sampled_from(edges))
+        # b -> a closes a 2-cycle: a follower with two leaders too, but the cycle is named.
+        A[b, a], D[b, a] = 1, 1.0
+        expect = "cycle"
+    elif kind == "self":
+        A[i, i] = 1
+        expect = "self-loop"
+    elif kind == "dneg":
+        edges = [(int(a), int(b)) for a, b in np.argwhere(A == 1)]
+        assume(edges)
+        a, b = data.draw(st.sampled_from(edges))
+        D[a, b] = -data.draw(st.floats(0, 5))
+        expect = "must be > 0"
+    elif kind == "off":
+        assume(A[i, j] == 0)
+        D[i, j] = 1.0
+        expect = "off the edges"
+    else:
+        assume(A[i, j] == 1)
+        G[i, j] = math.inf
+        expect = "not finite"
+    with pytest.raises(FormationError) as info:
+        FormationGraph.from_matrices(ids, A, D, G)
+    assert any(expect in p for p in info.value.problems), (kind, info.value.problems)
+
+
+# ------------------------------------------------------------------ transformations
+def _check_new(old: FormationGraph, new: FormationGraph, before: dict) -> None:  # type: ignore[type-arg]
+    assert new.version == old.version + 1
+    assert old.to_dict() == before  # never mutated
+    assert validate_matrices(*new.to_matrices()) == []
+
+
+@settings(max_examples=80)
+@given(g=forests(min_n=2), data=st.data())
+def test_every_transformation_yields_a_valid_graph(g: FormationGraph,
+                                                   data: st.DataObject) -> None:
+    before = g.to_dict()
+    r = data.draw(st.sampled_from(g.ids))
+    others = [x for x in g.ids if x != r]
+    op = data.draw(st.sampled_from(["split", "rejoin", "add", "remove", "set_leader",
+                                    "reshape", "reshape_to"]))
+    try:
+        if op == "split":
+            new = g.split(r)
+        elif op == "rejoin":
+            new = g.rejoin(r, data.draw(st.sampled_from(others)), 1.0, 0.5)
+        elif op == "add":
+            new = g.add_robot("newbie", r, 2.0, -1.0)
+        elif op == "remove":
+            new = g.remove_robot(r)
+        elif op == "set_leader":
+            new = g.set_leader(r, data.draw(st.sampled_from(others)), 1.5, 0.2)
+        elif op == "reshape":
+            ids, A, D, G = g.to_matrices()
+            new = g.reshape(D=D * 2, Gamma=np.where(A == 1, -G * 0.5, 0.0))
+        else:
+            new = g.reshape_to("wedge", spacing=1.0, architecture="local")
+    except FormationError:
+        assert g.to_dict() == before  # a rejected change changes nothing
+        return
+    _check_new(g, new, before)
+
+
+@settings(max_examples=100)
+@given(g=forests(min_n=2), data=st.data())
+def test_remove_robot_keeps_every_remaining_slot(g: FormationGraph,
+                                                 data: st.DataObject) -> None:
+    r = data.draw(st.sampled_from(g.ids))
+    poses = {root: (data.draw(st.floats(-10, 10)), data.draw(st.floats(-10, 10)),
+                    data.draw(st.floats(-math.pi, math.pi))) for root in g.roots}
+    old = _slots_array(g, poses)
+    try:
+        new = g.remove_robot(r)
+    except FormationError as exc:
+        assert "range 0" in str(exc)  # two slots coincide: cannot compose
+        return
+    heir = g.heir_of(r)
+    new_poses = {root: poses[root] for root in new.roots if root in poses}
+    if heir is not None:
+        new_poses[heir] = tuple(old[heir])
+    slots = _slots_array(new, new_poses)
+    assert set(slots) == set(g.ids) - {r}
+    for k, p in slots.items():
+        assert_allclose(p[:2], old[k][:2], atol=1e-9)
+
+
+def test_remove_root_promotes_nearest_follower() -> None:
+    g = FormationGraph.from_shape(["L", "a", "b", "c", "d"], "wedge", spacing=2.0)
+    far = g.edge("L", "c")[0]
+    assert far > g.edge("L", "a")[0]
+    new = g.remove_robot("L")
+    assert new.roots == ("a",)
+    assert new.architecture == "global"
+
+
+def test_split_rejoin_add_set_leader_errors() -> None:
+    g = FormationGraph.from_shape(["L", "a", "b", "c"], "column", spacing=1.0,
+                                  architecture="local")
+    s = g.split("b")
+    assert s.roots == ("L", "b") and s.subtree("b") == ("b", "c")
+    assert s.slots({"L": (0, 0, 0), "b": (5, 5, 0)})["c"] == (4.0, 5.0, 0.0)
+    j = s.rejoin("b", "a", 1.0, 0.0)
+    assert j.roots == ("L",) and j.version == 2
+    with pytest.raises(FormationError, match="already a root"):
+        g.split("L")
+    with pytest.raises(FormationError, match="cycle"):
+        s.rejoin("b", "c", 1.0, 0.0)
+    with pytest.raises(FormationError, match="not a root"):
+        g.rejoin("a", "L", 1.0, 0.0)
+    with pytest.raises(FormationError, match="duplicate id 'a'"):
+        g.add_robot("a", "L", 1.0, 0.0)
+    with pytest.raises(FormationError, match="bad id"):
+        g.add_robot("x/y", "L", 1.0, 0.0)
+    with pytest.raises(FormationError, match="unknown leader"):
+        g.add_robot("x", "nobody", 1.0, 0.0)
+    with pytest.raises(FormationError, match="must be > 0"):
+        g.add_robot("x", "L", 0.0, 0.0)
+    with pytest.raises(FormationError, match="cycle"):
+        g.set_leader("a", "c", 1.0, 0.0)
+    with pytest.raises(FormationError, match="self-loop"):
+        g.set_leader("a", "a", 1.0, 0.0)
+    with pytest.raises(FormationError, match="outside"):
+        g.set_leader("c", "L", 1.0, 4.0)
+    assert g.version == 0 and len(g) == 4
