@@ -28,6 +28,8 @@ from .approach import (
 )
 from .avoidance import AvoidanceParams, avoid, collision_cone
 from .errors import FormationError, ParameterError
+from .graph import FormationGraph, validate_matrices
+from .ids import validate_id
 from .kinematics import (
     chord_velocity,
     polar,
@@ -47,23 +49,31 @@ from .lnf import (
     plan_lnf,
     plan_lnf_many,
 )
+from .plans import InitPlan, PlanStep, assign_slots, plan_initialization
 from .proportional import proportional_angle, proportional_angle_printed
 from .pursuit import PursuitParams, deviated_pursuit
+from .shapes import SHAPES, ShapeSpec, make_shape, shape_offsets
 from .tracking import TrackerParams, track
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "SHAPES",
     "AvoidanceParams",
     "FormationError",
+    "FormationGraph",
+    "InitPlan",
     "LNFExecutor",
     "LNFLeg",
     "LNFPlan",
     "ParameterError",
+    "PlanStep",
     "PlannerParams",
     "PursuitParams",
+    "ShapeSpec",
     "TrackerParams",
     "angle_diff",
+    "assign_slots",
     "avoid",
     "chord_velocity",
     "collision_cone",
@@ -72,7 +82,9 @@ __all__ = [
     "lnf_command",
     "lnf_constants",
     "lnf_heading",
+    "make_shape",
     "plan_direct",
+    "plan_initialization",
     "plan_lnf",
     "plan_lnf_many",
     "polar",
@@ -83,9 +95,12 @@ __all__ = [
     "relative_command_printed",
     "relative_geometry",
     "relative_rates",
+    "shape_offsets",
     "slot_error",
     "slot_point",
     "track",
     "unicycle_step",
+    "validate_id",
+    "validate_matrices",
     "wrap",
 ]

@@ -167,8 +167,10 @@ def _grid(n: int, s: float, cols: int | None = None) -> Array:
     c = cols if cols is not None else math.ceil(math.sqrt(n))
     if c < 1:
         raise FormationError("bad shape option", [f"grid needs cols >= 1, got {c}"])
-    mid = (c - 1) // 2
-    return np.array([[-(k // c) * s, -((k % c) - mid) * s] for k in range(n)], dtype=float)
+    mid = min((c - 1) // 2, n - 1)
+    # The leader stands in the middle of the front row; the rest row by row.
+    cells = [(0, mid)] + [(k // c, k % c) for k in range(n) if (k // c, k % c) != (0, mid)]
+    return np.array([[-r * s, -(col - mid) * s] for r, col in cells], dtype=float)
 
 
 SHAPES: dict[str, Callable[..., Array]] = {

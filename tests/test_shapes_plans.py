@@ -1,0 +1,137 @@
+"""Named shapes and initialization plans."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.testing import assert_allclose
+
+from formation_lib import FormationError
+from formation_lib.graph import FormationGraph
+from formation_lib.plans import assign_slots, plan_initialization
+from formation_lib.shapes import SHAPES, make_shape, shape_offsets
+
+
+def _nearest(o: np.ndarray) -> np.ndarray:
+    d = np.hypot(*(o[:, None] - o[None]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    return d.min(axis=1)
+
+
+@pytest.mark.parametrize("name", sorted(SHAPES))
+@pytest.mark.parametrize("architecture", ["global", "local"])
+def test_every_shape_builds_a_valid_tree(name: str, architecture: str) -> None:
+    n = 9  # a square, so the diamond is defined too
+    ids = [f"r{k}" for k in range(n)]
+    g = FormationGraph.from_shape(ids, name, spacing=1.5, architecture=architecture)
+    assert g.roots == ("r0",)
+    assert g.architecture == architecture or (architecture == "local" and n == 2)
+    offs = g.offsets()
+    assert_allclose(offs["r0"], (0.0, 0.0), atol=1e-12)
+    # The slots re-computed from the graph are the shape's own offsets.
+    spec = make_shape(name, n, spacing=1.5, architecture=architecture)
+    assert_allclose([offs[r] for r in ids], spec.offsets, atol=1e-9)
+    # Neighbours never closer than the spacing (polygon/arc along the chord: >=).
+    assert np.all(_nearest(spec.offsets) >= 1.5 - 1e-9)
+
+
+@pytest.mark.parametrize("name", ["line", "column", "circle", "polygon", "wedge", "grid",
+                                  "half_circle", "diamond"])
+def test_nearest_neighbour_is_the_spacing(name: str) -> None:
+    o = shape_offsets(name, 9, spacing=2.0)
+    assert_allclose(_nearest(o), 2.0, atol=1e-9)
+
+
+def test_circle_geometry() -> None:
+    n, s = 7, 1.0
+    o = shape_offsets("circle", n, spacing=s)
+    R = s / (2 * math.sin(math.pi / n))
+    centre = np.array([-R, 0.0])
+    assert_allclose(np.hypot(*(o - centre).T), R, atol=1e-12)
+    ang = np.sort(np.arctan2(o[:, 1], o[:, 0] + R))
+    assert_allclose(np.diff(ang), 2 * math.pi / n, atol=1e-12)
+
+
+def test_local_column_is_a_chain_and_line_two_chains() -> None:
+    assert make_shape("column", 5, architecture="local").parents == (None, 0, 1, 2, 3)
+    line = make_shape("line", 5, architecture="local")
+    assert line.parents == (None, 0, 0, 1, 2)
+    g = FormationGraph.from_shape(list("abcde"), "column", spacing=1.0, architecture="local")
+    assert all(g.edge(u, v) == (1.0, 0.0) for u, v in g.edges)
+
+
+def test_orientation_rotates_the_layout() -> None:
+    a = shape_offsets("column", 3, spacing=1.0)
+    b = shape_offsets("column", 3, spacing=1.0, orientation=math.pi / 2)
+    assert_allclose(b, np.column_stack([-a[:, 1], a[:, 0]]), atol=1e-12)
+
+
+def test_shape_errors() -> None:
+    with pytest.raises(FormationError, match="square number"):
+        make_shape("diamond", 5)
+    with pytest.raises(FormationError, match="unknown shape"):
+        make_shape("blob", 3)
+    with pytest.raises(FormationError, match="spacing"):
+        make_shape("line", 3, spacing=-1.0)
+    with pytest.raises(FormationError, match="architecture"):
+        make_shape("line", 3, architecture="mesh")
+    with pytest.raises(FormationError, match="bad shape option"):
+        make_shape("line", 3, sides=4)
+
+
+@settings(max_examples=50)
+@given(n=st.integers(1, 6), seed=st.integers(0, 10_000))
+def test_assignment_minimises_total_travel(n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-10, 10, (n, 2))
+    q = rng.uniform(-10, 10, (n, 2))
+    perm = assign_slots(p, q)
+    cost = np.hypot(*(p - q[perm]).T).sum()
+    best = min(np.hypot(*(p - q[list(s)]).T).sum() for s in itertools.permutations(range(n)))
+    assert_allclose(cost, best, rtol=1e-12)
+    assert sorted(perm.tolist()) == list(range(n))
+
+
+def test_circle_plan_builds_line_first_one_after_one() -> None:
+    rng = np.random.default_rng(1)
+    poses = {f"r{k}": (*rng.uniform(-10, 10, 2), rng.uniform(-3, 3)) for k in range(6)}
+    anchor = (2.0, 3.0, 0.5)
+    plan = plan_initialization(poses, "circle", anchor=anchor, spacing=2.0)
+    phases = [s.phase for s in plan.steps]
+    assert phases == ["line"] * 6 + ["shape"] * 6
+    assert plan.steps[0].after is None
+    for prev, step in itertools.pairwise(plan.steps):
+        assert step.after == prev.robot  # strictly one after one
+    # The line phase puts every robot on the line abreast through the anchor.
+    line = {s.robot: s.target for s in plan.steps[:6]}
+    normal = np.array([math.cos(anchor[2]), math.sin(anchor[2])])
+    for x, y, th in line.values():
+        assert_allclose(normal @ (np.array([x, y]) - anchor[:2]), 0.0, atol=1e-9)
+        assert th == anchor[2]
+    # The final targets are the graph's slots, and the graph is a circle.
+    leader = plan.graph.roots[0]
+    slots = plan.graph.slots({leader: plan.final_targets()[leader]})
+    for r, t in plan.final_targets().items():
+        assert_allclose(slots[r], t, atol=1e-9)
+    assert_allclose(slots[leader], anchor, atol=1e-12)
+    assert plan.to_dict()["graph"]["version"] == 0
+
+
+def test_parallel_plan_for_a_line_goes_straight() -> None:
+    poses = {"a": (0.0, 0.0, 0.0), "b": (1.0, 5.0, 0.0), "c": (2.0, -5.0, 1.0)}
+    plan = plan_initialization(poses, "line", anchor=(10.0, 0.0, -math.pi / 4), spacing=2.0,
+                               sequential=False)
+    assert all(s.after is None and s.phase == "shape" for s in plan.steps)
+    assert len(plan.steps) == 3
+
+
+def test_plan_rejects_bad_input() -> None:
+    with pytest.raises(FormationError, match="bad id"):
+        plan_initialization({"a*": (0, 0, 0)}, "line", anchor=(0, 0, 0))
+    with pytest.raises(FormationError, match="anchor"):
+        plan_initialization({"a": (0, 0, 0)}, "line", anchor=(0, math.nan, 0))
