@@ -1,0 +1,224 @@
+"""pymunk robot bodies and the world they move in (an edge module: the only
+place in ``formation_lib`` that imports pymunk).
+
+A robot is a dynamic circle body driven as a unicycle by the pymunk/Chipmunk
+"tank" technique: a kinematic *control body* carries the commanded velocity and
+is joined to the robot by a pivot joint (``max_bias = 0``: velocity only, with
+``max_force`` limiting the linear acceleration and suppressing lateral slip) and
+a gear joint (``max_force`` limiting the torque). The control body moves along
+the robot's heading at ``v`` and turns at ``omega``.
+
+``mode="kinematic"`` is the paper's ideal model: no constraints, the robot's
+velocity is set exactly to the chord velocity of the exact arc over the step
+(:func:`formation_lib.kinematics.chord_velocity`) so pymunk's position update
+lands on the arc's end; its shape is a sensor, so it overlaps instead of
+pushing, and every overlap is still counted as a contact. ``mode="dynamic"``
+gives acceleration limits and real contacts.
+
+Each ``step(dt)`` runs a fixed number of substeps of ``dt / substeps`` (pymunk's
+advice: a fixed step), so the same inputs give bit-identical states.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+from numpy.typing import ArrayLike, NDArray
+
+from .angles import wrap
+from .errors import ParameterError
+from .kinematics import chord_velocity
+
+__all__ = ["BodyParams", "World"]
+
+_ROBOT = 1
+_OBSTACLE = 2
+
+
+@dataclass(frozen=True, kw_only=True)
+class BodyParams:
+    """Physical parameters of a robot body.
+
+    Attributes
+    ----------
+    radius : float
+        Body radius, m.
+    mass : float
+        kg.
+    a_max : float
+        Linear acceleration limit of the drive in dynamic mode, m/s^2
+        (pivot ``max_force = mass * a_max``).
+    alpha_max : float
+        Angular acceleration limit in dynamic mode, rad/s^2.
+    """
+
+    radius: float = 0.25
+    mass: float = 10.0
+    a_max: float = 4.0
+    alpha_max: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("radius", "mass", "a_max", "alpha_max"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val > 0):
+                raise ParameterError(f"BodyParams.{name} must be finite and > 0, got {val!r}")
+
+    @property
+    def moment(self) -> float:
+        """Moment of inertia of a solid disc, kg m^2."""
+        return float(pymunk.moment_for_circle(self.mass, 0.0, self.radius))
+
+
+class World:
+    """A pymunk space with N robot bodies and static obstacles.
+
+    Parameters
+    ----------
+    poses : array_like, shape (N, 3)
+        Initial robot poses.
+    body : BodyParams or sequence of BodyParams
+    mode : {"kinematic", "dynamic"}
+    substeps : int
+        Fixed substeps per :meth:`step`.
+    circles : array_like, shape (K, 3), optional
+        Static circular obstacles ``(x, y, r)``.
+    segments : array_like, shape (K, 5), optional
+        Static segments ``(x1, y1, x2, y2, r)`` (r: half thickness).
+
+    Examples
+    --------
+    >>> w = World([[0.0, 0.0, 0.0]], mode="kinematic")
+    >>> w.step([1.0], [0.0], 0.5)
+    >>> w.poses().round(12).tolist()
+    [[0.5, 0.0, 0.0]]
+    """
+
+    def __init__(self, poses: ArrayLike, body: BodyParams | Sequence[BodyParams] | None = None,
+                 *, mode: str = "kinematic", substeps: int = 4,
+                 circles: ArrayLike | None = None, segments: ArrayLike | None = None) -> None:
+        if mode not in ("kinematic", "dynamic"):
+            raise ParameterError(f"mode must be 'kinematic' or 'dynamic', got {mode!r}")
+        if not (isinstance(substeps, int) and substeps >= 1):
+            raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
+        self.mode = mode
+        self.substeps = substeps
+        self.space = pymunk.Space()
+        self.space.gravity = (0.0, 0.0)
+        self.bodies: list[pymunk.Body] = []
+        self.controls: list[pymunk.Body] = []
+        self.params: list[BodyParams] = []
+        self.contacts = 0
+        self.contact_pairs: dict[tuple[str, str], int] = {}
+        self._names: dict[pymunk.Shape, str] = {}
+        self.space.on_collision(_ROBOT, _ROBOT, begin=self._begin)
+        self.space.on_collision(_ROBOT, _OBSTACLE, begin=self._begin)
+        for k, c in enumerate(np.asarray(circles if circles is not None else [], float)
+                              .reshape(-1, 3)):
+            sh = pymunk.Circle(self.space.static_body, float(c[2]), (float(c[0]), float(c[1])))
+            self._add_obstacle(sh, f"circle{k}")
+        for k, s in enumerate(np.asarray(segments if segments is not None else [], float)
+                              .reshape(-1, 5)):
+            sh = pymunk.Segment(self.space.static_body, (float(s[0]), float(s[1])),
+                                (float(s[2]), float(s[3])), float(s[4]))
+            self._add_obstacle(sh, f"segment{k}")
+        P = np.asarray(poses, dtype=float).reshape(-1, 3)
+        bl = list(body) if isinstance(body, Sequence) else [body or BodyParams()] * len(P)
+        if len(bl) != len(P):
+            raise ParameterError(f"{len(P)} poses but {len(bl)} BodyParams")
+        for p, bp in zip(P, bl, strict=True):
+            self.add_robot(p, bp)
+
+    def _add_obstacle(self, shape: pymunk.Shape, name: str) -> None:
+        shape.collision_type = _OBSTACLE
+        shape.friction = 0.7
+        self._names[shape] = name
+        self.space.add(shape)
+
+    def _begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        a, b = arbiter.shapes
+        key = tuple(sorted((self._names.get(a, "?"), self._names.get(b, "?"))))
+        self.contacts += 1
+        self.contact_pairs[key] = self.contact_pairs.get(key, 0) + 1  # type: ignore[index]
+
+    def add_robot(self, pose: ArrayLike, params: BodyParams | None = None) -> int:
+        """Add a robot body at ``pose``; returns its index."""
+        bp = params or BodyParams()
+        p = np.asarray(pose, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise ParameterError(f"robot pose must be finite (x, y, theta), got {pose!r}")
+        b = pymunk.Body(bp.mass, bp.moment)
+        b.position = (float(p[0]), float(p[1]))
+        b.angle = float(p[2])
+        sh = pymunk.Circle(b, bp.radius)
+        sh.collision_type = _ROBOT
+        sh.friction = 0.7
+        sh.sensor = self.mode == "kinematic"
+        k = len(self.bodies)
+        self._names[sh] = f"robot{k}"
+        self.space.add(b, sh)
+        ctrl = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+        ctrl.position = b.position
+        ctrl.angle = b.angle
+        self.space.add(ctrl)
+        if self.mode == "dynamic":
+            pivot = pymunk.PivotJoint(ctrl, b, (0.0, 0.0), (0.0, 0.0))
+            pivot.max_bias = 0.0  # match velocity only: emulates wheel friction
+            pivot.max_force = bp.mass * bp.a_max
+            gear = pymunk.GearJoint(ctrl, b, 0.0, 1.0)
+            gear.max_bias = 0.0
+            gear.max_force = bp.moment * bp.alpha_max
+            self.space.add(pivot, gear)
+        self.bodies.append(b)
+        self.controls.append(ctrl)
+        self.params.append(bp)
+        return k
+
+    def remove_robot(self, k: int) -> None:
+        """Take robot ``k`` out of the space (its index stays reserved)."""
+        b = self.bodies[k]
+        for c in list(b.constraints):
+            self.space.remove(c)
+        self.space.remove(*b.shapes, b)
+        self.space.remove(self.controls[k])
+
+    def poses(self) -> NDArray[np.float64]:
+        """``(N, 3)`` poses, heading wrapped."""
+        out = np.array([(b.position.x, b.position.y, b.angle) for b in self.bodies],
+                       dtype=float).reshape(-1, 3)
+        out[:, 2] = wrap(out[:, 2])
+        return out
+
+    def velocities(self) -> NDArray[np.float64]:
+        """``(N, 2)`` forward speed and turn rate of each body."""
+        out = []
+        for b in self.bodies:
+            c, s = math.cos(b.angle), math.sin(b.angle)
+            out.append((b.velocity.x * c + b.velocity.y * s, b.angular_velocity))
+        return np.array(out, dtype=float).reshape(-1, 2)
+
+    def step(self, v: ArrayLike, omega: ArrayLike, dt: float,
+             active: Sequence[int] | None = None) -> None:
+        """Drive every (active) robot at ``(v, omega)`` for ``dt`` seconds."""
+        va = np.asarray(v, dtype=float)
+        wa = np.asarray(omega, dtype=float)
+        idx = range(len(self.bodies)) if active is None else active
+        for i, k in enumerate(idx):
+            b = self.bodies[k]
+            if self.mode == "kinematic":
+                vel = chord_velocity(b.angle, va[i], wa[i], dt)
+                b.velocity = (float(vel[0]), float(vel[1]))
+                b.angular_velocity = float(wa[i])
+            else:
+                ctrl = self.controls[k]
+                ctrl.position = b.position
+                ctrl.angle = b.angle
+                ctrl.velocity = (float(va[i] * math.cos(b.angle)),
+                                 float(va[i] * math.sin(b.angle)))
+                ctrl.angular_velocity = float(wa[i])
+        h = dt / self.substeps
+        for _ in range(self.substeps):
+            self.space.step(h)
