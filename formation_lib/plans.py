@@ -26,7 +26,8 @@ from .graph import FormationGraph
 from .ids import id_problem
 from .shapes import make_shape
 
-__all__ = ["PlanStep", "InitPlan", "assign_slots", "plan_initialization", "VIA_LINE"]
+__all__ = ["PlanStep", "InitPlan", "PlanRunner", "assign_slots", "plan_initialization",
+           "VIA_LINE"]
 
 Array = NDArray[np.float64]
 
@@ -180,3 +181,70 @@ def plan_initialization(robot_poses: Mapping[str, ArrayLike], shape: str, *,
         by_slot[int(slot)] = ids[k]
     graph = FormationGraph(by_slot, spec.edges(by_slot), version)
     return InitPlan(steps=tuple(steps), graph=graph)
+
+
+class PlanRunner:
+    """Executes an :class:`InitPlan`: which steps may start, and when a step is done.
+
+    A step starts once its robot has finished its previous step and, if it names
+    ``after``, once the step of that robot listed before it is finished. A step
+    is finished when the caller reports its robot arrived while running it.
+
+    Examples
+    --------
+    >>> plan = plan_initialization({"a": (0, 0, 0), "b": (0, 5, 0)}, "column",
+    ...                            anchor=(10.0, 0.0, 0.0), spacing=2.0)
+    >>> run = PlanRunner(plan)
+    >>> [s.robot for s in run.start()]
+    ['a']
+    >>> [s.robot for s in run.update({"a"})]
+    ['b']
+    >>> run.update({"b"}), run.done
+    ([], True)
+    """
+
+    def __init__(self, plan: InitPlan) -> None:
+        self.steps = plan.steps
+        self.finished = [False] * len(self.steps)
+        self.started = [False] * len(self.steps)
+
+    def _ready(self, k: int) -> bool:
+        step = self.steps[k]
+        for j in range(k):
+            prev = self.steps[j]
+            if prev.robot == step.robot and not self.finished[j]:
+                return False
+            if step.after is not None and prev.robot == step.after and not self.finished[j]:
+                return False
+        return True
+
+    def active(self) -> dict[str, PlanStep]:
+        """The running step of each robot."""
+        return {s.robot: s for k, s in enumerate(self.steps)
+                if self.started[k] and not self.finished[k]}
+
+    def start(self) -> list[PlanStep]:
+        """Start every step that may start now; returns them."""
+        out = []
+        for k, s in enumerate(self.steps):
+            if not self.started[k] and self._ready(k):
+                self.started[k] = True
+                out.append(s)
+        return out
+
+    def update(self, arrived: set[str] | frozenset[str]) -> list[PlanStep]:
+        """Mark running steps of arrived robots finished; start what may start."""
+        for k, s in enumerate(self.steps):
+            if self.started[k] and not self.finished[k] and s.robot in arrived:
+                self.finished[k] = True
+        return self.start()
+
+    def forget(self, robot: str) -> None:
+        """A robot left: its steps count as finished so the others go on."""
+        for k, s in enumerate(self.steps):
+            if s.robot == robot:
+                self.started[k] = self.finished[k] = True
+
+    @property
+    def done(self) -> bool:
+        return all(self.finished)

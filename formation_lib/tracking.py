@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from .angles import wrap
 from .errors import ParameterError
 
-__all__ = ["TrackerParams", "track"]
+__all__ = ["TrackerParams", "track", "track_arrays"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -86,17 +86,37 @@ def track(
     >>> float(v), float(w)
     (1.0, 0.5)
     """
+    return track_arrays(theta, v_cmd, theta_cmd, v_max=params.v_max,
+                        omega_max=params.omega_max, k_theta=params.k_theta,
+                        a_max=params.a_max, v_prev=v_prev, dt=dt, omega_ff=omega_ff)
+
+
+def track_arrays(
+    theta: ArrayLike,
+    v_cmd: ArrayLike,
+    theta_cmd: ArrayLike,
+    *,
+    v_max: ArrayLike,
+    omega_max: ArrayLike,
+    k_theta: ArrayLike,
+    a_max: ArrayLike | None = None,
+    v_prev: ArrayLike | None = None,
+    dt: float | None = None,
+    omega_ff: ArrayLike = 0.0,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`track` with per-robot limits given as arrays (``a_max`` may hold ``inf``)."""
     th = np.asarray(theta, dtype=float)
     vc = np.asarray(v_cmd, dtype=float)
     tc = np.asarray(theta_cmd, dtype=float)
     ok = np.isfinite(vc) & np.isfinite(tc)
     err = np.where(ok, wrap(np.where(ok, tc, 0.0) - th), 0.0)
     ff = np.where(ok, np.asarray(omega_ff, dtype=float), 0.0)
-    omega = np.clip(ff + params.k_theta * err, -params.omega_max, params.omega_max)
-    v = np.clip(np.where(ok, vc, 0.0), 0.0, params.v_max)
-    if params.a_max is not None and v_prev is not None and dt is not None:
+    wmax = np.asarray(omega_max, dtype=float)
+    omega = np.clip(ff + np.asarray(k_theta, dtype=float) * err, -wmax, wmax)
+    vmax = np.asarray(v_max, dtype=float)
+    v = np.clip(np.where(ok, vc, 0.0), 0.0, vmax)
+    if a_max is not None and v_prev is not None and dt is not None:
         vp = np.asarray(v_prev, dtype=float)
-        dv = params.a_max * dt
-        v = np.clip(v, vp - dv, vp + dv)
-        v = np.clip(v, 0.0, params.v_max)
+        dv = np.asarray(a_max, dtype=float) * dt
+        v = np.clip(np.clip(v, vp - dv, vp + dv), 0.0, vmax)
     return v, omega

@@ -1,0 +1,234 @@
+"""A robot's part of the formation: the command a coordinator gives each robot.
+
+A :class:`Command` is what a robot needs to act on its own: its law, its leader
+and the desired range and angle to it (D and Gamma), law parameters, and a
+target pose for static initialization. :func:`commands_for` derives every
+robot's command from a :class:`~formation_lib.graph.FormationGraph` and a
+:class:`LawConfig`, so the in-process engines and the Zenoh coordinator issue
+the same commands.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from .errors import ParameterError
+from .graph import FormationGraph
+from .ids import id_problem
+
+__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "Command", "LawConfig", "commands_for"]
+
+#: Laws a robot can run.
+LAWS = ("idle", "hold", "goto", "path", "follow")
+#: How a follower reaches its slot ("direct" and "relative" are the same law
+#: here: the direct approach to the slot, see formation_lib.approach).
+INIT_LAWS = ("direct", "relative", "relative_printed", "none")
+#: How a follower keeps its slot.
+KEEP_LAWS = ("pursuit", "proportional")
+#: Motion programs of a root.
+MOTIONS = ("stationary", "straight", "circle", "waypoints")
+
+_NUM = (int, float)
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, _NUM) and not isinstance(x, bool) and math.isfinite(float(x))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Command:
+    """One robot's command.
+
+    Attributes
+    ----------
+    version : int
+        Graph version it was derived from.
+    law : str
+        One of :data:`LAWS`.
+    leader : str or None
+        Leader id (``follow``).
+    range, angle : float
+        Desired range (m) and visibility angle (rad, leader frame) to the leader.
+    target : tuple of float or None
+        ``(x, y, theta)`` for ``goto``.
+    params : mapping
+        Law parameters (see :class:`LawConfig`).
+    """
+
+    version: int = 0
+    law: str = "idle"
+    leader: str | None = None
+    range: float = 0.0
+    angle: float = 0.0
+    target: tuple[float, float, float] | None = None
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def problems(self) -> list[str]:
+        """Every problem with this command (empty when valid)."""
+        out: list[str] = []
+        if not isinstance(self.version, int) or isinstance(self.version, bool) or self.version < 0:
+            out.append(f"version must be an integer >= 0, got {self.version!r}")
+        if self.law not in LAWS:
+            out.append(f"law must be one of {LAWS}, got {self.law!r}")
+        if self.law == "follow":
+            if self.leader is None:
+                out.append("law 'follow' needs a leader")
+            elif (p := id_problem(self.leader)) is not None:
+                out.append(f"leader: {p}")
+            if not (_finite(self.range) and self.range > 0):
+                out.append(f"range must be finite and > 0, got {self.range!r}")
+            if not (_finite(self.angle) and -math.pi < self.angle <= math.pi):
+                out.append(f"angle must be in (-pi, pi], got {self.angle!r}")
+            init = self.params.get("init", "relative")
+            keep = self.params.get("keep", "pursuit")
+            if init not in INIT_LAWS:
+                out.append(f"params.init must be one of {INIT_LAWS}, got {init!r}")
+            if keep not in KEEP_LAWS:
+                out.append(f"params.keep must be one of {KEEP_LAWS}, got {keep!r}")
+            if keep == "pursuit" and _finite(self.angle) and abs(self.angle) >= math.pi / 2:
+                out.append(f"deviated pursuit needs |angle| < pi/2 (c0 = -angle, eq. 23), "
+                           f"got {self.angle!r}: use keep = 'proportional' or another shape")
+        if self.law == "goto":
+            t = self.target
+            if t is None or len(t) != 3 or not all(_finite(v) for v in t):
+                out.append(f"law 'goto' needs a finite target (x, y, theta), got {t!r}")
+        if self.law == "path":
+            motion = self.params.get("motion", "stationary")
+            if motion not in MOTIONS:
+                out.append(f"params.motion must be one of {MOTIONS}, got {motion!r}")
+            for k in ("speed", "heading", "radius", "k_s", "K", "handover"):
+                if k in self.params and not _finite(self.params[k]):
+                    out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
+            if motion == "circle" and not (_finite(self.params.get("radius", 0.0))
+                                           and self.params.get("radius", 0.0) != 0):
+                out.append("motion 'circle' needs a non-zero radius (m, > 0 turns left)")
+            if motion == "waypoints":
+                wps = self.params.get("waypoints")
+                if not wps or not all(isinstance(w, (list, tuple)) and len(w) == 2
+                                      and all(_finite(c) for c in w) for w in wps):
+                    out.append("motion 'waypoints' needs a list of finite [x, y] points")
+        for k in ("k_s", "K", "handover", "speed"):
+            if k in self.params and not _finite(self.params[k]):
+                out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
+        return out
+
+    def check(self) -> Command:
+        """Return self, or raise :class:`ParameterError` listing every problem."""
+        probs = self.problems()
+        if probs:
+            raise ParameterError("invalid command: " + "; ".join(probs))
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"version": self.version, "law": self.law, "leader": self.leader,
+                "range": self.range, "angle": self.angle,
+                "target": None if self.target is None else list(self.target),
+                "params": dict(self.params)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> Command:
+        """Build and check a command from plain types (wire messages)."""
+        if not isinstance(d, Mapping):
+            raise ParameterError(f"a command is a map, got {type(d).__name__}")
+        known = {"version", "law", "leader", "range", "angle", "target", "params"}
+        extra = set(d) - known
+        if extra:
+            raise ParameterError(f"unknown command fields {sorted(extra)}")
+        target = d.get("target")
+        params = d.get("params") or {}
+        if not isinstance(params, Mapping):
+            raise ParameterError("params must be a map")
+        try:
+            cmd = cls(version=d.get("version", 0), law=d.get("law", "idle"),
+                      leader=d.get("leader"), range=d.get("range", 0.0),
+                      angle=d.get("angle", 0.0),
+                      target=None if target is None else tuple(target),  # type: ignore[arg-type]
+                      params=dict(params))
+        except TypeError as exc:
+            raise ParameterError(f"invalid command: {exc}") from None
+        return cmd.check()
+
+
+@dataclass(frozen=True, kw_only=True)
+class LawConfig:
+    """Which laws a formation runs, and their parameters.
+
+    Attributes
+    ----------
+    static : bool
+        Static initialization: every robot drives to its slot (``goto``, LNF)
+        and holds. Otherwise roots run ``motion`` and followers ``follow``.
+    anchor : tuple of float or None
+        Static: the root's slot ``(x, y, theta)``.
+    motion : mapping
+        A root's motion program: ``motion`` (one of :data:`MOTIONS`), ``speed``
+        (m/s), ``heading`` (rad), ``radius`` (m), ``waypoints``, ``loop``.
+    init : str
+        One of :data:`INIT_LAWS`.
+    keep : str
+        One of :data:`KEEP_LAWS`.
+    k_s : float
+        Range gain of the keeping laws, 1/s.
+    K : float
+        Proportional-angle gain (1 <= K <= 2).
+    handover : float
+        Slot error below which a follower switches from init to keep, m.
+    printed : mapping
+        ``m``, ``a`` of the printed relative approach (1/s).
+    """
+
+    static: bool = False
+    anchor: tuple[float, float, float] | None = None
+    motion: Mapping[str, Any] = field(default_factory=lambda: {"motion": "stationary"})
+    init: str = "relative"
+    keep: str = "pursuit"
+    k_s: float = 0.5
+    K: float = 1.5
+    handover: float = 0.05
+    printed: Mapping[str, float] = field(default_factory=lambda: {"m": 0.3, "a": 1.0})
+
+    def follow_params(self) -> dict[str, Any]:
+        return {"init": self.init, "keep": self.keep, "k_s": self.k_s, "K": self.K,
+                "handover": self.handover, "printed_m": self.printed.get("m", 0.3),
+                "printed_a": self.printed.get("a", 1.0)}
+
+
+def commands_for(graph: FormationGraph, config: LawConfig,
+                 root_poses: Mapping[str, tuple[float, float, float]] | None = None,
+                 motions: Mapping[str, Mapping[str, Any]] | None = None,
+                 ) -> dict[str, Command]:
+    """Every robot's command for ``graph`` under ``config``.
+
+    Static formations need ``config.anchor`` (the first root's slot) and, for
+    further roots, their poses in ``root_poses``. In a mobile formation every
+    root runs ``config.motion`` unless ``motions`` names its own.
+    """
+    out: dict[str, Command] = {}
+    if config.static:
+        poses = dict(root_poses or {})
+        if config.anchor is not None and graph.roots:
+            poses[graph.roots[0]] = config.anchor
+        slots = graph.slots(poses)
+        for rid in graph.ids:
+            out[rid] = Command(version=graph.version, law="goto", target=slots[rid])
+        return out
+    for rid in graph.ids:
+        lead = graph.leader_of(rid)
+        if lead is None:
+            motion = (motions or {}).get(rid, config.motion)
+            out[rid] = Command(version=graph.version, law="path", params=dict(motion))
+        else:
+            rng, ang = graph.edge(lead, rid)
+            out[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
+                               angle=ang, params=config.follow_params())
+    for cmd in out.values():
+        cmd.check()
+    return out
+
+
+def same_task(a: Command | None, b: Command) -> bool:
+    """True when ``b`` asks for what ``a`` already does (only the version differs)."""
+    return a is not None and replace(a, version=b.version) == b

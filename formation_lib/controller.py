@@ -1,0 +1,394 @@
+"""The robot-side control loop, vectorised over N robots.
+
+:class:`FleetController` holds each robot's :class:`~formation_lib.commands.Command`
+and law state and turns poses into unicycle inputs ``(v, omega)``, one step at a
+time. The in-process engines run one controller for all robots; a robot
+process runs one for itself (N = 1). Step semantics: every robot's law is
+evaluated on the state of step k-1 (its own pose and its leader's pose and
+velocity), then every robot advances.
+
+Modes: ``idle`` (no command), ``init`` (driving to a target or to its slot),
+``keep`` (keeping its slot, or a root running its motion), ``hold`` (arrived, or
+braking), ``lost`` (its leader's pose is missing: brake and wait for a repair).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .angles import wrap
+from .approach import direct_command, plan_direct, relative_command_printed, slot_point
+from .avoidance import AvoidanceParams, avoid
+from .commands import Command
+from .errors import ParameterError
+from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
+from .proportional import proportional_angle
+from .pursuit import deviated_pursuit
+from .tracking import TrackerParams, track_arrays
+
+__all__ = ["MODES", "FleetController", "Neighbours"]
+
+Array = NDArray[np.float64]
+
+MODES = ("idle", "init", "keep", "hold", "lost")
+IDLE, INIT, KEEP, HOLD, LOST = range(5)
+_LAW = {"idle": 0, "hold": 1, "goto": 2, "path": 3, "follow": 4}
+L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = range(5)
+_MOTION = {"stationary": 0, "straight": 1, "circle": 2, "waypoints": 3}
+_INIT = {"direct": 0, "relative": 0, "relative_printed": 1, "none": 2}
+_KEEP = {"pursuit": 0, "proportional": 1}
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """What one robot's collision cone sees: centres (K, 2), velocities (K, 2), radii (K,)."""
+
+    centres: Array
+    velocities: Array
+    radii: Array
+
+
+class FleetController:
+    """Commands and law state for N robots.
+
+    Parameters
+    ----------
+    n : int
+        Number of robots (more can be added).
+    tracker : TrackerParams or sequence of TrackerParams
+        Speed and turn limits of each robot.
+    dt : float
+        Control step, s.
+    radius : float or sequence of float
+        Robot radii, m (collision cone).
+    avoidance : AvoidanceParams, optional
+        Enables collision-cone avoidance.
+    arrive : tuple of float
+        ``(range m, heading rad)`` under which a ``goto`` counts as arrived.
+    """
+
+    def __init__(self, n: int, tracker: TrackerParams | Sequence[TrackerParams], dt: float, *,
+                 radius: float | Sequence[float] = 0.25,
+                 avoidance: AvoidanceParams | None = None,
+                 arrive: tuple[float, float] = (0.02, math.radians(2.0))) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ParameterError(f"dt must be finite and > 0, got {dt!r}")
+        self.dt = float(dt)
+        self.avoidance = avoidance
+        self.arrive = arrive
+        self.n = 0
+        self._alloc(0)
+        trk = [tracker] * n if isinstance(tracker, TrackerParams) else list(tracker)
+        rad = [radius] * n if isinstance(radius, (int, float)) else list(radius)
+        if len(trk) != n or len(rad) != n:
+            raise ParameterError(f"need {n} trackers and radii, got {len(trk)} and {len(rad)}")
+        for t, r in zip(trk, rad, strict=True):
+            self.add(t, float(r))
+
+    # ----------------------------------------------------------------- storage
+    _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand",
+               "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
+               "turn", "prev_cmd", "pm", "pa")
+    _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
+    _BOOLS = ("planned", "ff_ok", "avoided")
+
+    def _alloc(self, n: int) -> None:
+        for k in self._FLOATS:
+            setattr(self, k, np.zeros(n))
+        for k in self._INTS:
+            setattr(self, k, np.zeros(n, dtype=np.int64))
+        for k in self._BOOLS:
+            setattr(self, k, np.zeros(n, dtype=bool))
+        self.commands: list[Command | None] = []
+        self._legs: list[tuple[LNFLeg, ...]] = []
+        self._leg_i: list[int] = []
+        self._waypoints: list[Array] = []
+        self._loop: list[bool] = []
+
+    def add(self, tracker: TrackerParams, radius: float) -> int:
+        """Add a robot (idle); returns its index."""
+        k = self.n
+        for name in (*self._FLOATS, *self._INTS, *self._BOOLS):
+            arr = getattr(self, name)
+            setattr(self, name, np.append(arr, arr.dtype.type(0)))
+        self.v_max[k] = tracker.v_max
+        self.w_max[k] = tracker.omega_max
+        self.k_th[k] = tracker.k_theta
+        self.a_max[k] = np.inf if tracker.a_max is None else tracker.a_max
+        self.radius[k] = radius
+        self.commands.append(None)
+        self._legs.append(())
+        self._leg_i.append(0)
+        self._waypoints.append(np.zeros((0, 2)))
+        self._loop.append(False)
+        self.n += 1
+        return k
+
+    @property
+    def modes(self) -> list[str]:
+        """Mode name of each robot."""
+        return [MODES[m] for m in self.mode]
+
+    def _planner(self, i: int) -> PlannerParams:
+        return PlannerParams(v_max=float(self.v_max[i]), omega_max=float(self.w_max[i]))
+
+    def _set_leg(self, i: int, leg: LNFLeg, t: float) -> None:
+        self.tx[i], self.ty[i], self.tth[i] = leg.target[0], leg.target[1], leg.theta_f
+        self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
+        self.stop[i] = leg.stop_range if leg.switch_range == 0 else -leg.switch_range
+        self.t0[i] = t
+
+    # ----------------------------------------------------------------- commands
+    def set_command(self, i: int, cmd: Command, pose: ArrayLike, t: float) -> None:
+        """Give robot ``i`` a new command at time ``t`` (its pose now: ``pose``).
+
+        Raises
+        ------
+        ParameterError
+            If the command is invalid (nothing changes then).
+        """
+        cmd.check()
+        p = np.asarray(pose, dtype=float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise ParameterError(f"pose must be finite (x, y, theta), got {pose!r}")
+        prm = cmd.params
+        law = _LAW[cmd.law]
+        legs: tuple[LNFLeg, ...] = ()
+        if law == L_GOTO:
+            assert cmd.target is not None
+            tgt = np.asarray(cmd.target[:2], dtype=float)
+            if np.hypot(*(tgt - p[:2])) <= 1e-9:
+                legs = ()
+            else:
+                legs = plan_lnf(p, tgt, float(cmd.target[2]), self._planner(i)).legs
+        self.commands[i] = cmd
+        self.law[i] = law
+        self.version[i] = cmd.version
+        self.ff_ok[i] = False
+        self.avoided[i] = False
+        if law == L_GOTO:
+            self._legs[i], self._leg_i[i] = legs, 0
+            if legs:
+                self._set_leg(i, legs[0], t)
+                self.mode[i] = INIT
+            else:
+                assert cmd.target is not None
+                self.tx[i], self.ty[i], self.tth[i] = cmd.target
+                self.stop[i] = np.inf
+                self.mode[i] = HOLD
+        elif law == L_PATH:
+            self.motion[i] = _MOTION[prm.get("motion", "stationary")]
+            self.speed[i] = float(prm.get("speed", 0.0))
+            self.heading[i] = float(prm.get("heading", p[2]))
+            r = float(prm.get("radius", 0.0))
+            self.turn[i] = self.speed[i] / r if r else 0.0
+            self._waypoints[i] = np.asarray(prm.get("waypoints", []), dtype=float).reshape(-1, 2)
+            self._loop[i] = bool(prm.get("loop", False))
+            self.wp[i] = 0
+            self.mode[i] = HOLD if self.motion[i] == 0 else KEEP
+        elif law == L_FOLLOW:
+            self.rng[i], self.ang[i] = cmd.range, cmd.angle
+            self.init[i] = _INIT[prm.get("init", "relative")]
+            self.keep[i] = _KEEP[prm.get("keep", "pursuit")]
+            self.k_s[i] = float(prm.get("k_s", 0.5))
+            self.K[i] = float(prm.get("K", 1.5))
+            self.hand[i] = float(prm.get("handover", 0.05))
+            self.pm[i] = float(prm.get("printed_m", 0.3))
+            self.pa[i] = float(prm.get("printed_a", 1.0))
+            self.planned[i] = False
+            self.t0[i] = t
+            self.mode[i] = KEEP if self.init[i] == 2 else INIT
+        else:
+            self.mode[i] = IDLE if law == L_IDLE else HOLD
+
+    def arrived(self, poses: ArrayLike) -> NDArray[np.bool_]:
+        """Robots on ``goto`` within the arrival tolerance of their final target."""
+        P = np.asarray(poses, dtype=float).reshape(-1, 3)
+        out = np.zeros(self.n, dtype=bool)
+        for i in np.flatnonzero(self.law == L_GOTO):
+            cmd = self.commands[i]
+            assert cmd is not None and cmd.target is not None
+            x, y, th = cmd.target
+            out[i] = (math.hypot(x - P[i, 0], y - P[i, 1]) <= self.arrive[0]
+                      and abs(float(wrap(P[i, 2] - th))) <= self.arrive[1])
+        return out
+
+    # ----------------------------------------------------------------- the step
+    def step(self, t: float, poses: ArrayLike, vel: ArrayLike, leader_pose: ArrayLike,
+             leader_vel: ArrayLike, leader_ok: ArrayLike,
+             neighbours: Sequence[Neighbours | None] | None = None,
+             active: ArrayLike | None = None) -> tuple[Array, Array]:
+        """Unicycle inputs for every robot.
+
+        Parameters
+        ----------
+        t : float
+            Time of the state, s.
+        poses : (N, 3)
+            Every robot's pose at step k-1.
+        vel : (N, 2)
+            Their applied ``(v, omega)`` over step k-1 (the speed is the tracker's
+            previous output, for the acceleration limit).
+        leader_pose, leader_vel : (N, 3), (N, 2)
+            Each robot's leader's pose and ``(v, omega)`` at step k-1 (any value
+            where there is no leader).
+        leader_ok : (N,) bool
+            The leader's state is present and fresh.
+        neighbours : sequence of Neighbours or None, optional
+            Per robot, what its collision cone considers (if avoidance is on).
+        active : (N,) bool, optional
+            Robots to compute (others get ``v = omega = 0``).
+        """
+        P = np.asarray(poses, dtype=float).reshape(-1, 3)
+        V = np.asarray(vel, dtype=float).reshape(-1, 2)
+        LP = np.asarray(leader_pose, dtype=float).reshape(-1, 3)
+        LV = np.asarray(leader_vel, dtype=float).reshape(-1, 2)
+        ok = np.asarray(leader_ok, dtype=bool).reshape(-1)
+        act = np.ones(self.n, dtype=bool) if active is None else np.asarray(active, bool)
+        v_cmd = np.zeros(self.n)
+        th_cmd = P[:, 2].copy()
+        w_ff = np.zeros(self.n)
+        law = np.where(act, self.law, L_IDLE)
+
+        g = np.flatnonzero(law == L_GOTO)
+        if len(g):
+            self._goto(t, P, g, v_cmd, th_cmd)
+        pth = np.flatnonzero(law == L_PATH)
+        if len(pth):
+            self._path(P, pth, v_cmd, th_cmd, w_ff)
+        f = np.flatnonzero(law == L_FOLLOW)
+        if len(f):
+            self._follow(t, P, V, LP, LV, ok, f, v_cmd, th_cmd)
+
+        if self.avoidance is not None and neighbours is not None:
+            for i in np.flatnonzero((v_cmd > 0) & act):
+                nb = neighbours[i]
+                if nb is None or len(nb.radii) == 0:
+                    self.avoided[i] = False
+                    continue
+                v_i, th_i, hit = avoid(P[i], float(min(v_cmd[i], self.v_max[i])),
+                                       float(th_cmd[i]), float(self.radius[i]),
+                                       obstacles=nb.centres, obstacle_radii=nb.radii,
+                                       obstacle_vel=nb.velocities, params=self.avoidance)
+                v_cmd[i], th_cmd[i] = v_i, th_i
+                if hit or self.avoided[i]:
+                    self.ff_ok[i] = False  # a deflection is a jump, not a rate
+                self.avoided[i] = hit
+        ff = np.where(self.ff_ok, wrap(th_cmd - self.prev_cmd) / self.dt, 0.0) + w_ff
+        self.prev_cmd = th_cmd.copy()
+        self.ff_ok = act & (law != L_IDLE)
+        a_max = None if np.all(np.isinf(self.a_max)) else self.a_max
+        v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=self.v_max, omega_max=self.w_max,
+                            k_theta=self.k_th, a_max=a_max, v_prev=V[:, 0], dt=self.dt,
+                            omega_ff=ff)
+        idle = ~act | (law == L_IDLE)
+        v[idle] = 0.0
+        w[idle] = 0.0
+        return v, w
+
+    def _goto(self, t: float, P: Array, g: Array, v_cmd: Array, th_cmd: Array) -> None:
+        s = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
+        # stop < 0 encodes a waypoint leg that switches at range -stop.
+        for j in np.flatnonzero((self.stop[g] < 0) & (s <= -self.stop[g])):
+            i = int(g[j])
+            self._leg_i[i] += 1
+            nxt = self._legs[i][self._leg_i[i]]
+            last = self._leg_i[i] == len(self._legs[i]) - 1
+            leg = plan_leg(P[i], nxt.target, nxt.theta_f, self._planner(i),
+                           switch_fraction=0.0 if last else self._planner(i).waypoint_switch)
+            self._set_leg(i, leg, t)
+        stop = np.maximum(self.stop[g], 0.0)
+        v, th = lnf_command(P[g], np.column_stack([self.tx[g], self.ty[g]]), t - self.t0[g],
+                            m=self.m[g], a=self.a[g], c0=self.c0[g], c1=self.c1[g], s_stop=stop)
+        held = np.isinf(self.stop[g])
+        v_cmd[g] = np.where(held, 0.0, v)
+        th_cmd[g] = np.where(held, self.tth[g], th)
+        s2 = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
+        self.mode[g] = np.where(held | ((self.stop[g] >= 0) & (s2 <= stop)), HOLD, INIT)
+
+    def _path(self, P: Array, pth: Array, v_cmd: Array, th_cmd: Array, w_ff: Array) -> None:
+        mo = self.motion[pth]
+        straight = pth[mo == 1]
+        v_cmd[straight] = self.speed[straight]
+        th_cmd[straight] = self.heading[straight]
+        circ = pth[mo == 2]
+        v_cmd[circ] = self.speed[circ]
+        w_ff[circ] = self.turn[circ]
+        for i in pth[mo == 3]:
+            wps = self._waypoints[i]
+            reach = max(0.5, float(self.speed[i]) * 2 * self.dt)
+            while self.wp[i] < len(wps) and math.hypot(*(wps[self.wp[i]] - P[i, :2])) <= reach:
+                self.wp[i] += 1
+                if self.wp[i] == len(wps) and self._loop[i]:
+                    self.wp[i] = 0
+            if self.wp[i] >= len(wps):
+                self.mode[i] = HOLD
+                continue
+            d = wps[self.wp[i]] - P[i, :2]
+            v_cmd[i] = self.speed[i]
+            th_cmd[i] = math.atan2(d[1], d[0])
+
+    def _follow(self, t: float, P: Array, V: Array, LP: Array, LV: Array, ok: Array,
+                f: Array, v_cmd: Array, th_cmd: Array) -> None:
+        lost = f[~ok[f]]
+        self.mode[lost] = LOST
+        live = f[ok[f]]
+        if not len(live):
+            return
+        back = live[self.mode[live] == LOST]
+        # The leader is back: start over from init (its pose may have jumped).
+        self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
+        self.planned[back] = False
+        self.t0[back] = t
+        Ps, Vs = slot_point(LP[live], LV[live, 0], LV[live, 1], range_=self.rng[live],
+                            angle=self.ang[live])
+        err = np.hypot(Ps[:, 0] - P[live, 0], Ps[:, 1] - P[live, 1])
+        ready = (self.mode[live] == INIT) & (err < self.hand[live])
+        self.mode[live[ready]] = KEEP
+        ini = live[self.mode[live] == INIT]
+        for i in ini[(~self.planned[ini]) & (self.init[ini] == 0)]:
+            j = int(np.flatnonzero(live == i)[0])
+            speed_p = abs(LV[i, 0]) + self.rng[i] * abs(LV[i, 1])
+            budget_ok = speed_p < 0.95 * self.v_max[i]
+            leg = plan_direct(P[i], Ps[j], Vs[j], v_max=float(self.v_max[i]),
+                              omega_max=float(self.w_max[i]), v0=float(V[i, 0]),
+                              point_speed_max=speed_p if budget_ok else 0.95 * self.v_max[i])
+            self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
+            self.t0[i] = t
+            self.planned[i] = True
+        for i in ini[(~self.planned[ini]) & (self.init[ini] == 1)]:
+            g = math.atan2(LP[i, 1] - P[i, 1], LP[i, 0] - P[i, 0])
+            self.c1[i] = -(LP[i, 2] + self.ang[i])
+            self.c0[i] = float(wrap(P[i, 2] - 2 * g - self.c1[i]))
+            self.m[i], self.a[i] = self.pm[i], self.pa[i]
+            self.t0[i] = t
+            self.planned[i] = True
+        pos = {int(i): j for j, i in enumerate(live)}
+        d = ini[self.init[ini] == 0]
+        if len(d):
+            jj = [pos[int(i)] for i in d]
+            v, th = direct_command(P[d], Ps[jj], Vs[jj], t - self.t0[d], m=self.m[d],
+                                   a=self.a[d], c0=self.c0[d], c1=self.c1[d])
+            v_cmd[d], th_cmd[d] = v, th
+        pr = ini[self.init[ini] == 1]
+        if len(pr):
+            v, th = relative_command_printed(P[pr], LP[pr], t - self.t0[pr], s_des=self.rng[pr],
+                                             m=self.m[pr], a=self.a[pr], c0=self.c0[pr],
+                                             c1=self.c1[pr])
+            v_cmd[pr], th_cmd[pr] = v, th
+        kp = live[self.mode[live] == KEEP]
+        dp = kp[self.keep[kp] == 0]
+        if len(dp):
+            v, th = deviated_pursuit(P[dp], LP[dp], LV[dp, 0], c0=-self.ang[dp], k_s=self.k_s[dp],
+                                     s_des=self.rng[dp])
+            v_cmd[dp], th_cmd[dp] = v, th
+        pa = kp[self.keep[kp] == 1]
+        if len(pa):
+            v, th = proportional_angle(P[pa], LP[pa], LV[pa, 0], K=self.K[pa], k_s=self.k_s[pa],
+                                       s_des=self.rng[pa])
+            v_cmd[pa], th_cmd[pa] = v, th

@@ -1,0 +1,497 @@
+"""In-process simulation engines: the same step semantics, two physics backends.
+
+At step k every robot reads its leader's pose (and ``(v, omega)``) from step
+k-1 - the information a pose message carries in the distributed runtime -
+computes its law on the state of step k-1 and advances by ``dt``.
+
+* ``"vector"``: pure numpy (the unicycle and the laws vectorised over all
+  robots, the leader gathered by an index array), for large N.
+* ``"pymunk"``: every robot its own pymunk body in one space (robot-robot
+  contacts are physical in dynamic mode), from :mod:`formation_lib.body`.
+
+Both are deterministic: the same scenario gives identical arrays. In kinematic
+mode, on collision-free scenarios, the two agree to 1e-6 (the pymunk body is
+given the chord velocity of the exact arc, so both land on the same point).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .avoidance import AvoidanceParams
+from .commands import Command, LawConfig, commands_for, same_task
+from .controller import FleetController, Neighbours
+from .errors import FormationError, ParameterError
+from .graph import FormationGraph
+from .kinematics import unicycle_step
+from .plans import InitPlan, PlanRunner
+from .tracking import TrackerParams
+
+__all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
+
+Array = NDArray[np.float64]
+EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotSpec:
+    """A robot: id, initial pose, size and limits.
+
+    Attributes
+    ----------
+    id : str
+    pose : tuple of float
+        ``(x, y, theta)``, m, m, rad.
+    radius : float
+        m.
+    mass : float
+        kg (pymunk dynamic mode).
+    tracker : TrackerParams
+        Speed and turn limits.
+    """
+
+    id: str
+    pose: tuple[float, float, float]
+    radius: float = 0.25
+    mass: float = 10.0
+    tracker: TrackerParams = field(default_factory=TrackerParams)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Event:
+    """A timed formation change: ``kind`` in :data:`EVENT_KINDS`, at ``t`` seconds."""
+
+    t: float
+    kind: str
+    args: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Setup:
+    """Everything a simulation needs (a parsed scenario).
+
+    Attributes
+    ----------
+    robots : tuple of RobotSpec
+    graph : FormationGraph
+        The formation (node ids are robot ids).
+    laws : LawConfig
+    dt : float
+        s.
+    duration : float
+        s.
+    plan : InitPlan or None
+        A static initialization plan to execute (sequential strategy).
+    circles : ndarray (K, 3)
+        Static circles ``(x, y, r)``.
+    segments : ndarray (K, 5)
+        Static segments ``(x1, y1, x2, y2, r)``.
+    avoidance : AvoidanceParams or None
+    events : tuple of Event
+    mode : {"kinematic", "dynamic"}
+        pymunk body mode.
+    substeps : int
+        pymunk substeps per step.
+    """
+
+    robots: tuple[RobotSpec, ...]
+    graph: FormationGraph
+    laws: LawConfig
+    dt: float = 0.05
+    duration: float = 60.0
+    plan: InitPlan | None = None
+    circles: Array = field(default_factory=lambda: np.zeros((0, 3)))
+    segments: Array = field(default_factory=lambda: np.zeros((0, 5)))
+    avoidance: AvoidanceParams | None = None
+    events: tuple[Event, ...] = ()
+    mode: str = "kinematic"
+    substeps: int = 4
+    name: str = "scenario"
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.dt))
+
+
+@dataclass
+class Result:
+    """A run's record. Robots absent at a step (not yet added, removed) are NaN.
+
+    Attributes
+    ----------
+    ids : list of str
+        Robot of each column.
+    t : ndarray (K + 1,)
+    poses : ndarray (K + 1, N, 3)
+    v, omega : ndarray (K + 1, N)
+        Inputs applied over the step that ended at each row.
+    modes : ndarray (K + 1, N) of int
+        Index into :data:`formation_lib.controller.MODES` (-1: absent).
+    graph : FormationGraph
+        The formation at the end.
+    events : list of dict
+        What happened: graph changes, plan steps, errors.
+    contacts : int
+        Contacts begun (robot-robot and robot-obstacle).
+    """
+
+    ids: list[str]
+    t: Array
+    poses: Array
+    v: Array
+    omega: Array
+    modes: NDArray[np.int64]
+    graph: FormationGraph
+    events: list[dict[str, Any]]
+    contacts: int
+    contact_pairs: dict[tuple[str, str], int]
+    radii: Array
+    circles: Array
+    segments: Array
+
+
+class _VectorPhysics:
+    def __init__(self, poses: Array, radii: Array, circles: Array, segments: Array,
+                 track_contacts: bool) -> None:
+        self.P = poses.copy()
+        self.r = radii.copy()
+        self.circles = circles
+        self.segments = segments
+        self.track = track_contacts
+        self.touching: set[tuple[str, str]] = set()
+        self.contacts = 0
+        self.pairs: dict[tuple[str, str], int] = {}
+
+    def add(self, pose: Array, radius: float, mass: float) -> None:
+        self.P = np.vstack([self.P, pose[None]])
+        self.r = np.append(self.r, radius)
+
+    def remove(self, k: int) -> None:
+        pass
+
+    def poses(self) -> Array:
+        return self.P
+
+    def step(self, v: Array, w: Array, dt: float, alive: NDArray[np.bool_]) -> None:
+        new = unicycle_step(self.P, v, w, dt)
+        self.P = np.where(alive[:, None], new, self.P)
+        if self.track:
+            self._contacts(alive)
+
+    def _contacts(self, alive: NDArray[np.bool_]) -> None:
+        idx = np.flatnonzero(alive)
+        P, r = self.P[idx, :2], self.r[idx]
+        now: set[tuple[str, str]] = set()
+        if len(idx) > 1:
+            if len(idx) <= 300:
+                d = np.hypot(*(P[:, None] - P[None]).transpose(2, 0, 1))
+                ii, jj = np.nonzero(np.triu(d < r[:, None] + r[None], 1))
+            else:
+                from scipy.spatial import cKDTree
+
+                pairs = cKDTree(P).query_pairs(2 * float(r.max()), output_type="ndarray")
+                ok = (np.hypot(*(P[pairs[:, 0]] - P[pairs[:, 1]]).T)
+                      < r[pairs[:, 0]] + r[pairs[:, 1]])
+                ii, jj = pairs[ok, 0], pairs[ok, 1]
+            now |= {(f"robot{idx[a]}", f"robot{idx[b]}") for a, b in zip(ii, jj, strict=True)}
+        for k, (cx, cy, cr) in enumerate(self.circles):
+            hit = np.hypot(P[:, 0] - cx, P[:, 1] - cy) < r + cr
+            now |= {(f"circle{k}", f"robot{idx[a]}") for a in np.flatnonzero(hit)}
+        for k, seg in enumerate(self.segments):
+            hit = _segment_distance(P, seg) < r + seg[4]
+            now |= {(f"robot{idx[a]}", f"segment{k}") for a in np.flatnonzero(hit)}
+        for pair in now - self.touching:
+            key = tuple(sorted(pair))
+            self.contacts += 1
+            self.pairs[key] = self.pairs.get(key, 0) + 1  # type: ignore[index]
+        self.touching = now
+
+
+def _segment_distance(P: Array, seg: Array) -> Array:
+    a, b = seg[:2], seg[2:4]
+    ab = b - a
+    L2 = float(ab @ ab)
+    u = np.clip(((P - a) @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(P))
+    closest = a + u[:, None] * ab
+    return np.hypot(*(P - closest).T)
+
+
+class _PymunkPhysics:
+    def __init__(self, poses: Array, radii: Array, masses: Array, circles: Array,
+                 segments: Array, mode: str, substeps: int) -> None:
+        from .body import BodyParams, World
+
+        self._BodyParams = BodyParams
+        self.world = World(poses, [BodyParams(radius=float(r), mass=float(m))
+                                   for r, m in zip(radii, masses, strict=True)],
+                           mode=mode, substeps=substeps, circles=circles, segments=segments)
+        self.alive = list(range(len(poses)))
+
+    def add(self, pose: Array, radius: float, mass: float) -> None:
+        self.world.add_robot(pose, self._BodyParams(radius=radius, mass=mass))
+
+    def remove(self, k: int) -> None:
+        self.world.remove_robot(k)
+
+    def poses(self) -> Array:
+        return self.world.poses()
+
+    def step(self, v: Array, w: Array, dt: float, alive: NDArray[np.bool_]) -> None:
+        idx = np.flatnonzero(alive)
+        self.world.step(v[idx], w[idx], dt, active=[int(i) for i in idx])
+
+    @property
+    def contacts(self) -> int:
+        return self.world.contacts
+
+    @property
+    def pairs(self) -> dict[tuple[str, str], int]:
+        return self.world.contact_pairs
+
+
+def _obstacle_discs(circles: Array, segments: Array) -> Array:
+    # Segments as chains of discs for the collision cone (spacing <= their radius).
+    discs = [c for c in circles]
+    for x1, y1, x2, y2, r in segments:
+        L = math.hypot(x2 - x1, y2 - y1)
+        n = max(2, int(math.ceil(L / max(r, 0.05))) + 1)
+        for u in np.linspace(0.0, 1.0, n):
+            discs.append(np.array([x1 + u * (x2 - x1), y1 + u * (y2 - y1), max(r, 0.05)]))
+    return np.array(discs, dtype=float).reshape(-1, 3)
+
+
+class Simulation:
+    """One run of a :class:`Setup` on an engine.
+
+    Parameters
+    ----------
+    setup : Setup
+    engine : {"vector", "pymunk"}
+    record : bool
+        Keep every step (else only the final state).
+    track_contacts : bool
+        Count contacts in the vector engine (pymunk always does).
+    """
+
+    def __init__(self, setup: Setup, engine: str = "vector", *, record: bool = True,
+                 track_contacts: bool = True) -> None:
+        if engine not in ("vector", "pymunk"):
+            raise ParameterError(f"engine must be 'vector' or 'pymunk', got {engine!r}")
+        self.setup = setup
+        self.engine = engine
+        self.record = record
+        self.dt = setup.dt
+        robots = list(setup.robots)
+        self.ids = [r.id for r in robots]
+        self.index = {rid: k for k, rid in enumerate(self.ids)}
+        missing = [g for g in setup.graph.ids if g not in self.index]
+        if missing:
+            raise FormationError("the formation names robots that do not exist",
+                                 [f"no robot {m!r}" for m in missing])
+        P = np.array([r.pose for r in robots], dtype=float).reshape(-1, 3)
+        radii = np.array([r.radius for r in robots], dtype=float)
+        self.radii = radii
+        if engine == "vector":
+            self.physics: _VectorPhysics | _PymunkPhysics = _VectorPhysics(
+                P, radii, setup.circles, setup.segments, track_contacts)
+        else:
+            self.physics = _PymunkPhysics(P, radii, np.array([r.mass for r in robots]),
+                                          setup.circles, setup.segments, setup.mode,
+                                          setup.substeps)
+        self.ctrl = FleetController(len(robots), [r.tracker for r in robots], setup.dt,
+                                    radius=[r.radius for r in robots],
+                                    avoidance=setup.avoidance)
+        self.alive = np.ones(len(robots), dtype=bool)
+        self.vel = np.zeros((len(robots), 2))
+        self.graph = setup.graph
+        self.k = 0
+        self.events: list[dict[str, Any]] = []
+        self._pending = sorted(setup.events, key=lambda e: e.t)
+        self._motions: dict[str, Mapping[str, Any]] = {}
+        self._discs = _obstacle_discs(setup.circles, setup.segments)
+        self.runner = PlanRunner(setup.plan) if setup.plan is not None else None
+        self._t_rec: list[float] = []
+        self._rec: list[tuple[Array, Array, Array, NDArray[np.int64]]] = []
+        if self.runner is not None:
+            for step in self.runner.start():
+                self._goto(step.robot, step.target, step.phase)
+        else:
+            self._apply_graph(self.graph, "start")
+        self._record()
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def t(self) -> float:
+        return self.k * self.dt
+
+    def poses(self) -> Array:
+        return self.physics.poses()
+
+    def _log(self, kind: str, **detail: Any) -> None:
+        self.events.append({"t": self.t, "kind": kind, "version": self.graph.version,
+                            "detail": detail})
+
+    def _goto(self, rid: str, target: tuple[float, float, float], phase: str) -> None:
+        i = self.index[rid]
+        cmd = Command(version=self.graph.version, law="goto", target=target)
+        self.ctrl.set_command(i, cmd, self.poses()[i], self.t)
+        self._log("plan_step", robot=rid, target=list(target), phase=phase)
+
+    def _apply_graph(self, graph: FormationGraph, why: str) -> None:
+        P = self.poses()
+        roots = {r: tuple(P[self.index[r]]) for r in graph.roots}
+        cmds = commands_for(graph, self.setup.laws, root_poses=roots, motions=self._motions)
+        for rid, cmd in cmds.items():
+            i = self.index[rid]
+            if not same_task(self.ctrl.commands[i], cmd):
+                self.ctrl.set_command(i, cmd, P[i], self.t)
+        self.graph = graph
+        self._log("graph", why=why, version=graph.version)
+
+    def _event(self, ev: Event) -> None:
+        a = dict(ev.args)
+        g = self.graph
+        try:
+            if ev.kind == "reshape":
+                if "shape" in a:
+                    shape = a.pop("shape")
+                    new = g.reshape_to(shape, **a)
+                else:
+                    new = g.reshape(D=a.get("D"), Gamma=a.get("Gamma"))
+            elif ev.kind == "split":
+                new = g.split(a["at"])
+                P = self.poses()[self.index[a["at"]]]
+                motion = dict(a.get("motion") or {**dict(self.setup.laws.motion),
+                                                  "heading": float(P[2])})
+                self._motions[a["at"]] = motion
+            elif ev.kind == "rejoin":
+                new = g.rejoin(a["sub_leader"], a["leader"], a["range"], a["angle"])
+                self._motions.pop(a["sub_leader"], None)
+            elif ev.kind == "set_leader":
+                new = g.set_leader(a["follower"], a["leader"], a["range"], a["angle"])
+            elif ev.kind == "add":
+                rid = a["id"]
+                if rid in self.index:
+                    raise FormationError("cannot add", [f"robot {rid!r} already exists"])
+                new = g.add_robot(rid, a.get("leader"), a.get("range", 0.0), a.get("angle", 0.0))
+                spec = RobotSpec(id=rid, pose=tuple(a["pose"]),  # type: ignore[arg-type]
+                                 radius=float(a.get("radius", self.radii[0])),
+                                 tracker=self.setup.robots[0].tracker)
+                self._add_robot(spec)
+            elif ev.kind == "remove":
+                rid = a["id"]
+                new = g.remove_robot(rid)
+                i = self.index[rid]
+                self.alive[i] = False
+                self.physics.remove(i)
+                self.ctrl.set_command(i, Command(law="idle"), self.poses()[i], self.t)
+                if self.runner is not None:
+                    self.runner.forget(rid)
+            else:
+                raise FormationError("unknown event", [f"kind {ev.kind!r}"])
+        except (FormationError, ParameterError, KeyError) as exc:
+            self._log("error", event=ev.kind, message=str(exc))
+            return
+        self._apply_graph(new, ev.kind)
+
+    def _add_robot(self, spec: RobotSpec) -> None:
+        self.ids.append(spec.id)
+        self.index[spec.id] = len(self.ids) - 1
+        self.physics.add(np.asarray(spec.pose, dtype=float), spec.radius, spec.mass)
+        self.ctrl.add(spec.tracker, spec.radius)
+        self.alive = np.append(self.alive, True)
+        self.vel = np.vstack([self.vel, np.zeros((1, 2))])
+        self.radii = np.append(self.radii, spec.radius)
+
+    def _neighbours(self, P: Array) -> list[Neighbours | None]:
+        from scipy.spatial import cKDTree
+
+        n = len(P)
+        out: list[Neighbours | None] = [None] * n
+        idx = np.flatnonzero(self.alive)
+        reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
+        tree = cKDTree(P[idx, :2]) if len(idx) else None
+        dtree = cKDTree(self._discs[:, :2]) if len(self._discs) else None
+        vxy = self.vel[:, :1] * np.column_stack([np.cos(P[:, 2]), np.sin(P[:, 2])])
+        for i in idx:
+            near = [int(idx[j]) for j in tree.query_ball_point(P[i, :2], reach)] if tree else []
+            near = [j for j in near if j != i]
+            dn = dtree.query_ball_point(P[i, :2], reach) if dtree is not None else []
+            c = np.r_[P[near, :2].reshape(-1, 2), self._discs[dn, :2].reshape(-1, 2)]
+            vv = np.r_[vxy[near].reshape(-1, 2), np.zeros((len(dn), 2))]
+            rr = np.r_[self.radii[near], self._discs[dn, 2]]
+            out[i] = Neighbours(c, vv, rr)
+        return out
+
+    def _record(self) -> None:
+        if not self.record and self._rec:
+            self._rec.clear()
+            self._t_rec.clear()
+        P = np.where(self.alive[:, None], self.poses(), np.nan)
+        modes = np.where(self.alive, self.ctrl.mode, -1)
+        self._t_rec.append(self.t)
+        self._rec.append((P.copy(), self.vel[:, 0].copy(), self.vel[:, 1].copy(), modes.copy()))
+
+    # ----------------------------------------------------------------- stepping
+    def step(self) -> None:
+        """Advance one step."""
+        while self._pending and self._pending[0].t <= self.t + 1e-9:
+            self._event(self._pending.pop(0))
+        P = self.poses()
+        if self.runner is not None and not self.runner.done:
+            arrived = {self.ids[i] for i in np.flatnonzero(self.ctrl.arrived(P) & self.alive)}
+            for st in self.runner.update(arrived):
+                self._goto(st.robot, st.target, st.phase)
+        lead = np.full(len(self.ids), -1)
+        for i, cmd in enumerate(self.ctrl.commands):
+            if cmd is not None and cmd.leader is not None and cmd.leader in self.index:
+                lead[i] = self.index[cmd.leader]
+        has = lead >= 0
+        ok = has & self.alive[np.maximum(lead, 0)]
+        LP = np.where(has[:, None], P[np.maximum(lead, 0)], P)
+        LV = np.where(has[:, None], self.vel[np.maximum(lead, 0)], 0.0)
+        nb = self._neighbours(P) if self.setup.avoidance is not None else None
+        v, w = self.ctrl.step(self.t, P, self.vel, LP, LV, ok, nb, active=self.alive)
+        self.physics.step(v, w, self.dt, self.alive)
+        self.vel = np.column_stack([v, w])
+        self.k += 1
+        self._record()
+
+    def run(self, progress: Callable[[int, int], None] | None = None) -> Result:
+        """Run to the setup's duration; ``progress(k, total)`` is called each step."""
+        total = self.setup.steps
+        while self.k < total:
+            self.step()
+            if progress is not None:
+                progress(self.k, total)
+        return self.result()
+
+    def result(self) -> Result:
+        n = len(self.ids)
+        K = len(self._rec)
+
+        def col(j: int, width: int | None, fill: float) -> Array:
+            shape = (K, n) if width is None else (K, n, width)
+            out = np.full(shape, fill)
+            for k, rec in enumerate(self._rec):
+                a = rec[j]
+                out[k, : a.shape[0]] = a
+            return out
+
+        return Result(ids=list(self.ids), t=np.array(self._t_rec), poses=col(0, 3, np.nan),
+                      v=col(1, None, 0.0), omega=col(2, None, 0.0),
+                      modes=col(3, None, -1).astype(np.int64), graph=self.graph,
+                      events=list(self.events), contacts=int(self.physics.contacts),
+                      contact_pairs=dict(self.physics.pairs), radii=self.radii.copy(),
+                      circles=self.setup.circles, segments=self.setup.segments)
+
+
+def simulate(setup: Setup, engine: str = "vector", **kw: Any) -> Result:
+    """Run ``setup`` to the end on ``engine`` and return the record."""
+    return Simulation(setup, engine, **kw).run()

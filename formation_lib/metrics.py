@@ -1,0 +1,116 @@
+"""What a run achieved: formation errors against D/Gamma, slot errors, clearances."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .angles import wrap
+from .controller import MODES
+from .engine import Result
+from .graph import FormationGraph
+
+__all__ = ["edge_errors", "slot_errors", "min_clearance", "summary"]
+
+Array = NDArray[np.float64]
+
+
+def edge_errors(graph: FormationGraph, ids: list[str], poses: Array
+                ) -> dict[tuple[str, str], tuple[float, float]]:
+    """Per edge ``(range error m, angle error rad)`` of poses ``(N, 3)`` against D/Gamma.
+
+    The angle error is that of the follower's line of sight to its leader,
+    measured in the leader's frame, against Gamma.
+    """
+    idx = {r: k for k, r in enumerate(ids)}
+    out = {}
+    for (u, v), (rng, ang) in graph.edges.items():
+        li, fj = poses[idx[u]], poses[idx[v]]
+        s = math.hypot(li[0] - fj[0], li[1] - fj[1])
+        g = math.atan2(li[1] - fj[1], li[0] - fj[0])
+        out[(u, v)] = (s - rng, float(wrap(g - li[2] - ang)))
+    return out
+
+
+def slot_errors(graph: FormationGraph, ids: list[str], poses: Array,
+                anchor: tuple[float, float, float] | None = None) -> dict[str, tuple[float, float]]:
+    """Per robot ``(distance to slot m, heading error rad)``.
+
+    Slots come from the roots' actual poses, or from ``anchor`` for the first
+    root (a static formation).
+    """
+    idx = {r: k for k, r in enumerate(ids)}
+    roots = {r: tuple(poses[idx[r]]) for r in graph.roots}
+    if anchor is not None and graph.roots:
+        roots[graph.roots[0]] = anchor
+    slots = graph.slots(roots)
+    return {r: (math.hypot(p[0] - poses[idx[r], 0], p[1] - poses[idx[r], 1]),
+                float(wrap(poses[idx[r], 2] - p[2]))) for r, p in slots.items()}
+
+
+def min_clearance(result: Result) -> float:
+    """Smallest gap between two robots, or a robot and an obstacle, over the run, m.
+
+    Negative means overlap (a contact); ``inf`` for a lone robot in free space.
+    """
+    P = result.poses
+    r = result.radii
+    best = math.inf
+    n = P.shape[1]
+    for k in range(P.shape[0]):
+        live = np.flatnonzero(np.isfinite(P[k, :, 0]))
+        if len(live) == 0:
+            continue
+        Q = P[k, live, :2]
+        rr = r[live]
+        if len(live) > 1 and n <= 400:
+            d = np.hypot(*(Q[:, None] - Q[None]).transpose(2, 0, 1)) - rr[:, None] - rr[None]
+            np.fill_diagonal(d, np.inf)
+            best = min(best, float(d.min()))
+        for cx, cy, cr in result.circles:
+            best = min(best, float((np.hypot(Q[:, 0] - cx, Q[:, 1] - cy) - rr - cr).min()))
+        for seg in result.segments:
+            a, b = seg[:2], seg[2:4]
+            ab = b - a
+            u = np.clip(((Q - a) @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+            d = np.hypot(*(Q - (a + u[:, None] * ab)).T) - rr - seg[4]
+            best = min(best, float(d.min()))
+    return best
+
+
+def summary(result: Result, anchor: tuple[float, float, float] | None = None) -> dict[str, Any]:
+    """A run's summary: final errors per edge and per robot, clearance, contacts.
+
+    Plain types only (JSON-safe).
+    """
+    final = result.poses[-1]
+    alive = [r for k, r in enumerate(result.ids) if np.isfinite(final[k, 0])]
+    g = result.graph
+    edges = edge_errors(g, result.ids, final)
+    slots = slot_errors(g, result.ids, final, anchor)
+    clear = min_clearance(result)
+    return {
+        "duration": float(result.t[-1]),
+        "steps": len(result.t) - 1,
+        "robots": alive,
+        "graph_version": g.version,
+        "edges": [{"leader": u, "follower": v, "range_error": e[0],
+                   "angle_error_deg": math.degrees(e[1])} for (u, v), e in edges.items()],
+        "slots": [{"robot": r, "slot_error": e[0], "heading_error_deg": math.degrees(e[1]),
+                   "mode": MODES[int(result.modes[-1, result.ids.index(r)])]}
+                  for r, e in slots.items()],
+        "max_range_error": max((abs(e[0]) for e in edges.values()), default=0.0),
+        "max_angle_error_deg": max((abs(math.degrees(e[1])) for e in edges.values()),
+                                   default=0.0),
+        "max_slot_error": max((e[0] for e in slots.values()), default=0.0),
+        "max_heading_error_deg": max((abs(math.degrees(e[1])) for e in slots.values()),
+                                     default=0.0),
+        "min_clearance": clear if math.isfinite(clear) else None,
+        "contacts": result.contacts,
+        "contact_pairs": [{"a": a, "b": b, "count": c}
+                          for (a, b), c in result.contact_pairs.items()],
+        "errors": [e for e in result.events if e["kind"] == "error"],
+    }
