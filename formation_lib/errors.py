@@ -6,7 +6,7 @@ that only know ``ValueError`` still catch it.
 
 from __future__ import annotations
 
-__all__ = ["FormationError", "ParameterError"]
+__all__ = ["FormationError", "ParameterError", "ScenarioError"]
 
 
 class FormationError(ValueError):
@@ -31,3 +31,7 @@ class FormationError(ValueError):
 
 class ParameterError(ValueError):
     """A control-law or engine parameter is outside its valid range."""
+
+
+class ScenarioError(FormationError):
+    """A scenario file is invalid; ``problems`` name each field (and line where known)."""

@@ -45,6 +45,47 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress(k: int, total: int) -> None:
+    if k == total or k % max(1, total // 200) == 0:
+        width = 40
+        done = int(width * k / total)
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{total} steps")
+        if k == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from formation_lib.engine import Simulation
+    from formation_lib.metrics import summary
+    from formation_lib.output import write_run
+    from formation_lib.plot import describe
+    from formation_lib.scenario import load_scenario
+
+    try:
+        sc = load_scenario(args.scenario)
+    except ValueError as exc:
+        print(f"formation run: {exc}", file=sys.stderr)
+        return 2
+    engine = args.engine or sc.engine
+    sim = Simulation(sc.setup, engine)
+    show = not args.quiet and sys.stderr.isatty()
+    result = sim.run(progress=_progress if show else None)
+    summ = summary(result, sc.anchor)
+    failures = sc.check(summ)
+    summ["engine"] = engine
+    summ["scenario"] = sc.name
+    summ["expect_failures"] = failures
+    paths = write_run(result, summ, args.out, sc.name, figure=not args.no_figure,
+                      title=f"{sc.name} ({engine})")
+    print(f"{sc.name}: {describe(summ)}")
+    for kind, p in paths.items():
+        print(f"  {kind}: {p}")
+    for f in failures:
+        print(f"  FAILED {f}", file=sys.stderr)
+    return 1 if failures else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation", description=__doc__)
     parser.add_argument("--version", action="version", version=f"formation {fl.__version__}")
@@ -58,6 +99,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--omega-max", type=float, default=2.0, help="turn-rate limit, rad/s")
     p.add_argument("--bound", type=float, default=3.0, help="excursion bound s_max/s0")
     p.set_defaults(func=_cmd_plan)
+
+    r = sub.add_parser("run", help="run a scenario file in-process and write its outputs")
+    r.add_argument("scenario", help="TOML scenario (see docs/scenarios.md)")
+    r.add_argument("--engine", choices=["pymunk", "vector"], help="default: the file's")
+    r.add_argument("--out", default="runs", help="output directory (default: runs)")
+    r.add_argument("--no-figure", action="store_true", help="skip the PNG")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_cmd_run)
     return parser
 
 

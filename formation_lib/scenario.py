@@ -1,0 +1,546 @@
+"""Scenario files (TOML): robots, formation, laws, obstacles, events, expectations.
+
+The format is documented in ``docs/scenarios.md``. :func:`load_scenario` reads and
+checks a file in full - every problem is reported at once, naming the field and,
+where it can be found, the line - and returns a :class:`Scenario`, whose
+``setup`` runs on either engine. Nothing runs on an invalid scenario: the timed
+events are replayed on the graph at load time, so a split at a root or a
+removal that would stack two slots is caught before the first step.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .avoidance import AvoidanceParams
+from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for
+from .engine import EVENT_KINDS, Event, RobotSpec, Setup
+from .errors import FormationError, ParameterError, ScenarioError
+from .graph import FormationGraph
+from .ids import id_problem
+from .plans import plan_initialization
+from .shapes import SHAPES
+from .tracking import TrackerParams
+
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "EXPECT_KEYS"]
+
+#: Success criteria an ``[expect]`` table may set (angles in the file's unit).
+EXPECT_KEYS = {
+    "max_slot_error": "m", "max_heading_error": "angle", "max_range_error": "m",
+    "max_angle_error": "angle", "min_clearance": "m", "max_contacts": "count",
+}
+_TOP = {"name", "description", "dt", "duration", "angles", "engine", "mode", "substeps",
+        "defaults", "robots", "formation", "leader", "init", "keep", "avoidance", "obstacles",
+        "events", "expect"}
+_ROBOT_KEYS = {"radius", "mass", "v_max", "omega_max", "k_theta", "a_max"}
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """A checked scenario.
+
+    Attributes
+    ----------
+    name : str
+    setup : Setup
+        What the engines run.
+    engine : str
+        The file's preferred engine.
+    expect : dict
+        Success criteria, angles in radians.
+    anchor : tuple or None
+        Static formations: the leader's slot.
+    source : str
+        Where it came from.
+    """
+
+    name: str
+    setup: Setup
+    engine: str = "pymunk"
+    expect: Mapping[str, float] = field(default_factory=dict)
+    anchor: tuple[float, float, float] | None = None
+    description: str = ""
+    source: str = "<string>"
+
+    def check(self, summ: Mapping[str, Any]) -> list[str]:
+        """Which ``[expect]`` criteria a run's summary fails (empty: success)."""
+        out = []
+        e = self.expect
+        deg = math.degrees
+
+        def over(key: str, value: float | None, limit: float, text: str) -> None:
+            if value is None or value > limit:
+                out.append(f"{key}: {text} (limit {limit:g})")
+
+        if "max_slot_error" in e:
+            over("max_slot_error", summ["max_slot_error"], e["max_slot_error"],
+                 f"{summ['max_slot_error']:.4g} m")
+        if "max_range_error" in e:
+            over("max_range_error", summ["max_range_error"], e["max_range_error"],
+                 f"{summ['max_range_error']:.4g} m")
+        if "max_heading_error" in e:
+            over("max_heading_error", summ["max_heading_error_deg"], deg(e["max_heading_error"]),
+                 f"{summ['max_heading_error_deg']:.4g} deg")
+        if "max_angle_error" in e:
+            over("max_angle_error", summ["max_angle_error_deg"], deg(e["max_angle_error"]),
+                 f"{summ['max_angle_error_deg']:.4g} deg")
+        if "min_clearance" in e:
+            c = summ["min_clearance"]
+            if c is not None and c < e["min_clearance"]:
+                out.append(f"min_clearance: {c:.4g} m (limit {e['min_clearance']:g})")
+        if "max_contacts" in e and summ["contacts"] > e["max_contacts"]:
+            out.append(f"max_contacts: {summ['contacts']} (limit {e['max_contacts']:g})")
+        if summ.get("errors"):
+            out.append(f"{len(summ['errors'])} event(s) failed: "
+                       + "; ".join(x["detail"]["message"].splitlines()[0]
+                                   for x in summ["errors"]))
+        return out
+
+
+class _Reader:
+    """Collects problems while reading nested TOML values, with field paths."""
+
+    def __init__(self, text: str, angles: str) -> None:
+        self.text = text
+        self.lines = text.splitlines()
+        self.problems: list[str] = []
+        self.k = math.pi / 180 if angles == "degrees" else 1.0
+
+    def where(self, path: tuple[Any, ...]) -> str:
+        line = self._locate(path)
+        name = "".join(f"[{p}]" if isinstance(p, int) else (f".{p}" if i else str(p))
+                       for i, p in enumerate(path))
+        return f"{name} (line {line})" if line else name
+
+    def _locate(self, path: tuple[Any, ...]) -> int | None:
+        # Best effort: the table header, then the key after it.
+        start = 0
+        keys = list(path)
+        if len(keys) >= 2 and isinstance(keys[1], int):
+            hdr = re.compile(rf"^\s*\[\[\s*{re.escape(str(keys[0]))}\s*\]\]")
+            hits = [i for i, ln in enumerate(self.lines) if hdr.match(ln)]
+            if keys[1] < len(hits):
+                start = hits[keys[1]]
+            keys = keys[2:]
+        elif len(keys) >= 2:
+            hdr = re.compile(rf"^\s*\[\s*{re.escape(str(keys[0]))}\s*\]")
+            hits = [i for i, ln in enumerate(self.lines) if hdr.match(ln)]
+            if hits:
+                start = hits[0]
+                keys = keys[1:]
+        if not keys:
+            return start + 1
+        key = re.compile(rf"^\s*{re.escape(str(keys[0]))}\s*=")
+        for i in range(start, len(self.lines)):
+            if key.match(self.lines[i]):
+                return i + 1
+        return None
+
+    def bad(self, path: tuple[Any, ...], msg: str) -> None:
+        self.problems.append(f"{self.where(path)}: {msg}")
+
+    def num(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...], default: Any = None,
+            *, positive: bool = False, angle: bool = False, required: bool = False
+            ) -> float | None:
+        if key not in tbl:
+            if required:
+                self.bad((*path, key), "is required")
+            return default
+        v = tbl[key]
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            self.bad((*path, key), f"must be a finite number, got {v!r}")
+            return default
+        if positive and not v > 0:
+            self.bad((*path, key), f"must be > 0, got {v!r}")
+            return default
+        return float(v) * (self.k if angle else 1.0)
+
+    def vec(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...], n: int,
+            angle_last: bool = False, required: bool = True) -> tuple[float, ...] | None:
+        if key not in tbl:
+            if required:
+                self.bad((*path, key), "is required")
+            return None
+        v = tbl[key]
+        if (not isinstance(v, list) or len(v) != n
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           and math.isfinite(x) for x in v)):
+            self.bad((*path, key), f"must be a list of {n} finite numbers, got {v!r}")
+            return None
+        out = [float(x) for x in v]
+        if angle_last:
+            out[-1] *= self.k
+        return tuple(out)
+
+    def choice(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...],
+               options: tuple[str, ...], default: str) -> str:
+        v = tbl.get(key, default)
+        if v not in options:
+            self.bad((*path, key), f"must be one of {list(options)}, got {v!r}")
+            return default
+        return str(v)
+
+    def table(self, tbl: Mapping[str, Any], key: str, allowed: set[str] | None = None
+              ) -> dict[str, Any]:
+        v = tbl.get(key, {})
+        if not isinstance(v, dict):
+            self.bad((key,), f"must be a table, got {type(v).__name__}")
+            return {}
+        if allowed is not None:
+            for k in sorted(set(v) - allowed):
+                self.bad((key, k), f"unknown key (known: {sorted(allowed)})")
+        return v
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file.
+
+    Raises
+    ------
+    ScenarioError
+        Listing every problem, each with its field and line.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario {str(p)!r}", [str(exc)]) from None
+    return parse_scenario(text, source=str(p))
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """Check a scenario given as TOML text (see :func:`load_scenario`)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML", [str(exc)]) from None
+    angles = doc.get("angles", "radians")
+    rd = _Reader(text, angles if angles in ("radians", "degrees") else "radians")
+    if angles not in ("radians", "degrees"):
+        rd.bad(("angles",), f"must be 'radians' or 'degrees', got {angles!r}")
+    for k in sorted(set(doc) - _TOP):
+        rd.bad((k,), f"unknown key (known: {sorted(_TOP)})")
+    name = str(doc.get("name", Path(source).stem))
+    dt = rd.num(doc, "dt", (), 0.05, positive=True) or 0.05
+    duration = rd.num(doc, "duration", (), None, positive=True, required=True) or 1.0
+    engine = rd.choice(doc, "engine", (), ("pymunk", "vector"), "pymunk")
+    mode = rd.choice(doc, "mode", (), ("kinematic", "dynamic"), "kinematic")
+    substeps = doc.get("substeps", 4)
+    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
+        rd.bad(("substeps",), f"must be an integer >= 1, got {substeps!r}")
+        substeps = 4
+
+    robots = _robots(rd, doc)
+    ids = [r.id for r in robots]
+    init = rd.table(doc, "init", {"law", "sequential", "via_line", "handover", "m", "a"})
+    keep = rd.table(doc, "keep", {"law", "k_s", "K"})
+    init_law = rd.choice(init, "law", ("init",), ("lnf", *INIT_LAWS), "lnf")
+    static = init_law == "lnf"
+    keep_law = rd.choice(keep, "law", ("keep",), KEEP_LAWS, "pursuit")
+    leader = rd.table(doc, "leader", {"motion", "speed", "heading", "radius", "waypoints",
+                                      "loop"})
+    motion = _motion(rd, leader)
+    if static and motion["motion"] != "stationary":
+        rd.bad(("init", "law"), "'lnf' is static initialization: the leader must be "
+                                "stationary (set [init].law to a mobile law)")
+    K = rd.num(keep, "K", ("keep",), 1.5)
+    if K is not None and not 1.0 <= K <= 2.0:
+        rd.bad(("keep", "K"), f"must be in [1, 2] (eq. 24), got {K}")
+    form = rd.table(doc, "formation")
+    anchor = rd.vec(form, "anchor", ("formation",), 3, angle_last=True, required=static)
+    graph, order_given = _formation(rd, form, ids)
+    laws = LawConfig(static=static, anchor=anchor, motion=motion,
+                     init="none" if static else init_law, keep=keep_law,
+                     k_s=rd.num(keep, "k_s", ("keep",), 0.5) or 0.0, K=K or 1.5,
+                     handover=rd.num(init, "handover", ("init",), 0.05, positive=True) or 0.05,
+                     printed={"m": rd.num(init, "m", ("init",), 0.3, positive=True) or 0.3,
+                              "a": rd.num(init, "a", ("init",), 1.0, positive=True) or 1.0})
+    avoidance = _avoidance(rd, doc)
+    circles, segments = _obstacles(rd, doc)
+    events = _events(rd, doc)
+    expect = _expect(rd, doc)
+    if rd.problems:
+        raise ScenarioError(f"{source}: invalid scenario", rd.problems)
+    assert graph is not None
+
+    plan = None
+    sequential = bool(init.get("sequential", False))
+    if static and anchor is not None and (not order_given or sequential):
+        poses = {r.id: r.pose for r in robots if r.id in graph.ids}
+        shape = form.get("shape")
+        if shape is None:
+            rd.bad(("init", "sequential"), "needs a named [formation].shape")
+        else:
+            try:
+                plan = plan_initialization(
+                    poses, shape, anchor=anchor, spacing=float(form.get("spacing", 1.0)),
+                    architecture=form.get("architecture", "global"), sequential=sequential,
+                    via_line=init.get("via_line"), orientation=float(form.get("orientation", 0))
+                    * rd.k, **dict(form.get("options", {})))
+                graph = plan.graph
+            except FormationError as exc:
+                rd.bad(("formation",), str(exc))
+    try:
+        commands_for(graph, laws)
+    except (FormationError, ParameterError) as exc:
+        rd.bad(("formation",), f"{exc} (with [keep].law = {keep_law!r})")
+    _replay_events(rd, graph, events, laws)
+    if rd.problems:
+        raise ScenarioError(f"{source}: invalid scenario", rd.problems)
+    setup = Setup(robots=tuple(robots), graph=graph, laws=laws, dt=dt, duration=duration,
+                  plan=plan,
+                  circles=circles, segments=segments, avoidance=avoidance,
+                  events=tuple(events), mode=mode, substeps=substeps, name=name)
+    return Scenario(name=name, setup=setup, engine=engine, expect=expect, anchor=anchor,
+                    description=str(doc.get("description", "")), source=source)
+
+
+def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
+    defaults = rd.table(doc, "defaults", _ROBOT_KEYS)
+    raw = doc.get("robots")
+    if not isinstance(raw, list) or not raw:
+        rd.bad(("robots",), "needs at least one [[robots]] entry")
+        return []
+    out = []
+    seen: set[str] = set()
+    for k, r in enumerate(raw):
+        path = ("robots", k)
+        if not isinstance(r, dict):
+            rd.bad(path, "must be a table")
+            continue
+        for key in sorted(set(r) - _ROBOT_KEYS - {"id", "pose"}):
+            rd.bad((*path, key), "unknown key")
+        rid = r.get("id")
+        if (p := id_problem(rid)) is not None:
+            rd.bad((*path, "id"), p)
+            continue
+        if rid in seen:
+            rd.bad((*path, "id"), f"duplicate id {rid!r}")
+        seen.add(rid)
+        pose = rd.vec(r, "pose", path, 3, angle_last=True)
+        vals = {**defaults, **{kk: r[kk] for kk in _ROBOT_KEYS if kk in r}}
+        num = {kk: rd.num(vals, kk, path, None, positive=True) for kk in _ROBOT_KEYS}
+        try:
+            trk = TrackerParams(v_max=num["v_max"] or 1.0, omega_max=num["omega_max"] or 2.0,
+                                k_theta=num["k_theta"] or 4.0, a_max=num["a_max"])
+        except ParameterError as exc:
+            rd.bad(path, str(exc))
+            continue
+        if pose is not None:
+            out.append(RobotSpec(id=rid, pose=pose, radius=num["radius"] or 0.25,  # type: ignore[arg-type]
+                                 mass=num["mass"] or 10.0, tracker=trk))
+    return out
+
+
+def _motion(rd: _Reader, leader: Mapping[str, Any]) -> dict[str, Any]:
+    m = rd.choice(leader, "motion", ("leader",), MOTIONS, "stationary")
+    out: dict[str, Any] = {"motion": m}
+    if m != "stationary":
+        out["speed"] = rd.num(leader, "speed", ("leader",), 0.5, positive=True)
+    if "heading" in leader:
+        out["heading"] = rd.num(leader, "heading", ("leader",), 0.0, angle=True)
+    if m == "circle":
+        r = rd.num(leader, "radius", ("leader",), None, required=True)
+        if r == 0:
+            rd.bad(("leader", "radius"), "must be non-zero (> 0 turns left)")
+        out["radius"] = r
+    if m == "waypoints":
+        w = leader.get("waypoints")
+        if (not isinstance(w, list) or not w or not all(
+                isinstance(p, list) and len(p) == 2
+                and all(isinstance(c, (int, float)) and math.isfinite(c) for c in p) for p in w)):
+            rd.bad(("leader", "waypoints"), "must be a list of [x, y] points")
+        else:
+            out["waypoints"] = [[float(a), float(b)] for a, b in w]
+        out["loop"] = bool(leader.get("loop", False))
+    return out
+
+
+def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
+               ) -> tuple[FormationGraph | None, bool]:
+    allowed = {"shape", "spacing", "architecture", "orientation", "options", "order", "anchor",
+               "ids", "A", "D", "Gamma"}
+    for k in sorted(set(form) - allowed):
+        rd.bad(("formation", k), f"unknown key (known: {sorted(allowed)})")
+    if "A" in form:
+        gid = form.get("ids", ids)
+        G = form.get("Gamma")
+        try:
+            Gr = (np.asarray(G, dtype=float) * rd.k).tolist() if G is not None else G
+        except (TypeError, ValueError):
+            Gr = G
+        try:
+            return FormationGraph.from_dict({"ids": gid, "A": form.get("A"), "D": form.get("D"),
+                                             "Gamma": Gr}), True
+        except FormationError as exc:
+            for p in exc.problems or [str(exc)]:
+                rd.bad(("formation",), p)
+            return None, True
+    shape = form.get("shape")
+    if shape not in SHAPES:
+        rd.bad(("formation", "shape"), f"must be one of {sorted(SHAPES)} (or give A, D, Gamma),"
+                                       f" got {shape!r}")
+        return None, False
+    order = form.get("order")
+    if order is not None and (not isinstance(order, list)
+                              or sorted(map(str, order)) != sorted(ids)):
+        rd.bad(("formation", "order"), f"must list every robot id once, got {order!r}")
+        order = None
+    arch = rd.choice(form, "architecture", ("formation",), ("global", "local"), "global")
+    spacing = rd.num(form, "spacing", ("formation",), 1.0, positive=True) or 1.0
+    orient = rd.num(form, "orientation", ("formation",), 0.0, angle=True) or 0.0
+    options = dict(form.get("options", {}))
+    for k in ("angle", "span"):
+        if k in options and isinstance(options[k], (int, float)):
+            options[k] = float(options[k]) * rd.k
+    try:
+        g = FormationGraph.from_shape(order or ids, shape, spacing=spacing, architecture=arch,
+                                      orientation=orient, **options)
+    except FormationError as exc:
+        for p in exc.problems or [str(exc)]:
+            rd.bad(("formation",), p)
+        return None, order is not None
+    return g, order is not None
+
+
+def _avoidance(rd: _Reader, doc: Mapping[str, Any]) -> AvoidanceParams | None:
+    a = rd.table(doc, "avoidance", {"enabled", "horizon", "margin", "clearance"})
+    if not a.get("enabled", bool(a)):
+        return None
+    try:
+        return AvoidanceParams(horizon=rd.num(a, "horizon", ("avoidance",), 4.0) or 4.0,
+                               margin=rd.num(a, "margin", ("avoidance",), math.radians(5),
+                                             angle=True) or 0.0,
+                               clearance=rd.num(a, "clearance", ("avoidance",), 0.05) or 0.0)
+    except ParameterError as exc:
+        rd.bad(("avoidance",), str(exc))
+        return None
+
+
+def _obstacles(rd: _Reader, doc: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    circles, segments = [], []
+    raw = doc.get("obstacles", [])
+    if not isinstance(raw, list):
+        rd.bad(("obstacles",), "must be an array of tables [[obstacles]]")
+        raw = []
+    for k, o in enumerate(raw):
+        path = ("obstacles", k)
+        if not isinstance(o, dict) or len(set(o) & {"circle", "segment"}) != 1:
+            rd.bad(path, "needs exactly one of circle = [x, y, r] or "
+                         "segment = [x1, y1, x2, y2, r]")
+            continue
+        if "circle" in o:
+            c = rd.vec(o, "circle", path, 3)
+            if c is not None and not c[2] > 0:
+                rd.bad((*path, "circle"), "radius must be > 0")
+            elif c is not None:
+                circles.append(c)
+        else:
+            s = rd.vec(o, "segment", path, 5)
+            if s is not None and not s[4] >= 0:
+                rd.bad((*path, "segment"), "half-thickness must be >= 0")
+            elif s is not None:
+                segments.append(s)
+    return (np.array(circles, dtype=float).reshape(-1, 3),
+            np.array(segments, dtype=float).reshape(-1, 5))
+
+
+_EVENT_ARGS: dict[str, dict[str, str]] = {
+    "reshape": {},
+    "split": {"at": "id"},
+    "rejoin": {"sub_leader": "id", "leader": "id", "range": "num", "angle": "angle"},
+    "add": {"id": "id", "pose": "pose"},
+    "remove": {"id": "id"},
+    "set_leader": {"follower": "id", "leader": "id", "range": "num", "angle": "angle"},
+}
+
+
+def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
+    raw = doc.get("events", [])
+    out = []
+    if not isinstance(raw, list):
+        rd.bad(("events",), "must be an array of tables [[events]]")
+        return out
+    for k, e in enumerate(raw):
+        path = ("events", k)
+        if not isinstance(e, dict):
+            rd.bad(path, "must be a table")
+            continue
+        t = rd.num(e, "t", path, None, required=True)
+        kind = e.get("kind")
+        if kind not in EVENT_KINDS:
+            rd.bad((*path, "kind"), f"must be one of {list(EVENT_KINDS)}, got {kind!r}")
+            continue
+        args = {kk: v for kk, v in e.items() if kk not in ("t", "kind")}
+        for name, typ in _EVENT_ARGS[kind].items():
+            if name not in args:
+                rd.bad((*path, name), f"is required for a {kind!r} event")
+            elif typ == "id" and (p := id_problem(args[name])) is not None:
+                rd.bad((*path, name), p)
+            elif typ in ("num", "angle"):
+                v = rd.num(args, name, path, None, angle=typ == "angle")
+                if v is not None:
+                    args[name] = v
+            elif typ == "pose":
+                v = rd.vec(args, name, path, 3, angle_last=True)
+                if v is not None:
+                    args[name] = list(v)
+        if kind == "add":
+            for name in ("range", "angle"):
+                if name in args:
+                    args[name] = rd.num(args, name, path, 0.0, angle=name == "angle")
+        if kind == "reshape":
+            if "shape" in args and args["shape"] not in SHAPES:
+                rd.bad((*path, "shape"), f"must be one of {sorted(SHAPES)}")
+            if "orientation" in args:
+                args["orientation"] = rd.num(args, "orientation", path, 0.0, angle=True)
+            if "Gamma" in args:
+                args["Gamma"] = (np.asarray(args["Gamma"], dtype=float) * rd.k).tolist()
+        if t is not None:
+            out.append(Event(t=t, kind=kind, args=args))
+    return out
+
+
+def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
+                   laws: LawConfig) -> None:
+    g = graph
+    for ev in sorted(events, key=lambda e: e.t):
+        a = dict(ev.args)
+        try:
+            if ev.kind == "reshape":
+                g = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
+                     else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
+            elif ev.kind == "split":
+                g = g.split(a["at"])
+            elif ev.kind == "rejoin":
+                g = g.rejoin(a["sub_leader"], a["leader"], a["range"], a["angle"])
+            elif ev.kind == "set_leader":
+                g = g.set_leader(a["follower"], a["leader"], a["range"], a["angle"])
+            elif ev.kind == "add":
+                g = g.add_robot(a["id"], a.get("leader"), a.get("range", 0.0), a.get("angle", 0.0))
+            elif ev.kind == "remove":
+                g = g.remove_robot(a["id"])
+            if not laws.static:
+                commands_for(g, laws)
+        except (FormationError, ParameterError, TypeError) as exc:
+            rd.bad(("events", events.index(ev)), f"{ev.kind} at t = {ev.t:g} s fails: {exc}")
+            return
+
+
+def _expect(rd: _Reader, doc: Mapping[str, Any]) -> dict[str, float]:
+    e = rd.table(doc, "expect", set(EXPECT_KEYS))
+    out = {}
+    for k, unit in EXPECT_KEYS.items():
+        if k in e:
+            v = rd.num(e, k, ("expect",), None, angle=unit == "angle")
+            if v is not None:
+                out[k] = v
+    return out
