@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ParameterError
 
-__all__ = ["AvoidanceParams", "collision_cone", "avoid"]
+__all__ = ["AvoidanceParams", "collision_cone", "avoid", "safe_speed"]
 
 Array = NDArray[np.float64]
 
@@ -41,12 +41,16 @@ class AvoidanceParams:
         Added to every combined radius, m.
     ring : int
         Extra candidate headings spread evenly around the circle.
+    brake_horizon : float
+        The velocity the body actually has (along its current heading, which
+        lags the command) must be clear for this long, s; else it slows down.
     """
 
     horizon: float = 4.0
     margin: float = math.radians(5.0)
     clearance: float = 0.05
     ring: int = 36
+    brake_horizon: float = 1.0
 
     def __post_init__(self) -> None:
         if not (self.horizon > 0 and self.margin >= 0 and self.clearance >= 0 and self.ring >= 0):
@@ -144,13 +148,8 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
         return float(v_cmd), float(theta_cmd), False
 
     def threatened(vel: Array) -> Array:
-        # vel: (C, 2) candidate robot velocities -> (C,) any threat within horizon.
-        rel = vel[:, None, :] - vb[None, :, :]
-        inside, t, _ = collision_cone(np.broadcast_to(d, rel.shape), rel, R[None, :])
         # Overlapping already: a velocity that still closes the range is a threat.
-        closing = np.sum(rel * d[None], axis=-1) > 0
-        over = s[None, :] <= R[None, :]
-        return np.any((inside & (t <= prm.horizon) & ~over) | (over & closing), axis=1)
+        return _threat(d, vb, R, vel, prm.horizon)
 
     want = v_cmd * np.array([math.cos(theta_cmd), math.sin(theta_cmd)])
     if not threatened(want[None])[0]:
@@ -159,16 +158,21 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
     half = np.arcsin(np.clip(R / np.maximum(s, 1e-300), 0.0, 1.0))
     edges = np.concatenate([gamma + half + prm.margin, gamma - half - prm.margin])
     vb2 = np.concatenate([vb, vb])
-    # Robot velocity v_cmd e(theta) with relative velocity along edge psi:
-    # |vb + lam e(psi)| = v_cmd, lam >= 0.
     e = np.stack([np.cos(edges), np.sin(edges)], axis=-1)
     be = np.sum(vb2 * e, axis=-1)
-    disc = be * be - np.sum(vb2 * vb2, axis=-1) + v_cmd * v_cmd
-    lam = -be + np.sqrt(np.maximum(disc, 0.0))
-    ok = (disc >= 0) & (lam >= 0)
-    cand = vb2[ok] + lam[ok, None] * e[ok]
     ring = np.linspace(-math.pi, math.pi, prm.ring, endpoint=False) + theta_cmd
-    cand = np.concatenate([cand, v_cmd * np.stack([np.cos(ring), np.sin(ring)], axis=-1)])
+    ring_e = np.stack([np.cos(ring), np.sin(ring)], axis=-1)
+    parts = []
+    # At the commanded speed first, then at half of it (a slower pass often fits
+    # where the full-speed one does not).
+    for speed in (v_cmd, 0.5 * v_cmd):
+        # Robot velocity speed e(theta) with relative velocity along edge psi:
+        # |vb + lam e(psi)| = speed, lam >= 0.
+        disc = be * be - np.sum(vb2 * vb2, axis=-1) + speed * speed
+        lam = -be + np.sqrt(np.maximum(disc, 0.0))
+        ok = (disc >= 0) & (lam >= 0)
+        parts += [vb2[ok] + lam[ok, None] * e[ok], speed * ring_e]
+    cand = np.concatenate(parts)
     free = ~threatened(cand)
     if not free.any():
         return 0.0, float(theta_cmd), True
@@ -179,3 +183,44 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
     cost = np.sum((cand - want) ** 2, axis=1) + 1e-9 * (turn > 0)
     best = cand[int(np.argmin(cost))]
     return float(np.hypot(*best)), float(math.atan2(best[1], best[0])), True
+
+
+def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> Array:
+    """(C,) whether each candidate robot velocity (C, 2) meets a threat within horizon."""
+    s = np.hypot(d[:, 0], d[:, 1])
+    rel = vel[:, None, :] - vb[None, :, :]
+    inside, t, _ = collision_cone(np.broadcast_to(d, rel.shape), rel, R[None, :])
+    closing = np.sum(rel * d[None], axis=-1) > 0
+    over = s[None, :] <= R[None, :]
+    return np.any((inside & (t <= horizon) & ~over) | (over & closing), axis=1)
+
+
+def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike,
+               obstacle_radii: ArrayLike, obstacle_vel: ArrayLike | None = None,
+               params: AvoidanceParams | None = None) -> float:
+    """The largest of ``v, v/2, v/4, 0`` whose motion along the *current* heading is
+    clear for ``params.brake_horizon``.
+
+    :func:`avoid` chooses a safe command, but a unicycle turns to it over time and
+    meanwhile moves along its present heading; this filter keeps that motion
+    from running into what the command steers around.
+
+    Examples
+    --------
+    >>> safe_speed([0.0, 0.0, 0.0], 1.0, 0.25, obstacles=[[0.9, 0.0]], obstacle_radii=[0.25])
+    0.25
+    """
+    prm = params or AvoidanceParams()
+    p = np.asarray(pose, dtype=float)
+    obs = np.asarray(obstacles, dtype=float).reshape(-1, 2)
+    if len(obs) == 0 or not v > 0:
+        return float(v)
+    vb = (np.zeros_like(obs) if obstacle_vel is None
+          else np.asarray(obstacle_vel, dtype=float).reshape(-1, 2))
+    R = np.asarray(obstacle_radii, dtype=float).reshape(-1) + radius + prm.clearance
+    d = obs - p[None, :2]
+    heading = np.array([math.cos(p[2]), math.sin(p[2])])
+    speeds = np.array([v, v / 2, v / 4])
+    bad = _threat(d, vb, R, speeds[:, None] * heading[None], prm.brake_horizon)
+    ok = np.flatnonzero(~bad)
+    return float(speeds[ok[0]]) if len(ok) else 0.0

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap
 from .approach import direct_command, plan_direct, relative_command_printed, slot_point
-from .avoidance import AvoidanceParams, avoid
+from .avoidance import AvoidanceParams, avoid, safe_speed
 from .commands import Command
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
@@ -286,6 +286,15 @@ class FleetController:
         v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=self.v_max, omega_max=self.w_max,
                             k_theta=self.k_th, a_max=a_max, v_prev=V[:, 0], dt=self.dt,
                             omega_ff=ff)
+        if self.avoidance is not None and neighbours is not None:
+            # The body moves along its current heading while it turns to the
+            # command: that motion must be clear too.
+            for i in np.flatnonzero((v > 0) & act):
+                nb = neighbours[i]
+                if nb is not None and len(nb.radii):
+                    v[i] = safe_speed(P[i], float(v[i]), float(self.radius[i]),
+                                      obstacles=nb.centres, obstacle_radii=nb.radii,
+                                      obstacle_vel=nb.velocities, params=self.avoidance)
         idle = ~act | (law == L_IDLE)
         v[idle] = 0.0
         w[idle] = 0.0

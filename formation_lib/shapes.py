@@ -162,6 +162,15 @@ def _wedge(n: int, s: float, angle: float = math.radians(30)) -> Array:
                      for k in _alternate(n)])
 
 
+def _echelon(n: int, s: float, angle: float = math.radians(45)) -> Array:
+    """Echelon: a line slanted back from the leader, to its left at ``angle`` rad from -x
+    (negative ``angle``: to the right)."""
+    if not 0 < abs(angle) < math.pi / 2 + 1e-12:
+        raise FormationError("bad shape option",
+                             [f"echelon angle must be in (0, pi/2] in size, got {angle}"])
+    return np.array([[-k * s * math.cos(angle), k * s * math.sin(angle)] for k in range(n)])
+
+
 def _grid(n: int, s: float, cols: int | None = None) -> Array:
     """Grid of ``cols`` columns (default ceil(sqrt(n))), rows behind the front row."""
     c = cols if cols is not None else math.ceil(math.sqrt(n))
@@ -182,6 +191,7 @@ SHAPES: dict[str, Callable[..., Array]] = {
     "polygon": _polygon,
     "diamond": _diamond,
     "wedge": _wedge,
+    "echelon": _echelon,
     "grid": _grid,
 }
 
@@ -241,7 +251,7 @@ def make_shape(name: str, n: int, *, spacing: float = 1.0, architecture: str = "
     ----------
     name : str
         One of :data:`SHAPES`: line, column, circle, arc (``span``), half_circle,
-        polygon (``sides``), diamond, wedge (``angle``), grid (``cols``).
+        polygon (``sides``), diamond, wedge (``angle``), echelon (``angle``), grid (``cols``).
     n : int
         Number of robots.
     spacing : float
