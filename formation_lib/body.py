@@ -205,20 +205,25 @@ class World:
         """Drive every (active) robot at ``(v, omega)`` for ``dt`` seconds."""
         va = np.asarray(v, dtype=float)
         wa = np.asarray(omega, dtype=float)
-        idx = range(len(self.bodies)) if active is None else active
-        for i, k in enumerate(idx):
-            b = self.bodies[k]
-            if self.mode == "kinematic":
+        idx = list(range(len(self.bodies)) if active is None else active)
+        h = dt / self.substeps
+        if self.mode == "kinematic":
+            for i, k in enumerate(idx):
+                b = self.bodies[k]
                 vel = chord_velocity(b.angle, va[i], wa[i], dt)
                 b.velocity = (float(vel[0]), float(vel[1]))
                 b.angular_velocity = float(wa[i])
-            else:
-                ctrl = self.controls[k]
+            for _ in range(self.substeps):
+                self.space.step(h)
+            return
+        for _ in range(self.substeps):
+            # The drive pushes along the body's heading of this substep: that is
+            # what keeps the wheels from slipping sideways while it turns.
+            for i, k in enumerate(idx):
+                b, ctrl = self.bodies[k], self.controls[k]
                 ctrl.position = b.position
                 ctrl.angle = b.angle
                 ctrl.velocity = (float(va[i] * math.cos(b.angle)),
                                  float(va[i] * math.sin(b.angle)))
                 ctrl.angular_velocity = float(wa[i])
-        h = dt / self.substeps
-        for _ in range(self.substeps):
             self.space.step(h)

@@ -70,17 +70,26 @@ class FleetController:
         Enables collision-cone avoidance.
     arrive : tuple of float
         ``(range m, heading rad)`` under which a ``goto`` counts as arrived.
+    replan : float
+        Re-plan an LNF approach each time its range falls below this fraction of
+        the range it was planned from (0 disables). ``v = m s`` with ``m`` fixed by
+        the start makes a far robot crawl in; re-planning from the current pose
+        (``c0`` keeps the heading continuous) raises ``m`` as the range shrinks, so
+        the arrival time grows linearly with the distance, not logarithmically
+        slower with a tiny gain.
     """
 
     def __init__(self, n: int, tracker: TrackerParams | Sequence[TrackerParams], dt: float, *,
                  radius: float | Sequence[float] = 0.25,
                  avoidance: AvoidanceParams | None = None,
-                 arrive: tuple[float, float] = (0.02, math.radians(2.0))) -> None:
+                 arrive: tuple[float, float] = (0.02, math.radians(2.0)),
+                 replan: float = 0.5) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"dt must be finite and > 0, got {dt!r}")
         self.dt = float(dt)
         self.avoidance = avoidance
         self.arrive = arrive
+        self.replan = replan
         self.n = 0
         self._alloc(0)
         trk = [tracker] * n if isinstance(tracker, TrackerParams) else list(tracker)
@@ -91,7 +100,7 @@ class FleetController:
             self.add(t, float(r))
 
     # ----------------------------------------------------------------- storage
-    _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand",
+    _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
                "turn", "prev_cmd", "pm", "pa")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
@@ -141,6 +150,7 @@ class FleetController:
         self.tx[i], self.ty[i], self.tth[i] = leg.target[0], leg.target[1], leg.theta_f
         self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
         self.stop[i] = leg.stop_range if leg.switch_range == 0 else -leg.switch_range
+        self.s0[i] = leg.s0
         self.t0[i] = t
 
     # ----------------------------------------------------------------- commands
@@ -281,7 +291,9 @@ class FleetController:
                 self.avoided[i] = hit
         ff = np.where(self.ff_ok, wrap(th_cmd - self.prev_cmd) / self.dt, 0.0) + w_ff
         self.prev_cmd = th_cmd.copy()
-        self.ff_ok = act & (law != L_IDLE)
+        # A law that gives its own turn rate (a root on a circle) holds the heading
+        # it has: differencing that command would count the turn twice.
+        self.ff_ok = act & (law != L_IDLE) & (w_ff == 0.0)
         a_max = None if np.all(np.isinf(self.a_max)) else self.a_max
         v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=self.v_max, omega_max=self.w_max,
                             k_theta=self.k_th, a_max=a_max, v_prev=V[:, 0], dt=self.dt,
@@ -311,6 +323,19 @@ class FleetController:
             leg = plan_leg(P[i], nxt.target, nxt.theta_f, self._planner(i),
                            switch_fraction=0.0 if last else self._planner(i).waypoint_switch)
             self._set_leg(i, leg, t)
+        if self.replan > 0:
+            # Only a last leg, and not inside the arrival zone.
+            again = ((self.stop[g] >= 0) & np.isfinite(self.stop[g]) & (s > 100 * self.stop[g])
+                     & (s <= self.replan * self.s0[g]))
+            for j in np.flatnonzero(again):
+                i = int(g[j])
+                leg = plan_leg(P[i], (self.tx[i], self.ty[i]), float(self.tth[i]),
+                               self._planner(i))
+                stop_first = self.stop[i]
+                self._set_leg(i, leg, t)
+                # The arrival radius stays the first plan's: re-planning ends where
+                # the line of sight would become noise.
+                self.stop[i] = stop_first
         stop = np.maximum(self.stop[g], 0.0)
         v, th = lnf_command(P[g], np.column_stack([self.tx[g], self.ty[g]]), t - self.t0[g],
                             m=self.m[g], a=self.a[g], c0=self.c0[g], c1=self.c1[g], s_stop=stop)
@@ -360,6 +385,11 @@ class FleetController:
         ready = (self.mode[live] == INIT) & (err < self.hand[live])
         self.mode[live[ready]] = KEEP
         ini = live[self.mode[live] == INIT]
+        if self.replan > 0:
+            e_ini = err[np.searchsorted(live, ini)] if len(ini) else err[:0]
+            again = ini[(self.init[ini] == 0) & self.planned[ini]
+                        & (e_ini <= self.replan * self.s0[ini]) & (e_ini > 2 * self.hand[ini])]
+            self.planned[again] = False
         for i in ini[(~self.planned[ini]) & (self.init[ini] == 0)]:
             j = int(np.flatnonzero(live == i)[0])
             speed_p = abs(LV[i, 0]) + self.rng[i] * abs(LV[i, 1])
@@ -368,6 +398,7 @@ class FleetController:
                               omega_max=float(self.w_max[i]), v0=float(V[i, 0]),
                               point_speed_max=speed_p if budget_ok else 0.95 * self.v_max[i])
             self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
+            self.s0[i] = leg.s0
             self.t0[i] = t
             self.planned[i] = True
         for i in ini[(~self.planned[ini]) & (self.init[ini] == 1)]:

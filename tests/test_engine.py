@@ -1,0 +1,115 @@
+"""Engines: pymunk and vector agree, both are deterministic, events change the formation."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from formation_lib import FormationGraph, TrackerParams
+from formation_lib.commands import LawConfig
+from formation_lib.engine import Event, RobotSpec, Setup, Simulation, simulate
+from formation_lib.metrics import edge_errors, summary
+from formation_lib.scenario import load_scenario
+
+EX = Path(__file__).resolve().parent.parent / "examples"
+
+
+@pytest.mark.parametrize("name", ["ex1_line_init", "ex3_mobile_line_dp"])
+def test_vector_engine_agrees_with_pymunk_kinematic(name: str) -> None:
+    sc = load_scenario(EX / f"{name}.toml")
+    a = simulate(sc.setup, "pymunk")
+    b = simulate(sc.setup, "vector")
+    assert a.contacts == b.contacts == 0
+    d = np.abs(a.poses - b.poses)
+    d[..., 2] = np.abs(np.angle(np.exp(1j * (a.poses[..., 2] - b.poses[..., 2]))))
+    assert np.nanmax(d) <= 1e-6
+
+
+@pytest.mark.parametrize("engine", ["vector", "pymunk"])
+def test_runs_are_deterministic(engine: str) -> None:
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    a = simulate(sc.setup, engine)
+    b = simulate(sc.setup, engine)
+    assert np.array_equal(a.poses, b.poses, equal_nan=True)
+    assert np.array_equal(a.v, b.v) and np.array_equal(a.modes, b.modes)
+
+
+def _column(n: int = 5) -> Setup:
+    ids = [f"r{k}" for k in range(n)]
+    g = FormationGraph.from_shape(ids, "column", spacing=2.0, architecture="local")
+    robots = tuple(RobotSpec(id=r, pose=(-2.0 * k - 0.5, 0.3 * (-1) ** k, 0.0),
+                             tracker=TrackerParams(v_max=1.5)) for k, r in enumerate(ids))
+    laws = LawConfig(motion={"motion": "straight", "speed": 0.5, "heading": 0.0})
+    return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=80.0)
+
+
+def test_one_step_information_delay() -> None:
+    # A follower's law at step k sees its leader's pose of step k-1: after one step
+    # the leader has moved but the follower's first command used the start pose.
+    s = _column(2)
+    sim = Simulation(s, "vector")
+    lead0 = sim.poses()[0].copy()
+    sim.step()
+    assert sim.poses()[0, 0] > lead0[0]
+    c = sim.ctrl
+    assert c.commands[1] is not None and c.commands[1].leader == "r0"
+
+
+def test_remove_reattaches_followers_and_the_column_closes() -> None:
+    s = _column(5)
+    s = Setup(**{**s.__dict__, "events": (Event(t=30.0, kind="remove", args={"id": "r2"}),)})
+    r = simulate(s, "vector")
+    assert r.graph.leader_of("r3") == "r1"
+    assert_allclose(r.graph.edge("r1", "r3"), (4.0, 0.0), atol=1e-12)  # composed offset
+    errs = edge_errors(r.graph, r.ids, r.poses[-1])
+    assert max(abs(e[0]) for e in errs.values()) < 1e-3
+    assert np.all(np.isnan(r.poses[-1, r.ids.index("r2")]))
+    assert any(e["kind"] == "graph" and e["detail"]["why"] == "remove" for e in r.events)
+
+
+def test_split_rejoin_reshape_add_events() -> None:
+    s = _column(4)
+    events = (
+        Event(t=20.0, kind="split", args={"at": "r2"}),
+        Event(t=30.0, kind="rejoin", args={"sub_leader": "r2", "leader": "r0", "range": 2.0,
+                                          "angle": -0.6}),
+        Event(t=40.0, kind="add", args={"id": "new", "pose": [-12.0, 3.0, 0.0],
+                                        "leader": "r3", "range": 2.0, "angle": 0.0}),
+        Event(t=50.0, kind="reshape", args={"shape": "wedge", "spacing": 2.0,
+                                            "architecture": "global"}),
+    )
+    s = Setup(**{**s.__dict__, "events": events, "duration": 140.0})
+    r = simulate(s, "vector")
+    assert r.graph.version == 4
+    assert r.graph.architecture == "global" and len(r.graph) == 5
+    summ = summary(r)
+    assert summ["max_slot_error"] < 0.02, summ["slots"]
+    assert summ["errors"] == []
+
+
+def test_a_failing_event_is_logged_not_fatal() -> None:
+    s = _column(3)
+    s = Setup(**{**s.__dict__, "events": (Event(t=5.0, kind="split", args={"at": "r0"}),),
+                 "duration": 10.0})
+    r = simulate(s, "vector")
+    errs = [e for e in r.events if e["kind"] == "error"]
+    assert errs and "already a root" in errs[0]["detail"]["message"]
+    assert r.graph.version == 0
+
+
+def test_leader_on_a_circle_is_followed() -> None:
+    s = _column(3)
+    laws = LawConfig(motion={"motion": "circle", "speed": 0.5, "radius": 8.0})
+    s = Setup(**{**s.__dict__, "laws": laws, "duration": 120.0})
+    r = simulate(s, "vector")
+    lead = r.poses[:, 0]
+    # The leader's path is the circle of radius 8 m about (x0, y0 + 8).
+    c = np.array([lead[0, 0], lead[0, 1] + 8.0])
+    assert_allclose(np.hypot(*(lead[:, :2] - c).T), 8.0, atol=1e-9)
+    errs = edge_errors(r.graph, r.ids, r.poses[-1])
+    assert max(abs(e[0]) for e in errs.values()) < 0.01  # ranges held while turning
+    assert math.isfinite(summary(r)["min_clearance"])
