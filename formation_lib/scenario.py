@@ -500,8 +500,9 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
         if kind == "reshape":
             if "shape" in args and args["shape"] not in SHAPES:
                 rd.bad((*path, "shape"), f"must be one of {sorted(SHAPES)}")
-            if "orientation" in args:
-                args["orientation"] = rd.num(args, "orientation", path, 0.0, angle=True)
+            for key in ("orientation", "angle", "span"):  # the angles among shape options
+                if key in args:
+                    args[key] = rd.num(args, key, path, 0.0, angle=True)
             if "Gamma" in args:
                 args["Gamma"] = (np.asarray(args["Gamma"], dtype=float) * rd.k).tolist()
         if t is not None:

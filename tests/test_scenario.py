@@ -1,0 +1,112 @@
+"""Scenario files: every example loads; bad files are refused with the field and line."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from formation_lib.errors import ScenarioError
+from formation_lib.scenario import load_scenario, parse_scenario
+
+EX = Path(__file__).resolve().parent.parent / "examples"
+
+GOOD = """
+name = "t"
+angles = "degrees"
+dt = 0.05
+duration = 10.0
+
+[[robots]]
+id = "a"
+pose = [0.0, 0.0, 0.0]
+[[robots]]
+id = "b"
+pose = [-2.0, 0.0, 0.0]
+
+[formation]
+shape = "column"
+spacing = 2.0
+
+[leader]
+motion = "straight"
+speed = 0.5
+
+[init]
+law = "relative"
+
+[keep]
+law = "pursuit"
+"""
+
+
+@pytest.mark.parametrize("path", sorted(EX.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_example_loads(path: Path) -> None:
+    sc = load_scenario(path)
+    assert sc.setup.steps > 0 and sc.expect
+
+
+def test_good_minimal_scenario() -> None:
+    sc = parse_scenario(GOOD)
+    assert sc.setup.graph.leader_of("b") == "a"
+    assert sc.setup.laws.static is False
+
+
+def _problems(text: str) -> list[str]:
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(text)
+    return info.value.problems
+
+
+def test_syntax_error_names_the_line() -> None:
+    probs = _problems(GOOD.replace('speed = 0.5', 'speed = = 0.5'))
+    assert any("line 20" in p for p in probs), probs
+
+
+@pytest.mark.parametrize("edit,expect", [
+    (('pose = [-2.0, 0.0, 0.0]', 'pose = [-2.0, "x", 0.0]'),
+     "robots[1].pose (line 12): must be a list of 3 finite numbers"),
+    (('id = "b"', 'id = "b/c"'), "robots[1].id (line 11): bad id 'b/c'"),
+    (('id = "b"', 'id = "a"'), "duplicate id 'a'"),
+    (('shape = "column"', 'shape = "blob"'), "formation.shape (line 15): must be one of"),
+    (('law = "pursuit"', 'law = "chase"'), "keep.law (line 26): must be one of"),
+    (('duration = 10.0', 'duration = -1.0'), "duration (line 5): must be > 0"),
+    (('speed = 0.5', 'speed = nan'), "leader.speed (line 20): must be a finite number"),
+    (('dt = 0.05', 'dt = 0.05\nwibble = 3'), "wibble (line 5): unknown key"),
+    (('law = "relative"', 'law = "lnf"'), "the leader must be stationary"),
+])
+def test_bad_fields_are_named(edit: tuple[str, str], expect: str) -> None:
+    probs = _problems(GOOD.replace(*edit))
+    assert any(expect in p for p in probs), probs
+
+
+def test_all_problems_at_once() -> None:
+    text = (GOOD.replace('speed = 0.5', 'speed = -1').replace('id = "b"', 'id = "*"')
+            .replace('shape = "column"', 'shape = "nope"'))
+    probs = _problems(text)
+    assert len(probs) >= 3
+
+
+def test_infeasible_keep_law_is_caught_before_running() -> None:
+    # A line abreast puts the leader at +-90 deg: deviated pursuit cannot hold it.
+    probs = _problems(GOOD.replace('shape = "column"', 'shape = "line"'))
+    assert any("|angle| < pi/2" in p for p in probs), probs
+
+
+def test_events_are_replayed_at_load() -> None:
+    bad = GOOD + '\n[[events]]\nt = 3.0\nkind = "split"\nat = "a"\n'
+    probs = _problems(bad)
+    assert any("events[0]" in p and "already a root" in p for p in probs), probs
+    missing = GOOD + '\n[[events]]\nt = 3.0\nkind = "rejoin"\nsub_leader = "b"\n'
+    probs = _problems(missing)
+    assert any("events[0].leader" in p and "is required" in p for p in probs), probs
+    ok = GOOD + ('\n[[events]]\nt = 3.0\nkind = "reshape"\nshape = "echelon"\nspacing = 2.0\n'
+                 'angle = 30.0\n')
+    sc = parse_scenario(ok)
+    assert math.isclose(sc.setup.events[0].args["angle"], math.radians(30.0))
+
+
+def test_unreadable_file() -> None:
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario("/nonexistent/scenario.toml")
