@@ -7,6 +7,8 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["wrap", "angle_diff"]
 
+_TWO_PI = 2.0 * np.pi
+
 
 def wrap(angle: ArrayLike) -> NDArray[np.float64]:
     """Wrap angles to the half-open interval (-pi, pi].
@@ -17,9 +19,10 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
     (3.141592653589793, 3.141592653589793, -1.570796)
     """
     a = np.asarray(angle, dtype=float)
-    # -pi maps to +pi: the interval is closed at +pi so that wrap is idempotent.
-    w = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
-    return w
+    # Rounding is several times faster than np.mod on large arrays; -pi (and the
+    # rounding's other edge) map to +pi so that the interval is (-pi, pi].
+    w = a - _TWO_PI * np.round(a / _TWO_PI)
+    return np.where(w <= -np.pi, w + _TWO_PI, np.where(w > np.pi, w - _TWO_PI, w))
 
 
 def angle_diff(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:

@@ -90,14 +90,14 @@ class FleetController:
         self.avoidance = avoidance
         self.arrive = arrive
         self.replan = replan
+        self.revision = 0  # bumped on every command or robot change (callers cache on it)
         self.n = 0
         self._alloc(0)
         trk = [tracker] * n if isinstance(tracker, TrackerParams) else list(tracker)
         rad = [radius] * n if isinstance(radius, (int, float)) else list(radius)
         if len(trk) != n or len(rad) != n:
             raise ParameterError(f"need {n} trackers and radii, got {len(trk)} and {len(rad)}")
-        for t, r in zip(trk, rad, strict=True):
-            self.add(t, float(r))
+        self._add_many(trk, [float(r) for r in rad])
 
     # ----------------------------------------------------------------- storage
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
@@ -121,22 +121,26 @@ class FleetController:
 
     def add(self, tracker: TrackerParams, radius: float) -> int:
         """Add a robot (idle); returns its index."""
-        k = self.n
+        self._add_many([tracker], [radius])
+        return self.n - 1
+
+    def _add_many(self, trackers: Sequence[TrackerParams], radii: Sequence[float]) -> None:
+        k, m = self.n, len(trackers)
         for name in (*self._FLOATS, *self._INTS, *self._BOOLS):
             arr = getattr(self, name)
-            setattr(self, name, np.append(arr, arr.dtype.type(0)))
-        self.v_max[k] = tracker.v_max
-        self.w_max[k] = tracker.omega_max
-        self.k_th[k] = tracker.k_theta
-        self.a_max[k] = np.inf if tracker.a_max is None else tracker.a_max
-        self.radius[k] = radius
-        self.commands.append(None)
-        self._legs.append(())
-        self._leg_i.append(0)
-        self._waypoints.append(np.zeros((0, 2)))
-        self._loop.append(False)
-        self.n += 1
-        return k
+            setattr(self, name, np.concatenate([arr, np.zeros(m, dtype=arr.dtype)]))
+        self.v_max[k:] = [t.v_max for t in trackers]
+        self.w_max[k:] = [t.omega_max for t in trackers]
+        self.k_th[k:] = [t.k_theta for t in trackers]
+        self.a_max[k:] = [np.inf if t.a_max is None else t.a_max for t in trackers]
+        self.radius[k:] = radii
+        self.commands += [None] * m
+        self._legs += [()] * m
+        self._leg_i += [0] * m
+        self._waypoints += [np.zeros((0, 2))] * m
+        self._loop += [False] * m
+        self.n += m
+        self.revision += 1
 
     @property
     def modes(self) -> list[str]:
@@ -177,6 +181,7 @@ class FleetController:
             else:
                 legs = plan_lnf(p, tgt, float(cmd.target[2]), self._planner(i)).legs
         self.commands[i] = cmd
+        self.revision += 1
         self.law[i] = law
         self.version[i] = cmd.version
         self.ff_ok[i] = False
@@ -379,40 +384,60 @@ class FleetController:
         self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
         self.planned[back] = False
         self.t0[back] = t
-        Ps, Vs = slot_point(LP[live], LV[live, 0], LV[live, 1], range_=self.rng[live],
-                            angle=self.ang[live])
-        err = np.hypot(Ps[:, 0] - P[live, 0], Ps[:, 1] - P[live, 1])
-        ready = (self.mode[live] == INIT) & (err < self.hand[live])
-        self.mode[live[ready]] = KEEP
         ini = live[self.mode[live] == INIT]
+        if len(ini):
+            self._follow_init(t, P, V, LP, LV, ini, v_cmd, th_cmd)
+        kp = live[self.mode[live] == KEEP]
+        for code, law in ((0, "pursuit"), (1, "proportional")):
+            grp = _sel(kp[self.keep[kp] == code])
+            if isinstance(grp, np.ndarray) and not len(grp):
+                continue
+            if law == "pursuit":
+                v, th = deviated_pursuit(P[grp], LP[grp], LV[grp, 0], c0=-self.ang[grp],
+                                         k_s=self.k_s[grp], s_des=self.rng[grp])
+            else:
+                v, th = proportional_angle(P[grp], LP[grp], LV[grp, 0], K=self.K[grp],
+                                           k_s=self.k_s[grp], s_des=self.rng[grp])
+            v_cmd[grp], th_cmd[grp] = v, th
+
+    def _follow_init(self, t: float, P: Array, V: Array, LP: Array, LV: Array, ini: Array,
+                     v_cmd: Array, th_cmd: Array) -> None:
+        Ps, Vs = slot_point(LP[ini], LV[ini, 0], LV[ini, 1], range_=self.rng[ini],
+                            angle=self.ang[ini])
+        err = np.hypot(Ps[:, 0] - P[ini, 0], Ps[:, 1] - P[ini, 1])
+        ready = err < self.hand[ini]
+        if ready.any():
+            self.mode[ini[ready]] = KEEP
+            # Those keep their slot from this step on.
+            self._follow(t, P, V, LP, LV, np.ones(len(P), dtype=bool), ini[ready], v_cmd,
+                         th_cmd)
+            keep = ~ready
+            ini, Ps, Vs, err = ini[keep], Ps[keep], Vs[keep], err[keep]
         if self.replan > 0:
-            e_ini = err[np.searchsorted(live, ini)] if len(ini) else err[:0]
-            again = ini[(self.init[ini] == 0) & self.planned[ini]
-                        & (e_ini <= self.replan * self.s0[ini]) & (e_ini > 2 * self.hand[ini])]
-            self.planned[again] = False
-        for i in ini[(~self.planned[ini]) & (self.init[ini] == 0)]:
-            j = int(np.flatnonzero(live == i)[0])
-            speed_p = abs(LV[i, 0]) + self.rng[i] * abs(LV[i, 1])
-            budget_ok = speed_p < 0.95 * self.v_max[i]
-            leg = plan_direct(P[i], Ps[j], Vs[j], v_max=float(self.v_max[i]),
-                              omega_max=float(self.w_max[i]), v0=float(V[i, 0]),
-                              point_speed_max=speed_p if budget_ok else 0.95 * self.v_max[i])
-            self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
-            self.s0[i] = leg.s0
+            again = ((self.init[ini] == 0) & self.planned[ini]
+                     & (err <= self.replan * self.s0[ini]) & (err > 2 * self.hand[ini]))
+            self.planned[ini[again]] = False
+        for j in np.flatnonzero(~self.planned[ini]):
+            i = int(ini[j])
+            if self.init[i] == 0:
+                speed_p = abs(LV[i, 0]) + self.rng[i] * abs(LV[i, 1])
+                cap = 0.95 * self.v_max[i]
+                leg = plan_direct(P[i], Ps[j], Vs[j], v_max=float(self.v_max[i]),
+                                  omega_max=float(self.w_max[i]), v0=float(V[i, 0]),
+                                  point_speed_max=min(speed_p, cap))
+                self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
+                self.s0[i] = leg.s0
+            else:
+                g = math.atan2(LP[i, 1] - P[i, 1], LP[i, 0] - P[i, 0])
+                self.c1[i] = -(LP[i, 2] + self.ang[i])
+                self.c0[i] = float(wrap(P[i, 2] - 2 * g - self.c1[i]))
+                self.m[i], self.a[i] = self.pm[i], self.pa[i]
             self.t0[i] = t
             self.planned[i] = True
-        for i in ini[(~self.planned[ini]) & (self.init[ini] == 1)]:
-            g = math.atan2(LP[i, 1] - P[i, 1], LP[i, 0] - P[i, 0])
-            self.c1[i] = -(LP[i, 2] + self.ang[i])
-            self.c0[i] = float(wrap(P[i, 2] - 2 * g - self.c1[i]))
-            self.m[i], self.a[i] = self.pm[i], self.pa[i]
-            self.t0[i] = t
-            self.planned[i] = True
-        pos = {int(i): j for j, i in enumerate(live)}
-        d = ini[self.init[ini] == 0]
-        if len(d):
-            jj = [pos[int(i)] for i in d]
-            v, th = direct_command(P[d], Ps[jj], Vs[jj], t - self.t0[d], m=self.m[d],
+        dj = np.flatnonzero(self.init[ini] == 0)
+        if len(dj):
+            d = ini[dj]
+            v, th = direct_command(P[d], Ps[dj], Vs[dj], t - self.t0[d], m=self.m[d],
                                    a=self.a[d], c0=self.c0[d], c1=self.c1[d])
             v_cmd[d], th_cmd[d] = v, th
         pr = ini[self.init[ini] == 1]
@@ -421,14 +446,10 @@ class FleetController:
                                              m=self.m[pr], a=self.a[pr], c0=self.c0[pr],
                                              c1=self.c1[pr])
             v_cmd[pr], th_cmd[pr] = v, th
-        kp = live[self.mode[live] == KEEP]
-        dp = kp[self.keep[kp] == 0]
-        if len(dp):
-            v, th = deviated_pursuit(P[dp], LP[dp], LV[dp, 0], c0=-self.ang[dp], k_s=self.k_s[dp],
-                                     s_des=self.rng[dp])
-            v_cmd[dp], th_cmd[dp] = v, th
-        pa = kp[self.keep[kp] == 1]
-        if len(pa):
-            v, th = proportional_angle(P[pa], LP[pa], LV[pa, 0], K=self.K[pa], k_s=self.k_s[pa],
-                                       s_des=self.rng[pa])
-            v_cmd[pa], th_cmd[pa] = v, th
+
+
+def _sel(idx: NDArray[np.intp]) -> NDArray[np.intp] | slice:
+    """A contiguous index run as a slice: views instead of gathers for big fleets."""
+    if len(idx) > 1 and idx[-1] - idx[0] + 1 == len(idx):
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx

@@ -180,7 +180,7 @@ class _VectorPhysics:
 
     def step(self, v: Array, w: Array, dt: float, alive: NDArray[np.bool_]) -> None:
         new = unicycle_step(self.P, v, w, dt)
-        self.P = np.where(alive[:, None], new, self.P)
+        self.P = new if alive.all() else np.where(alive[:, None], new, self.P)
         if self.track:
             self._contacts(alive)
 
@@ -316,6 +316,8 @@ class Simulation:
         self._motions: dict[str, Mapping[str, Any]] = {}
         self._discs = _obstacle_discs(setup.circles, setup.segments)
         self.runner = PlanRunner(setup.plan) if setup.plan is not None else None
+        self._lead_rev = -1
+        self._lead = np.zeros(0, dtype=np.int64)
         self._t_rec: list[float] = []
         self._rec: list[tuple[Array, Array, Array, NDArray[np.int64]]] = []
         if self.runner is not None:
@@ -429,8 +431,20 @@ class Simulation:
             out[i] = Neighbours(c, vv, rr)
         return out
 
-    def _record(self) -> None:
-        if not self.record and self._rec:
+    def _leaders(self) -> NDArray[np.int64]:
+        # Leader index of every robot (-1: none), rebuilt only when commands change.
+        if self._lead_rev != self.ctrl.revision:
+            lead = np.full(len(self.ids), -1)
+            for i, cmd in enumerate(self.ctrl.commands):
+                if cmd is not None and cmd.leader is not None and cmd.leader in self.index:
+                    lead[i] = self.index[cmd.leader]
+            self._lead, self._lead_rev = lead, self.ctrl.revision
+        return self._lead
+
+    def _record(self, final: bool = False) -> None:
+        if not self.record and not final:
+            return
+        if not self.record:
             self._rec.clear()
             self._t_rec.clear()
         P = np.where(self.alive[:, None], self.poses(), np.nan)
@@ -448,14 +462,12 @@ class Simulation:
             arrived = {self.ids[i] for i in np.flatnonzero(self.ctrl.arrived(P) & self.alive)}
             for st in self.runner.update(arrived):
                 self._goto(st.robot, st.target, st.phase)
-        lead = np.full(len(self.ids), -1)
-        for i, cmd in enumerate(self.ctrl.commands):
-            if cmd is not None and cmd.leader is not None and cmd.leader in self.index:
-                lead[i] = self.index[cmd.leader]
+        lead = self._leaders()
         has = lead >= 0
         ok = has & self.alive[np.maximum(lead, 0)]
-        LP = np.where(has[:, None], P[np.maximum(lead, 0)], P)
-        LV = np.where(has[:, None], self.vel[np.maximum(lead, 0)], 0.0)
+        # Where there is no leader these rows are unused (ok is False there).
+        LP = P[np.maximum(lead, 0)]
+        LV = self.vel[np.maximum(lead, 0)]
         nb = self._neighbours(P) if self.setup.avoidance is not None else None
         v, w = self.ctrl.step(self.t, P, self.vel, LP, LV, ok, nb, active=self.alive)
         self.physics.step(v, w, self.dt, self.alive)
@@ -473,6 +485,8 @@ class Simulation:
         return self.result()
 
     def result(self) -> Result:
+        if not self.record:
+            self._record(final=True)
         n = len(self.ids)
         K = len(self._rec)
 

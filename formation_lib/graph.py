@@ -21,7 +21,7 @@ from .angles import wrap
 from .errors import FormationError
 from .ids import id_problem, validate_id
 
-__all__ = ["FormationGraph", "validate_matrices"]
+__all__ = ["FormationGraph", "validate_edges", "validate_matrices"]
 
 Array = NDArray[np.float64]
 Pose = tuple[float, float, float]
@@ -114,6 +114,81 @@ def validate_matrices(ids: object, A: object, D: object, Gamma: object) -> list[
     return problems
 
 
+def validate_edges(ids: object, edges: Mapping[tuple[str, str], object]) -> list[str]:
+    """Every problem with a formation given as ids and ``{(leader, follower): (range, angle)}``.
+
+    The same checks as :func:`validate_matrices`, in time and memory linear in
+    the robots and edges (a formation of 100 000 robots has no n x n matrix).
+
+    Examples
+    --------
+    >>> validate_edges(["a", "b"], {("a", "b"): (0.0, 0.0), ("b", "b"): (1.0, 0.0)})
+    ["D on edge 'a' -> 'b' is 0.0: must be > 0", "self-loop on 'b'"]
+    """
+    if not isinstance(ids, (list, tuple)):
+        return [f"ids must be a list of robot ids, got {type(ids).__name__}"]
+    problems: list[str] = []
+    seen: set[str] = set()
+    for k, rid in enumerate(ids):
+        p = id_problem(rid)
+        if p is not None:
+            problems.append(f"ids[{k}]: {p}")
+        elif rid in seen:
+            problems.append(f"duplicate id {rid!r} (ids[{k}])")
+        else:
+            seen.add(rid)
+    leaders: dict[str, list[str]] = {}
+    parent: dict[str, str] = {}
+    for key, value in edges.items():
+        if not (isinstance(key, tuple) and len(key) == 2):
+            problems.append(f"edge key {key!r} must be (leader, follower)")
+            continue
+        li, fj = key
+        bad = False
+        for role, rid in (("leader", li), ("follower", fj)):
+            if rid not in seen:
+                problems.append(f"edge {li!r} -> {fj!r}: unknown {role} id {rid!r}")
+                bad = True
+        if bad:
+            continue
+        if li == fj:
+            problems.append(f"self-loop on {li!r}")
+            continue
+        try:
+            rng, ang = float(value[0]), float(value[1])  # type: ignore[index]
+        except (TypeError, ValueError, IndexError):
+            problems.append(f"edge {li!r} -> {fj!r}: (range, angle) must be two numbers")
+            continue
+        if not math.isfinite(rng):
+            problems.append(f"D on edge {li!r} -> {fj!r} is not finite ({rng})")
+        elif not rng > 0:
+            problems.append(f"D on edge {li!r} -> {fj!r} is {rng}: must be > 0")
+        if not math.isfinite(ang):
+            problems.append(f"Gamma on edge {li!r} -> {fj!r} is not finite ({ang})")
+        elif not -math.pi < ang <= math.pi:
+            problems.append(f"Gamma on edge {li!r} -> {fj!r} = {ang} is outside (-pi, pi]")
+        leaders.setdefault(fj, []).append(li)
+        parent[fj] = li
+    for fj, ls in leaders.items():
+        if len(ls) > 1:
+            problems.append(f"follower {fj!r} has {len(ls)} leaders {sorted(ls)}")
+    # With one parent each, a cycle is found by walking up (each node visited once).
+    state: dict[str, int] = {}
+    for start in parent:
+        path: list[str] = []
+        node: str | None = start
+        while node is not None and node not in state:
+            state[node] = 1
+            path.append(node)
+            node = parent.get(node)
+        if node is not None and state.get(node) == 1 and node in path:
+            cyc = path[path.index(node):]
+            problems.append("cycle " + " -> ".join([*reversed(cyc), cyc[-1]]))
+        for n_ in path:
+            state[n_] = 2
+    return problems
+
+
 class FormationGraph:
     """An immutable leader-follower formation: robots, edges with (range, angle), version.
 
@@ -142,29 +217,9 @@ class FormationGraph:
     def __init__(self, ids: Sequence[str], edges: Mapping[tuple[str, str], tuple[float, float]],
                  version: int = 0) -> None:
         ids_l = list(ids)
-        problems: list[str] = []
-        index = {rid: k for k, rid in enumerate(ids_l) if isinstance(rid, str)}
-        for (li, fj) in edges:
-            for role, rid in (("leader", li), ("follower", fj)):
-                if rid not in index:
-                    problems.append(f"edge {li!r} -> {fj!r}: unknown {role} id {rid!r}")
+        problems = validate_edges(ids_l, edges)
         if not isinstance(version, int) or isinstance(version, bool) or version < 0:
             problems.append(f"version must be an integer >= 0, got {version!r}")
-        n = len(ids_l)
-        A = np.zeros((n, n))
-        D = np.zeros((n, n))
-        G = np.zeros((n, n))
-        if not problems:
-            for (li, fj), value in edges.items():
-                i, j = index[li], index[fj]
-                try:
-                    rng, ang = (float(value[0]), float(value[1]))
-                except (TypeError, ValueError, IndexError):
-                    problems.append(f"edge {li!r} -> {fj!r}: (range, angle) must be two numbers")
-                    continue
-                A[i, j], D[i, j], G[i, j] = 1.0, rng, ang
-        if not problems:
-            problems = validate_matrices(ids_l, A, D, G)
         if problems:
             raise FormationError("invalid formation graph", problems)
         g = nx.DiGraph()

@@ -30,8 +30,17 @@ def _chord(v: Array, omega: Array, dt: float) -> tuple[Array, Array]:
     # Over a step at constant (v, omega) the robot moves along an arc whose chord
     # has length v*dt*sinc(omega*dt/2) and direction theta + omega*dt/2. This
     # form has no 0/0 at omega = 0 (np.sinc is sin(pi x)/(pi x)).
-    half = 0.5 * omega * dt
-    return v * dt * np.sinc(half / np.pi), half
+    half = np.asarray(0.5 * omega * dt, dtype=float)
+    # sin(h)/h by its series where |h| is small (error < 1e-16 there) and as the
+    # quotient elsewhere: np.sinc costs a sine and a division for every robot.
+    h2 = half * half
+    s = np.asarray(1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0)))
+    big = np.abs(half) > 1e-2
+    if big.ndim == 0:
+        s = np.sin(half) / half if big else s
+    elif big.any():
+        s[big] = np.sin(half[big]) / half[big]
+    return v * dt * s, half
 
 
 def unicycle_step(pose: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: float) -> Array:
@@ -148,7 +157,9 @@ def relative_geometry(pose_i: ArrayLike, pose_j: ArrayLike) -> tuple[Array, Arra
     pj = np.asarray(pose_j, dtype=float)
     dx = pi_[..., 0] - pj[..., 0]
     dy = pi_[..., 1] - pj[..., 1]
-    return np.hypot(dx, dy), np.arctan2(dy, dx)
+    # sqrt of the sum of squares: np.hypot's overflow care is not needed at
+    # robot scales and costs ten times more on large fleets.
+    return np.sqrt(dx * dx + dy * dy), np.arctan2(dy, dx)
 
 
 def relative_rates(

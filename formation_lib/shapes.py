@@ -228,18 +228,24 @@ def _tree(offsets: Array, architecture: str) -> tuple[int | None, ...]:
         return (None,) + (0,) * (n - 1)
     if architecture != "local":
         raise FormationError("unknown architecture", [f"{architecture!r}; use 'global' or 'local'"])
-    # Grow out from the leader: each robot, nearest the tree first, follows its
-    # nearest robot already in the tree (ties to the lower index).
+    # Grow out from the leader (Prim's algorithm): each robot, nearest the tree
+    # first, follows its nearest robot already in the tree. Distances are rounded
+    # so that float noise does not break ties (first: lowest index).
     parents: list[int | None] = [None] * n
-    inside = [0]
-    rest = list(range(1, n))
-    while rest:
-        d = np.hypot(*(offsets[rest][:, None, :] - offsets[inside][None, :, :]).transpose(2, 0, 1))
-        # Rounded so that float noise does not break ties (first: lowest index).
-        r, c = np.unravel_index(np.argmin(np.round(d, 9)), d.shape)
-        j = rest.pop(int(r))
-        parents[j] = inside[int(c)]
-        inside.append(j)
+    inside = np.zeros(n, dtype=bool)
+    inside[0] = True
+    best = np.round(np.hypot(*(offsets - offsets[0]).T), 9)
+    best[0] = np.inf
+    par = np.zeros(n, dtype=int)
+    for _ in range(n - 1):
+        j = int(np.argmin(best))
+        parents[j] = int(par[j])
+        inside[j] = True
+        best[j] = np.inf
+        d = np.round(np.hypot(*(offsets - offsets[j]).T), 9)
+        closer = ~inside & (d < best)
+        best[closer] = d[closer]
+        par[closer] = j
     return tuple(parents)
 
 

@@ -1,0 +1,1 @@
+"""Benchmarks of formation (``python -m bench``)."""

@@ -1,0 +1,107 @@
+"""Engine throughput: steps per second against N, for the vector and pymunk engines.
+
+A real scenario: N robots in a column (global leader: every robot follows the
+leader directly, so the per-step work is the keeping law for N - 1 followers)
+kept by deviated pursuit behind a leader driving straight, no avoidance,
+contact tracking off in the vector engine (pymunk always detects contacts).
+Prints a table and writes docs/performance.md (section "Engines").
+
+Run: ``python -m bench.engines [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+from datetime import date
+from pathlib import Path
+
+import numpy as np
+
+from formation_lib import FormationGraph, TrackerParams
+from formation_lib.commands import LawConfig
+from formation_lib.engine import RobotSpec, Setup, Simulation
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def setup(n: int) -> Setup:
+    ids = [f"r{k}" for k in range(n)]
+    g = FormationGraph.from_shape(ids, "column", spacing=1.0, architecture="global")
+    rng = np.random.default_rng(0)
+    robots = tuple(RobotSpec(id=r, pose=(-1.0 * k + rng.uniform(-0.1, 0.1),
+                                         rng.uniform(-0.1, 0.1), 0.0),
+                             tracker=TrackerParams(v_max=2.0)) for k, r in enumerate(ids))
+    laws = LawConfig(motion={"motion": "straight", "speed": 0.5, "heading": 0.0}, init="none")
+    return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=1e9)
+
+
+def measure(n: int, engine: str, steps: int, repeats: int) -> tuple[float, float]:
+    """Median steps/s over `repeats` runs of `steps` steps (after 3 warm-up steps)."""
+    s = setup(n)
+    rates = []
+    for _ in range(repeats):
+        sim = Simulation(s, engine, record=False, track_contacts=False)
+        for _ in range(3):
+            sim.step()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            sim.step()
+        rates.append(steps / (time.perf_counter() - t0))
+    return statistics.median(rates), min(rates)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="small N only, for a smoke run")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-write", action="store_true", help="do not update docs/performance.md")
+    args = ap.parse_args(argv)
+    plan = [(10, "vector"), (10, "pymunk"), (100, "vector"), (100, "pymunk"),
+            (1000, "vector"), (1000, "pymunk"), (10000, "vector"), (10000, "pymunk"),
+            (100000, "vector")]
+    if args.quick:
+        plan = [p for p in plan if p[0] <= 100]
+    rows = []
+    for n, engine in plan:
+        steps = max(20, min(2000, int(2e5 / n)))
+        med, worst = measure(n, engine, steps, args.repeats)
+        rows.append((n, engine, med, worst, med * n))
+        print(f"N={n:>6} {engine:>6}: {med:10.1f} steps/s (min {worst:.1f}), "
+              f"{med * n / 1e6:6.2f} M robot-steps/s", flush=True)
+    if not args.no_write and not args.quick:
+        write(rows, args.repeats)
+    return 0
+
+
+def write(rows: list[tuple[int, str, float, float, float]], repeats: int) -> None:
+    lines = [
+        "## Engines (`python -m bench.engines`)",
+        "",
+        f"Measured {date.today().isoformat()} on {platform.machine()}, "
+        f"{platform.python_version()}, {platform.platform()}; median of {repeats} repeats.",
+        "Scenario: a column kept by deviated pursuit behind a leader driving straight "
+        "(global leader), no avoidance, contact tracking off in the vector engine.",
+        "",
+        "| N | engine | steps/s (median) | steps/s (min) | robot-steps/s |",
+        "|---:|---|---:|---:|---:|",
+    ]
+    for n, engine, med, worst, rs in rows:
+        lines.append(f"| {n} | {engine} | {med:.1f} | {worst:.1f} | {rs / 1e6:.2f} M |")
+    section = "\n".join(lines) + "\n"
+    path = ROOT / "docs" / "performance.md"
+    text = path.read_text() if path.exists() else "# Performance\n\n"
+    start = text.find("## Engines")
+    if start >= 0:
+        end = text.find("\n## ", start + 1)
+        text = text[:start] + section + (text[end + 1:] if end >= 0 else "")
+    else:
+        text = text.rstrip() + "\n\n" + section
+    path.write_text(text)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
