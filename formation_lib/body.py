@@ -187,7 +187,7 @@ class World:
 
     def poses(self) -> NDArray[np.float64]:
         """``(N, 3)`` poses, heading wrapped."""
-        out = np.array([(b.position.x, b.position.y, b.angle) for b in self.bodies],
+        out = np.array([(*b.position, b.angle) for b in self.bodies],
                        dtype=float).reshape(-1, 3)
         out[:, 2] = wrap(out[:, 2])
         return out
@@ -208,11 +208,12 @@ class World:
         idx = list(range(len(self.bodies)) if active is None else active)
         h = dt / self.substeps
         if self.mode == "kinematic":
-            for i, k in enumerate(idx):
-                b = self.bodies[k]
-                vel = chord_velocity(b.angle, va[i], wa[i], dt)
-                b.velocity = (float(vel[0]), float(vel[1]))
-                b.angular_velocity = float(wa[i])
+            bodies = [self.bodies[k] for k in idx]
+            angles = np.fromiter((b.angle for b in bodies), dtype=float, count=len(bodies))
+            vel = chord_velocity(angles, va, wa, dt).tolist()  # one vectorised call
+            for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
+                b.velocity = (vx, vy)
+                b.angular_velocity = w
             for _ in range(self.substeps):
                 self.space.step(h)
             return
