@@ -25,12 +25,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .avoidance import AvoidanceParams
-from .commands import Command, LawConfig, commands_for, same_task
+from .commands import Command, LawConfig
 from .controller import FleetController, Neighbours
+from .director import Changes, Director
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .kinematics import unicycle_step
-from .plans import InitPlan, PlanRunner
+from .plans import InitPlan
 from .tracking import TrackerParams
 
 __all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
@@ -309,22 +310,14 @@ class Simulation:
                                     avoidance=setup.avoidance)
         self.alive = np.ones(len(robots), dtype=bool)
         self.vel = np.zeros((len(robots), 2))
-        self.graph = setup.graph
         self.k = 0
-        self.events: list[dict[str, Any]] = []
-        self._pending = sorted(setup.events, key=lambda e: e.t)
-        self._motions: dict[str, Mapping[str, Any]] = {}
         self._discs = _obstacle_discs(setup.circles, setup.segments)
-        self.runner = PlanRunner(setup.plan) if setup.plan is not None else None
         self._lead_rev = -1
         self._lead = np.zeros(0, dtype=np.int64)
         self._t_rec: list[float] = []
         self._rec: list[tuple[Array, Array, Array, NDArray[np.int64]]] = []
-        if self.runner is not None:
-            for step in self.runner.start():
-                self._goto(step.robot, step.target, step.phase)
-        else:
-            self._apply_graph(self.graph, "start")
+        self.director = Director(setup)
+        self._apply(self.director.start(self.t, self._pose_of))
         self._record()
 
     # ----------------------------------------------------------------- helpers
@@ -335,72 +328,36 @@ class Simulation:
     def poses(self) -> Array:
         return self.physics.poses()
 
-    def _log(self, kind: str, **detail: Any) -> None:
-        self.events.append({"t": self.t, "kind": kind, "version": self.graph.version,
-                            "detail": detail})
+    def _pose_of(self, rid: str) -> tuple[float, float, float]:
+        p = self.poses()[self.index[rid]]
+        return (float(p[0]), float(p[1]), float(p[2]))
 
-    def _goto(self, rid: str, target: tuple[float, float, float], phase: str) -> None:
-        i = self.index[rid]
-        cmd = Command(version=self.graph.version, law="goto", target=target)
-        self.ctrl.set_command(i, cmd, self.poses()[i], self.t)
-        self._log("plan_step", robot=rid, target=list(target), phase=phase)
-
-    def _apply_graph(self, graph: FormationGraph, why: str) -> None:
+    def _apply(self, ch: Changes) -> None:
+        for a in ch.added:
+            if a["id"] in self.index:
+                self.director._note(self.t, "error", event="add",
+                                    message=f"robot {a['id']!r} already exists")
+                continue
+            self._add_robot(RobotSpec(id=a["id"], pose=tuple(a["pose"]),  # type: ignore[arg-type]
+                                      radius=float(a.get("radius", self.radii[0])),
+                                      tracker=self.setup.robots[0].tracker))
         P = self.poses()
-        roots = {r: tuple(P[self.index[r]]) for r in graph.roots}
-        cmds = commands_for(graph, self.setup.laws, root_poses=roots, motions=self._motions)
-        for rid, cmd in cmds.items():
+        for rid in ch.removed:
             i = self.index[rid]
-            if not same_task(self.ctrl.commands[i], cmd):
-                self.ctrl.set_command(i, cmd, P[i], self.t)
-        self.graph = graph
-        self._log("graph", why=why, version=graph.version)
+            self.alive[i] = False
+            self.physics.remove(i)
+            self.ctrl.set_command(i, Command(law="idle"), P[i], self.t)
+        for rid, cmd in ch.commands.items():
+            i = self.index[rid]
+            self.ctrl.set_command(i, cmd, P[i], self.t)
 
-    def _event(self, ev: Event) -> None:
-        a = dict(ev.args)
-        g = self.graph
-        try:
-            if ev.kind == "reshape":
-                if "shape" in a:
-                    shape = a.pop("shape")
-                    new = g.reshape_to(shape, **a)
-                else:
-                    new = g.reshape(D=a.get("D"), Gamma=a.get("Gamma"))
-            elif ev.kind == "split":
-                new = g.split(a["at"])
-                P = self.poses()[self.index[a["at"]]]
-                motion = dict(a.get("motion") or {**dict(self.setup.laws.motion),
-                                                  "heading": float(P[2])})
-                self._motions[a["at"]] = motion
-            elif ev.kind == "rejoin":
-                new = g.rejoin(a["sub_leader"], a["leader"], a["range"], a["angle"])
-                self._motions.pop(a["sub_leader"], None)
-            elif ev.kind == "set_leader":
-                new = g.set_leader(a["follower"], a["leader"], a["range"], a["angle"])
-            elif ev.kind == "add":
-                rid = a["id"]
-                if rid in self.index:
-                    raise FormationError("cannot add", [f"robot {rid!r} already exists"])
-                new = g.add_robot(rid, a.get("leader"), a.get("range", 0.0), a.get("angle", 0.0))
-                spec = RobotSpec(id=rid, pose=tuple(a["pose"]),  # type: ignore[arg-type]
-                                 radius=float(a.get("radius", self.radii[0])),
-                                 tracker=self.setup.robots[0].tracker)
-                self._add_robot(spec)
-            elif ev.kind == "remove":
-                rid = a["id"]
-                new = g.remove_robot(rid)
-                i = self.index[rid]
-                self.alive[i] = False
-                self.physics.remove(i)
-                self.ctrl.set_command(i, Command(law="idle"), self.poses()[i], self.t)
-                if self.runner is not None:
-                    self.runner.forget(rid)
-            else:
-                raise FormationError("unknown event", [f"kind {ev.kind!r}"])
-        except (FormationError, ParameterError, KeyError) as exc:
-            self._log("error", event=ev.kind, message=str(exc))
-            return
-        self._apply_graph(new, ev.kind)
+    @property
+    def graph(self) -> FormationGraph:
+        return self.director.graph
+
+    @property
+    def events(self) -> list[dict[str, Any]]:
+        return self.director.log
 
     def _add_robot(self, spec: RobotSpec) -> None:
         self.ids.append(spec.id)
@@ -455,13 +412,12 @@ class Simulation:
     # ----------------------------------------------------------------- stepping
     def step(self) -> None:
         """Advance one step."""
-        while self._pending and self._pending[0].t <= self.t + 1e-9:
-            self._event(self._pending.pop(0))
+        arrived = None
+        if self.director.needs_arrivals:
+            hit = self.ctrl.arrived(self.poses()) & self.alive
+            arrived = {self.ids[i] for i in np.flatnonzero(hit)}
+        self._apply(self.director.step(self.t, self._pose_of, arrived))
         P = self.poses()
-        if self.runner is not None and not self.runner.done:
-            arrived = {self.ids[i] for i in np.flatnonzero(self.ctrl.arrived(P) & self.alive)}
-            for st in self.runner.update(arrived):
-                self._goto(st.robot, st.target, st.phase)
         lead = self._leaders()
         has = lead >= 0
         ok = has & self.alive[np.maximum(lead, 0)]

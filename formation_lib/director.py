@@ -1,0 +1,168 @@
+"""Who does what, when: the formation's graph, its changes and the commands they give.
+
+A :class:`Director` holds the :class:`~formation_lib.graph.FormationGraph`, runs the
+initialization plan and the timed events of a :class:`~formation_lib.engine.Setup`,
+applies changes (reshape, split, rejoin, add, remove, set_leader) and turns each
+graph into robot :class:`~formation_lib.commands.Command` objects. The in-process
+engines and the Zenoh coordinator both drive one, so a change means the same
+thing in both. It never touches physics: it reports robots to add or remove.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from .commands import Command, commands_for, same_task
+from .errors import FormationError, ParameterError
+from .graph import FormationGraph
+from .plans import PlanRunner
+
+__all__ = ["Changes", "Director", "CHANGE_KINDS"]
+
+#: Formation changes (timed events, or requests to the coordinator).
+CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph")
+
+PoseOf = Callable[[str], tuple[float, float, float]]
+
+
+@dataclass
+class Changes:
+    """What a director step asks for.
+
+    Attributes
+    ----------
+    commands : dict
+        New or changed commands, by robot id.
+    added : list of dict
+        Robots to create: ``{"id", "pose", ...}`` (the ``add`` arguments).
+    removed : list of str
+        Robots to take out.
+    """
+
+    commands: dict[str, Command] = field(default_factory=dict)
+    added: list[dict[str, Any]] = field(default_factory=list)
+    removed: list[str] = field(default_factory=list)
+
+    def merge(self, other: Changes) -> None:
+        self.commands.update(other.commands)
+        self.added += other.added
+        self.removed += other.removed
+
+
+class Director:
+    """Graph, plan and events of one formation.
+
+    Parameters
+    ----------
+    setup : Setup
+        (``graph``, ``laws``, ``plan``, ``events`` are used.)
+    """
+
+    def __init__(self, setup: Any) -> None:
+        self.setup = setup
+        self.graph: FormationGraph = setup.graph
+        self.laws = setup.laws
+        self.runner = PlanRunner(setup.plan) if setup.plan is not None else None
+        self.pending = sorted(setup.events, key=lambda e: e.t)
+        self.commands: dict[str, Command] = {}
+        self.motions: dict[str, Mapping[str, Any]] = {}
+        self.log: list[dict[str, Any]] = []
+
+    def _note(self, t: float, kind: str, **detail: Any) -> None:
+        self.log.append({"t": t, "kind": kind, "version": self.graph.version, "detail": detail})
+
+    @property
+    def needs_arrivals(self) -> bool:
+        """Whether :meth:`step` wants to know who arrived (a plan is running)."""
+        return self.runner is not None and not self.runner.done
+
+    def start(self, t: float, pose_of: PoseOf) -> Changes:
+        """The first commands: the plan's first steps, or the graph's commands."""
+        if self.runner is not None:
+            return self._plan_steps(t, self.runner.start())
+        return self._commands(t, self.graph, "start", pose_of)
+
+    def step(self, t: float, pose_of: PoseOf, arrived: set[str] | None = None) -> Changes:
+        """Apply the events due at ``t`` and advance the plan."""
+        out = Changes()
+        while self.pending and self.pending[0].t <= t + 1e-9:
+            ev = self.pending.pop(0)
+            try:
+                out.merge(self.change(ev.kind, dict(ev.args), t, pose_of))
+            except (FormationError, ParameterError, KeyError, TypeError) as exc:
+                self._note(t, "error", event=ev.kind, message=str(exc))
+        if self.runner is not None and not self.runner.done and arrived is not None:
+            out.merge(self._plan_steps(t, self.runner.update(arrived)))
+        return out
+
+    def change(self, kind: str, args: dict[str, Any], t: float, pose_of: PoseOf,
+               expect_version: int | None = None) -> Changes:
+        """Apply one change; raises :class:`FormationError` (nothing changes then)."""
+        if expect_version is not None and expect_version != self.graph.version:
+            raise FormationError("version conflict", [
+                f"expected version {expect_version}, the graph is at {self.graph.version}"])
+        g = self.graph
+        a = dict(args)
+        out = Changes()
+        motion: tuple[str, Mapping[str, Any]] | None = None
+        if kind == "reshape":
+            new = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
+                   else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
+        elif kind == "split":
+            new = g.split(a["at"])
+            heading = pose_of(a["at"])[2]
+            motion = (a["at"], dict(a.get("motion") or {**dict(self.laws.motion),
+                                                         "heading": float(heading)}))
+        elif kind == "rejoin":
+            new = g.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))
+        elif kind == "set_leader":
+            new = g.set_leader(a["follower"], a["leader"], float(a["range"]), float(a["angle"]))
+        elif kind == "add":
+            new = g.add_robot(a["id"], a.get("leader"), float(a.get("range", 0.0)),
+                              float(a.get("angle", 0.0)))
+            if "pose" in a:
+                out.added.append(a)
+        elif kind == "remove":
+            new = g.remove_robot(a["id"])
+            out.removed.append(a["id"])
+            if self.runner is not None:
+                self.runner.forget(a["id"])
+        elif kind == "graph":
+            new = FormationGraph.from_dict({**a, "version": g.version + 1})
+        else:
+            raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
+        # Check the commands before anything is kept: a rejected change changes nothing.
+        saved = dict(self.motions)
+        if motion is not None:
+            self.motions[motion[0]] = motion[1]
+        if kind == "rejoin":
+            self.motions.pop(a["sub_leader"], None)
+        try:
+            cmds = self._commands(t, new, kind, pose_of)
+        except (FormationError, ParameterError):
+            self.motions = saved
+            raise
+        for rid in out.removed:
+            self.commands.pop(rid, None)
+        out.merge(cmds)
+        return out
+
+    def _commands(self, t: float, graph: FormationGraph, why: str, pose_of: PoseOf) -> Changes:
+        roots = {r: pose_of(r) for r in graph.roots} if self.laws.static else None
+        cmds = commands_for(graph, self.laws, root_poses=roots, motions=self.motions)
+        changed = {rid: c for rid, c in cmds.items() if not same_task(self.commands.get(rid), c)}
+        self.graph = graph
+        self.commands.update(cmds)
+        self._note(t, "graph", why=why, version=graph.version)
+        return Changes(commands=changed)
+
+    def _plan_steps(self, t: float, steps: list[Any]) -> Changes:
+        out = Changes()
+        for st in steps:
+            cmd = Command(version=self.graph.version, law="goto", target=st.target)
+            self.commands[st.robot] = cmd
+            out.commands[st.robot] = cmd
+            self._note(t, "plan_step", robot=st.robot, target=list(st.target), phase=st.phase)
+        return out
