@@ -31,7 +31,10 @@ from .proportional import proportional_angle
 from .pursuit import deviated_pursuit
 from .tracking import TrackerParams, track_arrays
 
-__all__ = ["MODES", "FleetController", "Neighbours"]
+__all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE"]
+
+#: Default arrival tolerance of a ``goto``: (range m, heading rad).
+ARRIVE = (0.02, math.radians(2.0))
 
 Array = NDArray[np.float64]
 
@@ -42,6 +45,17 @@ L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = range(5)
 _MOTION = {"stationary": 0, "straight": 1, "circle": 2, "waypoints": 3}
 _INIT = {"direct": 0, "relative": 0, "relative_printed": 1, "none": 2}
 _KEEP = {"pursuit": 0, "proportional": 1}
+
+
+def goto_arrived(pose: ArrayLike, cmd: Command | None,
+                 tol: tuple[float, float] = ARRIVE) -> bool:
+    """Whether a robot running ``goto`` is at its target within ``tol``."""
+    if cmd is None or cmd.law != "goto" or cmd.target is None:
+        return False
+    p = np.asarray(pose, dtype=float)
+    x, y, th = cmd.target
+    return bool(math.hypot(x - p[0], y - p[1]) <= tol[0]
+                and abs(float(wrap(p[2] - th))) <= tol[1])
 
 
 @dataclass(frozen=True)
@@ -82,7 +96,7 @@ class FleetController:
     def __init__(self, n: int, tracker: TrackerParams | Sequence[TrackerParams], dt: float, *,
                  radius: float | Sequence[float] = 0.25,
                  avoidance: AvoidanceParams | None = None,
-                 arrive: tuple[float, float] = (0.02, math.radians(2.0)),
+                 arrive: tuple[float, float] = ARRIVE,
                  replan: float = 0.5) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"dt must be finite and > 0, got {dt!r}")
@@ -226,11 +240,7 @@ class FleetController:
         P = np.asarray(poses, dtype=float).reshape(-1, 3)
         out = np.zeros(self.n, dtype=bool)
         for i in np.flatnonzero(self.law == L_GOTO):
-            cmd = self.commands[i]
-            assert cmd is not None and cmd.target is not None
-            x, y, th = cmd.target
-            out[i] = (math.hypot(x - P[i, 0], y - P[i, 1]) <= self.arrive[0]
-                      and abs(float(wrap(P[i, 2] - th))) <= self.arrive[1])
+            out[i] = goto_arrived(P[i], self.commands[i], self.arrive)
         return out
 
     # ----------------------------------------------------------------- the step

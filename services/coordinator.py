@@ -1,0 +1,399 @@
+"""``formation coordinator``: holds the formation graph and changes it.
+
+It runs a :class:`formation_lib.director.Director` (the same one the in-process
+engines run), answers REST-like queries under ``formation/<fleet>/coordinator/``,
+pushes each robot its ``cmd``, watches liveliness (a lost robot is removed and
+its followers re-attached), announces every change on ``events``, publishes
+``telemetry``, and in lockstep drives the clock: tick k goes out once every live
+robot's pose of step k-1 is in. Zenoh callbacks only queue what arrives; queries
+are answered from the coordinator's own loop, so the graph has one writer.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from formation_lib.controller import goto_arrived
+from formation_lib.director import Changes, Director
+from formation_lib.errors import FormationError, ParameterError
+from formation_lib.metrics import edge_errors
+from formation_lib.scenario import Scenario
+
+from . import keys
+from .messages import (
+    MessageError,
+    decode_payload,
+    decode_pose,
+    encode_clock,
+    encode_cmd,
+    encode_event,
+    encode_reply,
+    pack,
+    wants_json,
+)
+
+__all__ = ["Coordinator", "main"]
+
+log = logging.getLogger("formation.coordinator")
+
+_CHANGE = {"shape": "reshape", "split": "split", "rejoin": "rejoin", "add": "add",
+           "remove": "remove", "leader": "set_leader", "graph": "graph"}
+_REQUIRED = {"split": ("at",), "rejoin": ("sub_leader", "leader", "range", "angle"),
+             "add": ("id",), "remove": ("id",), "leader": ("follower", "leader", "range", "angle"),
+             "shape": ("shape",), "graph": ("ids", "A", "D", "Gamma")}
+
+
+class Coordinator:
+    """The coordinator's state and loop (``main`` wraps it in a session)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, scenario: Scenario, *,
+                 clock: str = "lockstep", rate: float = 20.0, telemetry_every: int = 10,
+                 join_timeout: float = 30.0, barrier_timeout: float = 10.0,
+                 autostart: bool = True) -> None:
+        self.session = session
+        self.fleet = fleet
+        self.scenario = scenario
+        self.setup = scenario.setup
+        self.clock_mode = clock
+        self.rate = rate
+        self.dt = self.setup.dt
+        self.telemetry_every = telemetry_every
+        self.join_timeout = join_timeout
+        self.barrier_timeout = barrier_timeout
+        self.director = Director(self.setup)
+        self.expected = [r.id for r in self.setup.robots]
+        self.alive: set[str] = set()
+        self.poses: dict[str, dict[str, Any]] = {}
+        self.by_seq: dict[int, dict[str, dict[str, Any]]] = {}
+        self.removed: set[str] = set()
+        self.changed: set[str] = set()
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.step = 0
+        self.running = autostart
+        self.budget: int | None = None  # steps allowed while paused ("step" action)
+        self.dropped = 0
+        self._logged = 0
+        self.t0 = time.monotonic()
+        self.pub_clock = session.declare_publisher(keys.clock(fleet), express=True)
+        self.pub_events = session.declare_publisher(keys.events(fleet))
+        self.pub_tel = session.declare_publisher(keys.telemetry(fleet))
+        self._decls: list[Any] = [
+            session.declare_subscriber(keys.all_poses(fleet), lambda s: self.inbox.put(
+                ("pose", (str(s.key_expr), s.payload.to_bytes())))),
+            session.liveliness().declare_subscriber(
+                keys.all_alive(fleet), lambda s: self.inbox.put(
+                    ("alive", (str(s.key_expr), s.kind == zenoh.SampleKind.PUT))), history=True),
+        ]
+        for name in keys.QUERYABLES:
+            self._decls.append(session.declare_queryable(
+                keys.coordinator(fleet, name), lambda q, n=name: self.inbox.put(("query", (n, q)))))
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def t(self) -> float:
+        if self.clock_mode == "lockstep":
+            return self.step * self.dt
+        return time.monotonic() - self.t0
+
+    def pose_of(self, rid: str) -> tuple[float, float, float]:
+        p = self.poses.get(rid)
+        if p is None:
+            spec = next((r for r in self.setup.robots if r.id == rid), None)
+            if spec is None:
+                raise FormationError("no pose", [f"robot {rid!r} has not published a pose"])
+            return spec.pose
+        return (p["x"], p["y"], p["theta"])
+
+    def live(self) -> list[str]:
+        """Robots of the graph that are alive."""
+        return [r for r in self.director.graph.ids if r in self.alive and r not in self.removed]
+
+    def event(self, kind: str, **detail: Any) -> None:
+        self.pub_events.put(encode_event(self.t, kind, self.director.graph.version, detail))
+
+    def _flush_log(self) -> None:
+        for e in self.director.log[self._logged:]:
+            self.pub_events.put(encode_event(e["t"], e["kind"], e["version"], e["detail"]))
+        self._logged = len(self.director.log)
+
+    def push(self, ch: Changes) -> None:
+        for rid in ch.removed:
+            self.removed.add(rid)
+        for rid, cmd in ch.commands.items():
+            self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True)
+            self.changed.add(rid)
+        self._flush_log()
+
+    # ----------------------------------------------------------------- inbox
+    def handle(self, kind: str, item: Any) -> None:
+        if kind == "pose":
+            key, data = item
+            rid = keys.robot_of(key)
+            try:
+                msg = decode_pose(data, expect_id=rid)
+            except MessageError as exc:
+                self.dropped += 1
+                log.warning("coordinator dropped a pose on %s: %s", key, exc)
+                return
+            old = self.poses.get(msg["id"])
+            if old is not None and msg["seq"] < old["seq"]:
+                self.dropped += 1
+                return
+            self.poses[msg["id"]] = msg
+            self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
+        elif kind == "alive":
+            key, up = item
+            rid = keys.robot_of(key)
+            if rid is None:
+                return
+            if up:
+                self.alive.add(rid)
+                self.event("joined", robot=rid)
+            elif rid in self.alive:
+                self.alive.discard(rid)
+                self.event("lost", robot=rid)
+                self.lose(rid)
+        elif kind == "query":
+            name, query = item
+            with query:
+                self.answer(name, query)
+
+    def lose(self, rid: str) -> None:
+        if rid not in self.director.graph or rid in self.removed:
+            return
+        try:
+            self.push(self.director.change("remove", {"id": rid}, self.t, self.pose_of))
+        except (FormationError, ParameterError) as exc:
+            self.event("error", message=f"could not remove lost robot {rid!r}: {exc}")
+
+    def drain(self, timeout: float) -> None:
+        try:
+            kind, item = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self.handle(kind, item)
+        while True:
+            try:
+                kind, item = self.inbox.get_nowait()
+            except queue.Empty:
+                return
+            self.handle(kind, item)
+
+    # ----------------------------------------------------------------- queries
+    def graph_reply(self) -> dict[str, Any]:
+        return self.director.graph.to_dict()
+
+    def robots_reply(self) -> dict[str, Any]:
+        g = self.director.graph
+        out = {}
+        for rid in sorted(set(g.ids) | self.alive | set(self.poses)):
+            p = self.poses.get(rid)
+            out[rid] = {"alive": rid in self.alive, "in_graph": rid in g,
+                        "leader": g.leader_of(rid) if rid in g else None,
+                        "pose": None if p is None else [p["x"], p["y"], p["theta"]],
+                        "seq": None if p is None else p["seq"],
+                        "mode": None if p is None else p["mode"]}
+        return out
+
+    def answer(self, name: str, query: zenoh.Query) -> None:
+        raw = query.payload.to_bytes() if query.payload is not None else None
+        enc = str(query.encoding) if query.encoding is not None else None
+        as_json = wants_json(raw, enc, str(query.parameters))
+        try:
+            payload = decode_payload(raw, enc)
+        except MessageError as exc:
+            self._err(query, "bad_payload", str(exc), [], as_json)
+            return
+        try:
+            if name == "robots":
+                if payload is not None:
+                    raise FormationError("robots is read-only", ["send no payload"])
+                reply = self.robots_reply()
+            elif name == "graph" and payload is None:
+                reply = self.graph_reply()
+            elif name == "sim":
+                reply = self.sim(payload or {})
+            else:
+                if payload is None:
+                    raise FormationError(f"{name} changes the formation", ["send a payload"])
+                self.change(name, payload)
+                reply = self.graph_reply()
+        except FormationError as exc:
+            code = "conflict" if exc.summary == "version conflict" else "invalid"
+            self._err(query, code, exc.summary, exc.problems, as_json)
+            return
+        except (ParameterError, ValueError, TypeError, KeyError) as exc:
+            self._err(query, "invalid", str(exc), [], as_json)
+            return
+        query.reply(query.key_expr, encode_reply(reply, as_json),
+                    encoding="application/json" if as_json else "application/msgpack")
+
+    def _err(self, query: zenoh.Query, code: str, message: str, problems: list[str],
+             as_json: bool) -> None:
+        query.reply_err(encode_reply({"error": code, "message": message, "problems": problems},
+                                     as_json))
+
+    def change(self, name: str, payload: dict[str, Any]) -> None:
+        args = dict(payload)
+        expect = args.pop("expect_version", None)
+        if expect is not None and (isinstance(expect, bool) or not isinstance(expect, int)):
+            raise FormationError("bad expect_version", [f"must be an integer, got {expect!r}"])
+        missing = [k for k in _REQUIRED.get(name, ()) if k not in args]
+        if missing:
+            raise FormationError(f"{name} needs {list(_REQUIRED[name])}",
+                                 [f"missing field {k!r}" for k in missing])
+        for k in ("range", "angle", "spacing"):
+            if k in args:
+                v = args[k]
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise FormationError(f"bad {k}", [f"{k} must be a finite number, got {v!r}"])
+        if name == "add" and args["id"] not in self.alive:
+            raise FormationError("cannot add", [f"robot {args['id']!r} is not alive: start its "
+                                                "process first"])
+        ch = self.director.change(_CHANGE[name], args, self.t, self.pose_of, expect)
+        self.push(ch)
+
+    def sim(self, payload: dict[str, Any]) -> dict[str, Any]:
+        action = payload.get("action")
+        if action is None:
+            pass
+        elif action == "start":
+            self.running, self.budget = True, None
+        elif action == "pause":
+            self.running = False
+        elif action == "step":
+            n = payload.get("steps", 1)
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise FormationError("bad steps", [f"steps must be an integer >= 1, got {n!r}"])
+            self.running, self.budget = True, n
+        else:
+            raise FormationError("bad action", [f"action must be start, pause or step, "
+                                                f"got {action!r}"])
+        return {"step": self.step, "t": self.t, "running": self.running, "clock": self.clock_mode}
+
+    # ----------------------------------------------------------------- loops
+    def join(self, stop: threading.Event) -> bool:
+        """Wait for every scenario robot to be alive and to have published a pose."""
+        end = time.monotonic() + self.join_timeout
+        while not stop.is_set() and time.monotonic() < end:
+            if all(r in self.alive and r in self.poses for r in self.expected):
+                return True
+            self.drain(0.05)
+        missing = [r for r in self.expected if r not in self.alive or r not in self.poses]
+        self.event("error", message=f"robots never joined: {missing}")
+        return False
+
+    def telemetry(self) -> None:
+        ids = self.live()
+        if not ids:
+            return
+        g = self.director.graph
+        P = np.array([self.pose_of(r) for r in g.ids])
+        errs = edge_errors(g, list(g.ids), P)
+        self.pub_tel.put(pack({"t": self.t, "step": self.step, "version": g.version,
+                               "edges": [{"leader": u, "follower": v, "range_error": e[0],
+                                          "angle_error": e[1]} for (u, v), e in errs.items()]}))
+
+    def run(self, stop: threading.Event, steps: int | None = None) -> bool:
+        if not self.join(stop):
+            return False
+        self.push(self.director.start(0.0, self.pose_of))
+        total = self.setup.steps if steps is None else steps
+        if self.clock_mode == "lockstep":
+            ok = self._lockstep(stop, total)
+        else:
+            ok = self._realtime(stop, total * self.dt)
+        self.pub_clock.put(pack({"step": self.step + 1, "t": self.t, "dt": self.dt,
+                                 "changed": [], "version": self.director.graph.version,
+                                 "stop": True}))
+        self.event("done", step=self.step)
+        return ok
+
+    def _barrier(self, seq: int, stop: threading.Event) -> bool:
+        end = time.monotonic() + self.barrier_timeout
+        while not stop.is_set():
+            have = self.by_seq.get(seq, {})
+            if all(r in have for r in self.live()):
+                return True
+            if time.monotonic() > end:
+                missing = [r for r in self.live() if r not in have]
+                self.event("error", message=f"step {seq}: no pose from {missing}")
+                for r in missing:  # alive but hung: treat as lost
+                    self.alive.discard(r)
+                    self.lose(r)
+                end = time.monotonic() + self.barrier_timeout
+            self.drain(0.05)
+        return False
+
+    def _lockstep(self, stop: threading.Event, total: int) -> bool:
+        while self.step < total and not stop.is_set():
+            if not self.running or self.budget == 0:
+                self.drain(0.05)
+                continue
+            if not self._barrier(self.step, stop):
+                return False
+            self.drain(0.0)  # queries and changes that came in: applied at this boundary
+            t = self.step * self.dt
+            arrived = None
+            if self.director.needs_arrivals:
+                arrived = {r for r in self.live()
+                           if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
+            self.push(self.director.step(t, self.pose_of, arrived))
+            k = self.step + 1
+            changed = sorted(self.changed & set(self.live()))
+            self.changed.clear()
+            self.pub_clock.put(encode_clock(k, t, self.dt, changed, self.director.graph.version))
+            self.by_seq.pop(self.step - 1, None)
+            self.step = k
+            if self.budget is not None:
+                self.budget -= 1
+            if self.step % self.telemetry_every == 0:
+                self.telemetry()
+        return self._barrier(self.step, stop)
+
+    def _realtime(self, stop: threading.Event, duration: float) -> bool:
+        period = 1.0 / self.rate
+        self.t0 = time.monotonic()
+        nxt = self.t0
+        while not stop.is_set() and self.t < duration:
+            self.drain(max(0.0, nxt - time.monotonic()))
+            if time.monotonic() < nxt:
+                continue
+            nxt += period
+            arrived = None
+            if self.director.needs_arrivals:
+                arrived = {r for r in self.live()
+                           if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
+            self.push(self.director.step(self.t, self.pose_of, arrived))
+            self.changed.clear()
+            self.step += 1
+            if self.step % self.telemetry_every == 0:
+                self.telemetry()
+        return True
+
+    def close(self) -> None:
+        for d in self._decls:
+            d.undeclare()
+
+
+def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
+         rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
+         stop: threading.Event | None = None) -> int:
+    """Run the coordinator for the scenario's duration (or ``steps``)."""
+    stop = stop or threading.Event()
+    with zenoh.open(config) as session:
+        c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
+                        join_timeout=join_timeout)
+        try:
+            ok = c.run(stop, steps)
+        finally:
+            c.close()
+    return 0 if ok else 1

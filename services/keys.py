@@ -1,0 +1,85 @@
+"""Every Zenoh key expression of the wire contract (``docs/protocol.md``).
+
+Keys are built only here, and only from validated ids: a robot id or fleet
+name such as ``*``, ``**`` or ``a/b`` is a valid key *expression* and would
+subscribe to, or publish on, far more than one robot's key.
+"""
+
+from __future__ import annotations
+
+from formation_lib.ids import validate_id
+
+__all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
+           "coordinator", "all_poses", "all_alive", "everything", "robot_of"]
+
+PREFIX = "formation"
+QUERYABLES = ("graph", "robots", "shape", "split", "rejoin", "add", "remove", "leader", "sim")
+
+
+def fleet_root(fleet: str) -> str:
+    """``formation/<fleet>``."""
+    return f"{PREFIX}/{validate_id(fleet)}"
+
+
+def pose(fleet: str, rid: str) -> str:
+    """Robot -> all: its pose each step."""
+    return f"{fleet_root(fleet)}/robots/{validate_id(rid)}/pose"
+
+
+def cmd(fleet: str, rid: str) -> str:
+    """Coordinator -> robot: its part of the graph."""
+    return f"{fleet_root(fleet)}/robots/{validate_id(rid)}/cmd"
+
+
+def alive(fleet: str, rid: str) -> str:
+    """The liveliness token a robot process holds."""
+    return f"{fleet_root(fleet)}/robots/{validate_id(rid)}/alive"
+
+
+def clock(fleet: str) -> str:
+    """Coordinator -> robots: lockstep ticks."""
+    return f"{fleet_root(fleet)}/clock"
+
+
+def events(fleet: str) -> str:
+    """Coordinator: graph changes, robots joined and lost, errors."""
+    return f"{fleet_root(fleet)}/events"
+
+
+def telemetry(fleet: str) -> str:
+    """Coordinator: formation errors."""
+    return f"{fleet_root(fleet)}/telemetry"
+
+
+def coordinator(fleet: str, name: str) -> str:
+    """A REST-like queryable of the coordinator."""
+    if name not in QUERYABLES:
+        raise ValueError(f"unknown coordinator queryable {name!r}; known: {QUERYABLES}")
+    return f"{fleet_root(fleet)}/coordinator/{name}"
+
+
+def all_poses(fleet: str) -> str:
+    """Every robot's pose key."""
+    return f"{fleet_root(fleet)}/robots/*/pose"
+
+
+def all_alive(fleet: str) -> str:
+    """Every robot's liveliness token."""
+    return f"{fleet_root(fleet)}/robots/*/alive"
+
+
+def everything(fleet: str) -> str:
+    """All of a fleet's traffic."""
+    return f"{fleet_root(fleet)}/**"
+
+
+def robot_of(key: str) -> str | None:
+    """The robot id in a ``.../robots/<id>/...`` key, if it is a valid id."""
+    parts = str(key).split("/")
+    try:
+        i = parts.index("robots")
+        rid = parts[i + 1]
+        validate_id(rid)
+    except (ValueError, IndexError):
+        return None
+    return rid

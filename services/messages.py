@@ -1,0 +1,144 @@
+"""Every wire message: msgpack maps with string keys, checked on the way in.
+
+``decode_*`` raise :class:`MessageError` (a ``ValueError``) with what is wrong;
+the services drop and count what they cannot decode and never crash on it.
+Query payloads may also be JSON (recognised by the encoding or a leading ``{``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import msgpack
+
+from formation_lib.commands import Command
+from formation_lib.controller import MODES
+from formation_lib.errors import ParameterError
+from formation_lib.ids import id_problem
+
+__all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
+           "decode_cmd", "encode_clock", "decode_clock", "encode_event", "decode_payload",
+           "encode_reply", "wants_json"]
+
+
+class MessageError(ValueError):
+    """A message could not be decoded or is invalid."""
+
+
+def pack(obj: Any) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def unpack(data: bytes) -> Any:
+    try:
+        return msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several types; all mean "not a message"
+        raise MessageError(f"not msgpack: {type(exc).__name__}: {exc}") from None
+
+
+def _map(obj: Any, what: str) -> dict[str, Any]:
+    if not isinstance(obj, dict):
+        raise MessageError(f"{what} must be a map, got {type(obj).__name__}")
+    return obj
+
+
+def _num(d: dict[str, Any], key: str, what: str) -> float:
+    v = d.get(key)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise MessageError(f"{what}.{key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+POSE_FIELDS = ("id", "seq", "t", "x", "y", "theta", "v", "omega", "mode")
+
+
+def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
+                mode: str) -> bytes:
+    return pack({"id": rid, "seq": int(seq), "t": float(t), "x": float(pose[0]),
+                 "y": float(pose[1]), "theta": float(pose[2]), "v": float(v),
+                 "omega": float(omega), "mode": mode})
+
+
+def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
+    """A pose message; ``expect_id``: the id of the key it came on (must match)."""
+    d = _map(unpack(data), "pose")
+    missing = [k for k in POSE_FIELDS if k not in d]
+    if missing:
+        raise MessageError(f"pose misses {missing}")
+    if id_problem(d["id"]) is not None:
+        raise MessageError(f"pose.id: {id_problem(d['id'])}")
+    if expect_id is not None and d["id"] != expect_id:
+        raise MessageError(f"pose.id {d['id']!r} does not match its key's robot {expect_id!r}")
+    if isinstance(d["seq"], bool) or not isinstance(d["seq"], int) or d["seq"] < 0:
+        raise MessageError(f"pose.seq must be an integer >= 0, got {d['seq']!r}")
+    for k in ("t", "x", "y", "theta", "v", "omega"):
+        d[k] = _num(d, k, "pose")
+    if d["mode"] not in MODES:
+        raise MessageError(f"pose.mode must be one of {MODES}, got {d['mode']!r}")
+    return d
+
+
+def encode_cmd(cmd: Command) -> bytes:
+    return pack(cmd.to_dict())
+
+
+def decode_cmd(data: bytes) -> Command:
+    try:
+        return Command.from_dict(_map(unpack(data), "cmd"))
+    except ParameterError as exc:
+        raise MessageError(str(exc)) from None
+
+
+def encode_clock(step: int, t: float, dt: float, changed: list[str], version: int) -> bytes:
+    """A lockstep tick; ``changed``: robots whose command changed for this tick."""
+    return pack({"step": int(step), "t": float(t), "dt": float(dt), "changed": list(changed),
+                 "version": int(version)})
+
+
+def decode_clock(data: bytes) -> dict[str, Any]:
+    d = _map(unpack(data), "clock")
+    if isinstance(d.get("step"), bool) or not isinstance(d.get("step"), int) or d["step"] < 1:
+        raise MessageError(f"clock.step must be an integer >= 1, got {d.get('step')!r}")
+    d["t"] = _num(d, "t", "clock")
+    d["dt"] = _num(d, "dt", "clock")
+    if not d["dt"] > 0:
+        raise MessageError("clock.dt must be > 0")
+    ch = d.get("changed", [])
+    if not isinstance(ch, list) or any(id_problem(x) is not None for x in ch):
+        raise MessageError("clock.changed must be a list of robot ids")
+    return d
+
+
+def encode_event(t: float, kind: str, version: int, detail: dict[str, Any]) -> bytes:
+    return pack({"t": float(t), "kind": kind, "version": int(version), "detail": detail})
+
+
+def decode_payload(data: bytes | None, encoding: str | None = None) -> dict[str, Any] | None:
+    """A query payload: ``None`` (a read), or a map from msgpack or JSON."""
+    if data is None or len(data) == 0:
+        return None
+    stripped = data.lstrip()
+    is_json = (encoding is not None and "json" in encoding) or stripped[:1] == b"{"
+    if is_json:
+        try:
+            obj = json.loads(data.decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise MessageError(f"payload is not valid JSON: {exc}") from None
+    else:
+        obj = unpack(data)
+    return _map(obj, "payload")
+
+
+def wants_json(payload: bytes | None, encoding: str | None, parameters: str) -> bool:
+    """Reply in JSON when the query sent JSON or asked ``format=json``."""
+    if "format=json" in parameters:
+        return True
+    if payload:
+        return (encoding is not None and "json" in encoding) or payload.lstrip()[:1] == b"{"
+    return False
+
+
+def encode_reply(obj: Any, as_json: bool) -> bytes:
+    return json.dumps(obj).encode() if as_json else pack(obj)

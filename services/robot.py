@@ -1,0 +1,361 @@
+"""``formation robot``: one robot, its own OS process, its own pymunk body.
+
+It holds a liveliness token, follows its ``cmd`` key, listens to its leader's
+pose key and publishes its pose every step. In lockstep it steps on each clock
+tick k once it holds its leader's pose of step k-1 (so a lockstep run equals
+the in-process engine); in real time it steps on its own timer and uses its
+leader's latest pose extrapolated to now, braking to ``hold``/``lost`` when that
+pose is older than a timeout. Zenoh callbacks only queue what arrives; all work
+happens in this process's own loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from formation_lib.body import BodyParams, World
+from formation_lib.commands import Command
+from formation_lib.controller import FleetController
+from formation_lib.engine import RobotSpec
+from formation_lib.kinematics import unicycle_step
+
+from . import keys
+from .messages import (
+    MessageError,
+    decode_clock,
+    decode_cmd,
+    decode_pose,
+    encode_pose,
+    pack,
+    unpack,
+)
+
+__all__ = ["RobotNode", "main"]
+
+log = logging.getLogger("formation.robot")
+
+#: Poses a robot keeps for a follower that starts following it late.
+HISTORY = 16
+
+
+@dataclass
+class Counters:
+    """What a robot dropped, by reason (malformed, stale, wrong id)."""
+
+    dropped: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, why: str) -> None:
+        self.dropped[why] = self.dropped.get(why, 0) + 1
+
+
+class RobotNode:
+    """The robot's state and loop (the process's ``main`` wraps it in a session).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    fleet : str
+    spec : RobotSpec
+    dt : float
+        Step, s (lockstep ticks carry their own and must agree).
+    clock : {"lockstep", "realtime"}
+    rate : float
+        Real-time step rate, Hz.
+    timeout : float
+        Real time: a leader pose older than this is lost, s.
+    mode : {"kinematic", "dynamic"}
+        pymunk body mode.
+    """
+
+    def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec, *, dt: float = 0.05,
+                 clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
+                 mode: str = "kinematic", substeps: int = 4) -> None:
+        self.session = session
+        self.fleet = fleet
+        self.spec = spec
+        self.id = spec.id
+        self.dt = dt
+        self.clock = clock
+        self.rate = rate
+        self.timeout = timeout
+        self.world = World([spec.pose], BodyParams(radius=spec.radius, mass=spec.mass),
+                           mode=mode, substeps=substeps)
+        self.ctrl = FleetController(1, spec.tracker, dt, radius=spec.radius)
+        self.vel = np.zeros((1, 2))
+        self.seq = 0
+        self.t = 0.0
+        self.counters = Counters()
+        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.cmd: Command | None = None
+        self.cmds: dict[int, Command] = {}  # received, by version, not yet applied
+        self.leader_poses: dict[int, dict[str, Any]] = {}
+        self.leader_latest: tuple[dict[str, Any], float] | None = None
+        self._leader_sub: Any = None
+        self._leader_id: str | None = None
+        self.stopped = threading.Event()
+        # express: a pose is small and wanted now; do not wait to batch it.
+        self.pub = session.declare_publisher(keys.pose(fleet, self.id), express=True)
+        self.history: deque[bytes] = deque(maxlen=HISTORY)
+        self.token = session.liveliness().declare_token(keys.alive(fleet, self.id))
+        self._history_q = session.declare_queryable(keys.pose(fleet, self.id),
+                                                    self._answer_history)
+        self._subs = [
+            session.declare_subscriber(keys.cmd(fleet, self.id),
+                                       lambda s: self.inbox.put(("cmd", s.payload.to_bytes()))),
+            session.declare_subscriber(keys.clock(fleet),
+                                       lambda s: self.inbox.put(("clock", s.payload.to_bytes()))),
+        ]
+
+    # ----------------------------------------------------------------- wiring
+    def _follow_key(self, leader: str | None) -> None:
+        if leader == self._leader_id:
+            return
+        if self._leader_sub is not None:
+            self._leader_sub.undeclare()
+            self._leader_sub = None
+        self._leader_id = leader
+        self.leader_poses.clear()
+        self.leader_latest = None
+        if leader is not None:
+            key = keys.pose(self.fleet, leader)
+            self._leader_sub = self.session.declare_subscriber(
+                key, lambda s: self.inbox.put(("lpose", s.payload.to_bytes())))
+            self._fetch_history()
+
+    def pose(self) -> np.ndarray:
+        return self.world.poses()[0]
+
+    def mode_name(self) -> str:
+        return self.ctrl.modes[0]
+
+    def publish(self) -> None:
+        data = encode_pose(self.id, self.seq, self.t, self.pose(), self.vel[0, 0],
+                           self.vel[0, 1], self.mode_name())
+        self.history.append(data)
+        self.pub.put(data)
+
+    def _answer_history(self, query: zenoh.Query) -> None:
+        # A follower that starts following us mid-run asks for the poses it missed.
+        with query:
+            query.reply(query.key_expr, pack(list(self.history)))
+
+    def _fetch_history(self) -> None:
+        if self._leader_id is None:
+            return
+        try:
+            replies = self.session.get(keys.pose(self.fleet, self._leader_id), timeout=2.0)
+            for r in replies:
+                if r.ok is None:
+                    continue
+                for data in unpack(r.ok.payload.to_bytes()):
+                    self._handle("lpose", data)
+        except (MessageError, TypeError, zenoh.ZError) as exc:
+            self.counters.drop("history")
+            log.warning("robot %s could not fetch %s's poses: %s", self.id, self._leader_id, exc)
+
+    # ----------------------------------------------------------------- inbox
+    def _handle(self, kind: str, data: bytes) -> dict[str, Any] | None:
+        """Decode one queued message; returns a clock tick, files the rest."""
+        try:
+            if kind == "cmd":
+                cmd = decode_cmd(data)
+                self.cmds[cmd.version] = cmd
+            elif kind == "lpose":
+                msg = decode_pose(data, expect_id=self._leader_id)
+                if self.leader_latest is not None and msg["seq"] <= self.leader_latest[0]["seq"]:
+                    # Older than what we hold (seq going back), or history we have.
+                    if msg["seq"] not in self.leader_poses and msg["seq"] > self.seq - HISTORY:
+                        self.leader_poses[msg["seq"]] = msg
+                    else:
+                        self.counters.drop("out_of_order")
+                    return None
+                self.leader_poses[msg["seq"]] = msg
+                self.leader_latest = (msg, time.monotonic())
+                for s in [s for s in self.leader_poses if s < msg["seq"] - 50]:
+                    del self.leader_poses[s]
+            elif kind == "clock":
+                return decode_clock(data)
+        except MessageError as exc:
+            self.counters.drop(kind)
+            log.warning("robot %s dropped a %s message: %s", self.id, kind, exc)
+        return None
+
+    def _take_cmd(self, version: int | None) -> None:
+        """Apply the newest received command (at least ``version`` if given)."""
+        if not self.cmds:
+            return
+        v = max(self.cmds)
+        if version is not None and v < version:
+            return
+        cmd = self.cmds.pop(v)
+        self.cmds = {k: c for k, c in self.cmds.items() if k > v}
+        try:
+            self.ctrl.set_command(0, cmd, self.pose(), self.t)
+        except ValueError as exc:
+            self.counters.drop("cmd")
+            log.warning("robot %s refused a command: %s", self.id, exc)
+            return
+        self.cmd = cmd
+        self._follow_key(cmd.leader if cmd.law == "follow" else None)
+
+    def _advance(self, t: float, leader: dict[str, Any] | None, leader_pose: np.ndarray | None
+                 ) -> None:
+        P = self.pose()[None]
+        ok = np.array([leader_pose is not None])
+        LP = leader_pose[None] if leader_pose is not None else P
+        LV = (np.array([[leader["v"], leader["omega"]]]) if leader is not None
+              else np.zeros((1, 2)))
+        v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok)
+        self.world.step(v, w, self.dt)
+        self.vel = np.column_stack([v, w])
+
+    # ----------------------------------------------------------------- loops
+    def run(self, stop: threading.Event | None = None) -> None:
+        stop = stop or self.stopped
+        self.publish()
+        if self.clock == "lockstep":
+            self._run_lockstep(stop)
+        else:
+            self._run_realtime(stop)
+
+    def _wait(self, pred: Any, stop: threading.Event, limit: float) -> dict[str, Any] | None:
+        """Drain the inbox until ``pred()``; a clock tick that arrives is returned."""
+        end = time.monotonic() + limit
+        while not stop.is_set():
+            if pred():
+                return None
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            try:
+                kind, data = self.inbox.get(timeout=min(left, 0.2))
+            except queue.Empty:
+                continue
+            tick = self._handle(kind, data)
+            if tick is not None:
+                return tick
+        return None
+
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        backlog: list[dict[str, Any]] = []
+        last_pub = time.monotonic()
+        while not stop.is_set():
+            if backlog:
+                tick = backlog.pop(0)
+            else:
+                try:
+                    kind, data = self.inbox.get(timeout=0.2)
+                except queue.Empty:
+                    # Before the first tick, say where we are until the coordinator hears.
+                    if self.seq == 0 and time.monotonic() - last_pub > 0.2:
+                        self.publish()
+                        last_pub = time.monotonic()
+                    continue
+                tick = self._handle(kind, data)
+                if tick is None:
+                    continue
+            if tick.get("stop"):
+                break
+            k = tick["step"]
+            if k != self.seq + 1:
+                self.counters.drop("clock_out_of_step")
+                if k <= self.seq:
+                    continue
+            if abs(tick["dt"] - self.dt) > 1e-12:
+                log.error("robot %s: clock dt %s differs from its own %s", self.id, tick["dt"],
+                          self.dt)
+                self.dt = tick["dt"]
+                self.ctrl.dt = tick["dt"]
+            self.t = tick["t"]
+            if self.id in tick.get("changed", []):
+                ver = tick["version"]
+                nxt = self._wait(lambda v=ver: bool(self.cmds) and max(self.cmds) >= v,
+                                 stop, 10.0)
+                if nxt is not None:
+                    backlog.append(nxt)
+                self._take_cmd(tick["version"])
+            leader = None
+            if self._leader_id is not None:
+                want = k - 1
+                for _ in range(20):  # ask again now and then: a pose may predate our subscription
+                    nxt = self._wait(lambda w=want: w in self.leader_poses, stop, 0.5)
+                    if nxt is not None:
+                        backlog.append(nxt)
+                    if want in self.leader_poses or stop.is_set():
+                        break
+                    self._fetch_history()
+                leader = self.leader_poses.get(want)
+            lp = (np.array([leader["x"], leader["y"], leader["theta"]])
+                  if leader is not None else None)
+            self._advance(self.t, leader, lp)
+            self.seq = k
+            self.t = k * self.dt
+            self.publish()
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        period = 1.0 / self.rate
+        self.dt = period
+        self.ctrl.dt = period
+        t0 = time.monotonic()
+        nxt = t0
+        while not stop.is_set():
+            while True:
+                try:
+                    kind, data = self.inbox.get_nowait()
+                except queue.Empty:
+                    break
+                tick = self._handle(kind, data)
+                if tick is not None and tick.get("stop"):
+                    return
+            self._take_cmd(None)
+            now = time.monotonic()
+            self.t = now - t0
+            leader, lp = None, None
+            if self.leader_latest is not None:
+                msg, seen = self.leader_latest
+                age = now - seen
+                if age <= self.timeout:
+                    leader = msg
+                    lp = unicycle_step([msg["x"], msg["y"], msg["theta"]], msg["v"],
+                                       msg["omega"], age)
+            self._advance(self.t, leader, lp)
+            self.seq += 1
+            self.publish()
+            nxt += period
+            delay = nxt - time.monotonic()
+            if delay > 0:
+                stop.wait(delay)
+            else:
+                nxt = time.monotonic()
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        if self._leader_sub is not None:
+            self._leader_sub.undeclare()
+        self._history_q.undeclare()
+        self.token.undeclare()
+        self.pub.undeclare()
+
+
+def main(config: zenoh.Config, *, fleet: str, spec: RobotSpec, dt: float = 0.05,
+         clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
+         mode: str = "kinematic", stop: threading.Event | None = None) -> int:
+    """Run one robot until the coordinator says stop (or ``stop`` is set)."""
+    with zenoh.open(config) as session:
+        node = RobotNode(session, fleet, spec, dt=dt, clock=clock, rate=rate, timeout=timeout,
+                         mode=mode)
+        try:
+            node.run(stop)
+        finally:
+            node.close()
+    return 0

@@ -1,0 +1,53 @@
+"""One function from ``--mode/--connect/--listen/--config`` (and environment) to a
+``zenoh.Config``. Multicast scouting is off unless asked for: it is unreliable in
+container networks and a test must never find another test's peers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import zenoh
+
+__all__ = ["add_zenoh_args", "zenoh_config"]
+
+
+def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+    """The shared Zenoh flags (defaults from ZENOH_MODE, ZENOH_CONNECT, ZENOH_LISTEN,
+    ZENOH_CONFIG, FORMATION_FLEET)."""
+    p.add_argument("--mode", choices=["peer", "client", "router"],
+                   default=os.environ.get("ZENOH_MODE", "peer"))
+    p.add_argument("--connect", action="append",
+                   default=_split(os.environ.get("ZENOH_CONNECT")),
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    p.add_argument("--listen", action="append", default=_split(os.environ.get("ZENOH_LISTEN")),
+                   help="endpoint to listen on (repeatable)")
+    p.add_argument("--config", default=os.environ.get("ZENOH_CONFIG"),
+                   help="a zenoh JSON5 config file (flags override it)")
+    p.add_argument("--multicast", action="store_true",
+                   default=os.environ.get("ZENOH_MULTICAST") == "1",
+                   help="enable multicast scouting (off by default)")
+    p.add_argument("--fleet", default=os.environ.get("FORMATION_FLEET", "demo"))
+
+
+def _split(value: str | None) -> list[str]:
+    return [v for v in (value or "").split(",") if v]
+
+
+def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
+                 listen: list[str] | None = None, config: str | None = None,
+                 multicast: bool = False) -> zenoh.Config:
+    """A ``zenoh.Config``: the file (if any), then the flags on top."""
+    cfg = zenoh.Config.from_file(config) if config else zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    if listen:
+        cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    return cfg
+
+
+def from_args(args: argparse.Namespace) -> zenoh.Config:
+    return zenoh_config(args.mode, args.connect, args.listen, args.config, args.multicast)
