@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
+from typing import Any
 
 import formation_lib as fl
 
@@ -86,6 +90,159 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _stop_event() -> threading.Event:
+    """An event set by SIGINT/SIGTERM: services close their sessions and exit cleanly."""
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from services import router
+    from services.zconf import zenoh_config
+
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    cfg = zenoh_config("router", args.connect, listen, args.config, args.multicast)
+    return router.main(cfg, stop=_stop_event())
+
+
+def _robot_spec(args: argparse.Namespace) -> tuple[Any, float, str]:
+    from formation_lib.engine import RobotSpec
+    from formation_lib.scenario import load_scenario
+    from formation_lib.tracking import TrackerParams
+
+    dt, mode = 0.05, "kinematic"
+    spec = None
+    if args.scenario:
+        sc = load_scenario(args.scenario)
+        dt, mode = sc.setup.dt, sc.setup.mode
+        spec = next((r for r in sc.setup.robots if r.id == args.id), None)
+    if spec is None:
+        if args.pose is None:
+            raise ValueError(f"robot {args.id!r}: give --pose (or a --scenario that lists it)")
+        spec = RobotSpec(id=args.id, pose=tuple(args.pose), radius=args.radius,
+                         tracker=TrackerParams(v_max=args.v_max, omega_max=args.omega_max))
+    elif args.pose is not None:
+        spec = RobotSpec(id=spec.id, pose=tuple(args.pose), radius=spec.radius,
+                         mass=spec.mass, tracker=spec.tracker)
+    return spec, args.dt or dt, mode
+
+
+def _cmd_robot(args: argparse.Namespace) -> int:
+    from formation_lib.ids import validate_id
+    from services import robot
+    from services.zconf import from_args
+
+    try:
+        validate_id(args.id)
+        spec, dt, mode = _robot_spec(args)
+    except ValueError as exc:
+        print(f"formation robot: {exc}", file=sys.stderr)
+        return 2
+    return robot.main(from_args(args), fleet=args.fleet, spec=spec, dt=dt, clock=args.clock,
+                      rate=args.rate, timeout=args.timeout, mode=mode, stop=_stop_event())
+
+
+def _cmd_coordinator(args: argparse.Namespace) -> int:
+    from formation_lib.scenario import load_scenario
+    from services import coordinator
+    from services.zconf import from_args
+
+    try:
+        sc = load_scenario(args.scenario)
+    except ValueError as exc:
+        print(f"formation coordinator: {exc}", file=sys.stderr)
+        return 2
+    return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
+                            rate=args.rate, steps=args.steps, join_timeout=args.join_timeout,
+                            stop=_stop_event())
+
+
+def _cmd_logger(args: argparse.Namespace) -> int:
+    from services import logger
+    from services.zconf import from_args
+
+    return logger.main(from_args(args), fleet=args.fleet, out=args.out, stop=_stop_event())
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from services.demo import run_demo
+
+    try:
+        return run_demo(robots=args.robots, duration=args.duration, realtime=args.realtime,
+                        out=args.out, kill_at=args.kill_at)
+    except ValueError as exc:
+        print(f"formation demo: {exc}", file=sys.stderr)
+        return 2
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from formation_lib.plot import plot_trajectories
+    from services.replay import read_recording
+
+    rec = read_recording(args.mcap)
+    edges = list(rec.graph.edges) if rec.graph is not None else None
+    p = plot_trajectories(rec.t, rec.ids, rec.poses, args.output, title=str(args.mcap),
+                          edges=edges)
+    print(p)
+    return 0
+
+
+def _cmd_query(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from services.client import QueryError, ask
+    from services.zconf import from_args
+
+    payload = args.build(args) if args.build is not None else None
+    with zenoh.open(from_args(args)) as session:
+        try:
+            reply = ask(session, args.fleet, args.queryable, payload, timeout=args.timeout)
+        except QueryError as exc:
+            print(f"formation {args.command}: {exc}", file=sys.stderr)
+            return 1
+    print(json.dumps(reply, indent=2, default=str))
+    return 0
+
+
+def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
+    def cmd(name: str, queryable: str, help_: str, build: Any = None) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_)
+        add_zenoh_args(p)
+        p.add_argument("--timeout", type=float, default=5.0)
+        p.set_defaults(func=_cmd_query, queryable=queryable, build=build)
+        return p
+
+    cmd("graph", "graph", "print the formation graph")
+    cmd("robots", "robots", "print every robot's liveness, leader and last pose")
+    p = cmd("shape", "shape", "reshape the formation to a named shape",
+            lambda a: {"shape": a.shape, "spacing": a.spacing,
+                       **({"architecture": a.architecture} if a.architecture else {})})
+    p.add_argument("shape")
+    p.add_argument("--spacing", type=float, default=2.0)
+    p.add_argument("--architecture", choices=["global", "local"])
+    p = cmd("split", "split", "split the subtree under a robot off", lambda a: {"at": a.at})
+    p.add_argument("at")
+    p = cmd("remove", "remove", "remove a robot (followers re-attached, slots kept)",
+            lambda a: {"id": a.id})
+    p.add_argument("id")
+    for name, queryable, fields in (("rejoin", "rejoin", ("sub_leader", "leader")),
+                                    ("leader", "leader", ("follower", "leader")),
+                                    ("add", "add", ("id", "leader"))):
+        p = cmd(name, queryable, f"{name}: " + ", ".join(fields) + ", range, angle (deg)",
+                lambda a, f=fields: {**{k: getattr(a, k) for k in f}, "range": a.range,
+                                     "angle": math.radians(a.angle)})
+        for f in fields:
+            p.add_argument(f)
+        p.add_argument("--range", type=float, default=2.0, help="m")
+        p.add_argument("--angle", type=float, default=0.0, help="degrees, leader frame")
+    p = cmd("sim", "sim", "start, pause or step a lockstep run",
+            lambda a: {"action": a.action, **({"steps": a.steps} if a.steps else {})})
+    p.add_argument("action", choices=["start", "pause", "step"])
+    p.add_argument("--steps", type=int)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="formation", description=__doc__)
     parser.add_argument("--version", action="version", version=f"formation {fl.__version__}")
@@ -107,10 +264,69 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-figure", action="store_true", help="skip the PNG")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
+
+    from services.zconf import add_zenoh_args
+
+    p = sub.add_parser("router", help="a Zenoh router (session in router mode)")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_router)
+
+    p = sub.add_parser("robot", help="one robot process")
+    add_zenoh_args(p)
+    p.add_argument("--id", default=os.environ.get("FORMATION_ID"), required=
+                   "FORMATION_ID" not in os.environ)
+    p.add_argument("--pose", type=lambda s: _floats(s, 3),
+                   default=_floats(os.environ["FORMATION_POSE"], 3)
+                   if "FORMATION_POSE" in os.environ else None, help="X,Y,THETA (m, m, rad)")
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   help="take pose and limits from this scenario's entry for --id")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--rate", type=float, default=20.0, help="real-time step rate, Hz")
+    p.add_argument("--timeout", type=float, default=0.5, help="leader pose timeout, s")
+    p.add_argument("--dt", type=float, help="step, s (default: the scenario's or 0.05)")
+    p.add_argument("--radius", type=float, default=0.25)
+    p.add_argument("--v-max", type=float, default=1.0)
+    p.add_argument("--omega-max", type=float, default=2.0)
+    p.set_defaults(func=_cmd_robot)
+
+    p = sub.add_parser("coordinator", help="the coordinator service")
+    add_zenoh_args(p)
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   required="FORMATION_SCENARIO" not in os.environ)
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--rate", type=float, default=20.0, help="real-time rate, Hz")
+    p.add_argument("--steps", type=int, help="default: the scenario's duration / dt")
+    p.add_argument("--join-timeout", type=float, default=30.0, help="s")
+    p.set_defaults(func=_cmd_coordinator)
+
+    p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")
+    add_zenoh_args(p)
+    p.add_argument("--out", default="run.mcap")
+    p.set_defaults(func=_cmd_logger)
+
+    p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
+    p.add_argument("--robots", type=int, default=6)
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the story's)")
+    p.add_argument("--realtime", action="store_true")
+    p.add_argument("--kill-at", type=float, help="simulated s at which a robot is killed "
+                   "(default: 52 %% of the duration)")
+    p.add_argument("--out", default="runs/demo")
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("plot", help="replay a logger MCAP into a trajectory figure")
+    p.add_argument("mcap")
+    p.add_argument("-o", "--output", default="run.png")
+    p.set_defaults(func=_cmd_plot)
+
+    _add_client_commands(sub, add_zenoh_args)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    import logging
+
+    logging.basicConfig(level=os.environ.get("FORMATION_LOG", "WARNING").upper(),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     args = build_parser().parse_args(argv)
     return int(args.func(args))
 

@@ -314,7 +314,7 @@ class Coordinator:
         self.pub_clock.put(pack({"step": self.step + 1, "t": self.t, "dt": self.dt,
                                  "changed": [], "version": self.director.graph.version,
                                  "stop": True}))
-        self.event("done", step=self.step)
+        self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         return ok
 
     def _barrier(self, seq: int, stop: threading.Event) -> bool:

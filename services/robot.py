@@ -151,6 +151,8 @@ class RobotNode:
     def _fetch_history(self) -> None:
         if self._leader_id is None:
             return
+        log.info("robot %s asks %s for its recent poses (at seq %d)", self.id, self._leader_id,
+                 self.seq)
         try:
             replies = self.session.get(keys.pose(self.fleet, self._leader_id), timeout=2.0)
             for r in replies:
@@ -267,6 +269,7 @@ class RobotNode:
                 break
             k = tick["step"]
             if k != self.seq + 1:
+                log.warning("robot %s at seq %d got tick %d", self.id, self.seq, k)
                 self.counters.drop("clock_out_of_step")
                 if k <= self.seq:
                     continue

@@ -44,6 +44,11 @@ def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
     if connect:
         cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+        if mode == "client":
+            # A client started beside its router (compose, the demo) retries until the
+            # router listens, instead of failing on the first refused connection.
+            wait = int(os.environ.get("ZENOH_CONNECT_TIMEOUT_MS", "15000"))
+            cfg.insert_json5("connect/timeout_ms", json.dumps({"client": wait}))
     if listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
     return cfg

@@ -1,0 +1,49 @@
+"""Queries to the coordinator, for people and scripts (``formation graph``, ...)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import zenoh
+
+from . import keys
+from .messages import MessageError, pack, unpack
+
+__all__ = ["QueryError", "ask"]
+
+
+class QueryError(RuntimeError):
+    """The coordinator refused a request (``reply`` holds its error) or did not answer."""
+
+    def __init__(self, message: str, reply: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.reply = reply or {}
+
+
+def _decode(data: bytes) -> Any:
+    try:
+        return json.loads(data) if data.lstrip()[:1] in (b"{", b"[") else unpack(data)
+    except (MessageError, json.JSONDecodeError, UnicodeDecodeError):
+        return {"raw": data.hex()}
+
+
+def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] | None = None,
+        *, timeout: float = 5.0, as_json: bool = False) -> Any:
+    """Send one query; returns the decoded reply or raises :class:`QueryError`."""
+    key = keys.coordinator(fleet, name)
+    body: bytes | None = None
+    if payload is not None:
+        body = json.dumps(payload).encode() if as_json else pack(payload)
+    kw: dict[str, Any] = {"timeout": timeout}
+    if body is not None:
+        kw["payload"] = body
+        kw["encoding"] = "application/json" if as_json else "application/msgpack"
+    for r in session.get(key, **kw):
+        if r.ok is not None:
+            return _decode(r.ok.payload.to_bytes())
+        err = _decode(r.err.payload.to_bytes())
+        msg = err.get("message", "error") if isinstance(err, dict) else str(err)
+        probs = err.get("problems", []) if isinstance(err, dict) else []
+        raise QueryError(msg + "".join(f"\n  - {p}" for p in probs), err)
+    raise QueryError(f"no coordinator answered on {key} within {timeout} s")

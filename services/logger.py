@@ -1,0 +1,164 @@
+"""``formation logger``: every message of a fleet, recorded to MCAP.
+
+Subscribes ``formation/<fleet>/**`` and the robots' liveliness tokens and writes
+an MCAP file with the ``mcap`` library. Messages are stored as JSON with a JSON
+Schema per channel (one channel per key), so Foxglove opens and plots them
+(it does not decode msgpack). Chunks are small (64 KiB, about a second of a
+demo) and SIGINT/SIGTERM finish the file (summary and index); after a SIGKILL
+everything up to the last complete chunk is readable with
+``mcap.reader.NonSeekingReader``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from . import keys
+from .messages import MessageError, unpack
+
+__all__ = ["SCHEMAS", "McapLog", "main", "schema_for"]
+
+log = logging.getLogger("formation.logger")
+
+_NUM = {"type": "number"}
+SCHEMAS: dict[str, dict[str, Any]] = {
+    "pose": {"type": "object", "title": "formation.Pose", "properties": {
+        "id": {"type": "string"}, "seq": {"type": "integer"}, "t": _NUM, "x": _NUM, "y": _NUM,
+        "theta": _NUM, "v": _NUM, "omega": _NUM, "mode": {"type": "string"}}},
+    "cmd": {"type": "object", "title": "formation.Command", "properties": {
+        "version": {"type": "integer"}, "law": {"type": "string"},
+        "leader": {"type": ["string", "null"]}, "range": _NUM, "angle": _NUM,
+        "target": {"type": ["array", "null"]}, "params": {"type": "object"}}},
+    "clock": {"type": "object", "title": "formation.Clock", "properties": {
+        "step": {"type": "integer"}, "t": _NUM, "dt": _NUM, "changed": {"type": "array"},
+        "version": {"type": "integer"}}},
+    "events": {"type": "object", "title": "formation.Event", "properties": {
+        "t": _NUM, "kind": {"type": "string"}, "version": {"type": "integer"},
+        "detail": {"type": "object"}}},
+    "telemetry": {"type": "object", "title": "formation.Telemetry", "properties": {
+        "t": _NUM, "step": {"type": "integer"}, "version": {"type": "integer"},
+        "edges": {"type": "array"}}},
+    "alive": {"type": "object", "title": "formation.Liveliness", "properties": {
+        "id": {"type": "string"}, "alive": {"type": "boolean"}}},
+    "raw": {"type": "object", "title": "formation.Undecoded", "properties": {
+        "bytes": {"type": "integer"}, "error": {"type": "string"}}},
+}
+
+
+def schema_for(key: str) -> str:
+    """Which schema a key's messages follow."""
+    last = key.rsplit("/", 1)[-1]
+    return last if last in SCHEMAS else "raw"
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, bytes):
+        return {"bytes": len(obj)}
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+class McapLog:
+    """An MCAP file of JSON messages, one channel per key (created on first use)."""
+
+    def __init__(self, path: str | Path, chunk_size: int = 64 * 1024) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fh = self.path.open("wb")
+        self.writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.writer.start(profile="", library="formation")
+        self.schemas = {name: self.writer.register_schema(
+            name=s["title"], encoding="jsonschema", data=json.dumps(s).encode())
+            for name, s in SCHEMAS.items()}
+        self.channels: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        self.closed = False
+
+    def write(self, topic: str, message: Any, schema: str, t_ns: int | None = None) -> None:
+        ch = self.channels.get(topic)
+        if ch is None:
+            ch = self.writer.register_channel(topic=topic, message_encoding="json",
+                                              schema_id=self.schemas[schema])
+            self.channels[topic] = ch
+        now = time.time_ns() if t_ns is None else t_ns
+        n = self.counts.get(topic, 0)
+        self.writer.add_message(ch, log_time=now, data=json.dumps(_jsonable(message)).encode(),
+                                publish_time=now, sequence=n)
+        self.counts[topic] = n + 1
+
+    def close(self) -> None:
+        if not self.closed:
+            self.writer.finish()
+            self._fh.close()
+            self.closed = True
+
+
+class LoggerNode:
+    """Subscriptions feeding one :class:`McapLog` from this process's own loop."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, out: str | Path) -> None:
+        self.log = McapLog(out)
+        self.inbox: queue.Queue[tuple[str, bytes | None, bool]] = queue.Queue()
+        self.undecoded = 0
+        self._decls = [
+            session.declare_subscriber(keys.everything(fleet), lambda s: self.inbox.put(
+                (str(s.key_expr), s.payload.to_bytes(), True))),
+            session.liveliness().declare_subscriber(keys.all_alive(fleet), lambda s: self.inbox.put(
+                (str(s.key_expr), None, s.kind == zenoh.SampleKind.PUT)), history=True),
+        ]
+
+    def handle(self, key: str, data: bytes | None, up: bool) -> None:
+        if data is None:
+            self.log.write(key, {"id": keys.robot_of(key) or "", "alive": up}, "alive")
+            return
+        try:
+            msg = unpack(data)
+            if not isinstance(msg, dict):
+                raise MessageError("not a map")
+            self.log.write(key, msg, schema_for(key))
+        except MessageError as exc:
+            self.undecoded += 1
+            self.log.write(key, {"bytes": len(data), "error": str(exc)}, "raw")
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                item = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.handle(*item)
+        while True:  # what is queued still goes in
+            try:
+                self.handle(*self.inbox.get_nowait())
+            except queue.Empty:
+                break
+
+    def close(self) -> None:
+        for d in self._decls:
+            d.undeclare()
+        self.log.close()
+
+
+def main(config: zenoh.Config, *, fleet: str, out: str | Path,
+         stop: threading.Event | None = None) -> int:
+    """Record until ``stop`` (SIGINT/SIGTERM set it in the CLI), then finish the file."""
+    stop = stop or threading.Event()
+    with zenoh.open(config) as session:
+        node = LoggerNode(session, fleet, out)
+        try:
+            node.run(stop)
+        finally:
+            node.close()
+    return 0

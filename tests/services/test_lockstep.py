@@ -1,0 +1,32 @@
+"""A lockstep run over Zenoh equals the in-process pymunk engine, pose for pose."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_lib.engine import simulate
+from formation_lib.scenario import load_scenario
+
+from .zfix import fleet, hub
+
+EX = Path(__file__).resolve().parents[2] / "examples"
+
+
+@pytest.mark.parametrize("name,steps", [("ex1_line_init", 400), ("ex3_mobile_line_dp", 300)])
+def test_lockstep_equals_the_engine(name: str, steps: int) -> None:
+    sc = load_scenario(EX / f"{name}.toml")
+    ref = simulate(sc.setup, "pymunk")
+    with hub() as h, fleet(h, sc, f"lock-{name.replace('_', '-')}") as (coord, nodes, stop):
+        assert coord.run(stop, steps=steps)
+        got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
+        dropped = {n.id: dict(n.counters.dropped) for n in nodes}
+    for k, rid in enumerate(ref.ids):
+        seq, pose = got[rid]
+        assert seq == steps
+        d = np.abs(pose - ref.poses[steps, k])
+        d[2] = abs(np.angle(np.exp(1j * (pose[2] - ref.poses[steps, k, 2]))))
+        assert d.max() <= 1e-9, (rid, d)
+    assert all(not d for d in dropped.values()), dropped

@@ -1,0 +1,148 @@
+"""The coordinator's REST-like queryables: good changes land, bad ones change nothing."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+
+from formation_lib.scenario import load_scenario
+from services import keys
+from services.client import QueryError, ask
+
+from .zfix import fleet, hub
+
+EX = Path(__file__).resolve().parents[2] / "examples"
+FLEET = "qtest"
+
+
+@pytest.fixture(scope="module")
+def live() -> Iterator[tuple[Any, Any, list[Any]]]:
+    """A paused lockstep fleet (ex3: R1 leads a local echelon R2, R3, R4)."""
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    with hub() as h, fleet(h, sc, FLEET, autostart=False) as (coord, nodes, stop):
+        th = threading.Thread(target=coord.run, args=(stop, 100000), daemon=True)
+        th.start()
+        client = h.open()
+        # Wait on replies (not sleeps): the coordinator answers once the link is up,
+        # and reports every robot once they have all joined.
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                robots = ask(client, FLEET, "robots", timeout=1.0)
+                if len(robots) == 4 and all(r["alive"] and r["pose"] is not None
+                                            for r in robots.values()):
+                    break
+            except QueryError:
+                pass
+            assert time.monotonic() < deadline, "the coordinator never came up"
+        yield client, coord, nodes
+        stop.set()
+        th.join(timeout=10)
+
+
+def _raw(client: Any, name: str, payload: bytes | None, params: str = "") -> tuple[bool, Any]:
+    key = keys.coordinator(FLEET, name) + (f"?{params}" if params else "")
+    kw: dict[str, Any] = {"timeout": 5.0}
+    if payload is not None:
+        kw["payload"] = payload
+    for r in client.get(key, **kw):
+        if r.ok is not None:
+            data = r.ok.payload.to_bytes()
+            return True, json.loads(data) if data[:1] == b"{" else msgpack.unpackb(data)
+        data = r.err.payload.to_bytes()
+        return False, json.loads(data) if data[:1] == b"{" else msgpack.unpackb(data)
+    raise AssertionError("no reply")
+
+
+def test_read_graph_and_robots(live: Any) -> None:
+    client, coord, nodes = live
+    g = ask(client, FLEET, "graph")
+    assert g["ids"] == ["R1", "R2", "R3", "R4"] and g["roots"] == ["R1"]
+    ok, gj = _raw(client, "graph", None, "format=json")
+    assert ok and gj["version"] == g["version"]
+    robots = ask(client, FLEET, "robots")
+    assert robots["R2"]["leader"] == "R1" and robots["R2"]["alive"]
+
+
+def test_good_changes_msgpack_and_json_reach_the_robots(live: Any) -> None:
+    client, coord, nodes = live
+    v0 = ask(client, FLEET, "graph")["version"]
+    g = ask(client, FLEET, "shape", {"shape": "column", "spacing": 1.5,
+                                     "architecture": "global"})
+    assert g["version"] == v0 + 1 and g["roots"] == ["R1"]
+    ok, g2 = _raw(client, "leader", json.dumps({"follower": "R4", "leader": "R2", "range": 2.0,
+                                                "angle": 0.2}).encode())
+    assert ok and g2["version"] == v0 + 2  # JSON in, JSON out
+    assert g2["A"][g2["ids"].index("R2")][g2["ids"].index("R4")] == 1
+    ask(client, FLEET, "sim", {"action": "step", "steps": 2})
+    r4 = next(n for n in nodes if n.id == "R4")
+    for _ in range(100):  # the command reaches the robot on the next tick
+        if r4.cmd is not None and r4.cmd.version == v0 + 2:
+            break
+        ask(client, FLEET, "robots")
+    assert r4.cmd is not None and r4.cmd.leader == "R2" and r4.cmd.range == 2.0
+    s = ask(client, FLEET, "split", {"at": "R3"})
+    assert "R3" in s["roots"]
+    j = ask(client, FLEET, "rejoin", {"sub_leader": "R3", "leader": "R1", "range": 2.0,
+                                      "angle": 0.5, "expect_version": s["version"]})
+    assert j["roots"] == ["R1"] and j["version"] == s["version"] + 1
+
+
+@pytest.mark.parametrize("name,payload,expect", [
+    ("leader", {"follower": "R1", "leader": "R4", "range": 1.0, "angle": 0.0}, "cycle"),
+    ("leader", {"follower": "R2", "leader": "R2", "range": 1.0, "angle": 0.0}, "self-loop"),
+    ("split", {"at": "nobody"}, "unknown"),
+    ("split", {"at": "a/b"}, "bad id 'a/b'"),
+    ("remove", {"id": "*"}, "bad id '*'"),
+    ("remove", {"id": "$*"}, "bad id"),
+    ("rejoin", {"sub_leader": "R2"}, "missing field 'leader'"),
+    ("leader", {"follower": "R3", "leader": "R1", "range": float("nan"), "angle": 0.0},
+     "finite"),
+    ("leader", {"follower": "R3", "leader": "R1", "range": "far", "angle": 0.0}, "finite"),
+    ("leader", {"follower": "R3", "leader": "R1", "range": -1.0, "angle": 0.0}, "must be > 0"),
+    ("shape", {"shape": "line", "spacing": 2.0}, "pi/2"),
+    ("graph", {"ids": ["R1", "R2", "R3", "R4"], "A": [[0, 1, 1, 0], [0, 0, 1, 0], [0] * 4,
+                                                       [0] * 4],
+               "D": [[0, 1, 1, 0], [0, 0, 1, 0], [0] * 4, [0] * 4], "Gamma": [[0] * 4] * 4},
+     "2 leaders"),
+    ("add", {"id": "ghost", "leader": "R1", "range": 1.0, "angle": 0.0}, "not alive"),
+    ("sim", {"action": "fly"}, "action"),
+    ("split", {"at": "R3", "expect_version": 0}, "expected version 0"),
+])
+def test_bad_changes_are_refused_and_change_nothing(live: Any, name: str, payload: Any,
+                                                    expect: str) -> None:
+    client, coord, nodes = live
+    before = ask(client, FLEET, "graph")
+    with pytest.raises(QueryError) as info:
+        ask(client, FLEET, name, payload)
+    err = info.value.reply
+    assert err["error"] in ("invalid", "conflict", "bad_payload")
+    assert expect in err["message"] + "\n".join(err["problems"]), err
+    after = ask(client, FLEET, "graph")
+    assert after == before
+
+
+@pytest.mark.parametrize("payload", [b"\xc1\xff garbage", b"{not json", b"\x93\x01\x02\x03",
+                                     json.dumps([1, 2]).encode(), b"x" * 10000])
+def test_malformed_payloads_get_clear_errors(live: Any, payload: bytes) -> None:
+    client, coord, nodes = live
+    before = ask(client, FLEET, "graph")
+    ok, err = _raw(client, "split", payload)
+    assert not ok and err["error"] in ("bad_payload", "invalid") and err["message"]
+    assert ask(client, FLEET, "graph") == before
+    # And it still answers a normal query.
+    assert ask(client, FLEET, "robots")["R1"]["alive"]
+
+
+def test_angles_stay_radians_on_the_wire(live: Any) -> None:
+    client, coord, nodes = live
+    g = ask(client, FLEET, "graph")
+    assert all(-math.pi < a <= math.pi for row in g["Gamma"] for a in row)
