@@ -37,6 +37,7 @@ from .messages import (
     encode_event,
     encode_reply,
     pack,
+    unpack,
     wants_json,
 )
 
@@ -82,7 +83,9 @@ class Coordinator:
         self.dropped = 0
         self._logged = 0
         self.t0 = time.monotonic()
-        self.pub_clock = session.declare_publisher(keys.clock(fleet), express=True)
+        block = zenoh.CongestionControl.BLOCK  # a lost tick or command stalls the run
+        self.pub_clock = session.declare_publisher(keys.clock(fleet), express=True,
+                                                   congestion_control=block)
         self.pub_events = session.declare_publisher(keys.events(fleet))
         self.pub_tel = session.declare_publisher(keys.telemetry(fleet))
         self._decls: list[Any] = [
@@ -128,7 +131,8 @@ class Coordinator:
         for rid in ch.removed:
             self.removed.add(rid)
         for rid, cmd in ch.commands.items():
-            self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True)
+            self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True,
+                             congestion_control=zenoh.CongestionControl.BLOCK)
             self.changed.add(rid)
         self._flush_log()
 
@@ -317,12 +321,27 @@ class Coordinator:
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         return ok
 
+    def _recover(self, rids: list[str]) -> None:
+        """Ask robots for their recent poses (a pose may have been lost on the way)."""
+        for rid in rids:
+            try:
+                for r in self.session.get(keys.pose(self.fleet, rid), timeout=1.0):
+                    if r.ok is not None:
+                        for data in unpack(r.ok.payload.to_bytes()):
+                            self.handle("pose", (keys.pose(self.fleet, rid), data))
+            except (MessageError, TypeError, zenoh.ZError) as exc:
+                log.warning("coordinator could not recover %s's poses: %s", rid, exc)
+
     def _barrier(self, seq: int, stop: threading.Event) -> bool:
         end = time.monotonic() + self.barrier_timeout
+        ask_at = time.monotonic() + 1.0
         while not stop.is_set():
             have = self.by_seq.get(seq, {})
             if all(r in have for r in self.live()):
                 return True
+            if time.monotonic() > ask_at:
+                self._recover([r for r in self.live() if r not in have])
+                ask_at = time.monotonic() + 1.0
             if time.monotonic() > end:
                 missing = [r for r in self.live() if r not in have]
                 self.event("error", message=f"step {seq}: no pose from {missing}")

@@ -102,8 +102,13 @@ class RobotNode:
         self._leader_sub: Any = None
         self._leader_id: str | None = None
         self.stopped = threading.Event()
-        # express: a pose is small and wanted now; do not wait to batch it.
-        self.pub = session.declare_publisher(keys.pose(fleet, self.id), express=True)
+        # express: a pose is small and wanted now; do not wait to batch it. In lockstep
+        # a lost pose stalls everyone, so block rather than drop under congestion; in
+        # real time a late pose is worth less than the next one, so drop.
+        cc = (zenoh.CongestionControl.BLOCK if clock == "lockstep"
+              else zenoh.CongestionControl.DROP)
+        self.pub = session.declare_publisher(keys.pose(fleet, self.id), express=True,
+                                             congestion_control=cc)
         self.history: deque[bytes] = deque(maxlen=HISTORY)
         self.token = session.liveliness().declare_token(keys.alive(fleet, self.id))
         self._history_q = session.declare_queryable(keys.pose(fleet, self.id),
@@ -223,11 +228,16 @@ class RobotNode:
     # ----------------------------------------------------------------- loops
     def run(self, stop: threading.Event | None = None) -> None:
         stop = stop or self.stopped
-        self.publish()
-        if self.clock == "lockstep":
-            self._run_lockstep(stop)
-        else:
-            self._run_realtime(stop)
+        try:
+            self.publish()
+            if self.clock == "lockstep":
+                self._run_lockstep(stop)
+            else:
+                self._run_realtime(stop)
+        except zenoh.ZError as exc:
+            # The session went away (closed, or cut off): nothing left to drive.
+            log.warning("robot %s stops: %s", self.id, exc)
+            self.stopped.set()
 
     def _wait(self, pred: Any, stop: threading.Event, limit: float) -> dict[str, Any] | None:
         """Drain the inbox until ``pred()``; a clock tick that arrives is returned."""

@@ -1,0 +1,93 @@
+"""A robot whose session closes is repaired within a second; the logger's MCAP is complete."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from mcap.reader import make_reader
+
+from formation_lib.scenario import load_scenario
+from services import keys
+from services.logger import LoggerNode
+from services.messages import unpack
+from services.replay import read_recording
+
+from .zfix import fleet, hub
+
+EX = Path(__file__).resolve().parents[2] / "examples"
+
+
+def test_closing_a_robot_reparents_its_followers_within_a_second() -> None:
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")  # R1 <- R2 <- R3 <- R4 (local)
+    name = "loss"
+    events: list[tuple[float, dict[str, Any]]] = []
+    got = threading.Event()
+    with hub() as h, fleet(h, sc, name) as (coord, nodes, stop):
+        watcher = h.open()
+
+        def on_event(s: Any) -> None:
+            e = unpack(s.payload.to_bytes())
+            events.append((time.monotonic(), e))
+            if e["kind"] == "graph" and e["detail"].get("why") == "remove":
+                got.set()
+
+        sub = watcher.declare_subscriber(keys.events(name), on_event)
+        th = threading.Thread(target=coord.run, args=(stop, 900), daemon=True)
+        th.start()
+        victim = next(n for n in nodes if n.id == "R2")
+        while victim.seq < 100 and th.is_alive():  # let it run a little first
+            got.wait(0.05)
+        t_close = time.monotonic()
+        victim.stopped.set()
+        victim.session.close()  # its liveliness token vanishes with the session
+        assert got.wait(5.0), [e for _, e in events]
+        t_fixed = next(t for t, e in events if e["kind"] == "graph"
+                       and e["detail"].get("why") == "remove")
+        assert t_fixed - t_close <= 1.0
+        th.join(timeout=60)
+        g = coord.director.graph
+        assert "R2" not in g and g.leader_of("R3") == "R1"
+        r3 = next(n for n in nodes if n.id == "R3")
+        assert r3.cmd is not None and r3.cmd.leader == "R1"
+        sub.undeclare()
+
+
+def test_logger_mcap_holds_every_pose(tmp_path: Path) -> None:
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    name = "logtest"
+    out = tmp_path / "run.mcap"
+    with hub() as h:
+        logger = LoggerNode(h.open(), name, out)
+        lstop = threading.Event()
+        lt = threading.Thread(target=logger.run, args=(lstop,), daemon=True)
+        lt.start()
+        with fleet(h, sc, name) as (coord, nodes, stop):
+            assert coord.run(stop, steps=150)
+            published = {n.id: n.seq for n in nodes}
+        # Every robot's pose of every step is in before the logger stops.
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            if sum(1 for k in list(logger.log.counts) if k.endswith("/pose")) == 4 and all(
+                    logger.log.counts.get(keys.pose(name, r), 0) >= s + 1
+                    for r, s in published.items()):
+                break
+            lstop.wait(0.05)
+        lstop.set()
+        lt.join(timeout=10)
+        logger.close()
+    with out.open("rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        topics = {c.topic for c in summary.channels.values()}
+        assert keys.pose(name, "R1") in topics and keys.clock(name) in topics
+        assert all(s.encoding == "jsonschema" for s in summary.schemas.values())
+        assert all(c.message_encoding == "json" for c in summary.channels.values())
+    rec = read_recording(out)
+    for rid, seq in published.items():
+        # seq 0 is republished while waiting for the first tick: count distinct steps.
+        j = rec.ids.index(rid)
+        assert int((~__import__("numpy").isnan(rec.poses[:, j, 0])).sum()) == seq + 1

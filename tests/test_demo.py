@@ -1,0 +1,35 @@
+"""`formation demo` end to end: separate OS processes, a killed robot, a clean exit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+
+def test_demo_with_four_robots(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", "4",
+                          "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "killed robot R4" in res.stdout
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["failures"] == [] and summ["lost"] == ["R4"]
+    assert summ["max_range_error"] <= 0.05 and summ["steps"] == 2400
+    assert (out / "demo.png").stat().st_size > 0
+    with (out / "run.mcap").open("rb") as fh:
+        reader = make_reader(fh, validate_crcs=True)
+        n = sum(1 for _ in reader.iter_messages())
+    assert n > summ["pose_messages"]
+    # Every process ended (the demo waits for them); no stray session kept one alive.
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(out) not in ps
+
+
+def test_demo_refuses_too_few_robots(tmp_path: Path) -> None:
+    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", "2",
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "at least 4 robots" in res.stderr
