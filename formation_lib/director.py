@@ -22,7 +22,7 @@ from .plans import PlanRunner
 __all__ = ["Changes", "Director", "CHANGE_KINDS"]
 
 #: Formation changes (timed events, or requests to the coordinator).
-CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph")
+CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph", "attach")
 
 PoseOf = Callable[[str], tuple[float, float, float]]
 
@@ -69,6 +69,8 @@ class Director:
         self.commands: dict[str, Command] = {}
         self.motions: dict[str, Mapping[str, Any]] = {}
         self.log: list[dict[str, Any]] = []
+        self.shape: dict[str, Any] | None = (dict(setup.shape) if getattr(setup, "shape", None)
+                                             else None)
 
     def _note(self, t: float, kind: str, **detail: Any) -> None:
         self.log.append({"t": t, "kind": kind, "version": self.graph.version, "detail": detail})
@@ -107,9 +109,13 @@ class Director:
         a = dict(args)
         out = Changes()
         motion: tuple[str, Mapping[str, Any]] | None = None
+        shape = self.shape
         if kind == "reshape":
             new = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
                    else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
+            shape = dict(args) if "shape" in args else None
+        elif kind == "attach":
+            new, shape = self._attach(g, a["id"])
         elif kind == "split":
             new = g.split(a["at"])
             heading = pose_of(a["at"])[2]
@@ -146,8 +152,25 @@ class Director:
             raise
         for rid in out.removed:
             self.commands.pop(rid, None)
+        if kind in ("reshape", "attach"):
+            self.shape = shape
         out.merge(cmds)
         return out
+
+    def _attach(self, g: FormationGraph, rid: str) -> tuple[FormationGraph, dict[str, Any] | None]:
+        """A new robot in the next free slot: the current shape grown by one, or, with no
+        named shape, at the tail of the first root's tree."""
+        if rid in g:
+            raise FormationError("cannot attach", [f"{rid!r} is already in the formation"])
+        if self.shape is not None:
+            opts = {k: v for k, v in self.shape.items() if k != "shape"}
+            order = [r for r in g.order() if g.root_of(r) == g.roots[0]]
+            order += [r for r in g.order() if r not in order] + [rid]
+            new = g.add_robot(rid, None).reshape_to(self.shape["shape"], order=order, **opts)
+            # One change, one version.
+            return FormationGraph(list(new.ids), new.edges, g.version + 1), self.shape
+        tail = [r for r in g.order() if g.root_of(r) == g.roots[0]][-1]
+        return g.add_robot(rid, tail, 1.0, 0.0), None
 
     def _commands(self, t: float, graph: FormationGraph, why: str, pose_of: PoseOf) -> Changes:
         roots = {r: pose_of(r) for r in graph.roots} if self.laws.static else None

@@ -99,6 +99,9 @@ class Setup:
         pymunk body mode.
     substeps : int
         pymunk substeps per step.
+    shape : mapping or None
+        The named shape the formation was made from (``{"shape": name, "spacing": ...}``):
+        a robot that joins later is attached to its next free slot.
     """
 
     robots: tuple[RobotSpec, ...]
@@ -114,6 +117,7 @@ class Setup:
     mode: str = "kinematic"
     substeps: int = 4
     name: str = "scenario"
+    shape: Mapping[str, Any] | None = None  # {"shape": name, **options} it was made from
 
     @property
     def steps(self) -> int:

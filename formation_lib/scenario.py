@@ -295,7 +295,15 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     _replay_events(rd, graph, events, laws)
     if rd.problems:
         raise ScenarioError(f"{source}: invalid scenario", rd.problems)
+    shape_spec = None
+    if "shape" in form and "A" not in form:
+        shape_spec = {"shape": form["shape"], "spacing": float(form.get("spacing", 1.0)),
+                      "architecture": form.get("architecture", "global"),
+                      "orientation": float(form.get("orientation", 0.0)) * rd.k}
+        for k, v in dict(form.get("options", {})).items():
+            shape_spec[k] = float(v) * rd.k if k in ("angle", "span") else v
     setup = Setup(robots=tuple(robots), graph=graph, laws=laws, dt=dt, duration=duration,
+                  shape=shape_spec,
                   plan=plan,
                   circles=circles, segments=segments, avoidance=avoidance,
                   events=tuple(events), mode=mode, substeps=substeps, name=name)

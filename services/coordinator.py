@@ -75,9 +75,10 @@ class Coordinator:
         self.poses: dict[str, dict[str, Any]] = {}
         self.by_seq: dict[int, dict[str, dict[str, Any]]] = {}
         self.removed: set[str] = set()
-        self.changed: set[str] = set()
+        self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.step = 0
+        self.started = False
         self.running = autostart
         self.budget: int | None = None  # steps allowed while paused ("step" action)
         self.dropped = 0
@@ -133,7 +134,7 @@ class Coordinator:
         for rid, cmd in ch.commands.items():
             self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True,
                              congestion_control=zenoh.CongestionControl.BLOCK)
-            self.changed.add(rid)
+            self.changed[rid] = cmd.version
         self._flush_log()
 
     # ----------------------------------------------------------------- inbox
@@ -161,6 +162,8 @@ class Coordinator:
             if up:
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
+                if self.started and rid not in self.director.graph:
+                    self.attach(rid)
             elif rid in self.alive:
                 self.alive.discard(rid)
                 self.event("lost", robot=rid)
@@ -169,6 +172,14 @@ class Coordinator:
             name, query = item
             with query:
                 self.answer(name, query)
+
+    def attach(self, rid: str) -> None:
+        """A robot outside the graph joined: give it the next free slot of the shape."""
+        try:
+            self.removed.discard(rid)
+            self.push(self.director.change("attach", {"id": rid}, self.t, self.pose_of))
+        except (FormationError, ParameterError) as exc:
+            self.event("error", message=f"could not attach {rid!r}: {exc}")
 
     def lose(self, rid: str) -> None:
         if rid not in self.director.graph or rid in self.removed:
@@ -310,13 +321,16 @@ class Coordinator:
         if not self.join(stop):
             return False
         self.push(self.director.start(0.0, self.pose_of))
+        self.started = True
+        for rid in sorted(self.alive - set(self.director.graph.ids)):
+            self.attach(rid)
         total = self.setup.steps if steps is None else steps
         if self.clock_mode == "lockstep":
             ok = self._lockstep(stop, total)
         else:
             ok = self._realtime(stop, total * self.dt)
         self.pub_clock.put(pack({"step": self.step + 1, "t": self.t, "dt": self.dt,
-                                 "changed": [], "version": self.director.graph.version,
+                                 "changed": {}, "version": self.director.graph.version,
                                  "stop": True}))
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         return ok
@@ -367,7 +381,8 @@ class Coordinator:
                            if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
             self.push(self.director.step(t, self.pose_of, arrived))
             k = self.step + 1
-            changed = sorted(self.changed & set(self.live()))
+            live = set(self.live())
+            changed = {r: v for r, v in self.changed.items() if r in live}
             self.changed.clear()
             self.pub_clock.put(encode_clock(k, t, self.dt, changed, self.director.graph.version))
             self.by_seq.pop(self.step - 1, None)

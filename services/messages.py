@@ -91,10 +91,12 @@ def decode_cmd(data: bytes) -> Command:
         raise MessageError(str(exc)) from None
 
 
-def encode_clock(step: int, t: float, dt: float, changed: list[str], version: int) -> bytes:
-    """A lockstep tick; ``changed``: robots whose command changed for this tick."""
-    return pack({"step": int(step), "t": float(t), "dt": float(dt), "changed": list(changed),
-                 "version": int(version)})
+def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], version: int) -> bytes:
+    """A lockstep tick; ``changed``: robot -> the version of the new command it must apply
+    at this tick (commands that did not change are not sent again, so a robot's command
+    version can be older than the graph's)."""
+    return pack({"step": int(step), "t": float(t), "dt": float(dt),
+                 "changed": {k: int(v) for k, v in changed.items()}, "version": int(version)})
 
 
 def decode_clock(data: bytes) -> dict[str, Any]:
@@ -105,9 +107,10 @@ def decode_clock(data: bytes) -> dict[str, Any]:
     d["dt"] = _num(d, "dt", "clock")
     if not d["dt"] > 0:
         raise MessageError("clock.dt must be > 0")
-    ch = d.get("changed", [])
-    if not isinstance(ch, list) or any(id_problem(x) is not None for x in ch):
-        raise MessageError("clock.changed must be a list of robot ids")
+    ch = d.get("changed", {})
+    if (not isinstance(ch, dict) or any(id_problem(x) is not None for x in ch)
+            or any(isinstance(v, bool) or not isinstance(v, int) for v in ch.values())):
+        raise MessageError("clock.changed must map robot ids to command versions")
     return d
 
 

@@ -110,7 +110,6 @@ class RobotNode:
         self.pub = session.declare_publisher(keys.pose(fleet, self.id), express=True,
                                              congestion_control=cc)
         self.history: deque[bytes] = deque(maxlen=HISTORY)
-        self.token = session.liveliness().declare_token(keys.alive(fleet, self.id))
         self._history_q = session.declare_queryable(keys.pose(fleet, self.id),
                                                     self._answer_history)
         self._subs = [
@@ -119,6 +118,9 @@ class RobotNode:
             session.declare_subscriber(keys.clock(fleet),
                                        lambda s: self.inbox.put(("clock", s.payload.to_bytes()))),
         ]
+        # Last: declarations travel in order, so once the coordinator sees this token our
+        # cmd and clock subscriptions are known too and no tick is sent past us.
+        self.token = session.liveliness().declare_token(keys.alive(fleet, self.id))
 
     # ----------------------------------------------------------------- wiring
     def _follow_key(self, leader: str | None) -> None:
@@ -178,9 +180,12 @@ class RobotNode:
                 self.cmds[cmd.version] = cmd
             elif kind == "lpose":
                 msg = decode_pose(data, expect_id=self._leader_id)
-                if self.leader_latest is not None and msg["seq"] <= self.leader_latest[0]["seq"]:
-                    # Older than what we hold (seq going back), or history we have.
-                    if msg["seq"] not in self.leader_poses and msg["seq"] > self.seq - HISTORY:
+                if msg["seq"] in self.leader_poses:
+                    return None  # a duplicate (history we also got live): nothing new
+                if self.leader_latest is not None and msg["seq"] < self.leader_latest[0]["seq"]:
+                    # Older than the newest: history that fills a gap is kept, a pose that
+                    # is too old to be needed (seq going back) is dropped and counted.
+                    if msg["seq"] >= self.seq - 1:
                         self.leader_poses[msg["seq"]] = msg
                     else:
                         self.counters.drop("out_of_order")
@@ -289,13 +294,13 @@ class RobotNode:
                 self.dt = tick["dt"]
                 self.ctrl.dt = tick["dt"]
             self.t = tick["t"]
-            if self.id in tick.get("changed", []):
-                ver = tick["version"]
+            if self.id in tick.get("changed", {}):
+                ver = tick["changed"][self.id]
                 nxt = self._wait(lambda v=ver: bool(self.cmds) and max(self.cmds) >= v,
                                  stop, 10.0)
                 if nxt is not None:
                     backlog.append(nxt)
-                self._take_cmd(tick["version"])
+                self._take_cmd(ver)
             leader = None
             if self._leader_id is not None:
                 want = k - 1

@@ -91,3 +91,35 @@ def test_logger_mcap_holds_every_pose(tmp_path: Path) -> None:
         # seq 0 is republished while waiting for the first tick: count distinct steps.
         j = rec.ids.index(rid)
         assert int((~__import__("numpy").isnan(rec.poses[:, j, 0])).sum()) == seq + 1
+
+
+def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
+    from formation_lib.engine import RobotSpec
+    from services.robot import RobotNode
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    name = "attach"
+    seen: list[Any] = []
+    with hub() as h, fleet(h, sc, name) as (coord, nodes, stop):
+        w = h.open()
+        sub = w.declare_subscriber(keys.events(name), lambda s: seen.append(
+            unpack(s.payload.to_bytes())))
+        extra = RobotNode(h.open(), name, RobotSpec(id="R5", pose=(-10.0, 8.0, 0.0),
+                                                    tracker=sc.setup.robots[0].tracker),
+                          dt=sc.setup.dt)
+        th = threading.Thread(target=extra.run, args=(stop,), daemon=True)
+        th.start()
+        try:
+            assert coord.run(stop, steps=200)
+            g = coord.director.graph
+            assert "R5" in g and len(g) == 5 and g.version == 1, [
+                e for e in seen if e["kind"] != "graph"]
+            # The echelon grew by one: R5 behind R4 on the same slant.
+            assert g.leader_of("R5") == "R4"
+            assert abs(g.edge("R4", "R5")[0] - 2.0) < 1e-9
+            assert extra.cmd is not None and extra.cmd.leader == "R4"
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            extra.close()
+            sub.undeclare()
