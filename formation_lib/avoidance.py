@@ -22,9 +22,43 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ParameterError
 
-__all__ = ["AvoidanceParams", "collision_cone", "avoid", "safe_speed"]
+__all__ = ["AvoidanceParams", "Neighbours", "collision_cone", "avoid", "safe_speed",
+           "make_neighbours", "obstacle_discs"]
 
 Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """What one robot's collision cone sees: centres (K, 2), velocities (K, 2), radii (K,)."""
+
+    centres: Array
+    velocities: Array
+    radii: Array
+
+
+def make_neighbours(poses: ArrayLike, speeds: ArrayLike, radii: ArrayLike,
+                    discs: ArrayLike) -> Neighbours:
+    """Neighbours from other robots (poses (K, 3), forward speeds (K,), radii (K,)) and
+    static discs ``(x, y, r)`` (M, 3)."""
+    P = np.asarray(poses, dtype=float).reshape(-1, 3)
+    v = np.asarray(speeds, dtype=float).reshape(-1)
+    d = np.asarray(discs, dtype=float).reshape(-1, 3)
+    vel = v[:, None] * np.column_stack([np.cos(P[:, 2]), np.sin(P[:, 2])])
+    return Neighbours(np.r_[P[:, :2], d[:, :2]], np.r_[vel, np.zeros((len(d), 2))],
+                      np.r_[np.asarray(radii, dtype=float).reshape(-1), d[:, 2]])
+
+
+def obstacle_discs(circles: ArrayLike, segments: ArrayLike) -> Array:
+    """Static obstacles as discs ``(x, y, r)``: circles as they are, each segment as a
+    chain of discs spaced by at most its half thickness (>= 5 cm)."""
+    discs = [c for c in np.asarray(circles, dtype=float).reshape(-1, 3)]
+    for x1, y1, x2, y2, r in np.asarray(segments, dtype=float).reshape(-1, 5):
+        L = math.hypot(x2 - x1, y2 - y1)
+        n = max(2, int(math.ceil(L / max(r, 0.05))) + 1)
+        for u in np.linspace(0.0, 1.0, n):
+            discs.append(np.array([x1 + u * (x2 - x1), y1 + u * (y2 - y1), max(r, 0.05)]))
+    return np.array(discs, dtype=float).reshape(-1, 3)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -177,6 +177,31 @@ class World:
         self.params.append(bp)
         return k
 
+    def set_ghosts(self, ghosts: dict[str, tuple[float, float, float, float]]) -> None:
+        """Kinematic stand-ins for robots simulated elsewhere: ``{name: (x, y, theta, r)}``.
+
+        A robot process holds one body of its own; its neighbours' latest poses enter
+        its space as ghosts so that robots that meet still make contact (and count it).
+        Ghosts not named any more are taken out.
+        """
+        if not hasattr(self, "_ghosts"):
+            self._ghosts: dict[str, pymunk.Body] = {}
+        for name in [g for g in self._ghosts if g not in ghosts]:
+            b = self._ghosts.pop(name)
+            self.space.remove(*b.shapes, b)
+        for name, (x, y, th, r) in ghosts.items():
+            b = self._ghosts.get(name)
+            if b is None:
+                b = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+                sh = pymunk.Circle(b, r)
+                sh.collision_type = _ROBOT
+                sh.friction = 0.7
+                self._names[sh] = name
+                self.space.add(b, sh)
+                self._ghosts[name] = b
+            b.position = (x, y)
+            b.angle = th
+
     def remove_robot(self, k: int) -> None:
         """Take robot ``k`` out of the space (its index stays reserved)."""
         b = self.bodies[k]

@@ -16,14 +16,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap
 from .approach import direct_command, plan_direct, relative_command_printed, slot_point
-from .avoidance import AvoidanceParams, avoid, safe_speed
+from .avoidance import AvoidanceParams, Neighbours, avoid, safe_speed
 from .commands import Command
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
@@ -56,15 +55,6 @@ def goto_arrived(pose: ArrayLike, cmd: Command | None,
     x, y, th = cmd.target
     return bool(math.hypot(x - p[0], y - p[1]) <= tol[0]
                 and abs(float(wrap(p[2] - th))) <= tol[1])
-
-
-@dataclass(frozen=True)
-class Neighbours:
-    """What one robot's collision cone sees: centres (K, 2), velocities (K, 2), radii (K,)."""
-
-    centres: Array
-    velocities: Array
-    radii: Array
 
 
 class FleetController:

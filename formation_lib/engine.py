@@ -16,7 +16,6 @@ given the chord velocity of the exact arc, so both land on the same point).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .avoidance import AvoidanceParams
+from .avoidance import AvoidanceParams, make_neighbours, obstacle_discs
 from .commands import Command, LawConfig
 from .controller import FleetController, Neighbours
 from .director import Changes, Director
@@ -260,17 +259,6 @@ class _PymunkPhysics:
         return self.world.contact_pairs
 
 
-def _obstacle_discs(circles: Array, segments: Array) -> Array:
-    # Segments as chains of discs for the collision cone (spacing <= their radius).
-    discs = [c for c in circles]
-    for x1, y1, x2, y2, r in segments:
-        L = math.hypot(x2 - x1, y2 - y1)
-        n = max(2, int(math.ceil(L / max(r, 0.05))) + 1)
-        for u in np.linspace(0.0, 1.0, n):
-            discs.append(np.array([x1 + u * (x2 - x1), y1 + u * (y2 - y1), max(r, 0.05)]))
-    return np.array(discs, dtype=float).reshape(-1, 3)
-
-
 class Simulation:
     """One run of a :class:`Setup` on an engine.
 
@@ -315,7 +303,7 @@ class Simulation:
         self.alive = np.ones(len(robots), dtype=bool)
         self.vel = np.zeros((len(robots), 2))
         self.k = 0
-        self._discs = _obstacle_discs(setup.circles, setup.segments)
+        self._discs = obstacle_discs(setup.circles, setup.segments)
         self._lead_rev = -1
         self._lead = np.zeros(0, dtype=np.int64)
         self._t_rec: list[float] = []
@@ -381,15 +369,12 @@ class Simulation:
         reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
         tree = cKDTree(P[idx, :2]) if len(idx) else None
         dtree = cKDTree(self._discs[:, :2]) if len(self._discs) else None
-        vxy = self.vel[:, :1] * np.column_stack([np.cos(P[:, 2]), np.sin(P[:, 2])])
         for i in idx:
             near = [int(idx[j]) for j in tree.query_ball_point(P[i, :2], reach)] if tree else []
             near = [j for j in near if j != i]
             dn = dtree.query_ball_point(P[i, :2], reach) if dtree is not None else []
-            c = np.r_[P[near, :2].reshape(-1, 2), self._discs[dn, :2].reshape(-1, 2)]
-            vv = np.r_[vxy[near].reshape(-1, 2), np.zeros((len(dn), 2))]
-            rr = np.r_[self.radii[near], self._discs[dn, 2]]
-            out[i] = Neighbours(c, vv, rr)
+            out[i] = make_neighbours(P[near], self.vel[near, 0], self.radii[near],
+                                     self._discs[dn])
         return out
 
     def _leaders(self) -> NDArray[np.int64]:

@@ -107,16 +107,19 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return router.main(cfg, stop=_stop_event())
 
 
-def _robot_spec(args: argparse.Namespace) -> tuple[Any, float, str]:
+def _robot_spec(args: argparse.Namespace) -> tuple[Any, float, str, dict[str, Any]]:
     from formation_lib.engine import RobotSpec
     from formation_lib.scenario import load_scenario
     from formation_lib.tracking import TrackerParams
 
     dt, mode = 0.05, "kinematic"
     spec = None
+    world: dict[str, Any] = {}
     if args.scenario:
         sc = load_scenario(args.scenario)
         dt, mode = sc.setup.dt, sc.setup.mode
+        world = {"avoidance": sc.setup.avoidance, "circles": sc.setup.circles,
+                 "segments": sc.setup.segments}
         spec = next((r for r in sc.setup.robots if r.id == args.id), None)
     if spec is None:
         if args.pose is None:
@@ -126,7 +129,7 @@ def _robot_spec(args: argparse.Namespace) -> tuple[Any, float, str]:
     elif args.pose is not None:
         spec = RobotSpec(id=spec.id, pose=tuple(args.pose), radius=spec.radius,
                          mass=spec.mass, tracker=spec.tracker)
-    return spec, args.dt or dt, mode
+    return spec, args.dt or dt, mode, world
 
 
 def _cmd_robot(args: argparse.Namespace) -> int:
@@ -136,12 +139,13 @@ def _cmd_robot(args: argparse.Namespace) -> int:
 
     try:
         validate_id(args.id)
-        spec, dt, mode = _robot_spec(args)
+        spec, dt, mode, world = _robot_spec(args)
     except ValueError as exc:
         print(f"formation robot: {exc}", file=sys.stderr)
         return 2
     return robot.main(from_args(args), fleet=args.fleet, spec=spec, dt=dt, clock=args.clock,
-                      rate=args.rate, timeout=args.timeout, mode=mode, stop=_stop_event())
+                      rate=args.rate, timeout=args.timeout, mode=mode, stop=_stop_event(),
+                      **world)
 
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from formation_lib.avoidance import AvoidanceParams, make_neighbours, obstacle_discs
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command
 from formation_lib.controller import FleetController
@@ -78,7 +79,9 @@ class RobotNode:
 
     def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec, *, dt: float = 0.05,
                  clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
-                 mode: str = "kinematic", substeps: int = 4) -> None:
+                 mode: str = "kinematic", substeps: int = 4,
+                 avoidance: AvoidanceParams | None = None, circles: Any = None,
+                 segments: Any = None) -> None:
         self.session = session
         self.fleet = fleet
         self.spec = spec
@@ -88,8 +91,12 @@ class RobotNode:
         self.rate = rate
         self.timeout = timeout
         self.world = World([spec.pose], BodyParams(radius=spec.radius, mass=spec.mass),
-                           mode=mode, substeps=substeps)
-        self.ctrl = FleetController(1, spec.tracker, dt, radius=spec.radius)
+                           mode=mode, substeps=substeps, circles=circles, segments=segments)
+        self.ctrl = FleetController(1, spec.tracker, dt, radius=spec.radius, avoidance=avoidance)
+        self.avoidance = avoidance
+        self.discs = obstacle_discs(np.zeros((0, 3)) if circles is None else circles,
+                                    np.zeros((0, 5)) if segments is None else segments)
+        self.others: dict[str, dict[str, Any]] = {}  # neighbours' latest poses
         self.vel = np.zeros((1, 2))
         self.seq = 0
         self.t = 0.0
@@ -118,6 +125,11 @@ class RobotNode:
             session.declare_subscriber(keys.clock(fleet),
                                        lambda s: self.inbox.put(("clock", s.payload.to_bytes()))),
         ]
+        if avoidance is not None:
+            # The collision cone needs the neighbours: every robot's pose, ours excepted.
+            self._subs.append(session.declare_subscriber(
+                keys.all_poses(fleet), lambda s: self.inbox.put(
+                    ("other", (str(s.key_expr), s.payload.to_bytes())))))
         # Last: declarations travel in order, so once the coordinator sees this token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
         self.token = session.liveliness().declare_token(keys.alive(fleet, self.id))
@@ -196,6 +208,15 @@ class RobotNode:
                     del self.leader_poses[s]
             elif kind == "clock":
                 return decode_clock(data)
+            elif kind == "other":
+                key, raw = data  # type: ignore[misc]
+                rid = keys.robot_of(key)
+                if rid is None or rid == self.id:
+                    return None
+                msg = decode_pose(raw, expect_id=rid)
+                old = self.others.get(rid)
+                if old is None or msg["seq"] >= old["seq"]:
+                    self.others[rid] = msg
         except MessageError as exc:
             self.counters.drop(kind)
             log.warning("robot %s dropped a %s message: %s", self.id, kind, exc)
@@ -226,7 +247,20 @@ class RobotNode:
         LP = leader_pose[None] if leader_pose is not None else P
         LV = (np.array([[leader["v"], leader["omega"]]]) if leader is not None
               else np.zeros((1, 2)))
-        v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok)
+        nb = None
+        if self.avoidance is not None:
+            others = [m for m in self.others.values() if m["mode"] != "lost"]
+            self.world.set_ghosts({f"ghost-{m['id']}": (m["x"], m["y"], m["theta"],
+                                                        self.spec.radius) for m in others})
+            Q = np.array([[m["x"], m["y"], m["theta"]] for m in others]).reshape(-1, 3)
+            reach = float(self.ctrl.v_max[0]) * 2 * self.avoidance.horizon + 2
+            near = np.hypot(*(Q[:, :2] - P[0, :2]).T) <= reach
+            dnear = np.hypot(*(self.discs[:, :2] - P[0, :2]).T) <= reach
+            nb = [make_neighbours(Q[near], np.array([m["v"] for m in others])[near]
+                                  if others else np.zeros(0),
+                                  np.full(int(near.sum()), self.spec.radius),
+                                  self.discs[dnear])]
+        v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
         self.world.step(v, w, self.dt)
         self.vel = np.column_stack([v, w])
 
@@ -367,11 +401,13 @@ class RobotNode:
 
 def main(config: zenoh.Config, *, fleet: str, spec: RobotSpec, dt: float = 0.05,
          clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
-         mode: str = "kinematic", stop: threading.Event | None = None) -> int:
+         mode: str = "kinematic", avoidance: AvoidanceParams | None = None,
+         circles: Any = None, segments: Any = None,
+         stop: threading.Event | None = None) -> int:
     """Run one robot until the coordinator says stop (or ``stop`` is set)."""
     with zenoh.open(config) as session:
         node = RobotNode(session, fleet, spec, dt=dt, clock=clock, rate=rate, timeout=timeout,
-                         mode=mode)
+                         mode=mode, avoidance=avoidance, circles=circles, segments=segments)
         try:
             node.run(stop)
         finally:

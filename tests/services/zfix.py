@@ -59,7 +59,8 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, **coord_kw: Any) -> Itera
     threads = []
     for spec in scenario.setup.robots:
         node = RobotNode(h.open(), fleet_name, spec, dt=scenario.setup.dt,
-                         mode=scenario.setup.mode)
+                         mode=scenario.setup.mode, avoidance=scenario.setup.avoidance,
+                         circles=scenario.setup.circles, segments=scenario.setup.segments)
         nodes.append(node)
         th = threading.Thread(target=node.run, args=(stop,), daemon=True)
         threads.append(th)
