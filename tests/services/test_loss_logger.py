@@ -110,6 +110,11 @@ def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
         th = threading.Thread(target=extra.run, args=(stop,), daemon=True)
         th.start()
         try:
+            # Run once R5's token is visible (an answered liveliness query, not a sleep).
+            deadline = time.monotonic() + 20
+            while not any(r.ok is not None for r in w.liveliness().get(
+                    keys.alive(name, "R5"), timeout=1.0)):
+                assert time.monotonic() < deadline, "R5 never came up"
             assert coord.run(stop, steps=200)
             g = coord.director.graph
             assert "R5" in g and len(g) == 5 and g.version == 1, [
