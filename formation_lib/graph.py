@@ -47,6 +47,21 @@ def _as_matrix(name: str, value: object, n: int, problems: list[str]) -> Array |
     return arr
 
 
+def _check_ids(ids: list[object] | tuple[object, ...], problems: list[str]) -> set[str]:
+    """Append a problem for every bad or duplicate id; return the valid ones."""
+    seen: set[str] = set()
+    for k, rid in enumerate(ids):
+        p = id_problem(rid)
+        if p is not None:
+            problems.append(f"ids[{k}]: {p}")
+        elif rid in seen:
+            problems.append(f"duplicate id {rid!r} (ids[{k}])")
+        else:
+            assert isinstance(rid, str)
+            seen.add(rid)
+    return seen
+
+
 def validate_matrices(ids: object, A: object, D: object, Gamma: object) -> list[str]:
     """Every problem with a formation given as ids and A/D/Gamma matrices.
 
@@ -60,18 +75,10 @@ def validate_matrices(ids: object, A: object, D: object, Gamma: object) -> list[
     >>> validate_matrices(["a", "b"], [[0, 1], [1, 0]], [[0, 1], [1, 0]], [[0, 0], [0, 0]])
     ['cycle a -> b -> a']
     """
-    problems: list[str] = []
     if not isinstance(ids, (list, tuple)):
         return [f"ids must be a list of robot ids, got {type(ids).__name__}"]
-    seen: set[str] = set()
-    for k, rid in enumerate(ids):
-        p = id_problem(rid)
-        if p is not None:
-            problems.append(f"ids[{k}]: {p}")
-        elif rid in seen:
-            problems.append(f"duplicate id {rid!r} (ids[{k}])")
-        else:
-            seen.add(rid)
+    problems: list[str] = []
+    _check_ids(ids, problems)
     n = len(ids)
     a = _as_matrix("A", A, n, problems)
     d = _as_matrix("D", D, n, problems)
@@ -128,15 +135,7 @@ def validate_edges(ids: object, edges: Mapping[tuple[str, str], object]) -> list
     if not isinstance(ids, (list, tuple)):
         return [f"ids must be a list of robot ids, got {type(ids).__name__}"]
     problems: list[str] = []
-    seen: set[str] = set()
-    for k, rid in enumerate(ids):
-        p = id_problem(rid)
-        if p is not None:
-            problems.append(f"ids[{k}]: {p}")
-        elif rid in seen:
-            problems.append(f"duplicate id {rid!r} (ids[{k}])")
-        else:
-            seen.add(rid)
+    seen = _check_ids(ids, problems)
     leaders: dict[str, list[str]] = {}
     parent: dict[str, str] = {}
     for key, value in edges.items():

@@ -37,7 +37,7 @@ from .messages import (
     encode_event,
     encode_reply,
     pack,
-    unpack,
+    recent_poses,
     wants_json,
 )
 
@@ -338,12 +338,11 @@ class Coordinator:
     def _recover(self, rids: list[str]) -> None:
         """Ask robots for their recent poses (a pose may have been lost on the way)."""
         for rid in rids:
+            key = keys.pose(self.fleet, rid)
             try:
-                for r in self.session.get(keys.pose(self.fleet, rid), timeout=1.0):
-                    if r.ok is not None:
-                        for data in unpack(r.ok.payload.to_bytes()):
-                            self.handle("pose", (keys.pose(self.fleet, rid), data))
-            except (MessageError, TypeError, zenoh.ZError) as exc:
+                for data in recent_poses(self.session, key, timeout=1.0):
+                    self.handle("pose", (key, data))
+            except (MessageError, zenoh.ZError) as exc:
                 log.warning("coordinator could not recover %s's poses: %s", rid, exc)
 
     def _barrier(self, seq: int, stop: threading.Event) -> bool:

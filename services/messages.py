@@ -20,7 +20,7 @@ from formation_lib.ids import id_problem
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
            "decode_cmd", "encode_clock", "decode_clock", "encode_event", "decode_payload",
-           "encode_reply", "wants_json"]
+           "encode_reply", "wants_json", "recent_poses"]
 
 
 class MessageError(ValueError):
@@ -145,3 +145,17 @@ def wants_json(payload: bytes | None, encoding: str | None, parameters: str) -> 
 
 def encode_reply(obj: Any, as_json: bool) -> bytes:
     return json.dumps(obj).encode() if as_json else pack(obj)
+
+
+def recent_poses(session: Any, key: str, timeout: float) -> list[bytes]:
+    """Ask a robot's pose key for its recent poses (the robot answers with a msgpack list
+    of encoded pose messages). Raises :class:`MessageError` on a malformed answer."""
+    out: list[bytes] = []
+    for r in session.get(key, timeout=timeout):
+        if r.ok is None:
+            continue
+        items = unpack(r.ok.payload.to_bytes())
+        if not isinstance(items, list) or not all(isinstance(x, bytes) for x in items):
+            raise MessageError("a pose history is a list of encoded poses")
+        out += items
+    return out

@@ -37,7 +37,7 @@ from .messages import (
     decode_pose,
     encode_pose,
     pack,
-    unpack,
+    recent_poses,
 )
 
 __all__ = ["RobotNode", "main"]
@@ -173,13 +173,9 @@ class RobotNode:
         log.info("robot %s asks %s for its recent poses (at seq %d)", self.id, self._leader_id,
                  self.seq)
         try:
-            replies = self.session.get(keys.pose(self.fleet, self._leader_id), timeout=2.0)
-            for r in replies:
-                if r.ok is None:
-                    continue
-                for data in unpack(r.ok.payload.to_bytes()):
-                    self._handle("lpose", data)
-        except (MessageError, TypeError, zenoh.ZError) as exc:
+            for data in recent_poses(self.session, keys.pose(self.fleet, self._leader_id), 2.0):
+                self._handle("lpose", data)
+        except (MessageError, zenoh.ZError) as exc:
             self.counters.drop("history")
             log.warning("robot %s could not fetch %s's poses: %s", self.id, self._leader_id, exc)
 
