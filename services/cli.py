@@ -160,7 +160,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
         return 2
     return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
                             rate=args.rate, steps=args.steps, join_timeout=args.join_timeout,
-                            stop=_stop_event())
+                            rtf=args.rtf, stop=_stop_event())
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
@@ -301,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=20.0, help="real-time rate, Hz")
     p.add_argument("--steps", type=int, help="default: the scenario's duration / dt")
     p.add_argument("--join-timeout", type=float, default=30.0, help="s")
+    p.add_argument("--rtf", type=float, help="lockstep: pace to this real-time factor "
+                   "(1 = real time; default: as fast as the machine allows)")
     p.set_defaults(func=_cmd_coordinator)
 
     p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")

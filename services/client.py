@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import threading
 from typing import Any
 
 import zenoh
@@ -35,11 +36,24 @@ def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] |
     body: bytes | None = None
     if payload is not None:
         body = json.dumps(payload).encode() if as_json else pack(payload)
-    kw: dict[str, Any] = {"timeout": timeout}
+    kw: dict[str, Any] = {}
     if body is not None:
         kw["payload"] = body
         kw["encoding"] = "application/json" if as_json else "application/msgpack"
-    for r in session.get(key, **kw):
+    querier = session.declare_querier(key, timeout=timeout)
+    try:
+        # A fresh session learns about the coordinator's queryable a moment after it
+        # connects: wait for the match (an event), not for a reply that cannot come.
+        matched = threading.Event()
+        listener = querier.declare_matching_listener(
+            lambda st: matched.set() if st.matching else None)
+        if not querier.matching_status:
+            matched.wait(timeout)
+        listener.undeclare()
+        replies = list(querier.get(**kw))
+    finally:
+        querier.undeclare()
+    for r in replies:
         if r.ok is not None:
             return _decode(r.ok.payload.to_bytes())
         err = _decode(r.err.payload.to_bytes())

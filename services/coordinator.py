@@ -58,13 +58,14 @@ class Coordinator:
     def __init__(self, session: zenoh.Session, fleet: str, scenario: Scenario, *,
                  clock: str = "lockstep", rate: float = 20.0, telemetry_every: int = 10,
                  join_timeout: float = 30.0, barrier_timeout: float = 10.0,
-                 autostart: bool = True) -> None:
+                 autostart: bool = True, rtf: float | None = None) -> None:
         self.session = session
         self.fleet = fleet
         self.scenario = scenario
         self.setup = scenario.setup
         self.clock_mode = clock
         self.rate = rate
+        self.rtf = rtf  # lockstep paced to this real-time factor (None: as fast as it goes)
         self.dt = self.setup.dt
         self.telemetry_every = telemetry_every
         self.join_timeout = join_timeout
@@ -366,12 +367,18 @@ class Coordinator:
         return False
 
     def _lockstep(self, stop: threading.Event, total: int) -> bool:
+        self._wall0 = time.monotonic()
         while self.step < total and not stop.is_set():
             if not self.running or self.budget == 0:
                 self.drain(0.05)
                 continue
             if not self._barrier(self.step, stop):
                 return False
+            if self.rtf is not None:
+                # Pace: simulated time t may not run ahead of rtf x the wall time.
+                ahead = self.step * self.dt / self.rtf - (time.monotonic() - self._wall0)
+                if ahead > 0:
+                    self.drain(ahead)
             self.drain(0.0)  # queries and changes that came in: applied at this boundary
             t = self.step * self.dt
             arrived = None
@@ -419,12 +426,12 @@ class Coordinator:
 
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
          rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
-         stop: threading.Event | None = None) -> int:
+         rtf: float | None = None, stop: threading.Event | None = None) -> int:
     """Run the coordinator for the scenario's duration (or ``steps``)."""
     stop = stop or threading.Event()
     with zenoh.open(config) as session:
         c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
-                        join_timeout=join_timeout)
+                        join_timeout=join_timeout, rtf=rtf)
         try:
             ok = c.run(stop, steps)
         finally:

@@ -24,6 +24,11 @@ def test_demo_with_four_robots(tmp_path: Path) -> None:
         reader = make_reader(fh, validate_crcs=True)
         n = sum(1 for _ in reader.iter_messages())
     assert n > summ["pose_messages"]
+    # The recording replays into a figure.
+    png = tmp_path / "replay.png"
+    res = subprocess.run([sys.executable, "-m", "services.cli", "plot", str(out / "run.mcap"),
+                          "-o", str(png)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and png.stat().st_size > 0, res.stderr
     # Every process ended (the demo waits for them); no stray session kept one alive.
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert str(out) not in ps

@@ -30,3 +30,19 @@ def test_lockstep_equals_the_engine(name: str, steps: int) -> None:
         d[2] = abs(np.angle(np.exp(1j * (pose[2] - ref.poses[steps, k, 2]))))
         assert d.max() <= 1e-9, (rid, d)
     assert all(not d for d in dropped.values()), dropped
+
+
+def test_lockstep_paced_to_a_real_time_factor() -> None:
+    import time
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    ref = simulate(sc.setup, "vector")
+    steps, rtf = 40, 4.0
+    with hub() as h, fleet(h, sc, "lock-rtf", rtf=rtf) as (coord, nodes, stop):
+        t0 = time.monotonic()
+        assert coord.run(stop, steps=steps)
+        wall = time.monotonic() - t0
+        got = {n.id: n.pose().copy() for n in nodes}
+    assert wall >= (steps - 1) * sc.setup.dt / rtf  # 2 s simulated at 4x: at least 0.49 s
+    for k, rid in enumerate(ref.ids):
+        assert np.abs(got[rid][:2] - ref.poses[steps, k, :2]).max() <= 1e-6

@@ -21,6 +21,7 @@ from .zfix import fleet, hub
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 FLEET = "qtest"
+_HUB_PORT: list[int] = []
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +29,7 @@ def live() -> Iterator[tuple[Any, Any, list[Any]]]:
     """A paused lockstep fleet (ex3: R1 leads a local echelon R2, R3, R4)."""
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     with hub() as h, fleet(h, sc, FLEET, autostart=False) as (coord, nodes, stop):
+        _HUB_PORT[:] = [h.port]
         th = threading.Thread(target=coord.run, args=(stop, 100000), daemon=True)
         th.start()
         client = h.open()
@@ -146,3 +148,23 @@ def test_angles_stay_radians_on_the_wire(live: Any) -> None:
     client, coord, nodes = live
     g = ask(client, FLEET, "graph")
     assert all(-math.pi < a <= math.pi for row in g["Gamma"] for a in row)
+
+
+def test_client_commands_on_the_command_line(live: Any) -> None:
+    import subprocess
+    import sys
+
+    client, coord, nodes = live
+    endpoint = f"tcp/127.0.0.1:{coord_port(live)}"
+    base = [sys.executable, "-m", "services.cli"]
+    zargs = ["--mode", "peer", "--connect", endpoint, "--fleet", FLEET]
+    out = subprocess.run(base + ["graph"] + zargs, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["ids"] == ["R1", "R2", "R3", "R4"]
+    bad = subprocess.run(base + ["split", "R1"] + zargs, capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 1 and "already a root" in bad.stderr
+
+
+def coord_port(live: Any) -> int:
+    return int(_HUB_PORT[0])
