@@ -26,8 +26,10 @@ LAWS = ("idle", "hold", "goto", "path", "follow")
 #: How a follower reaches its slot ("direct" and "relative" are the same law
 #: here: the direct approach to the slot, see formation_lib.approach).
 INIT_LAWS = ("direct", "relative", "relative_printed", "none")
-#: How a follower keeps its slot.
-KEEP_LAWS = ("pursuit", "proportional")
+#: How a follower keeps its slot: the paper's deviated pursuit and proportional angle,
+#: or "direct" - the direct approach to the slot, kept on (it holds any slot, a line
+#: abreast included, which deviated pursuit cannot).
+KEEP_LAWS = ("pursuit", "proportional", "direct")
 #: Motion programs of a root.
 MOTIONS = ("stationary", "straight", "circle", "waypoints")
 

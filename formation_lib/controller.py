@@ -43,7 +43,7 @@ _LAW = {"idle": 0, "hold": 1, "goto": 2, "path": 3, "follow": 4}
 L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = range(5)
 _MOTION = {"stationary": 0, "straight": 1, "circle": 2, "waypoints": 3}
 _INIT = {"direct": 0, "relative": 0, "relative_printed": 1, "none": 2}
-_KEEP = {"pursuit": 0, "proportional": 1}
+_KEEP = {"pursuit": 0, "proportional": 1, "direct": 2}
 
 
 def goto_arrived(pose: ArrayLike, cmd: Command | None,
@@ -384,10 +384,11 @@ class FleetController:
         self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
         self.planned[back] = False
         self.t0[back] = t
-        ini = live[self.mode[live] == INIT]
+        # "direct" keeps the slot with the approach law itself: it stays on that path.
+        ini = live[(self.mode[live] == INIT) | (self.keep[live] == 2)]
         if len(ini):
             self._follow_init(t, P, V, LP, LV, ini, v_cmd, th_cmd)
-        kp = live[self.mode[live] == KEEP]
+        kp = live[(self.mode[live] == KEEP) & (self.keep[live] != 2)]
         for code, law in ((0, "pursuit"), (1, "proportional")):
             grp = _sel(kp[self.keep[kp] == code])
             if isinstance(grp, np.ndarray) and not len(grp):
@@ -405,7 +406,10 @@ class FleetController:
         Ps, Vs = slot_point(LP[ini], LV[ini, 0], LV[ini, 1], range_=self.rng[ini],
                             angle=self.ang[ini])
         err = np.hypot(Ps[:, 0] - P[ini, 0], Ps[:, 1] - P[ini, 1])
-        ready = err < self.hand[ini]
+        direct_keep = self.keep[ini] == 2
+        self.mode[ini[direct_keep]] = np.where(err[direct_keep] < self.hand[ini[direct_keep]],
+                                               KEEP, INIT)
+        ready = (err < self.hand[ini]) & ~direct_keep
         if ready.any():
             self.mode[ini[ready]] = KEEP
             # Those keep their slot from this step on.
@@ -413,13 +417,14 @@ class FleetController:
                          th_cmd)
             keep = ~ready
             ini, Ps, Vs, err = ini[keep], Ps[keep], Vs[keep], err[keep]
+        direct = (self.init[ini] == 0) | (self.keep[ini] == 2)  # runs the direct approach
         if self.replan > 0:
-            again = ((self.init[ini] == 0) & self.planned[ini]
+            again = (direct & self.planned[ini]
                      & (err <= self.replan * self.s0[ini]) & (err > 2 * self.hand[ini]))
             self.planned[ini[again]] = False
         for j in np.flatnonzero(~self.planned[ini]):
             i = int(ini[j])
-            if self.init[i] == 0:
+            if direct[j]:
                 speed_p = abs(LV[i, 0]) + self.rng[i] * abs(LV[i, 1])
                 cap = 0.95 * self.v_max[i]
                 leg = plan_direct(P[i], Ps[j], Vs[j], v_max=float(self.v_max[i]),
@@ -434,13 +439,13 @@ class FleetController:
                 self.m[i], self.a[i] = self.pm[i], self.pa[i]
             self.t0[i] = t
             self.planned[i] = True
-        dj = np.flatnonzero(self.init[ini] == 0)
+        dj = np.flatnonzero(direct)
         if len(dj):
             d = ini[dj]
             v, th = direct_command(P[d], Ps[dj], Vs[dj], t - self.t0[d], m=self.m[d],
                                    a=self.a[d], c0=self.c0[d], c1=self.c1[d])
             v_cmd[d], th_cmd[d] = v, th
-        pr = ini[self.init[ini] == 1]
+        pr = ini[(self.init[ini] == 1) & ~direct]
         if len(pr):
             v, th = relative_command_printed(P[pr], LP[pr], t - self.t0[pr], s_des=self.rng[pr],
                                              m=self.m[pr], a=self.a[pr], c0=self.c0[pr],

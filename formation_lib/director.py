@@ -11,7 +11,7 @@ thing in both. It never touches physics: it reports robots to add or remove.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from .commands import Command, commands_for, same_task
@@ -22,7 +22,8 @@ from .plans import PlanRunner
 __all__ = ["Changes", "Director", "CHANGE_KINDS"]
 
 #: Formation changes (timed events, or requests to the coordinator).
-CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph", "attach")
+CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph", "attach",
+                "move")
 
 PoseOf = Callable[[str], tuple[float, float, float]]
 
@@ -116,6 +117,11 @@ class Director:
             shape = dict(args) if "shape" in args else None
         elif kind == "attach":
             new, shape = self._attach(g, a["id"])
+        elif kind == "move":
+            # A static formation moves off: roots run the motion, followers follow.
+            new = g
+            laws = replace(self.laws, static=False, anchor=None, motion=dict(a["motion"]),
+                           init=a.get("init", "relative"), keep=a.get("keep", self.laws.keep))
         elif kind == "split":
             new = g.split(a["at"])
             heading = pose_of(a["at"])[2]
@@ -140,7 +146,9 @@ class Director:
         else:
             raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
         # Check the commands before anything is kept: a rejected change changes nothing.
-        saved = dict(self.motions)
+        saved, saved_laws = dict(self.motions), self.laws
+        if kind == "move":
+            self.laws = laws
         if motion is not None:
             self.motions[motion[0]] = motion[1]
         if kind == "rejoin":
@@ -148,7 +156,7 @@ class Director:
         try:
             cmds = self._commands(t, new, kind, pose_of)
         except (FormationError, ParameterError):
-            self.motions = saved
+            self.motions, self.laws = saved, saved_laws
             raise
         for rid in out.removed:
             self.commands.pop(rid, None)

@@ -36,7 +36,7 @@ from .tracking import TrackerParams
 __all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
 
 Array = NDArray[np.float64]
-EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader")
+EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "move")
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -14,7 +14,7 @@ import math
 import re
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -348,24 +348,25 @@ def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
     return out
 
 
-def _motion(rd: _Reader, leader: Mapping[str, Any]) -> dict[str, Any]:
-    m = rd.choice(leader, "motion", ("leader",), MOTIONS, "stationary")
+def _motion(rd: _Reader, leader: Mapping[str, Any],
+            path: tuple[Any, ...] = ("leader",)) -> dict[str, Any]:
+    m = rd.choice(leader, "motion", path, MOTIONS, "stationary")
     out: dict[str, Any] = {"motion": m}
     if m != "stationary":
-        out["speed"] = rd.num(leader, "speed", ("leader",), 0.5, positive=True)
+        out["speed"] = rd.num(leader, "speed", path, 0.5, positive=True)
     if "heading" in leader:
-        out["heading"] = rd.num(leader, "heading", ("leader",), 0.0, angle=True)
+        out["heading"] = rd.num(leader, "heading", path, 0.0, angle=True)
     if m == "circle":
-        r = rd.num(leader, "radius", ("leader",), None, required=True)
+        r = rd.num(leader, "radius", path, None, required=True)
         if r == 0:
-            rd.bad(("leader", "radius"), "must be non-zero (> 0 turns left)")
+            rd.bad((*path, "radius"), "must be non-zero (> 0 turns left)")
         out["radius"] = r
     if m == "waypoints":
         w = leader.get("waypoints")
         if (not isinstance(w, list) or not w or not all(
                 isinstance(p, list) and len(p) == 2
                 and all(isinstance(c, (int, float)) and math.isfinite(c) for c in p) for p in w)):
-            rd.bad(("leader", "waypoints"), "must be a list of [x, y] points")
+            rd.bad((*path, "waypoints"), "must be a list of [x, y] points")
         else:
             out["waypoints"] = [[float(a), float(b)] for a, b in w]
         out["loop"] = bool(leader.get("loop", False))
@@ -468,6 +469,7 @@ _EVENT_ARGS: dict[str, dict[str, str]] = {
     "add": {"id": "id", "pose": "pose"},
     "remove": {"id": "id"},
     "set_leader": {"follower": "id", "leader": "id", "range": "num", "angle": "angle"},
+    "move": {},
 }
 
 
@@ -505,6 +507,11 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
             for name in ("range", "angle"):
                 if name in args:
                     args[name] = rd.num(args, name, path, 0.0, angle=name == "angle")
+        if kind == "move":
+            args = {"motion": _motion(rd, {**args, "motion": args.get("motion", "straight")},
+                                      path),
+                    "init": rd.choice(args, "init", path, INIT_LAWS, "relative"),
+                    "keep": rd.choice(args, "keep", path, KEEP_LAWS, "pursuit")}
         if kind == "reshape":
             if "shape" in args and args["shape"] not in SHAPES:
                 rd.bad((*path, "shape"), f"must be one of {sorted(SHAPES)}")
@@ -524,7 +531,10 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
     for ev in sorted(events, key=lambda e: e.t):
         a = dict(ev.args)
         try:
-            if ev.kind == "reshape":
+            if ev.kind == "move":
+                laws = replace(laws, static=False, anchor=None, motion=a["motion"],
+                               init=a["init"], keep=a["keep"])
+            elif ev.kind == "reshape":
                 g = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
                      else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             elif ev.kind == "split":

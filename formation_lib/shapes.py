@@ -140,18 +140,18 @@ def _polygon(n: int, s: float, sides: int | None = None) -> Array:
 def _diamond(n: int, s: float) -> Array:
     """Diamond (paper Fig. 5): a k x k grid turned 45 deg, leader at the front vertex.
 
-    ``n`` must be a square (4, 9, 16, ...); ``s`` is the side of a cell. For
-    n = 4: front, left, right, back.
+    ``s`` is the side of a cell. For n = 4: front, left, right, back; a square n
+    (4, 9, 16, ...) fills the diamond, any other n fills it front to back.
     """
     k = math.isqrt(n)
-    if k * k != n:
-        raise FormationError("bad shape size", [f"a diamond needs a square number of robots "
-                                                f"(4, 9, 16, ...), got {n}"])
+    if k * k < n:
+        k += 1
     a = s / math.sqrt(2)
     pts = [(-(i + j) * a, (i - j) * a) for i in range(k) for j in range(k)]
-    # Front to back, left before right: 4 robots are front, left, right, back.
-    pts.sort(key=lambda p: (-p[0], -p[1]))
-    return np.array(pts, dtype=float)
+    # Front to back, the centre first, then left before right: 4 robots are front,
+    # left, right, back, and a partial diamond grows from the middle of each row.
+    pts.sort(key=lambda p: (round(-p[0], 9), round(abs(p[1]), 9), -p[1]))
+    return np.array(pts[:n], dtype=float)
 
 
 def _wedge(n: int, s: float, angle: float = math.radians(30)) -> Array:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -36,7 +37,7 @@ def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] |
     body: bytes | None = None
     if payload is not None:
         body = json.dumps(payload).encode() if as_json else pack(payload)
-    kw: dict[str, Any] = {}
+    kw: dict[str, Any] = {"timeout": timeout}
     if body is not None:
         kw["payload"] = body
         kw["encoding"] = "application/json" if as_json else "application/msgpack"
@@ -50,9 +51,19 @@ def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] |
         if not querier.matching_status:
             matched.wait(timeout)
         listener.undeclare()
-        replies = list(querier.get(**kw))
     finally:
         querier.undeclare()
+    # A query sent before the route is complete comes back with no reply at all (not an
+    # error): ask again until the deadline. Use expect_version to make a change safe
+    # against the rare repeat whose first reply was lost.
+    deadline = time.monotonic() + timeout
+    replies: list[Any] = []
+    while not replies:
+        kw["timeout"] = max(0.1, deadline - time.monotonic())
+        replies = list(session.get(key, **kw))
+        if replies or time.monotonic() >= deadline:
+            break
+        matched.wait(0.1)
     for r in replies:
         if r.ok is not None:
             return _decode(r.ok.payload.to_bytes())

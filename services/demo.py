@@ -1,7 +1,8 @@
 """``formation demo``: router, coordinator, logger and N robots as separate OS processes.
 
-The story (``services/demo.toml``): followers join a moving leader in a wedge,
-change to a column and back, one robot's process is killed and the coordinator
+The story (``services/demo.toml``): the robots initialize a static diamond by
+linear navigation functions, move off as a column behind a leader on a path,
+reshape to a line abreast, one robot's process is killed and the coordinator
 repairs the formation, a sub-formation splits off and rejoins. At the end the
 demo reads the logger's MCAP back, prints a summary table, writes the figure and
 the summary, and exits 0 only when the formation errors are within the
@@ -40,7 +41,7 @@ __all__ = ["run_demo", "demo_scenario"]
 
 
 def demo_scenario(robots: int, duration: float | None, path: Path) -> Path:
-    """The packaged story with ``robots`` robots (3 or more), written to ``path``."""
+    """The packaged story with ``robots`` robots (4 or more), written to ``path``."""
     if robots < 4:
         raise ValueError("the demo needs at least 4 robots (its split and rejoin use R3, "
                          "and one robot is killed)")

@@ -18,7 +18,7 @@ def test_demo_with_four_robots(tmp_path: Path) -> None:
     assert "killed robot R4" in res.stdout
     summ = json.loads((out / "summary.json").read_text())
     assert summ["failures"] == [] and summ["lost"] == ["R4"]
-    assert summ["max_range_error"] <= 0.05 and summ["steps"] == 2400
+    assert summ["max_range_error"] <= 0.05 and summ["steps"] == 2800
     assert (out / "demo.png").stat().st_size > 0
     with (out / "run.mcap").open("rb") as fh:
         reader = make_reader(fh, validate_crcs=True)

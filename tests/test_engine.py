@@ -113,3 +113,39 @@ def test_leader_on_a_circle_is_followed() -> None:
     errs = edge_errors(r.graph, r.ids, r.poses[-1])
     assert max(abs(e[0]) for e in errs.values()) < 0.01  # ranges held while turning
     assert math.isfinite(summary(r)["min_clearance"])
+
+
+def test_static_diamond_moves_off_and_holds_a_line_abreast(tmp_path: Path) -> None:
+    # The demo's story in-process: LNF diamond, "move" (static -> mobile) as a column on
+    # a path, then a line abreast kept by the direct approach (deviated pursuit cannot
+    # hold +-90 deg), a split and a rejoin.
+    from services.demo import demo_scenario
+
+    sc = load_scenario(demo_scenario(4, None, tmp_path / "demo.toml"))
+    r = simulate(sc.setup, "vector")
+    s = summary(r)
+    assert r.graph.version == 4 and s["errors"] == []  # move changes laws, not the graph
+    assert s["max_range_error"] < 0.01 and s["max_angle_error_deg"] < 0.5
+    assert all(x["mode"] == "keep" for x in s["slots"])
+    lead = r.poses[:, r.ids.index("R1")]
+    k30 = int(round(30.0 / sc.setup.dt))
+    assert np.allclose(lead[: k30 + 1, :2], lead[0, :2])  # static until the move
+    assert lead[-1, 1] > 5.0  # then along the path, past the turn to the north-east
+    gam = [math.degrees(a) for _, (_, a) in r.graph.edges.items()]
+    assert sorted(round(abs(g)) for g in gam) == [90, 90, 90]  # a line abreast
+
+
+def test_move_event_is_checked_at_load() -> None:
+    from formation_lib.errors import ScenarioError
+    from formation_lib.scenario import parse_scenario
+
+    base = (EX / "ex1_line_init.toml").read_text()
+    bad = base + '\n[[events]]\nt = 5.0\nkind = "move"\nmotion = "warp"\n'
+    with pytest.raises(ScenarioError, match="events\\[0\\].motion"):
+        parse_scenario(bad)
+    # A line abreast kept by deviated pursuit is refused before anything runs.
+    dp = base + '\n[[events]]\nt = 5.0\nkind = "move"\nmotion = "straight"\nkeep = "pursuit"\n'
+    with pytest.raises(ScenarioError, match="pi/2"):
+        parse_scenario(dp)
+    ok = base + '\n[[events]]\nt = 5.0\nkind = "move"\nmotion = "straight"\nkeep = "direct"\n'
+    assert parse_scenario(ok).setup.events[0].args["keep"] == "direct"

@@ -72,8 +72,8 @@ def test_orientation_rotates_the_layout() -> None:
 
 
 def test_shape_errors() -> None:
-    with pytest.raises(FormationError, match="square number"):
-        make_shape("diamond", 5)
+    five = shape_offsets("diamond", 5, spacing=1.0)  # filled front to back
+    assert_allclose(five[:4], shape_offsets("diamond", 4, spacing=1.0), atol=1e-12)
     with pytest.raises(FormationError, match="unknown shape"):
         make_shape("blob", 3)
     with pytest.raises(FormationError, match="spacing"):

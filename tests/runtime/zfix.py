@@ -23,12 +23,12 @@ def free_port() -> int:
 
 
 class Hub:
-    """A listening peer every other session connects to (a router stand-in)."""
+    """A router session every other session connects to (the star the runtime uses)."""
 
     def __init__(self) -> None:
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
-        self.session = zenoh.open(zenoh_config("peer", listen=[self.endpoint]))
+        self.session = zenoh.open(zenoh_config("router", listen=[self.endpoint]))
         self.sessions: list[zenoh.Session] = [self.session]
 
     def open(self) -> zenoh.Session:
