@@ -24,7 +24,7 @@ import zenoh
 from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
 from formation_lib.errors import FormationError, ParameterError
-from formation_lib.metrics import edge_errors
+from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario
 
 from . import keys
@@ -79,6 +79,7 @@ class Coordinator:
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.step = 0
+        self.joined_at: dict[str, int] = {}  # robots attached mid-run: step they joined at
         self.started = False
         self.running = autostart
         self.budget: int | None = None  # steps allowed while paused ("step" action)
@@ -178,6 +179,8 @@ class Coordinator:
         """A robot outside the graph joined: give it the next free slot of the shape."""
         try:
             self.removed.discard(rid)
+            # It steps from the next tick on: its first pose due is the next step's.
+            self.joined_at[rid] = self.step
             self.push(self.director.change("attach", {"id": rid}, self.t, self.pose_of))
         except (FormationError, ParameterError) as exc:
             self.event("error", message=f"could not attach {rid!r}: {exc}")
@@ -314,9 +317,13 @@ class Coordinator:
         g = self.director.graph
         P = np.array([self.pose_of(r) for r in g.ids])
         errs = edge_errors(g, list(g.ids), P)
+        anchor = self.setup.laws.anchor if self.director.laws.static else None
+        slots = slot_errors(g, list(g.ids), P, anchor)
         self.pub_tel.put(pack({"t": self.t, "step": self.step, "version": g.version,
                                "edges": [{"leader": u, "follower": v, "range_error": e[0],
-                                          "angle_error": e[1]} for (u, v), e in errs.items()]}))
+                                          "angle_error": e[1]} for (u, v), e in errs.items()],
+                               "robots": [{"id": r, "slot_error": e[0], "heading_error": e[1]}
+                                          for r, e in slots.items()]}))
 
     def run(self, stop: threading.Event, steps: int | None = None) -> bool:
         if not self.join(stop):
@@ -351,13 +358,14 @@ class Coordinator:
         ask_at = time.monotonic() + 1.0
         while not stop.is_set():
             have = self.by_seq.get(seq, {})
-            if all(r in have for r in self.live()):
+            need = [r for r in self.live() if self.joined_at.get(r, -1) < seq]
+            if all(r in have for r in need):
                 return True
             if time.monotonic() > ask_at:
-                self._recover([r for r in self.live() if r not in have])
+                self._recover([r for r in need if r not in have])
                 ask_at = time.monotonic() + 1.0
             if time.monotonic() > end:
-                missing = [r for r in self.live() if r not in have]
+                missing = [r for r in need if r not in have]
                 self.event("error", message=f"step {seq}: no pose from {missing}")
                 for r in missing:  # alive but hung: treat as lost
                     self.alive.discard(r)

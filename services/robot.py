@@ -109,6 +109,7 @@ class RobotNode:
         self._leader_sub: Any = None
         self._leader_id: str | None = None
         self.stopped = threading.Event()
+        self.started_lockstep = False
         # express: a pose is small and wanted now; do not wait to batch it. In lockstep
         # a lost pose stalls everyone, so block rather than drop under congestion; in
         # real time a late pose is worth less than the next one, so drop.
@@ -313,6 +314,10 @@ class RobotNode:
             if tick.get("stop"):
                 break
             k = tick["step"]
+            if self.seq == 0 and k > 1 and not self.started_lockstep:
+                # Joined a run in progress: our pose now is our pose of step k-1.
+                self.seq = k - 1
+            self.started_lockstep = True
             if k != self.seq + 1:
                 log.warning("robot %s at seq %d got tick %d", self.id, self.seq, k)
                 self.counters.drop("clock_out_of_step")

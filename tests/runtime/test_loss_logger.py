@@ -128,3 +128,32 @@ def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
             th.join(timeout=5)
             extra.close()
             sub.undeclare()
+
+
+
+def test_a_robot_joining_mid_run_is_attached_and_keeps_step() -> None:
+    from formation_lib.engine import RobotSpec
+    from services.robot import RobotNode
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    name = "midrun"
+    with hub() as h, fleet(h, sc, name) as (coord, nodes, stop):
+        ct = threading.Thread(target=coord.run, args=(stop, 300), daemon=True)
+        ct.start()
+        r1 = nodes[0]
+        while r1.seq < 50 and ct.is_alive():  # the run is well under way
+            stop.wait(0.02)
+        extra = RobotNode(h.open(), name, RobotSpec(id="R5", pose=(-12.0, 9.0, 0.0),
+                                                    tracker=sc.setup.robots[0].tracker),
+                          dt=sc.setup.dt)
+        et = threading.Thread(target=extra.run, args=(stop,), daemon=True)
+        et.start()
+        ct.join(timeout=120)
+        try:
+            g = coord.director.graph
+            assert "R5" in g and g.leader_of("R5") == "R4" and len(g) == 5
+            assert extra.seq == 300 and all(n.seq == 300 for n in nodes)
+        finally:
+            stop.set()
+            et.join(timeout=5)
+            extra.close()
