@@ -170,6 +170,8 @@ class Director:
         named shape, at the tail of the first root's tree."""
         if rid in g:
             raise FormationError("cannot attach", [f"{rid!r} is already in the formation"])
+        if not g.roots:  # the first robot of an empty formation leads it
+            return FormationGraph([rid], {}, g.version + 1), self.shape
         if self.shape is not None:
             opts = {k: v for k, v in self.shape.items() if k != "shape"}
             order = [r for r in g.order() if g.root_of(r) == g.roots[0]]

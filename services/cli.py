@@ -153,14 +153,20 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     from services import coordinator
     from services.zconf import from_args
 
+    rtf = args.rtf
     try:
-        sc = load_scenario(args.scenario)
+        if args.scenario:
+            sc = load_scenario(args.scenario)
+        else:
+            # No scenario: an open formation that robots join; paced to real time.
+            sc = coordinator.open_formation(args.shape, args.spacing)
+            rtf = 1.0 if rtf is None else rtf
     except ValueError as exc:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
     return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
                             rate=args.rate, steps=args.steps, join_timeout=args.join_timeout,
-                            rtf=args.rtf, stop=_stop_event())
+                            rtf=rtf, stop=_stop_event())
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
@@ -296,7 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("coordinator", help="the coordinator service")
     add_zenoh_args(p)
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
-                   required="FORMATION_SCENARIO" not in os.environ)
+                   help="scenario file; without one, robots that join form --shape")
+    p.add_argument("--shape", default="column", help="shape of an open formation")
+    p.add_argument("--spacing", type=float, default=2.0, help="m, open formation")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--rate", type=float, default=20.0, help="real-time rate, Hz")
     p.add_argument("--steps", type=int, help="default: the scenario's duration / dt")

@@ -41,7 +41,7 @@ from .messages import (
     wants_json,
 )
 
-__all__ = ["Coordinator", "main"]
+__all__ = ["Coordinator", "main", "open_formation"]
 
 log = logging.getLogger("formation.coordinator")
 
@@ -50,6 +50,21 @@ _CHANGE = {"shape": "reshape", "split": "split", "rejoin": "rejoin", "add": "add
 _REQUIRED = {"split": ("at",), "rejoin": ("sub_leader", "leader", "range", "angle"),
              "add": ("id",), "remove": ("id",), "leader": ("follower", "leader", "range", "angle"),
              "shape": ("shape",), "graph": ("ids", "A", "D", "Gamma")}
+
+
+def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05) -> Scenario:
+    """A scenario with no robots yet: robots that join are attached to the next free slot
+    of ``shape`` (local leaders), the first one leading and holding still."""
+    from formation_lib.commands import LawConfig
+    from formation_lib.engine import Setup
+    from formation_lib.graph import FormationGraph
+
+    setup = Setup(robots=(), graph=FormationGraph([], {}),
+                  laws=LawConfig(motion={"motion": "stationary"}, init="relative",
+                                 keep="direct"),
+                  dt=dt, duration=1e9, name="open",
+                  shape={"shape": shape, "spacing": spacing, "architecture": "local"})
+    return Scenario(name="open", setup=setup, engine="pymunk")
 
 
 class Coordinator:

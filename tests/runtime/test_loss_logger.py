@@ -157,3 +157,36 @@ def test_a_robot_joining_mid_run_is_attached_and_keeps_step() -> None:
             stop.set()
             et.join(timeout=5)
             extra.close()
+
+
+def test_a_coordinator_without_scenario_forms_whoever_joins() -> None:
+    from formation_lib.engine import RobotSpec
+    from formation_lib.tracking import TrackerParams
+    from services.coordinator import Coordinator, open_formation
+    from services.robot import RobotNode
+
+    name = "open"
+    with hub() as h:
+        coord = Coordinator(h.open(), name, open_formation("column", 2.0), rtf=20.0)
+        stop = threading.Event()
+        ct = threading.Thread(target=coord.run, args=(stop, 200), daemon=True)
+        ct.start()
+        nodes = [RobotNode(h.open(), name, RobotSpec(id=rid, pose=pose,
+                                                     tracker=TrackerParams(v_max=1.0)))
+                 for rid, pose in (("a", (0.0, 0.0, 0.0)), ("b", (-1.0, 1.5, 0.5)))]
+        ths = [threading.Thread(target=n.run, args=(stop,), daemon=True) for n in nodes]
+        for t in ths:
+            t.start()
+        ct.join(timeout=120)
+        try:
+            g = coord.director.graph
+            assert sorted(g.ids) == ["a", "b"] and len(g.roots) == 1
+            follower = next(r for r in g.ids if g.leader_of(r) is not None)
+            assert g.edge(g.roots[0], follower)[0] == 2.0
+        finally:
+            stop.set()
+            for t in ths:
+                t.join(timeout=5)
+            for n in nodes:
+                n.close()
+            coord.close()
