@@ -1,0 +1,68 @@
+# The formation demo as containers: a Zenoh router, the coordinator, the logger and one
+# service per robot. Every service connects to the router explicitly (client mode,
+# multicast off). Robots are one service each, not replicas: each needs its own id and
+# start pose, and compose gives replicas no stable index to derive them from.
+# Run: docker compose up --build   (the MCAP lands in ./runs/compose.mcap)
+
+x-formation: &formation
+  image: formation:latest
+  build: .
+  restart: "no"
+  depends_on:
+    - router
+
+x-env: &env
+  FORMATION_FLEET: demo
+  ZENOH_MODE: client
+  ZENOH_CONNECT: tcp/router:7447
+  FORMATION_SCENARIO: /app/examples/compose.toml
+
+services:
+  router:
+    image: formation:latest
+    build: .
+    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--config", "/app/zenoh/router.json5"]
+    ports:
+      - "7447:7447"
+
+  coordinator:
+    <<: *formation
+    command: ["coordinator", "--scenario", "/app/examples/compose.toml"]
+    environment:
+      <<: *env
+
+  logger:
+    <<: *formation
+    command: ["logger", "--out", "/data/compose.mcap"]
+    volumes:
+      - ./runs:/data
+    environment:
+      <<: *env
+
+  r1:
+    <<: *formation
+    command: ["robot"]
+    environment:
+      <<: *env
+      FORMATION_ID: r1
+
+  r2:
+    <<: *formation
+    command: ["robot"]
+    environment:
+      <<: *env
+      FORMATION_ID: r2
+
+  r3:
+    <<: *formation
+    command: ["robot"]
+    environment:
+      <<: *env
+      FORMATION_ID: r3
+
+  r4:
+    <<: *formation
+    command: ["robot"]
+    environment:
+      <<: *env
+      FORMATION_ID: r4

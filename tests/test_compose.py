@@ -1,0 +1,129 @@
+"""The docker-compose file, proven without a Docker engine: parse it, check it, then run
+each service's command as a local process (the router on a loopback port)."""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from formation_lib.metrics import edge_errors
+from formation_lib.scenario import load_scenario
+from services.replay import read_recording
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOTS = ["r1", "r2", "r3", "r4"]
+
+
+def _compose() -> dict:  # type: ignore[type-arg]
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+
+
+def test_compose_file_declares_the_services() -> None:
+    svc = _compose()["services"]
+    assert set(svc) == {"router", "coordinator", "logger", *ROBOTS}
+    assert svc["router"]["command"][:3] == ["router", "--listen", "tcp/0.0.0.0:7447"]
+    assert "/app/zenoh/router.json5" in svc["router"]["command"]
+    for name in ("coordinator", "logger", *ROBOTS):
+        s = svc[name]
+        assert s["image"] == "formation:latest" and s["build"] == "."
+        assert s["depends_on"] == ["router"]
+        env = s["environment"]
+        assert env["ZENOH_MODE"] == "client" and env["ZENOH_CONNECT"] == "tcp/router:7447"
+        assert env["FORMATION_FLEET"] == "demo"
+    assert [svc[r]["environment"]["FORMATION_ID"] for r in ROBOTS] == ROBOTS
+    assert svc["logger"]["volumes"] == ["./runs:/data"]
+    assert "/data/" in " ".join(svc["logger"]["command"])
+    docker = (ROOT / "Dockerfile").read_text()
+    assert "pip install" in docker and 'ENTRYPOINT ["formation"]' in docker
+    # The scenario the services share exists and lists exactly the robots.
+    sc = load_scenario(ROOT / "examples" / "compose.toml")
+    assert [r.id for r in sc.setup.robots] == ROBOTS
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _local(args: list[str], data: Path, port: int) -> list[str]:
+    out = []
+    for a in args:
+        a = a.replace("/app/", f"{ROOT}/").replace("/data/", f"{data}/")
+        a = a.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}")
+        out.append(a)
+    return [sys.executable, "-m", "services.cli", *out]
+
+
+def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
+    svc = _compose()["services"]
+    port = _free_port()
+    data = tmp_path / "data"
+    data.mkdir()
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+    logs = {}
+    order = ["router", "logger", *ROBOTS, "coordinator"]  # depends_on: the router first
+    try:
+        for name in order:
+            env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+            for k, v in (svc[name].get("environment") or {}).items():
+                v = str(v).replace("tcp/router:7447", f"tcp/127.0.0.1:{port}")
+                env[k] = v.replace("/app/", f"{ROOT}/")
+            logs[name] = (tmp_path / f"{name}.log").open("wb")
+            procs[name] = subprocess.Popen(_local(svc[name]["command"], data, port), env=env,
+                                           stdout=logs[name], stderr=subprocess.STDOUT,
+                                           cwd=tmp_path)
+        rc = procs["coordinator"].wait(timeout=240)
+        assert rc == 0, (tmp_path / "coordinator.log").read_text()[-2000:]
+        for r in ROBOTS:  # they stop on the coordinator's last tick
+            assert procs[r].wait(timeout=30) == 0, (tmp_path / f"{r}.log").read_text()[-2000:]
+        procs["logger"].send_signal(signal.SIGTERM)
+        assert procs["logger"].wait(timeout=30) == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs.values():
+            try:
+                p.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for fh in logs.values():
+            fh.close()
+    mcap_path = data / "compose.mcap"
+    with mcap_path.open("rb") as fh:
+        summary = make_reader(fh, validate_crcs=True).get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+    rec = read_recording(mcap_path)
+    assert rec.ids == ROBOTS
+    done = [e for e in rec.events if e["kind"] == "done"]
+    assert done and done[-1]["detail"]["ok"] is True
+    sc = load_scenario(ROOT / "examples" / "compose.toml")
+    steps = sc.setup.steps
+    assert all(np.isfinite(rec.poses[steps, j, 0]) for j in range(len(ROBOTS)))
+    errs = edge_errors(rec.graph, rec.ids, rec.poses[steps])
+    assert max(abs(e[0]) for e in errs.values()) <= sc.expect["max_range_error"]
+    assert max(abs(e[1]) for e in errs.values()) <= sc.expect["max_angle_error"] + 1e-12
+    assert math.isfinite(rec.t[steps])
+
+
+def test_docker_compose_config_if_available() -> None:
+    docker = shutil.which("docker")
+    if docker is None or subprocess.run([docker, "compose", "version"],
+                                        capture_output=True).returncode != 0:
+        pytest.skip("no `docker compose` here: the file is checked by the tests above")
+    res = subprocess.run([docker, "compose", "-f", str(ROOT / "docker-compose.yml"), "config",
+                          "-q"], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr
