@@ -19,8 +19,8 @@ import time
 from typing import Any
 
 import numpy as np
-import zenoh
 
+import zenoh
 from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
 from formation_lib.errors import FormationError, ParameterError
@@ -358,6 +358,13 @@ class Coordinator:
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         return ok
 
+    def _arrivals(self) -> set[str] | None:
+        """Who is at their plan target (only while a plan runs)."""
+        if not self.director.needs_arrivals:
+            return None
+        return {r for r in self.live()
+                if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
+
     def _recover(self, rids: list[str]) -> None:
         """Ask robots for their recent poses (a pose may have been lost on the way)."""
         for rid in rids:
@@ -404,11 +411,7 @@ class Coordinator:
                     self.drain(ahead)
             self.drain(0.0)  # queries and changes that came in: applied at this boundary
             t = self.step * self.dt
-            arrived = None
-            if self.director.needs_arrivals:
-                arrived = {r for r in self.live()
-                           if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
-            self.push(self.director.step(t, self.pose_of, arrived))
+            self.push(self.director.step(t, self.pose_of, self._arrivals()))
             k = self.step + 1
             live = set(self.live())
             changed = {r: v for r, v in self.changed.items() if r in live}
@@ -431,11 +434,7 @@ class Coordinator:
             if time.monotonic() < nxt:
                 continue
             nxt += period
-            arrived = None
-            if self.director.needs_arrivals:
-                arrived = {r for r in self.live()
-                           if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
-            self.push(self.director.step(self.t, self.pose_of, arrived))
+            self.push(self.director.step(self.t, self.pose_of, self._arrivals()))
             self.changed.clear()
             self.step += 1
             if self.step % self.telemetry_every == 0:

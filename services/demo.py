@@ -15,7 +15,6 @@ import json
 import math
 import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -26,14 +25,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zenoh
 
+import zenoh
 from formation_lib.metrics import edge_errors
 from formation_lib.plot import plot_trajectories
 from formation_lib.scenario import load_scenario
 
 from . import keys
 from .messages import MessageError, decode_clock
+from .procs import free_port, stop
 from .replay import read_recording
 from .zconf import zenoh_config
 
@@ -64,14 +64,6 @@ def demo_scenario(robots: int, duration: float | None, path: Path) -> Path:
     return path
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = False,
              out: str | Path = "runs/demo", kill_at: float | None = None, fleet: str = "demo",
              quiet: bool = False) -> int:
@@ -82,7 +74,7 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
     tmp = Path(tempfile.mkdtemp(prefix="formation-demo-"))
     scen_path = demo_scenario(robots, duration, tmp / "demo.toml")
     sc = load_scenario(scen_path)
-    port = _free_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     client = ["--mode", "client", "--connect", endpoint, "--fleet", fleet]
     cli = [sys.executable, "-m", "services.cli"]
@@ -141,26 +133,10 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
                     say(f"  t = {t:6.1f} s")
             sub.undeclare()
         coord_rc = procs["coordinator"].returncode
-        for name, p in procs.items():
-            if name != "router" and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for name, p in procs.items():
-            if name != "router":
-                try:
-                    p.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        stop(p for name, p in procs.items() if name != "router")  # the logger finishes its file
         code = summarise(out, sc, victim, coord_rc, time.monotonic() - t_start, say)
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop(procs.values())
         for fh in logs.values():
             fh.close()
     return code

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from formation_lib import TrackerParams, track, unicycle_step, wrap
+from formation_lib import TrackerParams, unicycle_step, wrap
+from formation_lib.tracking import track_arrays
 
 Law = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
 
@@ -40,13 +41,8 @@ def run(law: Law, poses0: np.ndarray, tracker: TrackerParams | list[TrackerParam
         if feedforward and th_prev is not None:
             ff = wrap(th_cmd - th_prev) / dt
         th_prev = th_cmd
-        if len(set(map(id, trk))) == 1:
-            v, w = track(P[:, 2], v_cmd, th_cmd, trk[0], omega_ff=ff)
-        else:
-            v, w = track(P[:, 2], v_cmd, th_cmd, TrackerParams(v_max=1e9, omega_max=1e9,
-                                                              k_theta=1.0))
-            w = np.clip(kth * (w), -wmax, wmax)
-            v = np.clip(v, 0, vmax)
+        v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=vmax, omega_max=wmax, k_theta=kth,
+                            omega_ff=ff)
         P = unicycle_step(P, v, w, dt)
         out[k + 1] = P
         vs[k + 1] = v

@@ -7,7 +7,6 @@ import math
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from mcap.reader import make_reader
 
 from formation_lib.metrics import edge_errors
 from formation_lib.scenario import load_scenario
+from services.procs import free_port, stop
 from services.replay import read_recording
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -51,12 +51,6 @@ def test_compose_file_declares_the_services() -> None:
     assert [r.id for r in sc.setup.robots] == ROBOTS
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _local(args: list[str], data: Path, port: int) -> list[str]:
     out = []
     for a in args:
@@ -68,7 +62,7 @@ def _local(args: list[str], data: Path, port: int) -> list[str]:
 
 def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
     svc = _compose()["services"]
-    port = _free_port()
+    port = free_port()
     data = tmp_path / "data"
     data.mkdir()
     procs: dict[str, subprocess.Popen[bytes]] = {}
@@ -91,15 +85,7 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
         procs["logger"].send_signal(signal.SIGTERM)
         assert procs["logger"].wait(timeout=30) == 0
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop(procs.values(), timeout=15)
         for fh in logs.values():
             fh.close()
     mcap_path = data / "compose.mcap"

@@ -2,24 +2,17 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import zenoh
-
 from formation_lib.scenario import Scenario
 from services.coordinator import Coordinator
+from services.procs import free_port
 from services.robot import RobotNode
 from services.zconf import zenoh_config
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Hub:
