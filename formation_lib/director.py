@@ -11,10 +11,10 @@ thing in both. It never touches physics: it reports robots to add or remove.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from .commands import Command, commands_for, same_task
+from .commands import Command, LawConfig, commands_for, same_task
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner
@@ -72,6 +72,53 @@ class Director:
         self.log: list[dict[str, Any]] = []
         self.shape: dict[str, Any] | None = (dict(setup.shape) if getattr(setup, "shape", None)
                                              else None)
+
+    def snapshot(self, t: float) -> dict[str, Any]:
+        """The state a restarted coordinator needs (plain types, JSON safe), at time ``t``.
+
+        The graph and its version, the laws in force, each root's motion, the
+        shape robots join, every robot's current command and the plan's progress;
+        events not yet due are those of the setup after ``t``.
+        """
+        return {"t": float(t), "graph": self.graph.to_dict(), "laws": asdict(self.laws),
+                "motions": {k: dict(v) for k, v in self.motions.items()}, "shape": self.shape,
+                "commands": {r: c.to_dict() for r, c in self.commands.items()},
+                "plan": None if self.runner is None else {
+                    "started": list(self.runner.started),
+                    "finished": list(self.runner.finished)}}
+
+    def restore(self, snap: Mapping[str, Any]) -> float:
+        """Take the state of :meth:`snapshot` (same setup); returns its time.
+
+        Raises :class:`FormationError` when the snapshot does not fit the setup.
+        """
+        try:
+            graph = FormationGraph.from_dict(snap["graph"])
+            laws = dict(snap["laws"])
+            if laws.get("anchor") is not None:
+                laws["anchor"] = tuple(laws["anchor"])
+            law_cfg = LawConfig(**laws)
+            commands = {r: Command.from_dict(c) for r, c in snap["commands"].items()}
+            t = float(snap["t"])
+            plan = snap.get("plan")
+            if (plan is None) != (self.runner is None) or (
+                    plan is not None and len(plan["started"]) != len(self.runner.steps)):
+                raise FormationError("snapshot does not fit", [
+                    "its initialization plan differs from the scenario's"])
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            if isinstance(exc, FormationError):
+                raise
+            raise FormationError("invalid snapshot", [f"{type(exc).__name__}: {exc}"]) from None
+        self.graph, self.laws, self.commands = graph, law_cfg, commands
+        self.motions = {k: dict(v) for k, v in snap.get("motions", {}).items()}
+        self.shape = snap.get("shape")
+        if self.runner is not None and plan is not None:
+            self.runner.started = [bool(x) for x in plan["started"]]
+            self.runner.finished = [bool(x) for x in plan["finished"]]
+        # Events up to t were applied before the snapshot was taken.
+        self.pending = [e for e in self.pending if e.t > t + 1e-9]
+        self._note(t, "restored", version=graph.version)
+        return t
 
     def _note(self, t: float, kind: str, **detail: Any) -> None:
         self.log.append({"t": t, "kind": kind, "version": self.graph.version, "detail": detail})

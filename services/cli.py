@@ -166,7 +166,8 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
         return 2
     return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
                             rate=args.rate, steps=args.steps, join_timeout=args.join_timeout,
-                            rtf=rtf, stop=_stop_event())
+                            rtf=rtf, deadline=args.deadline, state=args.state,
+                            stop=_stop_event())
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
@@ -311,6 +312,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--join-timeout", type=float, default=30.0, help="s")
     p.add_argument("--rtf", type=float, help="lockstep: pace to this real-time factor "
                    "(1 = real time; default: as fast as the machine allows)")
+    p.add_argument("--deadline", type=float, default=2.0,
+                   help="real time: a robot whose newest pose is older is hung and removed, s")
+    p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
+                   help="snapshot file: written on every change; a coordinator started "
+                   "again with it carries on")
     p.set_defaults(func=_cmd_coordinator)
 
     p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")

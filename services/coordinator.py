@@ -11,19 +11,23 @@ are answered from the coordinator's own loop, so the graph has one writer.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+import os
 import queue
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 import zenoh
+
 from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
 from formation_lib.errors import FormationError, ParameterError
+from formation_lib.ids import id_problem
 from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario
 
@@ -50,6 +54,14 @@ _CHANGE = {"shape": "reshape", "split": "split", "rejoin": "rejoin", "add": "add
 _REQUIRED = {"split": ("at",), "rejoin": ("sub_leader", "leader", "range", "angle"),
              "add": ("id",), "remove": ("id",), "leader": ("follower", "leader", "range", "angle"),
              "shape": ("shape",), "graph": ("ids", "A", "D", "Gamma")}
+#: Fields each query may carry (``shape`` also takes its shape's own options).
+_ALLOWED = {"split": {"at", "motion"}, "rejoin": {"sub_leader", "leader", "range", "angle"},
+            "add": {"id", "leader", "range", "angle"}, "remove": {"id"},
+            "leader": {"follower", "leader", "range", "angle"},
+            "graph": {"ids", "A", "D", "Gamma", "G"}, "sim": {"action", "steps"}}
+_ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
+#: Largest query payload accepted, bytes (a 500-robot graph in matrix form is ~1 MB).
+MAX_PAYLOAD = 2 * 1024 * 1024
 
 
 def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05) -> Scenario:
@@ -73,7 +85,8 @@ class Coordinator:
     def __init__(self, session: zenoh.Session, fleet: str, scenario: Scenario, *,
                  clock: str = "lockstep", rate: float = 20.0, telemetry_every: int = 10,
                  join_timeout: float = 30.0, barrier_timeout: float = 10.0,
-                 autostart: bool = True, rtf: float | None = None) -> None:
+                 autostart: bool = True, rtf: float | None = None,
+                 deadline: float = 2.0, state: str | Path | None = None) -> None:
         self.session = session
         self.fleet = fleet
         self.scenario = scenario
@@ -98,7 +111,13 @@ class Coordinator:
         self.started = False
         self.running = autostart
         self.budget: int | None = None  # steps allowed while paused ("step" action)
-        self.dropped = 0
+        self.deadline = deadline  # real time: a pose older than this means hung, s
+        self.seen: dict[str, float] = {}  # robot -> monotonic time of its newest pose
+        self.hung: set[str] = set()  # alive but silent past the deadline: removed
+        self.dropped: dict[str, int] = {}
+        self.state = None if state is None else Path(state)
+        self.restored = False
+        self._saved_at = 0.0
         self._logged = 0
         self.t0 = time.monotonic()
         block = zenoh.CongestionControl.BLOCK  # a lost tick or command stalls the run
@@ -116,6 +135,48 @@ class Coordinator:
         for name in keys.QUERYABLES:
             self._decls.append(session.declare_queryable(
                 keys.coordinator(fleet, name), lambda q, n=name: self.inbox.put(("query", (n, q)))))
+        if self.state is not None and self.state.exists():
+            self._restore()
+
+    # ----------------------------------------------------------------- state file
+    def _restore(self) -> None:
+        assert self.state is not None
+        try:
+            snap = json.loads(self.state.read_text())
+            if snap.get("fleet") != self.fleet:
+                raise FormationError("snapshot of another fleet", [
+                    f"{self.state} holds fleet {snap.get('fleet')!r}, not {self.fleet!r}"])
+            self.director.restore(snap["director"])
+            self.step = int(snap["step"])
+            self.removed = set(snap.get("removed", []))
+            self.t0 = time.monotonic() - (time.time() - float(snap["wall0"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise FormationError("cannot restore the coordinator", [
+                f"{self.state}: {exc}"]) from None
+        self._logged = len(self.director.log)
+        self.restored = True
+        log.info("coordinator restored version %d at step %d from %s",
+                 self.director.graph.version, self.step, self.state)
+
+    def save(self) -> None:
+        """Write the state file atomically (temp file, fsync, rename): a crash leaves the
+        previous snapshot or the new one, never half of one."""
+        if self.state is None:
+            return
+        snap = {"fleet": self.fleet, "clock": self.clock_mode, "step": self.step,
+                "wall0": time.time() - (time.monotonic() - self.t0),
+                "removed": sorted(self.removed), "director": self.director.snapshot(self.t)}
+        tmp = self.state.with_name(self.state.name + ".tmp")
+        tmp.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "w") as fh:
+            json.dump(snap, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, self.state)
+        self._saved_at = time.monotonic()
+
+    def _drop(self, why: str) -> None:
+        self.dropped[why] = self.dropped.get(why, 0) + 1
 
     # ----------------------------------------------------------------- helpers
     @property
@@ -153,6 +214,8 @@ class Coordinator:
                              congestion_control=zenoh.CongestionControl.BLOCK)
             self.changed[rid] = cmd.version
         self._flush_log()
+        if ch.commands or ch.removed:
+            self.save()
 
     # ----------------------------------------------------------------- inbox
     def handle(self, kind: str, item: Any) -> None:
@@ -162,15 +225,25 @@ class Coordinator:
             try:
                 msg = decode_pose(data, expect_id=rid)
             except MessageError as exc:
-                self.dropped += 1
+                self._drop("pose")
                 log.warning("coordinator dropped a pose on %s: %s", key, exc)
                 return
             old = self.poses.get(msg["id"])
             if old is not None and msg["seq"] < old["seq"]:
-                self.dropped += 1
+                # History we asked for fills the barrier; anything else going back is stale.
+                if self.clock_mode != "lockstep" or msg["seq"] < self.step - 1:
+                    self._drop("out_of_order")
+                    return
+                self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
                 return
             self.poses[msg["id"]] = msg
+            self.seen[msg["id"]] = time.monotonic()
             self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
+            if msg["id"] in self.hung and msg["id"] in self.alive:
+                # It hung and was removed; it speaks again: a new member.
+                self.hung.discard(msg["id"])
+                self.event("rejoined", robot=msg["id"])
+                self.attach(msg["id"])
         elif kind == "alive":
             key, up = item
             rid = keys.robot_of(key)
@@ -183,12 +256,19 @@ class Coordinator:
                     self.attach(rid)
             elif rid in self.alive:
                 self.alive.discard(rid)
+                self.hung.discard(rid)
                 self.event("lost", robot=rid)
                 self.lose(rid)
         elif kind == "query":
             name, query = item
             with query:
-                self.answer(name, query)
+                try:
+                    self.answer(name, query)
+                except Exception as exc:  # a bug must not take the formation down
+                    log.exception("coordinator failed to answer %s", name)
+                    self._drop("query_failed")
+                    query.reply_err(encode_reply({"error": "internal", "message": repr(exc),
+                                                  "problems": []}, False))
 
     def attach(self, rid: str) -> None:
         """A robot outside the graph joined: give it the next free slot of the shape."""
@@ -196,6 +276,7 @@ class Coordinator:
             self.removed.discard(rid)
             # It steps from the next tick on: its first pose due is the next step's.
             self.joined_at[rid] = self.step
+            self.seen[rid] = time.monotonic()
             self.push(self.director.change("attach", {"id": rid}, self.t, self.pose_of))
         except (FormationError, ParameterError) as exc:
             self.event("error", message=f"could not attach {rid!r}: {exc}")
@@ -241,10 +322,19 @@ class Coordinator:
         raw = query.payload.to_bytes() if query.payload is not None else None
         enc = str(query.encoding) if query.encoding is not None else None
         as_json = wants_json(raw, enc, str(query.parameters))
+        if raw is not None and len(raw) > MAX_PAYLOAD:
+            self._err(query, "too_large", f"payload of {len(raw)} bytes; at most {MAX_PAYLOAD}",
+                      [], as_json)
+            return
         try:
             payload = decode_payload(raw, enc)
+            if payload is not None:
+                self._check_fields(name, payload)
         except MessageError as exc:
             self._err(query, "bad_payload", str(exc), [], as_json)
+            return
+        except FormationError as exc:
+            self._err(query, "invalid", exc.summary, exc.problems, as_json)
             return
         try:
             if name == "robots":
@@ -269,6 +359,22 @@ class Coordinator:
             return
         query.reply(query.key_expr, encode_reply(reply, as_json),
                     encoding="application/json" if as_json else "application/msgpack")
+
+    def _check_fields(self, name: str, payload: dict[str, Any]) -> None:
+        """Refuse unknown fields and bad ids before anything else looks at them."""
+        probs = []
+        allowed = _ALLOWED.get(name)
+        if allowed is not None:
+            extra = sorted(str(k)[:64] for k in payload if k not in allowed | {"expect_version"})
+            if extra:
+                probs.append(f"unknown fields {extra}; {name} takes {sorted(allowed)}")
+        for k in _ID_FIELDS:
+            if k in payload and not (name == "add" and k == "leader" and payload[k] is None):
+                why = id_problem(payload[k])
+                if why is not None:
+                    probs.append(f"{k}: {why}")
+        if probs:
+            raise FormationError(f"bad {name} request", probs)
 
     def _err(self, query: zenoh.Query, code: str, message: str, problems: list[str],
              as_json: bool) -> None:
@@ -311,7 +417,8 @@ class Coordinator:
         else:
             raise FormationError("bad action", [f"action must be start, pause or step, "
                                                 f"got {action!r}"])
-        return {"step": self.step, "t": self.t, "running": self.running, "clock": self.clock_mode}
+        return {"step": self.step, "t": self.t, "running": self.running, "clock": self.clock_mode,
+                "version": self.director.graph.version, "dropped": dict(self.dropped)}
 
     # ----------------------------------------------------------------- loops
     def join(self, stop: threading.Event) -> bool:
@@ -340,13 +447,50 @@ class Coordinator:
                                "robots": [{"id": r, "slot_error": e[0], "heading_error": e[1]}
                                           for r, e in slots.items()]}))
 
-    def run(self, stop: threading.Event, steps: int | None = None) -> bool:
-        if not self.join(stop):
-            return False
-        self.push(self.director.start(0.0, self.pose_of))
+    def relearn(self, stop: threading.Event, settle: float = 1.0) -> None:
+        """After a restart: who is alive (liveliness history), where they are, and
+        which step the run is at; robots that died meanwhile are removed."""
+        end = time.monotonic() + settle
+        ids = self.director.graph.ids
+        while not stop.is_set() and time.monotonic() < end:
+            if all(r in self.alive and r in self.poses for r in ids):
+                break
+            self.drain(0.05)
         self.started = True
+        for rid in [r for r in ids if r not in self.alive]:
+            self.event("lost", robot=rid, reason="absent after restart")
+            self.lose(rid)
+        live = self.live()
+        if self.clock_mode == "lockstep":
+            self._recover([r for r in live if r not in self.poses])
+            seqs = [self.poses[r]["seq"] for r in live if r in self.poses]
+            if seqs:
+                # The slowest robot is at min: it still waits for that tick. Robots
+                # ahead ignore the tick they have already run.
+                self.step = min(seqs)
+        # Robots keep their last command; send it again in case one was lost with us.
+        for rid in live:
+            cmd = self.director.commands.get(rid)
+            if cmd is not None:
+                self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True,
+                                 congestion_control=zenoh.CongestionControl.BLOCK)
+                self.changed[rid] = cmd.version
         for rid in sorted(self.alive - set(self.director.graph.ids)):
             self.attach(rid)
+        self.event("restored", step=self.step, live=live)
+        self.save()
+
+    def run(self, stop: threading.Event, steps: int | None = None) -> bool:
+        if self.restored:
+            self.relearn(stop)
+        else:
+            if not self.join(stop):
+                return False
+            self.push(self.director.start(0.0, self.pose_of))
+            self.started = True
+            for rid in sorted(self.alive - set(self.director.graph.ids)):
+                self.attach(rid)
+            self.save()
         total = self.setup.steps if steps is None else steps
         if self.clock_mode == "lockstep":
             ok = self._lockstep(stop, total)
@@ -389,8 +533,9 @@ class Coordinator:
             if time.monotonic() > end:
                 missing = [r for r in need if r not in have]
                 self.event("error", message=f"step {seq}: no pose from {missing}")
-                for r in missing:  # alive but hung: treat as lost
-                    self.alive.discard(r)
+                for r in missing:  # alive but hung: treat as lost until it speaks again
+                    self.hung.add(r)
+                    self.event("lost", robot=r, reason="deadline")
                     self.lose(r)
                 end = time.monotonic() + self.barrier_timeout
             self.drain(0.05)
@@ -423,6 +568,8 @@ class Coordinator:
                 self.budget -= 1
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
+                if time.monotonic() - self._saved_at > 1.0:
+                    self.save()
         return self._barrier(self.step, stop)
 
     def _realtime(self, stop: threading.Event, duration: float) -> bool:
@@ -434,12 +581,27 @@ class Coordinator:
             if time.monotonic() < nxt:
                 continue
             nxt += period
+            self._check_deadline()
             self.push(self.director.step(self.t, self.pose_of, self._arrivals()))
             self.changed.clear()
             self.step += 1
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
+            if time.monotonic() - self._saved_at > 1.0:
+                self.save()
         return True
+
+    def _check_deadline(self) -> None:
+        """Real time: a live robot whose newest pose is older than the deadline has hung
+        (its liveliness token stays up while the process is stopped): remove it."""
+        now = time.monotonic()
+        for rid in self.live():
+            seen = self.seen.get(rid)
+            if seen is not None and now - seen > self.deadline:
+                self.hung.add(rid)
+                self.event("lost", robot=rid, reason="deadline",
+                           age=round(now - seen, 3))
+                self.lose(rid)
 
     def close(self) -> None:
         for d in self._decls:
@@ -448,12 +610,17 @@ class Coordinator:
 
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
          rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
-         rtf: float | None = None, stop: threading.Event | None = None) -> int:
-    """Run the coordinator for the scenario's duration (or ``steps``)."""
+         rtf: float | None = None, deadline: float = 2.0, state: str | Path | None = None,
+         stop: threading.Event | None = None) -> int:
+    """Run the coordinator for the scenario's duration (or ``steps``).
+
+    With ``state``, the graph is snapshotted to that file on every change and a
+    coordinator started again with the same file carries on from it.
+    """
     stop = stop or threading.Event()
     with zenoh.open(config) as session:
         c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
-                        join_timeout=join_timeout, rtf=rtf)
+                        join_timeout=join_timeout, rtf=rtf, deadline=deadline, state=state)
         try:
             ok = c.run(stop, steps)
         finally:

@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 import zenoh
+
 from formation_lib.metrics import edge_errors
 from formation_lib.plot import plot_trajectories
 from formation_lib.scenario import load_scenario

@@ -10,7 +10,7 @@ from __future__ import annotations
 from formation_lib.ids import validate_id
 
 __all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
-           "coordinator", "all_poses", "all_alive", "everything", "robot_of"]
+           "stats", "coordinator", "all_poses", "all_alive", "everything", "robot_of"]
 
 PREFIX = "formation"
 QUERYABLES = ("graph", "robots", "shape", "split", "rejoin", "add", "remove", "leader", "sim")
@@ -34,6 +34,11 @@ def cmd(fleet: str, rid: str) -> str:
 def alive(fleet: str, rid: str) -> str:
     """The liveliness token a robot process holds."""
     return f"{fleet_root(fleet)}/robots/{validate_id(rid)}/alive"
+
+
+def stats(fleet: str, rid: str) -> str:
+    """A robot's queryable: what it dropped, by reason, and how far it got."""
+    return f"{fleet_root(fleet)}/robots/{validate_id(rid)}/stats"
 
 
 def clock(fleet: str) -> str:

@@ -120,6 +120,7 @@ class RobotNode:
         self.history: deque[bytes] = deque(maxlen=HISTORY)
         self._history_q = session.declare_queryable(keys.pose(fleet, self.id),
                                                     self._answer_history)
+        self._stats_q = session.declare_queryable(keys.stats(fleet, self.id), self._answer_stats)
         self._subs = [
             session.declare_subscriber(keys.cmd(fleet, self.id),
                                        lambda s: self.inbox.put(("cmd", s.payload.to_bytes()))),
@@ -167,6 +168,16 @@ class RobotNode:
         # A follower that starts following us mid-run asks for the poses it missed.
         with query:
             query.reply(query.key_expr, pack(list(self.history)))
+
+    def stats(self) -> dict[str, Any]:
+        """What this robot dropped, by reason, its step and its command's version."""
+        return {"id": self.id, "seq": self.seq, "t": self.t, "mode": self.mode_name(),
+                "version": None if self.cmd is None else self.cmd.version,
+                "leader": self._leader_id, "dropped": dict(self.counters.dropped)}
+
+    def _answer_stats(self, query: zenoh.Query) -> None:
+        with query:
+            query.reply(query.key_expr, pack(self.stats()))
 
     def _fetch_history(self) -> None:
         if self._leader_id is None:
@@ -228,6 +239,8 @@ class RobotNode:
             return
         cmd = self.cmds.pop(v)
         self.cmds = {k: c for k, c in self.cmds.items() if k > v}
+        if self.cmd is not None and cmd.to_dict() == self.cmd.to_dict():
+            return  # sent again (a restarted coordinator): keep running, do not restart it
         try:
             self.ctrl.set_command(0, cmd, self.pose(), self.t)
         except ValueError as exc:
@@ -396,6 +409,7 @@ class RobotNode:
         if self._leader_sub is not None:
             self._leader_sub.undeclare()
         self._history_q.undeclare()
+        self._stats_q.undeclare()
         self.token.undeclare()
         self.pub.undeclare()
 

@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from typing import Any
 
 import zenoh
+
 from formation_lib.scenario import Scenario
 from services.coordinator import Coordinator
 from services.procs import free_port

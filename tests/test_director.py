@@ -1,0 +1,58 @@
+"""Director snapshots: a restored director carries on exactly where the first one was."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from formation_lib.director import Director
+from formation_lib.errors import FormationError
+from formation_lib.scenario import load_scenario
+
+
+def _poses(setup):
+    start = {r.id: r.pose for r in setup.robots}
+    return lambda rid: start[rid]
+
+
+@pytest.mark.parametrize("example", ["ex2_diamond_init", "ex3_mobile_line_dp"])
+def test_snapshot_round_trip_through_json(example: str) -> None:
+    setup = load_scenario(f"examples/{example}.toml").setup
+    pose_of = _poses(setup)
+    d = Director(setup)
+    d.start(0.0, pose_of)
+    if d.runner is not None:
+        d.step(0.1, pose_of, {d.runner.steps[0].robot})
+    ids = list(d.graph.ids)
+    d.change("reshape", {"shape": "column", "spacing": 1.5}, 1.0, pose_of)
+    snap = json.loads(json.dumps(d.snapshot(1.0)))
+
+    e = Director(setup)
+    assert e.restore(snap) == 1.0
+    assert e.graph.version == d.graph.version
+    assert e.graph.to_dict() == d.graph.to_dict()
+    assert {r: c.to_dict() for r, c in e.commands.items()} == {
+        r: c.to_dict() for r, c in d.commands.items()}
+    assert e.laws == d.laws and e.shape == d.shape
+    if d.runner is not None:
+        assert e.runner.started == d.runner.started and e.runner.finished == d.runner.finished
+    # The next change gives both the same commands and the same version.
+    a = d.change("remove", {"id": ids[-1]}, 2.0, pose_of)
+    b = e.change("remove", {"id": ids[-1]}, 2.0, pose_of)
+    assert {r: c.to_dict() for r, c in a.commands.items()} == {
+        r: c.to_dict() for r, c in b.commands.items()}
+    assert e.graph.version == d.graph.version
+
+
+def test_restore_refuses_a_broken_snapshot_and_keeps_its_state() -> None:
+    setup = load_scenario("examples/ex3_mobile_line_dp.toml").setup
+    d = Director(setup)
+    before = d.graph.to_dict()
+    snap = d.snapshot(0.0)
+    snap["graph"]["A"] = [[1]]
+    with pytest.raises(FormationError):
+        d.restore(snap)
+    with pytest.raises(FormationError, match="invalid snapshot"):
+        d.restore({"graph": before})
+    assert d.graph.to_dict() == before
