@@ -200,6 +200,18 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from services.replay import recover_mcap
+
+    try:
+        n = recover_mcap(args.mcap, args.output)
+    except OSError as exc:
+        print(f"formation recover: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.output}: {n} messages")
+    return 0
+
+
 def _cmd_query(args: argparse.Namespace) -> int:
     import zenoh
 
@@ -337,6 +349,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap")
     p.add_argument("-o", "--output", default="run.png")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("recover", help="rewrite an MCAP whose logger was killed as a "
+                       "finished, indexed file (up to its last complete chunk)")
+    p.add_argument("mcap")
+    p.add_argument("-o", "--output", required=True)
+    p.set_defaults(func=_cmd_recover)
 
     _add_client_commands(sub, add_zenoh_args)
     return parser

@@ -97,6 +97,9 @@ class McapLog:
         self.writer.add_message(ch, log_time=now, data=json.dumps(_jsonable(message)).encode(),
                                 publish_time=now, sequence=n)
         self.counts[topic] = n + 1
+        # A chunk the writer has finished goes to disk now, not when Python's buffer fills:
+        # after a SIGKILL everything but the chunk being filled is readable.
+        self._fh.flush()
 
     def close(self) -> None:
         if not self.closed:

@@ -8,11 +8,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.reader import make_reader
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
 from formation_lib.graph import FormationGraph
 
-__all__ = ["Recording", "read_recording"]
+__all__ = ["Recording", "iter_mcap", "read_recording", "recover_mcap"]
 
 
 @dataclass
@@ -25,28 +28,101 @@ class Recording:
     events: list[dict[str, Any]]
     graph: FormationGraph | None
     counts: dict[str, int]
+    complete: bool = True  # False: the file ends early (logger killed); read to its last chunk
+
+
+class _Stream:
+    """Records of an MCAP in file order, stopping cleanly where a killed writer stopped."""
+
+    def __init__(self, path: str | Path, validate_crcs: bool = True) -> None:
+        self.path, self.validate_crcs = path, validate_crcs
+        self.complete = False
+        self.error: str | None = None
+
+    def records(self) -> Any:
+        with open(self.path, "rb") as fh:
+            try:
+                for rec in StreamReader(fh, skip_magic=False, emit_chunks=False,
+                                        validate_crcs=self.validate_crcs).records:
+                    if isinstance(rec, Footer):
+                        self.complete = True
+                    yield rec
+            except (McapError, EOFError, ValueError) as exc:
+                # A chunk cut short (SIGKILL mid-write): everything before it is whole.
+                self.error = f"{type(exc).__name__}: {exc}"
+
+
+def iter_mcap(path: str | Path, validate_crcs: bool = True) -> Any:
+    """``(channel, message)`` pairs of a logger MCAP, in the order they were written.
+
+    Works on a finished file and on one whose writer was killed (no summary, last
+    chunk incomplete): it then stops at the last complete chunk. The generator's
+    return value (``StopIteration.value``) is True when the file was complete.
+    """
+    st = _Stream(path, validate_crcs)
+    channels: dict[int, Channel] = {}
+    for rec in st.records():
+        if isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif isinstance(rec, Message) and rec.channel_id in channels:
+            yield channels[rec.channel_id], rec
+    return st.complete
+
+
+def recover_mcap(src: str | Path, dst: str | Path) -> int:
+    """Rewrite a logger MCAP cut short by a crash as a finished, indexed file (summary,
+    chunk and message indexes) that any MCAP tool opens; returns messages kept."""
+    st = _Stream(src)
+    n = 0
+    with open(dst, "wb") as out:
+        w = Writer(out, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
+        w.start(profile="", library="formation recover")
+        schema_ids: dict[int, int] = {0: 0}
+        channel_ids: dict[int, int] = {}
+        for rec in st.records():
+            if isinstance(rec, Schema):
+                schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                channel_ids[rec.id] = w.register_channel(
+                    rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
+                    rec.metadata)
+            elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
+                              rec.publish_time, rec.sequence)
+                n += 1
+        w.finish()
+    return n
 
 
 def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
-    """Read a logger MCAP (CRCs checked); poses are indexed by their ``seq``."""
+    """Read a logger MCAP (CRCs checked); poses are indexed by their ``seq``.
+
+    A file whose logger was killed is read up to its last complete chunk
+    (``complete`` is then False).
+    """
     by_robot: dict[str, dict[int, tuple[float, float, float, float]]] = {}
     events: list[dict[str, Any]] = []
     counts: dict[str, int] = {}
     graph = None
-    with open(path, "rb") as fh:
-        reader = make_reader(fh, validate_crcs=validate_crcs)
-        for _schema, channel, message in reader.iter_messages():
-            topic = channel.topic
-            counts[topic] = counts.get(topic, 0) + 1
-            msg = json.loads(message.data)
-            if topic.endswith("/pose") and "seq" in msg:
-                by_robot.setdefault(msg["id"], {})[int(msg["seq"])] = (
-                    msg["t"], msg["x"], msg["y"], msg["theta"])
-            elif topic.endswith("/events"):
-                events.append(msg)
-                g = msg.get("detail", {}).get("graph")
-                if g is not None:
-                    graph = FormationGraph.from_dict(g)
+    it = iter_mcap(path, validate_crcs)
+    complete = False
+    while True:
+        try:
+            channel, message = next(it)
+        except StopIteration as done:
+            complete = bool(done.value)
+            break
+        topic = channel.topic
+        counts[topic] = counts.get(topic, 0) + 1
+        msg = json.loads(message.data)
+        if topic.endswith("/pose") and "seq" in msg:
+            by_robot.setdefault(msg["id"], {})[int(msg["seq"])] = (
+                msg["t"], msg["x"], msg["y"], msg["theta"])
+        elif topic.endswith("/events"):
+            events.append(msg)
+            g = msg.get("detail", {}).get("graph")
+            if g is not None:
+                graph = FormationGraph.from_dict(g)
     ids = sorted(by_robot)
     steps = max((max(d) for d in by_robot.values()), default=-1) + 1
     poses = np.full((steps, len(ids), 3), np.nan)
@@ -55,4 +131,5 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
         for seq, (tt, x, y, th) in by_robot[rid].items():
             poses[seq, j] = (x, y, th)
             t[seq] = tt
-    return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts)
+    return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts,
+                     complete=complete)
