@@ -10,7 +10,7 @@ from __future__ import annotations
 from formation_lib.ids import validate_id
 
 __all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
-           "stats", "coordinator", "all_poses", "all_alive", "everything", "robot_of"]
+           "stats", "coordinator", "all_poses", "all_cmds", "all_alive", "everything", "robot_of"]
 
 PREFIX = "formation"
 QUERYABLES = ("graph", "robots", "shape", "split", "rejoin", "add", "remove", "leader", "sim")
@@ -66,6 +66,11 @@ def coordinator(fleet: str, name: str) -> str:
 def all_poses(fleet: str) -> str:
     """Every robot's pose key."""
     return f"{fleet_root(fleet)}/robots/*/pose"
+
+
+def all_cmds(fleet: str) -> str:
+    """Every robot's command key."""
+    return f"{fleet_root(fleet)}/robots/*/cmd"
 
 
 def all_alive(fleet: str) -> str:

@@ -1,0 +1,68 @@
+"""SIGKILL a leader process mid-run, in lockstep and in real time."""
+
+from __future__ import annotations
+
+import math
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from formation_lib.metrics import edge_errors
+from services.replay import read_recording
+
+from .cluster import cluster, seq_gaps
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = str(ROOT / "examples" / "compose.toml")
+ROBOTS = ["r1", "r2", "r3", "r4"]
+
+
+def _final_errors(rec, ids: list[str]) -> tuple[float, float]:
+    g = rec.graph
+    cols = [rec.ids.index(r) for r in g.ids]
+    P = rec.poses[:, cols]
+    last = max(k for k in range(len(P)) if np.isfinite(P[k][[g.ids.index(r) for r in ids]]).all())
+    errs = edge_errors(g, list(g.ids), P[last])
+    return (max(abs(e[0]) for e in errs.values()), max(abs(e[1]) for e in errs.values()))
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
+    mcap = tmp_path / "run.mcap"
+    with cluster(tmp_path) as c:
+        c.spawn("logger", "logger", "--out", str(mcap))
+        pace = ["--rtf", "4"] if clock == "lockstep" else []
+        for r in ROBOTS:
+            c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO, "--clock", clock)
+        c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", clock,
+                "--steps", "600" if clock == "lockstep" else "400", *pace)
+        c.wait_for(lambda: c.seq.get("r3", 0) >= 120, 60, "r3 at step 120")
+        # r2 leads r3 (the compose echelon is a chain r1 <- r2 <- r3 <- r4).
+        killed = c.signal("r2", signal.SIGKILL)
+        lost = c.wait_for(lambda: c.event("lost", after=killed, robot="r2"), 10, "lost r2")
+        cmd = c.wait_for(lambda: c.cmd_for("r3", after=killed), 10, "a new command for r3")
+        assert cmd[1]["leader"] == "r1", cmd
+        assert cmd[0] - killed < 1.0, f"r3 re-attached {cmd[0] - killed:.3f} s after the kill"
+        rc = c.wait_exit("coordinator", 120)
+        assert rc == 0, c.log("coordinator")[-3000:]
+        for r in ("r1", "r3", "r4"):
+            assert c.wait_exit(r, 20) == 0, c.log(r)[-2000:]
+        c.signal("logger", signal.SIGTERM)
+        assert c.wait_exit("logger", 20) == 0
+    rec = read_recording(mcap)
+    assert rec.complete
+    kinds = [(e["kind"], e["detail"].get("robot")) for e in rec.events]
+    assert ("lost", "r2") in kinds
+    assert "r2" not in rec.graph.ids and sorted(rec.graph.ids) == ["r1", "r3", "r4"]
+    rng, ang = _final_errors(rec, ["r1", "r3", "r4"])
+    assert rng < 0.05 and ang < math.radians(3), (rng, ang)
+    gaps = {r: seq_gaps([k for k in range(len(rec.t))
+                         if np.isfinite(rec.poses[k, rec.ids.index(r), 0])])
+            for r in ("r1", "r3", "r4")}
+    if clock == "lockstep":
+        assert not any(gaps.values()), gaps
+    report[f"sigkill_leader_{clock}"] = {
+        "lost_event_s": round(lost[0] - killed, 4), "new_command_s": round(cmd[0] - killed, 4),
+        "final_range_error_m": rng, "final_angle_error_rad": ang, "seq_gaps": gaps}
