@@ -24,7 +24,7 @@ import zenoh
 
 from formation_lib.avoidance import AvoidanceParams, make_neighbours, obstacle_discs
 from formation_lib.body import BodyParams, World
-from formation_lib.commands import Command
+from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
 from formation_lib.engine import RobotSpec
 from formation_lib.kinematics import unicycle_step
@@ -103,6 +103,7 @@ class RobotNode:
         self.counters = Counters()
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.cmd: Command | None = None
+        self.applied = 0  # commands taken (a re-sent copy of the current one is not)
         self.cmds: dict[int, Command] = {}  # received, by version, not yet applied
         self.leader_poses: dict[int, dict[str, Any]] = {}
         self.leader_latest: tuple[dict[str, Any], float] | None = None
@@ -172,7 +173,7 @@ class RobotNode:
     def stats(self) -> dict[str, Any]:
         """What this robot dropped, by reason, its step and its command's version."""
         return {"id": self.id, "seq": self.seq, "t": self.t, "mode": self.mode_name(),
-                "version": None if self.cmd is None else self.cmd.version,
+                "version": None if self.cmd is None else self.cmd.version, "applied": self.applied,
                 "leader": self._leader_id, "dropped": dict(self.counters.dropped)}
 
     def _answer_stats(self, query: zenoh.Query) -> None:
@@ -239,8 +240,11 @@ class RobotNode:
             return
         cmd = self.cmds.pop(v)
         self.cmds = {k: c for k, c in self.cmds.items() if k > v}
-        if self.cmd is not None and cmd.to_dict() == self.cmd.to_dict():
-            return  # sent again (a restarted coordinator): keep running, do not restart it
+        if same_task(self.cmd, cmd):
+            # Sent again (a restarted coordinator) or re-versioned: keep running it, do
+            # not restart it (a restarted path would start over at its first waypoint).
+            self.cmd = cmd
+            return
         try:
             self.ctrl.set_command(0, cmd, self.pose(), self.t)
         except ValueError as exc:
@@ -248,6 +252,7 @@ class RobotNode:
             log.warning("robot %s refused a command: %s", self.id, exc)
             return
         self.cmd = cmd
+        self.applied += 1
         self._follow_key(cmd.leader if cmd.law == "follow" else None)
 
     def _advance(self, t: float, leader: dict[str, Any] | None, leader_pose: np.ndarray | None

@@ -43,6 +43,7 @@ class Cluster:
         self.events: list[tuple[float, dict[str, Any]]] = []
         self.cmds: list[tuple[float, str, dict[str, Any]]] = []
         self.seq: dict[str, int] = {}  # newest pose seq seen per robot
+        self.modes: dict[str, list[tuple[float, str]]] = {}  # mode changes per robot
         self._subs = [
             self.session.declare_subscriber(keys.all_poses(fleet), self._on_pose),
             self.session.declare_subscriber(keys.events(fleet), self._on_event),
@@ -63,6 +64,9 @@ class Cluster:
             return  # the storm tests publish garbage here on purpose
         with self.cond:
             self.seq[rid] = max(seq, self.seq.get(rid, -1))
+            modes = self.modes.setdefault(rid, [])
+            if not modes or modes[-1][1] != msg.get("mode"):
+                modes.append((time.monotonic(), str(msg.get("mode"))))
             self.cond.notify_all()
 
     def _on_cmd(self, s: zenoh.Sample) -> None:
