@@ -175,8 +175,11 @@ class Coordinator:
         os.replace(tmp, self.state)
         self._saved_at = time.monotonic()
 
-    def _drop(self, why: str) -> None:
-        self.dropped[why] = self.dropped.get(why, 0) + 1
+    def _drop(self, why: str) -> bool:
+        """Count one; True for the 1st, 2nd, 4th, 8th... of a reason (worth a log line)."""
+        n = self.dropped.get(why, 0) + 1
+        self.dropped[why] = n
+        return n & (n - 1) == 0
 
     # ----------------------------------------------------------------- helpers
     @property
@@ -225,8 +228,9 @@ class Coordinator:
             try:
                 msg = decode_pose(data, expect_id=rid)
             except MessageError as exc:
-                self._drop("pose")
-                log.warning("coordinator dropped a pose on %s: %s", key, exc)
+                if self._drop("pose"):
+                    log.warning("coordinator dropped a pose on %s (%d so far): %s", key,
+                                self.dropped["pose"], exc)
                 return
             old = self.poses.get(msg["id"])
             if old is not None and msg["seq"] < old["seq"]:

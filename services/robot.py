@@ -54,8 +54,12 @@ class Counters:
 
     dropped: dict[str, int] = field(default_factory=dict)
 
-    def drop(self, why: str) -> None:
-        self.dropped[why] = self.dropped.get(why, 0) + 1
+    def drop(self, why: str) -> bool:
+        """Count one; True when it is worth a log line (the 1st, 2nd, 4th, 8th... of a
+        reason), so a storm of bad messages does not become a storm of log lines."""
+        n = self.dropped.get(why, 0) + 1
+        self.dropped[why] = n
+        return n & (n - 1) == 0
 
 
 class RobotNode:
@@ -227,8 +231,9 @@ class RobotNode:
                 if old is None or msg["seq"] >= old["seq"]:
                     self.others[rid] = msg
         except MessageError as exc:
-            self.counters.drop(kind)
-            log.warning("robot %s dropped a %s message: %s", self.id, kind, exc)
+            if self.counters.drop(kind):
+                log.warning("robot %s dropped a %s message (%d so far): %s", self.id, kind,
+                            self.counters.dropped[kind], exc)
         return None
 
     def _take_cmd(self, version: int | None) -> None:

@@ -21,7 +21,7 @@ import zenoh
 
 from services import keys
 from services.client import ask
-from services.messages import unpack
+from services.messages import decode_pose, unpack
 from services.procs import free_port, stop
 from services.zconf import zenoh_config
 
@@ -56,11 +56,18 @@ class Cluster:
             self.events.append((time.monotonic(), unpack(s.payload.to_bytes())))
             self.cond.notify_all()
 
+    @staticmethod
+    def _decode(s: zenoh.Sample) -> Any:
+        try:
+            return unpack(s.payload.to_bytes())
+        except ValueError:
+            return None  # the storm tests publish garbage on purpose
+
     def _on_pose(self, s: zenoh.Sample) -> None:
         try:
-            msg = unpack(s.payload.to_bytes())
-            rid, seq = msg["id"], int(msg["seq"])
-        except (ValueError, KeyError, TypeError):
+            msg = decode_pose(s.payload.to_bytes(), expect_id=keys.robot_of(str(s.key_expr)))
+            rid, seq = msg["id"], msg["seq"]
+        except ValueError:
             return  # the storm tests publish garbage here on purpose
         with self.cond:
             self.seq[rid] = max(seq, self.seq.get(rid, -1))
@@ -70,9 +77,11 @@ class Cluster:
             self.cond.notify_all()
 
     def _on_cmd(self, s: zenoh.Sample) -> None:
+        msg = self._decode(s)
+        if not isinstance(msg, dict):
+            return
         with self.cond:
-            self.cmds.append((time.monotonic(), keys.robot_of(str(s.key_expr)) or "",
-                              unpack(s.payload.to_bytes())))
+            self.cmds.append((time.monotonic(), keys.robot_of(str(s.key_expr)) or "", msg))
             self.cond.notify_all()
 
     def spawn(self, name: str, *args: str, zenoh: bool = True) -> subprocess.Popen[bytes]:
