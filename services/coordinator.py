@@ -369,7 +369,8 @@ class Coordinator:
         probs = []
         allowed = _ALLOWED.get(name)
         if allowed is not None:
-            extra = sorted(str(k)[:64] for k in payload if k not in allowed | {"expect_version"})
+            known = allowed if name == "sim" else allowed | {"expect_version"}
+            extra = sorted(str(k)[:64] for k in payload if k not in known)
             if extra:
                 probs.append(f"unknown fields {extra}; {name} takes {sorted(allowed)}")
         for k in _ID_FIELDS:
@@ -399,6 +400,13 @@ class Coordinator:
                 v = args[k]
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                     raise FormationError(f"bad {k}", [f"{k} must be a finite number, got {v!r}"])
+        if name == "graph":
+            ids = args["ids"]
+            if not isinstance(ids, list) or sorted(map(str, ids)) != sorted(
+                    self.director.graph.ids):
+                raise FormationError("graph keeps the robots", [
+                    f"ids must be the formation's robots {sorted(self.director.graph.ids)}; "
+                    "use add and remove to change who is in it"])
         if name == "add" and args["id"] not in self.alive:
             raise FormationError("cannot add", [f"robot {args['id']!r} is not alive: start its "
                                                 "process first"])
@@ -406,21 +414,22 @@ class Coordinator:
         self.push(ch)
 
     def sim(self, payload: dict[str, Any]) -> dict[str, Any]:
+        """Read the clock, or ``start``, ``pause``, ``step`` (``steps``, default 1)."""
         action = payload.get("action")
-        if action is None:
-            pass
-        elif action == "start":
+        if action not in (None, "start", "pause", "step"):
+            raise FormationError("bad action", [f"action must be start, pause or step, "
+                                                f"got {str(action)[:64]!r}"])
+        n = payload.get("steps", 1)
+        if "steps" in payload and action != "step":
+            raise FormationError("bad steps", ["steps goes with action 'step'"])
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise FormationError("bad steps", [f"steps must be an integer >= 1, got {n!r}"])
+        if action == "start":
             self.running, self.budget = True, None
         elif action == "pause":
             self.running = False
         elif action == "step":
-            n = payload.get("steps", 1)
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-                raise FormationError("bad steps", [f"steps must be an integer >= 1, got {n!r}"])
             self.running, self.budget = True, n
-        else:
-            raise FormationError("bad action", [f"action must be start, pause or step, "
-                                                f"got {action!r}"])
         return {"step": self.step, "t": self.t, "running": self.running, "clock": self.clock_mode,
                 "version": self.director.graph.version, "dropped": dict(self.dropped)}
 

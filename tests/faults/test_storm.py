@@ -87,6 +87,7 @@ def test_lockstep_run_under_a_storm_equals_the_engine(report: dict) -> None:
         d[2] = abs(np.angle(np.exp(1j * (got[rid][2] - ref.poses[steps, k, 2]))))
         assert d.max() <= 1e-9, (rid, d)
     assert dropped["R2"].get("lpose", 0) > 0 and dropped["R2"].get("cmd", 0) > 0
+    assert dropped["R2"].get("out_of_order", 0) > 0  # the old-seq poses
     assert all(dropped[r].get("clock", 0) > 0 for r in dropped)
     assert coord_dropped.get("pose", 0) > 0
     report["storm_lockstep"] = {"rogue_messages": rogue.sent, "robot_dropped": dropped,

@@ -1,0 +1,204 @@
+"""Fuzz a live coordinator: thousands of generated bad queries on every queryable.
+
+Each must get ``reply_err`` with a clear message (reads may succeed), and neither the
+graph nor its version may change; the coordinator answers normally afterwards.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from runtime.zfix import fleet, hub
+
+from formation_lib.scenario import load_scenario
+from formation_lib.shapes import SHAPES
+from services import keys
+from services.client import ask
+from services.messages import MessageError, decode_payload, pack, unpack
+
+ROOT = Path(__file__).resolve().parents[2]
+FLEET = "fuzz"
+ROBOTS = ["r1", "r2", "r3", "r4"]
+FIELDS = {"graph": ["ids", "A", "D", "Gamma", "G"], "robots": [],
+          "shape": ["shape", "spacing", "architecture", "order", "angle", "sides", "cols"],
+          "split": ["at", "motion"], "rejoin": ["sub_leader", "leader", "range", "angle"],
+          "add": ["id", "leader", "range", "angle"], "remove": ["id"],
+          "leader": ["follower", "leader", "range", "angle"], "sim": ["action", "steps"]}
+MALICIOUS = ["*", "**", "a/b", "$*", "", "x" * 10_000, "r1/../r2", " r1", "r1\n", "é",
+             "@/local", "robots/*/pose", "r9", "R1"]
+
+bad_ids = st.sampled_from(MALICIOUS) | st.text(max_size=70).filter(lambda s: s not in ROBOTS)
+numbers = (st.sampled_from([math.nan, math.inf, -math.inf, -1.0, 0.0, -1e-9, 1e308, -0.0])
+           | st.floats(allow_nan=True, allow_infinity=True)
+           | st.integers(min_value=-2**63, max_value=2**64 - 1))
+leaf = st.none() | st.booleans() | numbers | st.text(max_size=16) | st.binary(max_size=16)
+values = st.recursive(leaf | bad_ids, lambda ch: st.lists(ch, max_size=6)
+                      | st.dictionaries(st.text(max_size=8), ch, max_size=4), max_leaves=24)
+
+
+def _payload(name: str) -> st.SearchStrategy[dict[str, Any]]:
+    names = st.sampled_from(FIELDS[name] + ["expect_version", "bogus", "__proto__"]) | st.text(
+        max_size=12)
+    return st.dictionaries(names, values, max_size=6)
+
+
+def _graph_corruptions(g: dict[str, Any]) -> list[dict[str, Any]]:
+    """Well-typed graphs that break a rule: a cycle, two leaders, a self-loop, ranges <= 0
+    or not finite, angles off the circle, shapes that do not match."""
+    n = len(g["ids"])
+    out = []
+
+    def mod(f: Any) -> None:
+        d = json.loads(json.dumps({k: g[k] for k in ("ids", "A", "D", "Gamma")}))
+        f(d)
+        out.append(d)
+
+    mod(lambda d: d["A"][0].__setitem__(0, 1))                          # self-loop
+    mod(lambda d: d["A"][n - 1].__setitem__(0, 1))                      # cycle / two leaders
+    mod(lambda d: [row.__setitem__(1, 0) for row in d["A"]])            # r2 leaderless
+    for bad in (-1.0, 0.0, math.nan, math.inf):
+        mod(lambda d, b=bad: [row.__setitem__(j, b) for row in d["D"]
+                              for j in range(n) if row[j] != 0])
+    mod(lambda d: [row.__setitem__(j, 99.0) for row in d["Gamma"] for j in range(n)
+                   if row[j] != 0])
+    mod(lambda d: d["A"].pop())                                          # not square
+    mod(lambda d: d.__setitem__("A", "not a matrix"))
+    mod(lambda d: d.__setitem__("ids", ROBOTS[:3] + ["*"]))
+    mod(lambda d: d.__setitem__("ids", ROBOTS[:3] + ["r1"]))             # duplicate id
+    mod(lambda d: d.__setitem__("D", [[0.0] * 200_000]))                # huge array
+    return out
+
+
+@pytest.fixture(scope="module")
+def live() -> Iterator[Any]:
+    sc = load_scenario(ROOT / "examples" / "compose.toml")
+    with hub() as h, fleet(h, sc, FLEET, rtf=1.0) as (coord, _nodes, stop):
+        th = threading.Thread(target=coord.run, args=(stop, 10**7), daemon=True)
+        th.start()
+        s = h.open()
+        g0 = ask(s, FLEET, "graph", timeout=10.0)  # waits until the route is known
+        assert sorted(g0["ids"]) == ROBOTS
+        yield s, g0, coord
+        stop.set()
+        th.join(10)
+        assert not th.is_alive()
+
+
+def _ask(session: Any, name: str, raw: bytes) -> tuple[bool, Any]:
+    kw: dict[str, Any] = {"timeout": 10.0}
+    if raw:
+        kw["payload"] = raw
+    replies = []
+    for _ in range(3):  # a query before the route is known gets no reply at all
+        replies = list(session.get(keys.coordinator(FLEET, name), **kw))
+        if replies:
+            break
+    assert len(replies) == 1, f"{name}: {len(replies)} replies"
+    r = replies[0]
+    ok = r.ok is not None
+    body = (r.ok if ok else r.err).payload.to_bytes()
+    # A JSON query gets a JSON answer.
+    return ok, json.loads(body) if body[:1] == b"{" else unpack(body)
+
+
+def _is_read(name: str, raw: bytes) -> bool:
+    try:
+        payload = decode_payload(raw or None)
+    except MessageError:
+        return False
+    return (payload is None and name in ("graph", "robots", "sim")) or (
+        name == "sim" and payload in ({}, {"action": None}))
+
+
+def _check(live: Any, name: str, raw: bytes) -> None:
+    session, g0, _ = live
+    ok, body = _ask(session, name, raw)
+    if ok:
+        assert _is_read(name, raw), (name, raw[:200], body)
+    else:
+        assert isinstance(body, dict) and body["error"] in (
+            "invalid", "bad_payload", "too_large", "conflict"), body
+        assert isinstance(body["message"], str) and body["message"], body
+    ok, g = _ask(session, "graph", b"")
+    assert ok and g == g0, "the graph or its version changed"
+
+
+names = st.sampled_from(list(keys.QUERYABLES))
+CFG = settings(max_examples=1000, deadline=None, derandomize=True,
+               suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                      HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@CFG
+@given(name=names, raw=st.binary(max_size=256))
+def test_random_bytes(live: Any, name: str, raw: bytes) -> None:
+    _check(live, name, raw)
+
+
+@CFG
+@given(data=st.data())
+def test_wrong_types_missing_and_extra_fields(live: Any, data: st.DataObject) -> None:
+    name = data.draw(names)
+    payload = data.draw(_payload(name))
+    if name == "shape" and isinstance(payload.get("shape"), str) and payload["shape"] in SHAPES:
+        payload["shape"] = "no-such-shape"
+    raw = (json.dumps(payload, default=repr).encode() if data.draw(st.booleans())
+           else pack(payload))
+    _check(live, name, raw)
+
+
+@CFG
+@given(data=st.data())
+def test_bad_ids_ranges_and_angles(live: Any, data: st.DataObject) -> None:
+    name = data.draw(st.sampled_from(["split", "rejoin", "add", "remove", "leader"]))
+    payload: dict[str, Any] = {}
+    for f in FIELDS[name]:
+        if f in ("range", "angle"):
+            payload[f] = data.draw(st.sampled_from([math.nan, math.inf, -1.0, "1", None]))
+        elif f == "motion":
+            continue
+        else:
+            payload[f] = data.draw(bad_ids)
+    _check(live, name, pack(payload))
+
+
+def test_broken_graphs_and_shapes(live: Any) -> None:
+    _, g0, _ = live
+    for g in _graph_corruptions(g0):
+        _check(live, "graph", pack(g))
+    for bad in ({"shape": "line", "spacing": math.nan}, {"shape": "line", "spacing": -2.0},
+                {"shape": "line", "architecture": "ring"}, {"shape": "line", "order": ["*"]},
+                {"shape": "polygon", "sides": 1}, {"shape": "line", "typo": 1},
+                {"shape": "line", "expect_version": g0["version"] + 5},
+                {"shape": "line", "expect_version": "1"}):
+        _check(live, "shape", pack(bad))
+
+
+def test_huge_payloads(live: Any) -> None:
+    _check(live, "graph", b"\x00" * (3 * 1024 * 1024))
+    _check(live, "shape", pack({"shape": "line", "order": ["r1"] * 100_000}))
+    _check(live, "remove", msgpack.packb({"id": "x" * 1_000_000}))
+
+
+def test_still_answers_and_runs_afterwards(live: Any) -> None:
+    session, g0, coord = live
+    ok, status = _ask(session, "sim", b"")
+    assert ok and status["version"] == g0["version"]
+    step = status["step"]
+    ok, g = _ask(session, "shape", pack({"shape": "echelon", "spacing": 2.5, "angle": 0.6}))
+    assert ok and g["version"] == g0["version"] + 1, g
+    # The clock still moves.
+    for _ in range(50):
+        ok, status = _ask(session, "sim", b"")
+        if status["step"] > step:
+            break
+    assert status["step"] > step
