@@ -81,19 +81,26 @@ class FleetController:
         (``c0`` keeps the heading continuous) raises ``m`` as the range shrinks, so
         the arrival time grows linearly with the distance, not logarithmically
         slower with a tiny gain.
+    replan_after : float
+        Also re-plan a direct approach that has run this long without halving
+        its range, s (0 disables). A start whose LNF constant ``c0`` is large
+        gets a tiny ``m`` (the turn-rate bound) and would crawl for minutes;
+        from the pose reached a few seconds later, heading now toward the slot,
+        the new plan's ``c0`` is small and ``m`` is set by the speed bound.
     """
 
     def __init__(self, n: int, tracker: TrackerParams | Sequence[TrackerParams], dt: float, *,
                  radius: float | Sequence[float] = 0.25,
                  avoidance: AvoidanceParams | None = None,
                  arrive: tuple[float, float] = ARRIVE,
-                 replan: float = 0.5) -> None:
+                 replan: float = 0.5, replan_after: float = 5.0) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ParameterError(f"dt must be finite and > 0, got {dt!r}")
         self.dt = float(dt)
         self.avoidance = avoidance
         self.arrive = arrive
         self.replan = replan
+        self.replan_after = replan_after
         self.revision = 0  # bumped on every command or robot change (callers cache on it)
         self.n = 0
         self._alloc(0)
@@ -419,8 +426,10 @@ class FleetController:
             ini, Ps, Vs, err = ini[keep], Ps[keep], Vs[keep], err[keep]
         direct = (self.init[ini] == 0) | (self.keep[ini] == 2)  # runs the direct approach
         if self.replan > 0:
-            again = (direct & self.planned[ini]
-                     & (err <= self.replan * self.s0[ini]) & (err > 2 * self.hand[ini]))
+            due = err <= self.replan * self.s0[ini]
+            if self.replan_after > 0:
+                due |= t - self.t0[ini] >= self.replan_after
+            again = direct & self.planned[ini] & due & (err > 2 * self.hand[ini])
             self.planned[ini[again]] = False
         for j in np.flatnonzero(~self.planned[ini]):
             i = int(ini[j])

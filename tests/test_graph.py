@@ -289,3 +289,10 @@ def test_split_rejoin_add_set_leader_errors() -> None:
     with pytest.raises(FormationError, match="outside"):
         g.set_leader("c", "L", 1.0, 4.0)
     assert g.version == 0 and len(g) == 4
+
+
+def test_empty_formation_round_trips() -> None:
+    # A coordinator with no robots yet answers this graph; it must read back.
+    g = FormationGraph([], {}, 3)
+    back = FormationGraph.from_dict(g.to_dict())
+    assert back.ids == () and back.version == 3

@@ -44,7 +44,9 @@ class Cluster:
         self.cmds: list[tuple[float, str, dict[str, Any]]] = []
         self.seq: dict[str, int] = {}  # newest pose seq seen per robot
         self.modes: dict[str, list[tuple[float, str]]] = {}  # mode changes per robot
+        self.telemetry: dict[str, Any] | None = None
         self._subs = [
+            self.session.declare_subscriber(keys.telemetry(fleet), self._on_telemetry),
             self.session.declare_subscriber(keys.all_poses(fleet), self._on_pose),
             self.session.declare_subscriber(keys.events(fleet), self._on_event),
             self.session.declare_subscriber(keys.all_cmds(fleet), self._on_cmd),
@@ -74,6 +76,12 @@ class Cluster:
             modes = self.modes.setdefault(rid, [])
             if not modes or modes[-1][1] != msg.get("mode"):
                 modes.append((time.monotonic(), str(msg.get("mode"))))
+            self.cond.notify_all()
+
+    def _on_telemetry(self, s: zenoh.Sample) -> None:
+        msg = self._decode(s)
+        with self.cond:
+            self.telemetry = msg
             self.cond.notify_all()
 
     def _on_cmd(self, s: zenoh.Sample) -> None:

@@ -169,7 +169,7 @@ def test_a_coordinator_without_scenario_forms_whoever_joins() -> None:
     with hub() as h:
         coord = Coordinator(h.open(), name, open_formation("column", 2.0), rtf=20.0)
         stop = threading.Event()
-        ct = threading.Thread(target=coord.run, args=(stop, 200), daemon=True)
+        ct = threading.Thread(target=coord.run, args=(stop, 1000), daemon=True)
         ct.start()
         nodes = [RobotNode(h.open(), name, RobotSpec(id=rid, pose=pose,
                                                      tracker=TrackerParams(v_max=1.0)))
