@@ -197,6 +197,12 @@ class Coordinator:
             return spec.pose
         return (p["x"], p["y"], p["theta"])
 
+    def _pose_or_nan(self, rid: str) -> tuple[float, float, float]:
+        try:
+            return self.pose_of(rid)
+        except FormationError:
+            return (math.nan, math.nan, math.nan)
+
     def live(self) -> list[str]:
         """Robots of the graph that are alive."""
         return [r for r in self.director.graph.ids if r in self.alive and r not in self.removed]
@@ -450,10 +456,13 @@ class Coordinator:
         if not ids:
             return
         g = self.director.graph
-        P = np.array([self.pose_of(r) for r in g.ids])
-        errs = edge_errors(g, list(g.ids), P)
+        # A robot attached a moment ago may have no pose yet: NaN, and left out below.
+        P = np.array([self._pose_or_nan(r) for r in g.ids]).reshape(-1, 3)
+        errs = {k: e for k, e in edge_errors(g, list(g.ids), P).items()
+                if np.isfinite(e).all()}
         anchor = self.setup.laws.anchor if self.director.laws.static else None
-        slots = slot_errors(g, list(g.ids), P, anchor)
+        slots = {k: e for k, e in slot_errors(g, list(g.ids), P, anchor).items()
+                 if np.isfinite(e).all()}
         self.pub_tel.put(pack({"t": self.t, "step": self.step, "version": g.version,
                                "edges": [{"leader": u, "follower": v, "range_error": e[0],
                                           "angle_error": e[1]} for (u, v), e in errs.items()],
@@ -515,6 +524,16 @@ class Coordinator:
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         return ok
 
+    def _advance(self, t: float) -> None:
+        """Timed events and the plan at ``t``; a change that cannot be made now (a robot
+        with no pose yet, say) is announced as an error, and the run goes on."""
+        try:
+            self.push(self.director.step(t, self.pose_of, self._arrivals()))
+        except (FormationError, ParameterError) as exc:
+            if self._drop("step_failed"):
+                log.warning("coordinator step at t=%.2f failed: %s", t, exc)
+            self.event("error", message=f"step at t={t:.2f}: {exc}")
+
     def _arrivals(self) -> set[str] | None:
         """Who is at their plan target (only while a plan runs)."""
         if not self.director.needs_arrivals:
@@ -569,7 +588,7 @@ class Coordinator:
                     self.drain(ahead)
             self.drain(0.0)  # queries and changes that came in: applied at this boundary
             t = self.step * self.dt
-            self.push(self.director.step(t, self.pose_of, self._arrivals()))
+            self._advance(t)
             k = self.step + 1
             live = set(self.live())
             changed = {r: v for r, v in self.changed.items() if r in live}
@@ -595,7 +614,7 @@ class Coordinator:
                 continue
             nxt += period
             self._check_deadline()
-            self.push(self.director.step(self.t, self.pose_of, self._arrivals()))
+            self._advance(self.t)
             self.changed.clear()
             self.step += 1
             if self.step % self.telemetry_every == 0:

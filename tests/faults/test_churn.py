@@ -65,18 +65,21 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
                                  ) from None
 
         def settled() -> bool:
+            # In its slot: at its range and bearing from its leader (edges of A/D/Gamma).
             tel = c.telemetry
             if not tel or {r["id"] for r in tel["robots"]} != alive:
                 return False
-            return all(r["slot_error"] < 0.1 for r in tel["robots"])
+            return all(abs(e["range_error"]) < 0.05 and abs(e["angle_error"]) < 0.05
+                       for e in tel["edges"])
         try:
             c.wait_for(settled, 120, "every running robot in its slot")
         except AssertionError:
             rob = c.ask("robots")
-            errs = {r["id"]: round(r["slot_error"], 3) for r in c.telemetry["robots"]}
+            errs = {e["follower"]: (round(e["range_error"], 3), round(e["angle_error"], 3))
+                    for e in c.telemetry["edges"]}
             modes = {k: (v["mode"], v["leader"]) for k, v in rob.items()}
-            raise AssertionError(f"slot errors: {errs}; robots: {modes}") from None
-        worst = max(r["slot_error"] for r in c.telemetry["robots"])
+            raise AssertionError(f"edge errors: {errs}; robots: {modes}") from None
+        worst = max(abs(e["range_error"]) for e in c.telemetry["edges"])
         for rid, p in list(c.procs.items()) + [(f"dead{i}", p) for i, p in enumerate(c.dead)]:
             code = p.poll()
             if rid in alive or rid in ("router", "coordinator"):
@@ -88,4 +91,4 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
     assert versions == sorted(versions) and checks >= 10
     report["join_leave_storm"] = {"started": n, "sigterm": stops, "sigkill": kills,
                                   "graph_checks": checks, "final_robots": len(alive),
-                                  "final_version": versions[-1], "worst_slot_error_m": worst}
+                                  "final_version": versions[-1], "worst_range_error_m": worst}
