@@ -159,7 +159,8 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
             sc = load_scenario(args.scenario)
         else:
             # No scenario: an open formation that robots join; paced to real time.
-            sc = coordinator.open_formation(args.shape, args.spacing)
+            sc = coordinator.open_formation(args.shape, args.spacing,
+                                            architecture=args.architecture)
             rtf = 1.0 if rtf is None else rtf
     except ValueError as exc:
         print(f"formation coordinator: {exc}", file=sys.stderr)
@@ -318,6 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario file; without one, robots that join form --shape")
     p.add_argument("--shape", default="column", help="shape of an open formation")
     p.add_argument("--spacing", type=float, default=2.0, help="m, open formation")
+    p.add_argument("--architecture", choices=["local", "global"], default="local",
+                   help="open formation: follow a neighbour (local) or the first robot")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--rate", type=float, default=20.0, help="real-time rate, Hz")
     p.add_argument("--steps", type=int, help="default: the scenario's duration / dt")

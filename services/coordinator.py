@@ -64,9 +64,11 @@ _ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
 MAX_PAYLOAD = 2 * 1024 * 1024
 
 
-def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05) -> Scenario:
+def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05,
+                   architecture: str = "local") -> Scenario:
     """A scenario with no robots yet: robots that join are attached to the next free slot
-    of ``shape`` (local leaders), the first one leading and holding still."""
+    of ``shape``, the first one leading and holding still. ``architecture``: ``local``
+    (each follows a neighbour) or ``global`` (all follow the first)."""
     from formation_lib.commands import LawConfig
     from formation_lib.engine import Setup
     from formation_lib.graph import FormationGraph
@@ -75,7 +77,7 @@ def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05
                   laws=LawConfig(motion={"motion": "stationary"}, init="relative",
                                  keep="direct"),
                   dt=dt, duration=1e9, name="open",
-                  shape={"shape": shape, "spacing": spacing, "architecture": "local"})
+                  shape={"shape": shape, "spacing": spacing, "architecture": architecture})
     return Scenario(name="open", setup=setup, engine="pymunk")
 
 

@@ -20,7 +20,8 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
     pause = threading.Event()  # never set
     with cluster(tmp_path) as c:
         c.spawn("coordinator", "coordinator", "--clock", "realtime", "--shape", "grid",
-                "--spacing", "1.5", "--steps", "100000", "--deadline", "3.0")
+                "--spacing", "1.5", "--architecture", "global", "--steps", "100000",
+                "--deadline", "3.0")
         c.ask("graph", timeout=20)  # up and answering
         running: dict[str, float] = {}
         n = stops = kills = checks = 0
