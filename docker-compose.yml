@@ -2,6 +2,9 @@
 # service per robot. Every service connects to the router explicitly (client mode,
 # multicast off). Robots are one service each, not replicas: each needs its own id and
 # start pose, and compose gives replicas no stable index to derive them from.
+# The router enforces access control (zenoh/router.json5, from `formation acl`): each
+# service logs in as itself and a robot may publish only under its own keys. The
+# passwords here and in zenoh/credentials.txt are examples: change them.
 # Run: docker compose up --build   (the MCAP lands in ./runs/compose.mcap)
 
 x-formation: &formation
@@ -30,6 +33,8 @@ services:
     command: ["coordinator", "--scenario", "/app/examples/compose.toml"]
     environment:
       <<: *env
+      ZENOH_USER: coordinator
+      ZENOH_PASSWORD: change-me-coordinator
 
   logger:
     <<: *formation
@@ -38,6 +43,8 @@ services:
       - ./runs:/data
     environment:
       <<: *env
+      ZENOH_USER: logger
+      ZENOH_PASSWORD: change-me-logger
 
   r1:
     <<: *formation
@@ -45,6 +52,8 @@ services:
     environment:
       <<: *env
       FORMATION_ID: r1
+      ZENOH_USER: r1
+      ZENOH_PASSWORD: change-me-r1
 
   r2:
     <<: *formation
@@ -52,6 +61,8 @@ services:
     environment:
       <<: *env
       FORMATION_ID: r2
+      ZENOH_USER: r2
+      ZENOH_PASSWORD: change-me-r2
 
   r3:
     <<: *formation
@@ -59,6 +70,8 @@ services:
     environment:
       <<: *env
       FORMATION_ID: r3
+      ZENOH_USER: r3
+      ZENOH_PASSWORD: change-me-r3
 
   r4:
     <<: *formation
@@ -66,3 +79,5 @@ services:
     environment:
       <<: *env
       FORMATION_ID: r4
+      ZENOH_USER: r4
+      ZENOH_PASSWORD: change-me-r4

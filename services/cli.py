@@ -10,6 +10,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import formation_lib as fl
@@ -201,6 +202,22 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_acl(args: argparse.Namespace) -> int:
+    from services.acl import render, router_config
+
+    robots = [r for r in args.robots.split(",") if r]
+    try:
+        text = render(router_config(robots, args.credentials, listen=args.listen), robots)
+    except ValueError as exc:
+        print(f"formation acl: {exc}", file=sys.stderr)
+        return 2
+    if args.output == "-":
+        print(text, end="")
+    else:
+        Path(args.output).write_text(text)
+    return 0
+
+
 def _cmd_recover(args: argparse.Namespace) -> int:
     from services.replay import recover_mcap
 
@@ -352,6 +369,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap")
     p.add_argument("-o", "--output", default="run.png")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("acl", help="write a router config with per-robot access control")
+    p.add_argument("--robots", required=True, help="robot ids, comma-separated")
+    p.add_argument("--credentials", required=True, help="the router's user:password file")
+    p.add_argument("--listen", default="tcp/0.0.0.0:7447")
+    p.add_argument("-o", "--output", default="-")
+    p.set_defaults(func=_cmd_acl)
 
     p = sub.add_parser("recover", help="rewrite an MCAP whose logger was killed as a "
                        "finished, indexed file (up to its last complete chunk)")

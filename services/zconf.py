@@ -15,7 +15,8 @@ __all__ = ["add_zenoh_args", "zenoh_config"]
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     """The shared Zenoh flags (defaults from ZENOH_MODE, ZENOH_CONNECT, ZENOH_LISTEN,
-    ZENOH_CONFIG, FORMATION_FLEET)."""
+    ZENOH_CONFIG, FORMATION_FLEET); ZENOH_USER and ZENOH_PASSWORD log in to a router
+    with access control."""
     p.add_argument("--mode", choices=["peer", "client", "router"],
                    default=os.environ.get("ZENOH_MODE", "peer"))
     p.add_argument("--connect", action="append",
@@ -51,6 +52,11 @@ def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
             cfg.insert_json5("connect/timeout_ms", json.dumps({"client": wait}))
     if listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    user = os.environ.get("ZENOH_USER")
+    if user:
+        # A router with access control knows services by their login (services/acl.py).
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(
+            {"user": user, "password": os.environ.get("ZENOH_PASSWORD", "")}))
     return cfg
 
 

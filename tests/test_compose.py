@@ -41,6 +41,11 @@ def test_compose_file_declares_the_services() -> None:
         env = s["environment"]
         assert env["ZENOH_MODE"] == "client" and env["ZENOH_CONNECT"] == "tcp/router:7447"
         assert env["FORMATION_FLEET"] == "demo"
+        # Each logs in as itself to the router's access control (zenoh/credentials.txt).
+        creds = dict(x.split(":", 1) for x in (ROOT / "zenoh" / "credentials.txt").read_text()
+                     .split())
+        assert env["ZENOH_USER"] == (env.get("FORMATION_ID") or name)
+        assert creds[env["ZENOH_USER"]] == env["ZENOH_PASSWORD"]
     assert [svc[r]["environment"]["FORMATION_ID"] for r in ROBOTS] == ROBOTS
     assert svc["logger"]["volumes"] == ["./runs:/data"]
     assert "/data/" in " ".join(svc["logger"]["command"])
@@ -75,7 +80,13 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
                 v = str(v).replace("tcp/router:7447", f"tcp/127.0.0.1:{port}")
                 env[k] = v.replace("/app/", f"{ROOT}/")
             logs[name] = (tmp_path / f"{name}.log").open("wb")
-            procs[name] = subprocess.Popen(_local(svc[name]["command"], data, port), env=env,
+            cmd = _local(svc[name]["command"], data, port)
+            if name == "router":  # its config names the credentials file at /app/
+                cfg = tmp_path / "router.json5"
+                cfg.write_text((ROOT / "zenoh" / "router.json5").read_text().replace(
+                    "/app/", f"{ROOT}/"))
+                cmd = [str(cfg) if a == f"{ROOT}/zenoh/router.json5" else a for a in cmd]
+            procs[name] = subprocess.Popen(cmd, env=env,
                                            stdout=logs[name], stderr=subprocess.STDOUT,
                                            cwd=tmp_path)
         rc = procs["coordinator"].wait(timeout=240)

@@ -1,0 +1,139 @@
+"""Access control, enforced by `formation router` loaded with the compose setup's config
+(zenoh/router.json5, the output of `formation acl`): real sessions logging in as robots,
+the coordinator and the logger."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from services import keys
+from services.acl import render, router_config
+from services.client import ask
+from services.procs import free_port, stop
+from services.zconf import zenoh_config
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOTS = ["r1", "r2", "r3", "r4"]
+FLEET = "demo"
+
+
+def _passwords() -> dict[str, str]:
+    lines = (ROOT / "zenoh" / "credentials.txt").read_text().split()
+    return dict(line.split(":", 1) for line in lines)
+
+
+def test_checked_in_config_is_the_generated_one() -> None:
+    want = render(router_config(ROBOTS, "/app/zenoh/credentials.txt"), ROBOTS)
+    assert (ROOT / "zenoh" / "router.json5").read_text() == want
+
+
+@pytest.fixture(scope="module")
+def router(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    tmp = tmp_path_factory.mktemp("acl")
+    cfg = (ROOT / "zenoh" / "router.json5").read_text().replace("/app/", f"{ROOT}/")
+    (tmp / "router.json5").write_text(cfg)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = (tmp / "router.log").open("wb")
+    p = subprocess.Popen([sys.executable, "-m", "services.cli", "router", "--listen", ep,
+                          "--config", str(tmp / "router.json5")], stdout=log,
+                         stderr=subprocess.STDOUT)
+    try:
+        yield ep
+    finally:
+        stop([p])
+        log.close()
+
+
+def _login(ep: str, user: str | None, password: str | None = None,
+           wait_ms: int = 15000) -> zenoh.Session:
+    cfg = zenoh_config("client", connect=[ep])
+    cfg.insert_json5("connect/timeout_ms", json.dumps({"client": wait_ms}))
+    if user is not None:
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(
+            {"user": user, "password": password if password is not None
+             else _passwords()[user]}))
+    return zenoh.open(cfg)
+
+
+class Inbox:
+    def __init__(self) -> None:
+        self.got: list[tuple[str, bytes]] = []
+        self.cond = threading.Condition()
+
+    def __call__(self, s: zenoh.Sample) -> None:
+        with self.cond:
+            self.got.append((str(s.key_expr), s.payload.to_bytes()))
+            self.cond.notify_all()
+
+    def wait(self, payload: bytes, timeout: float = 5.0) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: any(p == payload for _, p in self.got), timeout)
+
+
+def test_robots_publish_only_under_their_own_keys(router: str) -> None:
+    logger, r1, coord = _login(router, "logger"), _login(router, "r1"), _login(router,
+                                                                              "coordinator")
+    try:
+        inbox = Inbox()
+        sub = logger.declare_subscriber(keys.everything(FLEET), inbox)
+        other = logger.declare_subscriber("other/**", inbox)
+        # Forbidden first, then an allowed marker: once the marker is in, anything the
+        # router let through before it would be too (one session, one link, in order).
+        r1.put(keys.pose(FLEET, "r2"), b"r1 as r2")
+        r1.put(keys.cmd(FLEET, "r2"), b"r1 commanding r2")
+        r1.put(keys.clock(FLEET), b"r1 ticking")
+        r1.put("other/x", b"outside formation")
+        ok = False
+        for _ in range(50):  # the subscription needs a moment to reach the router
+            r1.put(keys.pose(FLEET, "r1"), b"r1 own pose")
+            if inbox.wait(b"r1 own pose", 0.1):
+                ok = True
+                break
+        assert ok, "a robot's own pose must be delivered"
+        r1.put(keys.pose(FLEET, "r2"), b"r1 as r2 again")
+        r1.put(keys.pose(FLEET, "r1"), b"marker")
+        assert inbox.wait(b"marker")
+        coord.put(keys.clock(FLEET), b"tick")
+        coord.put(keys.cmd(FLEET, "r2"), b"cmd for r2")
+        assert inbox.wait(b"tick") and inbox.wait(b"cmd for r2")
+        refused = {b"r1 as r2", b"r1 commanding r2", b"r1 ticking", b"outside formation",
+                   b"r1 as r2 again"}
+        assert not refused & {p for _, p in inbox.got}, inbox.got
+        sub.undeclare()
+        other.undeclare()
+    finally:
+        for s in (logger, r1, coord):
+            s.close()
+
+
+def test_only_the_coordinator_answers_coordinator_queries(router: str) -> None:
+    op, r1, coord = _login(router, "operator"), _login(router, "r1"), _login(router,
+                                                                            "coordinator")
+    try:
+        key = keys.coordinator(FLEET, "graph")
+        fake = r1.declare_queryable(key, lambda q: q.reply(q.key_expr, b'{"fake": true}'))
+        real = coord.declare_queryable(key, lambda q: q.reply(
+            q.key_expr, json.dumps({"real": True}).encode()))
+        assert ask(op, FLEET, "graph", timeout=10.0) == {"real": True}
+        replies = [r.ok.payload.to_bytes() for r in op.get(key, timeout=3.0) if r.ok]
+        assert replies == [b'{"real": true}']
+        fake.undeclare()
+        real.undeclare()
+    finally:
+        for s in (op, r1, coord):
+            s.close()
+
+
+@pytest.mark.parametrize("user,password", [(None, None), ("r1", "wrong"), ("mallory", "x")])
+def test_clients_without_a_valid_login_are_refused(router: str, user: str | None,
+                                                   password: str | None) -> None:
+    with pytest.raises(zenoh.ZError):
+        _login(router, user, password, wait_ms=1500).close()
