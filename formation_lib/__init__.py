@@ -28,7 +28,6 @@ from .approach import (
 )
 from .avoidance import AvoidanceParams, avoid, collision_cone
 from .errors import FormationError, ParameterError
-from .graph import FormationGraph, validate_matrices
 from .ids import validate_id
 from .kinematics import (
     chord_velocity,
@@ -49,13 +48,28 @@ from .lnf import (
     plan_lnf,
     plan_lnf_many,
 )
-from .plans import InitPlan, PlanStep, assign_slots, plan_initialization
 from .proportional import proportional_angle, proportional_angle_printed
 from .pursuit import PursuitParams, deviated_pursuit
 from .shapes import SHAPES, ShapeSpec, make_shape, shape_offsets
 from .tracking import TrackerParams, track
 
 __version__ = "0.1.0"
+
+# The graph (networkx) and the planner (scipy) load on first use: a robot process,
+# which needs neither, stays small and starts fast.
+_LAZY = {"FormationGraph": "graph", "validate_matrices": "graph", "InitPlan": "plans",
+         "PlanStep": "plans", "assign_slots": "plans", "plan_initialization": "plans"}
+
+
+def __getattr__(name: str) -> object:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'formation_lib' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
 
 __all__ = [
     "SHAPES",

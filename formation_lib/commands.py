@@ -13,11 +13,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .errors import ParameterError
-from .graph import FormationGraph
 from .ids import id_problem
+
+if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed without it
+    from .graph import FormationGraph
 
 __all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "Command", "LawConfig", "commands_for"]
 

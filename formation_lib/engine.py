@@ -31,47 +31,11 @@ from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .kinematics import unicycle_step
 from .plans import InitPlan
-from .tracking import TrackerParams
+from .spec import EVENT_KINDS, Event, RobotSpec
 
 __all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
 
 Array = NDArray[np.float64]
-EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "move")
-
-
-@dataclass(frozen=True, kw_only=True)
-class RobotSpec:
-    """A robot: id, initial pose, size and limits.
-
-    Attributes
-    ----------
-    id : str
-    pose : tuple of float
-        ``(x, y, theta)``, m, m, rad.
-    radius : float
-        m.
-    mass : float
-        kg (pymunk dynamic mode).
-    tracker : TrackerParams
-        Speed and turn limits.
-    """
-
-    id: str
-    pose: tuple[float, float, float]
-    radius: float = 0.25
-    mass: float = 10.0
-    tracker: TrackerParams = field(default_factory=TrackerParams)
-
-
-@dataclass(frozen=True, kw_only=True)
-class Event:
-    """A timed formation change: ``kind`` in :data:`EVENT_KINDS`, at ``t`` seconds."""
-
-    t: float
-    kind: str
-    args: Mapping[str, Any] = field(default_factory=dict)
-
-
 @dataclass(frozen=True, kw_only=True)
 class Setup:
     """Everything a simulation needs (a parsed scenario).

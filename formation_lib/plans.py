@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import linear_sum_assignment
 
 from .errors import FormationError
 from .graph import FormationGraph
@@ -94,6 +93,8 @@ def assign_slots(positions: ArrayLike, slots: ArrayLike) -> NDArray[np.intp]:
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
         raise FormationError("assignment needs finite positions", ["non-finite input"])
     cost = np.hypot(*(p[:, None, :] - q[None, :, :]).transpose(2, 0, 1))
+    from scipy.optimize import linear_sum_assignment  # scipy only where slots are assigned
+
     rows, cols = linear_sum_assignment(cost)
     out = np.empty(len(p), dtype=np.intp)
     out[rows] = cols

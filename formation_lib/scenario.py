@@ -16,21 +16,23 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .avoidance import AvoidanceParams
 from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for
-from .engine import EVENT_KINDS, Event, RobotSpec, Setup
 from .errors import FormationError, ParameterError, ScenarioError
-from .graph import FormationGraph
 from .ids import id_problem
-from .plans import plan_initialization
 from .shapes import SHAPES
+from .spec import EVENT_KINDS, Event, RobotSpec
 from .tracking import TrackerParams
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "EXPECT_KEYS"]
+if TYPE_CHECKING:
+    from .engine import Setup
+    from .graph import FormationGraph
+
+__all__ = ["Scenario", "RobotSetup", "load_scenario", "load_robot", "parse_scenario", "EXPECT_KEYS"]
 
 #: Success criteria an ``[expect]`` table may set (angles in the file's unit).
 EXPECT_KEYS = {
@@ -216,8 +218,59 @@ def load_scenario(path: str | Path) -> Scenario:
     return parse_scenario(text, source=str(p))
 
 
+def _physics(rd: _Reader, doc: Mapping[str, Any]) -> tuple[float, str, int]:
+    dt = rd.num(doc, "dt", (), 0.05, positive=True) or 0.05
+    mode = rd.choice(doc, "mode", (), ("kinematic", "dynamic"), "kinematic")
+    substeps = doc.get("substeps", 4)
+    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
+        rd.bad(("substeps",), f"must be an integer >= 1, got {substeps!r}")
+        substeps = 4
+    return dt, mode, substeps
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotSetup:
+    """What one robot process takes from a scenario: its spec (None if the file does not
+    list it), the step, the body mode, avoidance and the obstacles."""
+
+    spec: RobotSpec | None
+    dt: float
+    mode: str
+    substeps: int
+    avoidance: AvoidanceParams | None
+    circles: np.ndarray
+    segments: np.ndarray
+
+
+def load_robot(path: str | Path, rid: str) -> RobotSetup:
+    """Read only a robot's part of a scenario file (the coordinator checks the rest):
+    no graph, no plan, so a robot process does not load networkx or scipy.
+
+    Raises :class:`ScenarioError` for problems in the parts read.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+        doc = tomllib.loads(text)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"cannot read scenario {str(p)!r}", [str(exc)]) from None
+    angles = doc.get("angles", "radians")
+    rd = _Reader(text, angles if angles in ("radians", "degrees") else "radians")
+    dt, mode, substeps = _physics(rd, doc)
+    robots = _robots(rd, doc)
+    avoidance = _avoidance(rd, doc)
+    circles, segments = _obstacles(rd, doc)
+    if rd.problems:
+        raise ScenarioError(f"{p}: invalid scenario", rd.problems)
+    return RobotSetup(spec=next((r for r in robots if r.id == rid), None), dt=dt, mode=mode,
+                      substeps=substeps, avoidance=avoidance, circles=circles,
+                      segments=segments)
+
+
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     """Check a scenario given as TOML text (see :func:`load_scenario`)."""
+    from .engine import Setup
+    from .plans import plan_initialization
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -229,14 +282,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     for k in sorted(set(doc) - _TOP):
         rd.bad((k,), f"unknown key (known: {sorted(_TOP)})")
     name = str(doc.get("name", Path(source).stem))
-    dt = rd.num(doc, "dt", (), 0.05, positive=True) or 0.05
+    dt, mode, substeps = _physics(rd, doc)
     duration = rd.num(doc, "duration", (), None, positive=True, required=True) or 1.0
     engine = rd.choice(doc, "engine", (), ("pymunk", "vector"), "pymunk")
-    mode = rd.choice(doc, "mode", (), ("kinematic", "dynamic"), "kinematic")
-    substeps = doc.get("substeps", 4)
-    if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
-        rd.bad(("substeps",), f"must be an integer >= 1, got {substeps!r}")
-        substeps = 4
 
     robots = _robots(rd, doc)
     ids = [r.id for r in robots]
@@ -375,6 +423,7 @@ def _motion(rd: _Reader, leader: Mapping[str, Any],
 
 def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
                ) -> tuple[FormationGraph | None, bool]:
+    from .graph import FormationGraph
     allowed = {"shape", "spacing", "architecture", "orientation", "options", "order", "anchor",
                "ids", "A", "D", "Gamma"}
     for k in sorted(set(form) - allowed):

@@ -109,19 +109,18 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
 
 def _robot_spec(args: argparse.Namespace) -> tuple[Any, float, str, dict[str, Any]]:
-    from formation_lib.engine import RobotSpec
-    from formation_lib.scenario import load_scenario
+    from formation_lib.scenario import load_robot
+    from formation_lib.spec import RobotSpec
     from formation_lib.tracking import TrackerParams
 
     dt, mode = 0.05, "kinematic"
     spec = None
     world: dict[str, Any] = {}
     if args.scenario:
-        sc = load_scenario(args.scenario)
-        dt, mode = sc.setup.dt, sc.setup.mode
-        world = {"avoidance": sc.setup.avoidance, "circles": sc.setup.circles,
-                 "segments": sc.setup.segments}
-        spec = next((r for r in sc.setup.robots if r.id == args.id), None)
+        part = load_robot(args.scenario, args.id)  # its own part only: no graph, no planner
+        dt, mode, spec = part.dt, part.mode, part.spec
+        world = {"avoidance": part.avoidance, "circles": part.circles,
+                 "segments": part.segments}
     if spec is None:
         if args.pose is None:
             raise ValueError(f"robot {args.id!r}: give --pose (or a --scenario that lists it)")

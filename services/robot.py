@@ -26,8 +26,8 @@ from formation_lib.avoidance import AvoidanceParams, make_neighbours, obstacle_d
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
-from formation_lib.engine import RobotSpec
 from formation_lib.kinematics import unicycle_step
+from formation_lib.spec import RobotSpec
 
 from . import keys
 from .messages import (
