@@ -12,11 +12,8 @@ Run: ``python -m bench.engines [--quick]``.
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
-from datetime import date
-from pathlib import Path
 
 import numpy as np
 
@@ -24,7 +21,7 @@ from formation_lib import FormationGraph, TrackerParams
 from formation_lib.commands import LawConfig
 from formation_lib.engine import RobotSpec, Setup, Simulation
 
-ROOT = Path(__file__).resolve().parent.parent
+from .common import DOC, machine, table, write_section
 
 
 def setup(n: int) -> Setup:
@@ -53,54 +50,67 @@ def measure(n: int, engine: str, steps: int, repeats: int) -> tuple[float, float
     return statistics.median(rates), min(rates)
 
 
+def floor_ns(n: int, steps: int, repeats: int) -> float:
+    """A bare numpy unicycle integration of N robots (Euler, constant inputs): ns per
+    robot-step, the floor of any vectorised engine."""
+    rng = np.random.default_rng(0)
+    x, y, th = rng.normal(size=n), rng.normal(size=n), rng.normal(size=n)
+    v, w, dt = np.full(n, 0.5), np.full(n, 0.1), 0.05
+    vals = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            x += v * np.cos(th) * dt
+            y += v * np.sin(th) * dt
+            th += w * dt
+        vals.append((time.perf_counter() - t0) / steps / n * 1e9)
+    return statistics.median(vals)
+
+
+def run(quick: bool, repeats: int) -> list[tuple[int, str, float, float, float, float]]:
+    """(N, engine, steps/s median, min, ns per robot-step, floor ns per robot-step)."""
+    plan = [(10, "vector"), (10, "pymunk"), (100, "vector"), (100, "pymunk"),
+            (1000, "vector"), (1000, "pymunk"), (10000, "vector"), (10000, "pymunk"),
+            (100000, "vector")]
+    if quick:
+        plan = [p for p in plan if p[0] <= 100]
+    rows = []
+    for n, engine in plan:
+        steps = max(20, min(2000, int(2e5 / n)))
+        med, worst = measure(n, engine, steps, repeats)
+        rows.append((n, engine, med, worst, 1e9 / (med * n), floor_ns(n, steps, repeats)))
+        print(f"N={n:>6} {engine:>6}: {med:10.1f} steps/s (min {worst:.1f}), "
+              f"{1e9 / (med * n):8.1f} ns/robot-step (numpy floor {rows[-1][5]:.1f})",
+              flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small N only, for a smoke run")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-write", action="store_true", help="do not update docs/performance.md")
     args = ap.parse_args(argv)
-    plan = [(10, "vector"), (10, "pymunk"), (100, "vector"), (100, "pymunk"),
-            (1000, "vector"), (1000, "pymunk"), (10000, "vector"), (10000, "pymunk"),
-            (100000, "vector")]
-    if args.quick:
-        plan = [p for p in plan if p[0] <= 100]
-    rows = []
-    for n, engine in plan:
-        steps = max(20, min(2000, int(2e5 / n)))
-        med, worst = measure(n, engine, steps, args.repeats)
-        rows.append((n, engine, med, worst, med * n))
-        print(f"N={n:>6} {engine:>6}: {med:10.1f} steps/s (min {worst:.1f}), "
-              f"{med * n / 1e6:6.2f} M robot-steps/s", flush=True)
+    rows = run(args.quick, args.repeats)
     if not args.no_write and not args.quick:
         write(rows, args.repeats)
     return 0
 
 
-def write(rows: list[tuple[int, str, float, float, float]], repeats: int) -> None:
-    lines = [
-        "## Engines (`python -m bench.engines`)",
-        "",
-        f"Measured {date.today().isoformat()} on {platform.machine()}, "
-        f"{platform.python_version()}, {platform.platform()}; median of {repeats} repeats.",
-        "Scenario: a column kept by deviated pursuit behind a leader driving straight "
-        "(global leader), no avoidance, contact tracking off in the vector engine.",
-        "",
-        "| N | engine | steps/s (median) | steps/s (min) | robot-steps/s |",
-        "|---:|---|---:|---:|---:|",
-    ]
-    for n, engine, med, worst, rs in rows:
-        lines.append(f"| {n} | {engine} | {med:.1f} | {worst:.1f} | {rs / 1e6:.2f} M |")
-    section = "\n".join(lines) + "\n"
-    path = ROOT / "docs" / "performance.md"
-    text = path.read_text() if path.exists() else "# Performance\n\n"
-    start = text.find("## Engines")
-    if start >= 0:
-        end = text.find("\n## ", start + 1)
-        text = text[:start] + section + (text[end + 1:] if end >= 0 else "")
-    else:
-        text = text.rstrip() + "\n\n" + section
-    path.write_text(text)
-    print(f"wrote {path}")
+def write(rows: list[tuple[int, str, float, float, float, float]], repeats: int) -> None:
+    write_section("Engines (`python -m bench.engines`)", section(rows, repeats))
+    print(f"wrote {DOC}")
+
+
+def section(rows: list[tuple[int, str, float, float, float, float]], repeats: int
+            ) -> list[str]:
+    return [f"Measured {machine()}; median of {repeats} repeats.",
+            "Scenario: a column kept by deviated pursuit behind a leader driving straight "
+            "(global leader), no avoidance, contact tracking off in the vector engine. Floor: "
+            "a bare numpy unicycle integration (Euler, constant inputs) of the same N.", "",
+            *table(["N", "engine", "steps/s (median)", "steps/s (min)", "ns / robot-step",
+                    "floor ns / robot-step", "× floor"],
+                   [(n, e, med, worst, ns, fl, ns / fl) for n, e, med, worst, ns, fl in rows])]
 
 
 if __name__ == "__main__":

@@ -201,6 +201,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from bench.__main__ import main as bench_main
+
+    return bench_main(args.rest)
+
+
 def _cmd_acl(args: argparse.Namespace) -> int:
     from services.acl import render, router_config
 
@@ -368,6 +374,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap")
     p.add_argument("-o", "--output", default="run.png")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("bench", help="the benchmark suite (python -m bench; run it from "
+                       "the repository: it writes docs/performance.md)")
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="--quick, --repeats N, --only ...")
+    p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("acl", help="write a router config with per-robot access control")
     p.add_argument("--robots", required=True, help="robot ids, comma-separated")

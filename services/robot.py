@@ -12,6 +12,8 @@ happens in this process's own loop.
 from __future__ import annotations
 
 import logging
+import math
+import os
 import queue
 import threading
 import time
@@ -108,6 +110,9 @@ class RobotNode:
         self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
         self.cmd: Command | None = None
         self.applied = 0  # commands taken (a re-sent copy of the current one is not)
+        self.late = 0  # real time: steps taken more than one period after they were due
+        # (event, seq, monotonic ns) of publishes and leader-pose uses, for the benchmarks.
+        self.trace: list[tuple[str, int, int]] | None = None
         self.cmds: dict[int, Command] = {}  # received, by version, not yet applied
         self.leader_poses: dict[int, dict[str, Any]] = {}
         self.leader_latest: tuple[dict[str, Any], float] | None = None
@@ -167,6 +172,8 @@ class RobotNode:
         data = encode_pose(self.id, self.seq, self.t, self.pose(), self.vel[0, 0],
                            self.vel[0, 1], self.mode_name())
         self.history.append(data)
+        if self.trace is not None:
+            self.trace.append(("pub", self.seq, time.monotonic_ns()))
         self.pub.put(data)
 
     def _answer_history(self, query: zenoh.Query) -> None:
@@ -177,7 +184,8 @@ class RobotNode:
     def stats(self) -> dict[str, Any]:
         """What this robot dropped, by reason, its step and its command's version."""
         return {"id": self.id, "seq": self.seq, "t": self.t, "mode": self.mode_name(),
-                "version": None if self.cmd is None else self.cmd.version, "applied": self.applied,
+                "version": None if self.cmd is None else self.cmd.version,
+                "applied": self.applied, "late": self.late,
                 "leader": self._leader_id, "dropped": dict(self.counters.dropped)}
 
     def _answer_stats(self, query: zenoh.Query) -> None:
@@ -378,22 +386,39 @@ class RobotNode:
             self.publish()
 
     def _run_realtime(self, stop: threading.Event) -> None:
+        """Step at ``rate``. A follower steps as soon as a fresh leader pose arrives (so
+        a pose is used within a hand-off of its arrival and a chain settles in one
+        period), its own timer stepping it only when none comes (0.5 period late at
+        most); a root steps on its timer. A step later than one period is counted."""
         period = 1.0 / self.rate
         self.dt = period
         self.ctrl.dt = period
         t0 = time.monotonic()
         nxt = t0
+        last_step = -math.inf
+        used = -1  # seq of the leader pose the last step used
         while not stop.is_set():
+            fresh = False
+            timeout = max(0.0, nxt - time.monotonic())
             while True:
                 try:
-                    kind, data = self.inbox.get_nowait()
+                    kind, data = (self.inbox.get(timeout=timeout) if timeout > 0
+                                  else self.inbox.get_nowait())
                 except queue.Empty:
                     break
+                timeout = 0.0
                 tick = self._handle(kind, data)
                 if tick is not None and tick.get("stop"):
                     return
-            self._take_cmd(None)
+                if kind == "lpose" and self.leader_latest is not None and \
+                        self.leader_latest[0]["seq"] != used:
+                    fresh = True
             now = time.monotonic()
+            if not (now >= nxt or (fresh and now - last_step >= 0.5 * period)):
+                continue
+            if now - nxt > period:
+                self.late += 1
+            self._take_cmd(None)
             self.t = now - t0
             leader, lp = None, None
             if self.leader_latest is not None:
@@ -401,17 +426,23 @@ class RobotNode:
                 age = now - seen
                 if age <= self.timeout:
                     leader = msg
+                    used = msg["seq"]
+                    if self.trace is not None:
+                        self.trace.append(("use", msg["seq"], time.monotonic_ns()))
                     lp = unicycle_step([msg["x"], msg["y"], msg["theta"]], msg["v"],
                                        msg["omega"], age)
             self._advance(self.t, leader, lp)
             self.seq += 1
             self.publish()
-            nxt += period
-            delay = nxt - time.monotonic()
-            if delay > 0:
-                stop.wait(delay)
+            last_step = now
+            if self._leader_id is not None:
+                # Led: the leader's next pose should trigger the next step; the timer
+                # only covers a pose that does not come.
+                nxt = now + 1.5 * period
             else:
-                nxt = time.monotonic()
+                nxt += period  # a root keeps its own drift-free schedule
+                if nxt < now - period:
+                    nxt = now  # fell far behind (a stop, a stall): start again from now
 
     def close(self) -> None:
         for s in self._subs:
@@ -433,8 +464,14 @@ def main(config: zenoh.Config, *, fleet: str, spec: RobotSpec, dt: float = 0.05,
     with zenoh.open(config) as session:
         node = RobotNode(session, fleet, spec, dt=dt, clock=clock, rate=rate, timeout=timeout,
                          mode=mode, avoidance=avoidance, circles=circles, segments=segments)
+        trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
+        if trace:
+            node.trace = []
         try:
             node.run(stop)
         finally:
             node.close()
+            if trace and node.trace is not None:
+                with open(trace, "w") as fh:
+                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in node.trace)
     return 0

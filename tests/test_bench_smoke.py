@@ -9,3 +9,13 @@ def test_engine_benchmark_runs_quick() -> None:
                           "--no-write"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "N=   100 pymunk" in out.stdout and "steps/s" in out.stdout
+
+
+def test_whole_suite_runs_at_tiny_sizes() -> None:
+    out = subprocess.run([sys.executable, "-m", "bench", "--quick", "--repeats", "1",
+                          "--only", "runtime", "--only", "robot", "--only", "coordinator"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    for what in ("Pose latency", "Lockstep", "Real time at scale", "Footprint",
+                 "robot step (codec + law + physics)", "graph reads q/s"):
+        assert what in out.stdout, what

@@ -37,7 +37,7 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
         for r in ROBOTS:
             c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO, "--clock", clock)
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", clock,
-                "--steps", "600" if clock == "lockstep" else "400", *pace)
+                "--steps", "600", *pace)
         c.wait_for(lambda: c.seq.get("r3", 0) >= 120, 60, "r3 at step 120")
         # r2 leads r3 (the compose echelon is a chain r1 <- r2 <- r3 <- r4).
         killed = c.signal("r2", signal.SIGKILL)
@@ -57,7 +57,10 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
     assert ("lost", "r2") in kinds
     assert "r2" not in rec.graph.ids and sorted(rec.graph.ids) == ["r1", "r3", "r4"]
     rng, ang = _final_errors(rec, ["r1", "r3", "r4"])
-    assert rng < 0.05 and ang < math.radians(3), (rng, ang)
+    # In real time the robots' step k are not at one instant: up to a period apart, at
+    # 0.5 m/s that alone is 2.5 cm of apparent range error.
+    tol = 0.05 if clock == "lockstep" else 0.05 + 0.5 * 0.05
+    assert rng < tol and ang < math.radians(3), (rng, ang)
     gaps = {r: seq_gaps([k for k in range(len(rec.t))
                          if np.isfinite(rec.poses[k, rec.ids.index(r), 0])])
             for r in ("r1", "r3", "r4")}

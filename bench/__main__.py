@@ -1,0 +1,103 @@
+"""``python -m bench`` (or ``formation bench``): the whole benchmark suite.
+
+Each figure is printed beside a floor measured in the same run, and the tables are
+written to docs/performance.md (medians of ``--repeats``, default 3). ``--quick``
+runs tiny sizes only (the smoke test uses it) and writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from . import coord, engines, robotstep, runtime
+from .common import DOC, machine, table, wait_until, write_section
+
+ONLY = ("runtime", "robot", "coordinator", "engines")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="tiny sizes; writes nothing")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", action="append", choices=ONLY, help="(repeatable)")
+    ap.add_argument("--no-write", action="store_true")
+    a = ap.parse_args(argv)
+    only = set(a.only or ONLY)
+    write = not (a.quick or a.no_write)
+    head = f"Measured {machine()}; medians of {a.repeats} repeats."
+    if "runtime" in only:
+        res = runtime.run(a.quick, a.repeats)
+        lines = [head, "", *runtime_tables(res)]
+        print("\n".join(lines), flush=True)
+        if write:
+            write_section("Runtime against bare Zenoh (`python -m bench`)", lines)
+    if "robot" in only:
+        res = robotstep.run(a.quick, a.repeats)
+        lines = [head, "", *table(["per step", "µs"], list(res.items()))]
+        print("\n".join(lines), flush=True)
+        if write:
+            write_section("Inside a robot (`python -m bench --only robot`)", lines)
+    if "coordinator" in only:
+        with tempfile.TemporaryDirectory() as d:
+            site = runtime.Site(Path(d))
+            try:
+                wait_until(lambda: runtime._router_up(site), 30, "the router")
+                res = coord.run(site, a.quick, a.repeats)
+            finally:
+                site.close()
+        rows = [(n, res[n]["bare"], res[n]["graph"], res[n]["graph"] / res[n]["bare"],
+                 res[n]["shape"], res[n]["shape"] / res[n]["bare"]) for n in (10, 100)]
+        lines = [head, "", *table(["robots", "bare queryable q/s (floor)", "graph reads q/s",
+                                   "× floor", "shape changes q/s", "× floor"], rows), "",
+                 f"A shape change -> every affected robot running its new command: "
+                 f"{res['change_s'] * 1e3:.1f} ms ({4 if a.quick else 10} robot processes, "
+                 "real time, polled through the robots' stats queryables)."]
+        print("\n".join(lines), flush=True)
+        if write:
+            write_section("Coordinator (`python -m bench --only coordinator`)", lines)
+    if "engines" in only:
+        rows = engines.run(a.quick, a.repeats)
+        if write:
+            engines.write(rows, a.repeats)
+    if write:
+        print(f"wrote {DOC}")
+    return 0
+
+
+def runtime_tables(r: dict[str, Any]) -> list[str]:
+    lat = r["latency"]
+    out = ["**Pose latency leader → follower** (publish → the follower's control step uses "
+           "it; two robot processes, real time 20 Hz) against a bare put → callback between "
+           "two processes with the same payload size:", "",
+           *table(["", "p50 µs", "p99 µs"],
+                  [("bare Zenoh (floor)", lat["floor_p50"], lat["floor_p99"]),
+                   ("robot → robot", lat["p50"], lat["p99"]),
+                   ("× floor", lat["p50"] / lat["floor_p50"], lat["p99"] / lat["floor_p99"])]),
+           "", "**Lockstep co-simulation** (coordinator + N robot processes, a column kept "
+           "behind a moving leader) against a skeleton (a driver and N processes that only "
+           "answer each tick with one message):", "",
+           *table(["N", "skeleton steps/s (floor)", "runtime steps/s", "× floor"],
+                  [(x["n"], x["skeleton"], x["runtime"], x["runtime"] / x["skeleton"])
+                   for x in r["lockstep"]])]
+    rt = r["realtime"]
+    out += ["", f"**Real time at scale**: {rt['n']} robot processes at 20 Hz, measured "
+            "window after a 5 s settle:", "",
+            *table(["steps", "late (> 1 period)", "misses %", "rate per robot Hz",
+                    "CPU per robot process %", "worst range error m"],
+                   [(rt["steps"], rt["late"], rt["miss_pct"], rt["rate_hz"], rt["cpu_pct"],
+                     rt["range_error"])])]
+    f = r["footprint"]
+    out += ["", "**Footprint** (after 2 s) and spawn → first pose, against a process that "
+            "imports zenoh, numpy, pymunk and msgpack, opens a session and publishes:", "",
+            *table(["process", "spawn → first pose s", "RSS MB", "USS MB"],
+                   [("floor", f["floor_first_s"], f["floor_rss_mb"], f["floor_uss_mb"]),
+                    ("robot", f["robot_first_s"], f["robot_rss_mb"], f["robot_uss_mb"])]),
+            "", f"Heavy libraries a robot process imports: {f['heavy_imports']}."]
+    return out
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,81 @@
+"""Inside one robot: the cost of a step (codec + law + physics) against its raw parts.
+
+A follower keeping its slot by deviated pursuit: decode the leader's pose (msgpack +
+checks), run the law and the tracker (``FleetController`` for one robot), step its
+pymunk body, encode its own pose. The raw parts: ``msgpack`` pack/unpack of the same
+map, one pymunk ``Space.step`` of one body, the law alone.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import msgpack
+import numpy as np
+import pymunk
+
+from formation_lib.body import BodyParams, World
+from formation_lib.commands import Command
+from formation_lib.controller import FleetController
+from formation_lib.tracking import TrackerParams
+from services.messages import decode_pose, encode_pose
+
+from .common import median_of
+
+
+def _per_call(fn: Callable[[], Any], n: int) -> float:
+    """µs per call of ``fn`` over ``n`` calls."""
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def run(quick: bool, repeats: int) -> dict[str, float]:
+    n = 2000 if quick else 20000
+    leader = encode_pose("r0", 10, 0.5, (1.0, 0.0, 0.0), 0.5, 0.0, "keep")
+    obj = msgpack.unpackb(leader)
+    ctrl = FleetController(1, TrackerParams(v_max=2.0), 0.05)
+    ctrl.set_command(0, Command(version=1, law="follow", leader="r0", range=1.0,
+                                angle=0.3, params={"init": "none", "keep": "pursuit"}),
+                     np.array([0.0, 0.0, 0.0]), 0.0)
+    world = World([(0.0, 0.0, 0.0)], BodyParams(radius=0.25, mass=10.0))
+    vel = np.zeros((1, 2))
+    ok = np.array([True])
+    state = {"t": 0.0}
+
+    def law() -> tuple[Any, Any]:
+        m = decoded
+        P = world.poses()
+        return ctrl.step(state["t"], P, vel, np.array([[m["x"], m["y"], m["theta"]]]),
+                         np.array([[m["v"], m["omega"]]]), ok)
+
+    decoded = decode_pose(leader, expect_id="r0")
+
+    def full() -> None:
+        m = decode_pose(leader, expect_id="r0")
+        P = world.poses()
+        v, w = ctrl.step(state["t"], P, vel, np.array([[m["x"], m["y"], m["theta"]]]),
+                         np.array([[m["v"], m["omega"]]]), ok)
+        world.step(v, w, 0.05)
+        state["t"] += 0.05
+        encode_pose("r1", 11, state["t"], world.poses()[0], float(v[0]), float(w[0]), "keep")
+
+    space = pymunk.Space()
+    body = pymunk.Body(10.0, 1.0)
+    space.add(body, pymunk.Circle(body, 0.25))
+    parts = {
+        "robot step (codec + law + physics)": full,
+        "decode_pose (msgpack + checks)": lambda: decode_pose(leader, expect_id="r0"),
+        "encode_pose": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5, 0.0, "keep"),
+        "law + tracker (FleetController, 1 robot)": law,
+        "body step (World, 4 substeps)": lambda: world.step(np.array([0.5]), np.array([0.0]),
+                                                             0.05),
+        "raw msgpack.unpackb": lambda: msgpack.unpackb(leader),
+        "raw msgpack.packb": lambda: msgpack.packb(obj),
+        "raw pymunk Space.step, one body": lambda: space.step(0.0125),
+    }
+    return {name: median_of(lambda f=f: _per_call(f, n), repeats)[0]
+            for name, f in parts.items()}

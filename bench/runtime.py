@@ -1,0 +1,311 @@
+"""The distributed runtime against bare Zenoh, measured in the same run.
+
+Every figure beside its floor: pose latency leader -> follower (two robot processes,
+real time) against a bare put -> callback between two processes; lockstep steps/s
+with N robot processes against a skeleton of N processes that only answer each tick;
+real time at scale (deadline misses, CPU per process); a robot process's footprint
+and spawn -> first pose against a process that only imports the same libraries and
+opens a session.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from services import keys
+from services.messages import encode_pose, pack, unpack
+from services.procs import free_port, stop
+from services.zconf import zenoh_config
+
+from .common import cpu_seconds, memory, pct, py, wait_until
+
+POSE_BYTES = len(encode_pose("r1", 123456, 12.34, (1.0, 2.0, 0.5), 0.5, 0.01, "keep"))
+
+
+def scenario(n: int, duration: float, path: Path) -> Path:
+    """N robots in a column kept by deviated pursuit behind a leader driving straight."""
+    lines = ['name = "bench"', "dt = 0.05", f"duration = {duration}", 'engine = "pymunk"', "",
+             "[defaults]", "radius = 0.25", "v_max = 2.0", "omega_max = 2.0", ""]
+    for k in range(n):
+        lines += ["[[robots]]", f'id = "r{k}"', f"pose = [{-1.0 * k}, {0.05 * (k % 3)}, 0.0]"]
+    lines += ["", "[formation]", 'shape = "column"', "spacing = 1.0",
+              'architecture = "global"', "", "[leader]", 'motion = "straight"', "speed = 0.5",
+              "heading = 0.0", "", "[init]", 'law = "none"', "", "[keep]", 'law = "pursuit"']
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+class Site:
+    """A router process and an observer session."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.procs: list[Any] = [py("-m", "services.cli", "router", "--listen", self.endpoint,
+                                    log=tmp / "router.log")]
+        self.session = zenoh.open(zenoh_config("client", connect=[self.endpoint]))
+
+    def zargs(self, fleet: str) -> list[str]:
+        return ["--mode", "client", "--connect", self.endpoint, "--fleet", fleet]
+
+    def spawn(self, name: str, *args: str, env: dict[str, str] | None = None) -> Any:
+        p = py(*args, env=env, log=self.tmp / f"{name}.log")
+        self.procs.append(p)
+        return p
+
+    def close(self) -> None:
+        self.session.close()
+        stop(self.procs[1:])
+        stop(self.procs[:1])
+
+
+def _alive(site: Site, fleet: str, n: int, timeout: float) -> None:
+    seen: set[str] = set()
+    cond = threading.Condition()
+
+    def on(s: zenoh.Sample) -> None:
+        with cond:
+            if s.kind == zenoh.SampleKind.PUT:
+                seen.add(str(s.key_expr))
+            cond.notify_all()
+    sub = site.session.liveliness().declare_subscriber(keys.all_alive(fleet), on, history=True)
+    with cond:
+        ok = cond.wait_for(lambda: len(seen) >= n, timeout)
+    sub.undeclare()
+    if not ok:
+        raise TimeoutError(f"only {len(seen)} of {n} processes came up")
+
+
+# ----------------------------------------------------------------------------- latency
+def latency_floor(site: Site, count: int) -> list[float]:
+    """One-way put -> callback between two bare processes, µs."""
+    out = site.tmp / "lat.txt"
+    lis = site.spawn("listen", "-m", "bench.worker", "listen", "--connect", site.endpoint,
+                     "--out", str(out))
+    _alive(site, "bench", 1, 30)
+    snd = site.spawn("send", "-m", "bench.worker", "send", "--connect", site.endpoint,
+                     "--size", str(POSE_BYTES), "--count", str(count))
+    snd.wait(120)
+    lis.wait(30)
+    return [int(x) / 1e3 for x in out.read_text().split()]
+
+
+def latency_runtime(site: Site, seconds: float) -> list[float]:
+    """Leader publishes pose k -> follower's control step uses it, µs (two robot processes,
+    real time, traced by FORMATION_TRACE)."""
+    sc = scenario(2, 1e6, site.tmp / "pair.toml")
+    fleet = "pair"
+    traces = {r: site.tmp / f"trace-{r}.txt" for r in ("r0", "r1")}
+    robots = [site.spawn(r, "-m", "services.cli", "robot", *site.zargs(fleet), "--id", r,
+                         "--scenario", str(sc), "--clock", "realtime",
+                         env={"FORMATION_TRACE": str(traces[r])}) for r in ("r0", "r1")]
+    coord = site.spawn("coord-pair", "-m", "services.cli", "coordinator", *site.zargs(fleet),
+                       "--scenario", str(sc), "--clock", "realtime",
+                       "--steps", str(int(seconds * 20)))
+    coord.wait(seconds + 60)
+    for r in robots:
+        r.wait(30)
+    pub = {int(q): int(ns) for k, q, ns in (ln.split() for ln in
+                                             traces["r0"].read_text().splitlines()) if k == "pub"}
+    use = [(int(q), int(ns)) for k, q, ns in (ln.split() for ln in
+                                               traces["r1"].read_text().splitlines())
+           if k == "use"]
+    first: dict[int, int] = {}
+    for q, ns in use:
+        first.setdefault(q, ns)  # the first step that used pose q
+    return [(ns - pub[q]) / 1e3 for q, ns in first.items() if q in pub and q > 20]
+
+
+# ----------------------------------------------------------------------------- lockstep
+def skeleton_rate(site: Site, n: int, steps: int) -> float:
+    """Ticks/s of a driver that sends a tick and waits for one message from each of N bare
+    processes (the lockstep floor)."""
+    fleet = f"skel{n}"
+    ws = [site.spawn(f"skel{n}-{i}", "-m", "bench.worker", "skeleton", "--connect",
+                     site.endpoint, "--fleet", fleet, "--id", f"w{i}",
+                     "--size", str(POSE_BYTES)) for i in range(n)]
+    _alive(site, fleet, n, 60 + n)
+    got = 0
+    cond = threading.Condition()
+
+    def on(_s: zenoh.Sample) -> None:
+        nonlocal got
+        with cond:
+            got += 1
+            cond.notify_all()
+    sub = site.session.declare_subscriber(keys.all_poses(fleet), on)
+    pub = site.session.declare_publisher(keys.clock(fleet), express=True,
+                                         congestion_control=zenoh.CongestionControl.BLOCK)
+    time.sleep(0.5)  # the subscription reaching every worker: no event for that from here
+    t0 = 0.0
+    for k in range(steps + 10):
+        if k == 10:
+            t0 = time.perf_counter()
+        with cond:
+            want = got + n
+            pub.put(pack({"step": k + 1}))
+            if not cond.wait_for(lambda w=want: got >= w, 10):
+                raise TimeoutError(f"skeleton N={n}: tick {k} unanswered")
+    rate = steps / (time.perf_counter() - t0)
+    pub.put(b"S")
+    sub.undeclare()
+    pub.undeclare()
+    for w in ws:
+        w.wait(30)
+    return rate
+
+
+def lockstep_rate(site: Site, n: int, steps: int) -> float:
+    """Steps/s of the coordinator and N robot processes on the bench scenario."""
+    fleet = f"lock{n}"
+    sc = scenario(n, 1e6, site.tmp / f"lock{n}.toml")
+    times: dict[int, float] = {}
+
+    def on(s: zenoh.Sample) -> None:
+        d = unpack(s.payload.to_bytes())
+        times[int(d["step"])] = time.perf_counter()
+    sub = site.session.declare_subscriber(keys.clock(fleet), on)
+    rs = [site.spawn(f"lock{n}-r{k}", "-m", "services.cli", "robot", *site.zargs(fleet),
+                     "--id", f"r{k}", "--scenario", str(sc)) for k in range(n)]
+    coord = site.spawn(f"lock{n}-coord", "-m", "services.cli", "coordinator",
+                       *site.zargs(fleet), "--scenario", str(sc), "--steps", str(steps + 20),
+                       "--join-timeout", str(60 + n))
+    coord.wait(120 + n + steps)
+    for r in rs:
+        r.wait(30)
+    sub.undeclare()
+    a, b = 20, max(times)
+    return (b - a) / (times[b] - times[a])
+
+
+# ----------------------------------------------------------------------------- real time
+def realtime_scale(site: Site, n: int, seconds: float) -> dict[str, float]:
+    """N robot processes at 20 Hz: deadline misses, CPU per process, formation error."""
+    fleet = f"rt{n}"
+    sc = scenario(n, 1e6, site.tmp / f"rt{n}.toml")
+    rs = [site.spawn(f"rt{n}-r{k}", "-m", "services.cli", "robot", *site.zargs(fleet),
+                     "--id", f"r{k}", "--scenario", str(sc), "--clock", "realtime")
+          for k in range(n)]
+    tel: list[dict[str, Any]] = []
+    sub = site.session.declare_subscriber(keys.telemetry(fleet),
+                                          lambda s: tel.append(unpack(s.payload.to_bytes())))
+    warm = 5.0
+    coord = site.spawn(f"rt{n}-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
+                       "--scenario", str(sc), "--clock", "realtime",
+                       "--steps", str(int((seconds + warm) * 20) + 40),
+                       "--join-timeout", str(60 + n))
+    _alive(site, fleet, n, 60 + n)
+    wait_until(lambda: tel, 60 + n, "telemetry")
+    time.sleep(warm)  # let the formation settle before the measured window
+    cpu0 = [cpu_seconds(p.pid) for p in rs]
+    st0 = _stats(site, fleet, n)
+    t0 = time.monotonic()
+    time.sleep(seconds)
+    st1 = _stats(site, fleet, n)
+    wall = time.monotonic() - t0
+    cpu1 = [cpu_seconds(p.pid) for p in rs]
+    err = max((abs(e["range_error"]) for e in tel[-1]["edges"]), default=float("nan"))
+    coord.wait(120)
+    for r in rs:
+        r.wait(30)
+    sub.undeclare()
+    steps = sum(st1[r]["seq"] - st0[r]["seq"] for r in st1 if r in st0)
+    late = sum(st1[r]["late"] - st0[r]["late"] for r in st1 if r in st0)
+    return {"steps": steps, "late": late, "miss_pct": 100.0 * late / max(1, steps),
+            "rate_hz": steps / wall / n,
+            "cpu_pct": 100.0 * statistics.mean(b - a for a, b in zip(cpu0, cpu1, strict=True))
+            / wall, "range_error": err}
+
+
+def _stats(site: Site, fleet: str, n: int) -> dict[str, dict[str, Any]]:
+    out = {}
+    for k in range(n):
+        for r in site.session.get(keys.stats(fleet, f"r{k}"), timeout=5.0):
+            if r.ok is not None:
+                out[f"r{k}"] = unpack(r.ok.payload.to_bytes())
+    return out
+
+
+# ----------------------------------------------------------------------------- footprint
+FLOOR_CODE = ("import sys, zenoh, numpy, pymunk, msgpack\n"
+              "from services.zconf import zenoh_config\n"
+              "from services import keys\n"
+              "s = zenoh.open(zenoh_config('client', connect=[sys.argv[1]]))\n"
+              "p = s.declare_publisher(keys.pose('foot', 'floor'))\n"
+              "import time\n"
+              "while True:\n"
+              "    p.put(b'x'); time.sleep(0.05)\n")
+
+
+def footprint(site: Site) -> dict[str, float]:
+    """Spawn -> first pose and RSS/USS after 2 s: a robot process and the floor process."""
+    first: dict[str, float] = {}
+
+    def on(s: zenoh.Sample) -> None:
+        first.setdefault(keys.robot_of(str(s.key_expr)) or "", time.monotonic())
+    sub = site.session.declare_subscriber(keys.all_poses("foot"), on)
+    time.sleep(0.3)  # the subscription reaching the router (no event for it here)
+    out: dict[str, float] = {}
+    for name, args in (("floor", ["-c", FLOOR_CODE, site.endpoint]),
+                       ("robot", ["-m", "services.cli", "robot", *site.zargs("foot"), "--id",
+                                  "robot", "--pose=0,0,0", "--clock", "realtime"])):
+        t0 = time.monotonic()
+        p = site.spawn(f"foot-{name}", *args)
+        wait_until(lambda n=name: n in first, 30, f"{name}'s first pose")
+        out[f"{name}_first_s"] = first[name] - t0
+        time.sleep(2.0)
+        out[f"{name}_rss_mb"], out[f"{name}_uss_mb"] = memory(p.pid)
+        stop([p])
+    code = ("import sys; import services.cli, services.robot; "
+            "from formation_lib.scenario import load_robot; "
+            "print(','.join(m for m in ('networkx', 'scipy', 'matplotlib') if m in sys.modules))")
+    q = py("-c", code, log=site.tmp / "imports.txt")
+    q.wait(60)
+    out["heavy_imports"] = (site.tmp / "imports.txt").read_text().strip() or "none"  # type: ignore[assignment]
+    sub.undeclare()
+    return out
+
+
+def run(quick: bool, repeats: int) -> dict[str, Any]:
+    """Every runtime figure with its floor (medians over ``repeats`` where repeated)."""
+    res: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as d:
+        site = Site(Path(d))
+        try:
+            wait_until(lambda: _router_up(site), 30, "the router")
+            floors, runs = [], []
+            for _ in range(repeats):
+                f = latency_floor(site, 100 if quick else 400)
+                r = latency_runtime(site, 4 if quick else 15)
+                floors.append((pct(f, 50), pct(f, 99)))
+                runs.append((pct(r, 50), pct(r, 99)))
+            res["latency"] = {"floor_p50": statistics.median(x[0] for x in floors),
+                              "floor_p99": statistics.median(x[1] for x in floors),
+                              "p50": statistics.median(x[0] for x in runs),
+                              "p99": statistics.median(x[1] for x in runs)}
+            res["lockstep"] = []
+            for n in ([2, 4] if quick else [2, 10, 30, 100]):
+                steps = 60 if quick else max(100, min(600, 6000 // n))
+                sk = statistics.median(skeleton_rate(site, n, steps) for _ in range(repeats))
+                rt = statistics.median(lockstep_rate(site, n, steps) for _ in range(repeats))
+                res["lockstep"].append({"n": n, "skeleton": sk, "runtime": rt})
+            res["realtime"] = realtime_scale(site, 4 if quick else 100, 3 if quick else 60)
+            res["realtime"]["n"] = 4 if quick else 100
+            res["footprint"] = footprint(site)
+        finally:
+            site.close()
+    return res
+
+
+def _router_up(site: Site) -> bool:
+    return bool(list(site.session.get("@/*/router", timeout=1.0)))
+
+
+__all__ = ["run", "scenario", "POSE_BYTES"]

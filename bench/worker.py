@@ -1,0 +1,83 @@
+"""Bare eclipse-zenoh processes: the floors the runtime is measured against.
+
+``listen``: subscribe a key, record one-way latencies (sender's ``monotonic_ns`` in
+the first 8 bytes; one clock on one machine) and write them to a file at the end.
+``send``: put ``count`` messages of ``size`` bytes at ``rate`` Hz.
+``skeleton``: the lockstep skeleton's robot: answer each clock tick with one message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import threading
+import time
+
+import zenoh
+
+from services import keys
+from services.zconf import zenoh_config
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("role", choices=["listen", "send", "skeleton"])
+    ap.add_argument("--connect", required=True)
+    ap.add_argument("--fleet", default="bench")
+    ap.add_argument("--id", default="w0")
+    ap.add_argument("--size", type=int, default=110)
+    ap.add_argument("--count", type=int, default=200)
+    ap.add_argument("--rate", type=float, default=20.0)
+    ap.add_argument("--out", default="")
+    a = ap.parse_args()
+    done = threading.Event()
+    with zenoh.open(zenoh_config("client", connect=[a.connect])) as s:
+        if a.role == "listen":
+            lat: list[int] = []
+
+            def on(sample: zenoh.Sample) -> None:
+                now = time.monotonic_ns()
+                b = sample.payload.to_bytes()
+                (sent,) = struct.unpack_from("<q", b)
+                if sent < 0:
+                    done.set()
+                    return
+                lat.append(now - sent)
+            sub = s.declare_subscriber(keys.pose(a.fleet, a.id), on)
+            tok = s.liveliness().declare_token(keys.alive(a.fleet, a.id))
+            done.wait(120)
+            tok.undeclare()
+            sub.undeclare()
+            with open(a.out, "w") as fh:
+                fh.write("\n".join(map(str, lat)))
+        elif a.role == "send":
+            pub = s.declare_publisher(keys.pose(a.fleet, a.id), express=True)
+            pad = b"\0" * max(0, a.size - 8)
+            nxt = time.monotonic()
+            for _ in range(a.count):
+                nxt += 1.0 / a.rate
+                done.wait(max(0.0, nxt - time.monotonic()))
+                pub.put(struct.pack("<q", time.monotonic_ns()) + pad)
+            pub.put(struct.pack("<q", -1) + pad)
+            time.sleep(0.2)  # let the end marker leave before the session closes
+        else:
+            pub = s.declare_publisher(keys.pose(a.fleet, a.id), express=True,
+                                      congestion_control=zenoh.CongestionControl.BLOCK)
+            pad = b"\0" * a.size
+
+            def tick(sample: zenoh.Sample) -> None:
+                b = sample.payload.to_bytes()
+                if b[:1] == b"S":
+                    done.set()
+                else:
+                    pub.put(pad)
+            sub = s.declare_subscriber(keys.clock(a.fleet), tick)
+            tok = s.liveliness().declare_token(keys.alive(a.fleet, a.id))
+            done.wait(600)
+            tok.undeclare()
+            sub.undeclare()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
