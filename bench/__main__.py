@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from . import coord, engines, robotstep, runtime
-from .common import DOC, machine, table, wait_until, write_section
+from .common import DOC, machine, table, write_section
 
 ONLY = ("runtime", "robot", "coordinator", "engines")
 
@@ -44,7 +44,6 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as d:
             site = runtime.Site(Path(d))
             try:
-                wait_until(lambda: runtime._router_up(site), 30, "the router")
                 res = coord.run(site, a.quick, a.repeats)
             finally:
                 site.close()

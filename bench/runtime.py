@@ -50,6 +50,7 @@ class Site:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.procs: list[Any] = [py("-m", "services.cli", "router", "--listen", self.endpoint,
                                     log=tmp / "router.log")]
+        # A client session opens once it is connected: the router is up after this.
         self.session = zenoh.open(zenoh_config("client", connect=[self.endpoint]))
 
     def zargs(self, fleet: str) -> list[str]:
@@ -279,7 +280,6 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         site = Site(Path(d))
         try:
-            wait_until(lambda: _router_up(site), 30, "the router")
             floors, runs = [], []
             for _ in range(repeats):
                 f = latency_floor(site, 100 if quick else 400)
@@ -302,10 +302,6 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
         finally:
             site.close()
     return res
-
-
-def _router_up(site: Site) -> bool:
-    return bool(list(site.session.get("@/*/router", timeout=1.0)))
 
 
 __all__ = ["run", "scenario", "POSE_BYTES"]
