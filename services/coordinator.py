@@ -119,6 +119,7 @@ class Coordinator:
         self.dropped: dict[str, int] = {}
         self.state = None if state is None else Path(state)
         self.restored = False
+        self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
         self._saved_at = 0.0
         self._logged = 0
         self.t0 = time.monotonic()
@@ -354,7 +355,8 @@ class Coordinator:
                     raise FormationError("robots is read-only", ["send no payload"])
                 reply = self.robots_reply()
             elif name == "graph" and payload is None:
-                reply = self.graph_reply()
+                reply = None if self._graph_cache[0] == (self.director.graph.version,
+                                                         as_json) else self.graph_reply()
             elif name == "sim":
                 reply = self.sim(payload or {})
             else:
@@ -369,7 +371,15 @@ class Coordinator:
         except (ParameterError, ValueError, TypeError, KeyError) as exc:
             self._err(query, "invalid", str(exc), [], as_json)
             return
-        query.reply(query.key_expr, encode_reply(reply, as_json),
+        if name == "graph" and payload is None:
+            # Reads dominate and a graph is immutable per version: encode it once.
+            ck = (self.director.graph.version, as_json)
+            if self._graph_cache[0] != ck:
+                self._graph_cache = (ck, encode_reply(reply, as_json))
+            body = self._graph_cache[1]
+        else:
+            body = encode_reply(reply, as_json)
+        query.reply(query.key_expr, body,
                     encoding="application/json" if as_json else "application/msgpack")
 
     def _check_fields(self, name: str, payload: dict[str, Any]) -> None:
