@@ -78,9 +78,12 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
            "", "**Lockstep co-simulation** (coordinator + N robot processes, a column kept "
            "behind a moving leader) against a skeleton (a driver and N processes that only "
            "answer each tick with one message):", "",
-           *table(["N", "skeleton steps/s (floor)", "runtime steps/s", "× floor"],
-                  [(x["n"], x["skeleton"], x["runtime"], x["runtime"] / x["skeleton"])
-                   for x in r["lockstep"]])]
+           *table(["N", "skeleton steps/s (floor)", "runtime steps/s", "× floor",
+                   "2 host processes steps/s", "× floor"],
+                  [(x["n"], x["skeleton"], x["runtime"], x["runtime"] / x["skeleton"],
+                    x["hosted"], x["hosted"] / x["skeleton"]) for x in r["lockstep"]]),
+           "", "(\"2 host processes\": `formation robot --id r0,r2,...` - the same robots, "
+           "each its own component on the wire, shared out over two processes.)"]
     rt = r["realtime"]
     out += ["", f"**Real time at scale**: {rt['n']} robot processes at 20 Hz, measured "
             "window after a 5 s settle:", "",

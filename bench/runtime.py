@@ -163,9 +163,10 @@ def skeleton_rate(site: Site, n: int, steps: int) -> float:
     return rate
 
 
-def lockstep_rate(site: Site, n: int, steps: int) -> float:
-    """Steps/s of the coordinator and N robot processes on the bench scenario."""
-    fleet = f"lock{n}"
+def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0) -> float:
+    """Steps/s of the coordinator and N robot processes on the bench scenario (with
+    ``hosts``: the N robots shared out over that many processes, one session each)."""
+    fleet = f"lock{n}h{hosts}"
     sc = scenario(n, 1e6, site.tmp / f"lock{n}.toml")
     times: dict[int, float] = {}
 
@@ -173,9 +174,11 @@ def lockstep_rate(site: Site, n: int, steps: int) -> float:
         d = unpack(s.payload.to_bytes())
         times[int(d["step"])] = time.perf_counter()
     sub = site.session.declare_subscriber(keys.clock(fleet), on)
-    rs = [site.spawn(f"lock{n}-r{k}", "-m", "services.cli", "robot", *site.zargs(fleet),
-                     "--id", f"r{k}", "--scenario", str(sc)) for k in range(n)]
-    coord = site.spawn(f"lock{n}-coord", "-m", "services.cli", "coordinator",
+    groups = ([[f"r{k}"] for k in range(n)] if not hosts else
+              [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
+    rs = [site.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot", *site.zargs(fleet),
+                     "--id", ",".join(g), "--scenario", str(sc)) for g in groups]
+    coord = site.spawn(f"{fleet}-coord", "-m", "services.cli", "coordinator",
                        *site.zargs(fleet), "--scenario", str(sc), "--steps", str(steps + 20),
                        "--join-timeout", str(60 + n))
     coord.wait(120 + n + steps)
@@ -200,8 +203,7 @@ def realtime_scale(site: Site, n: int, seconds: float) -> dict[str, float]:
     warm = 5.0
     coord = site.spawn(f"rt{n}-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
                        "--scenario", str(sc), "--clock", "realtime",
-                       "--steps", str(int((seconds + warm) * 20) + 40),
-                       "--join-timeout", str(60 + n))
+                       "--steps", "10000000", "--join-timeout", str(60 + n))
     _alive(site, fleet, n, 60 + n)
     wait_until(lambda: tel, 60 + n, "telemetry")
     time.sleep(warm)  # let the formation settle before the measured window
@@ -213,10 +215,10 @@ def realtime_scale(site: Site, n: int, seconds: float) -> dict[str, float]:
     wall = time.monotonic() - t0
     cpu1 = [cpu_seconds(p.pid) for p in rs]
     err = max((abs(e["range_error"]) for e in tel[-1]["edges"]), default=float("nan"))
-    coord.wait(120)
+    sub.undeclare()
+    stop([coord])  # it runs until told (SIGTERM: it tells the robots to stop too)
     for r in rs:
         r.wait(30)
-    sub.undeclare()
     steps = sum(st1[r]["seq"] - st0[r]["seq"] for r in st1 if r in st0)
     late = sum(st1[r]["late"] - st0[r]["late"] for r in st1 if r in st0)
     return {"steps": steps, "late": late, "miss_pct": 100.0 * late / max(1, steps),
@@ -295,7 +297,10 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                 steps = 60 if quick else max(100, min(600, 6000 // n))
                 sk = statistics.median(skeleton_rate(site, n, steps) for _ in range(repeats))
                 rt = statistics.median(lockstep_rate(site, n, steps) for _ in range(repeats))
-                res["lockstep"].append({"n": n, "skeleton": sk, "runtime": rt})
+                # The same robots in two processes (one per core here), one session each.
+                hs = statistics.median(lockstep_rate(site, n, steps, hosts=2)
+                                       for _ in range(repeats))
+                res["lockstep"].append({"n": n, "skeleton": sk, "runtime": rt, "hosted": hs})
             res["realtime"] = realtime_scale(site, 4 if quick else 100, 3 if quick else 60)
             res["realtime"]["n"] = 4 if quick else 100
             res["footprint"] = footprint(site)

@@ -137,13 +137,23 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from services import robot
     from services.zconf import from_args
 
+    ids = [r for r in str(args.id).split(",") if r]
+    specs = []
     try:
-        validate_id(args.id)
-        spec, dt, mode, world = _robot_spec(args)
+        if not ids:
+            raise ValueError("give --id")
+        if len(ids) > 1 and args.pose is not None:
+            raise ValueError("--pose goes with one --id; several robots take theirs from "
+                             "--scenario")
+        for rid in ids:
+            validate_id(rid)
+            args.id = rid
+            spec, dt, mode, world = _robot_spec(args)
+            specs.append(spec)
     except ValueError as exc:
         print(f"formation robot: {exc}", file=sys.stderr)
         return 2
-    return robot.main(from_args(args), fleet=args.fleet, spec=spec, dt=dt, clock=args.clock,
+    return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt, clock=args.clock,
                       rate=args.rate, timeout=args.timeout, mode=mode, stop=_stop_event(),
                       **world)
 
@@ -317,10 +327,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(p)
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("robot", help="one robot process")
+    p = sub.add_parser("robot", help="one robot process (or several robots sharing one)")
     add_zenoh_args(p)
     p.add_argument("--id", default=os.environ.get("FORMATION_ID"), required=
-                   "FORMATION_ID" not in os.environ)
+                   "FORMATION_ID" not in os.environ,
+                   help="robot id; a comma-separated list hosts those robots in this process "
+                   "on one session (each still its own component on the wire)")
     p.add_argument("--pose", type=lambda s: _floats(s, 3),
                    default=_floats(os.environ["FORMATION_POSE"], 3)
                    if "FORMATION_POSE" in os.environ else None, help="X,Y,THETA (m, m, rad)")

@@ -18,6 +18,7 @@ import queue
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -455,23 +456,44 @@ class RobotNode:
         self.pub.undeclare()
 
 
-def main(config: zenoh.Config, *, fleet: str, spec: RobotSpec, dt: float = 0.05,
+def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec], dt: float = 0.05,
          clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
          mode: str = "kinematic", avoidance: AvoidanceParams | None = None,
          circles: Any = None, segments: Any = None,
          stop: threading.Event | None = None) -> int:
-    """Run one robot until the coordinator says stop (or ``stop`` is set)."""
+    """Run robots until the coordinator says stop (or ``stop`` is set).
+
+    One spec: one robot, the process is the component. Several: they share this
+    process and one session (a thread each), each still its own component on the wire
+    (own keys, own liveliness token) - for hundreds of robots on one machine, where a
+    process per robot costs more in wake-ups and memory than the robots do.
+    """
+    stop = stop or threading.Event()
+    trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
     with zenoh.open(config) as session:
-        node = RobotNode(session, fleet, spec, dt=dt, clock=clock, rate=rate, timeout=timeout,
-                         mode=mode, avoidance=avoidance, circles=circles, segments=segments)
-        trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
-        if trace:
-            node.trace = []
+        nodes = [RobotNode(session, fleet, spec, dt=dt, clock=clock, rate=rate,
+                           timeout=timeout, mode=mode, avoidance=avoidance, circles=circles,
+                           segments=segments) for spec in specs]
+        if trace and len(nodes) == 1:
+            nodes[0].trace = []
+        threads = [threading.Thread(target=n.run, args=(stop,), name=f"robot-{n.id}")
+                   for n in nodes[1:]]
         try:
-            node.run(stop)
+            for th in threads:
+                th.start()
+            nodes[0].run(stop)
+            if len(nodes) > 1:
+                # The coordinator's stop tick ends every node; a signal sets ``stop``.
+                for th in threads:
+                    while th.is_alive() and not stop.is_set():
+                        th.join(0.2)
         finally:
-            node.close()
-            if trace and node.trace is not None:
+            stop.set()
+            for th in threads:
+                th.join(10)
+            for n in nodes:
+                n.close()
+            if trace and nodes[0].trace is not None:
                 with open(trace, "w") as fh:
-                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in node.trace)
+                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in nodes[0].trace)
     return 0

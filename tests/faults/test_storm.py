@@ -41,20 +41,33 @@ class Rogue(threading.Thread):
     """Publishes bad messages on a fleet's keys at ``rate`` Hz until stopped."""
 
     def __init__(self, session: zenoh.Session, fleet: str, leader: str, follower: str,
-                 rate: float) -> None:
+                 rate: float = 0.0, per_tick: int = 0) -> None:
         super().__init__(daemon=True)
         self.session, self.rate, self.sent = session, rate, 0
         self.stop = threading.Event()
+        # Lockstep: ``per_tick`` bad messages for every clock tick (10 = 10x the pose rate
+        # on the leader's key, whatever the step rate is).
+        self.per_tick, self.ticks = per_tick, threading.Semaphore(0)
+        self.seen_ticks = 0
+        if per_tick:
+            self._clock = session.declare_subscriber(keys.clock(fleet), self._on_tick)
         self.bad = [(keys.pose(fleet, leader), m) for m in _rogue_poses(leader) + GARBAGE]
         self.bad += [(keys.cmd(fleet, follower), m) for m in GARBAGE]
         self.bad += [(keys.clock(fleet), m) for m in GARBAGE]
         self.queries = [keys.coordinator(fleet, q) for q in keys.QUERYABLES]
 
+    def _on_tick(self, _s: zenoh.Sample) -> None:
+        self.seen_ticks += 1
+        self.ticks.release()
+
     def run(self) -> None:
-        period = 1.0 / self.rate
+        period = 1.0 / self.rate if self.rate else 0.0
         nxt = time.monotonic()
         i = 0
         while not self.stop.is_set():
+            if self.per_tick and i % self.per_tick == 0:
+                if not self.ticks.acquire(timeout=0.1):
+                    continue
             key, data = self.bad[i % len(self.bad)]
             self.session.put(key, data)
             if i % 10 == 0:  # queries too (answered with errors, not waited for)
@@ -63,8 +76,9 @@ class Rogue(threading.Thread):
                                  or b"\xc1", timeout=1.0)
             self.sent += 1
             i += 1
-            nxt += period
-            self.stop.wait(max(0.0, nxt - time.monotonic()))
+            if period:
+                nxt += period
+                self.stop.wait(max(0.0, nxt - time.monotonic()))
 
 
 def test_lockstep_run_under_a_storm_equals_the_engine(report: dict) -> None:
@@ -72,7 +86,7 @@ def test_lockstep_run_under_a_storm_equals_the_engine(report: dict) -> None:
     steps = 300
     ref = simulate(sc.setup, "pymunk")
     with hub() as h, fleet(h, sc, "storm-lock") as (coord, nodes, stop):
-        rogue = Rogue(h.open(), "storm-lock", "R1", "R2", rate=2000.0)
+        rogue = Rogue(h.open(), "storm-lock", "R1", "R2", per_tick=10)
         rogue.start()
         try:
             assert coord.run(stop, steps=steps)
@@ -90,7 +104,10 @@ def test_lockstep_run_under_a_storm_equals_the_engine(report: dict) -> None:
     assert dropped["R2"].get("out_of_order", 0) > 0  # the old-seq poses
     assert all(dropped[r].get("clock", 0) > 0 for r in dropped)
     assert coord_dropped.get("pose", 0) > 0
-    report["storm_lockstep"] = {"rogue_messages": rogue.sent, "robot_dropped": dropped,
+    # 10 bad messages per tick; the last ticks' bursts may still be on their way.
+    assert rogue.sent >= 10 * (rogue.seen_ticks - 5), (rogue.sent, rogue.seen_ticks)
+    report["storm_lockstep"] = {"rogue_messages": rogue.sent, "ticks": rogue.seen_ticks,
+                                "robot_dropped": dropped,
                                 "coordinator_dropped": coord_dropped, "max_pose_diff": 0.0}
 
 
