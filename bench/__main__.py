@@ -84,13 +84,15 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                     x["hosted"], x["hosted"] / x["skeleton"]) for x in r["lockstep"]]),
            "", "(\"2 host processes\": `formation robot --id r0,r2,...` - the same robots, "
            "each its own component on the wire, shared out over two processes.)"]
-    rt = r["realtime"]
-    out += ["", f"**Real time at scale**: {rt['n']} robot processes at 20 Hz, measured "
-            "window after a 5 s settle:", "",
-            *table(["steps", "late (> 1 period)", "misses %", "rate per robot Hz",
-                    "CPU per robot process %", "worst range error m"],
-                   [(rt["steps"], rt["late"], rt["miss_pct"], rt["rate_hz"], rt["cpu_pct"],
-                     rt["range_error"])])]
+    rt, rh = r["realtime"], r["realtime_hosted"]
+    out += ["", f"**Real time at scale**: {rt['n']} robots at 20 Hz, measured window after a "
+            "5 s settle (misses: steps taken more than one period after they were due):", "",
+            *table(["robots in", "steps", "late", "misses %", "rate per robot Hz",
+                    "CPU per process %", "worst range error m"],
+                   [(f"{rt['n']} processes", rt["steps"], rt["late"], rt["miss_pct"],
+                     rt["rate_hz"], rt["cpu_pct"], rt["range_error"]),
+                    ("2 host processes", rh["steps"], rh["late"], rh["miss_pct"],
+                     rh["rate_hz"], rh["cpu_pct"], rh["range_error"])])]
     f = r["footprint"]
     out += ["", "**Footprint** (after 2 s) and spawn → first pose, against a process that "
             "imports zenoh, numpy, pymunk and msgpack, opens a session and publishes:", "",

@@ -190,18 +190,22 @@ def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0) -> float:
 
 
 # ----------------------------------------------------------------------------- real time
-def realtime_scale(site: Site, n: int, seconds: float) -> dict[str, float]:
-    """N robot processes at 20 Hz: deadline misses, CPU per process, formation error."""
-    fleet = f"rt{n}"
+def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[str, float]:
+    """N robots at 20 Hz, a process each (or shared out over ``hosts`` processes): deadline
+    misses, rate, CPU per process, formation error."""
+    fleet = f"rt{n}h{hosts}"
     sc = scenario(n, 1e6, site.tmp / f"rt{n}.toml")
-    rs = [site.spawn(f"rt{n}-r{k}", "-m", "services.cli", "robot", *site.zargs(fleet),
-                     "--id", f"r{k}", "--scenario", str(sc), "--clock", "realtime")
-          for k in range(n)]
+    groups = ([[f"r{k}"] for k in range(n)] if not hosts else
+              [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
+    rs = [site.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot", *site.zargs(fleet),
+                     "--id", ",".join(g), "--scenario", str(sc), "--clock", "realtime")
+          for g in groups]
     tel: list[dict[str, Any]] = []
     sub = site.session.declare_subscriber(keys.telemetry(fleet),
                                           lambda s: tel.append(unpack(s.payload.to_bytes())))
     warm = 5.0
-    coord = site.spawn(f"rt{n}-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
+    coord = site.spawn(f"{fleet}-coord", "-m", "services.cli", "coordinator",
+                       *site.zargs(fleet),
                        "--scenario", str(sc), "--clock", "realtime",
                        "--steps", "10000000", "--join-timeout", str(60 + n))
     _alive(site, fleet, n, 60 + n)
@@ -301,8 +305,10 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                 hs = statistics.median(lockstep_rate(site, n, steps, hosts=2)
                                        for _ in range(repeats))
                 res["lockstep"].append({"n": n, "skeleton": sk, "runtime": rt, "hosted": hs})
-            res["realtime"] = realtime_scale(site, 4 if quick else 100, 3 if quick else 60)
-            res["realtime"]["n"] = 4 if quick else 100
+            n_rt = 4 if quick else 100
+            res["realtime"] = realtime_scale(site, n_rt, 3 if quick else 60)
+            res["realtime"]["n"] = n_rt
+            res["realtime_hosted"] = realtime_scale(site, n_rt, 3 if quick else 60, hosts=2)
             res["footprint"] = footprint(site)
         finally:
             site.close()
