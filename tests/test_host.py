@@ -9,8 +9,8 @@ import threading
 from pathlib import Path
 
 import numpy as np
-
 import zenoh
+
 from formation_lib.engine import simulate
 from formation_lib.scenario import load_scenario
 from services import keys

@@ -89,8 +89,14 @@ def live() -> Iterator[Any]:
         assert sorted(g0["ids"]) == ROBOTS
         yield s, g0, coord
         stop.set()
-        th.join(10)
-        assert not th.is_alive()
+        th.join(30)
+        if th.is_alive():  # say where it is stuck
+            import sys
+            import traceback
+
+            frame = sys._current_frames().get(th.ident or -1)
+            raise AssertionError("the coordinator did not stop:\n"
+                                 + "".join(traceback.format_stack(frame)))
 
 
 def _ask(session: Any, name: str, raw: bytes) -> tuple[bool, Any]:

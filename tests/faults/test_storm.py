@@ -16,7 +16,7 @@ from runtime.zfix import fleet, hub
 from formation_lib.engine import simulate
 from formation_lib.scenario import load_scenario
 from services import keys
-from services.messages import encode_pose, pack, unpack
+from services.messages import decode_clock, encode_pose, pack, unpack
 
 from .cluster import cluster
 from .test_kill import ROBOTS, SCENARIO
@@ -56,7 +56,11 @@ class Rogue(threading.Thread):
         self.bad += [(keys.clock(fleet), m) for m in GARBAGE]
         self.queries = [keys.coordinator(fleet, q) for q in keys.QUERYABLES]
 
-    def _on_tick(self, _s: zenoh.Sample) -> None:
+    def _on_tick(self, s: zenoh.Sample) -> None:
+        try:
+            decode_clock(s.payload.to_bytes())
+        except ValueError:
+            return  # our own garbage on the clock key
         self.seen_ticks += 1
         self.ticks.release()
 
