@@ -595,9 +595,10 @@ class Coordinator:
                 return False
             if self.rtf is not None:
                 # Pace: simulated time t may not run ahead of rtf x the wall time.
-                ahead = self.step * self.dt / self.rtf - (time.monotonic() - self._wall0)
-                if ahead > 0:
-                    self.drain(ahead)
+                due = self._wall0 + self.step * self.dt / self.rtf
+                while not stop.is_set() and time.monotonic() < due:
+                    # In slices: a stop (or a query) is seen within 0.1 s.
+                    self.drain(min(0.1, due - time.monotonic()))
             self.drain(0.0)  # queries and changes that came in: applied at this boundary
             t = self.step * self.dt
             self._advance(t)
