@@ -598,7 +598,7 @@ class Coordinator:
                 due = self._wall0 + self.step * self.dt / self.rtf
                 while not stop.is_set() and time.monotonic() < due:
                     # In slices: a stop (or a query) is seen within 0.1 s.
-                    self.drain(min(0.1, due - time.monotonic()))
+                    self.drain(max(0.0, min(0.1, due - time.monotonic())))
             self.drain(0.0)  # queries and changes that came in: applied at this boundary
             t = self.step * self.dt
             self._advance(t)

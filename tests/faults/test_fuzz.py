@@ -202,9 +202,12 @@ def test_still_answers_and_runs_afterwards(live: Any) -> None:
     step = status["step"]
     ok, g = _ask(session, "shape", pack({"shape": "echelon", "spacing": 2.5, "angle": 0.6}))
     assert ok and g["version"] == g0["version"] + 1, g
-    # The clock still moves.
-    for _ in range(50):
-        ok, status = _ask(session, "sim", b"")
-        if status["step"] > step:
-            break
+    # The clock still moves (the robots apply the new commands first): wait for a tick.
+    ticked = threading.Event()
+    sub = session.declare_subscriber(keys.clock(FLEET), lambda _s: ticked.set())
+    try:
+        assert ticked.wait(20.0), "no clock tick after the change"
+    finally:
+        sub.undeclare()
+    ok, status = _ask(session, "sim", b"")
     assert status["step"] > step
