@@ -47,8 +47,10 @@ def queries(site: Site, n: int, seconds: float, repeats: int) -> dict[str, float
             coord.drain(0.05)
     th = threading.Thread(target=loop, daemon=True)
     th.start()
-    bare = s.declare_queryable(keys.coordinator(fleet, "robots"),
-                               lambda q: q.reply(q.key_expr, b"\x80"))
+    # The floor: a queryable in the coordinator's session that answers at once, on a key
+    # nobody else serves (so its replies are not waited for behind the coordinator's).
+    bare_key = keys.stats(fleet, "floor")
+    bare = s.declare_queryable(bare_key, lambda q: q.reply(q.key_expr, b"\x80"))
     try:
         q = site.session
         key_g = keys.coordinator(fleet, "graph")
@@ -57,8 +59,7 @@ def queries(site: Site, n: int, seconds: float, repeats: int) -> dict[str, float
         while not list(q.get(key_g, timeout=1.0)):
             pass
         shapes = [pack({"shape": "column", "spacing": sp}) for sp in (1.0, 1.5)]
-        out = {"bare": median_of(lambda: _qps(q, keys.coordinator(fleet, "robots"), [None],
-                                              seconds), repeats)[0],
+        out = {"bare": median_of(lambda: _qps(q, bare_key, [None], seconds), repeats)[0],
                "graph": median_of(lambda: _qps(q, key_g, [None], seconds), repeats)[0],
                "shape": median_of(lambda: _qps(q, key_s, shapes, seconds), repeats)[0]}
     finally:
