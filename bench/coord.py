@@ -13,12 +13,13 @@ import zenoh
 
 from formation_lib.scenario import load_scenario
 from services import keys
+from services.client import ask
 from services.coordinator import Coordinator
-from services.messages import pack, unpack
+from services.messages import pack
 from services.zconf import zenoh_config
 
-from .common import median_of
-from .runtime import Site, scenario
+from .common import median_of, wait_until
+from .runtime import Site, _stats, scenario
 
 
 def _qps(session: zenoh.Session, key: str, payloads: list[bytes | None], seconds: float
@@ -75,31 +76,20 @@ def change_to_robots(site: Site, n: int) -> float:
     """A ``shape`` change -> every robot has applied its new command (robot stats), s."""
     fleet = f"chg{n}"
     sc = scenario(n, 1e6, site.tmp / f"chg{n}.toml")
-    for k in range(n):
-        site.spawn(f"chg-r{k}", "-m", "services.cli", "robot", *site.zargs(fleet), "--id",
-                   f"r{k}", "--scenario", str(sc), "--clock", "realtime")
-    coord = site.spawn("chg-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
-                       "--scenario", str(sc), "--clock", "realtime", "--steps", "100000")
-    from services.client import ask
-
+    site.robots(fleet, sc, n, "--clock", "realtime")
+    site.spawn("chg-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
+               "--scenario", str(sc), "--clock", "realtime", "--steps", "100000")
     ask(site.session, fleet, "graph", timeout=60)
 
     def versions() -> dict[str, Any]:
-        out = {}
-        for k in range(n):
-            for r in site.session.get(keys.stats(fleet, f"r{k}"), timeout=5.0):
-                if r.ok is not None:
-                    out[f"r{k}"] = unpack(r.ok.payload.to_bytes())["version"]
-        return out
-    while len([v for v in versions().values() if v is not None]) < n:
-        time.sleep(0.05)
+        return {r: st["version"] for r, st in _stats(site, fleet, n).items()}
+    wait_until(lambda: sum(v is not None for v in versions().values()) == n, 60,
+               "every robot running a command")
     t0 = time.monotonic()
     g = ask(site.session, fleet, "shape", {"shape": "column", "spacing": 1.6})
-    while not all(v == g["version"] for k, v in versions().items() if k != "r0"):
-        time.sleep(0.005)
-    took = time.monotonic() - t0
-    coord.terminate()
-    return took
+    wait_until(lambda: all(v == g["version"] for r, v in versions().items() if r != "r0"),
+               30, "every follower running the change", poll=0.005)
+    return time.monotonic() - t0  # Site.close ends the processes
 
 
 def run(site: Site, quick: bool, repeats: int) -> dict[str, Any]:

@@ -20,6 +20,7 @@ from typing import Any
 import zenoh
 
 from services import keys
+from services.client import robot_stats
 from services.messages import encode_pose, pack, unpack
 from services.procs import free_port, stop
 from services.zconf import zenoh_config
@@ -60,6 +61,15 @@ class Site:
         p = py(*args, env=env, log=self.tmp / f"{name}.log")
         self.procs.append(p)
         return p
+
+    def robots(self, fleet: str, sc: Path, n: int, *extra: str, hosts: int = 0) -> list[Any]:
+        """Robots r0..r{n-1} of scenario ``sc``: a process each, or shared out over
+        ``hosts`` processes (one session each)."""
+        groups = ([[f"r{k}"] for k in range(n)] if not hosts else
+                  [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
+        return [self.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot",
+                           *self.zargs(fleet), "--id", ",".join(g), "--scenario", str(sc),
+                           *extra) for g in groups]
 
     def close(self) -> None:
         self.session.close()
@@ -174,10 +184,7 @@ def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0) -> float:
         d = unpack(s.payload.to_bytes())
         times[int(d["step"])] = time.perf_counter()
     sub = site.session.declare_subscriber(keys.clock(fleet), on)
-    groups = ([[f"r{k}"] for k in range(n)] if not hosts else
-              [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
-    rs = [site.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot", *site.zargs(fleet),
-                     "--id", ",".join(g), "--scenario", str(sc)) for g in groups]
+    rs = site.robots(fleet, sc, n, hosts=hosts)
     coord = site.spawn(f"{fleet}-coord", "-m", "services.cli", "coordinator",
                        *site.zargs(fleet), "--scenario", str(sc), "--steps", str(steps + 20),
                        "--join-timeout", str(60 + n))
@@ -195,11 +202,7 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     misses, rate, CPU per process, formation error."""
     fleet = f"rt{n}h{hosts}"
     sc = scenario(n, 1e6, site.tmp / f"rt{n}.toml")
-    groups = ([[f"r{k}"] for k in range(n)] if not hosts else
-              [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
-    rs = [site.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot", *site.zargs(fleet),
-                     "--id", ",".join(g), "--scenario", str(sc), "--clock", "realtime")
-          for g in groups]
+    rs = site.robots(fleet, sc, n, "--clock", "realtime", hosts=hosts)
     tel: list[dict[str, Any]] = []
     sub = site.session.declare_subscriber(keys.telemetry(fleet),
                                           lambda s: tel.append(unpack(s.payload.to_bytes())))
@@ -232,12 +235,9 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
 
 
 def _stats(site: Site, fleet: str, n: int) -> dict[str, dict[str, Any]]:
-    out = {}
-    for k in range(n):
-        for r in site.session.get(keys.stats(fleet, f"r{k}"), timeout=5.0):
-            if r.ok is not None:
-                out[f"r{k}"] = unpack(r.ok.payload.to_bytes())
-    return out
+    """The stats of robots r0..r{n-1} that answer."""
+    got = {f"r{k}": robot_stats(site.session, fleet, f"r{k}") for k in range(n)}
+    return {r: st for r, st in got.items() if st is not None}
 
 
 # ----------------------------------------------------------------------------- footprint

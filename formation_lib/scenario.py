@@ -230,10 +230,10 @@ def _physics(rd: _Reader, doc: Mapping[str, Any]) -> tuple[float, str, int]:
 
 @dataclass(frozen=True, kw_only=True)
 class RobotSetup:
-    """What one robot process takes from a scenario: its spec (None if the file does not
-    list it), the step, the body mode, avoidance and the obstacles."""
+    """What a robot process takes from a scenario: the robots it lists, the step, the
+    body mode, avoidance and the obstacles."""
 
-    spec: RobotSpec | None
+    robots: tuple[RobotSpec, ...]
     dt: float
     mode: str
     substeps: int
@@ -241,9 +241,13 @@ class RobotSetup:
     circles: np.ndarray
     segments: np.ndarray
 
+    def spec(self, rid: str) -> RobotSpec | None:
+        """The robot ``rid`` as the file lists it (None if it does not)."""
+        return next((r for r in self.robots if r.id == rid), None)
 
-def load_robot(path: str | Path, rid: str) -> RobotSetup:
-    """Read only a robot's part of a scenario file (the coordinator checks the rest):
+
+def load_robot(path: str | Path) -> RobotSetup:
+    """Read only the robots' part of a scenario file (the coordinator checks the rest):
     no graph, no plan, so a robot process does not load networkx or scipy.
 
     Raises :class:`ScenarioError` for problems in the parts read.
@@ -262,9 +266,8 @@ def load_robot(path: str | Path, rid: str) -> RobotSetup:
     circles, segments = _obstacles(rd, doc)
     if rd.problems:
         raise ScenarioError(f"{p}: invalid scenario", rd.problems)
-    return RobotSetup(spec=next((r for r in robots if r.id == rid), None), dt=dt, mode=mode,
-                      substeps=substeps, avoidance=avoidance, circles=circles,
-                      segments=segments)
+    return RobotSetup(robots=tuple(robots), dt=dt, mode=mode, substeps=substeps,
+                      avoidance=avoidance, circles=circles, segments=segments)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:

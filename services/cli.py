@@ -108,37 +108,30 @@ def _cmd_router(args: argparse.Namespace) -> int:
     return router.main(cfg, stop=_stop_event())
 
 
-def _robot_spec(args: argparse.Namespace) -> tuple[Any, float, str, dict[str, Any]]:
-    from formation_lib.scenario import load_robot
+def _robot_spec(args: argparse.Namespace, rid: str, part: Any) -> Any:
+    """Robot ``rid``: from the scenario's part (``part``, or None), else from the flags."""
     from formation_lib.spec import RobotSpec
     from formation_lib.tracking import TrackerParams
 
-    dt, mode = 0.05, "kinematic"
-    spec = None
-    world: dict[str, Any] = {}
-    if args.scenario:
-        part = load_robot(args.scenario, args.id)  # its own part only: no graph, no planner
-        dt, mode, spec = part.dt, part.mode, part.spec
-        world = {"avoidance": part.avoidance, "circles": part.circles,
-                 "segments": part.segments}
+    spec = None if part is None else part.spec(rid)
     if spec is None:
         if args.pose is None:
-            raise ValueError(f"robot {args.id!r}: give --pose (or a --scenario that lists it)")
-        spec = RobotSpec(id=args.id, pose=tuple(args.pose), radius=args.radius,
+            raise ValueError(f"robot {rid!r}: give --pose (or a --scenario that lists it)")
+        return RobotSpec(id=rid, pose=tuple(args.pose), radius=args.radius,
                          tracker=TrackerParams(v_max=args.v_max, omega_max=args.omega_max))
-    elif args.pose is not None:
-        spec = RobotSpec(id=spec.id, pose=tuple(args.pose), radius=spec.radius,
+    if args.pose is not None:
+        return RobotSpec(id=spec.id, pose=tuple(args.pose), radius=spec.radius,
                          mass=spec.mass, tracker=spec.tracker)
-    return spec, args.dt or dt, mode, world
+    return spec
 
 
 def _cmd_robot(args: argparse.Namespace) -> int:
     from formation_lib.ids import validate_id
+    from formation_lib.scenario import load_robot
     from services import robot
     from services.zconf import from_args
 
     ids = [r for r in str(args.id).split(",") if r]
-    specs = []
     try:
         if not ids:
             raise ValueError("give --id")
@@ -147,14 +140,18 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                              "--scenario")
         for rid in ids:
             validate_id(rid)
-            args.id = rid
-            spec, dt, mode, world = _robot_spec(args)
-            specs.append(spec)
+        # The robots' part of the scenario only (read once): no graph, no planner.
+        part = load_robot(args.scenario) if args.scenario else None
+        specs = [_robot_spec(args, rid, part) for rid in ids]
     except ValueError as exc:
         print(f"formation robot: {exc}", file=sys.stderr)
         return 2
-    return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt, clock=args.clock,
-                      rate=args.rate, timeout=args.timeout, mode=mode, stop=_stop_event(),
+    world: dict[str, Any] = {} if part is None else {
+        "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
+    return robot.main(from_args(args), fleet=args.fleet, specs=specs,
+                      dt=args.dt or (0.05 if part is None else part.dt), clock=args.clock,
+                      rate=args.rate, timeout=args.timeout,
+                      mode="kinematic" if part is None else part.mode, stop=_stop_event(),
                       **world)
 
 

@@ -12,7 +12,7 @@ import zenoh
 from . import keys
 from .messages import MessageError, pack, unpack
 
-__all__ = ["QueryError", "ask"]
+__all__ = ["QueryError", "ask", "robot_stats"]
 
 
 class QueryError(RuntimeError):
@@ -21,6 +21,16 @@ class QueryError(RuntimeError):
     def __init__(self, message: str, reply: dict[str, Any] | None = None) -> None:
         super().__init__(message)
         self.reply = reply or {}
+
+
+def robot_stats(session: zenoh.Session, fleet: str, rid: str, *, timeout: float = 5.0
+                ) -> dict[str, Any] | None:
+    """A robot's ``stats`` (drops by reason, step, command, late steps), or None if it
+    did not answer."""
+    for r in session.get(keys.stats(fleet, rid), timeout=timeout):
+        if r.ok is not None:
+            return unpack(r.ok.payload.to_bytes())  # type: ignore[no-any-return]
+    return None
 
 
 def _decode(data: bytes) -> Any:

@@ -178,6 +178,11 @@ class Coordinator:
         os.replace(tmp, self.state)
         self._saved_at = time.monotonic()
 
+    def _save_every(self, period: float) -> None:
+        """Also snapshot now and then between changes (the step moves on)."""
+        if time.monotonic() - self._saved_at > period:
+            self.save()
+
     def _drop(self, why: str) -> bool:
         """Count one; True for the 1st, 2nd, 4th, 8th... of a reason (worth a log line)."""
         n = self.dropped.get(why, 0) + 1
@@ -355,8 +360,7 @@ class Coordinator:
                     raise FormationError("robots is read-only", ["send no payload"])
                 reply = self.robots_reply()
             elif name == "graph" and payload is None:
-                reply = None if self._graph_cache[0] == (self.director.graph.version,
-                                                         as_json) else self.graph_reply()
+                reply = None  # answered from the cache below
             elif name == "sim":
                 reply = self.sim(payload or {})
             else:
@@ -371,16 +375,18 @@ class Coordinator:
         except (ParameterError, ValueError, TypeError, KeyError) as exc:
             self._err(query, "invalid", str(exc), [], as_json)
             return
-        if name == "graph" and payload is None:
-            # Reads dominate and a graph is immutable per version: encode it once.
-            ck = (self.director.graph.version, as_json)
-            if self._graph_cache[0] != ck:
-                self._graph_cache = (ck, encode_reply(reply, as_json))
-            body = self._graph_cache[1]
-        else:
-            body = encode_reply(reply, as_json)
+        body = (self._graph_body(as_json) if name == "graph" and payload is None
+                else encode_reply(reply, as_json))
         query.reply(query.key_expr, body,
                     encoding="application/json" if as_json else "application/msgpack")
+
+    def _graph_body(self, as_json: bool) -> bytes:
+        """The encoded graph: reads dominate and a graph is immutable per version, so it is
+        encoded once per version and format."""
+        ck = (self.director.graph.version, as_json)
+        if self._graph_cache[0] != ck:
+            self._graph_cache = (ck, encode_reply(self.graph_reply(), as_json))
+        return self._graph_cache[1]
 
     def _check_fields(self, name: str, payload: dict[str, Any]) -> None:
         """Refuse unknown fields and bad ids before anything else looks at them."""
@@ -503,12 +509,8 @@ class Coordinator:
                 # ahead ignore the tick they have already run.
                 self.step = min(seqs)
         # Robots keep their last command; send it again in case one was lost with us.
-        for rid in live:
-            cmd = self.director.commands.get(rid)
-            if cmd is not None:
-                self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True,
-                                 congestion_control=zenoh.CongestionControl.BLOCK)
-                self.changed[rid] = cmd.version
+        self.push(Changes(commands={r: self.director.commands[r] for r in live
+                                    if r in self.director.commands}))
         for rid in sorted(self.alive - set(self.director.graph.ids)):
             self.attach(rid)
         self.event("restored", step=self.step, live=live)
@@ -577,10 +579,8 @@ class Coordinator:
             if time.monotonic() > end:
                 missing = [r for r in need if r not in have]
                 self.event("error", message=f"step {seq}: no pose from {missing}")
-                for r in missing:  # alive but hung: treat as lost until it speaks again
-                    self.hung.add(r)
-                    self.event("lost", robot=r, reason="deadline")
-                    self.lose(r)
+                for r in missing:
+                    self._hang(r)
                 end = time.monotonic() + self.barrier_timeout
             self.drain(0.05)
         return False
@@ -613,8 +613,7 @@ class Coordinator:
                 self.budget -= 1
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
-                if time.monotonic() - self._saved_at > 1.0:
-                    self.save()
+                self._save_every(1.0)
         return self._barrier(self.step, stop)
 
     def _realtime(self, stop: threading.Event, duration: float) -> bool:
@@ -632,8 +631,7 @@ class Coordinator:
             self.step += 1
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
-            if time.monotonic() - self._saved_at > 1.0:
-                self.save()
+            self._save_every(1.0)
         return True
 
     def _check_deadline(self) -> None:
@@ -643,10 +641,13 @@ class Coordinator:
         for rid in self.live():
             seen = self.seen.get(rid)
             if seen is not None and now - seen > self.deadline:
-                self.hung.add(rid)
-                self.event("lost", robot=rid, reason="deadline",
-                           age=round(now - seen, 3))
-                self.lose(rid)
+                self._hang(rid, age=round(now - seen, 3))
+
+    def _hang(self, rid: str, **detail: Any) -> None:
+        """Alive but silent: lost (removed) until it speaks again, then a new member."""
+        self.hung.add(rid)
+        self.event("lost", robot=rid, reason="deadline", **detail)
+        self.lose(rid)
 
     def close(self) -> None:
         for d in self._decls:

@@ -23,8 +23,8 @@ def test_a_robot_process_does_not_load_the_graph_planner_or_plots() -> None:
     # (services.robot + its part of a scenario) must start without them.
     code = ("import sys; import services.cli, services.robot; "
             "from formation_lib.scenario import load_robot; "
-            "part = load_robot('examples/obstacle_field_20.toml', 'R01'); "
-            "assert part.spec is not None and part.avoidance is not None; "
+            "part = load_robot('examples/obstacle_field_20.toml'); "
+            "assert part.spec('R01') is not None and part.avoidance is not None; "
             "print(sorted(m for m in ('networkx', 'scipy', 'matplotlib') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, cwd=ROOT)

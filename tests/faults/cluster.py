@@ -104,6 +104,11 @@ class Cluster:
         log.close()
         return self.procs[name]
 
+    def spawn_robots(self, robots: list[str], scenario: str, *extra: str) -> None:
+        """One robot process per id (named by its id), from ``scenario``."""
+        for r in robots:
+            self.spawn(r, "robot", "--id", r, "--scenario", scenario, *extra)
+
     def signal(self, name: str, sig: int) -> float:
         """Send ``sig``; returns the monotonic time it was sent."""
         self.procs[name].send_signal(sig)

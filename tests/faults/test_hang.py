@@ -12,9 +12,7 @@ from .test_kill import ROBOTS, SCENARIO
 
 def test_sigstop_then_sigcont_realtime(tmp_path: Path, report: dict) -> None:
     with cluster(tmp_path) as c:
-        for r in ROBOTS:
-            c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO, "--clock", "realtime",
-                    "--timeout", "0.5")
+        c.spawn_robots(ROBOTS, SCENARIO, "--clock", "realtime", "--timeout", "0.5")
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
                 "--steps", "500", "--deadline", "1.0")
         c.wait_for(lambda: c.seq.get("r3", 0) >= 60, 60, "r3 at step 60")

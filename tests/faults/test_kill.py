@@ -34,8 +34,7 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
     with cluster(tmp_path) as c:
         c.spawn("logger", "logger", "--out", str(mcap))
         pace = ["--rtf", "4"] if clock == "lockstep" else []
-        for r in ROBOTS:
-            c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO, "--clock", clock)
+        c.spawn_robots(ROBOTS, SCENARIO, "--clock", clock)
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", clock,
                 "--steps", "600", *pace)
         c.wait_for(lambda: c.seq.get("r3", 0) >= 120, 60, "r3 at step 120")

@@ -27,8 +27,7 @@ def test_logger_sigkill_and_sigterm(tmp_path: Path, report: dict) -> None:
     with cluster(tmp_path) as c:
         c.spawn("killed", "logger", "--out", str(killed_mcap))
         c.spawn("kept", "logger", "--out", str(kept_mcap))
-        for r in ROBOTS:
-            c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO)
+        c.spawn_robots(ROBOTS, SCENARIO)
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--steps", "800",
                 "--rtf", "8")
         c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 400, 60, "step 400")

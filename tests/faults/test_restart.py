@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from formation_lib.graph import FormationGraph
-from services import keys
-from services.messages import unpack
+from services.client import robot_stats
 from services.replay import read_recording
 
 from .cluster import cluster, seq_gaps
@@ -20,8 +19,9 @@ from .test_kill import ROBOTS, SCENARIO, _final_errors
 
 
 def _stats(c, rid: str) -> dict:
-    replies = list(c.session.get(keys.stats(c.fleet, rid), timeout=5.0))
-    return unpack(replies[0].ok.payload.to_bytes())
+    st = robot_stats(c.session, c.fleet, rid)
+    assert st is not None, f"{rid} did not answer its stats"
+    return st
 
 
 def _settled(c, version: int) -> dict[str, dict]:
@@ -48,8 +48,7 @@ def test_coordinator_restart_from_snapshot(tmp_path: Path, clock: str, report: d
         args += ["--rtf", "4"]
     with cluster(tmp_path) as c:
         c.spawn("logger", "logger", "--out", str(mcap))
-        for r in ROBOTS:
-            c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO, "--clock", clock)
+        c.spawn_robots(ROBOTS, SCENARIO, "--clock", clock)
         c.spawn("coordinator", *args)
         c.wait_for(lambda: c.seq.get("r4", 0) >= 100, 60, "r4 at step 100")
         # A change, so the snapshot holds something the scenario does not.

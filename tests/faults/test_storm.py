@@ -16,7 +16,8 @@ from runtime.zfix import fleet, hub
 from formation_lib.engine import simulate
 from formation_lib.scenario import load_scenario
 from services import keys
-from services.messages import decode_clock, encode_pose, pack, unpack
+from services.client import robot_stats
+from services.messages import decode_clock, encode_pose, pack
 
 from .cluster import cluster
 from .test_kill import ROBOTS, SCENARIO
@@ -118,8 +119,9 @@ def test_lockstep_run_under_a_storm_equals_the_engine(report: dict) -> None:
 def _rate(c, rid: str, fleet: str) -> tuple[float, dict]:
     """Steps per second of a robot over one second, from its stats queryable."""
     def stats() -> dict:
-        return unpack(next(iter(c.session.get(keys.stats(fleet, rid), timeout=5.0)))
-                      .ok.payload.to_bytes())
+        st = robot_stats(c.session, fleet, rid)
+        assert st is not None, f"{rid} did not answer its stats"
+        return st
     a, t0 = stats(), time.monotonic()
     target = a["seq"] + 20
     c.wait_for(lambda: c.seq.get(rid, 0) >= target, 10, f"{rid} 20 steps on")
@@ -129,9 +131,7 @@ def _rate(c, rid: str, fleet: str) -> tuple[float, dict]:
 
 def test_realtime_robots_keep_their_rate_under_a_storm(tmp_path: Path, report: dict) -> None:
     with cluster(tmp_path) as c:
-        for r in ROBOTS:
-            c.spawn(r, "robot", "--id", r, "--scenario", SCENARIO, "--clock", "realtime",
-                    "--rate", "20")
+        c.spawn_robots(ROBOTS, SCENARIO, "--clock", "realtime", "--rate", "20")
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
                 "--steps", "400")
         c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 40, 60, "step 40")
