@@ -618,8 +618,9 @@ class Coordinator:
 
     def _realtime(self, stop: threading.Event, duration: float) -> bool:
         period = 1.0 / self.rate
-        self.t0 = time.monotonic()
-        nxt = self.t0
+        if not self.restored:  # a restored run keeps its clock (t0 from the snapshot)
+            self.t0 = time.monotonic()
+        nxt = time.monotonic()
         while not stop.is_set() and self.t < duration:
             self.drain(max(0.0, nxt - time.monotonic()))
             if time.monotonic() < nxt:

@@ -56,6 +56,7 @@ def test_coordinator_restart_from_snapshot(tmp_path: Path, clock: str, report: d
         c.wait_for(lambda: json.loads(state.read_text())["director"]["graph"]["version"]
                    == g0["version"], 5, "the snapshot of the change")
         before = _settled(c, g0["version"])
+        t_before = c.ask("sim")["t"]
         c.signal("coordinator", signal.SIGKILL)
         c.wait_exit("coordinator", 10)
         seq_at_kill = dict(c.seq)
@@ -71,6 +72,8 @@ def test_coordinator_restart_from_snapshot(tmp_path: Path, clock: str, report: d
         c.spawn("coordinator", *args)
         restored = c.wait_for(lambda: c.event("restored", after=started), 20, "restored")
         g1 = c.ask("graph")
+        # The run's clock carries on from the snapshot; it does not start again at 0.
+        assert c.ask("sim")["t"] >= t_before
         assert g1 == g0, "graph and version restored from the snapshot"
         c.wait_for(lambda: all(c.seq[r] > seq_at_kill[r] + 5 for r in ROBOTS), 20,
                    "robots stepping again")
