@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["wrap", "angle_diff"]
 
-_TWO_PI = 2.0 * np.pi
+_TWO_PI = 2.0 * math.pi
 
 
 def wrap(angle: ArrayLike) -> NDArray[np.float64]:
@@ -19,10 +21,24 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
     (3.141592653589793, 3.141592653589793, -1.570796)
     """
     a = np.asarray(angle, dtype=float)
-    # Rounding is several times faster than np.mod on large arrays; -pi (and the
-    # rounding's other edge) map to +pi so that the interval is (-pi, pi].
-    w = a - _TWO_PI * np.round(a / _TWO_PI)
+    if a.size <= _SMALL:
+        # A robot process wraps one angle at a time, where numpy's per-call cost is
+        # ten times the maths: the same IEEE operations in Python floats (round() is
+        # half-to-even like np.rint), so both paths give the same bits.
+        return np.array([_wrap1(x) for x in a.ravel().tolist()]).reshape(a.shape)
+    # Rounding is several times faster than np.mod on large arrays (np.rint: the
+    # ufunc itself, without np.round's wrapper); -pi (and the rounding's other
+    # edge) map to +pi so that the interval is (-pi, pi].
+    w = a - _TWO_PI * np.rint(a / _TWO_PI)
     return np.where(w <= -np.pi, w + _TWO_PI, np.where(w > np.pi, w - _TWO_PI, w))
+
+
+_SMALL = 4
+
+
+def _wrap1(x: float) -> float:
+    w = x - _TWO_PI * round(x / _TWO_PI) if math.isfinite(x) else math.nan
+    return w + _TWO_PI if w <= -math.pi else (w - _TWO_PI if w > math.pi else w)
 
 
 def angle_diff(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -125,6 +126,8 @@ class FleetController:
         for k in self._BOOLS:
             setattr(self, k, np.zeros(n, dtype=bool))
         self.commands: list[Command | None] = []
+        self._group_cache: tuple[int, Any] = (-1, None)
+        self._no_a_max = True
         self._legs: list[tuple[LNFLeg, ...]] = []
         self._leg_i: list[int] = []
         self._waypoints: list[Array] = []
@@ -275,15 +278,11 @@ class FleetController:
         v_cmd = np.zeros(self.n)
         th_cmd = P[:, 2].copy()
         w_ff = np.zeros(self.n)
-        law = np.where(act, self.law, L_IDLE)
-
-        g = np.flatnonzero(law == L_GOTO)
+        law, g, pth, f = self._groups(act, active is None)
         if len(g):
             self._goto(t, P, g, v_cmd, th_cmd)
-        pth = np.flatnonzero(law == L_PATH)
         if len(pth):
             self._path(P, pth, v_cmd, th_cmd, w_ff)
-        f = np.flatnonzero(law == L_FOLLOW)
         if len(f):
             self._follow(t, P, V, LP, LV, ok, f, v_cmd, th_cmd)
 
@@ -306,7 +305,7 @@ class FleetController:
         # A law that gives its own turn rate (a root on a circle) holds the heading
         # it has: differencing that command would count the turn twice.
         self.ff_ok = act & (law != L_IDLE) & (w_ff == 0.0)
-        a_max = None if np.all(np.isinf(self.a_max)) else self.a_max
+        a_max = None if self._no_a_max else self.a_max
         v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=self.v_max, omega_max=self.w_max,
                             k_theta=self.k_th, a_max=a_max, v_prev=V[:, 0], dt=self.dt,
                             omega_ff=ff)
@@ -323,6 +322,21 @@ class FleetController:
         v[idle] = 0.0
         w[idle] = 0.0
         return v, w
+
+    def _groups(self, act: NDArray[np.bool_], all_active: bool
+                ) -> tuple[NDArray[np.int64], Array, Array, Array]:
+        """Each robot's law (idle where inactive) and the indices running goto, path and
+        follow. Without ``active`` they change only with the commands: cached on
+        :attr:`revision`, because for one robot finding them costs more than its law."""
+        if all_active and self._group_cache[0] == self.revision:
+            return self._group_cache[1]
+        law = np.where(act, self.law, L_IDLE)
+        out = (law, (law == L_GOTO).nonzero()[0], (law == L_PATH).nonzero()[0],
+               (law == L_FOLLOW).nonzero()[0])
+        self._no_a_max = bool(np.all(np.isinf(self.a_max)))
+        if all_active:
+            self._group_cache = (self.revision, out)
+        return out
 
     def _goto(self, t: float, P: Array, g: Array, v_cmd: Array, th_cmd: Array) -> None:
         s = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])

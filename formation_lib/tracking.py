@@ -112,11 +112,13 @@ def track_arrays(
     err = np.where(ok, wrap(np.where(ok, tc, 0.0) - th), 0.0)
     ff = np.where(ok, np.asarray(omega_ff, dtype=float), 0.0)
     wmax = np.asarray(omega_max, dtype=float)
-    omega = np.clip(ff + np.asarray(k_theta, dtype=float) * err, -wmax, wmax)
+    # np.minimum/np.maximum, not np.clip: the same on arrays, without np.clip's
+    # Python wrapper (most of the cost for one robot).
+    omega = np.minimum(np.maximum(ff + np.asarray(k_theta, dtype=float) * err, -wmax), wmax)
     vmax = np.asarray(v_max, dtype=float)
-    v = np.clip(np.where(ok, vc, 0.0), 0.0, vmax)
+    v = np.minimum(np.maximum(np.where(ok, vc, 0.0), 0.0), vmax)
     if a_max is not None and v_prev is not None and dt is not None:
         vp = np.asarray(v_prev, dtype=float)
         dv = np.asarray(a_max, dtype=float) * dt
-        v = np.clip(np.clip(v, vp - dv, vp + dv), 0.0, vmax)
+        v = np.minimum(np.maximum(np.minimum(np.maximum(v, vp - dv), vp + dv), 0.0), vmax)
     return v, omega

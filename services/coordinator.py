@@ -107,7 +107,7 @@ class Coordinator:
         self.by_seq: dict[int, dict[str, dict[str, Any]]] = {}
         self.removed: set[str] = set()
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
-        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.step = 0
         self.joined_at: dict[str, int] = {}  # robots attached mid-run: step they joined at
         self.started = False

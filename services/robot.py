@@ -108,7 +108,7 @@ class RobotNode:
         self.seq = 0
         self.t = 0.0
         self.counters = Counters()
-        self.inbox: queue.Queue[tuple[str, Any]] = queue.Queue()
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.cmd: Command | None = None
         self.applied = 0  # commands taken (a re-sent copy of the current one is not)
         self.late = 0  # real time: steps taken more than one period after they were due
