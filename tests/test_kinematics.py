@@ -28,6 +28,21 @@ def test_wrap_interval_and_idempotence() -> None:
     assert wrap(-np.pi) == np.pi
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.floats(-1e6, 1e6), st.sampled_from(
+    [np.pi, -np.pi, 3 * np.pi, -3 * np.pi, np.pi / 2, 0.0, -0.0, np.inf, np.nan])),
+    min_size=1, max_size=12))
+def test_wrap_small_arrays_equal_the_vector_path_bit_for_bit(xs: list[float]) -> None:
+    # A robot process wraps one angle at a time in Python floats, an engine wraps
+    # arrays in numpy: the same angle must give the same bits either way.
+    a = np.array(xs)
+    with np.errstate(invalid="ignore"):  # inf wraps to nan on both paths
+        whole = wrap(np.concatenate([a, np.zeros(8)]))[: len(a)]  # > 4 elements: numpy
+    each = np.array([wrap(x) for x in a])  # one at a time: the Python path
+    assert np.array_equal(whole, each, equal_nan=True)
+    assert wrap(a[0]).shape == ()
+
+
 def test_unicycle_full_circle_returns_home() -> None:
     # omega * T = 2 pi: a closed circle of radius v/omega.
     p = unicycle_step([1.0, 2.0, 0.3], 2.0, 0.5, 4 * np.pi)
