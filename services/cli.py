@@ -140,6 +140,8 @@ def _cmd_robot(args: argparse.Namespace) -> int:
                              "--scenario")
         for rid in ids:
             validate_id(rid)
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"--id names a robot twice: {args.id}")
         # The robots' part of the scenario only (read once): no graph, no planner.
         part = load_robot(args.scenario) if args.scenario else None
         specs = [_robot_spec(args, rid, part) for rid in ids]
@@ -151,7 +153,8 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     return robot.main(from_args(args), fleet=args.fleet, specs=specs,
                       dt=args.dt or (0.05 if part is None else part.dt), clock=args.clock,
                       rate=args.rate, timeout=args.timeout,
-                      mode="kinematic" if part is None else part.mode, stop=_stop_event(),
+                      mode="kinematic" if part is None else part.mode,
+                      substeps=4 if part is None else part.substeps, stop=_stop_event(),
                       **world)
 
 

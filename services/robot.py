@@ -1,12 +1,20 @@
-"""``formation robot``: one robot, its own OS process, its own pymunk body.
+"""``formation robot``: robots as Zenoh components, each with its own pymunk body.
 
-It holds a liveliness token, follows its ``cmd`` key, listens to its leader's
-pose key and publishes its pose every step. In lockstep it steps on each clock
-tick k once it holds its leader's pose of step k-1 (so a lockstep run equals
-the in-process engine); in real time it steps on its own timer and uses its
-leader's latest pose extrapolated to now, braking to ``hold``/``lost`` when that
-pose is older than a timeout. Zenoh callbacks only queue what arrives; all work
-happens in this process's own loop.
+Every robot holds a liveliness token, follows its ``cmd`` key, listens to its
+leader's pose key and publishes its pose every step. In lockstep it steps on each
+clock tick k once it holds its leader's pose of step k-1 (so a lockstep run equals
+the in-process engine); in real time it steps on a timer and uses its leader's
+latest pose extrapolated to now, braking to ``hold``/``lost`` when that pose is
+older than a timeout.
+
+A process hosts one robot (the usual case: the process is the component) or
+several (``--id r1,r2,...``): a :class:`Host` steps all of its robots at once with
+one vectorised controller and one pymunk space - each robot still its own component
+on the wire (own keys, own token, own stats) - because for hundreds of robots on
+one machine the per-process and per-call costs dominate the robots' own. Robots of
+one host that lead each other use each other's state directly (the same values the
+wire would carry). Zenoh callbacks only queue what arrives; all work happens in the
+host's own loop.
 """
 
 from __future__ import annotations
@@ -29,6 +37,7 @@ from formation_lib.avoidance import AvoidanceParams, make_neighbours, obstacle_d
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
+from formation_lib.errors import ParameterError
 from formation_lib.kinematics import unicycle_step
 from formation_lib.spec import RobotSpec
 
@@ -43,7 +52,7 @@ from .messages import (
     recent_poses,
 )
 
-__all__ = ["RobotNode", "main"]
+__all__ = ["Host", "RobotNode", "main"]
 
 log = logging.getLogger("formation.robot")
 
@@ -65,14 +74,44 @@ class Counters:
         return n & (n - 1) == 0
 
 
-class RobotNode:
-    """The robot's state and loop (the process's ``main`` wraps it in a session).
+class Member:
+    """One hosted robot: its wire presence and its command bookkeeping."""
+
+    def __init__(self, k: int, spec: RobotSpec, pub: Any) -> None:
+        self.k = k  # index in the host's controller and world
+        self.spec = spec
+        self.id = spec.id
+        self.pub = pub
+        self.history: deque[bytes] = deque(maxlen=HISTORY)
+        self.counters = Counters()
+        self.cmds: dict[int, Command] = {}  # received, by version, not yet applied
+        self.cmd: Command | None = None
+        self.applied = 0  # commands taken (a re-sent copy of the current one is not)
+        self.leader: str | None = None
+
+
+class Leader:
+    """A leader outside the host: its poses as they arrive, shared by every hosted
+    robot that follows it (decoded once)."""
+
+    def __init__(self, rid: str, sub: Any) -> None:
+        self.id = rid
+        self.sub = sub
+        self.followers: set[int] = set()
+        self.poses: dict[int, dict[str, Any]] = {}
+        self.latest: tuple[dict[str, Any], float] | None = None  # (pose, monotonic seen)
+
+
+class Host:
+    """The robots of one process, their state and their loop (``main`` wraps it in a
+    session).
 
     Parameters
     ----------
     session : zenoh.Session
     fleet : str
-    spec : RobotSpec
+    specs : sequence of RobotSpec
+        The hosted robots (distinct ids).
     dt : float
         Step, s (lockstep ticks carry their own and must agree).
     clock : {"lockstep", "realtime"}
@@ -81,44 +120,46 @@ class RobotNode:
     timeout : float
         Real time: a leader pose older than this is lost, s.
     mode : {"kinematic", "dynamic"}
-        pymunk body mode.
+        pymunk body mode (in dynamic mode the robots of one host also collide with
+        each other, as in the in-process engine).
+    substeps : int
+        pymunk substeps per step.
     """
 
-    def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec, *, dt: float = 0.05,
-                 clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
-                 mode: str = "kinematic", substeps: int = 4,
+    def __init__(self, session: zenoh.Session, fleet: str, specs: Sequence[RobotSpec], *,
+                 dt: float = 0.05, clock: str = "lockstep", rate: float = 20.0,
+                 timeout: float = 0.5, mode: str = "kinematic", substeps: int = 4,
                  avoidance: AvoidanceParams | None = None, circles: Any = None,
                  segments: Any = None) -> None:
+        ids = [s.id for s in specs]
+        if not ids or len(set(ids)) != len(ids):
+            raise ParameterError(f"a host needs distinct robot ids, got {ids}")
         self.session = session
         self.fleet = fleet
-        self.spec = spec
-        self.id = spec.id
         self.dt = dt
         self.clock = clock
         self.rate = rate
         self.timeout = timeout
-        self.world = World([spec.pose], BodyParams(radius=spec.radius, mass=spec.mass),
+        self.world = World([s.pose for s in specs],
+                           [BodyParams(radius=s.radius, mass=s.mass) for s in specs],
                            mode=mode, substeps=substeps, circles=circles, segments=segments)
-        self.ctrl = FleetController(1, spec.tracker, dt, radius=spec.radius, avoidance=avoidance)
+        self.ctrl = FleetController(len(specs), [s.tracker for s in specs], dt,
+                                    radius=[s.radius for s in specs], avoidance=avoidance)
         self.avoidance = avoidance
         self.discs = obstacle_discs(np.zeros((0, 3)) if circles is None else circles,
                                     np.zeros((0, 5)) if segments is None else segments)
-        self.others: dict[str, dict[str, Any]] = {}  # neighbours' latest poses
-        self.vel = np.zeros((1, 2))
+        self.index = {rid: k for k, rid in enumerate(ids)}
+        self.others: dict[str, dict[str, Any]] = {}  # robots outside the host: latest poses
+        self.leaders: dict[str, Leader] = {}
+        self.vel = np.zeros((len(specs), 2))
         self.seq = 0
         self.t = 0.0
-        self.counters = Counters()
-        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
-        self.cmd: Command | None = None
-        self.applied = 0  # commands taken (a re-sent copy of the current one is not)
+        self.shared = Counters()  # drops of what every hosted robot receives (the clock)
+        self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.late = 0  # real time: steps taken more than one period after they were due
-        # (event, seq, monotonic ns) of publishes and leader-pose uses, for the benchmarks.
+        # (event, seq, monotonic ns) of the first robot's publishes and leader-pose uses,
+        # for the benchmarks.
         self.trace: list[tuple[str, int, int]] | None = None
-        self.cmds: dict[int, Command] = {}  # received, by version, not yet applied
-        self.leader_poses: dict[int, dict[str, Any]] = {}
-        self.leader_latest: tuple[dict[str, Any], float] | None = None
-        self._leader_sub: Any = None
-        self._leader_id: str | None = None
         self.stopped = threading.Event()
         self.started_lockstep = False
         # express: a pose is small and wanted now; do not wait to batch it. In lockstep
@@ -126,169 +167,241 @@ class RobotNode:
         # real time a late pose is worth less than the next one, so drop.
         cc = (zenoh.CongestionControl.BLOCK if clock == "lockstep"
               else zenoh.CongestionControl.DROP)
-        self.pub = session.declare_publisher(keys.pose(fleet, self.id), express=True,
-                                             congestion_control=cc)
-        self.history: deque[bytes] = deque(maxlen=HISTORY)
-        self._history_q = session.declare_queryable(keys.pose(fleet, self.id),
-                                                    self._answer_history)
-        self._stats_q = session.declare_queryable(keys.stats(fleet, self.id), self._answer_stats)
-        self._subs = [
-            session.declare_subscriber(keys.cmd(fleet, self.id),
-                                       lambda s: self.inbox.put(("cmd", s.payload.to_bytes()))),
-            session.declare_subscriber(keys.clock(fleet),
-                                       lambda s: self.inbox.put(("clock", s.payload.to_bytes()))),
-        ]
+        self.members = [Member(k, s, session.declare_publisher(
+            keys.pose(fleet, s.id), express=True, congestion_control=cc))
+            for k, s in enumerate(specs)]
+        self._decls: list[Any] = []
+        put = self.inbox.put
+        for m in self.members:
+            self._decls += [
+                session.declare_queryable(keys.pose(fleet, m.id),
+                                          lambda q, m=m: self._answer(q, list(m.history))),
+                session.declare_queryable(keys.stats(fleet, m.id),
+                                          lambda q, m=m: self._answer(q, self.stats(m))),
+                session.declare_subscriber(keys.cmd(fleet, m.id), lambda s, k=m.k: put(
+                    ("cmd", k, s.payload.to_bytes()))),
+            ]
+        self._decls.append(session.declare_subscriber(
+            keys.clock(fleet), lambda s: put(("clock", None, s.payload.to_bytes()))))
         if avoidance is not None:
             # The collision cone needs the neighbours: every robot's pose, ours excepted.
-            self._subs.append(session.declare_subscriber(
-                keys.all_poses(fleet), lambda s: self.inbox.put(
-                    ("other", (str(s.key_expr), s.payload.to_bytes())))))
-        # Last: declarations travel in order, so once the coordinator sees this token our
+            self._decls.append(session.declare_subscriber(
+                keys.all_poses(fleet),
+                lambda s: put(("other", str(s.key_expr), s.payload.to_bytes()))))
+        # Last: declarations travel in order, so once the coordinator sees a token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
-        self.token = session.liveliness().declare_token(keys.alive(fleet, self.id))
+        self.tokens = [session.liveliness().declare_token(keys.alive(fleet, m.id))
+                       for m in self.members]
 
     # ----------------------------------------------------------------- wiring
-    def _follow_key(self, leader: str | None) -> None:
-        if leader == self._leader_id:
+    def _follow(self, m: Member, leader: str | None) -> None:
+        if leader == m.leader:
             return
-        if self._leader_sub is not None:
-            self._leader_sub.undeclare()
-            self._leader_sub = None
-        self._leader_id = leader
-        self.leader_poses.clear()
-        self.leader_latest = None
-        if leader is not None:
-            key = keys.pose(self.fleet, leader)
-            self._leader_sub = self.session.declare_subscriber(
-                key, lambda s: self.inbox.put(("lpose", s.payload.to_bytes())))
-            self._fetch_history()
+        old = self.leaders.get(m.leader) if m.leader is not None else None
+        if old is not None:
+            old.followers.discard(m.k)
+            if not old.followers:
+                old.sub.undeclare()
+                del self.leaders[old.id]
+        m.leader = leader
+        if leader is None or leader in self.index:
+            return  # none, or hosted here: its state is at hand
+        tr = self.leaders.get(leader)
+        if tr is None:
+            tr = Leader(leader, self.session.declare_subscriber(
+                keys.pose(self.fleet, leader),
+                lambda s, r=leader: self.inbox.put(("lpose", r, s.payload.to_bytes()))))
+            self.leaders[leader] = tr
+            tr.followers.add(m.k)
+            self._fetch_history(tr)
+        else:
+            tr.followers.add(m.k)
 
-    def pose(self) -> np.ndarray:
-        return self.world.poses()[0]
-
-    def mode_name(self) -> str:
-        return self.ctrl.modes[0]
+    def poses(self) -> np.ndarray:
+        return self.world.poses()
 
     def publish(self) -> None:
-        data = encode_pose(self.id, self.seq, self.t, self.pose(), self.vel[0, 0],
-                           self.vel[0, 1], self.mode_name())
-        self.history.append(data)
+        P = self.world.poses()
+        modes = self.ctrl.modes
         if self.trace is not None:
             self.trace.append(("pub", self.seq, time.monotonic_ns()))
-        self.pub.put(data)
+        for m in self.members:
+            k = m.k
+            data = encode_pose(m.id, self.seq, self.t, P[k], self.vel[k, 0], self.vel[k, 1],
+                               modes[k])
+            m.history.append(data)
+            m.pub.put(data)
 
-    def _answer_history(self, query: zenoh.Query) -> None:
-        # A follower that starts following us mid-run asks for the poses it missed.
+    @staticmethod
+    def _answer(query: zenoh.Query, body: Any) -> None:
         with query:
-            query.reply(query.key_expr, pack(list(self.history)))
+            query.reply(query.key_expr, pack(body))
 
-    def stats(self) -> dict[str, Any]:
-        """What this robot dropped, by reason, its step and its command's version."""
-        return {"id": self.id, "seq": self.seq, "t": self.t, "mode": self.mode_name(),
-                "version": None if self.cmd is None else self.cmd.version,
-                "applied": self.applied, "late": self.late,
-                "leader": self._leader_id, "dropped": dict(self.counters.dropped)}
+    def stats(self, m: Member) -> dict[str, Any]:
+        """What robot ``m`` dropped, by reason, its step and its command's version."""
+        dropped = dict(self.shared.dropped)
+        for why, n in m.counters.dropped.items():
+            dropped[why] = dropped.get(why, 0) + n
+        return {"id": m.id, "seq": self.seq, "t": self.t, "mode": self.ctrl.modes[m.k],
+                "version": None if m.cmd is None else m.cmd.version,
+                "applied": m.applied, "late": self.late, "leader": m.leader,
+                "dropped": dropped}
 
-    def _answer_stats(self, query: zenoh.Query) -> None:
-        with query:
-            query.reply(query.key_expr, pack(self.stats()))
+    def _drop(self, who: Sequence[Member] | None, why: str, detail: object) -> None:
+        """Count a dropped message against ``who`` (None: every hosted robot got it)."""
+        counters = [self.shared] if who is None else [m.counters for m in who]
+        loud = [c.drop(why) for c in counters]
+        if any(loud):
+            names = "all" if who is None else ",".join(m.id for m in who)
+            log.warning("robot %s dropped a %s message (%d so far): %s", names, why,
+                        counters[0].dropped[why], detail)
 
-    def _fetch_history(self) -> None:
-        if self._leader_id is None:
-            return
-        log.info("robot %s asks %s for its recent poses (at seq %d)", self.id, self._leader_id,
+    def _fetch_history(self, tr: Leader) -> None:
+        log.info("host %s asks %s for its recent poses (at seq %d)", self.members[0].id, tr.id,
                  self.seq)
         try:
-            for data in recent_poses(self.session, keys.pose(self.fleet, self._leader_id), 2.0):
-                self._handle("lpose", data)
+            for data in recent_poses(self.session, keys.pose(self.fleet, tr.id), 2.0):
+                self._handle("lpose", tr.id, data)
         except (MessageError, zenoh.ZError) as exc:
-            self.counters.drop("history")
-            log.warning("robot %s could not fetch %s's poses: %s", self.id, self._leader_id, exc)
+            self._drop(self._followers(tr), "history", exc)
+
+    def _followers(self, tr: Leader) -> list[Member]:
+        return [self.members[k] for k in sorted(tr.followers)]
 
     # ----------------------------------------------------------------- inbox
-    def _handle(self, kind: str, data: bytes) -> dict[str, Any] | None:
+    def _handle(self, kind: str, ref: Any, data: bytes) -> dict[str, Any] | None:
         """Decode one queued message; returns a clock tick, files the rest."""
+        if kind == "lpose":
+            tr = self.leaders.get(ref)
+            if tr is None:
+                return None  # queued before its robots stopped following it
+            try:
+                msg = decode_pose(data, expect_id=tr.id)
+            except MessageError as exc:
+                self._drop(self._followers(tr), "lpose", exc)
+                return None
+            if msg["seq"] in tr.poses:
+                return None  # a duplicate (history we also got live): nothing new
+            if tr.latest is not None and msg["seq"] < tr.latest[0]["seq"]:
+                # Older than the newest: history that fills a gap is kept, a pose that
+                # is too old to be needed (seq going back) is dropped and counted.
+                if msg["seq"] >= self.seq - 1:
+                    tr.poses[msg["seq"]] = msg
+                else:
+                    self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
+                return None
+            tr.poses[msg["seq"]] = msg
+            tr.latest = (msg, time.monotonic())
+            for s in [s for s in tr.poses if s < msg["seq"] - 50]:
+                del tr.poses[s]
+            return None
         try:
             if kind == "cmd":
                 cmd = decode_cmd(data)
-                self.cmds[cmd.version] = cmd
-            elif kind == "lpose":
-                msg = decode_pose(data, expect_id=self._leader_id)
-                if msg["seq"] in self.leader_poses:
-                    return None  # a duplicate (history we also got live): nothing new
-                if self.leader_latest is not None and msg["seq"] < self.leader_latest[0]["seq"]:
-                    # Older than the newest: history that fills a gap is kept, a pose that
-                    # is too old to be needed (seq going back) is dropped and counted.
-                    if msg["seq"] >= self.seq - 1:
-                        self.leader_poses[msg["seq"]] = msg
-                    else:
-                        self.counters.drop("out_of_order")
-                    return None
-                self.leader_poses[msg["seq"]] = msg
-                self.leader_latest = (msg, time.monotonic())
-                for s in [s for s in self.leader_poses if s < msg["seq"] - 50]:
-                    del self.leader_poses[s]
+                self.members[ref].cmds[cmd.version] = cmd
             elif kind == "clock":
                 return decode_clock(data)
             elif kind == "other":
-                key, raw = data  # type: ignore[misc]
-                rid = keys.robot_of(key)
-                if rid is None or rid == self.id:
+                rid = keys.robot_of(ref)
+                if rid is None or rid in self.index:
                     return None
-                msg = decode_pose(raw, expect_id=rid)
+                msg = decode_pose(data, expect_id=rid)
                 old = self.others.get(rid)
                 if old is None or msg["seq"] >= old["seq"]:
                     self.others[rid] = msg
         except MessageError as exc:
-            if self.counters.drop(kind):
-                log.warning("robot %s dropped a %s message (%d so far): %s", self.id, kind,
-                            self.counters.dropped[kind], exc)
+            self._drop([self.members[ref]] if kind == "cmd" else None, kind, exc)
         return None
 
-    def _take_cmd(self, version: int | None) -> None:
-        """Apply the newest received command (at least ``version`` if given)."""
-        if not self.cmds:
+    def _take_cmd(self, m: Member, version: int | None, pose: np.ndarray) -> None:
+        """Apply robot ``m``'s newest received command (at least ``version`` if given)."""
+        if not m.cmds:
             return
-        v = max(self.cmds)
+        v = max(m.cmds)
         if version is not None and v < version:
             return
-        cmd = self.cmds.pop(v)
-        self.cmds = {k: c for k, c in self.cmds.items() if k > v}
-        if same_task(self.cmd, cmd):
+        cmd = m.cmds.pop(v)
+        m.cmds = {k: c for k, c in m.cmds.items() if k > v}
+        if same_task(m.cmd, cmd):
             # Sent again (a restarted coordinator) or re-versioned: keep running it, do
             # not restart it (a restarted path would start over at its first waypoint).
-            self.cmd = cmd
+            m.cmd = cmd
             return
         try:
-            self.ctrl.set_command(0, cmd, self.pose(), self.t)
+            self.ctrl.set_command(m.k, cmd, pose, self.t)
         except ValueError as exc:
-            self.counters.drop("cmd")
-            log.warning("robot %s refused a command: %s", self.id, exc)
+            self._drop([m], "cmd", f"refused: {exc}")
             return
-        self.cmd = cmd
-        self.applied += 1
-        self._follow_key(cmd.leader if cmd.law == "follow" else None)
+        m.cmd = cmd
+        m.applied += 1
+        self._follow(m, cmd.leader if cmd.law == "follow" else None)
 
-    def _advance(self, t: float, leader: dict[str, Any] | None, leader_pose: np.ndarray | None
-                 ) -> None:
-        P = self.pose()[None]
-        ok = np.array([leader_pose is not None])
-        LP = leader_pose[None] if leader_pose is not None else P
-        LV = (np.array([[leader["v"], leader["omega"]]]) if leader is not None
-              else np.zeros((1, 2)))
-        nb = None
-        if self.avoidance is not None:
-            others = [m for m in self.others.values() if m["mode"] != "lost"]
-            self.world.set_ghosts({f"ghost-{m['id']}": (m["x"], m["y"], m["theta"],
-                                                        self.spec.radius) for m in others})
-            Q = np.array([[m["x"], m["y"], m["theta"]] for m in others]).reshape(-1, 3)
-            reach = float(self.ctrl.v_max[0]) * 2 * self.avoidance.horizon + 2
-            near = np.hypot(*(Q[:, :2] - P[0, :2]).T) <= reach
-            dnear = np.hypot(*(self.discs[:, :2] - P[0, :2]).T) <= reach
-            nb = [make_neighbours(Q[near], np.array([m["v"] for m in others])[near]
-                                  if others else np.zeros(0),
-                                  np.full(int(near.sum()), self.spec.radius),
-                                  self.discs[dnear])]
+    def _inputs(self, P: np.ndarray, want: int | None, now: float | None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each robot's leader pose, velocity and presence: a hosted leader's state of
+        step k-1 (what it publishes), a remote one's pose of step ``want`` (lockstep) or
+        its latest, extrapolated to ``now`` and fresh within the timeout (real time)."""
+        LP = P.copy()
+        LV = np.zeros((len(P), 2))
+        ok = np.zeros(len(P), dtype=bool)
+        for m in self.members:
+            if m.leader is None:
+                continue
+            j = self.index.get(m.leader)
+            if j is not None:
+                LP[m.k], LV[m.k], ok[m.k] = P[j], self.vel[j], True
+                continue
+            tr = self.leaders.get(m.leader)
+            if tr is None:
+                continue
+            if now is None:
+                msg = tr.poses.get(want) if want is not None else None
+                if msg is None:
+                    continue
+                LP[m.k] = (msg["x"], msg["y"], msg["theta"])
+            else:
+                if tr.latest is None:
+                    continue
+                msg, seen = tr.latest
+                age = now - seen
+                if age > self.timeout:
+                    continue
+                LP[m.k] = unicycle_step([msg["x"], msg["y"], msg["theta"]], msg["v"],
+                                        msg["omega"], age)
+                if self.trace is not None and m.k == 0:
+                    self.trace.append(("use", msg["seq"], time.monotonic_ns()))
+            LV[m.k] = (msg["v"], msg["omega"])
+            ok[m.k] = True
+        return LP, LV, ok
+
+    def _neighbours(self, P: np.ndarray) -> list[Any]:
+        """What each hosted robot's collision cone considers: the robots outside (their
+        latest poses, also ghosts in our space so that contacts count) and the other
+        hosted robots, within reach, and the static discs."""
+        others = [m for m in self.others.values() if m["mode"] != "lost"]
+        self.world.set_ghosts({f"ghost-{m['id']}": (m["x"], m["y"], m["theta"],
+                                                    self.members[0].spec.radius)
+                               for m in others})
+        assert self.avoidance is not None
+        modes = self.ctrl.modes
+        Q = np.array([[m["x"], m["y"], m["theta"]] for m in others]).reshape(-1, 3)
+        qv = np.array([m["v"] for m in others])
+        out = []
+        for me in self.members:
+            mates = [j for j in range(len(P)) if j != me.k and modes[j] != "lost"]
+            Qi = np.r_[Q, P[mates]]
+            vi = np.r_[qv, self.vel[mates, 0]]
+            ri = np.r_[np.full(len(Q), me.spec.radius),
+                       [self.members[j].spec.radius for j in mates]]
+            reach = float(self.ctrl.v_max[me.k]) * 2 * self.avoidance.horizon + 2
+            near = np.hypot(*(Qi[:, :2] - P[me.k, :2]).T) <= reach
+            dnear = np.hypot(*(self.discs[:, :2] - P[me.k, :2]).T) <= reach
+            out.append(make_neighbours(Qi[near], vi[near], ri[near], self.discs[dnear]))
+        return out
+
+    def _advance(self, t: float, P: np.ndarray, LP: np.ndarray, LV: np.ndarray,
+                 ok: np.ndarray) -> None:
+        nb = self._neighbours(P) if self.avoidance is not None else None
         v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
         self.world.step(v, w, self.dt)
         self.vel = np.column_stack([v, w])
@@ -304,7 +417,8 @@ class RobotNode:
                 self._run_realtime(stop)
         except zenoh.ZError as exc:
             # The session went away (closed, or cut off): nothing left to drive.
-            log.warning("robot %s stops: %s", self.id, exc)
+            log.warning("host %s stops: %s", self.members[0].id, exc)
+        finally:
             self.stopped.set()
 
     def _wait(self, pred: Any, stop: threading.Event, limit: float) -> dict[str, Any] | None:
@@ -317,10 +431,10 @@ class RobotNode:
             if left <= 0:
                 return None
             try:
-                kind, data = self.inbox.get(timeout=min(left, 0.2))
+                item = self.inbox.get(timeout=min(left, 0.2))
             except queue.Empty:
                 continue
-            tick = self._handle(kind, data)
+            tick = self._handle(*item)
             if tick is not None:
                 return tick
         return None
@@ -333,14 +447,14 @@ class RobotNode:
                 tick = backlog.pop(0)
             else:
                 try:
-                    kind, data = self.inbox.get(timeout=0.2)
+                    item = self.inbox.get(timeout=0.2)
                 except queue.Empty:
                     # Before the first tick, say where we are until the coordinator hears.
                     if self.seq == 0 and time.monotonic() - last_pub > 0.2:
                         self.publish()
                         last_pub = time.monotonic()
                     continue
-                tick = self._handle(kind, data)
+                tick = self._handle(*item)
                 if tick is None:
                     continue
             if tick.get("stop"):
@@ -351,149 +465,157 @@ class RobotNode:
                 self.seq = k - 1
             self.started_lockstep = True
             if k != self.seq + 1:
-                log.warning("robot %s at seq %d got tick %d", self.id, self.seq, k)
-                self.counters.drop("clock_out_of_step")
+                self._drop(None, "clock_out_of_step", f"at seq {self.seq} got tick {k}")
                 if k <= self.seq:
                     continue
             if abs(tick["dt"] - self.dt) > 1e-12:
-                log.error("robot %s: clock dt %s differs from its own %s", self.id, tick["dt"],
-                          self.dt)
+                log.error("host %s: clock dt %s differs from its own %s", self.members[0].id,
+                          tick["dt"], self.dt)
                 self.dt = tick["dt"]
                 self.ctrl.dt = tick["dt"]
             self.t = tick["t"]
-            if self.id in tick.get("changed", {}):
-                ver = tick["changed"][self.id]
-                nxt = self._wait(lambda v=ver: bool(self.cmds) and max(self.cmds) >= v,
-                                 stop, 10.0)
-                if nxt is not None:
-                    backlog.append(nxt)
-                self._take_cmd(ver)
-            leader = None
-            if self._leader_id is not None:
-                want = k - 1
-                for _ in range(20):  # ask again now and then: a pose may predate our subscription
-                    nxt = self._wait(lambda w=want: w in self.leader_poses, stop, 0.5)
+            P = self.world.poses()
+            changed = tick.get("changed", {})
+            for m in self.members:
+                if m.id in changed:
+                    ver = changed[m.id]
+                    nxt = self._wait(lambda m=m, v=ver: bool(m.cmds) and max(m.cmds) >= v,
+                                     stop, 10.0)
                     if nxt is not None:
                         backlog.append(nxt)
-                    if want in self.leader_poses or stop.is_set():
+                    self._take_cmd(m, ver, P[m.k])
+            want = k - 1
+            for tr in list(self.leaders.values()):
+                for _ in range(20):  # ask again now and then: a pose may predate our subscription
+                    nxt = self._wait(lambda tr=tr, w=want: w in tr.poses, stop, 0.5)
+                    if nxt is not None:
+                        backlog.append(nxt)
+                    if want in tr.poses or stop.is_set():
                         break
-                    self._fetch_history()
-                leader = self.leader_poses.get(want)
-            lp = (np.array([leader["x"], leader["y"], leader["theta"]])
-                  if leader is not None else None)
-            self._advance(self.t, leader, lp)
+                    self._fetch_history(tr)
+            self._advance(self.t, P, *self._inputs(P, want, None))
             self.seq = k
             self.t = k * self.dt
             self.publish()
 
     def _run_realtime(self, stop: threading.Event) -> None:
-        """Step at ``rate``. A follower steps as soon as a fresh leader pose arrives (so
-        a pose is used within a hand-off of its arrival and a chain settles in one
-        period), its own timer stepping it only when none comes (0.5 period late at
-        most); a root steps on its timer. A step later than one period is counted."""
+        """Step at ``rate``. A lone follower (one robot in the process, led from outside)
+        steps as soon as a fresh leader pose arrives (so a pose is used within a
+        hand-off of its arrival and a chain settles in one period), its own timer
+        stepping it only when none comes (0.5 period late at most). A root, and a host
+        of several robots, keep a drift-free schedule of their own: hosts that lead
+        each other must not pull each other's rate up. A step later than one period
+        is counted."""
         period = 1.0 / self.rate
         self.dt = period
         self.ctrl.dt = period
         t0 = time.monotonic()
         nxt = t0
         last_step = -math.inf
-        used = -1  # seq of the leader pose the last step used
+        used = -1  # seq of the leader pose the last step used (a lone follower)
+        lone = self.members[0] if len(self.members) == 1 else None
         while not stop.is_set():
             fresh = False
             timeout = max(0.0, nxt - time.monotonic())
             while True:
                 try:
-                    kind, data = (self.inbox.get(timeout=timeout) if timeout > 0
-                                  else self.inbox.get_nowait())
+                    item = (self.inbox.get(timeout=timeout) if timeout > 0
+                            else self.inbox.get_nowait())
                 except queue.Empty:
                     break
                 timeout = 0.0
-                tick = self._handle(kind, data)
+                tick = self._handle(*item)
                 if tick is not None and tick.get("stop"):
                     return
-                if kind == "lpose" and self.leader_latest is not None and \
-                        self.leader_latest[0]["seq"] != used:
-                    fresh = True
+                if item[0] == "lpose" and lone is not None and lone.leader == item[1]:
+                    tr = self.leaders.get(item[1])
+                    fresh = fresh or (tr is not None and tr.latest is not None
+                                      and tr.latest[0]["seq"] != used)
             now = time.monotonic()
             if not (now >= nxt or (fresh and now - last_step >= 0.5 * period)):
                 continue
             if now - nxt > period:
                 self.late += 1
-            self._take_cmd(None)
+            P = self.world.poses()
+            for m in self.members:
+                self._take_cmd(m, None, P[m.k])
             self.t = now - t0
-            leader, lp = None, None
-            if self.leader_latest is not None:
-                msg, seen = self.leader_latest
-                age = now - seen
-                if age <= self.timeout:
-                    leader = msg
-                    used = msg["seq"]
-                    if self.trace is not None:
-                        self.trace.append(("use", msg["seq"], time.monotonic_ns()))
-                    lp = unicycle_step([msg["x"], msg["y"], msg["theta"]], msg["v"],
-                                       msg["omega"], age)
-            self._advance(self.t, leader, lp)
+            LP, LV, ok = self._inputs(P, None, now)
+            if lone is not None and ok[0] and lone.leader in self.leaders:
+                latest = self.leaders[lone.leader].latest
+                used = -1 if latest is None else latest[0]["seq"]
+            self._advance(self.t, P, LP, LV, ok)
             self.seq += 1
             self.publish()
             last_step = now
-            if self._leader_id is not None:
+            if lone is not None and lone.leader is not None and lone.leader in self.leaders:
                 # Led: the leader's next pose should trigger the next step; the timer
                 # only covers a pose that does not come.
                 nxt = now + 1.5 * period
             else:
-                nxt += period  # a root keeps its own drift-free schedule
+                nxt += period
                 if nxt < now - period:
                     nxt = now  # fell far behind (a stop, a stall): start again from now
 
     def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
-        if self._leader_sub is not None:
-            self._leader_sub.undeclare()
-        self._history_q.undeclare()
-        self._stats_q.undeclare()
-        self.token.undeclare()
-        self.pub.undeclare()
+        for d in self._decls:
+            d.undeclare()
+        for tr in self.leaders.values():
+            tr.sub.undeclare()
+        self.leaders.clear()
+        for tok in self.tokens:
+            tok.undeclare()
+        for m in self.members:
+            m.pub.undeclare()
+
+
+class RobotNode(Host):
+    """A host of one robot (the process is the component): the one-robot view."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec,
+                 **kwargs: Any) -> None:
+        super().__init__(session, fleet, [spec], **kwargs)
+        self.spec = spec
+        self.id = spec.id
+
+    @property
+    def cmd(self) -> Command | None:
+        return self.members[0].cmd
+
+    @property
+    def counters(self) -> Counters:
+        """Everything this robot dropped, by reason."""
+        st = self.stats(self.members[0])
+        return Counters(dropped=st["dropped"])
+
+    def pose(self) -> np.ndarray:
+        return self.world.poses()[0]
 
 
 def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec], dt: float = 0.05,
          clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
-         mode: str = "kinematic", avoidance: AvoidanceParams | None = None,
+         mode: str = "kinematic", substeps: int = 4, avoidance: AvoidanceParams | None = None,
          circles: Any = None, segments: Any = None,
          stop: threading.Event | None = None) -> int:
     """Run robots until the coordinator says stop (or ``stop`` is set).
 
-    One spec: one robot, the process is the component. Several: they share this
-    process and one session (a thread each), each still its own component on the wire
-    (own keys, own liveliness token) - for hundreds of robots on one machine, where a
-    process per robot costs more in wake-ups and memory than the robots do.
+    One spec: one robot, the process is the component. Several: one :class:`Host`
+    steps them together on one session, each still its own component on the wire.
     """
     stop = stop or threading.Event()
     trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
     with zenoh.open(config) as session:
-        nodes = [RobotNode(session, fleet, spec, dt=dt, clock=clock, rate=rate,
-                           timeout=timeout, mode=mode, avoidance=avoidance, circles=circles,
-                           segments=segments) for spec in specs]
-        if trace and len(nodes) == 1:
-            nodes[0].trace = []
-        threads = [threading.Thread(target=n.run, args=(stop,), name=f"robot-{n.id}")
-                   for n in nodes[1:]]
+        host = Host(session, fleet, specs, dt=dt, clock=clock, rate=rate, timeout=timeout,
+                    mode=mode, substeps=substeps, avoidance=avoidance, circles=circles,
+                    segments=segments)
+        if trace:
+            host.trace = []
         try:
-            for th in threads:
-                th.start()
-            nodes[0].run(stop)
-            if len(nodes) > 1:
-                # The coordinator's stop tick ends every node; a signal sets ``stop``.
-                for th in threads:
-                    while th.is_alive() and not stop.is_set():
-                        th.join(0.2)
+            host.run(stop)
         finally:
             stop.set()
-            for th in threads:
-                th.join(10)
-            for n in nodes:
-                n.close()
-            if trace and nodes[0].trace is not None:
+            host.close()
+            if trace and host.trace is not None:
                 with open(trace, "w") as fh:
-                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in nodes[0].trace)
+                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in host.trace)
     return 0

@@ -6,6 +6,7 @@ import threading
 from typing import Any
 
 import numpy as np
+import pytest
 
 from formation_lib.engine import simulate
 from formation_lib.scenario import parse_scenario
@@ -41,19 +42,21 @@ horizon = 3.0
 """
 
 
-def test_head_on_swap_over_zenoh_keeps_clear_and_matches_the_engine() -> None:
+@pytest.mark.parametrize("hosts", [0, 1])
+def test_head_on_swap_over_zenoh_keeps_clear_and_matches_the_engine(hosts: int) -> None:
+    # hosts=1: both robots in one host, each other's neighbours from the host's own state.
     sc = parse_scenario(SWAP)
     steps = 500
     ref = simulate(sc.setup, "pymunk")
     poses: dict[str, dict[int, tuple[float, float]]] = {"A": {}, "B": {}}
-    with hub() as h, fleet(h, sc, "swap") as (coord, nodes, stop):
+    with hub() as h, fleet(h, sc, f"swap{hosts}", hosts=hosts) as (coord, nodes, stop):
         w = h.open()
 
         def on_pose(s: Any) -> None:
             m = unpack(s.payload.to_bytes())
             poses[m["id"]][m["seq"]] = (m["x"], m["y"])
 
-        sub = w.declare_subscriber(keys.all_poses("swap"), on_pose)
+        sub = w.declare_subscriber(keys.all_poses(f"swap{hosts}"), on_pose)
         assert coord.run(stop, steps=steps)
         final = {n.id: n.pose().copy() for n in nodes}
         sub.undeclare()

@@ -15,11 +15,16 @@ from .zfix import fleet, hub
 EX = Path(__file__).resolve().parents[2] / "examples"
 
 
-@pytest.mark.parametrize("name,steps", [("ex1_line_init", 400), ("ex3_mobile_line_dp", 300)])
-def test_lockstep_equals_the_engine(name: str, steps: int) -> None:
+@pytest.mark.parametrize("name,steps,hosts", [
+    ("ex1_line_init", 400, 0), ("ex3_mobile_line_dp", 300, 0),
+    # Batch hosts: all robots in one (every leader at hand), and a chain dealt out over
+    # two, so that every link crosses between hosts.
+    ("ex1_line_init", 400, 1), ("ex3_mobile_line_dp", 300, 2)])
+def test_lockstep_equals_the_engine(name: str, steps: int, hosts: int) -> None:
     sc = load_scenario(EX / f"{name}.toml")
     ref = simulate(sc.setup, "pymunk")
-    with hub() as h, fleet(h, sc, f"lock-{name.replace('_', '-')}") as (coord, nodes, stop):
+    fl = f"lock-{name.replace('_', '-')}-{hosts}"
+    with hub() as h, fleet(h, sc, fl, hosts=hosts) as (coord, nodes, stop):
         assert coord.run(stop, steps=steps)
         got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
         dropped = {n.id: dict(n.counters.dropped) for n in nodes}

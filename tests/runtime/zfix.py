@@ -12,7 +12,7 @@ import zenoh
 from formation_lib.scenario import Scenario
 from services.coordinator import Coordinator
 from services.procs import free_port
-from services.robot import RobotNode
+from services.robot import Counters, Host, RobotNode
 from services.zconf import zenoh_config
 
 
@@ -44,20 +44,55 @@ def hub() -> Iterator[Hub]:
         h.close()
 
 
+class Hosted:
+    """One robot of a :class:`~services.robot.Host`, seen like a :class:`RobotNode`."""
+
+    def __init__(self, host: Host, k: int) -> None:
+        self.host, self.k, self.id = host, k, host.members[k].id
+
+    @property
+    def seq(self) -> int:
+        return self.host.seq
+
+    @property
+    def cmd(self) -> Any:
+        return self.host.members[self.k].cmd
+
+    @property
+    def counters(self) -> Any:
+        return Counters(dropped=self.host.stats(self.host.members[self.k])["dropped"])
+
+    def pose(self) -> Any:
+        return self.host.poses()[self.k]
+
+
 @contextmanager
-def fleet(h: Hub, scenario: Scenario, fleet_name: str, **coord_kw: Any) -> Iterator[
-        tuple[Coordinator, list[RobotNode], threading.Event]]:
-    """A coordinator (caller runs it) and one thread per robot, each with its own session."""
+def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0, **coord_kw: Any
+          ) -> Iterator[tuple[Coordinator, list[Any], threading.Event]]:
+    """A coordinator (caller runs it) and one thread per robot, each with its own session;
+    with ``hosts``: the robots dealt out round-robin over that many hosts (a thread and a
+    session each), so that leaders and followers sit in different hosts."""
     stop = threading.Event()
-    nodes = []
-    threads = []
-    for spec in scenario.setup.robots:
-        node = RobotNode(h.open(), fleet_name, spec, dt=scenario.setup.dt,
-                         mode=scenario.setup.mode, avoidance=scenario.setup.avoidance,
-                         circles=scenario.setup.circles, segments=scenario.setup.segments)
-        nodes.append(node)
-        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        threads.append(th)
+    su = scenario.setup
+    kw: dict[str, Any] = {"dt": su.dt, "mode": su.mode, "substeps": su.substeps,
+                          "avoidance": su.avoidance, "circles": su.circles,
+                          "segments": su.segments}
+    runners: list[Any] = []
+    nodes: list[Any] = []
+    if hosts:
+        groups = [su.robots[g::hosts] for g in range(hosts)]
+        for g in groups:
+            host = Host(h.open(), fleet_name, g, **kw)
+            runners.append(host)
+            nodes += [Hosted(host, k) for k in range(len(g))]
+        order = {r.id: i for i, r in enumerate(su.robots)}
+        nodes.sort(key=lambda n: order[n.id])
+    else:
+        for spec in su.robots:
+            node = RobotNode(h.open(), fleet_name, spec, **kw)
+            runners.append(node)
+            nodes.append(node)
+    threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in runners]
     coord = Coordinator(h.open(), fleet_name, scenario, **coord_kw)
     for th in threads:
         th.start()
@@ -67,6 +102,6 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, **coord_kw: Any) -> Itera
         stop.set()
         for th in threads:
             th.join(timeout=5)
-        for n in nodes:
-            n.close()
+        for r in runners:
+            r.close()
         coord.close()
