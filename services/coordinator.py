@@ -120,6 +120,7 @@ class Coordinator:
         self.state = None if state is None else Path(state)
         self.restored = False
         self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
+        self._stirred = True  # something other than a pose came in since the barrier looked
         self._saved_at = 0.0
         self._logged = 0
         self.t0 = time.monotonic()
@@ -224,6 +225,7 @@ class Coordinator:
         self._logged = len(self.director.log)
 
     def push(self, ch: Changes) -> None:
+        self._stirred = True
         for rid in ch.removed:
             self.removed.add(rid)
         for rid, cmd in ch.commands.items():
@@ -236,6 +238,8 @@ class Coordinator:
 
     # ----------------------------------------------------------------- inbox
     def handle(self, kind: str, item: Any) -> None:
+        if kind != "pose":
+            self._stirred = True  # membership may have changed: the barrier looks again
         if kind == "pose":
             key, data = item
             rid = keys.robot_of(key)
@@ -260,6 +264,7 @@ class Coordinator:
             if msg["id"] in self.hung and msg["id"] in self.alive:
                 # It hung and was removed; it speaks again: a new member.
                 self.hung.discard(msg["id"])
+                self._stirred = True
                 self.event("rejoined", robot=msg["id"])
                 self.attach(msg["id"])
         elif kind == "alive":
@@ -568,10 +573,16 @@ class Coordinator:
     def _barrier(self, seq: int, stop: threading.Event) -> bool:
         end = time.monotonic() + self.barrier_timeout
         ask_at = time.monotonic() + 1.0
+        need: list[str] = []
+        self._stirred = True
         while not stop.is_set():
             have = self.by_seq.get(seq, {})
-            need = [r for r in self.live() if self.joined_at.get(r, -1) < seq]
-            if all(r in have for r in need):
+            # Who must answer changes only with membership (a join, a loss, a query):
+            # with N robots, working it out again on every pose would cost O(N^2) a step.
+            if self._stirred:
+                need = [r for r in self.live() if self.joined_at.get(r, -1) < seq]
+                self._stirred = False
+            if len(have) >= len(need) and all(r in have for r in need):
                 return True
             if time.monotonic() > ask_at:
                 self._recover([r for r in need if r not in have])
