@@ -11,6 +11,8 @@ opens a session.
 from __future__ import annotations
 
 import statistics
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -223,9 +225,16 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     cpu1 = [cpu_seconds(p.pid) for p in rs]
     err = max((abs(e["range_error"]) for e in tel[-1]["edges"]), default=float("nan"))
     sub.undeclare()
-    stop([coord])  # it runs until told (SIGTERM: it tells the robots to stop too)
+    stop([coord], timeout=30)  # it runs until told (SIGTERM: it tells the robots to stop too)
+    # A starved machine can lose the coordinator's stop (or kill it before it is sent):
+    # what is still running then gets its own SIGTERM.
+    end = time.monotonic() + 30
     for r in rs:
-        r.wait(30)
+        try:
+            r.wait(max(0.1, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    stop(rs)
     steps = sum(st1[r]["seq"] - st0[r]["seq"] for r in st1 if r in st0)
     late = sum(st1[r]["late"] - st0[r]["late"] for r in st1 if r in st0)
     return {"steps": steps, "late": late, "miss_pct": 100.0 * late / max(1, steps),
@@ -296,6 +305,7 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                               "floor_p99": statistics.median(x[1] for x in floors),
                               "p50": statistics.median(x[0] for x in runs),
                               "p99": statistics.median(x[1] for x in runs)}
+            _progress(f"latency: {res['latency']}")
             res["lockstep"] = []
             for n in ([2, 4] if quick else [2, 10, 30, 100]):
                 steps = 60 if quick else max(100, min(600, 6000 // n))
@@ -305,14 +315,21 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                 hs = statistics.median(lockstep_rate(site, n, steps, hosts=2)
                                        for _ in range(repeats))
                 res["lockstep"].append({"n": n, "skeleton": sk, "runtime": rt, "hosted": hs})
+                _progress(f"lockstep N={n}: skeleton {sk:.1f}, runtime {rt:.1f}, 2 hosts {hs:.1f}")
             n_rt = 4 if quick else 100
             res["realtime"] = realtime_scale(site, n_rt, 3 if quick else 60)
             res["realtime"]["n"] = n_rt
+            _progress(f"real time, {n_rt} processes: {res['realtime']}")
             res["realtime_hosted"] = realtime_scale(site, n_rt, 3 if quick else 60, hosts=2)
             res["footprint"] = footprint(site)
         finally:
             site.close()
     return res
+
+
+def _progress(line: str) -> None:
+    """Each figure as it is measured (stderr): a long run that fails late keeps them."""
+    print(f"[bench] {line}", file=sys.stderr, flush=True)
 
 
 __all__ = ["run", "scenario", "POSE_BYTES"]

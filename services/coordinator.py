@@ -312,13 +312,18 @@ class Coordinator:
         except (FormationError, ParameterError) as exc:
             self.event("error", message=f"could not remove lost robot {rid!r}: {exc}")
 
-    def drain(self, timeout: float) -> None:
+    def drain(self, timeout: float, budget: float = 0.05) -> None:
+        """Handle what has come in, waiting up to ``timeout`` for the first item; return
+        after ``budget`` seconds even if more keeps coming (an overloaded machine can
+        queue poses faster than they are handled: the loop must still see a stop and
+        take its steps)."""
         try:
             kind, item = self.inbox.get(timeout=timeout)
         except queue.Empty:
             return
         self.handle(kind, item)
-        while True:
+        end = time.monotonic() + budget
+        while time.monotonic() < end:
             try:
                 kind, item = self.inbox.get_nowait()
             except queue.Empty:

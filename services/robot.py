@@ -531,6 +531,8 @@ class Host:
                     tr = self.leaders.get(item[1])
                     fresh = fresh or (tr is not None and tr.latest is not None
                                       and tr.latest[0]["seq"] != used)
+                if time.monotonic() >= nxt:
+                    break  # a step is due: what keeps coming (a storm) waits for after it
             now = time.monotonic()
             if not (now >= nxt or (fresh and now - last_step >= 0.5 * period)):
                 continue

@@ -67,7 +67,8 @@ class Hosted:
 
 
 @contextmanager
-def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0, **coord_kw: Any
+def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
+          robot_kw: dict[str, Any] | None = None, **coord_kw: Any
           ) -> Iterator[tuple[Coordinator, list[Any], threading.Event]]:
     """A coordinator (caller runs it) and one thread per robot, each with its own session;
     with ``hosts``: the robots dealt out round-robin over that many hosts (a thread and a
@@ -76,7 +77,7 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0, **coord_k
     su = scenario.setup
     kw: dict[str, Any] = {"dt": su.dt, "mode": su.mode, "substeps": su.substeps,
                           "avoidance": su.avoidance, "circles": su.circles,
-                          "segments": su.segments}
+                          "segments": su.segments, **(robot_kw or {})}
     runners: list[Any] = []
     nodes: list[Any] = []
     if hosts:
