@@ -83,7 +83,8 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                   [(x["n"], x["skeleton"], x["runtime"], x["runtime"] / x["skeleton"],
                     x["hosted"], x["hosted"] / x["skeleton"]) for x in r["lockstep"]]),
            "", "(\"2 host processes\": `formation robot --id r0,r2,...` - the same robots, "
-           "each its own component on the wire, shared out over two processes.)"]
+           "each its own component on the wire, shared out over two processes that "
+           "each step their robots together.)"]
     rt, rh = r["realtime"], r["realtime_hosted"]
     out += ["", f"**Real time at scale**: {rt['n']} robots at 20 Hz, measured window after a "
             "5 s settle (misses: steps taken more than one period after they were due):", "",
