@@ -65,3 +65,14 @@ def test_four_robots_in_one_process_equal_the_engine(tmp_path: Path) -> None:
         m = last[rid]
         got = np.array([m["x"], m["y"], m["theta"]])
         np.testing.assert_allclose(got[:2], ref.poses[steps, k, :2], atol=1e-9)
+
+
+def test_the_robot_command_refuses_bad_id_lists_before_it_opens_a_session() -> None:
+    # No --connect, no router: an answer with exit code 2 means it never needed one.
+    for ids, why in (("r1,r1", "names a robot twice"), ("r1,*", "bad id '*'"),
+                     (",", "give --id")):
+        proc = subprocess.run([sys.executable, "-m", "services.cli", "robot", "--id", ids,
+                               "--scenario", str(SCENARIO)], capture_output=True, text=True,
+                              timeout=60)
+        assert proc.returncode == 2, (ids, proc.stderr)
+        assert why in proc.stderr, proc.stderr
