@@ -3,7 +3,8 @@
 A follower keeping its slot by deviated pursuit: decode the leader's pose (msgpack +
 checks), run the law and the tracker (``FleetController`` for one robot), step its
 pymunk body, encode its own pose. The raw parts: ``msgpack`` pack/unpack of the same
-map, one pymunk ``Space.step`` of one body, the law alone.
+map, one pymunk ``Space.step`` of one body, the law alone. And the law and body step of
+50 robots in one host (one call for all), per robot.
 """
 
 from __future__ import annotations
@@ -63,6 +64,26 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
         state["t"] += 0.05
         encode_pose("r1", 11, state["t"], world.poses()[0], float(v[0]), float(w[0]), "keep")
 
+    # A host of 50 followers (each behind the one ahead): the same law and body step, one
+    # call for all - per robot.
+    H = 50
+    hctrl = FleetController(H, TrackerParams(v_max=2.0), 0.05)
+    for i in range(H):
+        hctrl.set_command(i, Command(version=1, law="follow", leader="r0", range=1.0,
+                                     angle=0.3, params={"init": "none", "keep": "pursuit"}),
+                          np.array([-1.0 * i, 0.0, 0.0]), 0.0)
+    hworld = World([(-1.0 * i, 0.0, 0.0) for i in range(H)], BodyParams(radius=0.25, mass=10.0))
+    hvel = np.zeros((H, 2))
+    hok = np.ones(H, dtype=bool)
+
+    def host() -> None:
+        P = hworld.poses()
+        LP = np.roll(P, 1, axis=0)
+        LV = np.roll(hvel, 1, axis=0)
+        v, w = hctrl.step(state["t"], P, hvel, LP, LV, hok)
+        hworld.step(v, w, 0.05)
+        hvel[:, 0], hvel[:, 1] = v, w
+
     space = pymunk.Space()
     body = pymunk.Body(10.0, 1.0)
     space.add(body, pymunk.Circle(body, 0.25))
@@ -77,5 +98,9 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
         "raw msgpack.packb": lambda: msgpack.packb(obj),
         "raw pymunk Space.step, one body": lambda: space.step(0.0125),
     }
-    return {name: median_of(lambda f=f: _per_call(f, n), repeats)[0]
-            for name, f in parts.items()}
+    out = {name: median_of(lambda f=f: _per_call(f, n), repeats)[0]
+           for name, f in parts.items()}
+    per_robot = median_of(lambda: _per_call(host, max(200, n // 20)), repeats)[0] / H
+    rows = list(out.items())
+    rows.insert(5, (f"law + body step, {H} robots in one host (per robot)", per_robot))
+    return dict(rows)
