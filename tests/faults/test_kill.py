@@ -68,3 +68,36 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
     report[f"sigkill_leader_{clock}"] = {
         "lost_event_s": round(lost[0] - killed, 4), "new_command_s": round(cmd[0] - killed, 4),
         "final_range_error_m": rng, "final_angle_error_rad": ang, "seq_gaps": gaps}
+
+
+def test_sigkill_a_host_of_two_robots(tmp_path: Path, report: dict) -> None:
+    # The compose chain r1 <- r2 <- r3 <- r4 dealt over two hosts, so every link crosses
+    # between them; killing host B takes r2 and r4 at once (both tokens vanish).
+    mcap = tmp_path / "run.mcap"
+    with cluster(tmp_path) as c:
+        c.spawn("logger", "logger", "--out", str(mcap))
+        c.spawn("hostA", "robot", "--id", "r1,r3", "--scenario", SCENARIO)
+        c.spawn("hostB", "robot", "--id", "r2,r4", "--scenario", SCENARIO)
+        c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--steps", "600",
+                "--rtf", "4")
+        c.wait_for(lambda: c.seq.get("r3", 0) >= 120, 60, "r3 at step 120")
+        killed = c.signal("hostB", signal.SIGKILL)
+        for r in ("r2", "r4"):
+            c.wait_for(lambda r=r: c.event("lost", after=killed, robot=r), 10, f"lost {r}")
+        cmd = c.wait_for(lambda: c.cmd_for("r3", after=killed), 10, "a new command for r3")
+        assert cmd[1]["leader"] == "r1", cmd
+        rc = c.wait_exit("coordinator", 120)
+        assert rc == 0, c.log("coordinator")[-3000:]
+        assert c.wait_exit("hostA", 20) == 0, c.log("hostA")[-2000:]
+        c.signal("logger", signal.SIGTERM)
+        assert c.wait_exit("logger", 20) == 0
+    rec = read_recording(mcap)
+    assert sorted(rec.graph.ids) == ["r1", "r3"]
+    rng, ang = _final_errors(rec, ["r1", "r3"])
+    assert rng < 0.05 and ang < math.radians(3), (rng, ang)
+    gaps = {r: seq_gaps([k for k in range(len(rec.t))
+                         if np.isfinite(rec.poses[k, rec.ids.index(r), 0])])
+            for r in ("r1", "r3")}
+    assert not any(gaps.values()), gaps
+    report["sigkill_host_lockstep"] = {"new_command_s": round(cmd[0] - killed, 4),
+                                       "final_range_error_m": rng, "seq_gaps": gaps}
