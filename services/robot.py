@@ -162,13 +162,16 @@ class Host:
         self.trace: list[tuple[str, int, int]] | None = None
         self.stopped = threading.Event()
         self.started_lockstep = False
-        # express: a pose is small and wanted now; do not wait to batch it. In lockstep
-        # a lost pose stalls everyone, so block rather than drop under congestion; in
-        # real time a late pose is worth less than the next one, so drop.
+        # express: a lone robot's pose is small and wanted now; do not wait to batch it.
+        # A host publishes all its robots' poses back to back: batched, they leave in a
+        # few network writes instead of one each (at 100 robots in two hosts, 157 against
+        # 118 lockstep steps/s, back to back). In lockstep a lost pose stalls everyone, so
+        # block rather than drop under congestion; in real time a late pose is worth less
+        # than the next one, so drop.
         cc = (zenoh.CongestionControl.BLOCK if clock == "lockstep"
               else zenoh.CongestionControl.DROP)
         self.members = [Member(k, s, session.declare_publisher(
-            keys.pose(fleet, s.id), express=True, congestion_control=cc))
+            keys.pose(fleet, s.id), express=len(specs) == 1, congestion_control=cc))
             for k, s in enumerate(specs)]
         self._decls: list[Any] = []
         put = self.inbox.put
