@@ -210,15 +210,14 @@ class Host:
         if leader is None or leader in self.index:
             return  # none, or hosted here: its state is at hand
         tr = self.leaders.get(leader)
+        new = tr is None
         if tr is None:
-            tr = Leader(leader, self.session.declare_subscriber(
+            tr = self.leaders[leader] = Leader(leader, self.session.declare_subscriber(
                 keys.pose(self.fleet, leader),
                 lambda s, r=leader: self.inbox.put(("lpose", r, s.payload.to_bytes()))))
-            self.leaders[leader] = tr
-            tr.followers.add(m.k)
+        tr.followers.add(m.k)  # before the history: what it drops counts against m
+        if new:
             self._fetch_history(tr)
-        else:
-            tr.followers.add(m.k)
 
     def poses(self) -> np.ndarray:
         return self.world.poses()
@@ -240,15 +239,19 @@ class Host:
         with query:
             query.reply(query.key_expr, pack(body))
 
-    def stats(self, m: Member) -> dict[str, Any]:
-        """What robot ``m`` dropped, by reason, its step and its command's version."""
+    def counters_of(self, m: Member) -> Counters:
+        """Everything robot ``m`` dropped: its own and what every hosted robot received."""
         dropped = dict(self.shared.dropped)
         for why, n in m.counters.dropped.items():
             dropped[why] = dropped.get(why, 0) + n
+        return Counters(dropped=dropped)
+
+    def stats(self, m: Member) -> dict[str, Any]:
+        """What robot ``m`` dropped, by reason, its step and its command's version."""
         return {"id": m.id, "seq": self.seq, "t": self.t, "mode": self.ctrl.modes[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
-                "dropped": dropped}
+                "dropped": self.counters_of(m).dropped}
 
     def _drop(self, who: Sequence[Member] | None, why: str, detail: object) -> None:
         """Count a dropped message against ``who`` (None: every hosted robot got it)."""
@@ -358,7 +361,7 @@ class Host:
             if tr is None:
                 continue
             if now is None:
-                msg = tr.poses.get(want) if want is not None else None
+                msg = tr.poses.get(want)
                 if msg is None:
                     continue
                 LP[m.k] = (msg["x"], msg["y"], msg["theta"])
@@ -394,8 +397,7 @@ class Host:
             mates = [j for j in range(len(P)) if j != me.k and modes[j] != "lost"]
             Qi = np.r_[Q, P[mates]]
             vi = np.r_[qv, self.vel[mates, 0]]
-            ri = np.r_[np.full(len(Q), me.spec.radius),
-                       [self.members[j].spec.radius for j in mates]]
+            ri = np.r_[np.full(len(Q), self.ctrl.radius[me.k]), self.ctrl.radius[mates]]
             reach = float(self.ctrl.v_max[me.k]) * 2 * self.avoidance.horizon + 2
             near = np.hypot(*(Qi[:, :2] - P[me.k, :2]).T) <= reach
             dnear = np.hypot(*(self.discs[:, :2] - P[me.k, :2]).T) <= reach
@@ -517,6 +519,10 @@ class Host:
         last_step = -math.inf
         used = -1  # seq of the leader pose the last step used (a lone follower)
         lone = self.members[0] if len(self.members) == 1 else None
+
+        def lone_leader() -> Leader | None:
+            # A lone follower's remote leader (its trigger), None for anyone else.
+            return None if lone is None or lone.leader is None else self.leaders.get(lone.leader)
         while not stop.is_set():
             fresh = False
             timeout = max(0.0, nxt - time.monotonic())
@@ -530,10 +536,9 @@ class Host:
                 tick = self._handle(*item)
                 if tick is not None and tick.get("stop"):
                     return
-                if item[0] == "lpose" and lone is not None and lone.leader == item[1]:
-                    tr = self.leaders.get(item[1])
-                    fresh = fresh or (tr is not None and tr.latest is not None
-                                      and tr.latest[0]["seq"] != used)
+                tr = lone_leader() if item[0] == "lpose" else None
+                if tr is not None and tr.id == item[1] and tr.latest is not None:
+                    fresh = fresh or tr.latest[0]["seq"] != used
                 if time.monotonic() >= nxt:
                     break  # a step is due: what keeps coming (a storm) waits for after it
             now = time.monotonic()
@@ -546,14 +551,14 @@ class Host:
                 self._take_cmd(m, None, P[m.k])
             self.t = now - t0
             LP, LV, ok = self._inputs(P, None, now)
-            if lone is not None and ok[0] and lone.leader in self.leaders:
-                latest = self.leaders[lone.leader].latest
-                used = -1 if latest is None else latest[0]["seq"]
+            tr = lone_leader()
+            if tr is not None and ok[0] and tr.latest is not None:
+                used = tr.latest[0]["seq"]
             self._advance(self.t, P, LP, LV, ok)
             self.seq += 1
             self.publish()
             last_step = now
-            if lone is not None and lone.leader is not None and lone.leader in self.leaders:
+            if lone_leader() is not None:
                 # Led: the leader's next pose should trigger the next step; the timer
                 # only covers a pose that does not come.
                 nxt = now + 1.5 * period
@@ -590,8 +595,7 @@ class RobotNode(Host):
     @property
     def counters(self) -> Counters:
         """Everything this robot dropped, by reason."""
-        st = self.stats(self.members[0])
-        return Counters(dropped=st["dropped"])
+        return self.counters_of(self.members[0])
 
     def pose(self) -> np.ndarray:
         return self.world.poses()[0]

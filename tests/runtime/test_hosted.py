@@ -78,8 +78,11 @@ def test_hosted_real_time_chain_keeps_its_slots_and_each_robot_answers_for_itsel
         runner = threading.Thread(target=coord.run, args=(stop,), kwargs={"steps": 80},
                                   daemon=True)
         runner.start()
-        stats = _until(lambda: (lambda st: st if all(x and x["seq"] >= 40 for x in st) else None)(
-            [robot_stats(obs, "hrt", f"r{k}") for k in range(6)]), 30, "40 steps")
+        def all_past_40() -> list[Any] | None:
+            st = [robot_stats(obs, "hrt", f"r{k}") for k in range(6)]
+            return st if all(x and x["seq"] >= 40 for x in st) else None
+
+        stats = _until(all_past_40, 30, "40 steps")
         runner.join(30)
         sub.undeclare()
     assert [st["id"] for st in stats] == [f"r{k}" for k in range(6)]
@@ -116,8 +119,11 @@ def test_a_bad_command_counts_against_its_own_robot_only() -> None:
                 assert cv.wait_for(lambda: len(up) == 3, 10), up
             for junk in (b"\xc1", b"\x93\x01\x02\x03", b'{"law": "fly"}'):
                 obs.put(keys.cmd("hbad", "B"), junk)
-            st = _until(lambda: (lambda x: x if x and x["dropped"].get("cmd", 0) >= 3
-                                 else None)(robot_stats(obs, "hbad", "B")), 20, "B's drops")
+            def b_dropped_3() -> dict[str, Any] | None:
+                st = robot_stats(obs, "hbad", "B")
+                return st if st and st["dropped"].get("cmd", 0) >= 3 else None
+
+            st = _until(b_dropped_3, 20, "B's drops")
             assert st["id"] == "B" and st["dropped"] == {"cmd": 3}
             for r in "AC":
                 other = robot_stats(obs, "hbad", r)

@@ -12,7 +12,7 @@ import zenoh
 from formation_lib.scenario import Scenario
 from services.coordinator import Coordinator
 from services.procs import free_port
-from services.robot import Counters, Host, RobotNode
+from services.robot import Host, RobotNode
 from services.zconf import zenoh_config
 
 
@@ -60,7 +60,7 @@ class Hosted:
 
     @property
     def counters(self) -> Any:
-        return Counters(dropped=self.host.stats(self.host.members[self.k])["dropped"])
+        return self.host.counters_of(self.host.members[self.k])
 
     def pose(self) -> Any:
         return self.host.poses()[self.k]
