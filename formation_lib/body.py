@@ -113,6 +113,7 @@ class World:
         self.params: list[BodyParams] = []
         self.contacts = 0
         self.contact_pairs: dict[tuple[str, str], int] = {}
+        self._poses: NDArray[np.float64] | None = None  # until the bodies move again
         self._names: dict[pymunk.Shape, str] = {}
         self.space.on_collision(_ROBOT, _ROBOT, begin=self._begin)
         self.space.on_collision(_ROBOT, _OBSTACLE, begin=self._begin)
@@ -175,6 +176,7 @@ class World:
         self.bodies.append(b)
         self.controls.append(ctrl)
         self.params.append(bp)
+        self._poses = None
         return k
 
     def set_ghosts(self, ghosts: dict[str, tuple[float, float, float, float]]) -> None:
@@ -209,13 +211,17 @@ class World:
             self.space.remove(c)
         self.space.remove(*b.shapes, b)
         self.space.remove(self.controls[k])
+        self._poses = None
 
     def poses(self) -> NDArray[np.float64]:
-        """``(N, 3)`` poses, heading wrapped."""
-        out = np.array([(*b.position, b.angle) for b in self.bodies],
-                       dtype=float).reshape(-1, 3)
-        out[:, 2] = wrap(out[:, 2])
-        return out
+        """``(N, 3)`` poses, heading wrapped (a copy: read once per step, however often
+        it is asked for - a robot process asks before and after every step)."""
+        if self._poses is None:
+            out = np.array([(*b.position, b.angle) for b in self.bodies],
+                           dtype=float).reshape(-1, 3)
+            out[:, 2] = wrap(out[:, 2])
+            self._poses = out
+        return self._poses.copy()
 
     def velocities(self) -> NDArray[np.float64]:
         """``(N, 2)`` forward speed and turn rate of each body."""
@@ -230,6 +236,7 @@ class World:
         """Drive every (active) robot at ``(v, omega)`` for ``dt`` seconds."""
         va = np.asarray(v, dtype=float)
         wa = np.asarray(omega, dtype=float)
+        self._poses = None
         idx = list(range(len(self.bodies)) if active is None else active)
         h = dt / self.substeps
         if self.mode == "kinematic":
