@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["wrap", "angle_diff"]
+__all__ = ["wrap", "wrap1", "angle_diff"]
 
 _TWO_PI = 2.0 * math.pi
 
@@ -25,7 +25,7 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
         # A robot process wraps one angle at a time, where numpy's per-call cost is
         # ten times the maths: the same IEEE operations in Python floats (round() is
         # half-to-even like np.rint), so both paths give the same bits.
-        return np.array([_wrap1(x) for x in a.ravel().tolist()]).reshape(a.shape)
+        return np.array([wrap1(x) for x in a.ravel().tolist()]).reshape(a.shape)
     # Rounding is several times faster than np.mod on large arrays (np.rint: the
     # ufunc itself, without np.round's wrapper); -pi (and the rounding's other
     # edge) map to +pi so that the interval is (-pi, pi].
@@ -36,7 +36,14 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
 _SMALL = 4
 
 
-def _wrap1(x: float) -> float:
+def wrap1(x: float) -> float:
+    """:func:`wrap` of one Python float (the same bits as :func:`wrap`).
+
+    Examples
+    --------
+    >>> wrap1(-math.pi) == math.pi
+    True
+    """
     w = x - _TWO_PI * round(x / _TWO_PI) if math.isfinite(x) else math.nan
     return w + _TWO_PI if w <= -math.pi else (w - _TWO_PI if w > math.pi else w)
 

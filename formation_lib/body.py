@@ -29,14 +29,17 @@ import numpy as np
 import pymunk
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap
+from .angles import wrap, wrap1
 from .errors import ParameterError
-from .kinematics import chord_velocity
+from .kinematics import chord_velocity, chord_velocity1
 
 __all__ = ["BodyParams", "World"]
 
 _ROBOT = 1
 _OBSTACLE = 2
+#: Up to this many bodies, a step and a pose read loop over Python floats (numpy's
+#: per-call cost is more than the maths for a robot process's one body).
+_FEW = 4
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -217,9 +220,13 @@ class World:
         """``(N, 3)`` poses, heading wrapped (a copy: read once per step, however often
         it is asked for - a robot process asks before and after every step)."""
         if self._poses is None:
-            out = np.array([(*b.position, b.angle) for b in self.bodies],
-                           dtype=float).reshape(-1, 3)
-            out[:, 2] = wrap(out[:, 2])
+            if len(self.bodies) <= _FEW:
+                out = np.array([(*b.position, wrap1(b.angle)) for b in self.bodies],
+                               dtype=float).reshape(-1, 3)
+            else:
+                out = np.array([(*b.position, b.angle) for b in self.bodies],
+                               dtype=float).reshape(-1, 3)
+                out[:, 2] = wrap(out[:, 2])
             self._poses = out
         return self._poses.copy()
 
@@ -241,8 +248,13 @@ class World:
         h = dt / self.substeps
         if self.mode == "kinematic":
             bodies = [self.bodies[k] for k in idx]
-            angles = np.fromiter((b.angle for b in bodies), dtype=float, count=len(bodies))
-            vel = chord_velocity(angles, va, wa, dt).tolist()  # one vectorised call
+            if len(bodies) <= _FEW:
+                # A robot process's one body: numpy's call overhead would be most of it.
+                vel = [chord_velocity1(b.angle, vb, wb, dt)
+                       for b, vb, wb in zip(bodies, va.tolist(), wa.tolist(), strict=True)]
+            else:
+                angles = np.fromiter((b.angle for b in bodies), dtype=float, count=len(bodies))
+                vel = chord_velocity(angles, va, wa, dt).tolist()  # one vectorised call
             for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
                 b.velocity = (vx, vy)
                 b.angular_velocity = w

@@ -21,15 +21,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap
+from .angles import wrap, wrap1
 from .approach import direct_command, plan_direct, relative_command_printed, slot_point
 from .avoidance import AvoidanceParams, Neighbours, avoid, safe_speed
 from .commands import Command
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
-from .proportional import proportional_angle
-from .pursuit import deviated_pursuit
-from .tracking import TrackerParams, track_arrays
+from .proportional import proportional_angle, proportional_law
+from .pursuit import deviated_pursuit, pursuit_law
+from .tracking import TrackerParams, track_arrays, track_law
+from .xp import SCALAR
 
 __all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE"]
 
@@ -269,6 +270,10 @@ class FleetController:
         active : (N,) bool, optional
             Robots to compute (others get ``v = omega = 0``).
         """
+        if self.n == 1 and active is None and (self.avoidance is None or neighbours is None):
+            one = self._step1(t, poses, vel, leader_pose, leader_vel, leader_ok)
+            if one is not None:
+                return one
         P = np.asarray(poses, dtype=float).reshape(-1, 3)
         V = np.asarray(vel, dtype=float).reshape(-1, 2)
         LP = np.asarray(leader_pose, dtype=float).reshape(-1, 3)
@@ -322,6 +327,61 @@ class FleetController:
         v[idle] = 0.0
         w[idle] = 0.0
         return v, w
+
+    def _step1(self, t: float, poses: ArrayLike, vel: ArrayLike, leader_pose: ArrayLike,
+               leader_vel: ArrayLike, leader_ok: ArrayLike) -> tuple[Array, Array] | None:
+        """:meth:`step` of a lone robot (a robot process) in Python floats, for what
+        it runs nearly every step: idle, hold, a root's straight or circular path, a
+        follower keeping its slot by pursuit or proportional angle, or braking for a
+        lost leader. The same formulas (:mod:`formation_lib.xp`) at a tenth of the
+        cost; None for the rest (approaches, waypoints, a leader coming back),
+        which take the general path."""
+        law, mode = int(self.law[0]), int(self.mode[0])
+        x, y, th = np.asarray(poses, dtype=float).ravel().tolist()
+        v_cmd, th_cmd, w_ff = 0.0, th, 0.0
+        if law == L_FOLLOW:
+            if not bool(np.asarray(leader_ok).ravel()[0]):
+                self.mode[0] = LOST
+            elif mode != KEEP or self.keep[0] not in (0, 1):
+                return None
+            else:
+                lx, ly, lth = np.asarray(leader_pose, dtype=float).ravel().tolist()
+                lv = float(np.asarray(leader_vel, dtype=float).ravel()[0])
+                k_s, s_des = float(self.k_s[0]), float(self.rng[0])
+                if self.keep[0] == 0:
+                    c0 = -float(self.ang[0])
+                    if not abs(c0) < math.pi / 2:
+                        deviated_pursuit(poses, leader_pose, lv, c0=c0)  # raises, says why
+                    v_cmd, th_cmd = pursuit_law(SCALAR, lx, ly, lth, x, y, lv, c0, k_s, s_des)
+                else:
+                    K = float(self.K[0])
+                    if not 1.0 <= K <= 2.0:
+                        proportional_angle(poses, leader_pose, lv, K=K)  # raises, says why
+                    v_cmd, th_cmd = proportional_law(SCALAR, lx, ly, lth, x, y, lv, K, k_s,
+                                                     s_des)
+        elif law == L_PATH:
+            motion = int(self.motion[0])
+            if motion == 3:
+                return None
+            if motion in (1, 2):
+                v_cmd = float(self.speed[0])
+            if motion == 1:
+                th_cmd = float(self.heading[0])
+            elif motion == 2:
+                w_ff = float(self.turn[0])
+        elif law == L_GOTO:
+            return None
+        ff = (wrap1(th_cmd - float(self.prev_cmd[0])) / self.dt if self.ff_ok[0] else 0.0) + w_ff
+        self.prev_cmd[0] = th_cmd
+        self.ff_ok[0] = law != L_IDLE and w_ff == 0.0
+        a_max = float(self.a_max[0])
+        v, w = track_law(SCALAR, th, v_cmd, th_cmd, ff, float(self.k_th[0]),
+                         float(self.w_max[0]), float(self.v_max[0]),
+                         float(np.asarray(vel, dtype=float).ravel()[0]),
+                         None if math.isinf(a_max) else a_max * self.dt)
+        if law == L_IDLE:
+            v = w = 0.0
+        return np.array([v]), np.array([w])
 
     def _groups(self, act: NDArray[np.bool_], all_active: bool
                 ) -> tuple[NDArray[np.int64], Array, Array, Array]:

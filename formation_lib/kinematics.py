@@ -9,14 +9,19 @@ j the follower: ``gamma_ij`` is the line of sight from the follower to its leade
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap
+from .xp import VECTOR
 
 __all__ = [
     "unicycle_step",
     "chord_velocity",
+    "chord_velocity1",
     "polar",
     "polar_rates",
     "relative_geometry",
@@ -26,21 +31,41 @@ __all__ = [
 Array = NDArray[np.float64]
 
 
+def _sinc_series(h2: Any) -> Any:
+    # sin(h)/h by its series in h^2 = h2 (error < 1e-16 for |h| <= 1e-2).
+    return 1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0))
+
+
 def _chord(v: Array, omega: Array, dt: float) -> tuple[Array, Array]:
     # Over a step at constant (v, omega) the robot moves along an arc whose chord
     # has length v*dt*sinc(omega*dt/2) and direction theta + omega*dt/2. This
     # form has no 0/0 at omega = 0 (np.sinc is sin(pi x)/(pi x)).
     half = np.asarray(0.5 * omega * dt, dtype=float)
-    # sin(h)/h by its series where |h| is small (error < 1e-16 there) and as the
-    # quotient elsewhere: np.sinc costs a sine and a division for every robot.
-    h2 = half * half
-    s = np.asarray(1.0 - h2 / 6.0 * (1.0 - h2 / 20.0 * (1.0 - h2 / 42.0)))
+    # The series where |h| is small and the quotient elsewhere: np.sinc costs a
+    # sine and a division for every robot.
+    s = np.asarray(_sinc_series(half * half))
     big = np.abs(half) > 1e-2
     if big.ndim == 0:
         s = np.sin(half) / half if big else s
     elif big.any():
         s[big] = np.sin(half[big]) / half[big]
     return v * dt * s, half
+
+
+def chord_velocity1(theta: float, v: float, omega: float, dt: float) -> tuple[float, float]:
+    """:func:`chord_velocity` of one robot in Python floats (a robot process steps
+    one body, where numpy's call overhead is most of the cost).
+
+    Examples
+    --------
+    >>> chord_velocity1(0.0, 2.0, 0.0, 0.1)
+    (2.0, 0.0)
+    """
+    half = 0.5 * omega * dt
+    s = math.sin(half) / half if abs(half) > 1e-2 else _sinc_series(half * half)
+    length = v * dt * s
+    mid = theta + half
+    return length * math.cos(mid) / dt, length * math.sin(mid) / dt
 
 
 def unicycle_step(pose: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: float) -> Array:
@@ -155,11 +180,15 @@ def relative_geometry(pose_i: ArrayLike, pose_j: ArrayLike) -> tuple[Array, Arra
     """
     pi_ = np.asarray(pose_i, dtype=float)
     pj = np.asarray(pose_j, dtype=float)
-    dx = pi_[..., 0] - pj[..., 0]
-    dy = pi_[..., 1] - pj[..., 1]
+    return line_of_sight(VECTOR, pi_[..., 0] - pj[..., 0], pi_[..., 1] - pj[..., 1])
+
+
+def line_of_sight(xp: Any, dx: Any, dy: Any) -> tuple[Any, Any]:
+    """Range and angle of the vector ``(dx, dy)`` (eq. 2's ``s_ij, gamma_ij`` for
+    ``dx, dy = x_i - x_j, y_i - y_j``), in namespace ``xp`` (:mod:`formation_lib.xp`)."""
     # sqrt of the sum of squares: np.hypot's overflow care is not needed at
     # robot scales and costs ten times more on large fleets.
-    return np.sqrt(dx * dx + dy * dy), np.arctan2(dy, dx)
+    return xp.sqrt(dx * dx + dy * dy), xp.arctan2(dy, dx)
 
 
 def relative_rates(

@@ -16,13 +16,16 @@ keeps eq. 25 as printed, to show it does not hold the range.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import ParameterError
-from .kinematics import relative_geometry
+from .kinematics import line_of_sight, relative_geometry
+from .xp import VECTOR
 
-__all__ = ["proportional_angle", "proportional_angle_printed"]
+__all__ = ["proportional_angle", "proportional_angle_printed", "proportional_law"]
 
 Array = NDArray[np.float64]
 
@@ -50,11 +53,22 @@ def proportional_angle(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLi
     Ka = np.asarray(K, dtype=float)
     _check_k(Ka)
     li = np.asarray(leader, dtype=float)
-    s, g = relative_geometry(li, follower)
-    den = np.maximum(np.cos((Ka - 1.0) * g), cos_min)
-    v = (np.asarray(leader_v, dtype=float) * np.cos(li[..., 2] - g)
-         + np.asarray(k_s, dtype=float) * (s - np.asarray(s_des, dtype=float))) / den
-    return v, Ka * g
+    fo = np.asarray(follower, dtype=float)
+    return proportional_law(VECTOR, li[..., 0], li[..., 1], li[..., 2], fo[..., 0],
+                            fo[..., 1], np.asarray(leader_v, dtype=float), Ka,
+                            np.asarray(k_s, dtype=float), np.asarray(s_des, dtype=float),
+                            cos_min)
+
+
+def proportional_law(xp: Any, x_i: Any, y_i: Any, theta_i: Any, x_j: Any, y_j: Any, v_i: Any,
+                     K: Any, k_s: Any, s_des: Any, cos_min: float = 0.05) -> tuple[Any, Any]:
+    """Eq. 24 and the derived speed law in namespace ``xp`` (:mod:`formation_lib.xp`),
+    unchecked: :func:`proportional_angle` validates and calls it on arrays, a robot
+    process on floats."""
+    s, g = line_of_sight(xp, x_i - x_j, y_i - y_j)
+    den = xp.maximum(xp.cos((K - 1.0) * g), cos_min)
+    v = (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / den
+    return v, K * g
 
 
 def proportional_angle_printed(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike, *,

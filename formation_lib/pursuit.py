@@ -16,14 +16,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import ParameterError
-from .kinematics import relative_geometry
+from .kinematics import line_of_sight
+from .xp import VECTOR
 
-__all__ = ["PursuitParams", "deviated_pursuit"]
+__all__ = ["PursuitParams", "deviated_pursuit", "pursuit_law"]
 
 Array = NDArray[np.float64]
 
@@ -88,8 +90,18 @@ def deviated_pursuit(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike
     if not np.all(np.abs(c0a) < np.pi / 2):
         raise ParameterError("deviated pursuit needs |c0| < pi/2 (eq. 23)")
     li = np.asarray(leader, dtype=float)
-    s, g = relative_geometry(li, follower)
-    cc = np.cos(c0a)
-    v = (np.asarray(leader_v, dtype=float) * np.cos(li[..., 2] - g)
-         + np.asarray(k_s, dtype=float) * (s - np.asarray(s_des, dtype=float))) / cc
-    return v, g + c0a
+    fo = np.asarray(follower, dtype=float)
+    return pursuit_law(VECTOR, li[..., 0], li[..., 1], li[..., 2], fo[..., 0], fo[..., 1],
+                       np.asarray(leader_v, dtype=float), c0a, np.asarray(k_s, dtype=float),
+                       np.asarray(s_des, dtype=float))
+
+
+def pursuit_law(xp: Any, x_i: Any, y_i: Any, theta_i: Any, x_j: Any, y_j: Any, v_i: Any,
+                c0: Any, k_s: Any, s_des: Any) -> tuple[Any, Any]:
+    """Eqs. 21 and 23 with our range term in namespace ``xp`` (:mod:`formation_lib.xp`),
+    unchecked: :func:`deviated_pursuit` validates and calls it on arrays, a robot
+    process on floats. Leader i at ``(x_i, y_i, theta_i)`` moving at ``v_i``, follower
+    j at ``(x_j, y_j)``."""
+    s, g = line_of_sight(xp, x_i - x_j, y_i - y_j)
+    v = (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / xp.cos(c0)
+    return v, g + c0

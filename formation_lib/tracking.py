@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap
 from .errors import ParameterError
+from .xp import VECTOR
 
-__all__ = ["TrackerParams", "track", "track_arrays"]
+__all__ = ["TrackerParams", "track", "track_arrays", "track_law"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -105,20 +106,30 @@ def track_arrays(
     omega_ff: ArrayLike = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """:func:`track` with per-robot limits given as arrays (``a_max`` may hold ``inf``)."""
-    th = np.asarray(theta, dtype=float)
-    vc = np.asarray(v_cmd, dtype=float)
-    tc = np.asarray(theta_cmd, dtype=float)
-    ok = np.isfinite(vc) & np.isfinite(tc)
-    err = np.where(ok, wrap(np.where(ok, tc, 0.0) - th), 0.0)
-    ff = np.where(ok, np.asarray(omega_ff, dtype=float), 0.0)
-    wmax = np.asarray(omega_max, dtype=float)
-    # np.minimum/np.maximum, not np.clip: the same on arrays, without np.clip's
-    # Python wrapper (most of the cost for one robot).
-    omega = np.minimum(np.maximum(ff + np.asarray(k_theta, dtype=float) * err, -wmax), wmax)
-    vmax = np.asarray(v_max, dtype=float)
-    v = np.minimum(np.maximum(np.where(ok, vc, 0.0), 0.0), vmax)
+    vp = dv = None
     if a_max is not None and v_prev is not None and dt is not None:
         vp = np.asarray(v_prev, dtype=float)
         dv = np.asarray(a_max, dtype=float) * dt
-        v = np.minimum(np.maximum(np.minimum(np.maximum(v, vp - dv), vp + dv), 0.0), vmax)
+    return track_law(VECTOR, np.asarray(theta, dtype=float), np.asarray(v_cmd, dtype=float),
+                     np.asarray(theta_cmd, dtype=float), np.asarray(omega_ff, dtype=float),
+                     np.asarray(k_theta, dtype=float), np.asarray(omega_max, dtype=float),
+                     np.asarray(v_max, dtype=float), vp, dv)
+
+
+def track_law(xp: Any, theta: Any, v_cmd: Any, theta_cmd: Any, omega_ff: Any, k_theta: Any,
+              omega_max: Any, v_max: Any, v_prev: Any = None, dv: Any = None
+              ) -> tuple[Any, Any]:
+    """The tracker in namespace ``xp`` (:mod:`formation_lib.xp`): arrays from
+    :func:`track_arrays`, floats from a robot process. ``dv`` is the largest speed
+    change of the step (``a_max * dt``), None for no limit."""
+    ok = xp.isfinite(v_cmd) & xp.isfinite(theta_cmd)
+    err = xp.where(ok, xp.wrap(xp.where(ok, theta_cmd, 0.0) - theta), 0.0)
+    ff = xp.where(ok, omega_ff, 0.0)
+    # minimum/maximum, not np.clip: the same on arrays, without np.clip's Python
+    # wrapper (most of the cost for one robot).
+    omega = xp.minimum(xp.maximum(ff + k_theta * err, -omega_max), omega_max)
+    v = xp.minimum(xp.maximum(xp.where(ok, v_cmd, 0.0), 0.0), v_max)
+    if dv is not None:
+        v = xp.minimum(xp.maximum(xp.minimum(xp.maximum(v, v_prev - dv), v_prev + dv), 0.0),
+                       v_max)
     return v, omega
