@@ -114,7 +114,10 @@ class Coordinator:
         self.running = autostart
         self.budget: int | None = None  # steps allowed while paused ("step" action)
         self.deadline = deadline  # real time: a pose older than this means hung, s
-        self.seen: dict[str, float] = {}  # robot -> monotonic time of its newest pose
+        # robot -> monotonic time its newest pose arrived (in the callback, not when the
+        # loop got to it: a loop behind its inbox must not see robots as silent)
+        self.seen: dict[str, float] = {}
+        self.heard = 0.0  # arrival time of the newest pose handled
         self.hung: set[str] = set()  # alive but silent past the deadline: removed
         self.dropped: dict[str, int] = {}
         self.state = None if state is None else Path(state)
@@ -131,7 +134,7 @@ class Coordinator:
         self.pub_tel = session.declare_publisher(keys.telemetry(fleet))
         self._decls: list[Any] = [
             session.declare_subscriber(keys.all_poses(fleet), lambda s: self.inbox.put(
-                ("pose", (str(s.key_expr), s.payload.to_bytes())))),
+                ("pose", (str(s.key_expr), s.payload.to_bytes(), time.monotonic())))),
             session.liveliness().declare_subscriber(
                 keys.all_alive(fleet), lambda s: self.inbox.put(
                     ("alive", (str(s.key_expr), s.kind == zenoh.SampleKind.PUT))), history=True),
@@ -241,7 +244,7 @@ class Coordinator:
         if kind != "pose":
             self._stirred = True  # membership may have changed: the barrier looks again
         if kind == "pose":
-            key, data = item
+            key, data, heard = item
             rid = keys.robot_of(key)
             try:
                 msg = decode_pose(data, expect_id=rid)
@@ -259,7 +262,8 @@ class Coordinator:
                 self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
                 return
             self.poses[msg["id"]] = msg
-            self.seen[msg["id"]] = time.monotonic()
+            self.seen[msg["id"]] = heard
+            self.heard = max(self.heard, heard)
             self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
             if msg["id"] in self.hung and msg["id"] in self.alive:
                 # It hung and was removed; it speaks again: a new member.
@@ -571,7 +575,7 @@ class Coordinator:
             key = keys.pose(self.fleet, rid)
             try:
                 for data in recent_poses(self.session, key, timeout=1.0):
-                    self.handle("pose", (key, data))
+                    self.handle("pose", (key, data, time.monotonic()))
             except (MessageError, zenoh.ZError) as exc:
                 log.warning("coordinator could not recover %s's poses: %s", rid, exc)
 
@@ -653,8 +657,15 @@ class Coordinator:
 
     def _check_deadline(self) -> None:
         """Real time: a live robot whose newest pose is older than the deadline has hung
-        (its liveliness token stays up while the process is stopped): remove it."""
-        now = time.monotonic()
+        (its liveliness token stays up while the process is stopped): remove it.
+
+        Ages count to now when the inbox is empty, else to the arrival of the newest
+        pose handled: a starved coordinator (100 real-time robot processes on 2 cores)
+        runs seconds behind its inbox, and judged by its own clock it removed and
+        re-attached robots that had never stopped (1 213 times in 100 s; 12 to 39 times
+        in 60 s judged this way, poses that really came more than 2 s apart on a
+        machine that overloaded)."""
+        now = time.monotonic() if self.inbox.empty() else self.heard
         for rid in self.live():
             seen = self.seen.get(rid)
             if seen is not None and now - seen > self.deadline:

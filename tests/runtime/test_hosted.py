@@ -149,7 +149,7 @@ def test_an_overloaded_coordinator_still_returns_to_its_loop() -> None:
         coord = Coordinator(h.open(), "flood", _column(2))
         try:
             for k in range(200_000):
-                coord.inbox.put(("pose", (keys.pose("flood", "r0"), b"\xc1%d" % k)))
+                coord.inbox.put(("pose", (keys.pose("flood", "r0"), b"\xc1%d" % k, 0.0)))
             coord.drain(0.0, budget=0.01)
             left = coord.inbox.qsize()
             assert 0 < left < 200_000  # some handled (counted as bad), the rest left queued
