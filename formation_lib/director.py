@@ -10,6 +10,7 @@ thing in both. It never touches physics: it reports robots to add or remove.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -163,7 +164,8 @@ class Director:
                    else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             shape = dict(args) if "shape" in args else None
         elif kind == "attach":
-            new, shape = self._attach(g, a["id"])
+            near = pose_of(a["id"]) if a.get("slot", "tail") == "nearest" else None
+            new, shape = self._attach(g, a["id"], near, pose_of)
         elif kind == "move":
             # A static formation moves off: roots run the motion, followers follow.
             new = g
@@ -212,9 +214,15 @@ class Director:
         out.merge(cmds)
         return out
 
-    def _attach(self, g: FormationGraph, rid: str) -> tuple[FormationGraph, dict[str, Any] | None]:
-        """A new robot in the next free slot: the current shape grown by one, or, with no
-        named shape, at the tail of the first root's tree."""
+    def _attach(self, g: FormationGraph, rid: str, near: tuple[float, float, float] | None,
+                pose_of: PoseOf) -> tuple[FormationGraph, dict[str, Any] | None]:
+        """A robot in the next free slot: the current shape grown by one, or, with no
+        named shape, at the tail of the first root's tree.
+
+        With ``near`` (its pose; the ``slot = "nearest"`` of a robot coming back after a
+        hang) it takes the follower slot of the grown shape nearest to it and the robots
+        from there on move one slot down: it is back about where it was, instead of
+        crossing the whole formation to the tail."""
         if rid in g:
             raise FormationError("cannot attach", [f"{rid!r} is already in the formation"])
         if not g.roots:  # the first robot of an empty formation leads it
@@ -223,7 +231,16 @@ class Director:
             opts = {k: v for k, v in self.shape.items() if k != "shape"}
             order = [r for r in g.order() if g.root_of(r) == g.roots[0]]
             order += [r for r in g.order() if r not in order] + [rid]
-            new = g.add_robot(rid, None).reshape_to(self.shape["shape"], order=order, **opts)
+            grown = g.add_robot(rid, None)
+            new = grown.reshape_to(self.shape["shape"], order=order, **opts)
+            if near is not None and all(math.isfinite(c) for c in near) and len(order) > 2:
+                # Slot k of the shape goes to order[k] whoever that is: find the nearest
+                # follower slot, then deal the shape again with rid there.
+                slots = new.slots({r: pose_of(r) for r in new.roots})
+                k = min(range(1, len(order)), key=lambda i: math.hypot(
+                    slots[order[i]][0] - near[0], slots[order[i]][1] - near[1]))
+                order = order[:k] + [rid] + order[k:-1]
+                new = grown.reshape_to(self.shape["shape"], order=order, **opts)
             # One change, one version.
             return FormationGraph(list(new.ids), new.edges, g.version + 1), self.shape
         tail = [r for r in g.order() if g.root_of(r) == g.roots[0]][-1]

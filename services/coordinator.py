@@ -270,7 +270,7 @@ class Coordinator:
                 self.hung.discard(msg["id"])
                 self._stirred = True
                 self.event("rejoined", robot=msg["id"])
-                self.attach(msg["id"])
+                self.attach(msg["id"], slot="nearest")
         elif kind == "alive":
             key, up = item
             rid = keys.robot_of(key)
@@ -297,14 +297,16 @@ class Coordinator:
                     query.reply_err(encode_reply({"error": "internal", "message": repr(exc),
                                                   "problems": []}, False))
 
-    def attach(self, rid: str) -> None:
-        """A robot outside the graph joined: give it the next free slot of the shape."""
+    def attach(self, rid: str, slot: str = "tail") -> None:
+        """A robot outside the graph joined: give it the next free slot of the shape
+        (``slot="nearest"``: the slot nearest to where it is, for a robot coming back)."""
         try:
             self.removed.discard(rid)
             # It steps from the next tick on: its first pose due is the next step's.
             self.joined_at[rid] = self.step
             self.seen[rid] = time.monotonic()
-            self.push(self.director.change("attach", {"id": rid}, self.t, self.pose_of))
+            self.push(self.director.change("attach", {"id": rid, "slot": slot}, self.t,
+                                           self.pose_of))
         except (FormationError, ParameterError) as exc:
             self.event("error", message=f"could not attach {rid!r}: {exc}")
 

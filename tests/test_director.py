@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from numpy.testing import assert_allclose
 
 from formation_lib.director import Director
 from formation_lib.errors import FormationError
@@ -56,3 +57,28 @@ def test_restore_refuses_a_broken_snapshot_and_keeps_its_state() -> None:
     with pytest.raises(FormationError, match="invalid snapshot"):
         d.restore({"graph": before})
     assert d.graph.to_dict() == before
+
+
+@pytest.mark.parametrize("architecture", ["local", "global"])
+def test_a_robot_back_from_a_hang_takes_the_slot_nearest_to_it(architecture: str) -> None:
+    """Removed (hung), then back where it was: the nearest slot, not the column's tail;
+    a robot that joins anew still goes to the tail."""
+    from services.coordinator import open_formation
+
+    setup = open_formation("column", 1.0, architecture=architecture).setup
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(6)}
+    d = Director(setup)
+    for rid in pose:
+        d.change("attach", {"id": rid}, 0.0, pose.__getitem__)
+    slots = d.graph.slots({"r0": pose["r0"]})
+    assert [round(slots[r][0], 9) for r in pose] == [-1.0 * k for k in range(6)]
+    d.change("remove", {"id": "r2"}, 1.0, pose.__getitem__)
+    pose["r2"] = (-2.1, 0.2, 0.0)  # it barely moved while it was out
+    d.change("attach", {"id": "r2", "slot": "nearest"}, 2.0, pose.__getitem__)
+    slots = d.graph.slots({"r0": pose["r0"]})
+    assert_allclose([slots[r][:2] for r in pose], [(-1.0 * k, 0.0) for k in range(6)],
+                    atol=1e-9)
+    # A newcomer at the same place goes to the tail (the next free slot).
+    pose["r6"] = (-2.1, 0.2, 0.0)
+    d.change("attach", {"id": "r6"}, 3.0, pose.__getitem__)
+    assert_allclose(d.graph.slots({"r0": pose["r0"]})["r6"][:2], (-6.0, 0.0), atol=1e-9)
