@@ -18,7 +18,7 @@ from typing import Any
 from .commands import Command, LawConfig, commands_for, same_task
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
-from .plans import PlanRunner
+from .plans import PlanRunner, assign_slots
 
 __all__ = ["Changes", "Director", "CHANGE_KINDS"]
 
@@ -219,30 +219,46 @@ class Director:
         """A robot in the next free slot: the current shape grown by one, or, with no
         named shape, at the tail of the first root's tree.
 
-        With ``near`` (its pose; the ``slot = "nearest"`` of a robot coming back after a
-        hang) it takes the follower slot of the grown shape nearest to it and the robots
-        from there on move one slot down: it is back about where it was, instead of
-        crossing the whole formation to the tail."""
+        The robots already there keep the slots nearest to the ones they hold (an
+        assignment on the slot offsets, least squared distance: a hole left by a
+        removed robot closes up by one slot each, not by re-dealing the shape in id
+        order, which in a global architecture moved every robot whose id came after
+        a re-attached one). With ``near`` (its
+        pose; the ``slot = "nearest"`` of a robot coming back after a hang) the new
+        robot enters that assignment at where it is: it is back about where it was,
+        instead of crossing the whole formation to the tail."""
         if rid in g:
             raise FormationError("cannot attach", [f"{rid!r} is already in the formation"])
         if not g.roots:  # the first robot of an empty formation leads it
             return FormationGraph([rid], {}, g.version + 1), self.shape
         if self.shape is not None:
             opts = {k: v for k, v in self.shape.items() if k != "shape"}
-            order = [r for r in g.order() if g.root_of(r) == g.roots[0]]
-            order += [r for r in g.order() if r not in order] + [rid]
+            first = g.roots[0]
+            tree = [r for r in g.order() if g.root_of(r) == first and r != first]
+            rest = [r for r in g.order() if g.root_of(r) != first]  # other trees: after it
+            held = g.offsets()
+            at = [held[r] for r in tree]
+            if near is not None and all(math.isfinite(c) for c in near):
+                x0, y0, th0 = pose_of(first)
+                dx, dy = near[0] - x0, near[1] - y0
+                c, s_ = math.cos(th0), math.sin(th0)
+                at.append((c * dx + s_ * dy, -s_ * dx + c * dy))  # in the root's frame
+                layout, movers = [first, *tree, rid, *rest], [*tree, rid]
+            else:
+                layout, movers = [first, *tree, *rest, rid], tree
             grown = g.add_robot(rid, None)
-            new = grown.reshape_to(self.shape["shape"], order=order, **opts)
-            if near is not None and all(math.isfinite(c) for c in near) and len(order) > 2:
-                # Slot k of the shape goes to order[k] whoever that is: find the nearest
-                # follower slot, then deal the shape again with rid there.
-                slots = new.slots({r: pose_of(r) for r in new.roots})
-                k = min(range(1, len(order)), key=lambda i: math.hypot(
-                    slots[order[i]][0] - near[0], slots[order[i]][1] - near[1]))
-                order = order[:k] + [rid] + order[k:-1]
-                new = grown.reshape_to(self.shape["shape"], order=order, **opts)
+            dealt = grown.reshape_to(self.shape["shape"], order=layout, **opts)
+            if movers:
+                # Slot i of the shape goes to layout[i], whoever that is: the movers take
+                # the first tree's block of slots by least total distance.
+                off = dealt.offsets()
+                block = range(1, len(movers) + 1)
+                k = assign_slots(at, [off[layout[i]] for i in block], squared=True)
+                for m, j in zip(movers, k, strict=True):
+                    layout[block[j]] = m
+                dealt = grown.reshape_to(self.shape["shape"], order=layout, **opts)
             # One change, one version.
-            return FormationGraph(list(new.ids), new.edges, g.version + 1), self.shape
+            return FormationGraph(list(dealt.ids), dealt.edges, g.version + 1), self.shape
         tail = [r for r in g.order() if g.root_of(r) == g.roots[0]][-1]
         return g.add_robot(rid, tail, 1.0, 0.0), None
 

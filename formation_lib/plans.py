@@ -77,8 +77,11 @@ class InitPlan:
         return out
 
 
-def assign_slots(positions: ArrayLike, slots: ArrayLike) -> NDArray[np.intp]:
-    """Robot k goes to slot ``result[k]``, minimising the total distance travelled.
+def assign_slots(positions: ArrayLike, slots: ArrayLike, *, squared: bool = False
+                 ) -> NDArray[np.intp]:
+    """Robot k goes to slot ``result[k]``, minimising the total distance travelled
+    (``squared``: the total of the squared distances - several short moves rather
+    than one long one, where the plain total ties, as when a column closes up).
 
     Examples
     --------
@@ -92,7 +95,8 @@ def assign_slots(positions: ArrayLike, slots: ArrayLike) -> NDArray[np.intp]:
                              [f"{len(p)} robots, {len(q)} slots"])
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
         raise FormationError("assignment needs finite positions", ["non-finite input"])
-    cost = np.hypot(*(p[:, None, :] - q[None, :, :]).transpose(2, 0, 1))
+    d = p[:, None, :] - q[None, :, :]
+    cost = (d * d).sum(axis=2) if squared else np.hypot(d[..., 0], d[..., 1])
     from scipy.optimize import linear_sum_assignment  # scipy only where slots are assigned
 
     rows, cols = linear_sum_assignment(cost)

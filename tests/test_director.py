@@ -78,7 +78,17 @@ def test_a_robot_back_from_a_hang_takes_the_slot_nearest_to_it(architecture: str
     slots = d.graph.slots({"r0": pose["r0"]})
     assert_allclose([slots[r][:2] for r in pose], [(-1.0 * k, 0.0) for k in range(6)],
                     atol=1e-9)
-    # A newcomer at the same place goes to the tail (the next free slot).
+    # A newcomer at the same place goes to the tail (the next free slot), and nobody
+    # else moves - r2, now last in id order, included.
     pose["r6"] = (-2.1, 0.2, 0.0)
     d.change("attach", {"id": "r6"}, 3.0, pose.__getitem__)
-    assert_allclose(d.graph.slots({"r0": pose["r0"]})["r6"][:2], (-6.0, 0.0), atol=1e-9)
+    slots = d.graph.slots({"r0": pose["r0"]})
+    assert_allclose([slots[r][:2] for r in pose], [(-1.0 * k, 0.0) for k in range(7)],
+                    atol=1e-9)
+    # A hole closes by one slot each behind it; the newcomer goes behind them.
+    d.change("remove", {"id": "r3"}, 4.0, pose.__getitem__)
+    d.change("attach", {"id": "r7"}, 5.0, pose.__getitem__)
+    slots = d.graph.slots({"r0": pose["r0"]})
+    want = {"r0": 0, "r1": 1, "r2": 2, "r4": 3, "r5": 4, "r6": 5, "r7": 6}
+    assert_allclose([slots[r][:2] for r in want], [(-1.0 * k, 0.0) for k in want.values()],
+                    atol=1e-9)
