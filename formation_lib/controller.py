@@ -455,23 +455,32 @@ class FleetController:
 
     def _follow(self, t: float, P: Array, V: Array, LP: Array, LV: Array, ok: Array,
                 f: Array, v_cmd: Array, th_cmd: Array) -> None:
-        lost = f[~ok[f]]
-        self.mode[lost] = LOST
-        live = f[ok[f]]
+        # Masks over views where the index runs are contiguous (a fleet's followers
+        # usually are): at 100 000 robots each gather is a pass over the fleet.
+        okf = ok[_sel(f)]
+        if okf.all():
+            live = f
+        else:
+            self.mode[f[~okf]] = LOST
+            live = f[okf]
         if not len(live):
             return
-        back = live[self.mode[live] == LOST]
-        # The leader is back: start over from init (its pose may have jumped).
-        self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
-        self.planned[back] = False
-        self.t0[back] = t
+        sl = _sel(live)
+        back = live[self.mode[sl] == LOST]
+        if len(back):
+            # The leader is back: start over from init (its pose may have jumped).
+            self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
+            self.planned[back] = False
+            self.t0[back] = t
+        mode, keep = self.mode[sl], self.keep[sl]
         # "direct" keeps the slot with the approach law itself: it stays on that path.
-        ini = live[(self.mode[live] == INIT) | (self.keep[live] == 2)]
+        ini = live[(mode == INIT) | (keep == 2)]
         if len(ini):
             self._follow_init(t, P, V, LP, LV, ini, v_cmd, th_cmd)
-        kp = live[(self.mode[live] == KEEP) & (self.keep[live] != 2)]
+            mode = self.mode[sl]  # some were handed over to keeping
+        kp = (mode == KEEP) & (keep != 2)
         for code, law in ((0, "pursuit"), (1, "proportional")):
-            grp = _sel(kp[self.keep[kp] == code])
+            grp = _sel(live[kp & (keep == code)])
             if isinstance(grp, np.ndarray) and not len(grp):
                 continue
             if law == "pursuit":
