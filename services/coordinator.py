@@ -694,6 +694,9 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
     coordinator started again with the same file carries on from it.
     """
     stop = stop or threading.Event()
+    # Attaching a robot assigns slots with scipy (formation_lib.plans): imported on
+    # first use, that is 0.7 s here - a real-time loop stalled that long mid-run.
+    import scipy.optimize  # noqa: F401
     with zenoh.open(config) as session:
         c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
                         join_timeout=join_timeout, rtf=rtf, deadline=deadline, state=state)
