@@ -164,8 +164,7 @@ class Director:
                    else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             shape = dict(args) if "shape" in args else None
         elif kind == "attach":
-            near = pose_of(a["id"]) if a.get("slot", "tail") == "nearest" else None
-            new, shape = self._attach(g, a["id"], near, pose_of)
+            new, shape = self._attach(g, a["id"], a.get("slot", "tail") == "nearest", pose_of)
         elif kind == "move":
             # A static formation moves off: roots run the motion, followers follow.
             new = g
@@ -214,7 +213,7 @@ class Director:
         out.merge(cmds)
         return out
 
-    def _attach(self, g: FormationGraph, rid: str, near: tuple[float, float, float] | None,
+    def _attach(self, g: FormationGraph, rid: str, nearest: bool,
                 pose_of: PoseOf) -> tuple[FormationGraph, dict[str, Any] | None]:
         """A robot in the next free slot: the current shape grown by one, or, with no
         named shape, at the tail of the first root's tree.
@@ -223,10 +222,10 @@ class Director:
         assignment on the slot offsets, least squared distance: a hole left by a
         removed robot closes up by one slot each, not by re-dealing the shape in id
         order, which in a global architecture moved every robot whose id came after
-        a re-attached one). With ``near`` (its
-        pose; the ``slot = "nearest"`` of a robot coming back after a hang) the new
-        robot enters that assignment at where it is: it is back about where it was,
-        instead of crossing the whole formation to the tail."""
+        a re-attached one). With ``nearest`` (``slot = "nearest"``: a robot coming
+        back after a hang) the new robot enters that assignment at where it is: it is
+        back about where it was, instead of crossing the whole formation to the tail.
+        Without a pose of it or of the leader, it goes to the tail."""
         if rid in g:
             raise FormationError("cannot attach", [f"{rid!r} is already in the formation"])
         if not g.roots:  # the first robot of an empty formation leads it
@@ -238,8 +237,15 @@ class Director:
             rest = [r for r in g.order() if g.root_of(r) != first]  # other trees: after it
             held = g.offsets()
             at = [held[r] for r in tree]
-            if near is not None and all(math.isfinite(c) for c in near):
-                x0, y0, th0 = pose_of(first)
+            near = lead = None
+            if nearest:
+                try:
+                    near, lead = pose_of(rid), pose_of(first)
+                except FormationError:
+                    near = None
+            if near is not None and lead is not None and all(
+                    math.isfinite(c) for c in (*near, *lead)):
+                x0, y0, th0 = lead
                 dx, dy = near[0] - x0, near[1] - y0
                 c, s_ = math.cos(th0), math.sin(th0)
                 at.append((c * dx + s_ * dy, -s_ * dx + c * dy))  # in the root's frame

@@ -92,3 +92,28 @@ def test_a_robot_back_from_a_hang_takes_the_slot_nearest_to_it(architecture: str
     want = {"r0": 0, "r1": 1, "r2": 2, "r4": 3, "r5": 4, "r6": 5, "r7": 6}
     assert_allclose([slots[r][:2] for r in want], [(-1.0 * k, 0.0) for k in want.values()],
                     atol=1e-9)
+
+
+def test_attach_nearest_without_poses_goes_to_the_tail_and_works_on_a_split() -> None:
+    from services.coordinator import open_formation
+
+    setup = open_formation("column", 1.0, architecture="local").setup
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(5)}
+    d = Director(setup)
+    for rid in pose:
+        d.change("attach", {"id": rid}, 0.0, pose.__getitem__)
+    d.change("remove", {"id": "r1"}, 1.0, pose.__getitem__)
+
+    def no_pose(rid: str) -> tuple[float, float, float]:
+        raise FormationError("no pose", [f"robot {rid!r} has not published a pose"])
+    d.change("attach", {"id": "r1", "slot": "nearest"}, 2.0, no_pose)
+    assert d.graph.order()[-1] == "r1"  # no pose to go by: the tail
+    # A split formation: attach deals the whole shape again (as it always has), the
+    # robot coming back near the leader gets the slot behind it.
+    d.change("split", {"at": "r3"}, 3.0, pose.__getitem__)
+    d.change("remove", {"id": "r2"}, 4.0, pose.__getitem__)
+    pose["r2"] = (-1.1, 0.0, 0.0)
+    d.change("attach", {"id": "r2", "slot": "nearest"}, 5.0, pose.__getitem__)
+    g = d.graph
+    assert sorted(g.ids) == sorted(pose) and len(g.roots) == 1
+    assert g.leader_of("r2") == "r0"
