@@ -372,11 +372,10 @@ class Simulation:
         self._apply(self.director.step(self.t, self._pose_of, arrived))
         P = self.poses()
         lead = self._leaders()
-        has = lead >= 0
-        ok = has & self.alive[np.maximum(lead, 0)]
         # Where there is no leader these rows are unused (ok is False there). np.take:
         # the same rows as P[idx], four times faster on (100 000, 3) here.
         src = np.maximum(lead, 0)
+        ok = (lead >= 0) & np.take(self.alive, src)
         LP = np.take(P, src, axis=0)
         LV = np.take(self.vel, src, axis=0)
         nb = self._neighbours(P) if self.setup.avoidance is not None else None

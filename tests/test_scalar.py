@@ -136,3 +136,8 @@ def test_lone_body_equals_bodies_in_a_fleet() -> None:
         one.step(v[:1], w[:1], 0.05)
         many.step(v, w, 0.05)
     assert_allclose(one.poses()[0], many.poses()[0], rtol=0, atol=1e-9)
+
+
+def test_both_namespaces_offer_the_same_functions() -> None:
+    """A formula written against one namespace runs against the other."""
+    assert vars(SCALAR).keys() == vars(VECTOR).keys()
