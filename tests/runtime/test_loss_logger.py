@@ -137,7 +137,9 @@ def test_a_robot_joining_mid_run_is_attached_and_keeps_step() -> None:
 
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "midrun"
-    with hub() as h, fleet(h, sc, name) as (coord, nodes, stop):
+    # Paced (4x real time): unpaced, the 300 steps of four robots can end before the
+    # fifth is up (it failed 2 runs of 3 once a robot's step got 4x cheaper).
+    with hub() as h, fleet(h, sc, name, rtf=4.0) as (coord, nodes, stop):
         ct = threading.Thread(target=coord.run, args=(stop, 300), daemon=True)
         ct.start()
         r1 = nodes[0]
