@@ -29,7 +29,7 @@ import numpy as np
 import pymunk
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap, wrap1
+from .angles import wrap
 from .errors import ParameterError
 from .kinematics import chord_velocity, chord_velocity1
 
@@ -37,8 +37,8 @@ __all__ = ["BodyParams", "World"]
 
 _ROBOT = 1
 _OBSTACLE = 2
-#: Up to this many bodies, a step and a pose read loop over Python floats (numpy's
-#: per-call cost is more than the maths for a robot process's one body).
+#: Up to this many bodies, a step loops over Python floats (numpy's per-call cost is
+#: more than the maths for a robot process's one body).
 _FEW = 4
 
 
@@ -220,13 +220,9 @@ class World:
         """``(N, 3)`` poses, heading wrapped (a copy: read once per step, however often
         it is asked for - a robot process asks before and after every step)."""
         if self._poses is None:
-            if len(self.bodies) <= _FEW:
-                out = np.array([(*b.position, wrap1(b.angle)) for b in self.bodies],
-                               dtype=float).reshape(-1, 3)
-            else:
-                out = np.array([(*b.position, b.angle) for b in self.bodies],
-                               dtype=float).reshape(-1, 3)
-                out[:, 2] = wrap(out[:, 2])
+            out = np.array([(*b.position, b.angle) for b in self.bodies],
+                           dtype=float).reshape(-1, 3)
+            out[:, 2] = wrap(out[:, 2])  # wrap itself takes floats for a few angles
             self._poses = out
         return self._poses.copy()
 

@@ -233,8 +233,9 @@ class Director:
         if self.shape is not None:
             opts = {k: v for k, v in self.shape.items() if k != "shape"}
             first = g.roots[0]
-            tree = [r for r in g.order() if g.root_of(r) == first and r != first]
-            rest = [r for r in g.order() if g.root_of(r) != first]  # other trees: after it
+            order = g.order()
+            tree = [r for r in order if g.root_of(r) == first and r != first]
+            rest = [r for r in order if g.root_of(r) != first]  # other trees: after it
             held = g.offsets()
             at = [held[r] for r in tree]
             near = lead = None

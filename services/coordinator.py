@@ -664,9 +664,7 @@ class Coordinator:
         Ages count to now when the inbox is empty, else to the arrival of the newest
         pose handled: a starved coordinator (100 real-time robot processes on 2 cores)
         runs seconds behind its inbox, and judged by its own clock it removed and
-        re-attached robots that had never stopped (1 213 times in 100 s; 12 to 39 times
-        in 60 s judged this way, poses that really came more than 2 s apart on a
-        machine that overloaded)."""
+        re-attached robots that had never stopped (1 213 times in 100 s)."""
         now = time.monotonic() if self.inbox.empty() else self.heard
         for rid in self.live():
             seen = self.seen.get(rid)
