@@ -16,7 +16,8 @@ pushing, and every overlap is still counted as a contact. ``mode="dynamic"``
 gives acceleration limits and real contacts.
 
 Each ``step(dt)`` runs a fixed number of substeps of ``dt / substeps`` (pymunk's
-advice: a fixed step), so the same inputs give bit-identical states.
+advice: a fixed step), so the same inputs give bit-identical states. (A kinematic
+body alone in its space has nothing to meet: it takes one update of ``dt``.)
 """
 
 from __future__ import annotations
@@ -254,6 +255,13 @@ class World:
             for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
                 b.velocity = (vx, vy)
                 b.angular_velocity = w
+            if len(self._names) == 1:
+                # One shape in the space (a robot process's own body, no obstacles, no
+                # ghosts): nothing to meet, so the substeps would only repeat the same
+                # constant-velocity update. One update of dt lands on the same chord end
+                # (to rounding) for a quarter of the cost.
+                self.space.step(dt)
+                return
             for _ in range(self.substeps):
                 self.space.step(h)
             return

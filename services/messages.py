@@ -61,22 +61,35 @@ def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
                  "omega": float(omega), "mode": mode})
 
 
+_POSE_NUMS = ("t", "x", "y", "theta", "v", "omega")
+_MODES = frozenset(MODES)
+
+
 def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
     """A pose message; ``expect_id``: the id of the key it came on (must match)."""
     d = _map(unpack(data), "pose")
-    missing = [k for k in POSE_FIELDS if k not in d]
-    if missing:
-        raise MessageError(f"pose misses {missing}")
-    if id_problem(d["id"]) is not None:
-        raise MessageError(f"pose.id: {id_problem(d['id'])}")
-    if expect_id is not None and d["id"] != expect_id:
-        raise MessageError(f"pose.id {d['id']!r} does not match its key's robot {expect_id!r}")
-    if isinstance(d["seq"], bool) or not isinstance(d["seq"], int) or d["seq"] < 0:
-        raise MessageError(f"pose.seq must be an integer >= 0, got {d['seq']!r}")
-    for k in ("t", "x", "y", "theta", "v", "omega"):
-        d[k] = _num(d, k, "pose")
-    if d["mode"] not in MODES:
-        raise MessageError(f"pose.mode must be one of {MODES}, got {d['mode']!r}")
+    try:
+        rid, seq, mode = d["id"], d["seq"], d["mode"]
+        nums = [d[k] for k in _POSE_NUMS]
+    except KeyError:
+        raise MessageError(f"pose misses {[k for k in POSE_FIELDS if k not in d]}") from None
+    if expect_id is not None and rid != expect_id:
+        if id_problem(rid) is not None:
+            raise MessageError(f"pose.id: {id_problem(rid)}")
+        raise MessageError(f"pose.id {rid!r} does not match its key's robot {expect_id!r}")
+    if expect_id is None and id_problem(rid) is not None:
+        # (An id equal to the key's robot is valid: keys are only built from valid ids.)
+        raise MessageError(f"pose.id: {id_problem(rid)}")
+    if type(seq) is not int or seq < 0:  # (bool is an int subclass: refused too)
+        raise MessageError(f"pose.seq must be an integer >= 0, got {seq!r}")
+    # Every pose passes here (each robot decodes its leader's every step): one finiteness
+    # test over the sum when all six are floats, as msgpack gives them; the field-by-field
+    # check (which names the bad field) otherwise, or when the sum overflows.
+    if not (all(type(v) is float for v in nums) and math.isfinite(sum(nums))):
+        for k in _POSE_NUMS:
+            d[k] = _num(d, k, "pose")
+    if type(mode) is not str or mode not in _MODES:
+        raise MessageError(f"pose.mode must be one of {MODES}, got {mode!r}")
     return d
 
 

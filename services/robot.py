@@ -223,14 +223,14 @@ class Host:
         return self.world.poses()
 
     def publish(self) -> None:
-        P = self.world.poses()
+        P = self.world.poses().tolist()  # floats once, not numpy scalars field by field
+        V = self.vel.tolist()
         modes = self.ctrl.modes
         if self.trace is not None:
             self.trace.append(("pub", self.seq, time.monotonic_ns()))
         for m in self.members:
             k = m.k
-            data = encode_pose(m.id, self.seq, self.t, P[k], self.vel[k, 0], self.vel[k, 1],
-                               modes[k])
+            data = encode_pose(m.id, self.seq, self.t, P[k], V[k][0], V[k][1], modes[k])
             m.history.append(data)
             m.pub.put(data)
 
@@ -409,7 +409,9 @@ class Host:
         nb = self._neighbours(P) if self.avoidance is not None else None
         v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
         self.world.step(v, w, self.dt)
-        self.vel = np.column_stack([v, w])
+        vel = np.empty((len(v), 2))
+        vel[:, 0], vel[:, 1] = v, w  # (np.column_stack: a dispatcher and copies, per step)
+        self.vel = vel
 
     # ----------------------------------------------------------------- loops
     def run(self, stop: threading.Event | None = None) -> None:

@@ -124,8 +124,9 @@ def test_lone_controller_equals_fleet(kind, x, y, th, rng, ang, K, a_max, k_th, 
 
 
 def test_lone_body_equals_bodies_in_a_fleet() -> None:
-    """One body stepped on its own (Python floats) lands where the same body does in a
-    world of ten (numpy), to rounding."""
+    """One body stepped on its own (Python floats, one space update a step: nothing to
+    meet) lands where the same body does in a world of ten (numpy, four substeps), to
+    rounding."""
     params = BodyParams(radius=0.25, mass=10.0)
     start = [(3.0 * k, 0.0, 0.1 * k) for k in range(10)]
     one = World(start[:1], params)

@@ -1,0 +1,119 @@
+"""The pose codec: what it accepts round-trips, what it refuses names the bad field.
+
+``decode_pose`` has a fast path (six floats checked at once); these tests hold it to
+the field-by-field rules over random maps.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formation_lib.controller import MODES
+from formation_lib.ids import id_problem
+from services.messages import MessageError, decode_pose, encode_pose, pack
+
+NUMS = ("t", "x", "y", "theta", "v", "omega")
+
+
+def _good() -> dict[str, Any]:
+    return {"id": "r1", "seq": 7, "t": 0.35, "x": 1.0, "y": -2.0, "theta": 0.5, "v": 0.4,
+            "omega": -0.1, "mode": "keep"}
+
+
+def _reference(d: Any, expect_id: str | None) -> str | None:
+    """The rules spelled out one field at a time: the field at fault, or None."""
+    if not isinstance(d, dict):
+        return "map"
+    for k in ("id", "seq", *NUMS, "mode"):
+        if k not in d:
+            return "misses"
+    if id_problem(d["id"]) is not None:
+        return "id"
+    if expect_id is not None and d["id"] != expect_id:
+        return "id"
+    if isinstance(d["seq"], bool) or not isinstance(d["seq"], int) or d["seq"] < 0:
+        return "seq"
+    for k in NUMS:
+        v = d[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return k
+    if not isinstance(d["mode"], str) or d["mode"] not in MODES:
+        return "mode"
+    return None
+
+
+def test_a_pose_round_trips() -> None:
+    data = encode_pose("r1", 7, 0.35, (1.0, -2.0, 0.5), 0.4, -0.1, "keep")
+    assert decode_pose(data, expect_id="r1") == _good()
+    assert decode_pose(data) == _good()
+
+
+@pytest.mark.parametrize(("field", "value", "said"), [
+    ("x", math.nan, "pose.x must be a finite number"),
+    ("theta", math.inf, "pose.theta must be a finite number"),
+    ("v", True, "pose.v must be a finite number"),
+    ("omega", "fast", "pose.omega must be a finite number"),
+    ("t", [1.0], "pose.t must be a finite number"),
+    ("seq", -1, "pose.seq must be an integer >= 0"),
+    ("seq", True, "pose.seq must be an integer >= 0"),
+    ("seq", 1.0, "pose.seq must be an integer >= 0"),
+    ("mode", ["keep"], "pose.mode must be one of"),
+    ("mode", "run", "pose.mode must be one of"),
+    ("id", "a/b", "pose.id: bad id"),
+])
+def test_a_bad_field_is_named(field: str, value: Any, said: str) -> None:
+    d = _good() | {field: value}
+    with pytest.raises(MessageError, match=said.replace("(", r"\(")):
+        decode_pose(pack(d))
+
+
+def test_missing_fields_and_a_foreign_id_are_refused() -> None:
+    d = _good()
+    del d["y"], d["mode"]
+    with pytest.raises(MessageError, match=r"pose misses \['y', 'mode'\]"):
+        decode_pose(pack(d))
+    with pytest.raises(MessageError, match="does not match its key's robot 'r2'"):
+        decode_pose(pack(_good()), expect_id="r2")
+    with pytest.raises(MessageError, match="bad id"):
+        decode_pose(pack(_good() | {"id": "*"}), expect_id="r1")
+
+
+def test_integers_and_huge_sums_are_numbers() -> None:
+    """Integers are numbers (made floats); six finite floats whose sum overflows pass."""
+    d = decode_pose(pack(_good() | {"x": 3, "seq": 2**40}))
+    assert d["x"] == 3.0 and type(d["x"]) is float
+    big = _good() | {k: 1e308 for k in NUMS}
+    assert decode_pose(pack(big))["x"] == 1e308
+
+
+floats = st.floats(allow_nan=True, allow_infinity=True)
+values = (floats | st.integers(min_value=-2**63, max_value=2**64 - 1) | st.booleans()
+          | st.none() | st.text(max_size=6)
+          | st.lists(st.integers(min_value=-9, max_value=9), max_size=2))
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.dictionaries(st.sampled_from(["id", "seq", *NUMS, "mode", "extra"]),
+                       values | st.sampled_from(["r1", "keep", "lost", 0.5, 3]),
+                       max_size=10),
+       st.sampled_from([None, "r1"]),
+       st.booleans())
+def test_decode_agrees_with_the_rules(d: dict[str, Any], expect_id: str | None,
+                                      fill: bool) -> None:
+    if fill:
+        d = _good() | d  # mostly well-formed: one or two fields off
+    fault = _reference(d, expect_id)
+    data = msgpack.packb(d, use_bin_type=True)
+    if fault is None:
+        out = decode_pose(data, expect_id=expect_id)
+        assert all(type(out[k]) is float and math.isfinite(out[k]) for k in NUMS)
+        assert out["id"] == d["id"] and out["seq"] == d["seq"]
+    else:
+        with pytest.raises(MessageError):
+            decode_pose(data, expect_id=expect_id)
