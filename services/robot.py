@@ -155,7 +155,14 @@ class Host:
         self.seq = 0
         self.t = 0.0
         self.shared = Counters()  # drops of what every hosted robot receives (the clock)
+        # Two queues: the inbox wakes the loop (ticks, commands); the mail (poses of other
+        # robots) is read when the loop gets to it and wakes it only when it waits for a
+        # pose (``wake_on_mail``). In lockstep a leader's pose of step k-1 almost always
+        # comes before tick k: waking for it too cost every robot a second wake-up (and
+        # a GIL hand-off) a step.
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
+        self.mail: deque[tuple[str, Any, Any]] = deque()
+        self.wake_on_mail = False
         self.late = 0  # real time: steps taken more than one period after they were due
         # (event, seq, monotonic ns) of the first robot's publishes and leader-pose uses,
         # for the benchmarks.
@@ -188,9 +195,10 @@ class Host:
             keys.clock(fleet), lambda s: put(("clock", None, s.payload.to_bytes()))))
         if avoidance is not None:
             # The collision cone needs the neighbours: every robot's pose, ours excepted.
+            # (Read at each step, never a reason to wake the loop.)
             self._decls.append(session.declare_subscriber(
                 keys.all_poses(fleet),
-                lambda s: put(("other", str(s.key_expr), s.payload.to_bytes()))))
+                lambda s: self.mail.append(("other", str(s.key_expr), s.payload.to_bytes()))))
         # Last: declarations travel in order, so once the coordinator sees a token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
         self.tokens = [session.liveliness().declare_token(keys.alive(fleet, m.id))
@@ -213,8 +221,7 @@ class Host:
         new = tr is None
         if tr is None:
             tr = self.leaders[leader] = Leader(leader, self.session.declare_subscriber(
-                keys.pose(self.fleet, leader),
-                lambda s, r=leader: self.inbox.put(("lpose", r, s.payload.to_bytes()))))
+                keys.pose(self.fleet, leader), lambda s, r=leader: self._post(r, s)))
         tr.followers.add(m.k)  # before the history: what it drops counts against m
         if new:
             self._fetch_history(tr)
@@ -275,8 +282,24 @@ class Host:
         return [self.members[k] for k in sorted(tr.followers)]
 
     # ----------------------------------------------------------------- inbox
+    def _post(self, leader: str, sample: zenoh.Sample) -> None:
+        # A callback: file the pose; wake the loop only if it waits for one. (Under the
+        # GIL the flag and the deque are seen in order: a loop that set the flag and
+        # then found the mail empty gets the wake-up of any pose appended after.)
+        self.mail.append(("lpose", leader, sample.payload.to_bytes()))
+        if self.wake_on_mail:
+            self.inbox.put(("mail", None, None))
+
+    def _read_mail(self) -> None:
+        mail = self.mail
+        while mail:
+            self._handle(*mail.popleft())
+
     def _handle(self, kind: str, ref: Any, data: bytes) -> dict[str, Any] | None:
         """Decode one queued message; returns a clock tick, files the rest."""
+        if kind == "mail":
+            self._read_mail()  # woken for a pose
+            return None
         if kind == "lpose":
             tr = self.leaders.get(ref)
             if tr is None:
@@ -429,22 +452,28 @@ class Host:
             self.stopped.set()
 
     def _wait(self, pred: Any, stop: threading.Event, limit: float) -> dict[str, Any] | None:
-        """Drain the inbox until ``pred()``; a clock tick that arrives is returned."""
+        """Drain the inbox and the mail until ``pred()``; a clock tick that arrives is
+        returned."""
         end = time.monotonic() + limit
-        while not stop.is_set():
-            if pred():
-                return None
-            left = end - time.monotonic()
-            if left <= 0:
-                return None
-            try:
-                item = self.inbox.get(timeout=min(left, 0.2))
-            except queue.Empty:
-                continue
-            tick = self._handle(*item)
-            if tick is not None:
-                return tick
-        return None
+        self.wake_on_mail = True
+        try:
+            while not stop.is_set():
+                self._read_mail()
+                if pred():
+                    return None
+                left = end - time.monotonic()
+                if left <= 0:
+                    return None
+                try:
+                    item = self.inbox.get(timeout=min(left, 0.2))
+                except queue.Empty:
+                    continue
+                tick = self._handle(*item)
+                if tick is not None:
+                    return tick
+            return None
+        finally:
+            self.wake_on_mail = False
 
     def _run_lockstep(self, stop: threading.Event) -> None:
         backlog: list[dict[str, Any]] = []
@@ -456,6 +485,7 @@ class Host:
                 try:
                     item = self.inbox.get(timeout=0.2)
                 except queue.Empty:
+                    self._read_mail()  # (no ticks for a while: keep the mail short)
                     # Before the first tick, say where we are until the coordinator hears.
                     if self.seq == 0 and time.monotonic() - last_pub > 0.2:
                         self.publish()
@@ -500,6 +530,7 @@ class Host:
                     if want in tr.poses or stop.is_set():
                         break
                     self._fetch_history(tr)
+            self._read_mail()
             self._advance(self.t, P, *self._inputs(P, want, None))
             self.seq = k
             self.t = k * self.dt
@@ -525,9 +556,16 @@ class Host:
         def lone_leader() -> Leader | None:
             # A lone follower's remote leader (its trigger), None for anyone else.
             return None if lone is None or lone.leader is None else self.leaders.get(lone.leader)
+        def fresh() -> bool:
+            tr = lone_leader()
+            return tr is not None and tr.latest is not None and tr.latest[0]["seq"] != used
         while not stop.is_set():
-            fresh = False
-            timeout = max(0.0, nxt - time.monotonic())
+            # Only a lone follower's step waits for a pose; anyone else reads the mail
+            # when its timer is due.
+            self.wake_on_mail = lone_leader() is not None
+            self._read_mail()  # (what came while we stepped: no wake-up was asked for it)
+            due = min(nxt, last_step + 0.5 * period) if fresh() else nxt
+            timeout = max(0.0, due - time.monotonic())
             while True:
                 try:
                     item = (self.inbox.get(timeout=timeout) if timeout > 0
@@ -538,13 +576,11 @@ class Host:
                 tick = self._handle(*item)
                 if tick is not None and tick.get("stop"):
                     return
-                tr = lone_leader() if item[0] == "lpose" else None
-                if tr is not None and tr.id == item[1] and tr.latest is not None:
-                    fresh = fresh or tr.latest[0]["seq"] != used
                 if time.monotonic() >= nxt:
                     break  # a step is due: what keeps coming (a storm) waits for after it
+            self._read_mail()
             now = time.monotonic()
-            if not (now >= nxt or (fresh and now - last_step >= 0.5 * period)):
+            if not (now >= nxt or (fresh() and now - last_step >= 0.5 * period)):
                 continue
             if now - nxt > period:
                 self.late += 1
