@@ -556,16 +556,22 @@ class Host:
         def lone_leader() -> Leader | None:
             # A lone follower's remote leader (its trigger), None for anyone else.
             return None if lone is None or lone.leader is None else self.leaders.get(lone.leader)
-        def fresh() -> bool:
+
+        def newest() -> Any:
             tr = lone_leader()
-            return tr is not None and tr.latest is not None and tr.latest[0]["seq"] != used
+            return None if tr is None else tr.latest
+
+        def fresh() -> bool:
+            latest = newest()
+            return latest is not None and latest[0]["seq"] != used
         while not stop.is_set():
             # Only a lone follower's step waits for a pose; anyone else reads the mail
             # when its timer is due.
             self.wake_on_mail = lone_leader() is not None
             self._read_mail()  # (what came while we stepped: no wake-up was asked for it)
-            due = min(nxt, last_step + 0.5 * period) if fresh() else nxt
-            timeout = max(0.0, due - time.monotonic())
+            before = newest()
+            ready = fresh() and time.monotonic() - last_step >= 0.5 * period
+            timeout = 0.0 if ready else max(0.0, nxt - time.monotonic())
             while True:
                 try:
                     item = (self.inbox.get(timeout=timeout) if timeout > 0
@@ -580,7 +586,11 @@ class Host:
                     break  # a step is due: what keeps coming (a storm) waits for after it
             self._read_mail()
             now = time.monotonic()
-            if not (now >= nxt or (fresh() and now - last_step >= 0.5 * period)):
+            # A pose that came too soon after the last step does not trigger one (its
+            # leader's next, or the timer, does): under load poses bunch, and stepping
+            # on each would step followers faster than their leader.
+            trigger = fresh() and (ready or newest() is not before)
+            if not (now >= nxt or (trigger and now - last_step >= 0.5 * period)):
                 continue
             if now - nxt > period:
                 self.late += 1
