@@ -15,13 +15,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap
+from .angles import wrap, wrap1
 from .xp import VECTOR
 
 __all__ = [
     "unicycle_step",
     "chord_velocity",
     "chord_velocity1",
+    "unicycle_step1",
     "polar",
     "polar_rates",
     "relative_geometry",
@@ -66,6 +67,22 @@ def chord_velocity1(theta: float, v: float, omega: float, dt: float) -> tuple[fl
     length = v * dt * s
     mid = theta + half
     return length * math.cos(mid) / dt, length * math.sin(mid) / dt
+
+
+def unicycle_step1(x: float, y: float, theta: float, v: float, omega: float,
+                   dt: float) -> tuple[float, float, float]:
+    """:func:`unicycle_step` of one robot in Python floats (a robot extrapolating its
+    leader's last pose, every step).
+
+    Examples
+    --------
+    >>> [round(c, 12) for c in unicycle_step1(0.0, 0.0, 0.0, 1.0, 1.0, math.pi / 2)]
+    [1.0, 1.0, 1.570796326795]
+    """
+    if dt == 0.0:
+        return x, y, wrap1(theta)
+    vx, vy = chord_velocity1(theta, v, omega, dt)
+    return x + vx * dt, y + vy * dt, wrap1(theta + omega * dt)
 
 
 def unicycle_step(pose: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: float) -> Array:

@@ -38,7 +38,7 @@ from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
 from formation_lib.errors import ParameterError
-from formation_lib.kinematics import unicycle_step
+from formation_lib.kinematics import unicycle_step1
 from formation_lib.spec import RobotSpec
 
 from . import keys
@@ -395,8 +395,8 @@ class Host:
                 age = now - seen
                 if age > self.timeout:
                     continue
-                LP[m.k] = unicycle_step([msg["x"], msg["y"], msg["theta"]], msg["v"],
-                                        msg["omega"], age)
+                LP[m.k] = unicycle_step1(msg["x"], msg["y"], msg["theta"], msg["v"],
+                                         msg["omega"], age)
                 if self.trace is not None and m.k == 0:
                     self.trace.append(("use", msg["seq"], time.monotonic_ns()))
             LV[m.k] = (msg["v"], msg["omega"])

@@ -20,7 +20,12 @@ from numpy.testing import assert_allclose
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command
 from formation_lib.controller import FleetController
-from formation_lib.kinematics import chord_velocity, chord_velocity1, unicycle_step
+from formation_lib.kinematics import (
+    chord_velocity,
+    chord_velocity1,
+    unicycle_step,
+    unicycle_step1,
+)
 from formation_lib.proportional import proportional_law
 from formation_lib.pursuit import pursuit_law
 from formation_lib.tracking import TrackerParams, track_law
@@ -72,6 +77,18 @@ def test_tracker_scalar_equals_vector(th, vc, tc, ff, k, wmax, vmax, vp, dv) -> 
 @given(angle, st.floats(-2.0, 2.0), st.floats(-4.0, 4.0), st.sampled_from([0.01, 0.05, 0.2]))
 def test_chord_velocity1_equals_vector(th, v, w, dt) -> None:  # type: ignore[no-untyped-def]
     assert_allclose(chord_velocity1(th, v, w, dt), chord_velocity(th, v, w, dt), **TOL)
+
+
+@settings(max_examples=200, deadline=None)
+@given(coord, coord, st.floats(-10.0, 10.0), st.floats(-2.0, 2.0), st.floats(-4.0, 4.0),
+       st.sampled_from([0.0, 1e-9, 0.01, 0.05, 0.5, 2.0]))
+def test_unicycle_step1_equals_vector(x, y, th, v, w, dt) -> None:  # type: ignore[no-untyped-def]
+    one = unicycle_step1(x, y, th, v, w, dt)
+    vec = unicycle_step([x, y, th], v, w, dt)
+    assert_allclose(one[:2], vec[:2], **TOL)
+    # Headings wrapped to (-pi, pi]: compare on the circle.
+    assert abs(math.remainder(one[2] - vec[2], 2 * math.pi)) < 1e-12
+    assert -math.pi < one[2] <= math.pi
 
 
 def _command(kind: str, rng: float, ang: float, K: float) -> Command:
