@@ -17,7 +17,7 @@ import networkx as nx
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap
+from .angles import wrap1
 from .errors import FormationError
 from .ids import id_problem, validate_id
 
@@ -213,7 +213,7 @@ class FormationGraph:
     ('L', ('L',), 0)
     """
 
-    __slots__ = ("_ids", "_g", "_version")
+    __slots__ = ("_ids", "_g", "_version", "_links")
 
     def __init__(self, ids: Sequence[str], edges: Mapping[tuple[str, str], tuple[float, float]],
                  version: int = 0) -> None:
@@ -230,6 +230,7 @@ class FormationGraph:
         self._ids: tuple[str, ...] = tuple(ids_l)
         self._g = g
         self._version = int(version)
+        self._links: tuple[tuple[str, str | None, float, float], ...] | None = None
 
     # ----------------------------------------------------------------- builders
     @classmethod
@@ -375,8 +376,24 @@ class FormationGraph:
 
     def order(self) -> tuple[str, ...]:
         """Leaders before followers (a topological order, ties in id order)."""
-        pos = {r: k for k, r in enumerate(self._ids)}
-        return tuple(nx.lexicographical_topological_sort(self._g, key=pos.__getitem__))
+        return tuple(r for r, *_ in self._chain())
+
+    def _chain(self) -> tuple[tuple[str, str | None, float, float], ...]:
+        # (robot, its leader, range, angle) in topological order. A graph never changes
+        # (a change makes a new one), so this is worked out once: the coordinator asks
+        # for slots and the order several times a step.
+        if self._links is None:
+            pos = {r: k for k, r in enumerate(self._ids)}
+            links = []
+            for r in nx.lexicographical_topological_sort(self._g, key=pos.__getitem__):
+                lead = next(iter(self._g.predecessors(r)), None)
+                if lead is None:
+                    links.append((r, None, 0.0, 0.0))
+                else:
+                    d = self._g.edges[lead, r]
+                    links.append((r, lead, d["range"], d["angle"]))
+            self._links = tuple(links)
+        return self._links
 
     def to_matrices(self) -> tuple[list[str], Array, Array, Array]:
         """``(ids, A, D, Gamma)`` in id order."""
@@ -413,16 +430,14 @@ class FormationGraph:
             raise FormationError("slots need a pose for every root",
                                  [f"no pose for root {r!r}" for r in missing])
         out: dict[str, Pose] = {}
-        for r in self.order():
-            lead = self.leader_of(r)
+        for r, lead, rng, ang in self._chain():
             if lead is None:
                 p = np.asarray(root_poses[r], dtype=float)
                 if p.shape != (3,) or not np.isfinite(p).all():
                     raise FormationError("bad root pose", [f"root {r!r}: {p!r}"])
-                out[r] = (float(p[0]), float(p[1]), float(wrap(p[2])))
+                out[r] = (float(p[0]), float(p[1]), wrap1(float(p[2])))
                 continue
             x, y, th = out[lead]
-            rng, ang = self._g.edges[lead, r]["range"], self._g.edges[lead, r]["angle"]
             out[r] = (x - rng * math.cos(th + ang), y - rng * math.sin(th + ang), th)
         return out
 
@@ -544,7 +559,7 @@ class FormationGraph:
             if not rng > 1e-9:
                 problems.append(f"{k!r} would sit on the slot of {new_lead!r} (range 0)")
                 return
-            edges[(new_lead, k)] = (rng, float(wrap(math.atan2(v[1], v[0]))))
+            edges[(new_lead, k)] = (rng, wrap1(math.atan2(v[1], v[0])))
 
         if lead is not None:
             del edges[(lead, rid)]

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .angles import wrap
+from .angles import wrap1
 from .controller import MODES
 from .engine import Result
 from .graph import FormationGraph
@@ -26,12 +26,13 @@ def edge_errors(graph: FormationGraph, ids: list[str], poses: Array
     measured in the leader's frame, against Gamma.
     """
     idx = {r: k for k, r in enumerate(ids)}
+    P = np.asarray(poses, dtype=float).tolist()  # floats: math per edge, not numpy scalars
     out = {}
     for (u, v), (rng, ang) in graph.edges.items():
-        li, fj = poses[idx[u]], poses[idx[v]]
-        s = math.hypot(li[0] - fj[0], li[1] - fj[1])
-        g = math.atan2(li[1] - fj[1], li[0] - fj[0])
-        out[(u, v)] = (s - rng, float(wrap(g - li[2] - ang)))
+        (lx, ly, lth), (fx, fy, _) = P[idx[u]], P[idx[v]]
+        s = math.hypot(lx - fx, ly - fy)
+        g = math.atan2(ly - fy, lx - fx)
+        out[(u, v)] = (s - rng, wrap1(g - lth - ang))
     return out
 
 
@@ -43,12 +44,13 @@ def slot_errors(graph: FormationGraph, ids: list[str], poses: Array,
     root (a static formation).
     """
     idx = {r: k for k, r in enumerate(ids)}
-    roots = {r: tuple(poses[idx[r]]) for r in graph.roots}
+    P = np.asarray(poses, dtype=float).tolist()
+    roots = {r: tuple(P[idx[r]]) for r in graph.roots}
     if anchor is not None and graph.roots:
         roots[graph.roots[0]] = anchor
     slots = graph.slots(roots)
-    return {r: (math.hypot(p[0] - poses[idx[r], 0], p[1] - poses[idx[r], 1]),
-                float(wrap(poses[idx[r], 2] - p[2]))) for r, p in slots.items()}
+    return {r: (math.hypot(p[0] - P[idx[r]][0], p[1] - P[idx[r]][1]),
+                wrap1(P[idx[r]][2] - p[2])) for r, p in slots.items()}
 
 
 def min_clearance(result: Result) -> float:

@@ -493,10 +493,10 @@ class Coordinator:
         # A robot attached a moment ago may have no pose yet: NaN, and left out below.
         P = np.array([self._pose_or_nan(r) for r in g.ids]).reshape(-1, 3)
         errs = {k: e for k, e in edge_errors(g, list(g.ids), P).items()
-                if np.isfinite(e).all()}
+                if math.isfinite(e[0]) and math.isfinite(e[1])}
         anchor = self.setup.laws.anchor if self.director.laws.static else None
         slots = {k: e for k, e in slot_errors(g, list(g.ids), P, anchor).items()
-                 if np.isfinite(e).all()}
+                 if math.isfinite(e[0]) and math.isfinite(e[1])}
         self.pub_tel.put(pack({"t": self.t, "step": self.step, "version": g.version,
                                "edges": [{"leader": u, "follower": v, "range_error": e[0],
                                           "angle_error": e[1]} for (u, v), e in errs.items()],

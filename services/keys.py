@@ -7,6 +7,8 @@ subscribe to, or publish on, far more than one robot's key.
 
 from __future__ import annotations
 
+import functools
+
 from formation_lib.ids import validate_id
 
 __all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
@@ -83,9 +85,9 @@ def everything(fleet: str) -> str:
     return f"{fleet_root(fleet)}/**"
 
 
-def robot_of(key: str) -> str | None:
-    """The robot id in a ``.../robots/<id>/...`` key, if it is a valid id."""
-    parts = str(key).split("/")
+@functools.lru_cache(maxsize=4096)
+def _robot_of(key: str) -> str | None:
+    parts = key.split("/")
     try:
         i = parts.index("robots")
         rid = parts[i + 1]
@@ -93,3 +95,13 @@ def robot_of(key: str) -> str | None:
     except (ValueError, IndexError):
         return None
     return rid
+
+
+def robot_of(key: str) -> str | None:
+    """The robot id in a ``.../robots/<id>/...`` key, if it is a valid id.
+
+    (Cached: the coordinator and every robot with neighbours ask it of each pose they
+    receive, from a few hundred keys.)
+    """
+    return _robot_of(str(key))
+

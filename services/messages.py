@@ -63,6 +63,7 @@ def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
 
 _POSE_NUMS = ("t", "x", "y", "theta", "v", "omega")
 _MODES = frozenset(MODES)
+_FLOATS = {float}
 
 
 def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
@@ -85,7 +86,7 @@ def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
     # Every pose passes here (each robot decodes its leader's every step): one finiteness
     # test over the sum when all six are floats, as msgpack gives them; the field-by-field
     # check (which names the bad field) otherwise, or when the sum overflows.
-    if not (all(type(v) is float for v in nums) and math.isfinite(sum(nums))):
+    if not (set(map(type, nums)) == _FLOATS and math.isfinite(sum(nums))):
         for k in _POSE_NUMS:
             d[k] = _num(d, k, "pose")
     if type(mode) is not str or mode not in _MODES:
