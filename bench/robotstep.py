@@ -92,7 +92,7 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
         "decode_pose (msgpack + checks)": lambda: decode_pose(leader, expect_id="r0"),
         "encode_pose": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5, 0.0, "keep"),
         "law + tracker (FleetController, 1 robot)": law,
-        "body step (World, 4 substeps)": lambda: world.step(np.array([0.5]), np.array([0.0]),
+        "body step (World, one body alone)": lambda: world.step(np.array([0.5]), np.array([0.0]),
                                                              0.05),
         "raw msgpack.unpackb": lambda: msgpack.unpackb(leader),
         "raw msgpack.packb": lambda: msgpack.packb(obj),
