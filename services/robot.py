@@ -291,8 +291,10 @@ class Host:
             self.inbox.put(("mail", None, None))
 
     def _read_mail(self) -> None:
+        # What is there now, not what keeps coming while we read: a storm of poses must
+        # not keep the loop from its step.
         mail = self.mail
-        while mail:
+        for _ in range(len(mail)):
             self._handle(*mail.popleft())
 
     def _handle(self, kind: str, ref: Any, data: bytes) -> dict[str, Any] | None:

@@ -156,3 +156,26 @@ def test_an_overloaded_coordinator_still_returns_to_its_loop() -> None:
             assert coord.dropped["pose"] == 200_000 - left
         finally:
             coord.close()
+
+
+def test_reading_the_mail_stops_at_what_was_there() -> None:
+    """Poses that keep coming while the loop reads its mail wait for the next read: a
+    storm must not keep a robot from stepping."""
+    with hub() as h:
+        host = Host(h.open(), "hmail", [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))])
+        try:
+            handled = []
+            real = host._handle
+
+            def arriving(*item: Any) -> Any:
+                handled.append(item)
+                if len(handled) <= 1000:  # a storm: one more comes in meanwhile
+                    host.mail.append(("lpose", "L", b"late"))
+                return real(*item)
+            host._handle = arriving  # type: ignore[method-assign]
+            host.mail.extend(("lpose", "L", b"early") for _ in range(100))
+            host._read_mail()
+            assert len(handled) == 100 and all(x[2] == b"early" for x in handled)
+            assert len(host.mail) == 100 and all(x[2] == b"late" for x in host.mail)
+        finally:
+            host.close()
