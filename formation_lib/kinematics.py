@@ -53,6 +53,13 @@ def _chord(v: Array, omega: Array, dt: float) -> tuple[Array, Array]:
     return v * dt * s, half
 
 
+def _chord1(v: float, omega: float, dt: float) -> tuple[float, float]:
+    # _chord of one robot in floats: (chord length, half the turn).
+    half = 0.5 * omega * dt
+    s = math.sin(half) / half if abs(half) > 1e-2 else _sinc_series(half * half)
+    return v * dt * s, half
+
+
 def chord_velocity1(theta: float, v: float, omega: float, dt: float) -> tuple[float, float]:
     """:func:`chord_velocity` of one robot in Python floats (a robot process steps
     one body, where numpy's call overhead is most of the cost).
@@ -62,9 +69,7 @@ def chord_velocity1(theta: float, v: float, omega: float, dt: float) -> tuple[fl
     >>> chord_velocity1(0.0, 2.0, 0.0, 0.1)
     (2.0, 0.0)
     """
-    half = 0.5 * omega * dt
-    s = math.sin(half) / half if abs(half) > 1e-2 else _sinc_series(half * half)
-    length = v * dt * s
+    length, half = _chord1(v, omega, dt)
     mid = theta + half
     return length * math.cos(mid) / dt, length * math.sin(mid) / dt
 
@@ -79,10 +84,9 @@ def unicycle_step1(x: float, y: float, theta: float, v: float, omega: float,
     >>> [round(c, 12) for c in unicycle_step1(0.0, 0.0, 0.0, 1.0, 1.0, math.pi / 2)]
     [1.0, 1.0, 1.570796326795]
     """
-    if dt == 0.0:
-        return x, y, wrap1(theta)
-    vx, vy = chord_velocity1(theta, v, omega, dt)
-    return x + vx * dt, y + vy * dt, wrap1(theta + omega * dt)
+    length, half = _chord1(v, omega, dt)
+    mid = theta + half
+    return x + length * math.cos(mid), y + length * math.sin(mid), wrap1(theta + omega * dt)
 
 
 def unicycle_step(pose: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: float) -> Array:

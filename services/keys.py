@@ -104,4 +104,3 @@ def robot_of(key: str) -> str | None:
     receive, from a few hundred keys.)
     """
     return _robot_of(str(key))
-
