@@ -76,12 +76,19 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                    ("robot → robot", lat["p50"], lat["p99"]),
                    ("× floor", lat["p50"] / lat["floor_p50"], lat["p99"] / lat["floor_p99"])]),
            "", "**Lockstep co-simulation** (coordinator + N robot processes, a column kept "
-           "behind a moving leader) against a skeleton (a driver and N processes that only "
-           "answer each tick with one message):", "",
-           *table(["N", "skeleton steps/s (floor)", "runtime steps/s", "× floor",
-                   "2 host processes steps/s", "× floor"],
-                  [(x["n"], x["skeleton"], x["runtime"], x["runtime"] / x["skeleton"],
-                    x["hosted"], x["hosted"] / x["skeleton"]) for x in r["lockstep"]]),
+           "behind a moving leader) against two floors: a skeleton (a driver and N processes "
+           "that only answer each tick with one message) and the follower pattern (the same, "
+           "but every process except the first also waits for the first's answer to the "
+           "previous tick: "
+           "a robot's messages in the global architecture, two in and one out a step, "
+           "answered in the callback, with no work). Ratios are medians of the ratios "
+           "within each repeat:", "",
+           *table(["N", "skeleton steps/s (floor)", "follower pattern steps/s",
+                   "× skeleton", "runtime steps/s", "× skeleton", "× pattern",
+                   "2 host processes steps/s", "× skeleton"],
+                  [(x["n"], x["skeleton"], x["pattern"], x["pattern/skeleton"], x["runtime"],
+                    x["runtime/skeleton"], x["runtime/pattern"], x["hosted"],
+                    x["hosted/skeleton"]) for x in r["lockstep"]]),
            "", "(\"2 host processes\": `formation robot --id r0,r2,...` - the same robots, "
            "each its own component on the wire, shared out over two processes that "
            "each step their robots together.)"]

@@ -137,13 +137,17 @@ def latency_runtime(site: Site, seconds: float) -> list[float]:
 
 
 # ----------------------------------------------------------------------------- lockstep
-def skeleton_rate(site: Site, n: int, steps: int) -> float:
+def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False) -> float:
     """Ticks/s of a driver that sends a tick and waits for one message from each of N bare
-    processes (the lockstep floor)."""
-    fleet = f"skel{n}"
-    ws = [site.spawn(f"skel{n}-{i}", "-m", "bench.worker", "skeleton", "--connect",
+    processes (the lockstep floor). ``follow``: the processes have a robot's message
+    pattern instead (all but the first also wait for the first's answer to the previous
+    tick: a column in the global architecture, with no work)."""
+    fleet = f"{'pat' if follow else 'skel'}{n}"
+    role = ["follower"] if follow else ["skeleton"]
+    ws = [site.spawn(f"{fleet}-{i}", "-m", "bench.worker", *role, "--connect",
                      site.endpoint, "--fleet", fleet, "--id", f"w{i}",
-                     "--size", str(POSE_BYTES)) for i in range(n)]
+                     "--size", str(POSE_BYTES),
+                     *(["--leader", "w0"] if follow and i > 0 else [])) for i in range(n)]
     _alive(site, fleet, n, 60 + n)
     got = 0
     cond = threading.Condition()
@@ -165,7 +169,7 @@ def skeleton_rate(site: Site, n: int, steps: int) -> float:
             want = got + n
             pub.put(pack({"step": k + 1}))
             if not cond.wait_for(lambda w=want: got >= w, 10):
-                raise TimeoutError(f"skeleton N={n}: tick {k} unanswered")
+                raise TimeoutError(f"{fleet}: tick {k} unanswered")
     rate = steps / (time.perf_counter() - t0)
     pub.put(b"S")
     sub.undeclare()
@@ -309,13 +313,22 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
             res["lockstep"] = []
             for n in ([2, 4] if quick else [2, 10, 30, 100]):
                 steps = 60 if quick else max(100, min(600, 6000 // n))
-                sk = statistics.median(skeleton_rate(site, n, steps) for _ in range(repeats))
-                rt = statistics.median(lockstep_rate(site, n, steps) for _ in range(repeats))
-                # The same robots in two processes (one per core here), one session each.
-                hs = statistics.median(lockstep_rate(site, n, steps, hosts=2)
-                                       for _ in range(repeats))
-                res["lockstep"].append({"n": n, "skeleton": sk, "runtime": rt, "hosted": hs})
-                _progress(f"lockstep N={n}: skeleton {sk:.1f}, runtime {rt:.1f}, 2 hosts {hs:.1f}")
+                # Interleaved, one of each per repeat, and ratios taken within a repeat:
+                # this machine's speed drifts within minutes.
+                reps = [{"skeleton": skeleton_rate(site, n, steps),
+                         "pattern": skeleton_rate(site, n, steps, follow=True),
+                         "runtime": lockstep_rate(site, n, steps),
+                         # the same robots in two processes (one per core), a session each
+                         "hosted": lockstep_rate(site, n, steps, hosts=2)}
+                        for _ in range(repeats)]
+                row: dict[str, float] = {"n": n}
+                for key in ("skeleton", "pattern", "runtime", "hosted"):
+                    row[key] = statistics.median(r[key] for r in reps)
+                for key, floor in (("pattern", "skeleton"), ("runtime", "skeleton"),
+                                   ("hosted", "skeleton"), ("runtime", "pattern")):
+                    row[f"{key}/{floor}"] = statistics.median(r[key] / r[floor] for r in reps)
+                res["lockstep"].append(row)
+                _progress(f"lockstep N={n}: " + ", ".join(f"{k} {v:.3g}" for k, v in row.items()))
             n_rt = 4 if quick else 100
             res["realtime"] = realtime_scale(site, n_rt, 3 if quick else 60)
             res["realtime"]["n"] = n_rt

@@ -4,6 +4,10 @@
 the first 8 bytes; one clock on one machine) and write them to a file at the end.
 ``send``: put ``count`` messages of ``size`` bytes at ``rate`` Hz.
 ``skeleton``: the lockstep skeleton's robot: answer each clock tick with one message.
+``follower``: the message pattern of a robot that follows a leader (``--leader``; none: a
+root) in lockstep, with no work: answer tick k with one message once the leader's answer
+to tick k-1 is in too (the step in the first 8 bytes), from whichever callback completes
+the pair (no hand-off: the cheapest way to have that pattern).
 """
 
 from __future__ import annotations
@@ -16,12 +20,13 @@ import time
 import zenoh
 
 from services import keys
+from services.messages import unpack
 from services.zconf import zenoh_config
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("role", choices=["listen", "send", "skeleton"])
+    ap.add_argument("role", choices=["listen", "send", "skeleton", "follower"])
     ap.add_argument("--connect", required=True)
     ap.add_argument("--fleet", default="bench")
     ap.add_argument("--id", default="w0")
@@ -29,6 +34,7 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=200)
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--out", default="")
+    ap.add_argument("--leader", default="")
     a = ap.parse_args()
     done = threading.Event()
     with zenoh.open(zenoh_config("client", connect=[a.connect])) as s:
@@ -60,6 +66,8 @@ def main() -> int:
                 pub.put(struct.pack("<q", time.monotonic_ns()) + pad)
             pub.put(struct.pack("<q", -1) + pad)
             time.sleep(0.2)  # let the end marker leave before the session closes
+        elif a.role == "follower":
+            follower(s, a.fleet, a.id, a.leader, a.size, done)
         else:
             pub = s.declare_publisher(keys.pose(a.fleet, a.id), express=True,
                                       congestion_control=zenoh.CongestionControl.BLOCK)
@@ -77,6 +85,44 @@ def main() -> int:
             tok.undeclare()
             sub.undeclare()
     return 0
+
+
+def follower(s: zenoh.Session, fleet: str, me: str, leader: str, size: int,
+             done: threading.Event) -> None:
+    pub = s.declare_publisher(keys.pose(fleet, me), express=True,
+                              congestion_control=zenoh.CongestionControl.BLOCK)
+    pad = b"\0" * max(0, size - 8)
+    lock = threading.Lock()  # the two callbacks may run on two threads
+    st = {"tick": 0, "lead": 0, "sent": 0}
+
+    def answer() -> None:
+        k = st["tick"]
+        if k > st["sent"] and (not leader or st["lead"] >= k - 1):
+            st["sent"] = k
+            pub.put(struct.pack("<q", k) + pad)
+
+    def tick(sample: zenoh.Sample) -> None:
+        b = sample.payload.to_bytes()
+        if b[:1] == b"S":
+            done.set()
+            return
+        with lock:
+            st["tick"] = unpack(b)["step"]
+            answer()
+
+    def lead(sample: zenoh.Sample) -> None:
+        (k,) = struct.unpack_from("<q", sample.payload.to_bytes())
+        with lock:
+            st["lead"] = max(st["lead"], k)
+            answer()
+    subs = [s.declare_subscriber(keys.clock(fleet), tick)]
+    if leader:
+        subs.append(s.declare_subscriber(keys.pose(fleet, leader), lead))
+    tok = s.liveliness().declare_token(keys.alive(fleet, me))
+    done.wait(600)
+    tok.undeclare()
+    for sub in subs:
+        sub.undeclare()
 
 
 if __name__ == "__main__":
