@@ -96,11 +96,12 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
     out += ["", f"**Real time at scale**: {rt['n']} robots at 20 Hz, measured window after a "
             "5 s settle (misses: steps taken more than one period after they were due):", "",
             *table(["robots in", "steps", "late", "misses %", "rate per robot Hz",
-                    "CPU per process %", "worst range error m"],
-                   [(f"{rt['n']} processes", rt["steps"], rt["late"], rt["miss_pct"],
-                     rt["rate_hz"], rt["cpu_pct"], rt["range_error"]),
-                    ("2 host processes", rh["steps"], rh["late"], rh["miss_pct"],
-                     rh["rate_hz"], rh["cpu_pct"], rh["range_error"])])]
+                    "CPU per process %", "worst range error m (end)",
+                    "worst range error m (window)", "deadline removals (all false)"],
+                   [(label, x["steps"], x["late"], x["miss_pct"], x["rate_hz"], x["cpu_pct"],
+                     x["range_error"], x["range_error_window"], x["deadline_removals"])
+                    for label, x in ((f"{rt['n']} processes", rt),
+                                     ("2 host processes", rh))])]
     f = r["footprint"]
     out += ["", "**Footprint** (after 2 s) and spawn → first pose, against a process that "
             "imports zenoh, numpy, pymunk and msgpack, opens a session and publishes:", "",

@@ -210,8 +210,14 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     sc = scenario(n, 1e6, site.tmp / f"rt{n}.toml")
     rs = site.robots(fleet, sc, n, "--clock", "realtime", hosts=hosts)
     tel: list[dict[str, Any]] = []
+    events: list[dict[str, Any]] = []
+    window = threading.Event()  # set while the measured window runs
     sub = site.session.declare_subscriber(keys.telemetry(fleet),
                                           lambda s: tel.append(unpack(s.payload.to_bytes())))
+    # Every robot runs throughout: a deadline removal in the window is a false one.
+    esub = site.session.declare_subscriber(
+        keys.events(fleet),
+        lambda s: events.append(unpack(s.payload.to_bytes())) if window.is_set() else None)
     warm = 5.0
     coord = site.spawn(f"{fleet}-coord", "-m", "services.cli", "coordinator",
                        *site.zargs(fleet),
@@ -223,12 +229,22 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     cpu0 = [cpu_seconds(p.pid) for p in rs]
     st0 = _stats(site, fleet, n)
     t0 = time.monotonic()
+    first = len(tel)
+    window.set()
     time.sleep(seconds)
+    window.clear()
     st1 = _stats(site, fleet, n)
     wall = time.monotonic() - t0
     cpu1 = [cpu_seconds(p.pid) for p in rs]
-    err = max((abs(e["range_error"]) for e in tel[-1]["edges"]), default=float("nan"))
+
+    def worst(t: dict[str, Any]) -> float:
+        return max((abs(e["range_error"]) for e in t["edges"]), default=float("nan"))
+    err = worst(tel[-1])
+    err_window = max((worst(t) for t in tel[first:]), default=float("nan"))
+    removed = sum(1 for e in events if e.get("kind") == "lost"
+                  and e.get("detail", {}).get("reason") == "deadline")
     sub.undeclare()
+    esub.undeclare()
     stop([coord], timeout=30)  # it runs until told (SIGTERM: it tells the robots to stop too)
     # A starved machine can lose the coordinator's stop (or kill it before it is sent):
     # what is still running then gets its own SIGTERM.
@@ -244,7 +260,8 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     return {"steps": steps, "late": late, "miss_pct": 100.0 * late / max(1, steps),
             "rate_hz": steps / wall / n,
             "cpu_pct": 100.0 * statistics.mean(b - a for a, b in zip(cpu0, cpu1, strict=True))
-            / wall, "range_error": err}
+            / wall, "range_error": err, "range_error_window": err_window,
+            "deadline_removals": removed}
 
 
 def _stats(site: Site, fleet: str, n: int) -> dict[str, dict[str, Any]]:
