@@ -169,16 +169,22 @@ class Host:
         self.trace: list[tuple[str, int, int]] | None = None
         self.stopped = threading.Event()
         self.started_lockstep = False
-        # express: a lone robot's pose is small and wanted now; do not wait to batch it.
-        # A host publishes all its robots' poses back to back: batched, they leave in a
-        # few network writes instead of one each (at 100 robots in two hosts, 157 against
-        # 118 lockstep steps/s, back to back). In lockstep a lost pose stalls everyone, so
-        # block rather than drop under congestion; in real time a late pose is worth less
-        # than the next one, so drop.
+        # Poses are never express. An express message is sent as a batch of its own,
+        # and a router's queue towards a subscriber holds two batches: when 100 real-time
+        # robots publish within a millisecond of their leader's pose (they step on it)
+        # and the router is short of CPU, the coordinator's queue overflowed and the
+        # last robots of the burst lost ~40 poses in a row, again and again (seq gaps of
+        # 40-73): 5-50 false deadline removals in 40 s and range errors of metres from
+        # the re-attachments. Batched, a burst fits one write: none removed, 0.025 m. A
+        # batch leaves at once when the link is free, so latency and lockstep rates were
+        # unchanged (A/B: 762 -> 710 us p50, lockstep 0.40/0.31/0.37x -> 0.39/0.31/0.39x
+        # at N = 2/10/30). A host's poses leave batched too. In lockstep a lost pose stalls
+        # everyone, so block rather than drop under congestion; in real time a late pose
+        # is worth less than the next one, so drop.
         cc = (zenoh.CongestionControl.BLOCK if clock == "lockstep"
               else zenoh.CongestionControl.DROP)
         self.members = [Member(k, s, session.declare_publisher(
-            keys.pose(fleet, s.id), express=len(specs) == 1, congestion_control=cc))
+            keys.pose(fleet, s.id), express=False, congestion_control=cc))
             for k, s in enumerate(specs)]
         self._decls: list[Any] = []
         put = self.inbox.put

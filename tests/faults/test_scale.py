@@ -1,0 +1,91 @@
+"""Soak at scale: 100 real-time robot processes on this machine (2 cores, overloaded on
+purpose: the robots take most of it). No robot that keeps running may be removed by the
+coordinator's deadline, and the formation must hold.
+
+Before robot poses were sent batched, the burst of poses that 100 followers publish on
+their leader's pose overflowed the router's queue towards the coordinator: robots lost
+~40 poses in a row, were removed and re-attached (5-50 times in 40 s) and the column was
+metres off its slots."""
+
+from __future__ import annotations
+
+import os
+import signal
+import statistics
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from services import keys
+from services.messages import unpack
+
+from .cluster import cluster
+
+N = int(os.environ.get("FORMATION_SCALE_ROBOTS", "100"))
+WINDOW = 30.0  # s, measured after the formation has settled
+SPACING = 1.0  # m
+
+
+def _scenario(path: Path) -> str:
+    lines = ['name = "scale"', "dt = 0.05", "duration = 1000000.0", 'engine = "pymunk"', "",
+             "[defaults]", "radius = 0.25", "v_max = 2.0", "omega_max = 2.0", ""]
+    for k in range(N):
+        lines += ["[[robots]]", f'id = "r{k}"', f"pose = [{-SPACING * k}, 0.0, 0.0]"]
+    lines += ["", "[formation]", 'shape = "column"', f"spacing = {SPACING}",
+              'architecture = "global"', "", "[leader]", 'motion = "straight"', "speed = 0.5",
+              "heading = 0.0", "", "[init]", 'law = "none"', "", "[keep]", 'law = "pursuit"']
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def _worst(tel: dict[str, Any]) -> float:
+    return max((abs(e["range_error"]) for e in tel["edges"]), default=0.0)
+
+
+def test_hundred_realtime_processes_none_removed(tmp_path: Path, report: dict) -> None:
+    sc = _scenario(tmp_path / "scale.toml")
+    robots = [f"r{k}" for k in range(N)]
+    with cluster(tmp_path, fleet="scale") as c:
+        tel: list[tuple[float, dict[str, Any]]] = []
+        lock = threading.Lock()
+
+        def on_tel(s: Any) -> None:
+            msg = unpack(s.payload.to_bytes())
+            with lock:
+                tel.append((time.monotonic(), msg))
+        sub = c.session.declare_subscriber(keys.telemetry(c.fleet), on_tel)
+        try:
+            c.spawn_robots(robots, sc, "--clock", "realtime")
+            c.spawn("coordinator", "coordinator", "--scenario", sc, "--clock", "realtime",
+                    "--steps", "10000000", "--join-timeout", str(60 + N))
+            c.wait_for(lambda: len(c.seq) == N and min(c.seq.values()) >= 100, 120 + N,
+                       f"all {N} robots stepping")
+            c.wait_for(lambda: tel and _worst(tel[-1][1]) < 0.1, 60,
+                       "the column settled")
+            t0 = time.monotonic()
+            seq0 = dict(c.seq)
+            c.wait_for(lambda: time.monotonic() - t0 >= WINDOW, WINDOW + 10, "the window")
+            seq1 = dict(c.seq)
+            t1 = time.monotonic()
+        finally:
+            sub.undeclare()
+        removed = [e["detail"] for t, e in c.events if t0 <= t <= t1 and e.get("kind") == "lost"]
+        with lock:
+            window = [m for t, m in tel if t0 <= t <= t1]
+        worst = max(_worst(m) for m in window)
+        typical = statistics.median(_worst(m) for m in window)
+        rate = sum(seq1[r] - seq0.get(r, seq1[r]) for r in seq1) / (t1 - t0) / N
+        c.signal("coordinator", signal.SIGTERM)  # it tells the robots to stop
+        assert c.wait_exit("coordinator", 60) == 0, c.log("coordinator")[-3000:]
+        report["scale_realtime"] = {"robots": N, "window_s": WINDOW, "removed": len(removed),
+                                    "worst_range_error_m": round(worst, 4),
+                                    "median_worst_range_error_m": round(typical, 4),
+                                    "rate_per_robot_hz": round(rate, 2)}
+        assert not removed, f"{len(removed)} running robots removed: {removed[:5]}"
+        assert len(window) >= WINDOW / 0.5 * 0.5, "telemetry (every 10 steps) went missing"
+        # Settled, a slot is one step of the leader's motion (0.025 m) behind when the
+        # telemetry is taken, and a few lost poses make it 0.1 m now and then; with the
+        # bursts lost (express poses) it was 0.55-2.6 m, removals or not.
+        assert worst < 0.25, f"worst range error {worst:.3f} m in the window"
+        assert rate > 15.0, f"robots stepped at {rate:.1f} Hz, not 20"
