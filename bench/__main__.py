@@ -74,7 +74,8 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
            *table(["", "p50 µs", "p99 µs"],
                   [("bare Zenoh (floor)", lat["floor_p50"], lat["floor_p99"]),
                    ("robot → robot", lat["p50"], lat["p99"]),
-                   ("× floor", lat["p50"] / lat["floor_p50"], lat["p99"] / lat["floor_p99"])]),
+                   ("× floor (median of the ratios within each repeat)", lat["p50_ratio"],
+                    lat["p99_ratio"])]),
            "", "**Lockstep co-simulation** (coordinator + N robot processes, a column kept "
            "behind a moving leader) against two floors: a skeleton (a driver and N processes "
            "that only answer each tick with one message) and the follower pattern (the same, "

@@ -325,7 +325,13 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
             res["latency"] = {"floor_p50": statistics.median(x[0] for x in floors),
                               "floor_p99": statistics.median(x[1] for x in floors),
                               "p50": statistics.median(x[0] for x in runs),
-                              "p99": statistics.median(x[1] for x in runs)}
+                              "p99": statistics.median(x[1] for x in runs),
+                              # within each repeat (floor and robots back to back): the
+                              # floor moves by up to 1.7x between runs here
+                              "p50_ratio": statistics.median(
+                                  r[0] / f[0] for f, r in zip(floors, runs, strict=True)),
+                              "p99_ratio": statistics.median(
+                                  r[1] / f[1] for f, r in zip(floors, runs, strict=True))}
             _progress(f"latency: {res['latency']}")
             res["lockstep"] = []
             for n in ([2, 4] if quick else [2, 10, 30, 100]):
