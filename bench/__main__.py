@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
                                    "× floor", "shape changes q/s", "× floor"], rows), "",
                  f"A shape change -> every affected robot running its new command: "
                  f"{res['change_s'] * 1e3:.1f} ms ({4 if a.quick else 10} robot processes, "
-                 "real time, polled through the robots' stats queryables)."]
+                 "real time, polled through the robots' stats queryables; median of "
+                 f"{max(3, 2 * a.repeats + 1)} changes)."]
         print("\n".join(lines), flush=True)
         if write:
             write_section("Coordinator (`python -m bench --only coordinator`)", lines)

@@ -5,6 +5,7 @@ running its new command (10 robot processes, real time)."""
 
 from __future__ import annotations
 
+import statistics
 import threading
 import time
 from typing import Any
@@ -72,8 +73,10 @@ def queries(site: Site, n: int, seconds: float, repeats: int) -> dict[str, float
     return out
 
 
-def change_to_robots(site: Site, n: int) -> float:
-    """A ``shape`` change -> every robot has applied its new command (robot stats), s."""
+def change_to_robots(site: Site, n: int, repeats: int) -> float:
+    """A ``shape`` change -> every robot has applied its new command (robot stats), s;
+    the median of ``repeats`` changes (one sample is a 50 ms robot period and a poll of
+    every robot's stats)."""
     fleet = f"chg{n}"
     sc = scenario(n, 1e6, site.tmp / f"chg{n}.toml")
     site.robots(fleet, sc, n, "--clock", "realtime")
@@ -85,18 +88,23 @@ def change_to_robots(site: Site, n: int) -> float:
         return {r: st["version"] for r, st in _stats(site, fleet, n).items()}
     wait_until(lambda: sum(v is not None for v in versions().values()) == n, 60,
                "every robot running a command")
-    t0 = time.monotonic()
-    g = ask(site.session, fleet, "shape", {"shape": "column", "spacing": 1.6})
-    wait_until(lambda: all(v == g["version"] for r, v in versions().items() if r != "r0"),
-               30, "every follower running the change", poll=0.005)
-    return time.monotonic() - t0  # Site.close ends the processes
+    took = []
+    for k in range(repeats):
+        t0 = time.monotonic()
+        g = ask(site.session, fleet, "shape", {"shape": "column",
+                                                "spacing": 1.6 if k % 2 == 0 else 1.0})
+        wait_until(lambda g=g: all(v == g["version"] for r, v in versions().items()
+                                   if r != "r0"),
+                   30, "every follower running the change", poll=0.005)
+        took.append(time.monotonic() - t0)
+    return statistics.median(took)  # Site.close ends the processes
 
 
 def run(site: Site, quick: bool, repeats: int) -> dict[str, Any]:
     res: dict[str, Any] = {}
     for n in (10, 100):
         res[n] = queries(site, n, 0.5 if quick else 2.0, repeats)
-    res["change_s"] = change_to_robots(site, 4 if quick else 10)
+    res["change_s"] = change_to_robots(site, 4 if quick else 10, max(3, 2 * repeats + 1))
     return res
 
 
