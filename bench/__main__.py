@@ -81,8 +81,8 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
            "behind a moving leader) against two floors: a skeleton (a driver and N processes "
            "that only answer each tick with one message) and the follower pattern (the same, "
            "but every process except the first also waits for the first's answer to the "
-           "previous tick: "
-           "a robot's messages in the global architecture, two in and one out a step, "
+           "previous tick: a robot's messages in the global architecture, two in and one "
+           "out a step, "
            "answered in the callback, with no work). Ratios are medians of the ratios "
            "within each repeat:", "",
            *table(["N", "skeleton steps/s (floor)", "follower pattern steps/s",

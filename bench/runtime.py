@@ -236,11 +236,8 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     st1 = _stats(site, fleet, n)
     wall = time.monotonic() - t0
     cpu1 = [cpu_seconds(p.pid) for p in rs]
-
-    def worst(t: dict[str, Any]) -> float:
-        return max((abs(e["range_error"]) for e in t["edges"]), default=float("nan"))
-    err = worst(tel[-1])
-    err_window = max((worst(t) for t in tel[first:]), default=float("nan"))
+    err = worst_range_error(tel[-1])
+    err_window = max((worst_range_error(t) for t in tel[first:]), default=float("nan"))
     removed = sum(1 for e in events if e.get("kind") == "lost"
                   and e.get("detail", {}).get("reason") == "deadline")
     sub.undeclare()
@@ -262,6 +259,11 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
             "cpu_pct": 100.0 * statistics.mean(b - a for a, b in zip(cpu0, cpu1, strict=True))
             / wall, "range_error": err, "range_error_window": err_window,
             "deadline_removals": removed}
+
+
+def worst_range_error(telemetry: dict[str, Any]) -> float:
+    """The largest |range error| over the edges of one coordinator telemetry message, m."""
+    return max((abs(e["range_error"]) for e in telemetry["edges"]), default=float("nan"))
 
 
 def _stats(site: Site, fleet: str, n: int) -> dict[str, dict[str, Any]]:
@@ -368,4 +370,4 @@ def _progress(line: str) -> None:
     print(f"[bench] {line}", file=sys.stderr, flush=True)
 
 
-__all__ = ["run", "scenario", "POSE_BYTES"]
+__all__ = ["run", "scenario", "worst_range_error", "POSE_BYTES"]

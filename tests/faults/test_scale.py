@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.runtime import scenario, worst_range_error
 from services import keys
 from services.messages import unpack
 
@@ -25,27 +26,12 @@ from .cluster import cluster
 
 N = int(os.environ.get("FORMATION_SCALE_ROBOTS", "100"))
 WINDOW = 30.0  # s, measured after the formation has settled
-SPACING = 1.0  # m
-
-
-def _scenario(path: Path) -> str:
-    lines = ['name = "scale"', "dt = 0.05", "duration = 1000000.0", 'engine = "pymunk"', "",
-             "[defaults]", "radius = 0.25", "v_max = 2.0", "omega_max = 2.0", ""]
-    for k in range(N):
-        lines += ["[[robots]]", f'id = "r{k}"', f"pose = [{-SPACING * k}, 0.0, 0.0]"]
-    lines += ["", "[formation]", 'shape = "column"', f"spacing = {SPACING}",
-              'architecture = "global"', "", "[leader]", 'motion = "straight"', "speed = 0.5",
-              "heading = 0.0", "", "[init]", 'law = "none"', "", "[keep]", 'law = "pursuit"']
-    path.write_text("\n".join(lines) + "\n")
-    return str(path)
-
-
-def _worst(tel: dict[str, Any]) -> float:
-    return max((abs(e["range_error"]) for e in tel["edges"]), default=0.0)
+TELEMETRY = 0.5  # s between telemetry messages (every 10 steps at 20 Hz)
 
 
 def test_hundred_realtime_processes_none_removed(tmp_path: Path, report: dict) -> None:
-    sc = _scenario(tmp_path / "scale.toml")
+    # The benchmark's scenario: a column 1 m apart behind a leader driving straight.
+    sc = str(scenario(N, 1e6, tmp_path / "scale.toml"))
     robots = [f"r{k}" for k in range(N)]
     with cluster(tmp_path, fleet="scale") as c:
         tel: list[tuple[float, dict[str, Any]]] = []
@@ -64,7 +50,7 @@ def test_hundred_realtime_processes_none_removed(tmp_path: Path, report: dict) -
                        f"all {N} robots stepping")
             # Settle: 10 s of telemetry (every 10 steps) once every robot steps.
             n0 = len(tel)
-            c.wait_for(lambda: len(tel) >= n0 + 20, 60, "10 s of telemetry")
+            c.wait_for(lambda: len(tel) >= n0 + 10 / TELEMETRY, 60, "10 s of telemetry")
             t0 = time.monotonic()
             seq0 = dict(c.seq)
             c.wait_for(lambda: time.monotonic() - t0 >= WINDOW, WINDOW + 10, "the window")
@@ -75,8 +61,8 @@ def test_hundred_realtime_processes_none_removed(tmp_path: Path, report: dict) -
         removed = [e["detail"] for t, e in c.events if t0 <= t <= t1 and e.get("kind") == "lost"]
         with lock:
             window = [m for t, m in tel if t0 <= t <= t1]
-        worst = max(_worst(m) for m in window)
-        typical = statistics.median(_worst(m) for m in window)
+        worst = max(worst_range_error(m) for m in window)
+        typical = statistics.median(worst_range_error(m) for m in window)
         rate = sum(seq1[r] - seq0.get(r, seq1[r]) for r in seq1) / (t1 - t0) / N
         c.signal("coordinator", signal.SIGTERM)  # it tells the robots to stop
         assert c.wait_exit("coordinator", 60) == 0, c.log("coordinator")[-3000:]
@@ -84,9 +70,9 @@ def test_hundred_realtime_processes_none_removed(tmp_path: Path, report: dict) -
                                     "worst_range_error_m": round(worst, 4),
                                     "median_worst_range_error_m": round(typical, 4),
                                     "rate_per_robot_hz": round(rate, 2)}
-        track = [round(_worst(m), 3) for m in window[::4]]
+        track = [round(worst_range_error(m), 3) for m in window[::4]]
         assert not removed, f"{len(removed)} running robots removed: {removed[:5]}; {track}"
-        assert len(window) >= WINDOW / 0.5 * 0.5, "telemetry (every 10 steps) went missing"
+        assert len(window) >= WINDOW / TELEMETRY / 2, "telemetry went missing"
         # The formation's error depends on how far the machine keeps up: at 19.9 Hz a
         # slot is 0.025-0.21 m behind (one step of the leader's motion when the telemetry
         # is taken, and late steps); in a slow hour, at 16.5 Hz, 0.3-0.56 m. Removals and
