@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 from .errors import ParameterError
@@ -219,20 +219,24 @@ def commands_for(graph: FormationGraph, config: LawConfig,
         for rid in graph.ids:
             out[rid] = Command(version=graph.version, law="goto", target=slots[rid])
         return out
-    for rid in graph.ids:
-        lead = graph.leader_of(rid)
+    follow = config.follow_params()
+    made: dict[str, Command] = {}
+    for rid, lead, rng, ang in graph.links():
         if lead is None:
             motion = (motions or {}).get(rid, config.motion)
-            out[rid] = Command(version=graph.version, law="path", params=dict(motion))
+            made[rid] = Command(version=graph.version, law="path", params=dict(motion))
         else:
-            rng, ang = graph.edge(lead, rid)
-            out[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
-                               angle=ang, params=config.follow_params())
-    for cmd in out.values():
-        cmd.check()
+            made[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
+                                angle=ang, params=dict(follow))
+    for rid in graph.ids:  # in id order, as they always came
+        out[rid] = made[rid].check()
     return out
+
+
+#: A command's fields but its version: what it asks a robot to do.
+_TASK = tuple(f.name for f in fields(Command) if f.name != "version")
 
 
 def same_task(a: Command | None, b: Command) -> bool:
     """True when ``b`` asks for what ``a`` already does (only the version differs)."""
-    return a is not None and replace(a, version=b.version) == b
+    return a is not None and all(getattr(a, f) == getattr(b, f) for f in _TASK)

@@ -19,6 +19,7 @@ from .commands import Command, LawConfig, commands_for, same_task
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
+from .shapes import make_shape
 
 __all__ = ["Changes", "Director", "CHANGE_KINDS"]
 
@@ -164,7 +165,8 @@ class Director:
                    else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             shape = dict(args) if "shape" in args else None
         elif kind == "attach":
-            new, shape = self._attach(g, a["id"], a.get("slot", "tail") == "nearest", pose_of)
+            rids = [str(r) for r in a["ids"]] if "ids" in a else [a["id"]]
+            new, shape = self._attach(g, rids, a.get("slot", "tail") == "nearest", pose_of)
         elif kind == "move":
             # A static formation moves off: roots run the motion, followers follow.
             new = g
@@ -213,61 +215,81 @@ class Director:
         out.merge(cmds)
         return out
 
-    def _attach(self, g: FormationGraph, rid: str, nearest: bool,
+    def _attach(self, g: FormationGraph, rids: list[str], nearest: bool,
                 pose_of: PoseOf) -> tuple[FormationGraph, dict[str, Any] | None]:
-        """A robot in the next free slot: the current shape grown by one, or, with no
-        named shape, at the tail of the first root's tree.
+        """Robots in the next free slots (one change, one version, one assignment, so
+        that robots joining together cost one attach, not one each): the current shape
+        grown by ``len(rids)``, or, with no named shape, a chain at the tail of the
+        first root's tree. In an empty formation the first of ``rids`` leads.
 
         The robots already there keep the slots nearest to the ones they hold (an
         assignment on the slot offsets, least squared distance: a hole left by a
         removed robot closes up by one slot each, not by re-dealing the shape in id
         order, which in a global architecture moved every robot whose id came after
         a re-attached one). With ``nearest`` (``slot = "nearest"``: a robot coming
-        back after a hang) the new robot enters that assignment at where it is: it is
-        back about where it was, instead of crossing the whole formation to the tail.
-        Without a pose of it or of the leader, it goes to the tail."""
-        if rid in g:
-            raise FormationError("cannot attach", [f"{rid!r} is already in the formation"])
-        if not g.roots:  # the first robot of an empty formation leads it
-            return FormationGraph([rid], {}, g.version + 1), self.shape
-        if self.shape is not None:
-            opts = {k: v for k, v in self.shape.items() if k != "shape"}
-            first = g.roots[0]
-            order = g.order()
-            tree = [r for r in order if g.root_of(r) == first and r != first]
-            rest = [r for r in order if g.root_of(r) != first]  # other trees: after it
-            held = g.offsets()
-            at = [held[r] for r in tree]
-            near = lead = None
-            if nearest:
+        back after a hang) the new robots enter that assignment at where they are:
+        back about where they were, instead of crossing the whole formation to the
+        tail. A robot without a pose (or with no pose of the leader) goes to the tail."""
+        problems = [f"{r!r} is already in the formation" for r in rids if r in g]
+        problems += [f"{r!r} is named twice" for r in sorted(set(rids))
+                     if rids.count(r) > 1]
+        if not rids:
+            problems.append("no robot to attach")
+        if problems:
+            raise FormationError("cannot attach", problems)
+        ids = [*g.ids, *rids]
+        links = g.links()
+        if links:
+            first, joining = g.roots[0], list(rids)
+        else:  # the first robot of an empty formation leads it
+            first, joining = rids[0], list(rids[1:])
+        if self.shape is None:
+            edges = g.edges
+            tail = [r for r, root in g.roots_of().items() if root == first]
+            last = tail[-1] if tail else first
+            for rid in joining:
+                edges[(last, rid)] = (1.0, 0.0)
+                last = rid
+            return FormationGraph(ids, edges, g.version + 1), None
+        opts = {k: v for k, v in self.shape.items() if k != "shape"}
+        # A shape named without an architecture keeps the formation's (grown by robots
+        # not yet linked, the graph has several roots and would read as "local").
+        opts.setdefault("architecture", g.architecture if len(g) > 1 else "global")
+        root = g.roots_of()
+        tree = [r for r, *_ in links if root[r] == first and r != first]
+        rest = [r for r, *_ in links if root[r] != first]  # other trees: after it
+        held = g.offsets()
+        at = [held[r] for r in tree]
+        near: list[str] = []
+        lead = None
+        if nearest:
+            try:
+                lead = pose_of(first)
+            except FormationError:
+                lead = None
+        if lead is not None and all(math.isfinite(c) for c in lead):
+            x0, y0, th0 = lead
+            c, s_ = math.cos(th0), math.sin(th0)
+            for rid in joining:
                 try:
-                    near, lead = pose_of(rid), pose_of(first)
+                    p = pose_of(rid)
                 except FormationError:
-                    near = None
-            if near is not None and lead is not None and all(
-                    math.isfinite(c) for c in (*near, *lead)):
-                x0, y0, th0 = lead
-                dx, dy = near[0] - x0, near[1] - y0
-                c, s_ = math.cos(th0), math.sin(th0)
-                at.append((c * dx + s_ * dy, -s_ * dx + c * dy))  # in the root's frame
-                layout, movers = [first, *tree, rid, *rest], [*tree, rid]
-            else:
-                layout, movers = [first, *tree, *rest, rid], tree
-            grown = g.add_robot(rid, None)
-            dealt = grown.reshape_to(self.shape["shape"], order=layout, **opts)
-            if movers:
-                # Slot i of the shape goes to layout[i], whoever that is: the movers take
-                # the first tree's block of slots by least total distance.
-                off = dealt.offsets()
-                block = range(1, len(movers) + 1)
-                k = assign_slots(at, [off[layout[i]] for i in block], squared=True)
-                for m, j in zip(movers, k, strict=True):
-                    layout[block[j]] = m
-                dealt = grown.reshape_to(self.shape["shape"], order=layout, **opts)
-            # One change, one version.
-            return FormationGraph(list(dealt.ids), dealt.edges, g.version + 1), self.shape
-        tail = [r for r in g.order() if g.root_of(r) == g.roots[0]][-1]
-        return g.add_robot(rid, tail, 1.0, 0.0), None
+                    continue
+                if all(math.isfinite(v) for v in p):
+                    dx, dy = p[0] - x0, p[1] - y0
+                    at.append((c * dx + s_ * dy, -s_ * dx + c * dy))  # in the root's frame
+                    near.append(rid)
+        tail_ids = [r for r in joining if r not in near]
+        layout = [first, *tree, *near, *rest, *tail_ids]
+        movers = [*tree, *near]
+        spec = make_shape(self.shape["shape"], len(layout), **opts)
+        if movers:
+            # Slot i of the shape goes to layout[i], whoever that is: the movers take
+            # the first tree's block of slots by least total distance.
+            k = assign_slots(at, spec.offsets[1:len(movers) + 1], squared=True)
+            for m, j in zip(movers, k, strict=True):
+                layout[1 + j] = m
+        return FormationGraph(ids, spec.edges(layout), g.version + 1), self.shape
 
     def _commands(self, t: float, graph: FormationGraph, why: str, pose_of: PoseOf) -> Changes:
         roots = {r: pose_of(r) for r in graph.roots} if self.laws.static else None

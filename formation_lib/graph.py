@@ -9,6 +9,7 @@ changes nothing. Validation runs every check and reports every problem at once.
 
 from __future__ import annotations
 
+import heapq
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
@@ -327,8 +328,8 @@ class FormationGraph:
     def architecture(self) -> str:
         """``"global"`` (one leader, every other robot follows it), else ``"local"``."""
         roots = self.roots
-        if len(roots) == 1 and all(self._g.in_degree(r) == 1 and self.leader_of(r) == roots[0]
-                                   for r in self._ids if r != roots[0]):
+        if len(roots) == 1 and all(lead is None or lead == roots[0]
+                                   for _, lead, *_ in self._chain()):
             return "global"
         return "local"
 
@@ -378,20 +379,46 @@ class FormationGraph:
         """Leaders before followers (a topological order, ties in id order)."""
         return tuple(r for r, *_ in self._chain())
 
+    def links(self) -> tuple[tuple[str, str | None, float, float], ...]:
+        """``(robot, leader, range, angle)`` of every robot in :meth:`order` (a root's
+        leader is None, its range and angle 0): the whole graph in one pass.
+
+        Examples
+        --------
+        >>> FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.5)}).links()
+        (('L', None, 0.0, 0.0), ('f', 'L', 2.0, 0.5))
+        """
+        return self._chain()
+
+    def roots_of(self) -> dict[str, str]:
+        """The root of every robot's tree (:meth:`root_of` of each), in :meth:`order`."""
+        out: dict[str, str] = {}
+        for r, lead, *_ in self._chain():
+            out[r] = r if lead is None else out[lead]
+        return out
+
     def _chain(self) -> tuple[tuple[str, str | None, float, float], ...]:
         # (robot, its leader, range, angle) in topological order. A graph never changes
         # (a change makes a new one), so this is worked out once: the coordinator asks
-        # for slots and the order several times a step.
+        # for slots and the order several times a step. (A heap of the robots whose
+        # leader is placed, smallest id index first: networkx's
+        # lexicographical_topological_sort, at a third of its cost with one leader each.)
         if self._links is None:
             pos = {r: k for k, r in enumerate(self._ids)}
-            links = []
-            for r in nx.lexicographical_topological_sort(self._g, key=pos.__getitem__):
-                lead = next(iter(self._g.predecessors(r)), None)
+            pred, succ = self._g.pred, self._g.succ
+            ready = [pos[r] for r in self._ids if not pred[r]]
+            heapq.heapify(ready)
+            links: list[tuple[str, str | None, float, float]] = []
+            while ready:
+                r = self._ids[heapq.heappop(ready)]
+                lead = next(iter(pred[r]), None)
                 if lead is None:
                     links.append((r, None, 0.0, 0.0))
                 else:
-                    d = self._g.edges[lead, r]
+                    d = pred[r][lead]
                     links.append((r, lead, d["range"], d["angle"]))
+                for f in succ[r]:
+                    heapq.heappush(ready, pos[f])
             self._links = tuple(links)
         return self._links
 

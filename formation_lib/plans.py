@@ -95,8 +95,9 @@ def assign_slots(positions: ArrayLike, slots: ArrayLike, *, squared: bool = Fals
                              [f"{len(p)} robots, {len(q)} slots"])
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
         raise FormationError("assignment needs finite positions", ["non-finite input"])
-    d = p[:, None, :] - q[None, :, :]
-    cost = (d * d).sum(axis=2) if squared else np.hypot(d[..., 0], d[..., 1])
+    dx = p[:, 0, None] - q[None, :, 0]  # (columns apart: a reduction over a last axis of
+    dy = p[:, 1, None] - q[None, :, 1]  # two was most of an attach's cost at 1 000 robots)
+    cost = dx * dx + dy * dy if squared else np.hypot(dx, dy)
     from scipy.optimize import linear_sum_assignment  # scipy only where slots are assigned
 
     rows, cols = linear_sum_assignment(cost)

@@ -275,7 +275,7 @@ def make_shape(name: str, n: int, *, spacing: float = 1.0, architecture: str = "
     (2.0, 0.0)
     """
     offsets = shape_offsets(name, n, spacing=spacing, orientation=orientation, **options)
-    if len({(round(x, 9), round(y, 9)) for x, y in offsets}) != n:
+    if len(np.unique(np.round(offsets, 9), axis=0)) != n:
         raise FormationError("bad shape", [f"{name} with these options puts two robots "
                                            "on one slot"])
     return ShapeSpec(name=name, offsets=offsets, parents=_tree(offsets, architecture))

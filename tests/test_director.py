@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 from numpy.testing import assert_allclose
@@ -117,3 +118,80 @@ def test_attach_nearest_without_poses_goes_to_the_tail_and_works_on_a_split() ->
     g = d.graph
     assert sorted(g.ids) == sorted(pose) and len(g.roots) == 1
     assert g.leader_of("r2") == "r0"
+
+
+def _open(architecture: str, shape: str = "column") -> Director:
+    from services.coordinator import open_formation
+
+    return Director(open_formation(shape, 1.0, architecture=architecture).setup)
+
+
+@pytest.mark.parametrize("architecture", ["local", "global"])
+@pytest.mark.parametrize("shape", ["column", "line", "wedge", "echelon"])
+def test_robots_attached_together_get_the_slots_they_get_one_by_one(architecture: str,
+                                                                    shape: str) -> None:
+    """One attach of several robots (one version) deals the slots that attaching them one
+    at a time deals, a hole closing up first, in both architectures. (Shapes whose slot
+    k stays put as the shape grows: a grid or a circle re-lays its slots at every size,
+    so one by one and together differ by the ties on the way.)"""
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(12)}
+    one, many = _open(architecture, shape), _open(architecture, shape)
+    for rid in list(pose)[:8]:
+        one.change("attach", {"id": rid}, 0.0, pose.__getitem__)
+    many.change("attach", {"ids": list(pose)[:8]}, 0.0, pose.__getitem__)
+    assert many.graph.version == 1 and one.graph.version == 8
+    for d in (one, many):
+        d.change("remove", {"id": "r3"}, 1.0, pose.__getitem__)
+    for rid in list(pose)[8:]:
+        one.change("attach", {"id": rid}, 2.0, pose.__getitem__)
+    v = many.graph.version
+    ch = many.change("attach", {"ids": list(pose)[8:]}, 2.0, pose.__getitem__)
+    assert many.graph.version == v + 1
+    assert many.graph.architecture == one.graph.architecture == architecture
+    a = one.graph.slots({"r0": (0.0, 0.0, 0.0)})
+    b = many.graph.slots({"r0": (0.0, 0.0, 0.0)})
+    assert sorted(a) == sorted(b)
+    assert_allclose([b[r] for r in sorted(a)], [a[r] for r in sorted(a)], atol=1e-9)
+    # Every robot whose command changed is told, the newcomers among them.
+    assert {"r8", "r9", "r10", "r11"} <= set(ch.commands)
+    assert all(c.version == many.graph.version for c in ch.commands.values())
+
+
+def test_robots_back_together_from_a_hang_take_the_slots_nearest_to_them() -> None:
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(8)}
+    d = _open("global")
+    d.change("attach", {"ids": list(pose)}, 0.0, pose.__getitem__)
+    for rid in ("r2", "r5"):
+        d.change("remove", {"id": rid}, 1.0, pose.__getitem__)
+    pose["r9"] = (-3.0, 0.1, 0.0)  # a newcomer, but with no slot to go by: the tail
+    d.change("attach", {"ids": ["r5", "r9", "r2"], "slot": "nearest"}, 2.0,
+             lambda r: pose[r] if r != "r9" else (math.nan,) * 3)
+    slots = d.graph.slots({"r0": pose["r0"]})
+    assert_allclose([slots[f"r{k}"][:2] for k in range(8)], [(-1.0 * k, 0.0) for k in range(8)],
+                    atol=1e-9)
+    assert_allclose(slots["r9"][:2], (-8.0, 0.0), atol=1e-9)
+
+
+def test_an_attach_that_cannot_be_made_changes_nothing() -> None:
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(4)}
+    d = _open("local")
+    d.change("attach", {"ids": ["r0", "r1"]}, 0.0, pose.__getitem__)
+    before = d.graph
+    for ids, why in ((["r2", "r2"], "named twice"), (["r3", "r1"], "already in"),
+                     ([], "no robot")):
+        with pytest.raises(FormationError, match="cannot attach") as exc:
+            d.change("attach", {"ids": ids}, 1.0, pose.__getitem__)
+        assert why in str(exc.value.problems)
+        assert d.graph is before
+
+
+def test_attach_keeps_the_architecture_of_a_shape_named_without_one() -> None:
+    """A global formation reshaped by name alone stays global as robots join (the grown
+    graph, with the newcomer not yet linked, has two roots and read as local)."""
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(5)}
+    d = _open("global")
+    d.change("attach", {"ids": list(pose)[:4]}, 0.0, pose.__getitem__)
+    d.change("reshape", {"shape": "line", "spacing": 1.0}, 1.0, pose.__getitem__)
+    assert d.graph.architecture == "global"
+    d.change("attach", {"id": "r4"}, 2.0, pose.__getitem__)
+    assert d.graph.architecture == "global"
