@@ -54,7 +54,18 @@ def main(argv: list[str] | None = None) -> int:
                  f"A shape change -> every affected robot running its new command: "
                  f"{res['change_s'] * 1e3:.1f} ms ({4 if a.quick else 10} robot processes, "
                  "real time, polled through the robots' stats queryables; median of "
-                 f"{max(3, 2 * a.repeats + 1)} changes)."]
+                 f"{max(3, 2 * a.repeats + 1)} changes).", "",
+                 "Robots joining an open formation (a global column; the coordinator's "
+                 "director, in-process; robots that join within one pass of its inbox are "
+                 "attached together) against building and checking the graph they end up "
+                 "in:", "",
+                 *table(["robots", "graph built and checked ms (floor)",
+                         "n joining together ms", "× floor", "one more joining ms",
+                         "× floor", "n joining one by one s"],
+                        [(n, j["floor"] * 1e3, j["together"] * 1e3,
+                          j["together"] / j["floor"], j["one_more"] * 1e3,
+                          j["one_more"] / j["floor"], j.get("one_by_one", "-"))
+                         for n, j in res["joins"].items()])]
         print("\n".join(lines), flush=True)
         if write:
             write_section("Coordinator (`python -m bench --only coordinator`)", lines)

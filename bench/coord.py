@@ -1,7 +1,9 @@
 """The coordinator: queries/s for ``graph`` reads and ``shape`` changes at 10 and 100
 robots, against a bare queryable's round trip in the same setup (router star, one
 querier, sequential queries); and the time from a change to every affected robot
-running its new command (10 robot processes, real time)."""
+running its new command (10 robot processes, real time); and what robots joining an open
+formation cost the coordinator's director (in-process), against building and checking
+the graph they end up in."""
 
 from __future__ import annotations
 
@@ -12,10 +14,12 @@ from typing import Any
 
 import zenoh
 
+from formation_lib.director import Director
+from formation_lib.graph import FormationGraph
 from formation_lib.scenario import load_scenario
 from services import keys
 from services.client import ask
-from services.coordinator import Coordinator
+from services.coordinator import Coordinator, open_formation
 from services.messages import pack
 from services.zconf import zenoh_config
 
@@ -100,10 +104,44 @@ def change_to_robots(site: Site, n: int, repeats: int) -> float:
     return statistics.median(took)  # Site.close ends the processes
 
 
+def joins(n: int, repeats: int) -> dict[str, float]:
+    """Robots joining an open global column (what the coordinator's director does; the
+    wire adds one command per robot), s: ``together`` n robots in one attach,
+    ``one_more`` the (n+1)-th alone, ``one_by_one`` n robots one attach each (only for
+    n <= 300: it is O(n^2)); ``floor`` building and checking the (n+1)-robot graph."""
+    ids = [f"r{k}" for k in range(n + 1)]
+
+    def pose(rid: str) -> tuple[float, float, float]:
+        return (-float(rid[1:]), 0.0, 0.0)
+
+    def director() -> Director:
+        return Director(open_formation("column", 1.0, architecture="global").setup)
+
+    def timed(fn: Any) -> float:
+        t0 = time.perf_counter()
+        fn()
+        return time.perf_counter() - t0
+    out: dict[str, float] = {}
+    ds = [director() for _ in range(repeats)]
+    out["together"] = statistics.median(
+        timed(lambda d=d: d.change("attach", {"ids": ids[:n]}, 0.0, pose)) for d in ds)
+    out["one_more"] = statistics.median(
+        timed(lambda d=d: d.change("attach", {"id": ids[n]}, 0.0, pose)) for d in ds)
+    edges = ds[0].graph.edges
+    out["floor"] = statistics.median(
+        timed(lambda: FormationGraph(ids, edges, 1)) for _ in range(repeats))
+    if n <= 300:
+        d = director()
+        out["one_by_one"] = timed(lambda: [d.change("attach", {"id": r}, 0.0, pose)
+                                           for r in ids[:n]])
+    return out
+
+
 def run(site: Site, quick: bool, repeats: int) -> dict[str, Any]:
     res: dict[str, Any] = {}
     for n in (10, 100):
         res[n] = queries(site, n, 0.5 if quick else 2.0, repeats)
+    res["joins"] = {n: joins(n, repeats) for n in ((10, 100) if quick else (100, 300, 1000))}
     res["change_s"] = change_to_robots(site, 4 if quick else 10, max(3, 2 * repeats + 1))
     return res
 

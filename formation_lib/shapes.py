@@ -54,13 +54,13 @@ class ShapeSpec:
         if len(ids) != len(self.offsets):
             raise FormationError("shape size mismatch",
                                  [f"{self.name} has {len(self.offsets)} slots, got {len(ids)} ids"])
-        out = {}
-        for j, i in enumerate(self.parents):
-            if i is None:
-                continue
-            v = self.offsets[i] - self.offsets[j]
-            out[(ids[i], ids[j])] = (float(np.hypot(*v)), float(wrap(math.atan2(v[1], v[0]))))
-        return out
+        kids = [j for j, i in enumerate(self.parents) if i is not None]
+        lead = [self.parents[j] for j in kids]
+        v = self.offsets[lead] - self.offsets[kids]  # (one array pass, not one per edge)
+        rng = np.hypot(v[:, 0], v[:, 1]).tolist()
+        ang = np.atleast_1d(wrap(np.arctan2(v[:, 1], v[:, 0]))).tolist()
+        return {(ids[i], ids[j]): (r, a)  # type: ignore[index]
+                for i, j, r, a in zip(lead, kids, rng, ang, strict=True)}
 
 
 def _alternate(n: int) -> list[int]:

@@ -122,6 +122,7 @@ class Coordinator:
         self.dropped: dict[str, int] = {}
         self.state = None if state is None else Path(state)
         self.restored = False
+        self.joining: dict[str, str] = {}  # robot -> slot kind: attached after this drain
         self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
         self._stirred = True  # something other than a pose came in since the barrier looked
         self._saved_at = 0.0
@@ -288,6 +289,7 @@ class Coordinator:
                 self.lose(rid)
         elif kind == "query":
             name, query = item
+            self.attach_joining()  # a reader sees every robot that joined before it asked
             with query:
                 try:
                     self.answer(name, query)
@@ -298,19 +300,36 @@ class Coordinator:
                                                   "problems": []}, False))
 
     def attach(self, rid: str, slot: str = "tail") -> None:
-        """A robot outside the graph joined: give it the next free slot of the shape
-        (``slot="nearest"``: the slot nearest to where it is, for a robot coming back)."""
-        try:
-            self.removed.discard(rid)
-            # It steps from the next tick on: its first pose due is the next step's.
-            self.joined_at[rid] = self.step
-            self.seen[rid] = time.monotonic()
-            self.push(self.director.change("attach", {"id": rid, "slot": slot}, self.t,
-                                           self.pose_of))
-        except (FormationError, ParameterError) as exc:
-            self.event("error", message=f"could not attach {rid!r}: {exc}")
+        """A robot outside the graph joined: it gets the next free slot of the shape
+        (``slot="nearest"``: the slot nearest to where it is, for a robot coming back)
+        once what came in with it is handled (:meth:`attach_joining`), so that robots
+        that join together take one change between them, not one each (an attach
+        costs O(n): joined one by one, 1 000 robots cost O(n^2))."""
+        self.removed.discard(rid)
+        # It steps from the next tick on: its first pose due is the next step's.
+        self.joined_at[rid] = self.step
+        self.seen[rid] = time.monotonic()
+        self.joining[rid] = slot
+
+    def attach_joining(self) -> None:
+        """Attach the robots :meth:`attach` queued: one change per kind of slot. A batch
+        that cannot be made is tried robot by robot, so that one robot that cannot be
+        attached does not keep the others out."""
+        joining, self.joining = self.joining, {}
+        for slot in ("nearest", "tail"):
+            rids = [r for r, s in joining.items() if s == slot and r not in self.director.graph]
+            for batch in ([rids] if len(rids) == 1 else [rids, *([r] for r in rids)]):
+                if not batch or any(r in self.director.graph for r in batch):
+                    continue
+                try:
+                    self.push(self.director.change("attach", {"ids": batch, "slot": slot},
+                                                   self.t, self.pose_of))
+                except (FormationError, ParameterError) as exc:
+                    if len(batch) == 1:
+                        self.event("error", message=f"could not attach {batch[0]!r}: {exc}")
 
     def lose(self, rid: str) -> None:
+        self.joining.pop(rid, None)
         if rid not in self.director.graph or rid in self.removed:
             return
         try:
@@ -333,8 +352,9 @@ class Coordinator:
             try:
                 kind, item = self.inbox.get_nowait()
             except queue.Empty:
-                return
+                break
             self.handle(kind, item)
+        self.attach_joining()
 
     # ----------------------------------------------------------------- queries
     def graph_reply(self) -> dict[str, Any]:
@@ -529,6 +549,7 @@ class Coordinator:
                                     if r in self.director.commands}))
         for rid in sorted(self.alive - set(self.director.graph.ids)):
             self.attach(rid)
+        self.attach_joining()
         self.event("restored", step=self.step, live=live)
         self.save()
 
@@ -542,6 +563,7 @@ class Coordinator:
             self.started = True
             for rid in sorted(self.alive - set(self.director.graph.ids)):
                 self.attach(rid)
+            self.attach_joining()
             self.save()
         total = self.setup.steps if steps is None else steps
         if self.clock_mode == "lockstep":
