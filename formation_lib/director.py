@@ -15,6 +15,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+import numpy as np
+
 from .commands import Command, LawConfig, commands_for, same_task
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
@@ -283,10 +285,13 @@ class Director:
         layout = [first, *tree, *near, *rest, *tail_ids]
         movers = [*tree, *near]
         spec = make_shape(self.shape["shape"], len(layout), **opts)
-        if movers:
+        block = spec.offsets[1:len(movers) + 1]
+        if movers and not np.allclose(at, block, rtol=0.0, atol=1e-9):
             # Slot i of the shape goes to layout[i], whoever that is: the movers take
-            # the first tree's block of slots by least total distance.
-            k = assign_slots(at, spec.offsets[1:len(movers) + 1], squared=True)
+            # the first tree's block of slots by least total distance. (Skipped when
+            # each already holds its slot of the block, in order: a cost of 0 is the
+            # least there is - a robot joining a formation with no hole.)
+            k = assign_slots(at, block, squared=True)
             for m, j in zip(movers, k, strict=True):
                 layout[1 + j] = m
         return FormationGraph(ids, spec.edges(layout), g.version + 1), self.shape
