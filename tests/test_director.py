@@ -6,6 +6,8 @@ import json
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from formation_lib.director import Director
@@ -195,3 +197,55 @@ def test_attach_keeps_the_architecture_of_a_shape_named_without_one() -> None:
     assert d.graph.architecture == "global"
     d.change("attach", {"id": "r4"}, 2.0, pose.__getitem__)
     assert d.graph.architecture == "global"
+
+
+_OPS = st.lists(st.tuples(st.sampled_from(["join", "back", "remove"]),
+                          st.integers(1, 4), st.integers(0, 10_000)), min_size=1, max_size=12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(shape=st.sampled_from(["column", "line", "wedge", "grid", "circle"]),
+       architecture=st.sampled_from(["global", "local"]), ops=_OPS)
+def test_any_joins_and_removals_keep_the_shape_dealt_to_everyone(shape: str, architecture: str,
+                                                                 ops: list) -> None:
+    """Over random batches of joins (new robots at the tail, robots back near where they
+    were) and removals: one version per change, the graph holds exactly the robots in it,
+    and after every attach its slots are the shape's own for that many robots, one each."""
+    from formation_lib.shapes import make_shape
+
+    d = _open(architecture, shape)
+    pose: dict[str, tuple[float, float, float]] = {}
+    inside: list[str] = []
+    out: list[str] = []  # removed: may come back
+    fresh = 0
+    for kind, k, seed in ops:
+        v = d.graph.version
+        if kind == "remove":
+            if len(inside) < 2:
+                continue
+            rid = inside[seed % len(inside)]
+            d.change("remove", {"id": rid}, 0.0, pose.__getitem__)
+            inside.remove(rid)
+            out.append(rid)
+        else:
+            if kind == "back" and out:
+                rids = out[:k]
+                del out[:k]
+            else:
+                rids = [f"n{fresh + i}" for i in range(k)]
+                fresh += k
+            for i, rid in enumerate(rids):
+                pose[rid] = (-(seed % 7) - 1.3 * i, 0.1 * i, 0.0)
+            d.change("attach", {"ids": rids, "slot": "nearest" if kind == "back" else "tail"},
+                     0.0, pose.__getitem__)
+            inside += rids
+            n = len(inside)
+            got = d.graph.offsets().values()
+            want = make_shape(shape, n, spacing=1.0, architecture=architecture).offsets.tolist()
+            # (in one order: rounded, so that -6e-17 and 0.0 sort alike)
+            assert_allclose(sorted(got, key=lambda p: (round(p[0], 6), round(p[1], 6))),
+                            sorted(want, key=lambda p: (round(p[0], 6), round(p[1], 6))),
+                            atol=1e-9)
+            assert len(d.graph.roots) == 1
+        assert d.graph.version == v + 1
+        assert sorted(d.graph.ids) == sorted(inside)
