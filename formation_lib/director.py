@@ -167,7 +167,11 @@ class Director:
                    else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             shape = dict(args) if "shape" in args else None
         elif kind == "attach":
-            rids = [str(r) for r in a["ids"]] if "ids" in a else [a["id"]]
+            rids = a["ids"] if "ids" in a else [a["id"]]
+            if not isinstance(rids, (list, tuple)):
+                raise FormationError("cannot attach", [
+                    f"ids must be a list of robot ids, got {type(rids).__name__}"])
+            rids = list(rids)
             new, shape = self._attach(g, rids, a.get("slot", "tail") == "nearest", pose_of)
         elif kind == "move":
             # A static formation moves off: roots run the motion, followers follow.

@@ -318,15 +318,21 @@ class Coordinator:
         joining, self.joining = self.joining, {}
         for slot in ("nearest", "tail"):
             rids = [r for r, s in joining.items() if s == slot and r not in self.director.graph]
-            for batch in ([rids] if len(rids) == 1 else [rids, *([r] for r in rids)]):
-                if not batch or any(r in self.director.graph for r in batch):
-                    continue
-                try:
-                    self.push(self.director.change("attach", {"ids": batch, "slot": slot},
-                                                   self.t, self.pose_of))
-                except (FormationError, ParameterError) as exc:
-                    if len(batch) == 1:
-                        self.event("error", message=f"could not attach {batch[0]!r}: {exc}")
+            if len(rids) > 1 and self._attach_now(rids, slot) is None:
+                continue
+            for rid in rids:  # one, or a batch that could not be made: one by one
+                why = self._attach_now([rid], slot)
+                if why is not None:
+                    self.event("error", message=f"could not attach {rid!r}: {why}")
+
+    def _attach_now(self, rids: list[str], slot: str) -> str | None:
+        """One attach change for ``rids``; None, or why it could not be made."""
+        try:
+            self.push(self.director.change("attach", {"ids": rids, "slot": slot}, self.t,
+                                           self.pose_of))
+        except (FormationError, ParameterError) as exc:
+            return str(exc)
+        return None
 
     def lose(self, rid: str) -> None:
         self.joining.pop(rid, None)

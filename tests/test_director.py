@@ -180,11 +180,15 @@ def test_an_attach_that_cannot_be_made_changes_nothing() -> None:
     d.change("attach", {"ids": ["r0", "r1"]}, 0.0, pose.__getitem__)
     before = d.graph
     for ids, why in ((["r2", "r2"], "named twice"), (["r3", "r1"], "already in"),
-                     ([], "no robot")):
+                     ([], "no robot"), ("r2", "must be a list")):
         with pytest.raises(FormationError, match="cannot attach") as exc:
             d.change("attach", {"ids": ids}, 1.0, pose.__getitem__)
         assert why in str(exc.value.problems)
         assert d.graph is before
+    with pytest.raises(FormationError, match="invalid formation graph") as exc:
+        d.change("attach", {"ids": ["r2", "a/b"]}, 1.0, pose.__getitem__)
+    assert "bad id 'a/b'" in str(exc.value.problems)
+    assert d.graph is before
 
 
 def test_attach_keeps_the_architecture_of_a_shape_named_without_one() -> None:
