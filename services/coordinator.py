@@ -315,6 +315,8 @@ class Coordinator:
         """Attach the robots :meth:`attach` queued: one change per kind of slot. A batch
         that cannot be made is tried robot by robot, so that one robot that cannot be
         attached does not keep the others out."""
+        if not self.joining:
+            return  # (every drain asks)
         joining, self.joining = self.joining, {}
         for slot in ("nearest", "tail"):
             rids = [r for r, s in joining.items() if s == slot and r not in self.director.graph]
