@@ -115,7 +115,7 @@ class FleetController:
     # ----------------------------------------------------------------- storage
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
-               "turn", "prev_cmd", "pm", "pa")
+               "turn", "prev_cmd", "pm", "pa", "cos_c0")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided")
 
@@ -223,6 +223,7 @@ class FleetController:
             self.mode[i] = HOLD if self.motion[i] == 0 else KEEP
         elif law == L_FOLLOW:
             self.rng[i], self.ang[i] = cmd.range, cmd.angle
+            self.cos_c0[i] = math.cos(-cmd.angle)  # deviated pursuit's c0 = -angle (eq. 23)
             self.init[i] = _INIT[prm.get("init", "relative")]
             self.keep[i] = _KEEP[prm.get("keep", "pursuit")]
             self.k_s[i] = float(prm.get("k_s", 0.5))
@@ -352,7 +353,8 @@ class FleetController:
                     c0 = -float(self.ang[0])
                     if not abs(c0) < math.pi / 2:
                         deviated_pursuit(poses, leader_pose, lv, c0=c0)  # raises, says why
-                    v_cmd, th_cmd = pursuit_law(SCALAR, lx, ly, lth, x, y, lv, c0, k_s, s_des)
+                    v_cmd, th_cmd = pursuit_law(SCALAR, lx, ly, lth, x, y, lv, c0, k_s, s_des,
+                                                float(self.cos_c0[0]))
                 else:
                     K = float(self.K[0])
                     if not 1.0 <= K <= 2.0:
@@ -485,7 +487,8 @@ class FleetController:
                 continue
             if law == "pursuit":
                 v, th = deviated_pursuit(P[grp], LP[grp], LV[grp, 0], c0=-self.ang[grp],
-                                         k_s=self.k_s[grp], s_des=self.rng[grp])
+                                         k_s=self.k_s[grp], s_des=self.rng[grp],
+                                         cos_c0=self.cos_c0[grp])
             else:
                 v, th = proportional_angle(P[grp], LP[grp], LV[grp, 0], K=self.K[grp],
                                            k_s=self.k_s[grp], s_des=self.rng[grp])

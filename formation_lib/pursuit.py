@@ -58,8 +58,8 @@ class PursuitParams:
 
 
 def deviated_pursuit(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike, *,
-                     c0: ArrayLike, k_s: ArrayLike = 0.0, s_des: ArrayLike = 0.0
-                     ) -> tuple[Array, Array]:
+                     c0: ArrayLike, k_s: ArrayLike = 0.0, s_des: ArrayLike = 0.0,
+                     cos_c0: ArrayLike | None = None) -> tuple[Array, Array]:
     """Commands ``(v_j, theta_j)`` of deviated pursuit (eqs. 21, 23), vectorised.
 
     Parameters
@@ -72,6 +72,9 @@ def deviated_pursuit(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike
         Deviation, rad; every entry must satisfy ``|c0| < pi/2``.
     k_s, s_des : array_like
         Range gain (1/s) and desired range (m) of our extension.
+    cos_c0 : array_like, optional
+        ``cos(c0)``, when the caller keeps it (a controller, per command: c0 changes
+        only with the command, and at 100 000 robots the cosine was a sixth of a step).
 
     Raises
     ------
@@ -93,15 +96,17 @@ def deviated_pursuit(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike
     fo = np.asarray(follower, dtype=float)
     return pursuit_law(VECTOR, li[..., 0], li[..., 1], li[..., 2], fo[..., 0], fo[..., 1],
                        np.asarray(leader_v, dtype=float), c0a, np.asarray(k_s, dtype=float),
-                       np.asarray(s_des, dtype=float))
+                       np.asarray(s_des, dtype=float),
+                       None if cos_c0 is None else np.asarray(cos_c0, dtype=float))
 
 
 def pursuit_law(xp: Any, x_i: Any, y_i: Any, theta_i: Any, x_j: Any, y_j: Any, v_i: Any,
-                c0: Any, k_s: Any, s_des: Any) -> tuple[Any, Any]:
+                c0: Any, k_s: Any, s_des: Any, cos_c0: Any = None) -> tuple[Any, Any]:
     """Eqs. 21 and 23 with our range term in namespace ``xp`` (:mod:`formation_lib.xp`),
     unchecked: :func:`deviated_pursuit` validates and calls it on arrays, a robot
     process on floats. Leader i at ``(x_i, y_i, theta_i)`` moving at ``v_i``, follower
-    j at ``(x_j, y_j)``."""
+    j at ``(x_j, y_j)``; ``cos_c0``: ``cos(c0)`` if the caller keeps it."""
     s, g = line_of_sight(xp, x_i - x_j, y_i - y_j)
-    v = (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / xp.cos(c0)
+    cc = xp.cos(c0) if cos_c0 is None else cos_c0
+    v = (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / cc
     return v, g + c0
