@@ -75,6 +75,9 @@ def test_deviated_pursuit_range_rate_is_zero_eq8(c0: float, gx: float, gy: float
     s, g = relative_geometry(leader, follower)
     sdot, _ = relative_rates(s, g, v_i, th_i, vj, thj)
     assert_allclose(sdot, 0.0, atol=1e-12)
+    # A controller hands over the cosine it keeps per command: the same bits.
+    kept = deviated_pursuit(follower, leader, v_i, c0=c0, cos_c0=np.cos(c0))
+    assert kept[0] == vj and kept[1] == thj
 
 
 @pytest.mark.parametrize("beta", [0.0, 0.5, -0.9])
