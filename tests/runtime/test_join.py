@@ -32,14 +32,25 @@ def test_a_burst_of_joins_is_one_change_and_every_robot_gets_its_command() -> No
         coord = _coordinator(h, "jn")
         watcher = h.open()
         got: dict[str, int] = {}
-        done = threading.Event()
+        done, heard = threading.Event(), threading.Event()
 
         def on(s: Any) -> None:
-            got[keys.robot_of(str(s.key_expr))] = decode_cmd(s.payload.to_bytes()).version
+            rid = keys.robot_of(str(s.key_expr))
+            if rid == "probe":
+                heard.set()
+                return
+            got[rid] = decode_cmd(s.payload.to_bytes()).version
             if len(got) == len(rids):
                 done.set()
         sub = watcher.declare_subscriber(keys.all_cmds("jn"), on)
         try:
+            # The subscription must reach the coordinator's session before its commands
+            # go out: probe until one arrives.
+            for _ in range(200):
+                coord.session.put(keys.cmd("jn", "probe"), b"probe")
+                if heard.wait(0.05):
+                    break
+            assert heard.is_set(), "the watcher's subscription never reached the coordinator"
             _join(coord, "jn", rids)
             coord.drain(0.0, budget=5.0)
             g = coord.director.graph
