@@ -128,8 +128,7 @@ def joins(n: int, repeats: int) -> dict[str, float]:
     out["one_more"] = statistics.median(
         timed(lambda d=d: d.change("attach", {"id": ids[n]}, 0.0, pose)) for d in ds)
     edges = ds[0].graph.edges
-    out["floor"] = statistics.median(
-        timed(lambda: FormationGraph(ids, edges, 1)) for _ in range(repeats))
+    out["floor"] = median_of(lambda: timed(lambda: FormationGraph(ids, edges, 1)), repeats)[0]
     if n <= 300:
         d = director()
         out["one_by_one"] = timed(lambda: [d.change("attach", {"id": r}, 0.0, pose)
