@@ -25,8 +25,10 @@ def test_sigstop_then_sigcont_realtime(tmp_path: Path, report: dict) -> None:
             lost = c.wait_for(lambda: c.event("lost", after=stopped, robot="r3"), 10,
                               "the coordinator's deadline on r3")
             assert lost[1]["detail"]["reason"] == "deadline"
-            cmd4 = c.wait_for(lambda: c.cmd_for("r4", after=lost[0]), 5, "r4 re-attached")
-            assert cmd4[1]["leader"] == "r2"
+            # After the stop, not after the event: the coordinator sends the command
+            # express and the event batched, so the command can arrive first.
+            cmd4 = c.wait_for(lambda: c.cmd_for("r4", after=stopped), 5, "r4 re-attached")
+            assert cmd4[1]["leader"] == "r2" and cmd4[1]["version"] > lost[1]["version"]
             g = c.ask("graph")
             assert "r3" not in g["ids"]
             robots = c.ask("robots")
