@@ -29,6 +29,30 @@ class Recording:
     graph: FormationGraph | None
     counts: dict[str, int]
     complete: bool = True  # False: the file ends early (logger killed); read to its last chunk
+    # (K, N): when the logger received each pose (s, its wall clock), NaN where none
+    received: np.ndarray | None = None
+
+    def frame_at(self, t: float | None = None,
+                 among: list[str] | None = None) -> np.ndarray:
+        """Every robot's newest pose received at or before ``t`` (s, the logger's clock),
+        as an ``(N, 3)`` array in the order of :attr:`ids`, NaN for a robot with none.
+
+        ``t`` defaults to the last instant at which every robot of ``among`` (default:
+        all) had been heard from. In real time this, not a row of :attr:`poses`, is
+        the formation at one instant: each robot counts its own steps, so the robots'
+        step k are not one instant (a few steps apart is a few times 2.5 cm at 0.5 m/s).
+        """
+        if self.received is None:
+            raise ValueError("this recording has no receive times")
+        if t is None:
+            cols = [self.ids.index(r) for r in (self.ids if among is None else among)]
+            t = min((float(np.nanmax(c)) for c in self.received[:, cols].T
+                     if np.isfinite(c).any()), default=-np.inf)
+        heard = np.where(self.received <= t, self.received, -np.inf)  # NaN <= t is False
+        newest = np.argmax(heard, axis=0)
+        out = self.poses[newest, np.arange(len(self.ids))].copy()
+        out[~np.isfinite(heard[newest, np.arange(len(self.ids))])] = np.nan
+        return out
 
 
 class _Stream:
@@ -100,7 +124,7 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
     A file whose logger was killed is read up to its last complete chunk
     (``complete`` is then False).
     """
-    by_robot: dict[str, dict[int, tuple[float, float, float, float]]] = {}
+    by_robot: dict[str, dict[int, tuple[float, float, float, float, float]]] = {}
     events: list[dict[str, Any]] = []
     counts: dict[str, int] = {}
     graph = None
@@ -117,7 +141,7 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
         msg = json.loads(message.data)
         if topic.endswith("/pose") and "seq" in msg:
             by_robot.setdefault(msg["id"], {})[int(msg["seq"])] = (
-                msg["t"], msg["x"], msg["y"], msg["theta"])
+                msg["t"], msg["x"], msg["y"], msg["theta"], message.log_time * 1e-9)
         elif topic.endswith("/events"):
             events.append(msg)
             g = msg.get("detail", {}).get("graph")
@@ -127,9 +151,11 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
     steps = max((max(d) for d in by_robot.values()), default=-1) + 1
     poses = np.full((steps, len(ids), 3), np.nan)
     t = np.full(steps, np.nan)
+    received = np.full((steps, len(ids)), np.nan)
     for j, rid in enumerate(ids):
-        for seq, (tt, x, y, th) in by_robot[rid].items():
+        for seq, (tt, x, y, th, heard) in by_robot[rid].items():
             poses[seq, j] = (x, y, th)
             t[seq] = tt
+            received[seq, j] = heard
     return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts,
-                     complete=complete)
+                     complete=complete, received=received)

@@ -19,12 +19,21 @@ SCENARIO = str(ROOT / "examples" / "compose.toml")
 ROBOTS = ["r1", "r2", "r3", "r4"]
 
 
-def _final_errors(rec, ids: list[str]) -> tuple[float, float]:
+def _final_errors(rec, ids: list[str], clock: str) -> tuple[float, float]:
+    """Largest range and angle errors of the final graph's edges at the end: at the last
+    step every robot of ``ids`` published (lockstep), or at the last instant every one
+    had been heard from (real time: each robot counts its own steps, so a row of poses
+    is not one instant; by step the error read up to 0.11 m where it was 0.02)."""
     g = rec.graph
-    cols = [rec.ids.index(r) for r in g.ids]
-    P = rec.poses[:, cols]
-    last = max(k for k in range(len(P)) if np.isfinite(P[k][[g.ids.index(r) for r in ids]]).all())
-    errs = edge_errors(g, list(g.ids), P[last])
+    if clock == "lockstep":
+        cols = [rec.ids.index(r) for r in g.ids]
+        P = rec.poses[:, cols]
+        last = max(k for k in range(len(P))
+                   if np.isfinite(P[k][[g.ids.index(r) for r in ids]]).all())
+        frame = P[last]
+    else:
+        frame = rec.frame_at(among=ids)[[rec.ids.index(r) for r in g.ids]]
+    errs = edge_errors(g, list(g.ids), frame)
     return (max(abs(e[0]) for e in errs.values()), max(abs(e[1]) for e in errs.values()))
 
 
@@ -55,9 +64,9 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
     kinds = [(e["kind"], e["detail"].get("robot")) for e in rec.events]
     assert ("lost", "r2") in kinds
     assert "r2" not in rec.graph.ids and sorted(rec.graph.ids) == ["r1", "r3", "r4"]
-    rng, ang = _final_errors(rec, ["r1", "r3", "r4"])
-    # In real time the robots' step k are not at one instant: up to a period apart, at
-    # 0.5 m/s that alone is 2.5 cm of apparent range error.
+    rng, ang = _final_errors(rec, ["r1", "r3", "r4"], clock)
+    # In real time each robot's newest pose at the final instant is up to a period old:
+    # at 0.5 m/s that alone is 2.5 cm of apparent range error.
     tol = 0.05 if clock == "lockstep" else 0.05 + 0.5 * 0.05
     assert rng < tol and ang < math.radians(3), (rng, ang)
     gaps = {r: seq_gaps([k for k in range(len(rec.t))
@@ -93,7 +102,7 @@ def test_sigkill_a_host_of_two_robots(tmp_path: Path, report: dict) -> None:
         assert c.wait_exit("logger", 20) == 0
     rec = read_recording(mcap)
     assert sorted(rec.graph.ids) == ["r1", "r3"]
-    rng, ang = _final_errors(rec, ["r1", "r3"])
+    rng, ang = _final_errors(rec, ["r1", "r3"], "lockstep")
     assert rng < 0.05 and ang < math.radians(3), (rng, ang)
     gaps = {r: seq_gaps([k for k in range(len(rec.t))
                          if np.isfinite(rec.poses[k, rec.ids.index(r), 0])])

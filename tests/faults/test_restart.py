@@ -89,8 +89,9 @@ def test_coordinator_restart_from_snapshot(tmp_path: Path, clock: str, report: d
     rec = read_recording(mcap)
     assert rec.graph.version == g0["version"]
     assert FormationGraph.from_dict(json.loads(state.read_text())["director"]["graph"])
-    rng, ang = _final_errors(rec, ROBOTS)
-    # Real time: robots' step k are up to a period apart (2.5 cm at 0.5 m/s).
+    rng, ang = _final_errors(rec, ROBOTS, clock)
+    # Real time: each robot's newest pose at the final instant is up to a period old
+    # (2.5 cm at 0.5 m/s).
     assert rng < (0.05 if clock == "lockstep" else 0.075), rng
     gaps = {r: seq_gaps([k for k in range(len(rec.t))
                          if np.isfinite(rec.poses[k, rec.ids.index(r), 0])]) for r in ROBOTS}
