@@ -44,9 +44,12 @@ def make_neighbours(poses: ArrayLike, speeds: ArrayLike, radii: ArrayLike,
     P = np.asarray(poses, dtype=float).reshape(-1, 3)
     v = np.asarray(speeds, dtype=float).reshape(-1)
     d = np.asarray(discs, dtype=float).reshape(-1, 3)
-    vel = v[:, None] * np.column_stack([np.cos(P[:, 2]), np.sin(P[:, 2])])
-    return Neighbours(np.r_[P[:, :2], d[:, :2]], np.r_[vel, np.zeros((len(d), 2))],
-                      np.r_[np.asarray(radii, dtype=float).reshape(-1), d[:, 2]])
+    # (np.r_ and np.column_stack cost ~20 us each here, per robot and step)
+    vel = np.zeros((len(P) + len(d), 2))
+    vel[:len(P), 0] = v * np.cos(P[:, 2])
+    vel[:len(P), 1] = v * np.sin(P[:, 2])
+    return Neighbours(np.concatenate((P[:, :2], d[:, :2])), vel,
+                      np.concatenate((np.asarray(radii, dtype=float).reshape(-1), d[:, 2])))
 
 
 def obstacle_discs(circles: ArrayLike, segments: ArrayLike) -> Array:
@@ -115,15 +118,18 @@ def collision_cone(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: ArrayLike
     d = np.asarray(rel_pos, dtype=float)
     w = np.asarray(rel_vel, dtype=float)
     R = np.asarray(radius, dtype=float)
-    s2 = np.sum(d * d, axis=-1)
+    # Dot products by component: np.sum's dispatch costs more than the arithmetic on
+    # the few threats a robot has (and a sum of two is one addition either way).
+    dx, dy, wx, wy = d[..., 0], d[..., 1], w[..., 0], w[..., 1]
+    s2 = dx * dx + dy * dy
     s = np.sqrt(s2)
-    half = np.arcsin(np.clip(R / np.maximum(s, 1e-300), 0.0, 1.0))
-    dw = np.sum(d * w, axis=-1)
-    ww = np.sum(w * w, axis=-1)
+    half = np.arcsin(np.minimum(R / np.maximum(s, 1e-300), 1.0))  # (R, s >= 0)
+    dw = dx * wx + dy * wy
+    ww = wx * wx + wy * wy
     disc = dw * dw - ww * (s2 - R * R)
     approaching = (dw > 0) & (disc >= 0) & (ww > 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(approaching, (dw - np.sqrt(np.maximum(disc, 0.0))) / ww, np.inf)
+    t = np.full(approaching.shape, np.inf)
+    np.divide(dw - np.sqrt(np.maximum(disc, 0.0)), ww, out=t, where=approaching)
     overlap = s <= R
     t = np.where(overlap, 0.0, t)
     return approaching | overlap, t, np.where(overlap, np.pi / 2, half)
@@ -223,10 +229,10 @@ def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> Array:
     """(C,) whether each candidate robot velocity (C, 2) meets a threat within horizon."""
     s = np.hypot(d[:, 0], d[:, 1])
     rel = vel[:, None, :] - vb[None, :, :]
-    inside, t, _ = collision_cone(np.broadcast_to(d, rel.shape), rel, R[None, :])
-    closing = np.sum(rel * d[None], axis=-1) > 0
+    inside, t, _ = collision_cone(d[None], rel, R[None, :])
+    closing = rel[..., 0] * d[None, :, 0] + rel[..., 1] * d[None, :, 1] > 0
     over = s[None, :] <= R[None, :]
-    return np.any((inside & (t <= horizon) & ~over) | (over & closing), axis=1)
+    return ((inside & (t <= horizon) & ~over) | (over & closing)).any(axis=1)
 
 
 def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike,

@@ -331,12 +331,14 @@ class Simulation:
         out: list[Neighbours | None] = [None] * n
         idx = np.flatnonzero(self.alive)
         reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
-        tree = cKDTree(P[idx, :2]) if len(idx) else None
-        dtree = cKDTree(self._discs[:, :2]) if len(self._discs) else None
-        for i in idx:
-            near = [int(idx[j]) for j in tree.query_ball_point(P[i, :2], reach)] if tree else []
-            near = [j for j in near if j != i]
-            dn = dtree.query_ball_point(P[i, :2], reach) if dtree is not None else []
+        if not len(idx):
+            return out
+        # One query for every robot (a query each cost more than the cone tests)
+        mates = cKDTree(P[idx, :2]).query_ball_point(P[idx, :2], reach)
+        discs = (cKDTree(self._discs[:, :2]).query_ball_point(P[idx, :2], reach)
+                 if len(self._discs) else [[]] * len(idx))
+        for i, near_i, dn in zip(idx, mates, discs, strict=True):
+            near = [int(idx[j]) for j in near_i if idx[j] != i]
             out[i] = make_neighbours(P[near], self.vel[near, 0], self.radii[near],
                                      self._discs[dn])
         return out
