@@ -426,9 +426,10 @@ class Host:
         out = []
         for me in self.members:
             mates = [j for j in range(len(P)) if j != me.k and modes[j] != "lost"]
-            Qi = np.r_[Q, P[mates]]
-            vi = np.r_[qv, self.vel[mates, 0]]
-            ri = np.r_[np.full(len(Q), self.ctrl.radius[me.k]), self.ctrl.radius[mates]]
+            Qi = np.concatenate((Q, P[mates]))  # (np.r_: ~20 us each, per robot and step)
+            vi = np.concatenate((qv, self.vel[mates, 0]))
+            ri = np.concatenate((np.full(len(Q), self.ctrl.radius[me.k]),
+                                 self.ctrl.radius[mates]))
             reach = float(self.ctrl.v_max[me.k]) * 2 * self.avoidance.horizon + 2
             near = np.hypot(*(Qi[:, :2] - P[me.k, :2]).T) <= reach
             dnear = np.hypot(*(self.discs[:, :2] - P[me.k, :2]).T) <= reach
