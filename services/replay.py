@@ -44,6 +44,9 @@ class Recording:
         """
         if self.received is None:
             raise ValueError("this recording has no receive times")
+        unknown = sorted(set(among or ()) - set(self.ids))
+        if unknown:
+            raise ValueError(f"no poses of {unknown} in this recording (it has {self.ids})")
         if t is None:
             cols = [self.ids.index(r) for r in (self.ids if among is None else among)]
             t = min((float(np.nanmax(c)) for c in self.received[:, cols].T

@@ -71,3 +71,10 @@ def test_a_robot_that_stopped_early_is_left_out_of_the_instant(tmp_path: Path) -
     assert_allclose(frame[1, 0], 0.5 * 0.5, atol=1e-9)  # b's last pose
     # Over every robot, the instant is b's last.
     assert_allclose(rec.frame_at()[:, 0], [0.25, 0.25, 0.5 * 0.46], atol=1e-9)
+
+
+def test_an_unknown_robot_is_named(tmp_path: Path) -> None:
+    _write(tmp_path / "r.mcap", {"a": (0.0, 4)})
+    rec = read_recording(tmp_path / "r.mcap")
+    with pytest.raises(ValueError, match=r"no poses of \['zz'\]"):
+        rec.frame_at(among=["a", "zz"])
