@@ -42,6 +42,23 @@ _OBSTACLE = 2
 #: more than the maths for a robot process's one body).
 _FEW = 4
 
+try:  # pymunk >= 7.4: every body's fields in one call, with layouts that say where
+    from pymunk import batch as _batch
+
+    _BF = _batch.BodyFields
+    _READ = _BF.BODY_ID | _BF.ANGLE | _BF.POSITION
+    _DRIVE = _BF.VELOCITY | _BF.ANGULAR_VELOCITY
+    _DRIVE_ID = _DRIVE | _BF.BODY_ID  # (the ids go to the int buffer: same float layout)
+    _POS = _batch.get_body_layout(_READ)[_BF.POSITION][0]
+    _ANG = _batch.get_body_layout(_READ)[_BF.ANGLE][0]
+    _VEL = _batch.get_body_layout(_DRIVE)[_BF.VELOCITY][0]
+    _OMEGA = _batch.get_body_layout(_DRIVE)[_BF.ANGULAR_VELOCITY][0]
+except (ImportError, AttributeError):  # older pymunk: body by body
+    _batch = None
+#: From this many bodies on, they are read and driven in one call each (measured: the
+#: calls' fixed cost is more than the attribute accesses they save below ~20 bodies).
+_MANY = 20
+
 
 @dataclass(frozen=True, kw_only=True)
 class BodyParams:
@@ -118,6 +135,9 @@ class World:
         self.contacts = 0
         self.contact_pairs: dict[tuple[str, str], int] = {}
         self._poses: NDArray[np.float64] | None = None  # until the bodies move again
+        self._raw: NDArray[np.float64] | None = None  # (N, 3), heading unwrapped, likewise
+        self._order: tuple[NDArray[np.uintp], NDArray[np.intp]] | None = None
+        self._bufs = (_batch.Buffer(), _batch.Buffer()) if _batch is not None else ()
         self._names: dict[pymunk.Shape, str] = {}
         self.space.on_collision(_ROBOT, _ROBOT, begin=self._begin)
         self.space.on_collision(_ROBOT, _OBSTACLE, begin=self._begin)
@@ -180,7 +200,7 @@ class World:
         self.bodies.append(b)
         self.controls.append(ctrl)
         self.params.append(bp)
-        self._poses = None
+        self._poses = self._raw = None
         return k
 
     def set_ghosts(self, ghosts: dict[str, tuple[float, float, float, float]]) -> None:
@@ -215,17 +235,67 @@ class World:
             self.space.remove(c)
         self.space.remove(*b.shapes, b)
         self.space.remove(self.controls[k])
-        self._poses = None
+        self._poses = self._raw = None
 
     def poses(self) -> NDArray[np.float64]:
         """``(N, 3)`` poses, heading wrapped (a copy: read once per step, however often
         it is asked for - a robot process asks before and after every step)."""
         if self._poses is None:
-            out = np.array([(*b.position, b.angle) for b in self.bodies],
-                           dtype=float).reshape(-1, 3)
+            out = self._read().copy()
             out[:, 2] = wrap(out[:, 2])  # wrap itself takes floats for a few angles
             self._poses = out
         return self._poses.copy()
+
+    def _read(self) -> NDArray[np.float64]:
+        """``(N, 3)`` positions and unwrapped headings as pymunk holds them."""
+        if self._raw is None:
+            if _batch is None or len(self.bodies) < _MANY:
+                self._raw = np.array([(*b.position, b.angle) for b in self.bodies],
+                                     dtype=float).reshape(-1, 3)
+            else:
+                self._raw = self._read_batch()
+        return self._raw
+
+    def _rows(self, ids: NDArray[np.uintp]) -> NDArray[np.intp]:
+        """Each robot's record in pymunk's body order (-1: out of the space), worked out
+        again only when bodies come or go (ghosts, removals)."""
+        if self._order is None or not np.array_equal(self._order[0], ids):
+            at = {int(i): r for r, i in enumerate(ids.tolist())}
+            rows = np.array([at.get(b.id, -1) for b in self.bodies], dtype=np.intp)
+            self._order = (ids.copy(), rows)
+        return self._order[1]
+
+    def _fetch(self, fields: object) -> tuple[NDArray[np.uintp], NDArray[np.float64]]:
+        """Every body's id and ``fields`` in pymunk's order (views: copy what is kept,
+        the buffer is reused)."""
+        buf = self._bufs[0]
+        buf.clear()
+        _batch.get_space_bodies(self.space, fields, buf)
+        ids = np.frombuffer(buf.int_buf(), dtype=np.uintp)
+        return ids, np.frombuffer(buf.float_buf(), dtype=float).reshape(len(ids), -1)
+
+    def _read_batch(self) -> NDArray[np.float64]:
+        ids, rec = self._fetch(_READ)
+        rows = self._rows(ids)
+        out = np.empty((len(rows), 3))
+        out[:, 0:2] = rec[rows, _POS:_POS + 2]
+        out[:, 2] = rec[rows, _ANG]
+        for k in np.flatnonzero(rows < 0):  # removed robots keep their last pose
+            b = self.bodies[k]
+            out[k] = (*b.position, b.angle)
+        return out
+
+    def _drive_batch(self, idx: list[int], vel: NDArray[np.float64],
+                     omega: NDArray[np.float64]) -> None:
+        """Set the velocities of robots ``idx`` in one call (every other body's as it was)."""
+        ids, rec = self._fetch(_DRIVE_ID)
+        rec = rec.copy()
+        rows = self._rows(ids)[idx]
+        rec[rows, _VEL:_VEL + 2] = vel
+        rec[rows, _OMEGA] = omega
+        out = self._bufs[1]
+        out.set_float_buf(rec.reshape(-1))
+        _batch.set_space_bodies(self.space, _DRIVE, out)
 
     def velocities(self) -> NDArray[np.float64]:
         """``(N, 2)`` forward speed and turn rate of each body."""
@@ -240,21 +310,27 @@ class World:
         """Drive every (active) robot at ``(v, omega)`` for ``dt`` seconds."""
         va = np.asarray(v, dtype=float)
         wa = np.asarray(omega, dtype=float)
-        self._poses = None
         idx = list(range(len(self.bodies)) if active is None else active)
         h = dt / self.substeps
         if self.mode == "kinematic":
-            bodies = [self.bodies[k] for k in idx]
-            if len(bodies) <= _FEW:
-                # A robot process's one body: numpy's call overhead would be most of it.
-                vel = [chord_velocity1(b.angle, vb, wb, dt)
-                       for b, vb, wb in zip(bodies, va.tolist(), wa.tolist(), strict=True)]
+            if _batch is not None and len(self.bodies) >= _MANY:
+                # Many bodies: read and drive them all in one call each (a Python
+                # attribute access per body was most of an engine's step).
+                self._drive_batch(idx, chord_velocity(self._read()[idx, 2], va, wa, dt), wa)
             else:
-                angles = np.fromiter((b.angle for b in bodies), dtype=float, count=len(bodies))
-                vel = chord_velocity(angles, va, wa, dt).tolist()  # one vectorised call
-            for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
-                b.velocity = (vx, vy)
-                b.angular_velocity = w
+                bodies = [self.bodies[k] for k in idx]
+                if len(bodies) <= _FEW:
+                    # A robot process's one body: numpy's call overhead would be most of it.
+                    vel = [chord_velocity1(b.angle, vb, wb, dt)
+                           for b, vb, wb in zip(bodies, va.tolist(), wa.tolist(), strict=True)]
+                else:
+                    angles = np.fromiter((b.angle for b in bodies), dtype=float,
+                                         count=len(bodies))
+                    vel = chord_velocity(angles, va, wa, dt).tolist()  # one vectorised call
+                for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
+                    b.velocity = (vx, vy)
+                    b.angular_velocity = w
+            self._poses = self._raw = None
             if len(self._names) == 1:
                 # One shape in the space (a robot process's own body, no obstacles, no
                 # ghosts): nothing to meet, so the substeps would only repeat the same
@@ -265,6 +341,7 @@ class World:
             for _ in range(self.substeps):
                 self.space.step(h)
             return
+        self._poses = self._raw = None
         for _ in range(self.substeps):
             # The drive pushes along the body's heading of this substep: that is
             # what keeps the wheels from slipping sideways while it turns.

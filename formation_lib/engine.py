@@ -212,7 +212,7 @@ class _PymunkPhysics:
 
     def step(self, v: Array, w: Array, dt: float, alive: NDArray[np.bool_]) -> None:
         idx = np.flatnonzero(alive)
-        self.world.step(v[idx], w[idx], dt, active=[int(i) for i in idx])
+        self.world.step(v[idx], w[idx], dt, active=idx.tolist())
 
     @property
     def contacts(self) -> int:

@@ -83,3 +83,46 @@ def test_bad_parameters_are_rejected() -> None:
         BodyParams(radius=0.0)
     with pytest.raises(ParameterError, match="finite"):
         World([[np.nan, 0.0, 0.0]])
+
+
+def _crowd(seed: int, mode: str) -> tuple[World, np.random.Generator]:
+    rng = np.random.default_rng(seed)
+    n = 40
+    P = np.column_stack([rng.uniform(-6, 6, (n, 2)), rng.uniform(-3, 3, n)])
+    return World(P, mode=mode, circles=[[0.0, 0.0, 1.0], [3.0, -2.0, 0.5]],
+                 segments=[[-5.0, 5.0, 5.0, 5.0, 0.1]]), rng
+
+
+@pytest.mark.parametrize("mode", ["kinematic", "dynamic"])
+def test_many_bodies_read_and_driven_in_one_call_equal_body_by_body(
+        mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # pymunk's batch API (one call for every body) and body-by-body attribute access
+    # must give the same bits, through ghosts coming and going, a robot removed and
+    # only some robots driven; pymunk documents the batch API as experimental.
+    import formation_lib.body as body
+
+    if body._batch is None:
+        pytest.skip("this pymunk has no batch layouts")
+
+    def run() -> tuple[np.ndarray, int]:
+        world, rng = _crowd(3, mode)
+        out = []
+        for k in range(120):
+            n = len(world.bodies)
+            active = [i for i in range(n) if i != 7] if k >= 40 else None
+            m = n - 1 if active else n
+            world.step(rng.uniform(0, 1.2, m), rng.uniform(-1.5, 1.5, m), 0.05, active=active)
+            if k == 20:
+                world.set_ghosts({"g1": (1.0, 1.0, 0.0, 0.3), "g2": (-2.0, 0.5, 1.0, 0.3)})
+            if k == 50:
+                world.set_ghosts({"g2": (-2.0, 0.6, 1.0, 0.3)})
+            if k == 60:
+                world.remove_robot(7)
+            out.append(world.poses())
+        return np.array(out), world.contacts
+
+    batched, hits = run()
+    monkeypatch.setattr(body, "_MANY", 10**9)
+    one_by_one, hits1 = run()
+    np.testing.assert_array_equal(batched, one_by_one)
+    assert hits == hits1 > 0  # they met, so the ghosts and obstacles took part
