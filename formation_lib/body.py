@@ -58,6 +58,11 @@ except (ImportError, AttributeError):  # older pymunk: body by body
 #: From this many bodies on, they are read and driven in one call each (measured: the
 #: calls' fixed cost is more than the attribute accesses they save below ~20 bodies).
 _MANY = 20
+#: From this many robots on, the space finds contacts with a spatial hash instead of
+#: Chipmunk's default bounding-box tree (measured: 4.9 -> 45.6 steps/s at 10 000
+#: robots, 455 -> 604 at 1 000, no gain below ~200). Only the broad phase changes:
+#: the same pairs are tested.
+_HASH = 500
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -138,6 +143,7 @@ class World:
         self._raw: NDArray[np.float64] | None = None  # (N, 3), heading unwrapped, likewise
         self._order: tuple[NDArray[np.uintp], NDArray[np.intp]] | None = None
         self._bufs = (_batch.Buffer(), _batch.Buffer()) if _batch is not None else ()
+        self._hashed_for = 0  # robots the spatial hash was sized for (0: the tree)
         self._names: dict[pymunk.Shape, str] = {}
         self.space.on_collision(_ROBOT, _ROBOT, begin=self._begin)
         self.space.on_collision(_ROBOT, _OBSTACLE, begin=self._begin)
@@ -201,6 +207,12 @@ class World:
         self.controls.append(ctrl)
         self.params.append(bp)
         self._poses = self._raw = None
+        n = len(self.bodies)
+        if n >= _HASH and n >= 2 * self._hashed_for:
+            # Cells of a robot's diameter, ~10 cells a robot (Chipmunk's advice), sized
+            # again each time the crowd doubles.
+            self.space.use_spatial_hash(2.0 * max(p.radius for p in self.params), 10 * n)
+            self._hashed_for = n
         return k
 
     def set_ghosts(self, ghosts: dict[str, tuple[float, float, float, float]]) -> None:

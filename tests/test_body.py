@@ -126,3 +126,28 @@ def test_many_bodies_read_and_driven_in_one_call_equal_body_by_body(
     one_by_one, hits1 = run()
     np.testing.assert_array_equal(batched, one_by_one)
     assert hits == hits1 > 0  # they met, so the ghosts and obstacles took part
+
+
+def test_a_spatial_hash_finds_the_same_contacts_as_the_tree(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # A large crowd's space switches its broad phase to a spatial hash: in kinematic
+    # mode (sensors: contacts do not push) poses and contacts must not change.
+    import formation_lib.body as body
+
+    def run(hash_from: int) -> tuple[np.ndarray, int, dict]:
+        monkeypatch.setattr(body, "_HASH", hash_from)
+        world, rng = _crowd(5, "kinematic")
+        assert (world._hashed_for > 0) == (hash_from <= len(world.bodies))
+        for _ in range(100):
+            n = len(world.bodies)
+            world.step(rng.uniform(0, 1.2, n), rng.uniform(-1.5, 1.5, n), 0.05)
+        world.add_robot([0.0, 3.0, 0.0])  # one more, after the hash was sized
+        for _ in range(50):
+            n = len(world.bodies)
+            world.step(rng.uniform(0, 1.2, n), rng.uniform(-1.5, 1.5, n), 0.05)
+        return world.poses(), world.contacts, world.contact_pairs
+
+    hashed = run(10)
+    tree = run(10**9)
+    np.testing.assert_array_equal(hashed[0], tree[0])
+    assert hashed[1] == tree[1] > 0 and hashed[2] == tree[2]
