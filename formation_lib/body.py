@@ -303,6 +303,9 @@ class World:
         ids, rec = self._fetch(_DRIVE_ID)
         rec = rec.copy()
         rows = self._rows(ids)[idx]
+        if (rows < 0).any():  # a removed robot is not driven (as body by body: no effect)
+            keep = rows >= 0
+            rows, vel, omega = rows[keep], vel[keep], np.asarray(omega)[keep]
         rec[rows, _VEL:_VEL + 2] = vel
         rec[rows, _OMEGA] = omega
         out = self._bufs[1]

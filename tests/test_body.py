@@ -109,8 +109,9 @@ def test_many_bodies_read_and_driven_in_one_call_equal_body_by_body(
         out = []
         for k in range(120):
             n = len(world.bodies)
-            active = [i for i in range(n) if i != 7] if k >= 40 else None
-            m = n - 1 if active else n
+            # from step 100 on every robot again, the removed one too (not driven)
+            active = [i for i in range(n) if i != 7] if 40 <= k < 100 else None
+            m = n if active is None else n - 1
             world.step(rng.uniform(0, 1.2, m), rng.uniform(-1.5, 1.5, m), 0.05, active=active)
             if k == 20:
                 world.set_ghosts({"g1": (1.0, 1.0, 0.0, 0.3), "g2": (-2.0, 0.5, 1.0, 0.3)})
@@ -126,6 +127,7 @@ def test_many_bodies_read_and_driven_in_one_call_equal_body_by_body(
     one_by_one, hits1 = run()
     np.testing.assert_array_equal(batched, one_by_one)
     assert hits == hits1 > 0  # they met, so the ghosts and obstacles took part
+    np.testing.assert_array_equal(batched[60, 7], batched[-1, 7])  # removed: it stays put
 
 
 def test_a_spatial_hash_finds_the_same_contacts_as_the_tree(
