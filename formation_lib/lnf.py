@@ -158,7 +158,7 @@ def predict_unit_path(gamma0: ArrayLike, c0: ArrayLike, c1: ArrayLike, alpha: Ar
 
     The robot starts at unit range with line of sight ``gamma0`` to the target at
     the origin, and follows eq. 11 with ``a = alpha * m`` exactly (heading equals
-    the command). Integrated with RK4 on the Cartesian state, vectorised.
+    the command). Integrated with RK4 on the position as a complex number, vectorised.
 
     Returns
     -------

@@ -49,6 +49,35 @@ def test_c0_zero_path_is_the_closed_form_arc(u0: float) -> None:
     assert_allclose(smax, lnf_excursion_c0_zero(u0), rtol=1e-3)
 
 
+@pytest.mark.parametrize(("g0", "c0", "c1", "alpha"), [
+    (2.0, 1.3, -0.4, 1.0), (-1.0, -2.8, 0.9, 0.25), (0.4, 5.5, 2.0, 2.0), (3.0, -6.0, 0.0, 0.5),
+    (1.0, 9.0, 0.3, 2.0)])
+def test_path_with_c0_solves_eq11_to_fourth_order(g0: float, c0: float, c1: float,
+                                                 alpha: float) -> None:
+    # Eq. 11 as written, on the Cartesian position relative to the target: heading
+    # theta = 2 gamma + c0 e^{-alpha tau} + c1 at speed s (units of s_0 and tau = m t),
+    # gamma the line of sight, solved independently to 1e-12. The prediction is RK4:
+    # its error must fall 16-fold when the step halves, and stay within the planner's
+    # needs at the default step (the worst case here, c0 alpha = 11, is 8e-4).
+    from scipy.integrate import solve_ivp
+
+    def rhs(tau: float, r: np.ndarray) -> list[float]:
+        s, g = np.hypot(r[0], r[1]), np.arctan2(-r[1], -r[0])
+        th = 2.0 * g + c0 * np.exp(-alpha * tau) + c1
+        return [s * np.cos(th), s * np.sin(th)]
+
+    errs = []
+    for dtau in (0.05, 0.025):
+        rel, smax, _ = predict_unit_path(g0, c0, c1, alpha, tau_max=4.0, dtau=dtau)
+        taus = dtau * np.arange(len(rel))
+        ref = solve_ivp(rhs, (0.0, taus[-1]), [-np.cos(g0), -np.sin(g0)], t_eval=taus,
+                        rtol=1e-12, atol=1e-14, method="DOP853").y.T
+        errs.append(np.abs(rel - ref).max())
+        assert smax == pytest.approx(np.hypot(ref[:, 0], ref[:, 1]).max(), abs=2 * errs[-1])
+    assert errs[0] < 1e-3
+    assert errs[0] / errs[1] > 12.0, errs
+
+
 def test_closed_loop_gamma_independent_of_range() -> None:
     # Eq. 14: gamma_p' = -m sin(theta - gamma_p) has no s_p in it, and neither has
     # the tracker, so starts at 0.5 m and 50 m along one ray share gamma_p(t).
