@@ -54,7 +54,7 @@ try:  # pymunk >= 7.4: every body's fields in one call, with layouts that say wh
     _VEL = _batch.get_body_layout(_DRIVE)[_BF.VELOCITY][0]
     _OMEGA = _batch.get_body_layout(_DRIVE)[_BF.ANGULAR_VELOCITY][0]
 except (ImportError, AttributeError):  # older pymunk: body by body
-    _batch = None
+    _batch = None  # type: ignore[assignment]
 #: From this many bodies on, they are read and driven in one call each (measured: the
 #: calls' fixed cost is more than the attribute accesses they save below ~20 bodies).
 _MANY = 20
@@ -277,7 +277,7 @@ class World:
             self._order = (ids.copy(), rows)
         return self._order[1]
 
-    def _fetch(self, fields: object) -> tuple[NDArray[np.uintp], NDArray[np.float64]]:
+    def _fetch(self, fields: _batch.BodyFields) -> tuple[NDArray[np.uintp], NDArray[np.float64]]:
         """Every body's id and ``fields`` in pymunk's order (views: copy what is kept,
         the buffer is reused)."""
         buf = self._bufs[0]
