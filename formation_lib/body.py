@@ -49,10 +49,9 @@ try:  # pymunk >= 7.4: every body's fields in one call, with layouts that say wh
     _READ = _BF.BODY_ID | _BF.ANGLE | _BF.POSITION
     _DRIVE = _BF.VELOCITY | _BF.ANGULAR_VELOCITY
     _DRIVE_ID = _DRIVE | _BF.BODY_ID  # (the ids go to the int buffer: same float layout)
-    _POS = _batch.get_body_layout(_READ)[_BF.POSITION][0]
-    _ANG = _batch.get_body_layout(_READ)[_BF.ANGLE][0]
-    _VEL = _batch.get_body_layout(_DRIVE)[_BF.VELOCITY][0]
-    _OMEGA = _batch.get_body_layout(_DRIVE)[_BF.ANGULAR_VELOCITY][0]
+    _POS, _ANG = (_batch.get_body_layout(_READ)[f][0] for f in (_BF.POSITION, _BF.ANGLE))
+    _VEL, _OMEGA = (_batch.get_body_layout(_DRIVE)[f][0]
+                    for f in (_BF.VELOCITY, _BF.ANGULAR_VELOCITY))
 except (ImportError, AttributeError):  # older pymunk: body by body
     _batch = None  # type: ignore[assignment]
 #: From this many bodies on, they are read and driven in one call each (measured: the
@@ -327,11 +326,15 @@ class World:
         wa = np.asarray(omega, dtype=float)
         idx = list(range(len(self.bodies)) if active is None else active)
         h = dt / self.substeps
+        # Many bodies: read and drive them all in one call each (a Python attribute
+        # access per body was most of an engine's step); the headings are this step's
+        # read, taken before the bodies move.
+        many = self.mode == "kinematic" and _batch is not None and len(self.bodies) >= _MANY
+        headings = self._read()[idx, 2] if many else None
+        self._poses = self._raw = None
         if self.mode == "kinematic":
-            if _batch is not None and len(self.bodies) >= _MANY:
-                # Many bodies: read and drive them all in one call each (a Python
-                # attribute access per body was most of an engine's step).
-                self._drive_batch(idx, chord_velocity(self._read()[idx, 2], va, wa, dt), wa)
+            if headings is not None:
+                self._drive_batch(idx, chord_velocity(headings, va, wa, dt), wa)
             else:
                 bodies = [self.bodies[k] for k in idx]
                 if len(bodies) <= _FEW:
@@ -345,7 +348,6 @@ class World:
                 for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
                     b.velocity = (vx, vy)
                     b.angular_velocity = w
-            self._poses = self._raw = None
             if len(self._names) == 1:
                 # One shape in the space (a robot process's own body, no obstacles, no
                 # ghosts): nothing to meet, so the substeps would only repeat the same
@@ -356,7 +358,6 @@ class World:
             for _ in range(self.substeps):
                 self.space.step(h)
             return
-        self._poses = self._raw = None
         for _ in range(self.substeps):
             # The drive pushes along the body's heading of this substep: that is
             # what keeps the wheels from slipping sideways while it turns.

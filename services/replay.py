@@ -52,9 +52,9 @@ class Recording:
             t = min((float(np.nanmax(c)) for c in self.received[:, cols].T
                      if np.isfinite(c).any()), default=-np.inf)
         heard = np.where(self.received <= t, self.received, -np.inf)  # NaN <= t is False
-        newest = np.argmax(heard, axis=0)
-        out = self.poses[newest, np.arange(len(self.ids))].copy()
-        out[~np.isfinite(heard[newest, np.arange(len(self.ids))])] = np.nan
+        newest, each = np.argmax(heard, axis=0), np.arange(len(self.ids))
+        out = self.poses[newest, each]  # (fancy indexing: a copy)
+        out[~np.isfinite(heard[newest, each])] = np.nan
         return out
 
 
