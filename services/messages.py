@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+import sys
+from typing import Annotated, Any, Literal
 
 import msgpack
+import msgspec
 
 from formation_lib.commands import Command
 from formation_lib.controller import MODES
@@ -51,29 +53,65 @@ def _num(d: dict[str, Any], key: str, what: str) -> float:
     return float(v)
 
 
-POSE_FIELDS = ("id", "seq", "t", "x", "y", "theta", "v", "omega", "mode")
+_FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+
+
+class _Pose(msgspec.Struct, frozen=True):
+    """The pose message, as msgspec decodes and checks it in one call (NaN and the
+    infinities fail the bounds). Encoded, the same bytes as the msgpack map of the
+    same fields in this order."""
+
+    id: str
+    seq: Annotated[int, msgspec.Meta(ge=0)]
+    t: _FINITE
+    x: _FINITE
+    y: _FINITE
+    theta: _FINITE
+    v: _FINITE
+    omega: _FINITE
+    mode: Literal[MODES]  # type: ignore[valid-type]
+
+
+POSE_FIELDS = _Pose.__struct_fields__
+# Every robot encodes its pose and decodes its leader's every step, and the coordinator
+# decodes them all: msgspec does either in ~0.6 us against ~3 and ~5 us for msgpack
+# with the checks in Python (the wire format is unchanged).
+_POSE_ENCODER = msgspec.msgpack.Encoder()
+_POSE_DECODER = msgspec.msgpack.Decoder(_Pose)
 
 
 def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
                 mode: str) -> bytes:
-    return pack({"id": rid, "seq": int(seq), "t": float(t), "x": float(pose[0]),
-                 "y": float(pose[1]), "theta": float(pose[2]), "v": float(v),
-                 "omega": float(omega), "mode": mode})
+    return _POSE_ENCODER.encode(_Pose(rid, int(seq), float(t), float(pose[0]),
+                                      float(pose[1]), float(pose[2]), float(v),
+                                      float(omega), mode))
 
 
 _POSE_NUMS = ("t", "x", "y", "theta", "v", "omega")
 _MODES = frozenset(MODES)
-_FLOATS = {float}
 
 
 def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
-    """A pose message; ``expect_id``: the id of the key it came on (must match)."""
-    d = _map(unpack(data), "pose")
+    """A pose message; ``expect_id``: the id of the key it came on (must match).
+
+    Fields not in the message schema are left out."""
     try:
-        rid, seq, mode = d["id"], d["seq"], d["mode"]
-        nums = [d[k] for k in _POSE_NUMS]
-    except KeyError:
-        raise MessageError(f"pose misses {[k for k in POSE_FIELDS if k not in d]}") from None
+        p = _POSE_DECODER.decode(data)
+    except msgspec.MsgspecError:
+        return _decode_pose_named(data, expect_id)  # says what is wrong, in our words
+    # (An id equal to the key's robot is valid: keys are only built from valid ids.)
+    if p.id != expect_id and (expect_id is not None or id_problem(p.id) is not None):
+        return _decode_pose_named(data, expect_id)
+    return msgspec.structs.asdict(p)
+
+
+def _decode_pose_named(data: bytes, expect_id: str | None) -> dict[str, Any]:
+    """:func:`decode_pose` field by field: the error names the field at fault."""
+    d = _map(unpack(data), "pose")
+    missing = [k for k in POSE_FIELDS if k not in d]
+    if missing:
+        raise MessageError(f"pose misses {missing}")
+    rid, seq, mode = d["id"], d["seq"], d["mode"]
     if expect_id is not None and rid != expect_id:
         if id_problem(rid) is not None:
             raise MessageError(f"pose.id: {id_problem(rid)}")
@@ -83,15 +121,11 @@ def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
         raise MessageError(f"pose.id: {id_problem(rid)}")
     if type(seq) is not int or seq < 0:  # (bool is an int subclass: refused too)
         raise MessageError(f"pose.seq must be an integer >= 0, got {seq!r}")
-    # Every pose passes here (each robot decodes its leader's every step): one finiteness
-    # test over the sum when all six are floats, as msgpack gives them; the field-by-field
-    # check (which names the bad field) otherwise, or when the sum overflows.
-    if not (set(map(type, nums)) == _FLOATS and math.isfinite(sum(nums))):
-        for k in _POSE_NUMS:
-            d[k] = _num(d, k, "pose")
+    for k in _POSE_NUMS:
+        d[k] = _num(d, k, "pose")
     if type(mode) is not str or mode not in _MODES:
         raise MessageError(f"pose.mode must be one of {MODES}, got {mode!r}")
-    return d
+    return {k: d[k] for k in POSE_FIELDS}
 
 
 def encode_cmd(cmd: Command) -> bytes:

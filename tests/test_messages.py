@@ -1,6 +1,6 @@
 """The pose codec: what it accepts round-trips, what it refuses names the bad field.
 
-``decode_pose`` has a fast path (six floats checked at once); these tests hold it to
+``decode_pose`` has a fast path (msgspec against the schema, in C); these tests hold it to
 the field-by-field rules over random maps.
 """
 
@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from formation_lib.controller import MODES
 from formation_lib.ids import id_problem
+from services import messages
 from services.messages import MessageError, decode_pose, encode_pose, pack
 
 NUMS = ("t", "x", "y", "theta", "v", "omega")
@@ -92,6 +93,24 @@ def test_integers_and_huge_sums_are_numbers() -> None:
     assert decode_pose(pack(big))["x"] == 1e308
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.text(min_size=1, max_size=12), st.integers(min_value=0, max_value=2**64 - 1),
+       st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=6, max_size=6),
+       st.sampled_from(MODES))
+def test_the_wire_format_is_the_msgpack_map(rid: str, seq: int, nums: list[float],
+                                            mode: str) -> None:
+    """The encoder gives the bytes of the msgpack map of the fields in schema order."""
+    t, x, y, th, v, w = nums
+    data = encode_pose(rid, seq, t, (x, y, th), v, w, mode)
+    assert data == msgpack.packb({"id": rid, "seq": seq, "t": t, "x": x, "y": y,
+                                  "theta": th, "v": v, "omega": w, "mode": mode},
+                                 use_bin_type=True)
+
+
+def test_fields_outside_the_schema_are_left_out() -> None:
+    assert decode_pose(pack(_good() | {"extra": [1, 2]})) == _good()
+
+
 floats = st.floats(allow_nan=True, allow_infinity=True)
 values = (floats | st.integers(min_value=-2**63, max_value=2**64 - 1) | st.booleans()
           | st.none() | st.text(max_size=6)
@@ -100,20 +119,31 @@ values = (floats | st.integers(min_value=-2**63, max_value=2**64 - 1) | st.boole
 
 @settings(max_examples=400, deadline=None)
 @given(st.dictionaries(st.sampled_from(["id", "seq", *NUMS, "mode", "extra"]),
-                       values | st.sampled_from(["r1", "keep", "lost", 0.5, 3]),
+                       values | st.sampled_from(["r1", "keep", "lost", 0.5, 3, math.nan,
+                                                 math.inf, -math.inf, True, 2**64 - 1]),
                        max_size=10),
        st.sampled_from([None, "r1"]),
        st.booleans())
 def test_decode_agrees_with_the_rules(d: dict[str, Any], expect_id: str | None,
                                       fill: bool) -> None:
     if fill:
-        d = _good() | d  # mostly well-formed: one or two fields off
+        d = _good() | dict(list(d.items())[:2])  # well-formed but for one or two fields
     fault = _reference(d, expect_id)
     data = msgpack.packb(d, use_bin_type=True)
+    try:
+        fast: Any = messages._POSE_DECODER.decode(data)
+    except Exception:
+        fast = None
     if fault is None:
         out = decode_pose(data, expect_id=expect_id)
         assert all(type(out[k]) is float and math.isfinite(out[k]) for k in NUMS)
         assert out["id"] == d["id"] and out["seq"] == d["seq"]
+        assert list(out) == list(messages.POSE_FIELDS)  # what is not in the schema is left out
+        # What the rules accept takes the fast path, and both paths give the same.
+        assert fast is not None
+        assert out == messages._decode_pose_named(data, expect_id)
     else:
+        # The schema refuses all the rules refuse, but for the id (checked after it).
+        assert fast is None or fault == "id"
         with pytest.raises(MessageError):
             decode_pose(data, expect_id=expect_id)
