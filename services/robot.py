@@ -161,7 +161,7 @@ class Host:
         # comes before tick k: waking for it too cost every robot a second wake-up (and
         # a GIL hand-off) a step.
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
-        self.mail: deque[tuple[str, Any, Any]] = deque()
+        self.mail: deque[tuple[str, Any, Any, float | None]] = deque()
         self.wake_on_mail = False
         self.late = 0  # real time: steps taken more than one period after they were due
         # (event, seq, monotonic ns) of the first robot's publishes and leader-pose uses,
@@ -204,7 +204,8 @@ class Host:
             # (Read at each step, never a reason to wake the loop.)
             self._decls.append(session.declare_subscriber(
                 keys.all_poses(fleet),
-                lambda s: self.mail.append(("other", str(s.key_expr), s.payload.to_bytes()))))
+                lambda s: self.mail.append(("other", str(s.key_expr), s.payload.to_bytes(),
+                                            None))))
         # Last: declarations travel in order, so once the coordinator sees a token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
         self.tokens = [session.liveliness().declare_token(keys.alive(fleet, m.id))
@@ -292,7 +293,7 @@ class Host:
         # A callback: file the pose; wake the loop only if it waits for one. (Under the
         # GIL the flag and the deque are seen in order: a loop that set the flag and
         # then found the mail empty gets the wake-up of any pose appended after.)
-        self.mail.append(("lpose", leader, sample.payload.to_bytes()))
+        self.mail.append(("lpose", leader, sample.payload.to_bytes(), time.monotonic()))
         if self.wake_on_mail:
             self.inbox.put(("mail", None, None))
 
@@ -303,8 +304,10 @@ class Host:
         for _ in range(len(mail)):
             self._handle(*mail.popleft())
 
-    def _handle(self, kind: str, ref: Any, data: bytes) -> dict[str, Any] | None:
-        """Decode one queued message; returns a clock tick, files the rest."""
+    def _handle(self, kind: str, ref: Any, data: bytes, seen: float | None = None
+                ) -> dict[str, Any] | None:
+        """Decode one queued message (``seen``: when it arrived, monotonic s); returns a
+        clock tick, files the rest."""
         if kind == "mail":
             self._read_mail()  # woken for a pose
             return None
@@ -327,10 +330,14 @@ class Host:
                 else:
                     self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
                 return None
-            tr.poses[msg["seq"]] = msg
-            tr.latest = (msg, time.monotonic())
-            for s in [s for s in tr.poses if s < msg["seq"] - 50]:
-                del tr.poses[s]
+            seq = msg["seq"]
+            tr.poses[seq] = msg
+            tr.latest = (msg, time.monotonic() if seen is None else seen)
+            if self.trace is not None and seen is not None:
+                self.trace.append(("recv", seq, int(seen * 1e9)))
+            if len(tr.poses) > 64:  # the last 50 steps are kept (once in a while: a scan)
+                for s in [s for s in tr.poses if s < seq - 50]:
+                    del tr.poses[s]
             return None
         try:
             if kind == "cmd":
@@ -566,25 +573,22 @@ class Host:
             # A lone follower's remote leader (its trigger), None for anyone else.
             return None if lone is None or lone.leader is None else self.leaders.get(lone.leader)
 
-        def newest() -> Any:
-            tr = lone_leader()
-            return None if tr is None else tr.latest
-
-        def fresh() -> bool:
-            latest = newest()
-            return latest is not None and latest[0]["seq"] != used
+        def fresh(tr: Leader | None) -> bool:
+            return tr is not None and tr.latest is not None and tr.latest[0]["seq"] != used
+        get, get_nowait = self.inbox.get, self.inbox.get_nowait
         while not stop.is_set():
             # Only a lone follower's step waits for a pose; anyone else reads the mail
-            # when its timer is due.
-            self.wake_on_mail = lone_leader() is not None
-            self._read_mail()  # (what came while we stepped: no wake-up was asked for it)
-            before = newest()
-            ready = fresh() and time.monotonic() - last_step >= 0.5 * period
+            # when its timer is due. (Leaders change only when a step takes a command.)
+            tr = lone_leader()
+            self.wake_on_mail = tr is not None
+            if self.mail:
+                self._read_mail()  # (what came while we stepped: no wake-up was asked for it)
+            before = None if tr is None else tr.latest
+            ready = fresh(tr) and time.monotonic() - last_step >= 0.5 * period
             timeout = 0.0 if ready else max(0.0, nxt - time.monotonic())
             while True:
                 try:
-                    item = (self.inbox.get(timeout=timeout) if timeout > 0
-                            else self.inbox.get_nowait())
+                    item = get(timeout=timeout) if timeout > 0 else get_nowait()
                 except queue.Empty:
                     break
                 timeout = 0.0
@@ -593,12 +597,15 @@ class Host:
                     return
                 if time.monotonic() >= nxt:
                     break  # a step is due: what keeps coming (a storm) waits for after it
-            self._read_mail()
+                if item[0] == "mail" and tr is not None and tr.latest is not before:
+                    break  # the pose we waited for: step on it now, the rest waits
+            if self.mail:
+                self._read_mail()
             now = time.monotonic()
             # A pose that came too soon after the last step does not trigger one (its
             # leader's next, or the timer, does): under load poses bunch, and stepping
             # on each would step followers faster than their leader.
-            trigger = fresh() and (ready or newest() is not before)
+            trigger = tr is not None and fresh(tr) and (ready or tr.latest is not before)
             if not (now >= nxt or (trigger and now - last_step >= 0.5 * period)):
                 continue
             if now - nxt > period:

@@ -170,10 +170,10 @@ def test_reading_the_mail_stops_at_what_was_there() -> None:
             def arriving(*item: Any) -> Any:
                 handled.append(item)
                 if len(handled) <= 1000:  # a storm: one more comes in meanwhile
-                    host.mail.append(("lpose", "L", b"late"))
+                    host.mail.append(("lpose", "L", b"late", None))
                 return real(*item)
             host._handle = arriving  # type: ignore[method-assign]
-            host.mail.extend(("lpose", "L", b"early") for _ in range(100))
+            host.mail.extend(("lpose", "L", b"early", None) for _ in range(100))
             host._read_mail()
             assert len(handled) == 100 and all(x[2] == b"early" for x in handled)
             assert len(host.mail) == 100 and all(x[2] == b"late" for x in host.mail)
