@@ -86,8 +86,16 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
            *table(["", "p50 µs", "p99 µs"],
                   [("bare Zenoh (floor)", lat["floor_p50"], lat["floor_p99"]),
                    ("robot → robot", lat["p50"], lat["p99"]),
+                   ("  of it: publish → the follower's callback", lat["wire_p50"],
+                    lat["wire_p99"]),
+                   ("  of it: callback → the follower's step uses it", lat["robot_p50"],
+                    lat["robot_p99"]),
                    ("× floor (median of the ratios within each repeat)", lat["p50_ratio"],
                     lat["p99_ratio"])]),
+           "", "(The parts are medians of their own and need not add up. Publish → "
+           "callback is the floor's path plus the router's copy to the coordinator, which "
+           "subscribes to every pose; callback → use is one hand-off to the robot's loop, "
+           "the decoding and the start of the step.)",
            "", "**Lockstep co-simulation** (coordinator + N robot processes, a column kept "
            "behind a moving leader) against two floors: a skeleton (a driver and N processes "
            "that only answer each tick with one message) and the follower pattern (the same, "

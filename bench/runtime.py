@@ -110,9 +110,10 @@ def latency_floor(site: Site, count: int) -> list[float]:
     return [int(x) / 1e3 for x in out.read_text().split()]
 
 
-def latency_runtime(site: Site, seconds: float) -> list[float]:
+def latency_runtime(site: Site, seconds: float) -> dict[str, list[float]]:
     """Leader publishes pose k -> follower's control step uses it, µs (two robot processes,
-    real time, traced by FORMATION_TRACE)."""
+    real time, traced by FORMATION_TRACE): ``total``, and its two parts: ``wire`` (publish
+    -> the follower's callback has it) and ``robot`` (callback -> the step uses it)."""
     sc = scenario(2, 1e6, site.tmp / "pair.toml")
     fleet = "pair"
     traces = {r: site.tmp / f"trace-{r}.txt" for r in ("r0", "r1")}
@@ -125,15 +126,19 @@ def latency_runtime(site: Site, seconds: float) -> list[float]:
     coord.wait(seconds + 60)
     for r in robots:
         r.wait(30)
-    pub = {int(q): int(ns) for k, q, ns in (ln.split() for ln in
-                                             traces["r0"].read_text().splitlines()) if k == "pub"}
-    use = [(int(q), int(ns)) for k, q, ns in (ln.split() for ln in
-                                               traces["r1"].read_text().splitlines())
-           if k == "use"]
-    first: dict[int, int] = {}
-    for q, ns in use:
-        first.setdefault(q, ns)  # the first step that used pose q
-    return [(ns - pub[q]) / 1e3 for q, ns in first.items() if q in pub and q > 20]
+
+    def events(robot: str, kind: str) -> dict[int, int]:
+        out: dict[int, int] = {}
+        for ln in traces[robot].read_text().splitlines():
+            k, q, ns = ln.split()
+            if k == kind:
+                out.setdefault(int(q), int(ns))  # the first: e.g. the first step that used q
+        return out
+    pub, recv, use = events("r0", "pub"), events("r1", "recv"), events("r1", "use")
+    seqs = [q for q in use if q in pub and q in recv and q > 20]
+    return {"total": [(use[q] - pub[q]) / 1e3 for q in seqs],
+            "wire": [(recv[q] - pub[q]) / 1e3 for q in seqs],
+            "robot": [(use[q] - recv[q]) / 1e3 for q in seqs]}
 
 
 # ----------------------------------------------------------------------------- lockstep
@@ -318,16 +323,21 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         site = Site(Path(d))
         try:
-            floors, runs = [], []
+            floors, runs, parts = [], [], []
             for _ in range(repeats):
                 f = latency_floor(site, 100 if quick else 400)
                 r = latency_runtime(site, 4 if quick else 15)
                 floors.append((pct(f, 50), pct(f, 99)))
-                runs.append((pct(r, 50), pct(r, 99)))
+                runs.append((pct(r["total"], 50), pct(r["total"], 99)))
+                parts.append((pct(r["wire"], 50), pct(r["wire"], 99), pct(r["robot"], 50),
+                              pct(r["robot"], 99)))
             res["latency"] = {"floor_p50": statistics.median(x[0] for x in floors),
                               "floor_p99": statistics.median(x[1] for x in floors),
                               "p50": statistics.median(x[0] for x in runs),
                               "p99": statistics.median(x[1] for x in runs),
+                              **{f"{part}_p{q}": statistics.median(x[i] for x in parts)
+                                 for i, (part, q) in enumerate([("wire", 50), ("wire", 99),
+                                                                ("robot", 50), ("robot", 99)])},
                               # within each repeat (floor and robots back to back): the
                               # floor moves by up to 1.7x between runs here
                               "p50_ratio": statistics.median(
