@@ -380,14 +380,19 @@ class Host:
         m.applied += 1
         self._follow(m, cmd.leader if cmd.law == "follow" else None)
 
-    def _inputs(self, P: np.ndarray, want: int | None, now: float | None
+    @staticmethod
+    def _blank_inputs(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_inputs` before any leader is filled in: no leader anywhere."""
+        return P.copy(), np.zeros((len(P), 2)), np.zeros(len(P), dtype=bool)
+
+    def _inputs(self, P: np.ndarray, want: int | None, now: float | None,
+                blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each robot's leader pose, velocity and presence: a hosted leader's state of
         step k-1 (what it publishes), a remote one's pose of step ``want`` (lockstep) or
-        its latest, extrapolated to ``now`` and fresh within the timeout (real time)."""
-        LP = P.copy()
-        LV = np.zeros((len(P), 2))
-        ok = np.zeros(len(P), dtype=bool)
+        its latest, extrapolated to ``now`` and fresh within the timeout (real time).
+        ``blank``: :meth:`_blank_inputs` of ``P``, made beforehand (filled in here)."""
+        LP, LV, ok = self._blank_inputs(P) if blank is None else blank
         for m in self.members:
             if m.leader is None:
                 continue
@@ -576,6 +581,13 @@ class Host:
         def fresh(tr: Leader | None) -> bool:
             return tr is not None and tr.latest is not None and tr.latest[0]["seq"] != used
         get, get_nowait = self.inbox.get, self.inbox.get_nowait
+
+        def prepare() -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+            # What a step needs that no message changes (our bodies move only when we
+            # step them), made while we wait and not after the pose we wait for.
+            P = self.world.poses()
+            return P, self._blank_inputs(P)
+        P, blank = prepare()
         while not stop.is_set():
             # Only a lone follower's step waits for a pose; anyone else reads the mail
             # when its timer is due. (Leaders change only when a step takes a command.)
@@ -610,17 +622,17 @@ class Host:
                 continue
             if now - nxt > period:
                 self.late += 1
-            P = self.world.poses()
             for m in self.members:
                 self._take_cmd(m, None, P[m.k])
             self.t = now - t0
-            LP, LV, ok = self._inputs(P, None, now)
+            LP, LV, ok = self._inputs(P, None, now, blank)
             tr = lone_leader()
             if tr is not None and ok[0] and tr.latest is not None:
                 used = tr.latest[0]["seq"]
             self._advance(self.t, P, LP, LV, ok)
             self.seq += 1
             self.publish()
+            P, blank = prepare()
             last_step = now
             if lone_leader() is not None:
                 # Led: the leader's next pose should trigger the next step; the timer
