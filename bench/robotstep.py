@@ -1,10 +1,11 @@
 """Inside one robot: the cost of a step (codec + law + physics) against its raw parts.
 
-A follower keeping its slot by deviated pursuit: decode the leader's pose (msgpack +
-checks), run the law and the tracker (``FleetController`` for one robot), step its
-pymunk body, encode its own pose. The raw parts: ``msgpack`` pack/unpack of the same
-map, one pymunk ``Space.step`` of one body, the law alone. And the law and body step of
-50 robots in one host (one call for all), per robot.
+A follower keeping its slot by deviated pursuit: decode the leader's pose (msgspec,
+checked against the schema), run the law and the tracker (``FleetController`` for one
+robot), step its pymunk body, encode its own pose. The raw parts: ``msgpack``
+pack/unpack of the same map (the codec without the checks; msgspec with them is
+faster), one pymunk ``Space.step`` of one body, the law alone. And the law and body step
+of 50 robots in one host (one call for all), per robot.
 """
 
 from __future__ import annotations
@@ -89,8 +90,10 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
     space.add(body, pymunk.Circle(body, 0.25))
     parts = {
         "robot step (codec + law + physics)": full,
-        "decode_pose (msgpack + checks)": lambda: decode_pose(leader, expect_id="r0"),
-        "encode_pose": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5, 0.0, "keep"),
+        "decode_pose (msgspec, the schema checked)": lambda: decode_pose(leader,
+                                                                         expect_id="r0"),
+        "encode_pose (msgspec)": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5,
+                                                     0.0, "keep"),
         "law + tracker (FleetController, 1 robot)": law,
         "body step (World, one body alone)": lambda: world.step(np.array([0.5]), np.array([0.0]),
                                                              0.05),
