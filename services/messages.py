@@ -95,14 +95,22 @@ def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
     """A pose message; ``expect_id``: the id of the key it came on (must match).
 
     Fields not in the message schema are left out."""
-    try:
-        p = _POSE_DECODER.decode(data)
-    except msgspec.MsgspecError:
-        return _decode_pose_named(data, expect_id)  # says what is wrong, in our words
+    p = _schema(_POSE_DECODER, data)
     # (An id equal to the key's robot is valid: keys are only built from valid ids.)
-    if p.id != expect_id and (expect_id is not None or id_problem(p.id) is not None):
-        return _decode_pose_named(data, expect_id)
+    if p is None or (p.id != expect_id
+                     and (expect_id is not None or id_problem(p.id) is not None)):
+        return _decode_pose_named(data, expect_id)  # says what is wrong, in our words
     return msgspec.structs.asdict(p)
+
+
+def _schema(decoder: msgspec.msgpack.Decoder[Any], data: bytes) -> Any:
+    """The message as its schema decodes it (checked, in one C call), or None when the
+    schema refuses it: the field-by-field decoder then says what is wrong (or, for the
+    little the schema is stricter about, takes it)."""
+    try:
+        return decoder.decode(data)
+    except msgspec.MsgspecError:
+        return None
 
 
 def _decode_pose_named(data: bytes, expect_id: str | None) -> dict[str, Any]:
@@ -147,7 +155,30 @@ def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], versio
                  "changed": {k: int(v) for k, v in changed.items()}, "version": int(version)})
 
 
+class _Clock(msgspec.Struct, frozen=True):
+    """The lockstep tick as msgspec checks it (see :func:`encode_clock`)."""
+
+    step: Annotated[int, msgspec.Meta(ge=1)]
+    t: _FINITE
+    dt: Annotated[float, msgspec.Meta(gt=0, le=sys.float_info.max)]
+    changed: dict[str, int] = {}
+    version: int = 0
+    stop: bool = False
+
+
+# Every robot decodes every tick (5.6 us with msgpack and the checks in Python, warm).
+_CLOCK_DECODER = msgspec.msgpack.Decoder(_Clock)
+
+
 def decode_clock(data: bytes) -> dict[str, Any]:
+    c = _schema(_CLOCK_DECODER, data)
+    if c is None or any(id_problem(x) is not None for x in c.changed):
+        return _decode_clock_named(data)
+    return msgspec.structs.asdict(c)
+
+
+def _decode_clock_named(data: bytes) -> dict[str, Any]:
+    """:func:`decode_clock` field by field: the error names the field at fault."""
     d = _map(unpack(data), "clock")
     if isinstance(d.get("step"), bool) or not isinstance(d.get("step"), int) or d["step"] < 1:
         raise MessageError(f"clock.step must be an integer >= 1, got {d.get('step')!r}")

@@ -17,7 +17,14 @@ from hypothesis import strategies as st
 from formation_lib.controller import MODES
 from formation_lib.ids import id_problem
 from services import messages
-from services.messages import MessageError, decode_pose, encode_pose, pack
+from services.messages import (
+    MessageError,
+    decode_clock,
+    decode_pose,
+    encode_clock,
+    encode_pose,
+    pack,
+)
 
 NUMS = ("t", "x", "y", "theta", "v", "omega")
 
@@ -147,3 +154,57 @@ def test_decode_agrees_with_the_rules(d: dict[str, Any], expect_id: str | None,
         assert fast is None or fault == "id"
         with pytest.raises(MessageError):
             decode_pose(data, expect_id=expect_id)
+
+
+# ------------------------------------------------------------------------------ clock
+def _tick() -> dict[str, Any]:
+    return {"step": 3, "t": 0.15, "dt": 0.05, "changed": {"r1": 4}, "version": 2}
+
+
+def test_a_tick_round_trips_and_takes_the_schema() -> None:
+    data = encode_clock(3, 0.15, 0.05, {"r1": 4}, 2)
+    assert decode_clock(data) == _tick() | {"stop": False}
+    assert messages._schema(messages._CLOCK_DECODER, data) is not None
+    stop = pack(_tick() | {"changed": {}, "stop": True})
+    assert decode_clock(stop)["stop"] is True
+
+
+@pytest.mark.parametrize(("field", "value", "said"), [
+    ("step", 0, "clock.step must be an integer >= 1"),
+    ("step", True, "clock.step must be an integer >= 1"),
+    ("t", math.inf, "clock.t must be a finite number"),
+    ("dt", math.nan, "clock.dt must be a finite number"),
+    ("dt", 0.0, "clock.dt must be > 0"),
+    ("changed", {"a/b": 1}, "clock.changed must map robot ids"),
+    ("changed", {"r1": True}, "clock.changed must map robot ids"),
+    ("changed", [1], "clock.changed must map robot ids"),
+])
+def test_a_bad_tick_field_is_named(field: str, value: Any, said: str) -> None:
+    with pytest.raises(MessageError, match=said):
+        decode_clock(pack(_tick() | {field: value}))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from(["step", "t", "dt", "changed", "version", "stop"]),
+                       values | st.sampled_from([0, 1, 5, 0.05, -0.05, math.nan, math.inf,
+                                                 True, {}, {"r2": 1}, {"*": 1},
+                                                 {"r2": True}]),
+                       max_size=2))
+def test_the_tick_schema_agrees_with_the_rules(d: dict[str, Any]) -> None:
+    """What the schema takes, the field-by-field decoder takes too, and the same; what
+    the rules refuse, decode_clock refuses."""
+    d = _tick() | d
+    data = msgpack.packb(d, use_bin_type=True)
+    fast = messages._schema(messages._CLOCK_DECODER, data)
+    try:
+        named: Any = messages._decode_clock_named(data)
+    except MessageError:
+        named = None
+    if named is None:
+        with pytest.raises(MessageError):
+            decode_clock(data)
+        assert fast is None or any(id_problem(x) is not None for x in fast.changed)
+    else:
+        out = decode_clock(data)
+        assert {k: out[k] for k in ("step", "t", "dt", "changed")} == {
+            k: named.get(k, {}) for k in ("step", "t", "dt", "changed")}
