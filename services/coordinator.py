@@ -578,9 +578,8 @@ class Coordinator:
             ok = self._lockstep(stop, total)
         else:
             ok = self._realtime(stop, total * self.dt)
-        self.pub_clock.put(pack({"step": self.step + 1, "t": self.t, "dt": self.dt,
-                                 "changed": {}, "version": self.director.graph.version,
-                                 "stop": True}))
+        self.pub_clock.put(encode_clock(self.step + 1, self.t, self.dt, {},
+                                        self.director.graph.version, stop=True))
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         return ok
 

@@ -147,12 +147,14 @@ def decode_cmd(data: bytes) -> Command:
         raise MessageError(str(exc)) from None
 
 
-def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], version: int) -> bytes:
+def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], version: int,
+                 stop: bool = False) -> bytes:
     """A lockstep tick; ``changed``: robot -> the version of the new command it must apply
     at this tick (commands that did not change are not sent again, so a robot's command
-    version can be older than the graph's)."""
-    return pack({"step": int(step), "t": float(t), "dt": float(dt),
-                 "changed": {k: int(v) for k, v in changed.items()}, "version": int(version)})
+    version can be older than the graph's); ``stop``: the run is over, robots stop."""
+    d = {"step": int(step), "t": float(t), "dt": float(dt),
+         "changed": {k: int(v) for k, v in changed.items()}, "version": int(version)}
+    return pack(d | {"stop": True} if stop else d)
 
 
 class _Clock(msgspec.Struct, frozen=True):

@@ -165,7 +165,8 @@ def test_a_tick_round_trips_and_takes_the_schema() -> None:
     data = encode_clock(3, 0.15, 0.05, {"r1": 4}, 2)
     assert decode_clock(data) == _tick() | {"stop": False}
     assert messages._schema(messages._CLOCK_DECODER, data) is not None
-    stop = pack(_tick() | {"changed": {}, "stop": True})
+    stop = encode_clock(3, 0.15, 0.05, {}, 2, stop=True)
+    assert stop == pack(_tick() | {"changed": {}, "stop": True})
     assert decode_clock(stop)["stop"] is True
 
 
