@@ -40,7 +40,7 @@ from .messages import (
     encode_cmd,
     encode_event,
     encode_reply,
-    pack,
+    encode_telemetry,
     recent_poses,
     wants_json,
 )
@@ -525,11 +525,7 @@ class Coordinator:
         anchor = self.setup.laws.anchor if self.director.laws.static else None
         slots = {k: e for k, e in slot_errors(g, list(g.ids), P, anchor).items()
                  if math.isfinite(e[0]) and math.isfinite(e[1])}
-        self.pub_tel.put(pack({"t": self.t, "step": self.step, "version": g.version,
-                               "edges": [{"leader": u, "follower": v, "range_error": e[0],
-                                          "angle_error": e[1]} for (u, v), e in errs.items()],
-                               "robots": [{"id": r, "slot_error": e[0], "heading_error": e[1]}
-                                          for r, e in slots.items()]}))
+        self.pub_tel.put(encode_telemetry(self.t, self.step, g.version, errs, slots))
 
     def relearn(self, stop: threading.Event, settle: float = 1.0) -> None:
         """After a restart: who is alive (liveliness history), where they are, and

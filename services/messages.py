@@ -21,8 +21,8 @@ from formation_lib.errors import ParameterError
 from formation_lib.ids import id_problem
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
-           "decode_cmd", "encode_clock", "decode_clock", "encode_event", "decode_payload",
-           "encode_reply", "wants_json", "recent_poses"]
+           "decode_cmd", "encode_clock", "decode_clock", "encode_event", "encode_telemetry",
+           "decode_payload", "encode_reply", "wants_json", "recent_poses"]
 
 
 class MessageError(ValueError):
@@ -193,6 +193,18 @@ def _decode_clock_named(data: bytes) -> dict[str, Any]:
             or any(isinstance(v, bool) or not isinstance(v, int) for v in ch.values())):
         raise MessageError("clock.changed must map robot ids to command versions")
     return d
+
+
+def encode_telemetry(t: float, step: int, version: int,
+                     edges: dict[tuple[str, str], tuple[float, float]],
+                     robots: dict[str, tuple[float, float]]) -> bytes:
+    """The coordinator's telemetry: each edge's (leader, follower) range and angle errors
+    (m, rad) and each robot's slot and heading errors (m, rad)."""
+    return pack({"t": float(t), "step": int(step), "version": int(version),
+                 "edges": [{"leader": u, "follower": v, "range_error": float(e[0]),
+                            "angle_error": float(e[1])} for (u, v), e in edges.items()],
+                 "robots": [{"id": r, "slot_error": float(e[0]), "heading_error": float(e[1])}
+                            for r, e in robots.items()]})
 
 
 def encode_event(t: float, kind: str, version: int, detail: dict[str, Any]) -> bytes:

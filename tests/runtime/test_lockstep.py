@@ -51,3 +51,45 @@ def test_lockstep_paced_to_a_real_time_factor() -> None:
     assert wall >= (steps - 1) * sc.setup.dt / rtf  # 2 s simulated at 4x: at least 0.49 s
     for k, rid in enumerate(ref.ids):
         assert np.abs(got[rid][:2] - ref.poses[steps, k, :2]).max() <= 1e-6
+
+
+def test_telemetry_reports_the_formation_errors_of_the_run() -> None:
+    """Every 10 steps the coordinator publishes each edge's range and angle errors and
+    each robot's slot errors (docs/protocol.md); in lockstep they are those of the
+    engine's poses of the step before the tick (the poses the barrier passed on)."""
+    import threading
+
+    from formation_lib.metrics import edge_errors
+    from services import keys
+    from services.messages import unpack
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    ref = simulate(sc.setup, "pymunk")
+    steps = 100
+    got: list[dict] = []
+    cond = threading.Condition()
+
+    def on(sample: object) -> None:
+        with cond:
+            got.append(unpack(sample.payload.to_bytes()))  # type: ignore[attr-defined]
+            cond.notify_all()
+    with hub() as h, fleet(h, sc, "lock-tel") as (coord, nodes, stop):
+        sub = h.open().declare_subscriber(keys.telemetry("lock-tel"), on)
+        assert coord.run(stop, steps=steps)
+        with cond:
+            assert cond.wait_for(lambda: len(got) >= steps // 10, timeout=10), len(got)
+        graph = coord.director.graph
+        sub.undeclare()
+    assert [m["step"] for m in got] == list(range(10, steps + 1, 10))
+    for m in got:
+        assert set(m) == {"t", "step", "version", "edges", "robots"}
+        k = m["step"] - 1
+        want = edge_errors(graph, list(ref.ids), ref.poses[k])
+        edges = {(e["leader"], e["follower"]): (e["range_error"], e["angle_error"])
+                 for e in m["edges"]}
+        assert set(edges) == set(graph.edges)
+        for edge, (rng, ang) in edges.items():
+            np.testing.assert_allclose([rng, ang], want[edge], atol=1e-9, err_msg=str(edge))
+        assert {r["id"] for r in m["robots"]} <= set(graph.ids)
+        assert all(np.isfinite([r["slot_error"], r["heading_error"]]).all()
+                   for r in m["robots"])
