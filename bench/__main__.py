@@ -91,7 +91,10 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                    ("  of it: callback → the follower's step uses it", lat["robot_p50"],
                     lat["robot_p99"]),
                    ("× floor (median of the ratios within each repeat)", lat["p50_ratio"],
-                    lat["p99_ratio"])]),
+                    lat["p99_ratio"]),
+                   ("bare Zenoh, a second process subscribed to the key (as the coordinator "
+                    "is to every pose)", lat["floor2_p50"], lat["floor2_p99"]),
+                   ("× that floor", lat["p50_ratio2"], lat["p99_ratio2"])]),
            "", "(The parts are medians of their own and need not add up. Publish → "
            "callback is the floor's path plus the router's copy to the coordinator, which "
            "subscribes to every pose; callback → use is one hand-off to the robot's loop, "

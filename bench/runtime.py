@@ -97,16 +97,22 @@ def _alive(site: Site, fleet: str, n: int, timeout: float) -> None:
 
 
 # ----------------------------------------------------------------------------- latency
-def latency_floor(site: Site, count: int) -> list[float]:
-    """One-way put -> callback between two bare processes, µs."""
+def latency_floor(site: Site, count: int, second: bool = False) -> list[float]:
+    """One-way put -> callback between two bare processes, µs. ``second``: a third
+    process subscribes to the same key (as the coordinator does to every pose)."""
     out = site.tmp / "lat.txt"
-    lis = site.spawn("listen", "-m", "bench.worker", "listen", "--connect", site.endpoint,
-                     "--out", str(out))
-    _alive(site, "bench", 1, 30)
+    lis = [site.spawn("listen", "-m", "bench.worker", "listen", "--connect", site.endpoint,
+                      "--out", str(out))]
+    if second:
+        lis.append(site.spawn("listen2", "-m", "bench.worker", "listen", "--connect",
+                              site.endpoint, "--id", "w1", "--watch", "w0",
+                              "--out", str(site.tmp / "lat2.txt")))
+    _alive(site, "bench", len(lis), 30)
     snd = site.spawn("send", "-m", "bench.worker", "send", "--connect", site.endpoint,
                      "--size", str(POSE_BYTES), "--count", str(count))
     snd.wait(120)
-    lis.wait(30)
+    for p in lis:
+        p.wait(30)
     return [int(x) / 1e3 for x in out.read_text().split()]
 
 
@@ -323,16 +329,24 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         site = Site(Path(d))
         try:
-            floors, runs, parts = [], [], []
+            floors, floors2, runs, parts = [], [], [], []
             for _ in range(repeats):
                 f = latency_floor(site, 100 if quick else 400)
+                f2 = latency_floor(site, 100 if quick else 400, second=True)
                 r = latency_runtime(site, 4 if quick else 15)
                 floors.append((pct(f, 50), pct(f, 99)))
+                floors2.append((pct(f2, 50), pct(f2, 99)))
                 runs.append((pct(r["total"], 50), pct(r["total"], 99)))
                 parts.append((pct(r["wire"], 50), pct(r["wire"], 99), pct(r["robot"], 50),
                               pct(r["robot"], 99)))
             res["latency"] = {"floor_p50": statistics.median(x[0] for x in floors),
                               "floor_p99": statistics.median(x[1] for x in floors),
+                              "floor2_p50": statistics.median(x[0] for x in floors2),
+                              "floor2_p99": statistics.median(x[1] for x in floors2),
+                              "p50_ratio2": statistics.median(
+                                  r[0] / f[0] for f, r in zip(floors2, runs, strict=True)),
+                              "p99_ratio2": statistics.median(
+                                  r[1] / f[1] for f, r in zip(floors2, runs, strict=True)),
                               "p50": statistics.median(x[0] for x in runs),
                               "p99": statistics.median(x[1] for x in runs),
                               **{f"{part}_p{q}": statistics.median(x[i] for x in parts)

@@ -1,7 +1,8 @@
 """Bare eclipse-zenoh processes: the floors the runtime is measured against.
 
-``listen``: subscribe a key, record one-way latencies (sender's ``monotonic_ns`` in
-the first 8 bytes; one clock on one machine) and write them to a file at the end.
+``listen``: subscribe a key (``--watch``: another worker's, as a second subscriber),
+record one-way latencies (sender's ``monotonic_ns`` in the first 8 bytes; one clock on
+one machine) and write them to a file at the end.
 ``send``: put ``count`` messages of ``size`` bytes at ``rate`` Hz.
 ``skeleton``: the lockstep skeleton's robot: answer each clock tick with one message.
 ``follower``: the message pattern of a robot that follows a leader (``--leader``; none: a
@@ -35,6 +36,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--out", default="")
     ap.add_argument("--leader", default="")
+    ap.add_argument("--watch", default="")
     a = ap.parse_args()
     done = threading.Event()
     with zenoh.open(zenoh_config("client", connect=[a.connect])) as s:
@@ -49,7 +51,7 @@ def main() -> int:
                     done.set()
                     return
                 lat.append(now - sent)
-            sub = s.declare_subscriber(keys.pose(a.fleet, a.id), on)
+            sub = s.declare_subscriber(keys.pose(a.fleet, a.watch or a.id), on)
             tok = s.liveliness().declare_token(keys.alive(a.fleet, a.id))
             done.wait(120)
             tok.undeclare()
