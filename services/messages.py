@@ -154,7 +154,7 @@ def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], versio
     version can be older than the graph's); ``stop``: the run is over, robots stop."""
     d = {"step": int(step), "t": float(t), "dt": float(dt),
          "changed": {k: int(v) for k, v in changed.items()}, "version": int(version)}
-    return pack(d | {"stop": True} if stop else d)
+    return pack({**d, "stop": True} if stop else d)
 
 
 class _Clock(msgspec.Struct, frozen=True):
