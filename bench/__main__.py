@@ -115,7 +115,20 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                     x["hosted/skeleton"]) for x in r["lockstep"]]),
            "", "(\"2 host processes\": `formation robot --id r0,r2,...` - the same robots, "
            "each its own component on the wire, shared out over two processes that "
-           "each step their robots together.)"]
+           "each step their robots together.)",
+           "", "**Lockstep, the leaders' poses relayed in the ticks** (`formation coordinator "
+           "--relay`: each tick carries the poses of the step before, and a robot drops "
+           "its subscription to its leader's key: one message in and one out a step, as "
+           "in the skeleton), against the skeleton and the relay pattern (the skeleton's "
+           "processes, each tick carrying their answers to the one before and every "
+           "process but the first decoding the first's from it):", "",
+           *table(["N", "relay pattern steps/s", "× skeleton", "runtime relayed steps/s",
+                   "× skeleton", "× relay pattern", "× runtime not relayed",
+                   "2 host processes relayed steps/s", "× skeleton"],
+                  [(x["n"], x["relay_pattern"], x["relay_pattern/skeleton"], x["relayed"],
+                    x["relayed/skeleton"], x["relayed/relay_pattern"], x["relayed/runtime"],
+                    x["hosted_relayed"], x["hosted_relayed/skeleton"])
+                   for x in r["lockstep"]])]
     rt, rh = r["realtime"], r["realtime_hosted"]
     out += ["", f"**Real time at scale**: {rt['n']} robots at 20 Hz, measured window after a "
             "5 s settle (misses: steps taken more than one period after they were due):", "",

@@ -23,7 +23,7 @@ import zenoh
 
 from services import keys
 from services.client import robot_stats
-from services.messages import encode_pose, pack, unpack
+from services.messages import encode_clock, encode_pose, pack, unpack
 from services.procs import free_port, stop
 from services.zconf import zenoh_config
 
@@ -148,25 +148,32 @@ def latency_runtime(site: Site, seconds: float) -> dict[str, list[float]]:
 
 
 # ----------------------------------------------------------------------------- lockstep
-def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False) -> float:
+def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
+                  relay: bool = False) -> float:
     """Ticks/s of a driver that sends a tick and waits for one message from each of N bare
     processes (the lockstep floor). ``follow``: the processes have a robot's message
     pattern instead (all but the first also wait for the first's answer to the previous
-    tick: a column in the global architecture, with no work)."""
-    fleet = f"{'pat' if follow else 'skel'}{n}"
-    role = ["follower"] if follow else ["skeleton"]
+    tick: a column in the global architecture, with no work). ``relay``: each tick
+    carries the answers to the one before (as a relaying coordinator's ticks carry the
+    poses), and every process but the first decodes the first's from it."""
+    fleet = f"{'pat' if follow else 'rel' if relay else 'skel'}{n}"
+    role = ["follower"] if follow else ["relay"] if relay else ["skeleton"]
     ws = [site.spawn(f"{fleet}-{i}", "-m", "bench.worker", *role, "--connect",
                      site.endpoint, "--fleet", fleet, "--id", f"w{i}",
                      "--size", str(POSE_BYTES),
-                     *(["--leader", "w0"] if follow and i > 0 else [])) for i in range(n)]
+                     *(["--leader", "w0"] if (follow or relay) and i > 0 else []))
+          for i in range(n)]
     _alive(site, fleet, n, 60 + n)
     got = 0
+    answers: dict[str, bytes] = {}
     cond = threading.Condition()
 
-    def on(_s: zenoh.Sample) -> None:
+    def on(s: zenoh.Sample) -> None:
         nonlocal got
         with cond:
             got += 1
+            if relay:
+                answers[str(s.key_expr)] = s.payload.to_bytes()
             cond.notify_all()
     sub = site.session.declare_subscriber(keys.all_poses(fleet), on)
     pub = site.session.declare_publisher(keys.clock(fleet), express=True,
@@ -178,7 +185,12 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False) -> float
             t0 = time.perf_counter()
         with cond:
             want = got + n
-            pub.put(pack({"step": k + 1}))
+            if relay:
+                poses = {keys.robot_of(key) or "": b for key, b in answers.items()}
+                answers.clear()
+                pub.put(encode_clock(k + 1, k * 0.05, 0.05, {}, 0, poses=poses))
+            else:
+                pub.put(pack({"step": k + 1}))
             if not cond.wait_for(lambda w=want: got >= w, 10):
                 raise TimeoutError(f"{fleet}: tick {k} unanswered")
     rate = steps / (time.perf_counter() - t0)
@@ -190,10 +202,12 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False) -> float
     return rate
 
 
-def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0) -> float:
+def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0, relay: bool = False
+                  ) -> float:
     """Steps/s of the coordinator and N robot processes on the bench scenario (with
-    ``hosts``: the N robots shared out over that many processes, one session each)."""
-    fleet = f"lock{n}h{hosts}"
+    ``hosts``: the N robots shared out over that many processes, one session each;
+    ``relay``: the coordinator's ticks carry the poses)."""
+    fleet = f"lock{n}h{hosts}{'r' if relay else ''}"
     sc = scenario(n, 1e6, site.tmp / f"lock{n}.toml")
     times: dict[int, float] = {}
 
@@ -204,7 +218,7 @@ def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0) -> float:
     rs = site.robots(fleet, sc, n, hosts=hosts)
     coord = site.spawn(f"{fleet}-coord", "-m", "services.cli", "coordinator",
                        *site.zargs(fleet), "--scenario", str(sc), "--steps", str(steps + 20),
-                       "--join-timeout", str(60 + n))
+                       "--join-timeout", str(60 + n), *(["--relay"] if relay else []))
     coord.wait(120 + n + steps)
     for r in rs:
         r.wait(30)
@@ -368,13 +382,20 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                          "pattern": skeleton_rate(site, n, steps, follow=True),
                          "runtime": lockstep_rate(site, n, steps),
                          # the same robots in two processes (one per core), a session each
-                         "hosted": lockstep_rate(site, n, steps, hosts=2)}
+                         "hosted": lockstep_rate(site, n, steps, hosts=2),
+                         # the leaders' poses relayed in the ticks (coordinator --relay)
+                         "relay_pattern": skeleton_rate(site, n, steps, relay=True),
+                         "relayed": lockstep_rate(site, n, steps, relay=True),
+                         "hosted_relayed": lockstep_rate(site, n, steps, hosts=2, relay=True)}
                         for _ in range(repeats)]
                 row: dict[str, float] = {"n": n}
-                for key in ("skeleton", "pattern", "runtime", "hosted"):
+                for key in reps[0]:
                     row[key] = statistics.median(r[key] for r in reps)
                 for key, floor in (("pattern", "skeleton"), ("runtime", "skeleton"),
-                                   ("hosted", "skeleton"), ("runtime", "pattern")):
+                                   ("hosted", "skeleton"), ("runtime", "pattern"),
+                                   ("relay_pattern", "skeleton"), ("relayed", "skeleton"),
+                                   ("relayed", "relay_pattern"), ("relayed", "runtime"),
+                                   ("hosted_relayed", "skeleton")):
                     row[f"{key}/{floor}"] = statistics.median(r[key] / r[floor] for r in reps)
                 res["lockstep"].append(row)
                 _progress(f"lockstep N={n}: " + ", ".join(f"{k} {v:.3g}" for k, v in row.items()))

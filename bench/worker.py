@@ -9,6 +9,9 @@ one machine) and write them to a file at the end.
 root) in lockstep, with no work: answer tick k with one message once the leader's answer
 to tick k-1 is in too (the step in the first 8 bytes), from whichever callback completes
 the pair (no hand-off: the cheapest way to have that pattern).
+``relay``: the message pattern of a robot whose leader's pose comes relayed in the tick
+(a coordinator's ``--relay``): answer each tick with one pose message, once the leader's
+pose is decoded from it, in the callback.
 """
 
 from __future__ import annotations
@@ -21,13 +24,13 @@ import time
 import zenoh
 
 from services import keys
-from services.messages import unpack
+from services.messages import decode_clock, decode_pose, encode_pose, unpack
 from services.zconf import zenoh_config
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("role", choices=["listen", "send", "skeleton", "follower"])
+    ap.add_argument("role", choices=["listen", "send", "skeleton", "follower", "relay"])
     ap.add_argument("--connect", required=True)
     ap.add_argument("--fleet", default="bench")
     ap.add_argument("--id", default="w0")
@@ -70,6 +73,8 @@ def main() -> int:
             time.sleep(0.2)  # let the end marker leave before the session closes
         elif a.role == "follower":
             follower(s, a.fleet, a.id, a.leader, a.size, done)
+        elif a.role == "relay":
+            relayed(s, a.fleet, a.id, a.leader, done)
         else:
             pub = s.declare_publisher(keys.pose(a.fleet, a.id), express=True,
                                       congestion_control=zenoh.CongestionControl.BLOCK)
@@ -125,6 +130,27 @@ def follower(s: zenoh.Session, fleet: str, me: str, leader: str, size: int,
     tok.undeclare()
     for sub in subs:
         sub.undeclare()
+
+
+def relayed(s: zenoh.Session, fleet: str, me: str, leader: str,
+            done: threading.Event) -> None:
+    pub = s.declare_publisher(keys.pose(fleet, me), express=True,
+                              congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def tick(sample: zenoh.Sample) -> None:
+        b = sample.payload.to_bytes()
+        if b[:1] == b"S":
+            done.set()
+            return
+        d = decode_clock(b)
+        if leader and leader in d["poses"]:
+            decode_pose(d["poses"][leader], expect_id=leader)
+        pub.put(encode_pose(me, d["step"], d["t"], (1.0, 2.0, 0.5), 0.5, 0.01, "keep"))
+    sub = s.declare_subscriber(keys.clock(fleet), tick)
+    tok = s.liveliness().declare_token(keys.alive(fleet, me))
+    done.wait(600)
+    tok.undeclare()
+    sub.undeclare()
 
 
 if __name__ == "__main__":

@@ -178,7 +178,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
                             rate=args.rate, steps=args.steps, join_timeout=args.join_timeout,
                             rtf=rtf, deadline=args.deadline, state=args.state,
-                            stop=_stop_event())
+                            relay=args.relay, stop=_stop_event())
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
@@ -366,6 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
                    help="snapshot file: written on every change; a coordinator started "
                    "again with it carries on")
+    p.add_argument("--relay", action="store_true",
+                   help="lockstep: each tick carries the robots' poses of the step before, "
+                   "so a robot takes one message a step instead of two (it drops its "
+                   "subscription to its leader's key while the ticks carry that pose)")
     p.set_defaults(func=_cmd_coordinator)
 
     p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")

@@ -88,7 +88,8 @@ class Coordinator:
                  clock: str = "lockstep", rate: float = 20.0, telemetry_every: int = 10,
                  join_timeout: float = 30.0, barrier_timeout: float = 10.0,
                  autostart: bool = True, rtf: float | None = None,
-                 deadline: float = 2.0, state: str | Path | None = None) -> None:
+                 deadline: float = 2.0, state: str | Path | None = None,
+                 relay: bool = False) -> None:
         self.session = session
         self.fleet = fleet
         self.scenario = scenario
@@ -104,7 +105,13 @@ class Coordinator:
         self.expected = [r.id for r in self.setup.robots]
         self.alive: set[str] = set()
         self.poses: dict[str, dict[str, Any]] = {}
-        self.by_seq: dict[int, dict[str, dict[str, Any]]] = {}
+        # seq -> robot -> its pose of that step, as it came (the barrier's roll call, and
+        # what a relaying tick carries)
+        self.by_seq: dict[int, dict[str, bytes]] = {}
+        # Lockstep: each tick carries every live robot's pose of the step before, so a
+        # robot takes one message a step (the tick) instead of two (the tick and its
+        # leader's pose).
+        self.relay = relay
         self.removed: set[str] = set()
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
@@ -260,12 +267,12 @@ class Coordinator:
                 if self.clock_mode != "lockstep" or msg["seq"] < self.step - 1:
                     self._drop("out_of_order")
                     return
-                self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
+                self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
                 return
             self.poses[msg["id"]] = msg
             self.seen[msg["id"]] = heard
             self.heard = max(self.heard, heard)
-            self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = msg
+            self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
             if msg["id"] in self.hung and msg["id"] in self.alive:
                 # It hung and was removed; it speaks again: a new member.
                 self.hung.discard(msg["id"])
@@ -653,7 +660,12 @@ class Coordinator:
             live = set(self.live())
             changed = {r: v for r, v in self.changed.items() if r in live}
             self.changed.clear()
-            self.pub_clock.put(encode_clock(k, t, self.dt, changed, self.director.graph.version))
+            poses = None
+            if self.relay:
+                have = self.by_seq.get(self.step, {})
+                poses = {r: b for r, b in have.items() if r in live}
+            self.pub_clock.put(encode_clock(k, t, self.dt, changed, self.director.graph.version,
+                                            poses=poses))
             self.by_seq.pop(self.step - 1, None)
             self.step = k
             if self.budget is not None:
@@ -710,11 +722,13 @@ class Coordinator:
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
          rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
          rtf: float | None = None, deadline: float = 2.0, state: str | Path | None = None,
-         stop: threading.Event | None = None) -> int:
+         relay: bool = False, stop: threading.Event | None = None) -> int:
     """Run the coordinator for the scenario's duration (or ``steps``).
 
     With ``state``, the graph is snapshotted to that file on every change and a
-    coordinator started again with the same file carries on from it.
+    coordinator started again with the same file carries on from it. With ``relay``
+    (lockstep), each tick carries every live robot's pose of the step before, and the
+    robots drop their subscriptions to their leaders' keys while it does.
     """
     stop = stop or threading.Event()
     # Attaching a robot assigns slots with scipy (formation_lib.plans): imported on
@@ -722,7 +736,8 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
     import scipy.optimize  # noqa: F401
     with zenoh.open(config) as session:
         c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
-                        join_timeout=join_timeout, rtf=rtf, deadline=deadline, state=state)
+                        join_timeout=join_timeout, rtf=rtf, deadline=deadline, state=state,
+                        relay=relay)
         try:
             ok = c.run(stop, steps)
         finally:

@@ -148,13 +148,21 @@ def decode_cmd(data: bytes) -> Command:
 
 
 def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], version: int,
-                 stop: bool = False) -> bytes:
+                 stop: bool = False, poses: dict[str, bytes] | None = None) -> bytes:
     """A lockstep tick; ``changed``: robot -> the version of the new command it must apply
     at this tick (commands that did not change are not sent again, so a robot's command
-    version can be older than the graph's); ``stop``: the run is over, robots stop."""
-    d = {"step": int(step), "t": float(t), "dt": float(dt),
-         "changed": {k: int(v) for k, v in changed.items()}, "version": int(version)}
-    return pack({**d, "stop": True} if stop else d)
+    version can be older than the graph's); ``stop``: the run is over, robots stop;
+    ``poses``: robot -> its encoded pose of step ``step - 1`` (relayed: a robot finds its
+    leader's pose in the tick, embedded as the pose message's own map, and need not
+    subscribe to the leader's key)."""
+    d: dict[str, Any] = {"step": int(step), "t": float(t), "dt": float(dt),
+                         "changed": {k: int(v) for k, v in changed.items()},
+                         "version": int(version)}
+    if poses:
+        d["poses"] = {k: msgspec.Raw(v) for k, v in poses.items()}  # no decode, no copy
+    if stop:
+        d["stop"] = True
+    return _POSE_ENCODER.encode(d)  # (msgspec: the bytes msgpack.packb makes of d)
 
 
 class _Clock(msgspec.Struct, frozen=True):
@@ -166,6 +174,7 @@ class _Clock(msgspec.Struct, frozen=True):
     changed: dict[str, int] = {}
     version: int = 0
     stop: bool = False
+    poses: dict[str, msgspec.Raw] = {}  # each left encoded: a robot decodes its leader's
 
 
 # Every robot decodes every tick (5.6 us with msgpack and the checks in Python, warm).
@@ -173,6 +182,11 @@ _CLOCK_DECODER = msgspec.msgpack.Decoder(_Clock)
 
 
 def decode_clock(data: bytes) -> dict[str, Any]:
+    """A lockstep tick (see :func:`encode_clock`); its ``poses`` map robot ids to encoded
+    pose messages (bytes-like, not yet decoded: each is checked by :func:`decode_pose`
+    where it is used, and most are not used by a given robot). Its keys are not checked
+    as ids: a robot only looks its leaders up, so an entry no robot follows is never
+    read (checking 100 of them took 43 us, longer than decoding the tick)."""
     c = _schema(_CLOCK_DECODER, data)
     if c is None or any(id_problem(x) is not None for x in c.changed):
         return _decode_clock_named(data)
@@ -192,6 +206,11 @@ def _decode_clock_named(data: bytes) -> dict[str, Any]:
     if (not isinstance(ch, dict) or any(id_problem(x) is not None for x in ch)
             or any(isinstance(v, bool) or not isinstance(v, int) for v in ch.values())):
         raise MessageError("clock.changed must map robot ids to command versions")
+    poses = d.get("poses", {})
+    if not isinstance(poses, dict) or not all(isinstance(k, str) for k in poses):
+        raise MessageError("clock.poses must map robot ids to pose messages")
+    # Left encoded, as on the fast path: each entry is checked where it is used.
+    d["poses"] = {k: pack(v) for k, v in poses.items()}
     return d
 
 

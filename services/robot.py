@@ -96,7 +96,7 @@ class Leader:
 
     def __init__(self, rid: str, sub: Any) -> None:
         self.id = rid
-        self.sub = sub
+        self.sub = sub  # None while lockstep ticks relay its poses
         self.followers: set[int] = set()
         self.poses: dict[int, dict[str, Any]] = {}
         self.latest: tuple[dict[str, Any], float] | None = None  # (pose, monotonic seen)
@@ -219,7 +219,8 @@ class Host:
         if old is not None:
             old.followers.discard(m.k)
             if not old.followers:
-                old.sub.undeclare()
+                if old.sub is not None:
+                    old.sub.undeclare()
                 del self.leaders[old.id]
         m.leader = leader
         if leader is None or leader in self.index:
@@ -227,11 +228,30 @@ class Host:
         tr = self.leaders.get(leader)
         new = tr is None
         if tr is None:
-            tr = self.leaders[leader] = Leader(leader, self.session.declare_subscriber(
-                keys.pose(self.fleet, leader), lambda s, r=leader: self._post(r, s)))
+            tr = self.leaders[leader] = Leader(leader, self._subscribe(leader))
         tr.followers.add(m.k)  # before the history: what it drops counts against m
         if new:
             self._fetch_history(tr)
+
+    def _subscribe(self, leader: str) -> Any:
+        return self.session.declare_subscriber(keys.pose(self.fleet, leader),
+                                               lambda s, r=leader: self._post(r, s))
+
+    def _take_relayed(self, poses: dict[str, Any]) -> None:
+        """Lockstep: file the leaders' poses a tick carries (``poses``: robot -> encoded
+        pose of the step before). A leader relayed needs no subscription of its own: the
+        robot then takes one message a step, the tick, instead of two. A leader the tick
+        does not carry (a coordinator that does not relay) is subscribed to again."""
+        for tr in list(self.leaders.values()):
+            data = poses.get(tr.id)
+            if data is not None:
+                self._handle("lpose", tr.id, data)
+                if tr.sub is not None:
+                    tr.sub.undeclare()
+                    tr.sub = None
+            elif tr.sub is None:
+                tr.sub = self._subscribe(tr.id)
+                self._fetch_history(tr)  # the pose we need went out before we listened
 
     def poses(self) -> np.ndarray:
         return self.world.poses()
@@ -542,6 +562,7 @@ class Host:
                     if nxt is not None:
                         backlog.append(nxt)
                     self._take_cmd(m, ver, P[m.k])
+            self._take_relayed(tick.get("poses", {}))  # (after the commands: new leaders)
             want = k - 1
             for tr in list(self.leaders.values()):
                 for _ in range(20):  # ask again now and then: a pose may predate our subscription
@@ -647,7 +668,8 @@ class Host:
         for d in self._decls:
             d.undeclare()
         for tr in self.leaders.values():
-            tr.sub.undeclare()
+            if tr.sub is not None:
+                tr.sub.undeclare()
         self.leaders.clear()
         for tok in self.tokens:
             tok.undeclare()

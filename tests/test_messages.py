@@ -163,7 +163,7 @@ def _tick() -> dict[str, Any]:
 
 def test_a_tick_round_trips_and_takes_the_schema() -> None:
     data = encode_clock(3, 0.15, 0.05, {"r1": 4}, 2)
-    assert decode_clock(data) == _tick() | {"stop": False}
+    assert decode_clock(data) == _tick() | {"stop": False, "poses": {}}
     assert messages._schema(messages._CLOCK_DECODER, data) is not None
     stop = encode_clock(3, 0.15, 0.05, {}, 2, stop=True)
     assert stop == pack(_tick() | {"changed": {}, "stop": True})
@@ -179,14 +179,45 @@ def test_a_tick_round_trips_and_takes_the_schema() -> None:
     ("changed", {"a/b": 1}, "clock.changed must map robot ids"),
     ("changed", {"r1": True}, "clock.changed must map robot ids"),
     ("changed", [1], "clock.changed must map robot ids"),
+    ("poses", [1], "clock.poses must map robot ids to pose messages"),
+    ("poses", {1: {}}, "not msgpack"),  # (a map key that is not a string)
 ])
 def test_a_bad_tick_field_is_named(field: str, value: Any, said: str) -> None:
     with pytest.raises(MessageError, match=said):
         decode_clock(pack(_tick() | {field: value}))
 
 
+def test_a_relaying_tick_carries_each_pose_as_its_own_map() -> None:
+    """The poses a tick relays are the pose messages themselves, embedded (a log reader
+    sees maps, not bytes); decoded, each entry is the pose's own bytes again, on the
+    fast path and the field-by-field one alike."""
+    poses = {r: encode_pose(r, 2, 0.1, (k, -k, 0.5), 0.4, 0.0, "keep")
+             for k, r in enumerate(["r0", "r1", "r7"])}
+    data = encode_clock(3, 0.15, 0.05, {"r1": 4}, 2, poses=poses)
+    assert data == pack(_tick() | {"poses": {r: msgpack.unpackb(p) for r, p in poses.items()}})
+    fast = decode_clock(data)
+    named = messages._decode_clock_named(data)
+    for out in (fast, named):
+        assert {r: bytes(p) for r, p in out["poses"].items()} == poses
+        assert decode_pose(out["poses"]["r7"], expect_id="r7")["x"] == 2.0
+    assert decode_clock(encode_clock(3, 0.15, 0.05, {}, 2))["poses"] == {}
+
+
+def test_a_relayed_entry_is_checked_where_it_is_used() -> None:
+    """A tick's entries are left encoded: one that is not a pose passes with the tick
+    and is refused, named, when its follower decodes it."""
+    bad = pack(_good() | {"x": math.nan})
+    data = pack(_tick() | {"poses": {"r1": msgpack.unpackb(bad), "r2": 5}})
+    tick = decode_clock(data)
+    with pytest.raises(MessageError, match="pose.x must be a finite number"):
+        decode_pose(tick["poses"]["r1"], expect_id="r1")
+    with pytest.raises(MessageError, match="pose must be a map"):
+        decode_pose(tick["poses"]["r2"], expect_id="r2")
+
+
 @settings(max_examples=300, deadline=None)
-@given(st.dictionaries(st.sampled_from(["step", "t", "dt", "changed", "version", "stop"]),
+@given(st.dictionaries(st.sampled_from(["step", "t", "dt", "changed", "version", "stop",
+                                        "poses"]),
                        values | st.sampled_from([0, 1, 5, 0.05, -0.05, math.nan, math.inf,
                                                  True, {}, {"r2": 1}, {"*": 1},
                                                  {"r2": True}]),

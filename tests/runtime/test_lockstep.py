@@ -15,19 +15,26 @@ from .zfix import fleet, hub
 EX = Path(__file__).resolve().parents[2] / "examples"
 
 
-@pytest.mark.parametrize("name,steps,hosts", [
-    ("ex1_line_init", 400, 0), ("ex3_mobile_line_dp", 300, 0),
+@pytest.mark.parametrize("name,steps,hosts,relay", [
+    ("ex1_line_init", 400, 0, False), ("ex3_mobile_line_dp", 300, 0, False),
     # Batch hosts: all robots in one (every leader at hand), and a chain dealt out over
     # two, so that every link crosses between hosts.
-    ("ex1_line_init", 400, 1), ("ex3_mobile_line_dp", 300, 2)])
-def test_lockstep_equals_the_engine(name: str, steps: int, hosts: int) -> None:
+    ("ex1_line_init", 400, 1, False), ("ex3_mobile_line_dp", 300, 2, False),
+    # Leaders' poses relayed in the ticks: robots alone, and across two hosts.
+    ("ex3_mobile_line_dp", 300, 0, True), ("ex3_mobile_line_dp", 300, 2, True)])
+def test_lockstep_equals_the_engine(name: str, steps: int, hosts: int, relay: bool) -> None:
     sc = load_scenario(EX / f"{name}.toml")
     ref = simulate(sc.setup, "pymunk")
-    fl = f"lock-{name.replace('_', '-')}-{hosts}"
-    with hub() as h, fleet(h, sc, fl, hosts=hosts) as (coord, nodes, stop):
+    fl = f"lock-{name.replace('_', '-')}-{hosts}{'-relay' if relay else ''}"
+    with hub() as h, fleet(h, sc, fl, hosts=hosts, relay=relay) as (coord, nodes, stop):
         assert coord.run(stop, steps=steps)
         got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
         dropped = {n.id: dict(n.counters.dropped) for n in nodes}
+        runners = {getattr(n, "host", n) for n in nodes}
+        remote = [tr for r in runners for tr in r.leaders.values()]
+        # Relayed, no robot listens to a leader's key; else every remote leader is heard.
+        assert all((tr.sub is None) == relay for tr in remote)
+        assert remote or name == "ex1_line_init"  # (its robots follow no one)
     for k, rid in enumerate(ref.ids):
         seq, pose = got[rid]
         assert seq == steps
