@@ -30,23 +30,25 @@ __all__ = ["SCHEMAS", "McapLog", "main", "schema_for"]
 log = logging.getLogger("formation.logger")
 
 _NUM = {"type": "number"}
+_POSE = {"type": "object", "title": "formation.Pose", "properties": {
+    "id": {"type": "string"}, "seq": {"type": "integer"}, "t": _NUM, "x": _NUM, "y": _NUM,
+    "theta": _NUM, "v": _NUM, "omega": _NUM, "mode": {"type": "string"}}}
 SCHEMAS: dict[str, dict[str, Any]] = {
-    "pose": {"type": "object", "title": "formation.Pose", "properties": {
-        "id": {"type": "string"}, "seq": {"type": "integer"}, "t": _NUM, "x": _NUM, "y": _NUM,
-        "theta": _NUM, "v": _NUM, "omega": _NUM, "mode": {"type": "string"}}},
+    "pose": _POSE,
     "cmd": {"type": "object", "title": "formation.Command", "properties": {
         "version": {"type": "integer"}, "law": {"type": "string"},
         "leader": {"type": ["string", "null"]}, "range": _NUM, "angle": _NUM,
         "target": {"type": ["array", "null"]}, "params": {"type": "object"}}},
     "clock": {"type": "object", "title": "formation.Clock", "properties": {
-        "step": {"type": "integer"}, "t": _NUM, "dt": _NUM, "changed": {"type": "array"},
-        "version": {"type": "integer"}}},
+        "step": {"type": "integer"}, "t": _NUM, "dt": _NUM, "changed": {"type": "object"},
+        "version": {"type": "integer"}, "stop": {"type": "boolean"},
+        "poses": {"type": "object", "additionalProperties": _POSE}}},
     "events": {"type": "object", "title": "formation.Event", "properties": {
         "t": _NUM, "kind": {"type": "string"}, "version": {"type": "integer"},
         "detail": {"type": "object"}}},
     "telemetry": {"type": "object", "title": "formation.Telemetry", "properties": {
         "t": _NUM, "step": {"type": "integer"}, "version": {"type": "integer"},
-        "edges": {"type": "array"}}},
+        "edges": {"type": "array"}, "robots": {"type": "array"}}},
     "alive": {"type": "object", "title": "formation.Liveliness", "properties": {
         "id": {"type": "string"}, "alive": {"type": "boolean"}}},
     "raw": {"type": "object", "title": "formation.Undecoded", "properties": {

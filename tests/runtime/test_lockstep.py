@@ -100,3 +100,30 @@ def test_telemetry_reports_the_formation_errors_of_the_run() -> None:
         assert {r["id"] for r in m["robots"]} <= set(graph.ids)
         assert all(np.isfinite([r["slot_error"], r["heading_error"]]).all()
                    for r in m["robots"])
+
+
+def test_robots_listen_again_when_the_ticks_stop_relaying() -> None:
+    """Relayed for 100 steps, then ticks without poses (as from a coordinator started
+    again without ``--relay``): each robot subscribes to its leader's key again, fetches
+    the pose it missed, and the run still equals the engine."""
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    ref = simulate(sc.setup, "pymunk")
+    steps = 200
+    with hub() as h, fleet(h, sc, "lock-unrelay", relay=True) as (coord, nodes, stop):
+        advance = coord._advance
+
+        def stop_relaying_at_100(t: float) -> None:
+            if coord.step >= 100:
+                coord.relay = False
+            advance(t)
+        coord._advance = stop_relaying_at_100  # type: ignore[method-assign]
+        assert coord.run(stop, steps=steps)
+        got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
+        remote = [tr for n in nodes for tr in n.leaders.values()]
+        assert remote and all(tr.sub is not None for tr in remote)
+        dropped = {n.id: dict(n.counters.dropped) for n in nodes}
+    for k, rid in enumerate(ref.ids):
+        seq, pose = got[rid]
+        assert seq == steps
+        np.testing.assert_allclose(pose[:2], ref.poses[steps, k, :2], rtol=0, atol=1e-9)
+    assert all(not d for d in dropped.values()), dropped
