@@ -367,7 +367,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="snapshot file: written on every change; a coordinator started "
                    "again with it carries on")
     p.add_argument("--relay", action="store_true",
-                   help="lockstep: each tick carries the robots' poses of the step before, "
+                   help="lockstep: each tick carries the leaders' poses of the step before, "
                    "so a robot takes one message a step instead of two (it drops its "
                    "subscription to its leader's key while the ticks carry that pose)")
     p.set_defaults(func=_cmd_coordinator)

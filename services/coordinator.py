@@ -108,9 +108,9 @@ class Coordinator:
         # seq -> robot -> its pose of that step, as it came (the barrier's roll call, and
         # what a relaying tick carries)
         self.by_seq: dict[int, dict[str, bytes]] = {}
-        # Lockstep: each tick carries every live robot's pose of the step before, so a
-        # robot takes one message a step (the tick) instead of two (the tick and its
-        # leader's pose).
+        # Lockstep: each tick carries the leaders' poses of the step before, so a robot
+        # takes one message a step (the tick) instead of two (the tick and its leader's
+        # pose).
         self.relay = relay
         self.removed: set[str] = set()
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
@@ -662,8 +662,12 @@ class Coordinator:
             self.changed.clear()
             poses = None
             if self.relay:
+                # The poses some robot follows (in the global architecture: the root's
+                # alone). A robot whose leader is not in the tick listens to it instead.
                 have = self.by_seq.get(self.step, {})
-                poses = {r: b for r, b in have.items() if r in live}
+                leaders = {c.leader for c in self.director.commands.values()
+                           if c.leader is not None}
+                poses = {r: have[r] for r in leaders if r in live and r in have}
             self.pub_clock.put(encode_clock(k, t, self.dt, changed, self.director.graph.version,
                                             poses=poses))
             self.by_seq.pop(self.step - 1, None)
@@ -727,8 +731,9 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
 
     With ``state``, the graph is snapshotted to that file on every change and a
     coordinator started again with the same file carries on from it. With ``relay``
-    (lockstep), each tick carries every live robot's pose of the step before, and the
-    robots drop their subscriptions to their leaders' keys while it does.
+    (lockstep), each tick carries the poses of the step before of the live robots that
+    others follow, and the robots drop their subscriptions to their leaders' keys while
+    it does.
     """
     stop = stop or threading.Event()
     # Attaching a robot assigns slots with scipy (formation_lib.plans): imported on

@@ -76,13 +76,13 @@ POSE_FIELDS = _Pose.__struct_fields__
 # Every robot encodes its pose and decodes its leader's every step, and the coordinator
 # decodes them all: msgspec does either in ~0.6 us against ~3 and ~5 us for msgpack
 # with the checks in Python (the wire format is unchanged).
-_POSE_ENCODER = msgspec.msgpack.Encoder()
+_ENCODER = msgspec.msgpack.Encoder()
 _POSE_DECODER = msgspec.msgpack.Decoder(_Pose)
 
 
 def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
                 mode: str) -> bytes:
-    return _POSE_ENCODER.encode(_Pose(rid, int(seq), float(t), float(pose[0]),
+    return _ENCODER.encode(_Pose(rid, int(seq), float(t), float(pose[0]),
                                       float(pose[1]), float(pose[2]), float(v),
                                       float(omega), mode))
 
@@ -152,7 +152,7 @@ def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], versio
     """A lockstep tick; ``changed``: robot -> the version of the new command it must apply
     at this tick (commands that did not change are not sent again, so a robot's command
     version can be older than the graph's); ``stop``: the run is over, robots stop;
-    ``poses``: robot -> its encoded pose of step ``step - 1`` (relayed: a robot finds its
+    ``poses``: leader -> its encoded pose of step ``step - 1`` (relayed: a robot finds its
     leader's pose in the tick, embedded as the pose message's own map, and need not
     subscribe to the leader's key)."""
     d: dict[str, Any] = {"step": int(step), "t": float(t), "dt": float(dt),
@@ -162,7 +162,7 @@ def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], versio
         d["poses"] = {k: msgspec.Raw(v) for k, v in poses.items()}  # no decode, no copy
     if stop:
         d["stop"] = True
-    return _POSE_ENCODER.encode(d)  # (msgspec: the bytes msgpack.packb makes of d)
+    return _ENCODER.encode(d)  # (msgspec: the bytes msgpack.packb makes of d)
 
 
 class _Clock(msgspec.Struct, frozen=True):

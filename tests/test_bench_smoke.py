@@ -16,7 +16,8 @@ def test_whole_suite_runs_at_tiny_sizes() -> None:
                           "--only", "runtime", "--only", "robot", "--only", "coordinator"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    for what in ("Pose latency", "Lockstep", "Real time at scale", "Footprint",
+    for what in ("Pose latency", "Lockstep", "the leaders' poses relayed in the ticks",
+                 "Real time at scale", "Footprint",
                  "robot step (codec + law + physics)", "graph reads q/s",
                  "n joining together ms"):
         assert what in out.stdout, what

@@ -9,6 +9,8 @@ import pytest
 
 from formation_lib.engine import simulate
 from formation_lib.scenario import load_scenario
+from services import keys
+from services.messages import unpack
 
 from .zfix import fleet, hub
 
@@ -26,15 +28,22 @@ def test_lockstep_equals_the_engine(name: str, steps: int, hosts: int, relay: bo
     sc = load_scenario(EX / f"{name}.toml")
     ref = simulate(sc.setup, "pymunk")
     fl = f"lock-{name.replace('_', '-')}-{hosts}{'-relay' if relay else ''}"
+    relayed: set[str] = set()  # every robot whose pose a tick carried
     with hub() as h, fleet(h, sc, fl, hosts=hosts, relay=relay) as (coord, nodes, stop):
+        sub = h.open().declare_subscriber(keys.clock(fl), lambda s: relayed.update(
+            unpack(s.payload.to_bytes()).get("poses", {})))
         assert coord.run(stop, steps=steps)
+        sub.undeclare()
         got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
+        leaders = {n.cmd.leader for n in nodes if n.cmd is not None and n.cmd.leader}
         dropped = {n.id: dict(n.counters.dropped) for n in nodes}
         runners = {getattr(n, "host", n) for n in nodes}
         remote = [tr for r in runners for tr in r.leaders.values()]
         # Relayed, no robot listens to a leader's key; else every remote leader is heard.
         assert all((tr.sub is None) == relay for tr in remote)
         assert remote or name == "ex1_line_init"  # (its robots follow no one)
+    # Relayed, the ticks carry the leaders' poses and no one else's.
+    assert relayed == (leaders if relay else set()), (relayed, leaders)
     for k, rid in enumerate(ref.ids):
         seq, pose = got[rid]
         assert seq == steps
@@ -67,8 +76,6 @@ def test_telemetry_reports_the_formation_errors_of_the_run() -> None:
     import threading
 
     from formation_lib.metrics import edge_errors
-    from services import keys
-    from services.messages import unpack
 
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     ref = simulate(sc.setup, "pymunk")
