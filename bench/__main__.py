@@ -117,11 +117,13 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
            "each its own component on the wire, shared out over two processes that "
            "each step their robots together.)",
            "", "**Lockstep, the leaders' poses relayed in the ticks** (`formation coordinator "
-           "--relay`: each tick carries the poses of the step before, and a robot drops "
+           "--relay`: each tick carries the leaders' poses of the step before - here the "
+           "root's, which every robot follows - and a robot drops "
            "its subscription to its leader's key: one message in and one out a step, as "
            "in the skeleton), against the skeleton and the relay pattern (the skeleton's "
-           "processes, each tick carrying their answers to the one before and every "
-           "process but the first decoding the first's from it):", "",
+           "processes, each tick carrying the first's answer to the one before - the "
+           "root's pose, in the global architecture - and every other process decoding it "
+           "from there):", "",
            *table(["N", "relay pattern steps/s", "× skeleton", "runtime relayed steps/s",
                    "× skeleton", "× relay pattern", "× runtime not relayed",
                    "2 host processes relayed steps/s", "× skeleton"],

@@ -154,8 +154,9 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
     processes (the lockstep floor). ``follow``: the processes have a robot's message
     pattern instead (all but the first also wait for the first's answer to the previous
     tick: a column in the global architecture, with no work). ``relay``: each tick
-    carries the answers to the one before (as a relaying coordinator's ticks carry the
-    poses), and every process but the first decodes the first's from it."""
+    carries the first's answer to the one before (as a relaying coordinator's ticks
+    carry the pose of the global architecture's root), and every other process decodes
+    it from there."""
     fleet = f"{'pat' if follow else 'rel' if relay else 'skel'}{n}"
     role = ["follower"] if follow else ["relay"] if relay else ["skeleton"]
     ws = [site.spawn(f"{fleet}-{i}", "-m", "bench.worker", *role, "--connect",
@@ -166,14 +167,15 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
     _alive(site, fleet, n, 60 + n)
     got = 0
     answers: dict[str, bytes] = {}
+    lead = keys.pose(fleet, "w0")
     cond = threading.Condition()
 
     def on(s: zenoh.Sample) -> None:
         nonlocal got
         with cond:
             got += 1
-            if relay:
-                answers[str(s.key_expr)] = s.payload.to_bytes()
+            if relay and str(s.key_expr) == lead:
+                answers["w0"] = s.payload.to_bytes()
             cond.notify_all()
     sub = site.session.declare_subscriber(keys.all_poses(fleet), on)
     pub = site.session.declare_publisher(keys.clock(fleet), express=True,
@@ -186,9 +188,8 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
         with cond:
             want = got + n
             if relay:
-                poses = {keys.robot_of(key) or "": b for key, b in answers.items()}
+                pub.put(encode_clock(k + 1, k * 0.05, 0.05, {}, 0, poses=dict(answers)))
                 answers.clear()
-                pub.put(encode_clock(k + 1, k * 0.05, 0.05, {}, 0, poses=poses))
             else:
                 pub.put(pack({"step": k + 1}))
             if not cond.wait_for(lambda w=want: got >= w, 10):
