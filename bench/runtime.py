@@ -229,9 +229,10 @@ def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0, relay: bool = 
 
 
 # ----------------------------------------------------------------------------- real time
-def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[str, float]:
+def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0, warm: float = 5.0
+                   ) -> dict[str, float]:
     """N robots at 20 Hz, a process each (or shared out over ``hosts`` processes): deadline
-    misses, rate, CPU per process, formation error."""
+    misses, rate, CPU per process, formation error (the window after ``warm`` s)."""
     fleet = f"rt{n}h{hosts}"
     sc = scenario(n, 1e6, site.tmp / f"rt{n}.toml")
     rs = site.robots(fleet, sc, n, "--clock", "realtime", hosts=hosts)
@@ -244,7 +245,6 @@ def realtime_scale(site: Site, n: int, seconds: float, hosts: int = 0) -> dict[s
     esub = site.session.declare_subscriber(
         keys.events(fleet),
         lambda s: events.append(unpack(s.payload.to_bytes())) if window.is_set() else None)
-    warm = 5.0
     coord = site.spawn(f"{fleet}-coord", "-m", "services.cli", "coordinator",
                        *site.zargs(fleet),
                        "--scenario", str(sc), "--clock", "realtime",
@@ -346,9 +346,9 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
         try:
             floors, floors2, runs, parts = [], [], [], []
             for _ in range(repeats):
-                f = latency_floor(site, 100 if quick else 400)
-                f2 = latency_floor(site, 100 if quick else 400, second=True)
-                r = latency_runtime(site, 4 if quick else 15)
+                f = latency_floor(site, 40 if quick else 400)
+                f2 = latency_floor(site, 40 if quick else 400, second=True)
+                r = latency_runtime(site, 3 if quick else 15)
                 floors.append((pct(f, 50), pct(f, 99)))
                 floors2.append((pct(f2, 50), pct(f2, 99)))
                 runs.append((pct(r["total"], 50), pct(r["total"], 99)))
@@ -375,7 +375,8 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                                   r[1] / f[1] for f, r in zip(floors, runs, strict=True))}
             _progress(f"latency: {res['latency']}")
             res["lockstep"] = []
-            for n in ([2, 4] if quick else [2, 10, 30, 100]):
+            # (quick: one size, with a root, a follower and, in two hosts, a link across)
+            for n in ([3] if quick else [2, 10, 30, 100]):
                 steps = 60 if quick else max(100, min(600, 6000 // n))
                 # Interleaved, one of each per repeat, and ratios taken within a repeat:
                 # this machine's speed drifts within minutes.
@@ -401,10 +402,12 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                 res["lockstep"].append(row)
                 _progress(f"lockstep N={n}: " + ", ".join(f"{k} {v:.3g}" for k, v in row.items()))
             n_rt = 4 if quick else 100
-            res["realtime"] = realtime_scale(site, n_rt, 3 if quick else 60)
+            warm = 1.0 if quick else 5.0
+            res["realtime"] = realtime_scale(site, n_rt, 3 if quick else 60, warm=warm)
             res["realtime"]["n"] = n_rt
             _progress(f"real time, {n_rt} processes: {res['realtime']}")
-            res["realtime_hosted"] = realtime_scale(site, n_rt, 3 if quick else 60, hosts=2)
+            res["realtime_hosted"] = realtime_scale(site, n_rt, 3 if quick else 60, hosts=2,
+                                                    warm=warm)
             res["footprint"] = footprint(site)
         finally:
             site.close()
