@@ -281,11 +281,16 @@ class Host:
         return Counters(dropped=dropped)
 
     def stats(self, m: Member) -> dict[str, Any]:
-        """What robot ``m`` dropped, by reason, its step and its command's version."""
+        """What robot ``m`` dropped, by reason, its step, its command's version and where
+        its leader's poses come from (``leader_via``: its key, the ticks when relayed, or
+        the host's own state)."""
+        tr = self.leaders.get(m.leader) if m.leader is not None else None
+        via = (None if m.leader is None else "host" if tr is None
+               else "key" if tr.sub is not None else "tick")
         return {"id": m.id, "seq": self.seq, "t": self.t, "mode": self.ctrl.modes[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
-                "dropped": self.counters_of(m).dropped}
+                "leader_via": via, "dropped": self.counters_of(m).dropped}
 
     def _drop(self, who: Sequence[Member] | None, why: str, detail: object) -> None:
         """Count a dropped message against ``who`` (None: every hosted robot got it)."""

@@ -1,15 +1,20 @@
-"""SIGKILL a leader process mid-run, in lockstep and in real time."""
+"""SIGKILL a leader process mid-run, in lockstep (its poses on its key, or relayed in the
+ticks) and in real time."""
 
 from __future__ import annotations
 
 import math
 import signal
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from formation_lib.metrics import edge_errors
+from services.client import robot_stats
 from services.replay import read_recording
 
 from .cluster import cluster, seq_gaps
@@ -37,15 +42,30 @@ def _final_errors(rec, ids: list[str], clock: str) -> tuple[float, float]:
     return (max(abs(e[0]) for e in errs.values()), max(abs(e[1]) for e in errs.values()))
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
-def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
+def _stats_until(c: Any, rid: str, ok: Callable[[dict[str, Any]], bool], timeout: float
+                 ) -> dict[str, Any]:
+    """Robot ``rid``'s stats once ``ok`` holds for them (or the last ones, at the timeout)."""
+    end = time.monotonic() + timeout
+    st: dict[str, Any] = {}
+    while time.monotonic() < end:
+        st = robot_stats(c.session, c.fleet, rid, timeout=2.0) or {}
+        if st and ok(st):
+            break
+    return st
+
+
+@pytest.mark.parametrize("how", ["lockstep", "lockstep-relay", "realtime"])
+def test_sigkill_leader(tmp_path: Path, how: str, report: dict) -> None:
+    clock = how.split("-")[0]
     mcap = tmp_path / "run.mcap"
     with cluster(tmp_path) as c:
         c.spawn("logger", "logger", "--out", str(mcap))
         pace = ["--rtf", "4"] if clock == "lockstep" else []
+        # Relayed, r3 takes r2's poses from the ticks; after the kill, r1's.
+        relay = ["--relay"] if how.endswith("relay") else []
         c.spawn_robots(ROBOTS, SCENARIO, "--clock", clock)
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", clock,
-                "--steps", "600", *pace)
+                "--steps", "600", *pace, *relay)
         c.wait_for(lambda: c.seq.get("r3", 0) >= 120, 60, "r3 at step 120")
         # r2 leads r3 (the compose echelon is a chain r1 <- r2 <- r3 <- r4).
         killed = c.signal("r2", signal.SIGKILL)
@@ -53,6 +73,11 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
         cmd = c.wait_for(lambda: c.cmd_for("r3", after=killed), 10, "a new command for r3")
         assert cmd[1]["leader"] == "r1", cmd
         assert cmd[0] - killed < 1.0, f"r3 re-attached {cmd[0] - killed:.3f} s after the kill"
+        # r3 follows r1 now, and hears it where it should: in the ticks when relayed.
+        via = "tick" if relay else "key"
+        st = _stats_until(c, "r3", lambda st: st["leader"] == "r1"
+                          and st["leader_via"] == via, 10)
+        assert st["leader"] == "r1" and st["leader_via"] == via, st
         rc = c.wait_exit("coordinator", 120)
         assert rc == 0, c.log("coordinator")[-3000:]
         for r in ("r1", "r3", "r4"):
@@ -74,7 +99,7 @@ def test_sigkill_leader(tmp_path: Path, clock: str, report: dict) -> None:
             for r in ("r1", "r3", "r4")}
     if clock == "lockstep":
         assert not any(gaps.values()), gaps
-    report[f"sigkill_leader_{clock}"] = {
+    report[f"sigkill_leader_{how.replace('-', '_')}"] = {
         "lost_event_s": round(lost[0] - killed, 4), "new_command_s": round(cmd[0] - killed, 4),
         "final_range_error_m": rng, "final_angle_error_rad": ang, "seq_gaps": gaps}
 

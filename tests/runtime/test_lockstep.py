@@ -41,6 +41,10 @@ def test_lockstep_equals_the_engine(name: str, steps: int, hosts: int, relay: bo
         remote = [tr for r in runners for tr in r.leaders.values()]
         # Relayed, no robot listens to a leader's key; else every remote leader is heard.
         assert all((tr.sub is None) == relay for tr in remote)
+        # and each robot's stats say so
+        vias = {r.stats(m)["leader_via"] for r in runners for m in r.members
+                if m.leader is not None and m.leader not in r.index}
+        assert vias == (({"tick"} if relay else {"key"}) if remote else set()), vias
         assert remote or name == "ex1_line_init"  # (its robots follow no one)
     # Relayed, the ticks carry the leaders' poses and no one else's.
     assert relayed == (leaders if relay else set()), (relayed, leaders)
