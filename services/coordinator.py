@@ -112,6 +112,9 @@ class Coordinator:
         # takes one message a step (the tick) instead of two (the tick and its leader's
         # pose).
         self.relay = relay
+        if relay and clock != "lockstep":
+            log.warning("coordinator: relay applies to lockstep ticks; in real time there "
+                        "are none, and robots listen to their leaders' keys")
         self.removed: set[str] = set()
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
