@@ -82,9 +82,8 @@ _POSE_DECODER = msgspec.msgpack.Decoder(_Pose)
 
 def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
                 mode: str) -> bytes:
-    return _ENCODER.encode(_Pose(rid, int(seq), float(t), float(pose[0]),
-                                      float(pose[1]), float(pose[2]), float(v),
-                                      float(omega), mode))
+    return _ENCODER.encode(_Pose(rid, int(seq), float(t), float(pose[0]), float(pose[1]),
+                                 float(pose[2]), float(v), float(omega), mode))
 
 
 _POSE_NUMS = ("t", "x", "y", "theta", "v", "omega")

@@ -101,6 +101,12 @@ class Leader:
         self.poses: dict[int, dict[str, Any]] = {}
         self.latest: tuple[dict[str, Any], float] | None = None  # (pose, monotonic seen)
 
+    def unlisten(self) -> None:
+        """Stop listening to its key (its poses come relayed, or it is no one's leader)."""
+        if self.sub is not None:
+            self.sub.undeclare()
+            self.sub = None
+
 
 class Host:
     """The robots of one process, their state and their loop (``main`` wraps it in a
@@ -219,8 +225,7 @@ class Host:
         if old is not None:
             old.followers.discard(m.k)
             if not old.followers:
-                if old.sub is not None:
-                    old.sub.undeclare()
+                old.unlisten()
                 del self.leaders[old.id]
         m.leader = leader
         if leader is None or leader in self.index:
@@ -246,9 +251,7 @@ class Host:
             data = poses.get(tr.id)
             if data is not None:
                 self._handle("lpose", tr.id, data)
-                if tr.sub is not None:
-                    tr.sub.undeclare()
-                    tr.sub = None
+                tr.unlisten()
             elif tr.sub is None:
                 tr.sub = self._subscribe(tr.id)
                 self._fetch_history(tr)  # the pose we need went out before we listened
@@ -673,8 +676,7 @@ class Host:
         for d in self._decls:
             d.undeclare()
         for tr in self.leaders.values():
-            if tr.sub is not None:
-                tr.sub.undeclare()
+            tr.unlisten()
         self.leaders.clear()
         for tok in self.tokens:
             tok.undeclare()
