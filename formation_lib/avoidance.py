@@ -95,7 +95,7 @@ class AvoidanceParams:
 
 
 def collision_cone(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: ArrayLike
-                   ) -> tuple[Array, Array, Array]:
+                   ) -> tuple[NDArray[np.bool_], Array, Array]:
     """Cone test for relative positions ``p_b - p_i`` and velocities ``V_i - V_b``.
 
     Returns
@@ -187,7 +187,7 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
     if len(d) == 0:
         return float(v_cmd), float(theta_cmd), False
 
-    def threatened(vel: Array) -> Array:
+    def threatened(vel: Array) -> NDArray[np.bool_]:
         # Overlapping already: a velocity that still closes the range is a threat.
         return _threat(d, vb, R, vel, prm.horizon)
 
@@ -225,14 +225,14 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
     return float(np.hypot(*best)), float(math.atan2(best[1], best[0])), True
 
 
-def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> Array:
+def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> NDArray[np.bool_]:
     """(C,) whether each candidate robot velocity (C, 2) meets a threat within horizon."""
     s = np.hypot(d[:, 0], d[:, 1])
     rel = vel[:, None, :] - vb[None, :, :]
     inside, t, _ = collision_cone(d[None], rel, R[None, :])
     closing = rel[..., 0] * d[None, :, 0] + rel[..., 1] * d[None, :, 1] > 0
     over = s[None, :] <= R[None, :]
-    return ((inside & (t <= horizon) & ~over) | (over & closing)).any(axis=1)
+    return np.asarray(((inside & (t <= horizon) & ~over) | (over & closing)).any(axis=1))
 
 
 def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike,

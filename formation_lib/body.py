@@ -152,9 +152,9 @@ class World:
             self._add_obstacle(sh, f"circle{k}")
         for k, s in enumerate(np.asarray(segments if segments is not None else [], float)
                               .reshape(-1, 5)):
-            sh = pymunk.Segment(self.space.static_body, (float(s[0]), float(s[1])),
-                                (float(s[2]), float(s[3])), float(s[4]))
-            self._add_obstacle(sh, f"segment{k}")
+            seg = pymunk.Segment(self.space.static_body, (float(s[0]), float(s[1])),
+                                 (float(s[2]), float(s[3])), float(s[4]))
+            self._add_obstacle(seg, f"segment{k}")
         P = np.asarray(poses, dtype=float).reshape(-1, 3)
         bl = list(body) if isinstance(body, Sequence) else [body or BodyParams()] * len(P)
         if len(bl) != len(P):
@@ -170,9 +170,9 @@ class World:
 
     def _begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
         a, b = arbiter.shapes
-        key = tuple(sorted((self._names.get(a, "?"), self._names.get(b, "?"))))
+        lo, hi = sorted((self._names.get(a, "?"), self._names.get(b, "?")))
         self.contacts += 1
-        self.contact_pairs[key] = self.contact_pairs.get(key, 0) + 1  # type: ignore[index]
+        self.contact_pairs[lo, hi] = self.contact_pairs.get((lo, hi), 0) + 1
 
     def add_robot(self, pose: ArrayLike, params: BodyParams | None = None) -> int:
         """Add a robot body at ``pose``; returns its index."""
@@ -224,8 +224,8 @@ class World:
         if not hasattr(self, "_ghosts"):
             self._ghosts: dict[str, pymunk.Body] = {}
         for name in [g for g in self._ghosts if g not in ghosts]:
-            b = self._ghosts.pop(name)
-            self.space.remove(*b.shapes, b)
+            gone = self._ghosts.pop(name)
+            self.space.remove(*gone.shapes, gone)
         for name, (x, y, th, r) in ghosts.items():
             b = self._ghosts.get(name)
             if b is None:

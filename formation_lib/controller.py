@@ -38,6 +38,7 @@ __all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE"]
 ARRIVE = (0.02, math.radians(2.0))
 
 Array = NDArray[np.float64]
+Index = NDArray[np.intp]
 
 MODES = ("idle", "init", "keep", "hold", "lost")
 IDLE, INIT, KEEP, HOLD, LOST = range(5)
@@ -113,6 +114,46 @@ class FleetController:
         self._add_many(trk, [float(r) for r in rad])
 
     # ----------------------------------------------------------------- storage
+    # One array per column, one row per robot, made by `_alloc` and grown by
+    # `_add_many`; declared here so that type checkers see them.
+    v_max: Array
+    w_max: Array
+    k_th: Array
+    a_max: Array
+    radius: Array
+    rng: Array
+    ang: Array
+    k_s: Array
+    K: Array
+    hand: Array
+    s0: Array
+    m: Array
+    a: Array
+    c0: Array
+    c1: Array
+    t0: Array
+    tx: Array
+    ty: Array
+    tth: Array
+    stop: Array
+    speed: Array
+    heading: Array
+    turn: Array
+    prev_cmd: Array
+    pm: Array
+    pa: Array
+    cos_c0: Array
+    law: NDArray[np.int64]
+    mode: NDArray[np.int64]
+    motion: NDArray[np.int64]
+    init: NDArray[np.int64]
+    keep: NDArray[np.int64]
+    version: NDArray[np.int64]
+    wp: NDArray[np.int64]
+    planned: NDArray[np.bool_]
+    ff_ok: NDArray[np.bool_]
+    avoided: NDArray[np.bool_]
+
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
                "turn", "prev_cmd", "pm", "pa", "cos_c0")
@@ -293,7 +334,7 @@ class FleetController:
             self._follow(t, P, V, LP, LV, ok, f, v_cmd, th_cmd)
 
         if self.avoidance is not None and neighbours is not None:
-            for i in np.flatnonzero((v_cmd > 0) & act):
+            for i in np.flatnonzero((v_cmd > 0) & act).tolist():
                 nb = neighbours[i]
                 if nb is None or len(nb.radii) == 0:
                     self.avoided[i] = False
@@ -318,7 +359,7 @@ class FleetController:
         if self.avoidance is not None and neighbours is not None:
             # The body moves along its current heading while it turns to the
             # command: that motion must be clear too.
-            for i in np.flatnonzero((v > 0) & act):
+            for i in np.flatnonzero((v > 0) & act).tolist():
                 nb = neighbours[i]
                 if nb is not None and len(nb.radii):
                     v[i] = safe_speed(P[i], float(v[i]), float(self.radius[i]),
@@ -386,7 +427,7 @@ class FleetController:
         return np.array([v]), np.array([w])
 
     def _groups(self, act: NDArray[np.bool_], all_active: bool
-                ) -> tuple[NDArray[np.int64], Array, Array, Array]:
+                ) -> tuple[NDArray[np.int64], Index, Index, Index]:
         """Each robot's law (idle where inactive) and the indices running goto, path and
         follow. Without ``active`` they change only with the commands: cached on
         :attr:`revision`, because for one robot finding them costs more than its law."""
@@ -400,7 +441,7 @@ class FleetController:
             self._group_cache = (self.revision, out)
         return out
 
-    def _goto(self, t: float, P: Array, g: Array, v_cmd: Array, th_cmd: Array) -> None:
+    def _goto(self, t: float, P: Array, g: Index, v_cmd: Array, th_cmd: Array) -> None:
         s = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
         # stop < 0 encodes a waypoint leg that switches at range -stop.
         for j in np.flatnonzero((self.stop[g] < 0) & (s <= -self.stop[g])):
@@ -433,7 +474,7 @@ class FleetController:
         s2 = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
         self.mode[g] = np.where(held | ((self.stop[g] >= 0) & (s2 <= stop)), HOLD, INIT)
 
-    def _path(self, P: Array, pth: Array, v_cmd: Array, th_cmd: Array, w_ff: Array) -> None:
+    def _path(self, P: Array, pth: Index, v_cmd: Array, th_cmd: Array, w_ff: Array) -> None:
         mo = self.motion[pth]
         straight = pth[mo == 1]
         v_cmd[straight] = self.speed[straight]
@@ -455,8 +496,8 @@ class FleetController:
             v_cmd[i] = self.speed[i]
             th_cmd[i] = math.atan2(d[1], d[0])
 
-    def _follow(self, t: float, P: Array, V: Array, LP: Array, LV: Array, ok: Array,
-                f: Array, v_cmd: Array, th_cmd: Array) -> None:
+    def _follow(self, t: float, P: Array, V: Array, LP: Array, LV: Array,
+                ok: NDArray[np.bool_], f: Index, v_cmd: Array, th_cmd: Array) -> None:
         # Masks over views where the index runs are contiguous (a fleet's followers
         # usually are): at 100 000 robots each gather is a pass over the fleet.
         okf = ok[_sel(f)]

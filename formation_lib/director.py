@@ -105,8 +105,11 @@ class Director:
             commands = {r: Command.from_dict(c) for r, c in snap["commands"].items()}
             t = float(snap["t"])
             plan = snap.get("plan")
-            if (plan is None) != (self.runner is None) or (
-                    plan is not None and len(plan["started"]) != len(self.runner.steps)):
+            if plan is None or self.runner is None:
+                fits = plan is None and self.runner is None
+            else:
+                fits = len(plan["started"]) == len(self.runner.steps)
+            if not fits:
                 raise FormationError("snapshot does not fit", [
                     "its initialization plan differs from the scenario's"])
         except (KeyError, TypeError, ValueError, AttributeError) as exc:

@@ -175,9 +175,9 @@ class _VectorPhysics:
             hit = _segment_distance(P, seg) < r + seg[4]
             now |= {(f"robot{idx[a]}", f"segment{k}") for a in np.flatnonzero(hit)}
         for pair in now - self.touching:
-            key = tuple(sorted(pair))
+            lo, hi = sorted(pair)
             self.contacts += 1
-            self.pairs[key] = self.pairs.get(key, 0) + 1  # type: ignore[index]
+            self.pairs[lo, hi] = self.pairs.get((lo, hi), 0) + 1
         self.touching = now
 
 

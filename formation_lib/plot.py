@@ -56,7 +56,8 @@ def plot_trajectories(t: NDArray[np.float64], ids: list[str], poses: NDArray[np.
         ax.quiver(P[ks, 0], P[ks, 1], np.cos(P[ks, 2]) * alen, np.sin(P[ks, 2]) * alen,
                   color=c, angles="xy", scale_units="xy", scale=1, width=0.004)
         if radii is not None:
-            ax.add_patch(Circle(P[last, :2], float(radii[j]), fill=False, color=c, lw=0.8))
+            ax.add_patch(Circle((float(P[last, 0]), float(P[last, 1])), float(radii[j]),
+                                fill=False, color=c, lw=0.8))
     for cx, cy, r in (circles if circles is not None else []):
         ax.add_patch(Circle((cx, cy), r, color="0.55", alpha=0.6))
     for x1, y1, x2, y2, r in (segments if segments is not None else []):

@@ -182,6 +182,15 @@ class _Reader:
             out[-1] *= self.k
         return tuple(out)
 
+    def pose(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...],
+             required: bool = True) -> tuple[float, float, float] | None:
+        """``[x, y, heading]`` with the heading in the document's angle unit."""
+        v = self.vec(tbl, key, path, 3, angle_last=True, required=required)
+        if v is None:
+            return None
+        x, y, th = v
+        return x, y, th
+
     def choice(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...],
                options: tuple[str, ...], default: str) -> str:
         v = tbl.get(key, default)
@@ -306,7 +315,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     if K is not None and not 1.0 <= K <= 2.0:
         rd.bad(("keep", "K"), f"must be in [1, 2] (eq. 24), got {K}")
     form = rd.table(doc, "formation")
-    anchor = rd.vec(form, "anchor", ("formation",), 3, angle_last=True, required=static)
+    anchor = rd.pose(form, "anchor", ("formation",), required=static)
     graph, order_given = _formation(rd, form, ids)
     laws = LawConfig(static=static, anchor=anchor, motion=motion,
                      init="none" if static else init_law, keep=keep_law,
@@ -383,8 +392,8 @@ def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
             continue
         if rid in seen:
             rd.bad((*path, "id"), f"duplicate id {rid!r}")
-        seen.add(rid)
-        pose = rd.vec(r, "pose", path, 3, angle_last=True)
+        seen.add(str(rid))
+        pose = rd.pose(r, "pose", path)
         vals = {**defaults, **{kk: r[kk] for kk in _ROBOT_KEYS if kk in r}}
         num = {kk: rd.num(vals, kk, path, None, positive=True) for kk in _ROBOT_KEYS}
         try:
@@ -527,7 +536,7 @@ _EVENT_ARGS: dict[str, dict[str, str]] = {
 
 def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
     raw = doc.get("events", [])
-    out = []
+    out: list[Event] = []
     if not isinstance(raw, list):
         rd.bad(("events",), "must be an array of tables [[events]]")
         return out
@@ -552,9 +561,9 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
                 if v is not None:
                     args[name] = v
             elif typ == "pose":
-                v = rd.vec(args, name, path, 3, angle_last=True)
-                if v is not None:
-                    args[name] = list(v)
+                pv = rd.pose(args, name, path)
+                if pv is not None:
+                    args[name] = list(pv)
         if kind == "add":
             for name in ("range", "angle"):
                 if name in args:

@@ -55,7 +55,7 @@ class ShapeSpec:
             raise FormationError("shape size mismatch",
                                  [f"{self.name} has {len(self.offsets)} slots, got {len(ids)} ids"])
         kids = [j for j, i in enumerate(self.parents) if i is not None]
-        lead = [self.parents[j] for j in kids]
+        lead = [i for i in self.parents if i is not None]
         v = self.offsets[lead] - self.offsets[kids]  # (one array pass, not one per edge)
         rng = np.hypot(v[:, 0], v[:, 1]).tolist()
         ang = np.atleast_1d(wrap(np.arctan2(v[:, 1], v[:, 0]))).tolist()
@@ -85,6 +85,7 @@ def _ring(n: int, s: float, span: float) -> Array:
         return np.zeros((1, 2))
     step = span / n if span >= 2 * math.pi - 1e-12 else span / (n - 1)
     R = s / (2 * math.sin(step / 2))
+    ks: Sequence[float]
     if span < 2 * math.pi - 1e-12:
         ks = [k - (n - 1) / 2 for k in range(n)]
         lead = int(np.argmin(np.abs(ks)))
