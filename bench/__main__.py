@@ -44,15 +44,15 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as d:
             site = runtime.Site(Path(d))
             try:
-                res = coord.run(site, a.quick, a.repeats)
+                cres = coord.run(site, a.quick, a.repeats)
             finally:
                 site.close()
-        rows = [(n, res[n]["bare"], res[n]["graph"], res[n]["graph"] / res[n]["bare"],
-                 res[n]["shape"], res[n]["shape"] / res[n]["bare"]) for n in (10, 100)]
+        rows = [(n, cres[n]["bare"], cres[n]["graph"], cres[n]["graph"] / cres[n]["bare"],
+                 cres[n]["shape"], cres[n]["shape"] / cres[n]["bare"]) for n in (10, 100)]
         lines = [head, "", *table(["robots", "bare queryable q/s (floor)", "graph reads q/s",
                                    "× floor", "shape changes q/s", "× floor"], rows), "",
                  f"A shape change -> every affected robot running its new command: "
-                 f"{res['change_s'] * 1e3:.1f} ms ({4 if a.quick else 10} robot processes, "
+                 f"{cres['change_s'] * 1e3:.1f} ms ({4 if a.quick else 10} robot processes, "
                  "real time, polled through the robots' stats queryables; median of "
                  f"{max(3, 2 * a.repeats + 1)} changes).", "",
                  "Robots joining an open formation (a global column; the coordinator's "
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
                         [(n, j["floor"] * 1e3, j["together"] * 1e3,
                           j["together"] / j["floor"], j["one_more"] * 1e3,
                           j["one_more"] / j["floor"], j.get("one_by_one", "-"))
-                         for n, j in res["joins"].items()])]
+                         for n, j in cres["joins"].items()])]
         print("\n".join(lines), flush=True)
         if write:
             write_section("Coordinator (`python -m bench --only coordinator`)", lines)

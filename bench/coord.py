@@ -10,6 +10,8 @@ from __future__ import annotations
 import statistics
 import threading
 import time
+from collections.abc import Sequence
+from functools import partial
 from typing import Any
 
 import zenoh
@@ -27,7 +29,7 @@ from .common import median_of, wait_until
 from .runtime import Site, _stats, scenario
 
 
-def _qps(session: zenoh.Session, key: str, payloads: list[bytes | None], seconds: float
+def _qps(session: zenoh.Session, key: str, payloads: Sequence[bytes | None], seconds: float
          ) -> float:
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
@@ -35,7 +37,8 @@ def _qps(session: zenoh.Session, key: str, payloads: list[bytes | None], seconds
         replies = list(session.get(key, payload=p, timeout=10.0) if p is not None
                        else session.get(key, timeout=10.0))
         if not replies or replies[0].ok is None:
-            why = replies[0].err.payload.to_bytes() if replies else "no reply"
+            err = replies[0].err if replies else None
+            why = err.payload.to_bytes() if err is not None else "no reply"
             raise RuntimeError(f"{key}: {why!r}")
         n += 1
     return n / (time.perf_counter() - t0)
@@ -90,6 +93,9 @@ def change_to_robots(site: Site, n: int, repeats: int) -> float:
 
     def versions() -> dict[str, Any]:
         return {r: st["version"] for r, st in _stats(site, fleet, n).items()}
+
+    def followers_at(version: int) -> bool:
+        return all(v == version for r, v in versions().items() if r != "r0")
     wait_until(lambda: sum(v is not None for v in versions().values()) == n, 60,
                "every robot running a command")
     took = []
@@ -97,9 +103,8 @@ def change_to_robots(site: Site, n: int, repeats: int) -> float:
         t0 = time.monotonic()
         g = ask(site.session, fleet, "shape", {"shape": "column",
                                                 "spacing": 1.6 if k % 2 == 0 else 1.0})
-        wait_until(lambda g=g: all(v == g["version"] for r, v in versions().items()
-                                   if r != "r0"),
-                   30, "every follower running the change", poll=0.005)
+        wait_until(partial(followers_at, g["version"]), 30, "every follower running the change",
+                   poll=0.005)
         took.append(time.monotonic() - t0)
     return statistics.median(took)  # Site.close ends the processes
 
@@ -136,8 +141,8 @@ def joins(n: int, repeats: int) -> dict[str, float]:
     return out
 
 
-def run(site: Site, quick: bool, repeats: int) -> dict[str, Any]:
-    res: dict[str, Any] = {}
+def run(site: Site, quick: bool, repeats: int) -> dict[int | str, Any]:
+    res: dict[int | str, Any] = {}
     for n in (10, 100):
         res[n] = queries(site, n, 0.5 if quick else 2.0, repeats)
     res["joins"] = {n: joins(n, repeats) for n in ((10, 100) if quick else (100, 300, 1000))}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from functools import partial
 from typing import Any
 
 import msgpack
@@ -101,7 +102,7 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
         "raw msgpack.packb": lambda: msgpack.packb(obj),
         "raw pymunk Space.step, one body": lambda: space.step(0.0125),
     }
-    out = {name: median_of(lambda f=f: _per_call(f, n), repeats)[0]
+    out = {name: median_of(partial(_per_call, f, n), repeats)[0]
            for name, f in parts.items()}
     per_robot = median_of(lambda: _per_call(host, max(200, n // 20)), repeats)[0] / H
     rows = list(out.items())

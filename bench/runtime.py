@@ -16,6 +16,7 @@ import sys
 import tempfile
 import threading
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -182,6 +183,10 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
                                          congestion_control=zenoh.CongestionControl.BLOCK)
     time.sleep(0.5)  # the subscription reaching every worker: no event for that from here
     t0 = 0.0
+    want = 0
+
+    def answered() -> bool:
+        return got >= want
     for k in range(steps + 10):
         if k == 10:
             t0 = time.perf_counter()
@@ -192,7 +197,7 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
                 answers.clear()
             else:
                 pub.put(pack({"step": k + 1}))
-            if not cond.wait_for(lambda w=want: got >= w, 10):
+            if not cond.wait_for(answered, 10):
                 raise TimeoutError(f"{fleet}: tick {k} unanswered")
     rate = steps / (time.perf_counter() - t0)
     pub.put(b"S")
@@ -323,7 +328,7 @@ def footprint(site: Site) -> dict[str, float]:
                                   "robot", "--pose=0,0,0", "--clock", "realtime"])):
         t0 = time.monotonic()
         p = site.spawn(f"foot-{name}", *args)
-        wait_until(lambda n=name: n in first, 30, f"{name}'s first pose")
+        wait_until(partial(first.__contains__, name), 30, f"{name}'s first pose")
         out[f"{name}_first_s"] = first[name] - t0
         time.sleep(2.0)
         out[f"{name}_rss_mb"], out[f"{name}_uss_mb"] = memory(p.pid)

@@ -17,6 +17,8 @@ Conventions (the full text is ``docs/conventions.md``):
   :func:`track` turns them into the unicycle's ``(v, omega)``.
 """
 
+from typing import TYPE_CHECKING
+
 from .angles import angle_diff, wrap
 from .approach import (
     direct_command,
@@ -54,6 +56,10 @@ from .shapes import SHAPES, ShapeSpec, make_shape, shape_offsets
 from .tracking import TrackerParams, track
 
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:  # what the lazy names below resolve to, for type checkers and IDEs
+    from .graph import FormationGraph, validate_matrices
+    from .plans import InitPlan, PlanStep, assign_slots, plan_initialization
 
 # The graph (networkx) and the planner (scipy) load on first use: a robot process,
 # which needs neither, stays small and starts fast.

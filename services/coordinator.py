@@ -18,6 +18,7 @@ import os
 import queue
 import threading
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -152,11 +153,14 @@ class Coordinator:
         ]
         for name in keys.QUERYABLES:
             self._decls.append(session.declare_queryable(
-                keys.coordinator(fleet, name), lambda q, n=name: self.inbox.put(("query", (n, q)))))
+                keys.coordinator(fleet, name), partial(self._post_query, name)))
         if self.state is not None and self.state.exists():
             self._restore()
 
     # ----------------------------------------------------------------- state file
+    def _post_query(self, name: str, query: zenoh.Query) -> None:
+        self.inbox.put(("query", (name, query)))
+
     def _restore(self) -> None:
         assert self.state is not None
         try:

@@ -160,8 +160,8 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
                            for j in range(len(rec.ids))]))
     rows = [{"leader": u, "follower": v, "range_error": e[0],
              "angle_error_deg": math.degrees(e[1])} for (u, v), e in errs.items()]
-    max_r = max((abs(r["range_error"]) for r in rows), default=0.0)
-    max_a = max((abs(r["angle_error_deg"]) for r in rows), default=0.0)
+    max_r = max((abs(e[0]) for e in errs.values()), default=0.0)
+    max_a = max((abs(math.degrees(e[1])) for e in errs.values()), default=0.0)
     P = last[[rec.ids.index(r) for r in g.ids]]
     d = np.hypot(*(P[:, None, :2] - P[None, :, :2]).transpose(2, 0, 1))
     np.fill_diagonal(d, np.inf)

@@ -28,6 +28,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -196,12 +197,9 @@ class Host:
         put = self.inbox.put
         for m in self.members:
             self._decls += [
-                session.declare_queryable(keys.pose(fleet, m.id),
-                                          lambda q, m=m: self._answer(q, list(m.history))),
-                session.declare_queryable(keys.stats(fleet, m.id),
-                                          lambda q, m=m: self._answer(q, self.stats(m))),
-                session.declare_subscriber(keys.cmd(fleet, m.id), lambda s, k=m.k: put(
-                    ("cmd", k, s.payload.to_bytes()))),
+                session.declare_queryable(keys.pose(fleet, m.id), partial(self._answer_history, m)),
+                session.declare_queryable(keys.stats(fleet, m.id), partial(self._answer_stats, m)),
+                session.declare_subscriber(keys.cmd(fleet, m.id), partial(self._post_cmd, m.k)),
             ]
         self._decls.append(session.declare_subscriber(
             keys.clock(fleet), lambda s: put(("clock", None, s.payload.to_bytes()))))
@@ -240,7 +238,7 @@ class Host:
 
     def _subscribe(self, leader: str) -> Any:
         return self.session.declare_subscriber(keys.pose(self.fleet, leader),
-                                               lambda s, r=leader: self._post(r, s))
+                                               partial(self._post, leader))
 
     def _take_relayed(self, poses: dict[str, Any]) -> None:
         """Lockstep: file the leaders' poses a tick carries (``poses``: robot -> encoded
@@ -275,6 +273,12 @@ class Host:
     def _answer(query: zenoh.Query, body: Any) -> None:
         with query:
             query.reply(query.key_expr, pack(body))
+
+    def _answer_history(self, m: Member, query: zenoh.Query) -> None:
+        self._answer(query, list(m.history))
+
+    def _answer_stats(self, m: Member, query: zenoh.Query) -> None:
+        self._answer(query, self.stats(m))
 
     def counters_of(self, m: Member) -> Counters:
         """Everything robot ``m`` dropped: its own and what every hosted robot received."""
@@ -317,6 +321,9 @@ class Host:
         return [self.members[k] for k in sorted(tr.followers)]
 
     # ----------------------------------------------------------------- inbox
+    def _post_cmd(self, k: int, sample: zenoh.Sample) -> None:
+        self.inbox.put(("cmd", k, sample.payload.to_bytes()))
+
     def _post(self, leader: str, sample: zenoh.Sample) -> None:
         # A callback: file the pose; wake the loop only if it waits for one. (Under the
         # GIL the flag and the deque are seen in order: a loop that set the flag and
@@ -432,7 +439,7 @@ class Host:
             if tr is None:
                 continue
             if now is None:
-                msg = tr.poses.get(want)
+                msg = tr.poses.get(want) if want is not None else None
                 if msg is None:
                     continue
                 LP[m.k] = (msg["x"], msg["y"], msg["theta"])
@@ -528,6 +535,7 @@ class Host:
         backlog: list[dict[str, Any]] = []
         last_pub = time.monotonic()
         while not stop.is_set():
+            tick: dict[str, Any] | None
             if backlog:
                 tick = backlog.pop(0)
             else:
