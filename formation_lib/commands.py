@@ -103,7 +103,7 @@ class Command:
             motion = self.params.get("motion", "stationary")
             if motion not in MOTIONS:
                 out.append(f"params.motion must be one of {MOTIONS}, got {motion!r}")
-            for k in ("speed", "heading", "radius", "k_s", "K", "handover"):
+            for k in ("heading", "radius"):  # (the rest: below, for every law)
                 if k in self.params and not _finite(self.params[k]):
                     out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
             if motion == "circle" and not (_finite(self.params.get("radius", 0.0))
@@ -117,6 +117,10 @@ class Command:
         for k in ("k_s", "K", "handover", "speed"):
             if k in self.params and not _finite(self.params[k]):
                 out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
+        if _finite(speed := self.params.get("speed", 0.0)) and speed < 0:
+            # The tracker would clip it to 0: the robot would stand still, not reverse.
+            out.append(f"params.speed must be >= 0 (m/s; a unicycle drives forward), "
+                       f"got {speed!r}")
         return out
 
     def check(self) -> Command:

@@ -179,13 +179,15 @@ class Director:
         elif kind == "move":
             # A static formation moves off: roots run the motion, followers follow.
             new = g
-            laws = replace(self.laws, static=False, anchor=None, motion=dict(a["motion"]),
+            laws = replace(self.laws, static=False, anchor=None,
+                           motion=_motion_arg("move", a["motion"]),
                            init=a.get("init", "relative"), keep=a.get("keep", self.laws.keep))
         elif kind == "split":
             new = g.split(a["at"])
             heading = pose_of(a["at"])[2]
-            motion = (a["at"], dict(a.get("motion") or {**dict(self.laws.motion),
-                                                         "heading": float(heading)}))
+            # Without a motion of its own the new root goes on as the formation did.
+            motion = (a["at"], _motion_arg("split", a["motion"]) if a.get("motion") else
+                      {**dict(self.laws.motion), "heading": float(heading)})
         elif kind == "rejoin":
             new = g.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))
         elif kind == "set_leader":
@@ -320,3 +322,13 @@ class Director:
             out.commands[st.robot] = cmd
             self._note(t, "plan_step", robot=st.robot, target=list(st.target), phase=st.phase)
         return out
+
+
+def _motion_arg(kind: str, value: object) -> dict[str, Any]:
+    """A change's ``motion`` argument as a dict; its fields are checked with the
+    commands it makes (:meth:`Command.problems`)."""
+    if not isinstance(value, Mapping):
+        raise FormationError(f"cannot {kind}", [
+            f"motion must be a map such as {{'motion': 'straight', 'speed': 0.5}}, "
+            f"got {value!r}"])
+    return dict(value)

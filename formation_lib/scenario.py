@@ -568,6 +568,10 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
             for name in ("range", "angle"):
                 if name in args:
                     args[name] = rd.num(args, name, path, 0.0, angle=name == "angle")
+        if kind == "split" and "motion" in args:
+            # The new root's own motion, its fields as in [leader] (angles in the file's
+            # unit); without one it goes on as the formation does.
+            args = {"at": args["at"], "motion": _motion(rd, args, path)}
         if kind == "move":
             args = {"motion": _motion(rd, {**args, "motion": args.get("motion", "straight")},
                                       path),

@@ -253,3 +253,31 @@ def test_any_joins_and_removals_keep_the_shape_dealt_to_everyone(shape: str, arc
             assert len(d.graph.roots) == 1
         assert d.graph.version == v + 1
         assert sorted(d.graph.ids) == sorted(inside)
+
+
+def test_split_takes_a_motion_of_its_own_and_refuses_bad_ones_changing_nothing() -> None:
+    from formation_lib.errors import ParameterError
+
+    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+    d, pose = Director(sc.setup), _poses(sc.setup)
+    before, cmds, motions = d.graph, dict(d.commands), dict(d.motions)
+    for motion, why in (("fast", "motion must be a map"),
+                        ({"motion": "warp"}, "params.motion must be one of"),
+                        ({"motion": "straight", "speed": -3.0}, "params.speed must be >= 0"),
+                        ({"motion": "straight", "speed": "x"},
+                         "params.speed must be a finite number")):
+        with pytest.raises((FormationError, ParameterError)) as exc:
+            d.change("split", {"at": "R4", "motion": motion}, 1.0, pose)
+        text = str(exc.value)
+        assert text.count(why) == 1, text  # named, and once
+        assert d.graph is before and d.commands == cmds and d.motions == motions
+    d.change("split", {"at": "R4", "motion": {"motion": "stationary"}}, 1.0, pose)
+    assert d.graph.leader_of("R4") is None
+    assert d.commands["R4"].law == "path" and d.commands["R4"].params["motion"] == "stationary"
+    # Without a motion of its own, a new root goes on as the formation does, from its
+    # own heading.
+    d.change("split", {"at": "R3"}, 2.0, pose)
+    p3 = d.commands["R3"].params
+    assert p3["motion"] == sc.setup.laws.motion["motion"]
+    assert p3["speed"] == sc.setup.laws.motion["speed"]
+    assert_allclose(p3["heading"], pose("R3")[2])

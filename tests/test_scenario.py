@@ -107,6 +107,18 @@ def test_events_are_replayed_at_load() -> None:
     assert math.isclose(sc.setup.events[0].args["angle"], math.radians(30.0))
 
 
+def test_a_split_event_gives_the_new_root_its_own_motion() -> None:
+    split = '\n[[events]]\nt = 3.0\nkind = "split"\nat = "b"\n'
+    sc = parse_scenario(GOOD + split + 'motion = "circle"\nradius = 3.0\nheading = 90.0\n')
+    assert sc.setup.events[0].args == {"at": "b", "motion": {
+        "motion": "circle", "speed": 0.5, "heading": math.pi / 2, "radius": 3.0}}
+    assert parse_scenario(GOOD + split).setup.events[0].args == {"at": "b"}
+    probs = _problems(GOOD + split + 'motion = "warp"\n')
+    assert any(p.startswith("events[0].motion") and "must be one of" in p for p in probs), probs
+    probs = _problems(GOOD + split + 'motion = "straight"\nspeed = -1.0\n')
+    assert any(p.startswith("events[0].speed") for p in probs), probs
+
+
 def test_unreadable_file() -> None:
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario("/nonexistent/scenario.toml")
