@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ["formation_lib", "services", "bench"]
+PACKAGES = ["formation_lib", "services", "bench", "examples"]
 
 pytestmark = pytest.mark.static
 
