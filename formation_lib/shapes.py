@@ -206,7 +206,7 @@ def shape_offsets(name: str, n: int, *, spacing: float = 1.0, orientation: float
     >>> shape_offsets("column", 3, spacing=2.0).tolist()
     [[0.0, 0.0], [-2.0, 0.0], [-4.0, 0.0]]
     """
-    if name not in SHAPES:
+    if not isinstance(name, str) or name not in SHAPES:
         raise FormationError("unknown shape", [f"{name!r}; known: {sorted(SHAPES)}"])
     if not isinstance(n, int) or n < 1:
         raise FormationError("bad shape size", [f"need >= 1 robot, got {n!r}"])

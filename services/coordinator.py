@@ -430,8 +430,15 @@ class Coordinator:
             code = "conflict" if exc.summary == "version conflict" else "invalid"
             self._err(query, code, exc.summary, exc.problems, as_json)
             return
-        except (ParameterError, ValueError, TypeError, KeyError) as exc:
+        except ParameterError as exc:
             self._err(query, "invalid", str(exc), [], as_json)
+            return
+        except (ValueError, TypeError, KeyError) as exc:
+            # Bad input that got past every check: refused all the same, but the message
+            # is Python's, not ours. Logged so that it gets a check of its own (the fuzz
+            # test fails on this warning).
+            log.warning("%s: unchecked bad input: %s: %s", name, type(exc).__name__, exc)
+            self._err(query, "invalid", f"{name}: {exc}", [], as_json)
             return
         body = (self._graph_body(as_json) if name == "graph" and payload is None
                 else encode_reply(reply, as_json))

@@ -145,6 +145,9 @@ def test_shape_problems() -> None:
         FormationGraph.from_dict({"ids": ["a"], "A": [[0]], "D": [[0]]})
     with pytest.raises(FormationError, match="unknown follower id 'zz'"):
         FormationGraph(["a"], {("a", "zz"): (1.0, 0.0)})
+    for name in ("ring", ["line"], {"shape": "line"}, None):  # (a payload can say anything)
+        with pytest.raises(FormationError, match="unknown shape"):
+            FormationGraph.from_shape(["a", "b"], name)  # type: ignore[arg-type]
 
 
 @settings(max_examples=60)

@@ -1,12 +1,15 @@
 """Fuzz a live coordinator: thousands of generated bad queries on every queryable.
 
 Each must get ``reply_err`` with a clear message (reads may succeed), and neither the
-graph nor its version may change; the coordinator answers normally afterwards.
+graph nor its version may change; the coordinator answers normally afterwards. A payload
+that gets past every check and is refused only by a Python exception (the coordinator
+logs "unchecked bad input") fails the test: its message would be Python's, not ours.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import threading
 from collections.abc import Iterator
@@ -78,8 +81,24 @@ def _graph_corruptions(g: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+class _Unchecked(logging.Handler):
+    """The coordinator's "unchecked bad input" warnings."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.seen: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if "unchecked bad input" in record.getMessage():
+            self.seen.append(record.getMessage())
+
+
+UNCHECKED = _Unchecked()
+
+
 @pytest.fixture(scope="module")
 def live() -> Iterator[Any]:
+    logging.getLogger("formation.coordinator").addHandler(UNCHECKED)
     sc = load_scenario(ROOT / "examples" / "compose.toml")
     with hub() as h, fleet(h, sc, FLEET, rtf=1.0) as (coord, _nodes, stop):
         th = threading.Thread(target=coord.run, args=(stop, 10**7), daemon=True)
@@ -97,6 +116,7 @@ def live() -> Iterator[Any]:
             frame = sys._current_frames().get(th.ident or -1)
             raise AssertionError("the coordinator did not stop:\n"
                                  + "".join(traceback.format_stack(frame)))
+    logging.getLogger("formation.coordinator").removeHandler(UNCHECKED)
 
 
 def _ask(session: Any, name: str, raw: bytes) -> tuple[bool, Any]:
@@ -127,6 +147,7 @@ def _is_read(name: str, raw: bytes) -> bool:
 
 def _check(live: Any, name: str, raw: bytes) -> None:
     session, g0, _ = live
+    UNCHECKED.seen.clear()
     ok, body = _ask(session, name, raw)
     if ok:
         assert _is_read(name, raw), (name, raw[:200], body)
@@ -134,6 +155,7 @@ def _check(live: Any, name: str, raw: bytes) -> None:
         assert isinstance(body, dict) and body["error"] in (
             "invalid", "bad_payload", "too_large", "conflict"), body
         assert isinstance(body["message"], str) and body["message"], body
+        assert not UNCHECKED.seen, f"{name} {raw[:200]!r}: {UNCHECKED.seen}"
     ok, g = _ask(session, "graph", b"")
     assert ok and g == g0, "the graph or its version changed"
 
