@@ -262,6 +262,21 @@ def _cmd_query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _split_payload(a: argparse.Namespace) -> dict[str, Any]:
+    if a.motion is None:
+        if (a.speed, a.heading, a.radius) != (None, None, None):
+            raise SystemExit("formation split: --speed, --heading and --radius need --motion")
+        return {"at": a.at}
+    motion: dict[str, Any] = {"motion": a.motion}
+    if a.speed is not None:
+        motion["speed"] = a.speed
+    if a.heading is not None:
+        motion["heading"] = math.radians(a.heading)
+    if a.radius is not None:
+        motion["radius"] = a.radius
+    return {"at": a.at, "motion": motion}
+
+
 def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     def cmd(name: str, queryable: str, help_: str, build: Any = None) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_)
@@ -278,8 +293,13 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     p.add_argument("shape")
     p.add_argument("--spacing", type=float, default=2.0)
     p.add_argument("--architecture", choices=["global", "local"])
-    p = cmd("split", "split", "split the subtree under a robot off", lambda a: {"at": a.at})
+    p = cmd("split", "split", "split the subtree under a robot off", _split_payload)
     p.add_argument("at")
+    p.add_argument("--motion", choices=["stationary", "straight", "circle"],
+                   help="the new root's own motion (default: it goes on as the formation did)")
+    p.add_argument("--speed", type=float, help="m/s (with --motion)")
+    p.add_argument("--heading", type=float, help="degrees (with --motion; default: its own)")
+    p.add_argument("--radius", type=float, help="m, > 0 turns left (with --motion circle)")
     p = cmd("remove", "remove", "remove a robot (followers re-attached, slots kept)",
             lambda a: {"id": a.id})
     p.add_argument("id")

@@ -1,0 +1,44 @@
+"""The client commands send the payloads docs/protocol.md describes (angles: degrees on
+the command line, radians on the wire)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from services.cli import build_parser
+
+
+def payload(*argv: str) -> tuple[str, Any]:
+    a = build_parser().parse_args(list(argv))
+    return a.queryable, a.build(a) if a.build is not None else None
+
+
+def test_client_commands_build_their_payloads() -> None:
+    assert payload("graph") == ("graph", None)
+    assert payload("shape", "wedge", "--spacing", "1.5") == (
+        "shape", {"shape": "wedge", "spacing": 1.5})
+    assert payload("shape", "line", "--architecture", "global")[1]["architecture"] == "global"
+    assert payload("split", "R3") == ("split", {"at": "R3"})
+    q, p = payload("rejoin", "R3", "R1", "--range", "2", "--angle", "35")
+    assert q == "rejoin" and p["sub_leader"] == "R3" and p["leader"] == "R1"
+    assert p["range"] == 2.0 and math.isclose(p["angle"], math.radians(35))
+    assert payload("leader", "R4", "R2")[1] == {"follower": "R4", "leader": "R2",
+                                                "range": 2.0, "angle": 0.0}
+    assert payload("remove", "R4") == ("remove", {"id": "R4"})
+    assert payload("sim", "step", "--steps", "3") == ("sim", {"action": "step", "steps": 3})
+
+
+def test_split_gives_the_new_root_a_motion_of_its_own() -> None:
+    assert payload("split", "R3", "--motion", "stationary")[1] == {
+        "at": "R3", "motion": {"motion": "stationary"}}
+    _, p = payload("split", "R3", "--motion", "circle", "--speed", "0.4", "--heading", "90",
+                   "--radius", "3")
+    assert p["motion"]["motion"] == "circle" and p["motion"]["speed"] == 0.4
+    assert math.isclose(p["motion"]["heading"], math.pi / 2) and p["motion"]["radius"] == 3.0
+    with pytest.raises(SystemExit, match="need --motion"):
+        payload("split", "R3", "--speed", "1")
+    with pytest.raises(SystemExit):
+        payload("split", "R3", "--motion", "warp")
