@@ -226,13 +226,27 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
 
 
 def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> NDArray[np.bool_]:
-    """(C,) whether each candidate robot velocity (C, 2) meets a threat within horizon."""
-    s = np.hypot(d[:, 0], d[:, 1])
-    rel = vel[:, None, :] - vb[None, :, :]
-    inside, t, _ = collision_cone(d[None], rel, R[None, :])
-    closing = rel[..., 0] * d[None, :, 0] + rel[..., 1] * d[None, :, 1] > 0
-    over = s[None, :] <= R[None, :]
-    return np.asarray(((inside & (t <= horizon) & ~over) | (over & closing)).any(axis=1))
+    """(C,) whether each candidate robot velocity (C, 2) meets a threat within horizon.
+
+    A threat is an obstacle whose cone the relative velocity points into with the
+    circles touching within ``horizon`` (:func:`collision_cone`), or, for an obstacle
+    already overlapped, any relative velocity that closes the range. The cone test is
+    written out here for (C, K) pairs without the half-angle and the time itself:
+    ``t <= horizon`` is ``dw - sqrt(disc) <= horizon * ww``, as ``ww > 0`` wherever
+    ``dw > 0``. (Avoidance spends most of its time here: ~20 obstacles times ~200
+    candidates per robot and step.)
+    """
+    dx, dy = d[:, 0], d[:, 1]
+    s2 = dx * dx + dy * dy
+    over = np.sqrt(s2) <= R
+    wx = vel[:, 0:1] - vb[None, :, 0]
+    wy = vel[:, 1:2] - vb[None, :, 1]
+    dw = wx * dx + wy * dy
+    ww = wx * wx + wy * wy
+    disc = dw * dw - ww * (s2 - R * R)
+    closing = dw > 0
+    hit = closing & (disc >= 0) & (dw - np.sqrt(np.maximum(disc, 0.0)) <= horizon * ww)
+    return np.asarray(np.where(over[None, :], closing, hit).any(axis=1))
 
 
 def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike,
@@ -259,6 +273,13 @@ def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike
           else np.asarray(obstacle_vel, dtype=float).reshape(-1, 2))
     R = np.asarray(obstacle_radii, dtype=float).reshape(-1) + radius + prm.clearance
     d = obs - p[None, :2]
+    # As in avoid: what cannot be reached within the horizon is no threat (the range
+    # closes at most at v + |vb|); most of the time nothing is near.
+    reach = (np.hypot(d[:, 0], d[:, 1]) - R
+             <= (v + np.hypot(vb[:, 0], vb[:, 1])) * prm.brake_horizon)
+    if not reach.any():
+        return float(v)
+    d, vb, R = d[reach], vb[reach], R[reach]
     heading = np.array([math.cos(p[2]), math.sin(p[2])])
     speeds = np.array([v, v / 2, v / 4])
     bad = _threat(d, vb, R, speeds[:, None] * heading[None], prm.brake_horizon)

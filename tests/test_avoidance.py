@@ -41,6 +41,37 @@ def test_cone_matches_closest_approach(s: float, R: float, off: float, speed: fl
         assert_allclose(np.hypot(*(d - w * t)), R, rtol=1e-9)  # they touch at t_hit
 
 
+def _threat_by_cone(d: np.ndarray, vb: np.ndarray, R: np.ndarray, vel: np.ndarray,
+                    horizon: float) -> np.ndarray:
+    """The threat test spelled with :func:`collision_cone`, as avoidance first had it."""
+    s = np.hypot(d[:, 0], d[:, 1])
+    rel = vel[:, None, :] - vb[None, :, :]
+    inside, t, _ = collision_cone(d[None], rel, R[None, :])
+    closing = np.sum(rel * d[None], axis=-1) > 0
+    over = s[None, :] <= R[None, :]
+    return ((inside & (t <= horizon) & ~over) | (over & closing)).any(axis=1)
+
+
+coords = st.floats(-6, 6, allow_nan=False)
+
+
+@given(obs=st.lists(st.tuples(coords, coords, st.floats(0.05, 2.5), coords, coords),
+                    min_size=1, max_size=8),
+       cand=st.lists(st.tuples(coords, coords), min_size=1, max_size=30),
+       static=st.booleans(), horizon=st.floats(0.1, 10))
+def test_threat_test_is_the_collision_cone(obs: list[tuple[float, ...]],
+                                           cand: list[tuple[float, float]], static: bool,
+                                           horizon: float) -> None:
+    from formation_lib.avoidance import _threat
+
+    o = np.array(obs)
+    d, R = o[:, :2], o[:, 2]
+    vb = np.zeros_like(d) if static else o[:, 3:5] / 3
+    vel = np.array(cand) / 2
+    np.testing.assert_array_equal(_threat(d, vb, R, vel, horizon),
+                                  _threat_by_cone(d, vb, R, vel, horizon))
+
+
 def test_static_obstacle_dead_ahead_is_deflected_to_cone_edge() -> None:
     p = AvoidanceParams(margin=0.1, clearance=0.0)
     v, th, active = avoid([0.0, 0.0, 0.0], 1.0, 0.0, 0.2, obstacles=[[3.0, 0.0]],
