@@ -16,9 +16,9 @@ given the chord velocity of the exact arc, so both land on the same point).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -223,6 +223,47 @@ class _PymunkPhysics:
         return self.world.contact_pairs
 
 
+class _Near(Sequence[Neighbours | None]):
+    """Each live robot's neighbours at one step, made when the controller first asks:
+    it asks only for robots that move, and a robot that holds its slot would otherwise
+    cost its make_neighbours every step (a third of a 6-robot run that builds a circle
+    one robot at a time)."""
+
+    def __init__(self, sim: Simulation, P: Array, idx: NDArray[np.intp], mates: Any,
+                 discs: Any) -> None:
+        self._sim, self._P = sim, P
+        self._at = {int(i): k for k, i in enumerate(idx)}
+        self._idx, self._mates, self._discs = idx, mates, discs
+        self._made: dict[int, Neighbours] = {}
+
+    def __len__(self) -> int:
+        return len(self._P)
+
+    @overload
+    def __getitem__(self, i: int) -> Neighbours | None: ...
+    @overload
+    def __getitem__(self, i: slice) -> Sequence[Neighbours | None]: ...
+
+    def __getitem__(self, i: int | slice) -> Neighbours | None | Sequence[Neighbours | None]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = int(i)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        k = self._at.get(i)
+        if k is None:
+            return None  # (not alive)
+        nb = self._made.get(i)
+        if nb is None:
+            idx, sim = self._idx, self._sim
+            near = [int(idx[j]) for j in self._mates[k] if idx[j] != i]
+            nb = self._made[i] = make_neighbours(self._P[near], sim.vel[near, 0],
+                                                 sim.radii[near], sim._discs[self._discs[k]])
+        return nb
+
+
 class Simulation:
     """One run of a :class:`Setup` on an engine.
 
@@ -324,24 +365,18 @@ class Simulation:
         self.vel = np.vstack([self.vel, np.zeros((1, 2))])
         self.radii = np.append(self.radii, spec.radius)
 
-    def _neighbours(self, P: Array) -> list[Neighbours | None]:
+    def _neighbours(self, P: Array) -> _Near:
         from scipy.spatial import cKDTree
 
-        n = len(P)
-        out: list[Neighbours | None] = [None] * n
         idx = np.flatnonzero(self.alive)
         reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
         if not len(idx):
-            return out
+            return _Near(self, P, idx, [], [])
         # One query for every robot (a query each cost more than the cone tests)
         mates = cKDTree(P[idx, :2]).query_ball_point(P[idx, :2], reach)
         discs = (cKDTree(self._discs[:, :2]).query_ball_point(P[idx, :2], reach)
                  if len(self._discs) else [[]] * len(idx))
-        for i, near_i, dn in zip(idx, mates, discs, strict=True):
-            near = [int(idx[j]) for j in near_i if idx[j] != i]
-            out[i] = make_neighbours(P[near], self.vel[near, 0], self.radii[near],
-                                     self._discs[dn])
-        return out
+        return _Near(self, P, idx, mates, discs)
 
     def _leaders(self) -> NDArray[np.int64]:
         # Leader index of every robot (-1: none), rebuilt only when commands change.

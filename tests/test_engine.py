@@ -149,3 +149,33 @@ def test_move_event_is_checked_at_load() -> None:
         parse_scenario(dp)
     ok = base + '\n[[events]]\nt = 5.0\nkind = "move"\nmotion = "straight"\nkeep = "direct"\n'
     assert parse_scenario(ok).setup.events[0].args["keep"] == "direct"
+
+
+def test_neighbours_are_every_live_robot_and_disc_within_reach_made_on_demand() -> None:
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "examples"
+                       / "obstacle_field_20.toml")
+    sim = Simulation(sc.setup, "vector")
+    for _ in range(10):
+        sim.step()
+    sim.alive[3] = False  # (as a removal leaves it)
+    P = sim.poses() + [30.0, 0.0, 0.0]  # into the field: discs within reach too
+    nb = sim._neighbours(P)
+    assert len(nb) == len(P) and nb[3] is None and nb._made == {}
+    reach = float(sim.ctrl.v_max.max()) * 2 * sc.setup.avoidance.horizon + 2
+    for i in range(len(P)):
+        if i == 3:
+            continue
+        mates = [j for j in range(len(P)) if j not in (i, 3)
+                 and math.dist(P[i, :2], P[j, :2]) <= reach]
+        discs = [k for k, d in enumerate(sim._discs) if math.dist(P[i, :2], d[:2]) <= reach]
+        assert discs, "a robot with no disc near tests nothing here"
+        got = nb[i]
+        assert got is not None and got is nb[i]  # made once
+        want_c = np.concatenate([P[mates, :2], sim._discs[discs, :2]])
+        order = np.lexsort(got.centres.T), np.lexsort(want_c.T)
+        assert_allclose(got.centres[order[0]], want_c[order[1]])
+        assert_allclose(got.radii[order[0]],
+                        np.concatenate([sim.radii[mates], sim._discs[discs, 2]])[order[1]])
+    assert nb[-1] is nb[len(P) - 1] and nb[1:3] == [nb[1], nb[2]]
+    with pytest.raises(IndexError):
+        nb[len(P)]
