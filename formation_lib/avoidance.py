@@ -15,6 +15,7 @@ meeting head-on pass each other on the right.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import ParameterError
 
 __all__ = ["AvoidanceParams", "Neighbours", "collision_cone", "avoid", "safe_speed",
-           "make_neighbours", "obstacle_discs"]
+           "make_neighbours", "obstacle_discs", "clear_commands", "safe_speeds"]
 
 Array = NDArray[np.float64]
 
@@ -225,8 +226,11 @@ def avoid(pose: ArrayLike, v_cmd: float, theta_cmd: float, radius: float, *,
     return float(np.hypot(*best)), float(math.atan2(best[1], best[0])), True
 
 
-def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> NDArray[np.bool_]:
-    """(C,) whether each candidate robot velocity (C, 2) meets a threat within horizon.
+def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float,
+            mask: NDArray[np.bool_] | None = None) -> NDArray[np.bool_]:
+    """(..., C) whether each candidate robot velocity (..., C, 2) meets a threat within
+    horizon among obstacles (..., K) (those in ``mask``, if given): one robot's, or a
+    batch of robots' padded to the same K.
 
     A threat is an obstacle whose cone the relative velocity points into with the
     circles touching within ``horizon`` (:func:`collision_cone`), or, for an obstacle
@@ -236,17 +240,21 @@ def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float) -> NDArra
     ``dw > 0``. (Avoidance spends most of its time here: ~20 obstacles times ~200
     candidates per robot and step.)
     """
-    dx, dy = d[:, 0], d[:, 1]
+    dx, dy = d[..., None, :, 0], d[..., None, :, 1]
     s2 = dx * dx + dy * dy
-    over = np.sqrt(s2) <= R
-    wx = vel[:, 0:1] - vb[None, :, 0]
-    wy = vel[:, 1:2] - vb[None, :, 1]
+    Rk = R[..., None, :]
+    over = np.sqrt(s2) <= Rk
+    wx = vel[..., :, 0:1] - vb[..., None, :, 0]
+    wy = vel[..., :, 1:2] - vb[..., None, :, 1]
     dw = wx * dx + wy * dy
     ww = wx * wx + wy * wy
-    disc = dw * dw - ww * (s2 - R * R)
+    disc = dw * dw - ww * (s2 - Rk * Rk)
     closing = dw > 0
     hit = closing & (disc >= 0) & (dw - np.sqrt(np.maximum(disc, 0.0)) <= horizon * ww)
-    return np.asarray(np.where(over[None, :], closing, hit).any(axis=1))
+    out = np.where(over, closing, hit)
+    if mask is not None:
+        out &= mask[..., None, :]
+    return np.asarray(out.any(axis=-1))
 
 
 def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike,
@@ -285,3 +293,82 @@ def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike
     bad = _threat(d, vb, R, speeds[:, None] * heading[None], prm.brake_horizon)
     ok = np.flatnonzero(~bad)
     return float(speeds[ok[0]]) if len(ok) else 0.0
+
+
+# ------------------------------------------------------------ many robots at once
+# A fleet's robots each have a few dozen neighbours: one robot's tests are a dozen numpy
+# calls on arrays of that size, where each call's own cost is the arithmetic's several
+# times over. These run the same element-wise operations for every robot at once on
+# the neighbours padded to one size, so they give avoid's and safe_speed's bits.
+
+
+def _pack(nbs: Sequence[Neighbours]) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
+    """Centres (M, K, 2), velocities (M, K, 2), radii (M, K) and the mask of real
+    entries (M, K) of ``nbs``, each padded with zeros to the largest K."""
+    if len(nbs) == 1:  # (the common case of a few robots moving at a time)
+        nb = nbs[0]
+        return (nb.centres[None], nb.velocities[None], nb.radii[None],
+                np.ones((1, len(nb.radii)), dtype=bool))
+    ks = np.array([len(nb.radii) for nb in nbs])
+    M, K = len(nbs), int(ks.max()) if len(nbs) else 0
+    starts = np.cumsum(ks) - ks
+    rows = np.repeat(np.arange(M), ks)
+    cols = np.arange(int(ks.sum())) - np.repeat(starts, ks)
+    C, VB, R = np.zeros((M, K, 2)), np.zeros((M, K, 2)), np.zeros((M, K))
+    valid = np.zeros((M, K), dtype=bool)
+    if len(rows):
+        C[rows, cols] = np.concatenate([nb.centres for nb in nbs])
+        VB[rows, cols] = np.concatenate([nb.velocities for nb in nbs])
+        R[rows, cols] = np.concatenate([nb.radii for nb in nbs])
+        valid[rows, cols] = True
+    return C, VB, R, valid
+
+
+def _unit(theta: Array) -> Array:
+    # math.cos, as one robot's functions take it (numpy's may differ in the last bit).
+    th = theta.tolist()
+    return np.array([[math.cos(a) for a in th], [math.sin(a) for a in th]]).T.reshape(-1, 2)
+
+
+def clear_commands(poses: Array, v_cmd: Array, theta_cmd: Array, radius: Array,
+                   nbs: Sequence[Neighbours], params: AvoidanceParams) -> NDArray[np.bool_]:
+    """For M robots, whether :func:`avoid` would leave each command ``(v_cmd,
+    theta_cmd)`` as it is (no threat within the horizon); ``nbs[r]`` is robot r's
+    neighbours. Where it is False, call :func:`avoid` for the deflection."""
+    M = len(poses)
+    if not M:
+        return np.ones(0, dtype=bool)
+    C, VB, Rn, valid = _pack(nbs)
+    R = Rn + radius[:, None] + params.clearance
+    d = C - poses[:, None, :2]
+    s = np.hypot(d[..., 0], d[..., 1])
+    reach = (s - R <= (v_cmd[:, None] + np.hypot(VB[..., 0], VB[..., 1])) * params.horizon)
+    reach &= valid
+    want = v_cmd[:, None] * _unit(theta_cmd)
+    threat = _threat(d, VB, R, want[:, None, :], params.horizon, reach)[:, 0]
+    return np.asarray(~(threat & (v_cmd > 0)))
+
+
+def safe_speeds(poses: Array, v: Array, radius: Array, nbs: Sequence[Neighbours],
+                params: AvoidanceParams) -> Array:
+    """:func:`safe_speed` of M robots at once (``nbs[r]``: robot r's neighbours)."""
+    M = len(poses)
+    out = np.array(v, dtype=float)
+    if not M:
+        return out
+    C, VB, Rn, valid = _pack(nbs)
+    R = Rn + radius[:, None] + params.clearance
+    d = C - poses[:, None, :2]
+    reach = (np.hypot(d[..., 0], d[..., 1]) - R
+             <= (out[:, None] + np.hypot(VB[..., 0], VB[..., 1])) * params.brake_horizon)
+    reach &= valid
+    go = np.flatnonzero(reach.any(axis=1) & (out > 0))
+    if not len(go):
+        return out
+    vg = out[go]
+    speeds = np.stack([vg, vg / 2, vg / 4], axis=1)  # (exact: halving is)
+    cand = speeds[:, :, None] * _unit(poses[go, 2])[:, None, :]
+    bad = _threat(d[go], VB[go], R[go], cand, params.brake_horizon, reach[go])
+    first = np.argmin(bad, axis=1)
+    out[go] = np.where(bad.all(axis=1), 0.0, speeds[np.arange(len(go)), first])
+    return out

@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap, wrap1
 from .approach import direct_command, plan_direct, relative_command_printed, slot_point
-from .avoidance import AvoidanceParams, Neighbours, avoid, safe_speed
+from .avoidance import AvoidanceParams, Neighbours, avoid, clear_commands, safe_speeds
 from .commands import Command
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
@@ -334,19 +334,7 @@ class FleetController:
             self._follow(t, P, V, LP, LV, ok, f, v_cmd, th_cmd)
 
         if self.avoidance is not None and neighbours is not None:
-            for i in np.flatnonzero((v_cmd > 0) & act).tolist():
-                nb = neighbours[i]
-                if nb is None or len(nb.radii) == 0:
-                    self.avoided[i] = False
-                    continue
-                v_i, th_i, hit = avoid(P[i], float(min(v_cmd[i], self.v_max[i])),
-                                       float(th_cmd[i]), float(self.radius[i]),
-                                       obstacles=nb.centres, obstacle_radii=nb.radii,
-                                       obstacle_vel=nb.velocities, params=self.avoidance)
-                v_cmd[i], th_cmd[i] = v_i, th_i
-                if hit or self.avoided[i]:
-                    self.ff_ok[i] = False  # a deflection is a jump, not a rate
-                self.avoided[i] = hit
+            self._avoid(P, v_cmd, th_cmd, act, neighbours)
         ff = np.where(self.ff_ok, wrap(th_cmd - self.prev_cmd) / self.dt, 0.0) + w_ff
         self.prev_cmd = th_cmd.copy()
         # A law that gives its own turn rate (a root on a circle) holds the heading
@@ -359,16 +347,41 @@ class FleetController:
         if self.avoidance is not None and neighbours is not None:
             # The body moves along its current heading while it turns to the
             # command: that motion must be clear too.
-            for i in np.flatnonzero((v > 0) & act).tolist():
-                nb = neighbours[i]
-                if nb is not None and len(nb.radii):
-                    v[i] = safe_speed(P[i], float(v[i]), float(self.radius[i]),
-                                      obstacles=nb.centres, obstacle_radii=nb.radii,
-                                      obstacle_vel=nb.velocities, params=self.avoidance)
+            near, nbs, _ = _with_neighbours(np.flatnonzero((v > 0) & act), neighbours)
+            if len(near):
+                v[near] = safe_speeds(P[near], v[near], self.radius[near], nbs,
+                                      self.avoidance)
         idle = ~act | (law == L_IDLE)
         v[idle] = 0.0
         w[idle] = 0.0
         return v, w
+
+    def _avoid(self, P: Array, v_cmd: Array, th_cmd: Array, act: NDArray[np.bool_],
+               neighbours: Sequence[Neighbours | None]) -> None:
+        """Collision-cone avoidance of the commands (in place): every moving robot with
+        neighbours tested at once, :func:`avoid` only for those under a threat."""
+        assert self.avoidance is not None
+        near, nbs, lonely = _with_neighbours(np.flatnonzero((v_cmd > 0) & act), neighbours)
+        self.avoided[lonely] = False
+        if not len(near):
+            return
+        vc = np.minimum(v_cmd[near], self.v_max[near])
+        v_cmd[near] = vc  # (avoid's speed is the capped one, deflected or not)
+        clear = clear_commands(P[near], vc, th_cmd[near], self.radius[near], nbs,
+                               self.avoidance)
+        calm = near[clear]
+        self.ff_ok[calm[self.avoided[calm]]] = False  # the end of a deflection, a jump too
+        self.avoided[calm] = False
+        for r in np.flatnonzero(~clear).tolist():
+            i, nb = int(near[r]), nbs[r]
+            v_i, th_i, hit = avoid(P[i], float(vc[r]), float(th_cmd[i]),
+                                   float(self.radius[i]), obstacles=nb.centres,
+                                   obstacle_radii=nb.radii, obstacle_vel=nb.velocities,
+                                   params=self.avoidance)
+            v_cmd[i], th_cmd[i] = v_i, th_i
+            if hit or self.avoided[i]:
+                self.ff_ok[i] = False  # a deflection is a jump, not a rate
+            self.avoided[i] = hit
 
     def _step1(self, t: float, poses: ArrayLike, vel: ArrayLike, leader_pose: ArrayLike,
                leader_vel: ArrayLike, leader_ok: ArrayLike) -> tuple[Array, Array] | None:
@@ -587,6 +600,20 @@ class FleetController:
                                              m=self.m[pr], a=self.a[pr], c0=self.c0[pr],
                                              c1=self.c1[pr])
             v_cmd[pr], th_cmd[pr] = v, th
+
+
+def _with_neighbours(idx: Index, neighbours: Sequence[Neighbours | None]
+                     ) -> tuple[Index, list[Neighbours], list[int]]:
+    """Those of robots ``idx`` that have neighbours, their neighbours, and the rest."""
+    keep, nbs, rest = [], [], []
+    for i in idx.tolist():
+        nb = neighbours[i]
+        if nb is not None and len(nb.radii):
+            keep.append(i)
+            nbs.append(nb)
+        else:
+            rest.append(i)
+    return np.array(keep, dtype=np.intp), nbs, rest
 
 
 def _sel(idx: NDArray[np.intp]) -> NDArray[np.intp] | slice:

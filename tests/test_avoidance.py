@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -70,6 +72,63 @@ def test_threat_test_is_the_collision_cone(obs: list[tuple[float, ...]],
     vel = np.array(cand) / 2
     np.testing.assert_array_equal(_threat(d, vb, R, vel, horizon),
                                   _threat_by_cone(d, vb, R, vel, horizon))
+
+
+robot_pose = st.tuples(coords, coords, st.floats(-3.2, 3.2))
+neigh = st.lists(st.tuples(coords, coords, st.floats(0.05, 1.5), coords, coords),
+                 min_size=0, max_size=7)
+
+
+@given(robots=st.lists(st.tuples(robot_pose, st.floats(0.0, 2.0), st.floats(-3.2, 3.2),
+                                 st.floats(0.1, 0.5), neigh), min_size=1, max_size=6),
+       horizon=st.floats(0.5, 6.0), brake=st.floats(0.2, 2.0))
+def test_many_robots_at_once_decide_as_each_alone(robots: list[Any], horizon: float,
+                                                 brake: float) -> None:
+    from formation_lib.avoidance import Neighbours, clear_commands, safe_speed, safe_speeds
+
+    prm = AvoidanceParams(horizon=horizon, brake_horizon=brake)
+    P = np.array([r[0] for r in robots])
+    v = np.array([r[1] for r in robots])
+    th = np.array([r[2] for r in robots])
+    rad = np.array([r[3] for r in robots])
+    nbs = [Neighbours(np.array(n).reshape(-1, 5)[:, :2], np.array(n).reshape(-1, 5)[:, 3:5] / 4,
+                      np.array(n).reshape(-1, 5)[:, 2]) for *_, n in robots]
+    clear = clear_commands(P, v, th, rad, nbs, prm)
+    speeds = safe_speeds(P, v, rad, nbs, prm)
+    for i, nb in enumerate(nbs):
+        kw = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
+              "obstacle_vel": nb.velocities, "params": prm}
+        v_i, th_i, hit = avoid(P[i], float(v[i]), float(th[i]), float(rad[i]), **kw)
+        assert bool(clear[i]) == (not hit and (v_i, th_i) == (float(v[i]), float(th[i])))
+        assert speeds[i] == safe_speed(P[i], float(v[i]), float(rad[i]), **kw)
+
+
+@pytest.mark.parametrize("horizon,brake", [(4.0, 1.0), (1.0, 3.0)])
+def test_a_crowd_at_once_decides_as_each_alone(horizon: float, brake: float) -> None:
+    # Many random robots, so that the rare branches come up: threats just inside the
+    # horizon, the half and the quarter speed.
+    from formation_lib.avoidance import Neighbours, clear_commands, safe_speed, safe_speeds
+
+    rng = np.random.default_rng(7)
+    M = 1500
+    P = np.c_[rng.uniform(-6, 6, (M, 2)), rng.uniform(-3.2, 3.2, M)]
+    v, th, rad = rng.uniform(0, 2, M), rng.uniform(-3.2, 3.2, M), rng.uniform(0.1, 0.5, M)
+    v[:50] = 0.0
+    nbs = [Neighbours(rng.uniform(-6, 6, (k, 2)), rng.uniform(-1, 1, (k, 2)),
+                      rng.uniform(0.05, 1.5, k)) for k in rng.integers(0, 9, M)]
+    prm = AvoidanceParams(horizon=horizon, brake_horizon=brake)
+    clear = clear_commands(P, v, th, rad, nbs, prm)
+    speeds = safe_speeds(P, v, rad, nbs, prm)
+    hits, slow = [], []
+    for i, nb in enumerate(nbs):
+        kw = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
+              "obstacle_vel": nb.velocities, "params": prm}
+        hits.append(avoid(P[i], float(v[i]), float(th[i]), float(rad[i]), **kw)[2])
+        slow.append(safe_speed(P[i], float(v[i]), float(rad[i]), **kw))
+    np.testing.assert_array_equal(clear, ~np.array(hits))
+    np.testing.assert_array_equal(speeds, slow)
+    got = np.array(slow)
+    assert 0 < sum(hits) < M and (got == v / 4).any() and (got == v / 2).any()
 
 
 def test_static_obstacle_dead_ahead_is_deflected_to_cone_edge() -> None:

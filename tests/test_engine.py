@@ -179,3 +179,40 @@ def test_neighbours_are_every_live_robot_and_disc_within_reach_made_on_demand() 
     assert nb[-1] is nb[len(P) - 1] and nb[1:3] == [nb[1], nb[2]]
     with pytest.raises(IndexError):
         nb[len(P)]
+
+
+def test_avoidance_of_the_whole_fleet_at_once_steers_as_robot_by_robot() -> None:
+    # The controller tests every moving robot's command at once and calls avoid only
+    # for those under a threat; robot by robot, as it first did, must give the same bits.
+    from formation_lib.avoidance import avoid
+    from formation_lib.controller import FleetController
+
+    class OneByOne(FleetController):
+        def _avoid(self, P, v_cmd, th_cmd, act, neighbours):  # type: ignore[no-untyped-def]
+            for i in np.flatnonzero((v_cmd > 0) & act).tolist():
+                nb = neighbours[i]
+                if nb is None or len(nb.radii) == 0:
+                    self.avoided[i] = False
+                    continue
+                v_i, th_i, hit = avoid(P[i], float(min(v_cmd[i], self.v_max[i])),
+                                       float(th_cmd[i]), float(self.radius[i]),
+                                       obstacles=nb.centres, obstacle_radii=nb.radii,
+                                       obstacle_vel=nb.velocities, params=self.avoidance)
+                v_cmd[i], th_cmd[i] = v_i, th_i
+                if hit or self.avoided[i]:
+                    self.ff_ok[i] = False
+                self.avoided[i] = hit
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "examples"
+                       / "obstacle_field_20.toml")
+    a, b = Simulation(sc.setup, "vector"), Simulation(sc.setup, "vector")
+    b.ctrl.__class__ = OneByOne
+    ever = np.zeros(len(a.ids), dtype=bool)
+    with np.errstate(all="ignore"):
+        for _ in range(25):  # (the start, where the robots cross to their slots)
+            a.step()
+            b.step()
+            ever |= a.ctrl.avoided
+            np.testing.assert_array_equal(a.poses(), b.poses())
+            np.testing.assert_array_equal(a.ctrl.ff_ok, b.ctrl.ff_ok)
+    assert ever.sum() >= 3, "too few robots ever deflected to test anything"
