@@ -71,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
             write_section("Coordinator (`python -m bench --only coordinator`)", lines)
     if "engines" in only:
         rows = engines.run(a.quick, a.repeats)
+        arows = engines.run_avoidance(a.quick, a.repeats)
         if write:
-            engines.write(rows, a.repeats)
+            engines.write(rows, a.repeats, arows)
     if write:
         print(f"wrote {DOC}")
     return 0

@@ -6,6 +6,10 @@ kept by deviated pursuit behind a leader driving straight, no avoidance,
 contact tracking off in the vector engine (pymunk always detects contacts).
 Prints a table and writes docs/performance.md (section "Engines").
 
+Then the same with collision-cone avoidance: N robots in a column driving through a
+field of discs, against the same run without avoidance (section "Engines with
+avoidance").
+
 Run: ``python -m bench.engines [--quick]``.
 """
 
@@ -18,6 +22,7 @@ import time
 import numpy as np
 
 from formation_lib import FormationGraph, TrackerParams
+from formation_lib.avoidance import AvoidanceParams
 from formation_lib.commands import LawConfig
 from formation_lib.engine import RobotSpec, Setup, Simulation
 
@@ -35,9 +40,21 @@ def setup(n: int) -> Setup:
     return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=1e9)
 
 
-def measure(n: int, engine: str, steps: int, repeats: int) -> tuple[float, float]:
+def field_setup(n: int, avoid: bool) -> Setup:
+    """:func:`setup`'s column driving at 0.5 m/s through two rows of discs 3 m apart
+    (r = 0.5 m, every 5 m), with avoidance or without."""
+    base = setup(n)
+    xs = np.arange(3.0, 3.0 + 5.0 * 20, 5.0)
+    circles = np.array([(x, y, 0.5) for x in xs for y in (-1.5, 1.5)])
+    return Setup(robots=base.robots, graph=base.graph, laws=base.laws, dt=base.dt,
+                 duration=base.duration, circles=circles,
+                 avoidance=AvoidanceParams() if avoid else None)
+
+
+def measure(n: int, engine: str, steps: int, repeats: int, s: Setup | None = None
+            ) -> tuple[float, float]:
     """Median steps/s over `repeats` runs of `steps` steps (after 3 warm-up steps)."""
-    s = setup(n)
+    s = setup(n) if s is None else s
     rates = []
     for _ in range(repeats):
         sim = Simulation(s, engine, record=False, track_contacts=False)
@@ -85,6 +102,19 @@ def run(quick: bool, repeats: int) -> list[tuple[int, str, float, float, float, 
     return rows
 
 
+def run_avoidance(quick: bool, repeats: int) -> list[tuple[int, str, float, float, float]]:
+    """(N, engine, steps/s with avoidance, without, µs per robot-step with)."""
+    rows = []
+    for n in ((10, 30) if quick else (10, 30, 100, 300)):
+        steps = max(10, min(200, int(4e3 / n)))
+        on = measure(n, "vector", steps, repeats, field_setup(n, True))[0]
+        off = measure(n, "vector", steps, repeats, field_setup(n, False))[0]
+        rows.append((n, "vector", on, off, 1e6 / (on * n)))
+        print(f"N={n:>6} vector, avoidance: {on:10.1f} steps/s ({off:.1f} without), "
+              f"{1e6 / (on * n):8.1f} µs/robot-step", flush=True)
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small N only, for a smoke run")
@@ -92,14 +122,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-write", action="store_true", help="do not update docs/performance.md")
     args = ap.parse_args(argv)
     rows = run(args.quick, args.repeats)
+    arows = run_avoidance(args.quick, args.repeats)
     if not args.no_write and not args.quick:
-        write(rows, args.repeats)
+        write(rows, args.repeats, arows)
     return 0
 
 
-def write(rows: list[tuple[int, str, float, float, float, float]], repeats: int) -> None:
+def write(rows: list[tuple[int, str, float, float, float, float]], repeats: int,
+          arows: list[tuple[int, str, float, float, float]]) -> None:
     write_section("Engines (`python -m bench.engines`)", section(rows, repeats))
+    write_section("Engines with avoidance (`python -m bench.engines`)",
+                  avoidance_section(arows, repeats))
     print(f"wrote {DOC}")
+
+
+def avoidance_section(rows: list[tuple[int, str, float, float, float]], repeats: int
+                      ) -> list[str]:
+    return [f"Measured {machine()}; median of {repeats} repeats.",
+            "Scenario: the column above driving at 0.5 m/s between two rows of discs "
+            "(r = 0.5 m, 3 m apart, every 5 m), collision-cone avoidance on (default "
+            "AvoidanceParams: 4 s horizon, a 36-heading ring), against the same run "
+            "without it.", "",
+            *table(["N", "engine", "steps/s with avoidance", "steps/s without",
+                    "× without", "µs / robot-step with"],
+                   [(n, e, on, off, on / off, us) for n, e, on, off, us in rows])]
 
 
 def section(rows: list[tuple[int, str, float, float, float, float]], repeats: int
