@@ -24,7 +24,8 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import ParameterError
 
 __all__ = ["AvoidanceParams", "Neighbours", "collision_cone", "avoid", "safe_speed",
-           "make_neighbours", "obstacle_discs", "clear_commands", "safe_speeds"]
+           "make_neighbours", "obstacle_discs", "clear_commands", "safe_speeds",
+           "pack_neighbours", "Packed"]
 
 Array = NDArray[np.float64]
 
@@ -302,14 +303,18 @@ def safe_speed(pose: ArrayLike, v: float, radius: float, *, obstacles: ArrayLike
 # the neighbours padded to one size, so they give avoid's and safe_speed's bits.
 
 
-def _pack(nbs: Sequence[Neighbours]) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
-    """Centres (M, K, 2), velocities (M, K, 2), radii (M, K) and the mask of real
-    entries (M, K) of ``nbs``, each padded with zeros to the largest K."""
+#: Neighbours of M robots padded to one size K: centres (M, K, 2), velocities (M, K, 2),
+#: radii (M, K) and the mask of real entries (M, K).
+Packed = tuple[Array, Array, Array, NDArray[np.bool_]]
+
+
+def pack_neighbours(nbs: Sequence[Neighbours]) -> Packed:
+    """``nbs`` as :data:`Packed`, each padded with zeros to the largest K."""
     if len(nbs) == 1:  # (the common case of a few robots moving at a time)
         nb = nbs[0]
         return (nb.centres[None], nb.velocities[None], nb.radii[None],
                 np.ones((1, len(nb.radii)), dtype=bool))
-    ks = np.array([len(nb.radii) for nb in nbs])
+    ks = np.array([len(nb.radii) for nb in nbs], dtype=np.intp)
     M, K = len(nbs), int(ks.max()) if len(nbs) else 0
     starts = np.cumsum(ks) - ks
     rows = np.repeat(np.arange(M), ks)
@@ -324,6 +329,12 @@ def _pack(nbs: Sequence[Neighbours]) -> tuple[Array, Array, Array, NDArray[np.bo
     return C, VB, R, valid
 
 
+def _packed(nbs: Sequence[Neighbours] | Packed) -> Packed:
+    if isinstance(nbs, tuple) and len(nbs) == 4 and isinstance(nbs[3], np.ndarray):
+        return nbs
+    return pack_neighbours(nbs)  # type: ignore[arg-type]
+
+
 def _unit(theta: Array) -> Array:
     # math.cos, as one robot's functions take it (numpy's may differ in the last bit).
     th = theta.tolist()
@@ -331,14 +342,16 @@ def _unit(theta: Array) -> Array:
 
 
 def clear_commands(poses: Array, v_cmd: Array, theta_cmd: Array, radius: Array,
-                   nbs: Sequence[Neighbours], params: AvoidanceParams) -> NDArray[np.bool_]:
+                   nbs: Sequence[Neighbours] | Packed, params: AvoidanceParams
+                   ) -> NDArray[np.bool_]:
     """For M robots, whether :func:`avoid` would leave each command ``(v_cmd,
-    theta_cmd)`` as it is (no threat within the horizon); ``nbs[r]`` is robot r's
-    neighbours. Where it is False, call :func:`avoid` for the deflection."""
+    theta_cmd)`` as it is (no threat within the horizon); ``nbs``: robot r's neighbours
+    at r, or all of them :data:`Packed`. Where it is False, call :func:`avoid` for the
+    deflection."""
     M = len(poses)
     if not M:
         return np.ones(0, dtype=bool)
-    C, VB, Rn, valid = _pack(nbs)
+    C, VB, Rn, valid = _packed(nbs)
     R = Rn + radius[:, None] + params.clearance
     d = C - poses[:, None, :2]
     s = np.hypot(d[..., 0], d[..., 1])
@@ -349,14 +362,14 @@ def clear_commands(poses: Array, v_cmd: Array, theta_cmd: Array, radius: Array,
     return np.asarray(~(threat & (v_cmd > 0)))
 
 
-def safe_speeds(poses: Array, v: Array, radius: Array, nbs: Sequence[Neighbours],
+def safe_speeds(poses: Array, v: Array, radius: Array, nbs: Sequence[Neighbours] | Packed,
                 params: AvoidanceParams) -> Array:
-    """:func:`safe_speed` of M robots at once (``nbs[r]``: robot r's neighbours)."""
+    """:func:`safe_speed` of M robots at once (``nbs`` as in :func:`clear_commands`)."""
     M = len(poses)
     out = np.array(v, dtype=float)
     if not M:
         return out
-    C, VB, Rn, valid = _pack(nbs)
+    C, VB, Rn, valid = _packed(nbs)
     R = Rn + radius[:, None] + params.clearance
     d = C - poses[:, None, :2]
     reach = (np.hypot(d[..., 0], d[..., 1]) - R

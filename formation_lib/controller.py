@@ -23,7 +23,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap, wrap1
 from .approach import direct_command, plan_direct, relative_command_printed, slot_point
-from .avoidance import AvoidanceParams, Neighbours, avoid, clear_commands, safe_speeds
+from .avoidance import (
+    AvoidanceParams,
+    Neighbours,
+    Packed,
+    avoid,
+    clear_commands,
+    pack_neighbours,
+    safe_speeds,
+)
 from .commands import Command
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
@@ -347,10 +355,12 @@ class FleetController:
         if self.avoidance is not None and neighbours is not None:
             # The body moves along its current heading while it turns to the
             # command: that motion must be clear too.
-            near, nbs, _ = _with_neighbours(np.flatnonzero((v > 0) & act), neighbours)
-            if len(near):
-                v[near] = safe_speeds(P[near], v[near], self.radius[near], nbs,
-                                      self.avoidance)
+            moving = np.flatnonzero((v > 0) & act)
+            if len(moving):
+                near, nbs, _ = _gather(moving, neighbours)
+                if len(near):
+                    v[near] = safe_speeds(P[near], v[near], self.radius[near], nbs,
+                                          self.avoidance)
         idle = ~act | (law == L_IDLE)
         v[idle] = 0.0
         w[idle] = 0.0
@@ -361,7 +371,10 @@ class FleetController:
         """Collision-cone avoidance of the commands (in place): every moving robot with
         neighbours tested at once, :func:`avoid` only for those under a threat."""
         assert self.avoidance is not None
-        near, nbs, lonely = _with_neighbours(np.flatnonzero((v_cmd > 0) & act), neighbours)
+        moving = np.flatnonzero((v_cmd > 0) & act)
+        if not len(moving):
+            return
+        near, nbs, lonely = _gather(moving, neighbours)
         self.avoided[lonely] = False
         if not len(near):
             return
@@ -373,7 +386,9 @@ class FleetController:
         self.ff_ok[calm[self.avoided[calm]]] = False  # the end of a deflection, a jump too
         self.avoided[calm] = False
         for r in np.flatnonzero(~clear).tolist():
-            i, nb = int(near[r]), nbs[r]
+            i = int(near[r])
+            nb = neighbours[i]
+            assert nb is not None
             v_i, th_i, hit = avoid(P[i], float(vc[r]), float(th_cmd[i]),
                                    float(self.radius[i]), obstacles=nb.centres,
                                    obstacle_radii=nb.radii, obstacle_vel=nb.velocities,
@@ -602,9 +617,14 @@ class FleetController:
             v_cmd[pr], th_cmd[pr] = v, th
 
 
-def _with_neighbours(idx: Index, neighbours: Sequence[Neighbours | None]
-                     ) -> tuple[Index, list[Neighbours], list[int]]:
-    """Those of robots ``idx`` that have neighbours, their neighbours, and the rest."""
+def _gather(idx: Index, neighbours: Sequence[Neighbours | None]
+            ) -> tuple[Index, Packed, list[int]]:
+    """Those of robots ``idx`` that have neighbours, their neighbours packed, and the
+    rest. ``neighbours`` may pack them itself (``gather(idx)``, as the engine's do,
+    without one :class:`Neighbours` per robot)."""
+    gather = getattr(neighbours, "gather", None)
+    if gather is not None:
+        return gather(idx)  # type: ignore[no-any-return]
     keep, nbs, rest = [], [], []
     for i in idx.tolist():
         nb = neighbours[i]
@@ -613,7 +633,7 @@ def _with_neighbours(idx: Index, neighbours: Sequence[Neighbours | None]
             nbs.append(nb)
         else:
             rest.append(i)
-    return np.array(keep, dtype=np.intp), nbs, rest
+    return np.array(keep, dtype=np.intp), pack_neighbours(nbs), rest
 
 
 def _sel(idx: NDArray[np.intp]) -> NDArray[np.intp] | slice:

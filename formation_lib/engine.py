@@ -23,7 +23,7 @@ from typing import Any, overload
 import numpy as np
 from numpy.typing import NDArray
 
-from .avoidance import AvoidanceParams, make_neighbours, obstacle_discs
+from .avoidance import AvoidanceParams, Packed, obstacle_discs
 from .commands import Command, LawConfig
 from .controller import FleetController, Neighbours
 from .director import Changes, Director
@@ -224,20 +224,66 @@ class _PymunkPhysics:
 
 
 class _Near(Sequence[Neighbours | None]):
-    """Each live robot's neighbours at one step, made when the controller first asks:
-    it asks only for robots that move, and a robot that holds its slot would otherwise
-    cost its make_neighbours every step (a third of a 6-robot run that builds a circle
-    one robot at a time)."""
+    """Each live robot's neighbours at one step: the robots and discs within reach,
+    as rows of one table (centres, velocities, radii) for the whole step. The
+    controller gathers them padded for every moving robot at once (:meth:`gather`)
+    and takes one robot's :class:`Neighbours` only for a robot under a threat; no
+    robot that holds its slot costs anything."""
 
     def __init__(self, sim: Simulation, P: Array, idx: NDArray[np.intp], mates: Any,
                  discs: Any) -> None:
-        self._sim, self._P = sim, P
+        n, d = len(P), sim._discs
+        self._n = n
         self._at = {int(i): k for k, i in enumerate(idx)}
         self._idx, self._mates, self._discs = idx, mates, discs
-        self._made: dict[int, Neighbours] = {}
+        self._cache: dict[int, list[int]] = {}  # (asked twice a step: command, then speed)
+        self._P, self._v, self._radii, self._d = P, sim.vel[:, 0], sim.radii, d
+        self._table: tuple[Array, Array, Array] | None = None
+
+    def _rows_table(self) -> tuple[Array, Array, Array]:
+        # The rows, made when first needed: the robots (make_neighbours' velocities:
+        # speed along the heading), the discs (static), and a row of zeros that pads.
+        if self._table is None:
+            P, n, d = self._P, self._n, self._d
+            vel = np.zeros((n + len(d) + 1, 2))
+            vel[:n, 0] = self._v * np.cos(P[:, 2])
+            vel[:n, 1] = self._v * np.sin(P[:, 2])
+            self._table = (np.concatenate((P[:, :2], d[:, :2], np.zeros((1, 2)))), vel,
+                           np.concatenate((self._radii, d[:, 2], np.zeros(1))))
+        return self._table
+
+    def _rows(self, i: int) -> list[int] | None:
+        r = self._cache.get(i)
+        if r is None:
+            k = self._at.get(i)
+            if k is None:
+                return None  # (not alive)
+            idx, n = self._idx, self._n
+            r = self._cache[i] = ([int(idx[j]) for j in self._mates[k] if idx[j] != i]
+                                  + [n + int(j) for j in self._discs[k]])
+        return r
+
+    def gather(self, idx: NDArray[np.intp]
+               ) -> tuple[NDArray[np.intp], Packed, list[int]]:
+        """Robots ``idx`` with neighbours, theirs packed, and those without (see
+        :func:`formation_lib.avoidance.pack_neighbours`)."""
+        near, rows, rest = [], [], []
+        for i in idx.tolist():
+            r = self._rows(i)
+            if r:
+                near.append(i)
+                rows.append(r)
+            else:
+                rest.append(i)
+        xy, vel, rad = self._rows_table()
+        K = max((len(r) for r in rows), default=0)
+        pad = len(rad) - 1
+        J = (np.array([r + [pad] * (K - len(r)) for r in rows], dtype=np.intp) if rows
+             else np.zeros((0, 0), dtype=np.intp))
+        return np.array(near, dtype=np.intp), (xy[J], vel[J], rad[J], J != pad), rest
 
     def __len__(self) -> int:
-        return len(self._P)
+        return self._n
 
     @overload
     def __getitem__(self, i: int) -> Neighbours | None: ...
@@ -252,16 +298,11 @@ class _Near(Sequence[Neighbours | None]):
             i += len(self)
         if not 0 <= i < len(self):
             raise IndexError(i)
-        k = self._at.get(i)
-        if k is None:
-            return None  # (not alive)
-        nb = self._made.get(i)
-        if nb is None:
-            idx, sim = self._idx, self._sim
-            near = [int(idx[j]) for j in self._mates[k] if idx[j] != i]
-            nb = self._made[i] = make_neighbours(self._P[near], sim.vel[near, 0],
-                                                 sim.radii[near], sim._discs[self._discs[k]])
-        return nb
+        r = self._rows(i)
+        if r is None:
+            return None
+        xy, vel, rad = self._rows_table()
+        return Neighbours(xy[r], vel[r], rad[r])
 
 
 class Simulation:

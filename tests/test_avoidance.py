@@ -234,3 +234,34 @@ def test_crossing_without_avoidance_would_collide() -> None:
         t += 0.05
         worst = min(worst, float(np.min(np.hypot(*(obs - P[0, :2]).T) - rad - 0.3)))
     assert worst < 0.0
+
+
+def test_no_neighbours_at_all_packs_empty_and_changes_nothing() -> None:
+    from formation_lib.avoidance import Neighbours, clear_commands, pack_neighbours, safe_speeds
+    from formation_lib.controller import FleetController
+
+    assert [a.shape for a in pack_neighbours([])] == [(0, 0, 2), (0, 0, 2), (0, 0), (0, 0)]
+    empty = Neighbours(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
+    P, v = np.zeros((2, 3)), np.array([1.0, 0.5])
+    prm = AvoidanceParams()
+    assert clear_commands(P, v, np.zeros(2), np.full(2, 0.25), [empty, empty], prm).all()
+    np.testing.assert_array_equal(safe_speeds(P, v, np.full(2, 0.25), [empty, empty], prm), v)
+    # A controller whose moving robots have no one near (as a robot process alone).
+    ctrl = FleetController(2, TRK, 0.05, avoidance=prm)
+    ctrl.set_command(0, _goto((5.0, 0.0, 0.0)), P[0], 0.0)
+    ctrl.set_command(1, _goto((0.0, 5.0, 0.0)), P[1], 0.0)
+    plain = FleetController(2, TRK, 0.05)
+    plain.set_command(0, _goto((5.0, 0.0, 0.0)), P[0], 0.0)
+    plain.set_command(1, _goto((0.0, 5.0, 0.0)), P[1], 0.0)
+    args = (0.0, P, np.zeros((2, 2)), P, np.zeros((2, 2)), np.zeros(2, dtype=bool))
+    v1, w1 = ctrl.step(*args, [empty, None])
+    v0, w0 = plain.step(*args)
+    np.testing.assert_array_equal(v1, v0)
+    np.testing.assert_array_equal(w1, w0)
+    assert v1.max() > 0 and not ctrl.avoided.any()
+
+
+def _goto(target: tuple[float, float, float]) -> Any:
+    from formation_lib.commands import Command
+
+    return Command(law="goto", target=target)

@@ -151,7 +151,9 @@ def test_move_event_is_checked_at_load() -> None:
     assert parse_scenario(ok).setup.events[0].args["keep"] == "direct"
 
 
-def test_neighbours_are_every_live_robot_and_disc_within_reach_made_on_demand() -> None:
+def test_neighbours_are_every_live_robot_and_disc_within_reach_and_pack_as_they_are() -> None:
+    from formation_lib.avoidance import make_neighbours, pack_neighbours
+
     sc = load_scenario(Path(__file__).resolve().parent.parent / "examples"
                        / "obstacle_field_20.toml")
     sim = Simulation(sc.setup, "vector")
@@ -160,7 +162,7 @@ def test_neighbours_are_every_live_robot_and_disc_within_reach_made_on_demand() 
     sim.alive[3] = False  # (as a removal leaves it)
     P = sim.poses() + [30.0, 0.0, 0.0]  # into the field: discs within reach too
     nb = sim._neighbours(P)
-    assert len(nb) == len(P) and nb[3] is None and nb._made == {}
+    assert len(nb) == len(P) and nb[3] is None
     reach = float(sim.ctrl.v_max.max()) * 2 * sc.setup.avoidance.horizon + 2
     for i in range(len(P)):
         if i == 3:
@@ -170,15 +172,30 @@ def test_neighbours_are_every_live_robot_and_disc_within_reach_made_on_demand() 
         discs = [k for k, d in enumerate(sim._discs) if math.dist(P[i, :2], d[:2]) <= reach]
         assert discs, "a robot with no disc near tests nothing here"
         got = nb[i]
-        assert got is not None and got is nb[i]  # made once
+        assert got is not None
+        # What one robot's neighbours are made of, to the bit.
+        like = make_neighbours(P[mates], sim.vel[mates, 0], sim.radii[mates], sim._discs[discs])
+        o = np.lexsort(like.centres.T)
+        np.testing.assert_array_equal(like.velocities[o],
+                                      got.velocities[np.lexsort(got.centres.T)])
         want_c = np.concatenate([P[mates, :2], sim._discs[discs, :2]])
         order = np.lexsort(got.centres.T), np.lexsort(want_c.T)
         assert_allclose(got.centres[order[0]], want_c[order[1]])
         assert_allclose(got.radii[order[0]],
                         np.concatenate([sim.radii[mates], sim._discs[discs, 2]])[order[1]])
-    assert nb[-1] is nb[len(P) - 1] and nb[1:3] == [nb[1], nb[2]]
+    last, some = nb[-1], nb[1:3]
+    assert last is not None and np.array_equal(last.centres, nb[len(P) - 1].centres)
+    assert len(some) == 2 and np.array_equal(some[1].radii, nb[2].radii)
     with pytest.raises(IndexError):
         nb[len(P)]
+    # Gathered for many robots at once: the same rows as each robot's, padded.
+    idx = np.array([0, 3, 5, 7, 19])
+    near, packed, rest = nb.gather(idx)
+    assert near.tolist() == [0, 5, 7, 19] and rest == [3]
+    each = pack_neighbours([nb[i] for i in near])
+    assert all(np.array_equal(a, b) for a, b in zip(packed, each, strict=True))
+    near, packed, rest = nb.gather(np.array([3]))  # no one with neighbours
+    assert len(near) == 0 and packed[0].shape[0] == 0 and rest == [3]
 
 
 def test_avoidance_of_the_whole_fleet_at_once_steers_as_robot_by_robot() -> None:
