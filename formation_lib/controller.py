@@ -316,7 +316,9 @@ class FleetController:
         leader_ok : (N,) bool
             The leader's state is present and fresh.
         neighbours : sequence of Neighbours or None, optional
-            Per robot, what its collision cone considers (if avoidance is on).
+            Per robot, what its collision cone considers (if avoidance is on). A
+            sequence with a ``gather(idx)`` method (the engines') hands over the
+            neighbours of many robots at once, packed (see ``_gather``).
         active : (N,) bool, optional
             Robots to compute (others get ``v = omega = 0``).
         """
