@@ -15,8 +15,9 @@ meeting head-on pass each other on the right.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,7 +26,7 @@ from .errors import ParameterError
 
 __all__ = ["AvoidanceParams", "Neighbours", "collision_cone", "avoid", "safe_speed",
            "make_neighbours", "obstacle_discs", "clear_commands", "safe_speeds",
-           "pack_neighbours", "Packed"]
+           "pack_neighbours", "Packed", "NeighbourTable"]
 
 Array = NDArray[np.float64]
 
@@ -327,6 +328,80 @@ def pack_neighbours(nbs: Sequence[Neighbours]) -> Packed:
         R[rows, cols] = np.concatenate([nb.radii for nb in nbs])
         valid[rows, cols] = True
     return C, VB, R, valid
+
+
+class NeighbourTable(Sequence[Neighbours | None]):
+    """The neighbours of ``n`` robots at one step, as rows of one table.
+
+    ``table()`` gives the table: centres (T, 2), velocities (T, 2) and radii (T,) of
+    everything any robot may see (robots, discs). ``rows(i)`` gives the rows robot
+    ``i`` sees, in its order (None: nothing known, as for a robot not alive). Both are
+    called when first needed, and once. The controller gathers many robots'
+    neighbours at once, padded (:meth:`gather`), and takes one robot's
+    :class:`Neighbours` (``table[i]``) only for a robot under a threat: a robot that
+    does not move costs nothing.
+    """
+
+    def __init__(self, n: int, table: Callable[[], tuple[Array, Array, Array]],
+                 rows: Callable[[int], list[int] | None]) -> None:
+        self._n, self._make, self._rows_of = n, table, rows
+        self._table: tuple[Array, Array, Array] | None = None
+        self._rows: dict[int, list[int] | None] = {}  # (asked twice a step: command, speed)
+
+    def _tab(self) -> tuple[Array, Array, Array]:
+        if self._table is None:
+            xy, vel, rad = self._make()
+            # A row of zeros at the end, to pad with.
+            self._table = (np.concatenate((xy, np.zeros((1, 2)))),
+                           np.concatenate((vel, np.zeros((1, 2)))),
+                           np.concatenate((rad, np.zeros(1))))
+        return self._table
+
+    def rows(self, i: int) -> list[int] | None:
+        """The table rows robot ``i`` sees (None: nothing known)."""
+        if i not in self._rows:
+            self._rows[i] = self._rows_of(i)
+        return self._rows[i]
+
+    def gather(self, idx: NDArray[np.intp]) -> tuple[NDArray[np.intp], Packed, list[int]]:
+        """Robots ``idx`` that see something, their neighbours :data:`Packed` (padded
+        with zeros, as :func:`pack_neighbours`), and the rest."""
+        near, rows, rest = [], [], []
+        for i in idx.tolist():
+            r = self.rows(i)
+            if r:
+                near.append(i)
+                rows.append(r)
+            else:
+                rest.append(i)
+        xy, vel, rad = self._tab()
+        K = max((len(r) for r in rows), default=0)
+        pad = len(rad) - 1
+        J = (np.array([r + [pad] * (K - len(r)) for r in rows], dtype=np.intp) if rows
+             else np.zeros((0, 0), dtype=np.intp))
+        return np.array(near, dtype=np.intp), (xy[J], vel[J], rad[J], J != pad), rest
+
+    def __len__(self) -> int:
+        return self._n
+
+    @overload
+    def __getitem__(self, i: int) -> Neighbours | None: ...
+    @overload
+    def __getitem__(self, i: slice) -> Sequence[Neighbours | None]: ...
+
+    def __getitem__(self, i: int | slice) -> Neighbours | None | Sequence[Neighbours | None]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = int(i)
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        r = self.rows(i)
+        if r is None:
+            return None
+        xy, vel, rad = self._tab()
+        return Neighbours(xy[r], vel[r], rad[r])
 
 
 def _packed(nbs: Sequence[Neighbours] | Packed) -> Packed:

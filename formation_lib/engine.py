@@ -16,16 +16,16 @@ given the chord velocity of the exact arc, so both land on the same point).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, overload
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .avoidance import AvoidanceParams, Packed, obstacle_discs
+from .avoidance import AvoidanceParams, NeighbourTable, obstacle_discs
 from .commands import Command, LawConfig
-from .controller import FleetController, Neighbours
+from .controller import FleetController
 from .director import Changes, Director
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
@@ -223,88 +223,6 @@ class _PymunkPhysics:
         return self.world.contact_pairs
 
 
-class _Near(Sequence[Neighbours | None]):
-    """Each live robot's neighbours at one step: the robots and discs within reach,
-    as rows of one table (centres, velocities, radii) for the whole step. The
-    controller gathers them padded for every moving robot at once (:meth:`gather`)
-    and takes one robot's :class:`Neighbours` only for a robot under a threat; no
-    robot that holds its slot costs anything."""
-
-    def __init__(self, sim: Simulation, P: Array, idx: NDArray[np.intp], mates: Any,
-                 discs: Any) -> None:
-        n, d = len(P), sim._discs
-        self._n = n
-        self._at = {int(i): k for k, i in enumerate(idx)}
-        self._idx, self._mates, self._discs = idx, mates, discs
-        self._cache: dict[int, list[int]] = {}  # (asked twice a step: command, then speed)
-        self._P, self._v, self._radii, self._d = P, sim.vel[:, 0], sim.radii, d
-        self._table: tuple[Array, Array, Array] | None = None
-
-    def _rows_table(self) -> tuple[Array, Array, Array]:
-        # The rows, made when first needed: the robots (make_neighbours' velocities:
-        # speed along the heading), the discs (static), and a row of zeros that pads.
-        if self._table is None:
-            P, n, d = self._P, self._n, self._d
-            vel = np.zeros((n + len(d) + 1, 2))
-            vel[:n, 0] = self._v * np.cos(P[:, 2])
-            vel[:n, 1] = self._v * np.sin(P[:, 2])
-            self._table = (np.concatenate((P[:, :2], d[:, :2], np.zeros((1, 2)))), vel,
-                           np.concatenate((self._radii, d[:, 2], np.zeros(1))))
-        return self._table
-
-    def _rows(self, i: int) -> list[int] | None:
-        r = self._cache.get(i)
-        if r is None:
-            k = self._at.get(i)
-            if k is None:
-                return None  # (not alive)
-            idx, n = self._idx, self._n
-            r = self._cache[i] = ([int(idx[j]) for j in self._mates[k] if idx[j] != i]
-                                  + [n + int(j) for j in self._discs[k]])
-        return r
-
-    def gather(self, idx: NDArray[np.intp]
-               ) -> tuple[NDArray[np.intp], Packed, list[int]]:
-        """Robots ``idx`` with neighbours, theirs packed, and those without (see
-        :func:`formation_lib.avoidance.pack_neighbours`)."""
-        near, rows, rest = [], [], []
-        for i in idx.tolist():
-            r = self._rows(i)
-            if r:
-                near.append(i)
-                rows.append(r)
-            else:
-                rest.append(i)
-        xy, vel, rad = self._rows_table()
-        K = max((len(r) for r in rows), default=0)
-        pad = len(rad) - 1
-        J = (np.array([r + [pad] * (K - len(r)) for r in rows], dtype=np.intp) if rows
-             else np.zeros((0, 0), dtype=np.intp))
-        return np.array(near, dtype=np.intp), (xy[J], vel[J], rad[J], J != pad), rest
-
-    def __len__(self) -> int:
-        return self._n
-
-    @overload
-    def __getitem__(self, i: int) -> Neighbours | None: ...
-    @overload
-    def __getitem__(self, i: slice) -> Sequence[Neighbours | None]: ...
-
-    def __getitem__(self, i: int | slice) -> Neighbours | None | Sequence[Neighbours | None]:
-        if isinstance(i, slice):
-            return [self[j] for j in range(*i.indices(len(self)))]
-        i = int(i)
-        if i < 0:
-            i += len(self)
-        if not 0 <= i < len(self):
-            raise IndexError(i)
-        r = self._rows(i)
-        if r is None:
-            return None
-        xy, vel, rad = self._rows_table()
-        return Neighbours(xy[r], vel[r], rad[r])
-
-
 class Simulation:
     """One run of a :class:`Setup` on an engine.
 
@@ -406,18 +324,35 @@ class Simulation:
         self.vel = np.vstack([self.vel, np.zeros((1, 2))])
         self.radii = np.append(self.radii, spec.radius)
 
-    def _neighbours(self, P: Array) -> _Near:
+    def _neighbours(self, P: Array) -> NeighbourTable:
         from scipy.spatial import cKDTree
 
         idx = np.flatnonzero(self.alive)
         reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
-        if not len(idx):
-            return _Near(self, P, idx, [], [])
+        n, d = len(P), self._discs
+        at = {int(i): k for k, i in enumerate(idx)}
         # One query for every robot (a query each cost more than the cone tests)
-        mates = cKDTree(P[idx, :2]).query_ball_point(P[idx, :2], reach)
-        discs = (cKDTree(self._discs[:, :2]).query_ball_point(P[idx, :2], reach)
-                 if len(self._discs) else [[]] * len(idx))
-        return _Near(self, P, idx, mates, discs)
+        mates = cKDTree(P[idx, :2]).query_ball_point(P[idx, :2], reach) if len(idx) else []
+        discs = (cKDTree(d[:, :2]).query_ball_point(P[idx, :2], reach)
+                 if len(d) and len(idx) else [[]] * len(idx))
+        v = self.vel[:, 0]
+
+        def table() -> tuple[Array, Array, Array]:
+            # The robots (speed along the heading, as make_neighbours has it), the discs.
+            vel = np.zeros((n + len(d), 2))
+            vel[:n, 0] = v * np.cos(P[:, 2])
+            vel[:n, 1] = v * np.sin(P[:, 2])
+            return (np.concatenate((P[:, :2], d[:, :2])), vel,
+                    np.concatenate((self.radii, d[:, 2])))
+
+        def rows(i: int) -> list[int] | None:
+            k = at.get(i)
+            if k is None:
+                return None  # (not alive)
+            return ([int(idx[j]) for j in mates[k] if idx[j] != i]
+                    + [n + int(j) for j in discs[k]])
+
+        return NeighbourTable(n, table, rows)
 
     def _leaders(self) -> NDArray[np.int64]:
         # Leader index of every robot (-1: none), rebuilt only when commands change.

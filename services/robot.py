@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from formation_lib.avoidance import AvoidanceParams, make_neighbours, obstacle_discs
+from formation_lib.avoidance import AvoidanceParams, NeighbourTable, obstacle_discs
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
@@ -458,30 +458,46 @@ class Host:
             ok[m.k] = True
         return LP, LV, ok
 
-    def _neighbours(self, P: np.ndarray) -> list[Any]:
+    def _neighbours(self, P: np.ndarray) -> NeighbourTable:
         """What each hosted robot's collision cone considers: the robots outside (their
-        latest poses, also ghosts in our space so that contacts count) and the other
-        hosted robots, within reach, and the static discs."""
+        latest poses, also ghosts in our space so that contacts count; taken to be of
+        the robot's own radius) and the other hosted robots, within reach, and the
+        static discs; as rows of one table (:class:`NeighbourTable`)."""
         others = [m for m in self.others.values() if m["mode"] != "lost"]
         self.world.set_ghosts({f"ghost-{m['id']}": (m["x"], m["y"], m["theta"],
                                                     self.members[0].spec.radius)
                                for m in others})
         assert self.avoidance is not None
+        horizon, discs = self.avoidance.horizon, self.discs
         modes = self.ctrl.modes
+        radius, v_max, v = self.ctrl.radius, self.ctrl.v_max, self.vel[:, 0]
         Q = np.array([[m["x"], m["y"], m["theta"]] for m in others]).reshape(-1, 3)
-        qv = np.array([m["v"] for m in others])
-        out = []
-        for me in self.members:
-            mates = [j for j in range(len(P)) if j != me.k and modes[j] != "lost"]
-            Qi = np.concatenate((Q, P[mates]))  # (np.r_: ~20 us each, per robot and step)
-            vi = np.concatenate((qv, self.vel[mates, 0]))
-            ri = np.concatenate((np.full(len(Q), self.ctrl.radius[me.k]),
-                                 self.ctrl.radius[mates]))
-            reach = float(self.ctrl.v_max[me.k]) * 2 * self.avoidance.horizon + 2
-            near = np.hypot(*(Qi[:, :2] - P[me.k, :2]).T) <= reach
-            dnear = np.hypot(*(self.discs[:, :2] - P[me.k, :2]).T) <= reach
-            out.append(make_neighbours(Qi[near], vi[near], ri[near], self.discs[dnear]))
-        return out
+        qv = np.array([m["v"] for m in others], dtype=float)
+        n, nq = len(P), len(Q)
+        # The outside robots once for each radius among ours (usually one).
+        sizes = sorted(set(radius.tolist()))
+        block = {r: b * nq for b, r in enumerate(sizes)}
+        at_p, at_d = len(sizes) * nq, len(sizes) * nq + n
+        dq = np.hypot(Q[None, :, 0] - P[:, None, 0], Q[None, :, 1] - P[:, None, 1])
+        dp = np.hypot(P[None, :, 0] - P[:, None, 0], P[None, :, 1] - P[:, None, 1])
+        dd = np.hypot(discs[None, :, 0] - P[:, None, 0], discs[None, :, 1] - P[:, None, 1])
+
+        def table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            vq = np.stack([qv * np.cos(Q[:, 2]), qv * np.sin(Q[:, 2])], axis=-1)
+            vp = np.stack([v * np.cos(P[:, 2]), v * np.sin(P[:, 2])], axis=-1)
+            return (np.concatenate([Q[:, :2]] * len(sizes) + [P[:, :2], discs[:, :2]]),
+                    np.concatenate([vq] * len(sizes) + [vp, np.zeros((len(discs), 2))]),
+                    np.concatenate([np.full(nq, r) for r in sizes] + [radius, discs[:, 2]]))
+
+        def rows(k: int) -> list[int]:
+            reach = float(v_max[k]) * 2 * horizon + 2
+            b = block[float(radius[k])]
+            return ([b + int(q) for q in np.flatnonzero(dq[k] <= reach)]
+                    + [at_p + j for j in range(n)
+                       if j != k and modes[j] != "lost" and dp[k, j] <= reach]
+                    + [at_d + int(d) for d in np.flatnonzero(dd[k] <= reach)])
+
+        return NeighbourTable(n, table, rows)
 
     def _advance(self, t: float, P: np.ndarray, LP: np.ndarray, LV: np.ndarray,
                  ok: np.ndarray) -> None:
