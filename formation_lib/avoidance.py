@@ -26,7 +26,7 @@ from .errors import ParameterError
 
 __all__ = ["AvoidanceParams", "Neighbours", "collision_cone", "avoid", "safe_speed",
            "make_neighbours", "obstacle_discs", "clear_commands", "safe_speeds",
-           "pack_neighbours", "Packed", "NeighbourTable"]
+           "pack_neighbours", "Packed", "NeighbourTable", "heading_velocities"]
 
 Array = NDArray[np.float64]
 
@@ -40,6 +40,15 @@ class Neighbours:
     radii: Array
 
 
+def heading_velocities(poses: Array, speeds: Array) -> Array:
+    """(K, 2) velocities of unicycles at ``poses`` (K, 3) moving at forward ``speeds``
+    (K,) along their headings: what another robot's cone takes them to do."""
+    vel = np.empty((len(poses), 2))
+    vel[:, 0] = speeds * np.cos(poses[:, 2])
+    vel[:, 1] = speeds * np.sin(poses[:, 2])
+    return vel
+
+
 def make_neighbours(poses: ArrayLike, speeds: ArrayLike, radii: ArrayLike,
                     discs: ArrayLike) -> Neighbours:
     """Neighbours from other robots (poses (K, 3), forward speeds (K,), radii (K,)) and
@@ -48,9 +57,7 @@ def make_neighbours(poses: ArrayLike, speeds: ArrayLike, radii: ArrayLike,
     v = np.asarray(speeds, dtype=float).reshape(-1)
     d = np.asarray(discs, dtype=float).reshape(-1, 3)
     # (np.r_ and np.column_stack cost ~20 us each here, per robot and step)
-    vel = np.zeros((len(P) + len(d), 2))
-    vel[:len(P), 0] = v * np.cos(P[:, 2])
-    vel[:len(P), 1] = v * np.sin(P[:, 2])
+    vel = np.concatenate((heading_velocities(P, v), np.zeros((len(d), 2))))
     return Neighbours(np.concatenate((P[:, :2], d[:, :2])), vel,
                       np.concatenate((np.asarray(radii, dtype=float).reshape(-1), d[:, 2])))
 
@@ -404,52 +411,49 @@ class NeighbourTable(Sequence[Neighbours | None]):
         return Neighbours(xy[r], vel[r], rad[r])
 
 
-def _packed(nbs: Sequence[Neighbours] | Packed) -> Packed:
-    if isinstance(nbs, tuple) and len(nbs) == 4 and isinstance(nbs[3], np.ndarray):
-        return nbs
-    return pack_neighbours(nbs)  # type: ignore[arg-type]
-
-
 def _unit(theta: Array) -> Array:
     # math.cos, as one robot's functions take it (numpy's may differ in the last bit).
     th = theta.tolist()
     return np.array([[math.cos(a) for a in th], [math.sin(a) for a in th]]).T.reshape(-1, 2)
 
 
-def clear_commands(poses: Array, v_cmd: Array, theta_cmd: Array, radius: Array,
-                   nbs: Sequence[Neighbours] | Packed, params: AvoidanceParams
-                   ) -> NDArray[np.bool_]:
-    """For M robots, whether :func:`avoid` would leave each command ``(v_cmd,
-    theta_cmd)`` as it is (no threat within the horizon); ``nbs``: robot r's neighbours
-    at r, or all of them :data:`Packed`. Where it is False, call :func:`avoid` for the
-    deflection."""
-    M = len(poses)
-    if not M:
-        return np.ones(0, dtype=bool)
-    C, VB, Rn, valid = _packed(nbs)
-    R = Rn + radius[:, None] + params.clearance
+def _within_reach(poses: Array, v: Array, radius: Array, nbs: Packed, clearance: float,
+                  horizon: float) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
+    """Offsets to the neighbours (M, K, 2), their velocities, the combined radii
+    (M, K), and which could be reached within ``horizon`` (the range closes at most at
+    ``v + |vb|``; padding never), as avoid and safe_speed work them out."""
+    C, VB, Rn, valid = nbs
+    R = Rn + radius[:, None] + clearance
     d = C - poses[:, None, :2]
-    s = np.hypot(d[..., 0], d[..., 1])
-    reach = (s - R <= (v_cmd[:, None] + np.hypot(VB[..., 0], VB[..., 1])) * params.horizon)
+    reach = (np.hypot(d[..., 0], d[..., 1]) - R
+             <= (v[:, None] + np.hypot(VB[..., 0], VB[..., 1])) * horizon)
     reach &= valid
+    return d, VB, R, reach
+
+
+def clear_commands(poses: Array, v_cmd: Array, theta_cmd: Array, radius: Array,
+                   nbs: Packed, params: AvoidanceParams) -> NDArray[np.bool_]:
+    """For M robots, whether :func:`avoid` would leave each command ``(v_cmd,
+    theta_cmd)`` as it is (no threat within the horizon); ``nbs``: their neighbours,
+    :data:`Packed` (:func:`pack_neighbours`). Where it is False, call :func:`avoid` for
+    the deflection."""
+    if not len(poses):
+        return np.ones(0, dtype=bool)
+    d, VB, R, reach = _within_reach(poses, v_cmd, radius, nbs, params.clearance,
+                                    params.horizon)
     want = v_cmd[:, None] * _unit(theta_cmd)
     threat = _threat(d, VB, R, want[:, None, :], params.horizon, reach)[:, 0]
     return np.asarray(~(threat & (v_cmd > 0)))
 
 
-def safe_speeds(poses: Array, v: Array, radius: Array, nbs: Sequence[Neighbours] | Packed,
+def safe_speeds(poses: Array, v: Array, radius: Array, nbs: Packed,
                 params: AvoidanceParams) -> Array:
     """:func:`safe_speed` of M robots at once (``nbs`` as in :func:`clear_commands`)."""
-    M = len(poses)
     out = np.array(v, dtype=float)
-    if not M:
+    if not len(poses):
         return out
-    C, VB, Rn, valid = _packed(nbs)
-    R = Rn + radius[:, None] + params.clearance
-    d = C - poses[:, None, :2]
-    reach = (np.hypot(d[..., 0], d[..., 1]) - R
-             <= (out[:, None] + np.hypot(VB[..., 0], VB[..., 1])) * params.brake_horizon)
-    reach &= valid
+    d, VB, R, reach = _within_reach(poses, out, radius, nbs, params.clearance,
+                                    params.brake_horizon)
     go = np.flatnonzero(reach.any(axis=1) & (out > 0))
     if not len(go):
         return out

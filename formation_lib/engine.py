@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .avoidance import AvoidanceParams, NeighbourTable, obstacle_discs
+from .avoidance import AvoidanceParams, NeighbourTable, heading_velocities, obstacle_discs
 from .commands import Command, LawConfig
 from .controller import FleetController
 from .director import Changes, Director
@@ -338,11 +338,9 @@ class Simulation:
         v = self.vel[:, 0]
 
         def table() -> tuple[Array, Array, Array]:
-            # The robots (speed along the heading, as make_neighbours has it), the discs.
-            vel = np.zeros((n + len(d), 2))
-            vel[:n, 0] = v * np.cos(P[:, 2])
-            vel[:n, 1] = v * np.sin(P[:, 2])
-            return (np.concatenate((P[:, :2], d[:, :2])), vel,
+            # The robots (moving along their headings), the discs (static).
+            return (np.concatenate((P[:, :2], d[:, :2])),
+                    np.concatenate((heading_velocities(P, v), np.zeros((len(d), 2)))),
                     np.concatenate((self.radii, d[:, 2])))
 
         def rows(i: int) -> list[int] | None:

@@ -34,7 +34,12 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from formation_lib.avoidance import AvoidanceParams, NeighbourTable, obstacle_discs
+from formation_lib.avoidance import (
+    AvoidanceParams,
+    NeighbourTable,
+    heading_velocities,
+    obstacle_discs,
+)
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
@@ -483,8 +488,7 @@ class Host:
         dd = np.hypot(discs[None, :, 0] - P[:, None, 0], discs[None, :, 1] - P[:, None, 1])
 
         def table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            vq = np.stack([qv * np.cos(Q[:, 2]), qv * np.sin(Q[:, 2])], axis=-1)
-            vp = np.stack([v * np.cos(P[:, 2]), v * np.sin(P[:, 2])], axis=-1)
+            vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
             return (np.concatenate([Q[:, :2]] * len(sizes) + [P[:, :2], discs[:, :2]]),
                     np.concatenate([vq] * len(sizes) + [vp, np.zeros((len(discs), 2))]),
                     np.concatenate([np.full(nq, r) for r in sizes] + [radius, discs[:, 2]]))

@@ -84,7 +84,13 @@ neigh = st.lists(st.tuples(coords, coords, st.floats(0.05, 1.5), coords, coords)
        horizon=st.floats(0.5, 6.0), brake=st.floats(0.2, 2.0))
 def test_many_robots_at_once_decide_as_each_alone(robots: list[Any], horizon: float,
                                                  brake: float) -> None:
-    from formation_lib.avoidance import Neighbours, clear_commands, safe_speed, safe_speeds
+    from formation_lib.avoidance import (
+        Neighbours,
+        clear_commands,
+        pack_neighbours,
+        safe_speed,
+        safe_speeds,
+    )
 
     prm = AvoidanceParams(horizon=horizon, brake_horizon=brake)
     P = np.array([r[0] for r in robots])
@@ -93,8 +99,9 @@ def test_many_robots_at_once_decide_as_each_alone(robots: list[Any], horizon: fl
     rad = np.array([r[3] for r in robots])
     nbs = [Neighbours(np.array(n).reshape(-1, 5)[:, :2], np.array(n).reshape(-1, 5)[:, 3:5] / 4,
                       np.array(n).reshape(-1, 5)[:, 2]) for *_, n in robots]
-    clear = clear_commands(P, v, th, rad, nbs, prm)
-    speeds = safe_speeds(P, v, rad, nbs, prm)
+    packed = pack_neighbours(nbs)
+    clear = clear_commands(P, v, th, rad, packed, prm)
+    speeds = safe_speeds(P, v, rad, packed, prm)
     for i, nb in enumerate(nbs):
         kw = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
               "obstacle_vel": nb.velocities, "params": prm}
@@ -107,7 +114,13 @@ def test_many_robots_at_once_decide_as_each_alone(robots: list[Any], horizon: fl
 def test_a_crowd_at_once_decides_as_each_alone(horizon: float, brake: float) -> None:
     # Many random robots, so that the rare branches come up: threats just inside the
     # horizon, the half and the quarter speed.
-    from formation_lib.avoidance import Neighbours, clear_commands, safe_speed, safe_speeds
+    from formation_lib.avoidance import (
+        Neighbours,
+        clear_commands,
+        pack_neighbours,
+        safe_speed,
+        safe_speeds,
+    )
 
     rng = np.random.default_rng(7)
     M = 1500
@@ -117,8 +130,9 @@ def test_a_crowd_at_once_decides_as_each_alone(horizon: float, brake: float) -> 
     nbs = [Neighbours(rng.uniform(-6, 6, (k, 2)), rng.uniform(-1, 1, (k, 2)),
                       rng.uniform(0.05, 1.5, k)) for k in rng.integers(0, 9, M)]
     prm = AvoidanceParams(horizon=horizon, brake_horizon=brake)
-    clear = clear_commands(P, v, th, rad, nbs, prm)
-    speeds = safe_speeds(P, v, rad, nbs, prm)
+    packed = pack_neighbours(nbs)
+    clear = clear_commands(P, v, th, rad, packed, prm)
+    speeds = safe_speeds(P, v, rad, packed, prm)
     hits, slow = [], []
     for i, nb in enumerate(nbs):
         kw = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
@@ -244,8 +258,9 @@ def test_no_neighbours_at_all_packs_empty_and_changes_nothing() -> None:
     empty = Neighbours(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
     P, v = np.zeros((2, 3)), np.array([1.0, 0.5])
     prm = AvoidanceParams()
-    assert clear_commands(P, v, np.zeros(2), np.full(2, 0.25), [empty, empty], prm).all()
-    np.testing.assert_array_equal(safe_speeds(P, v, np.full(2, 0.25), [empty, empty], prm), v)
+    both = pack_neighbours([empty, empty])
+    assert clear_commands(P, v, np.zeros(2), np.full(2, 0.25), both, prm).all()
+    np.testing.assert_array_equal(safe_speeds(P, v, np.full(2, 0.25), both, prm), v)
     # A controller whose moving robots have no one near (as a robot process alone).
     ctrl = FleetController(2, TRK, 0.05, avoidance=prm)
     ctrl.set_command(0, _goto((5.0, 0.0, 0.0)), P[0], 0.0)
