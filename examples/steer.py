@@ -109,6 +109,11 @@ def main(config: zenoh.Config, fleet: str, *, shape: str = "column", spacing: fl
             pass
 
     out: list[Settled] = []
+
+    def settled(change: str, version: int) -> Settled:
+        return wait_settled(tel, change, version, tol_range=tol_range, tol_angle=tol_angle,
+                            timeout=timeout)
+
     with zenoh.open(config) as session:
         sub = session.declare_subscriber(keys.telemetry(fleet), on_telemetry)
         try:
@@ -118,8 +123,7 @@ def main(config: zenoh.Config, fleet: str, *, shape: str = "column", spacing: fl
                 ask(session, fleet, "sim", {"action": "start"})
 
             g = ask(session, fleet, "shape", {"shape": shape, "spacing": spacing})
-            out.append(wait_settled(tel, f"shape {shape}", g["version"], tol_range=tol_range,
-                                    tol_angle=tol_angle, timeout=timeout))
+            out.append(settled(f"shape {shape}", g["version"]))
 
             # The last robot that has a leader, and where it sits: its column of A, D, Γ.
             ids, A = g["ids"], g["A"]
@@ -130,16 +134,13 @@ def main(config: zenoh.Config, fleet: str, *, shape: str = "column", spacing: fl
             # Split off with a motion of its own (without one it would go on like the
             # leader): it stops while the others drive on.
             g = ask(session, fleet, "split", {"at": robot, "motion": {"motion": "stationary"}})
-            split = wait_settled(tel, f"split {robot}", g["version"], tol_range=tol_range,
-                                 tol_angle=tol_angle, timeout=timeout)
+            split = settled(f"split {robot}", g["version"])
             out.append(split)
             if split.t_change is not None:
                 wait_until_t(tel, split.t_change + hold, timeout)
             g = ask(session, fleet, "rejoin", {"sub_leader": robot, "leader": leader,
                                                "range": rng, "angle": ang})
-            out.append(wait_settled(tel, f"rejoin {robot} {leader}", g["version"],
-                                    tol_range=tol_range, tol_angle=tol_angle,
-                                    timeout=timeout))
+            out.append(settled(f"rejoin {robot} {leader}", g["version"]))
         finally:
             sub.undeclare()
     for s in out:
