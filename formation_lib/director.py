@@ -186,7 +186,8 @@ class Director:
             new = g.split(a["at"])
             heading = pose_of(a["at"])[2]
             # Without a motion of its own the new root goes on as the formation did.
-            motion = (a["at"], _motion_arg("split", a["motion"]) if a.get("motion") else
+            motion = (a["at"], _motion_arg("split", a["motion"])
+                      if a.get("motion") is not None else
                       {**dict(self.laws.motion), "heading": float(heading)})
         elif kind == "rejoin":
             new = g.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))

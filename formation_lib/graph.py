@@ -500,6 +500,9 @@ class FormationGraph:
         if order is None:
             first = self.roots[0]
             order = [first] + [r for r in self.order() if r != first]
+        if not isinstance(order, (list, tuple)) or not all(isinstance(r, str) for r in order):
+            raise FormationError("reshape order must list every robot once",
+                                 [f"order must be a list of robot ids, got {order!r:.200}"])
         order = list(order)
         if sorted(order) != sorted(self._ids):
             raise FormationError("reshape order must list every robot once",

@@ -261,7 +261,9 @@ def test_split_takes_a_motion_of_its_own_and_refuses_bad_ones_changing_nothing()
     sc = load_scenario("examples/ex3_mobile_line_dp.toml")
     d, pose = Director(sc.setup), _poses(sc.setup)
     before, cmds, motions = d.graph, dict(d.commands), dict(d.motions)
-    for motion, why in (("fast", "motion must be a map"),
+    # A falsy motion that is not None is no less wrong than "fast".
+    for motion, why in (("fast", "motion must be a map"), (False, "motion must be a map"),
+                        (0, "motion must be a map"), ("", "motion must be a map"),
                         ({"motion": "warp"}, "params.motion must be one of"),
                         ({"motion": "straight", "speed": -3.0}, "params.speed must be >= 0"),
                         ({"motion": "straight", "speed": "x"},

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from typing import Any
 
 import msgpack
 import numpy as np
@@ -229,6 +230,17 @@ def test_every_transformation_yields_a_valid_graph(g: FormationGraph,
         assert g.to_dict() == before  # a rejected change changes nothing
         return
     _check_new(g, new, before)
+
+
+@pytest.mark.parametrize("order", [False, 3.5, "r1r2r3", ["r1", "r2", {"r": 3}],
+                                   ["r1", "r2", ["r3"]], ["r1", "r2"], ["r1", "r2", "r2"]])
+def test_reshape_to_refuses_an_order_that_is_not_every_robot_once(order: Any) -> None:
+    g = FormationGraph.from_shape(["r1", "r2", "r3"], "line", spacing=2.0)
+    before = g.to_dict()
+    with pytest.raises(FormationError, match="reshape order must list every robot once"):
+        g.reshape_to("column", order=order)
+    assert g.to_dict() == before
+    assert g.reshape_to("column", order=("r3", "r1", "r2")).roots == ("r3",)
 
 
 @settings(max_examples=100)
