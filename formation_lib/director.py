@@ -168,7 +168,10 @@ class Director:
         if kind == "reshape":
             new = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
                    else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
-            shape = dict(args) if "shape" in args else None
+            # Kept for robots that join later, without the order: that was who went where
+            # this once; a newcomer takes the shape's next slot.
+            shape = ({k: v for k, v in args.items() if k != "order"} if "shape" in args
+                     else None)
         elif kind == "attach":
             rids = a["ids"] if "ids" in a else [a["id"]]
             if not isinstance(rids, (list, tuple)):

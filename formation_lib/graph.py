@@ -269,7 +269,7 @@ class FormationGraph:
                                  data["Gamma"] if "Gamma" in data else data["G"], version)
 
     @classmethod
-    def from_shape(cls, ids: Sequence[str], shape: str, *, spacing: float = 1.0,
+    def from_shape(cls, ids: Sequence[str], shape: str, /, *, spacing: float = 1.0,
                    architecture: str = "global", version: int = 0,
                    **options: Any) -> FormationGraph:
         """A named shape (see :mod:`formation_lib.shapes`) over ``ids``; ``ids[0]`` leads."""
@@ -489,7 +489,7 @@ class FormationGraph:
             raise FormationError("invalid reshape", problems)
         return FormationGraph.from_matrices(ids, A, d, g, self._version + 1)
 
-    def reshape_to(self, shape: str, *, spacing: float = 1.0, architecture: str | None = None,
+    def reshape_to(self, shape: str, /, *, spacing: float = 1.0, architecture: str | None = None,
                    order: Sequence[str] | None = None, **options: Any) -> FormationGraph:
         """The same robots in a named shape; ``order[0]`` (default: the first root) leads.
 
@@ -508,7 +508,8 @@ class FormationGraph:
             raise FormationError("reshape order must list every robot once",
                                  [f"got {order}, robots are {list(self._ids)}"])
         spec = make_shape(shape, len(order), spacing=spacing,
-                          architecture=architecture or self.architecture, **options)
+                          architecture=(self.architecture if architecture is None
+                                        else architecture), **options)
         return self._changed(self._ids, spec.edges(order))
 
     def split(self, at: str) -> FormationGraph:

@@ -467,7 +467,12 @@ def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
     arch = rd.choice(form, "architecture", ("formation",), ("global", "local"), "global")
     spacing = rd.num(form, "spacing", ("formation",), 1.0, positive=True) or 1.0
     orient = rd.num(form, "orientation", ("formation",), 0.0, angle=True) or 0.0
-    options = dict(form.get("options", {}))
+    options = form.get("options", {})
+    if not isinstance(options, Mapping):
+        rd.bad(("formation", "options"), "must be a table of the shape's options "
+                                         f"(span, sides, angle, cols), got {options!r:.64}")
+        options = {}
+    options = dict(options)
     for k in ("angle", "span"):
         if k in options and isinstance(options[k], (int, float)):
             options[k] = float(options[k]) * rd.k

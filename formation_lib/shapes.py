@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from .angles import wrap
 from .errors import FormationError
 
-__all__ = ["SHAPES", "ShapeSpec", "make_shape", "shape_offsets"]
+__all__ = ["MAX_COUNT", "SHAPES", "SHAPE_OPTIONS", "ShapeSpec", "make_shape", "shape_offsets"]
 
 Array = NDArray[np.float64]
 
@@ -197,9 +197,41 @@ SHAPES: dict[str, Callable[..., Array]] = {
 }
 
 
-def shape_offsets(name: str, n: int, *, spacing: float = 1.0, orientation: float = 0.0,
+#: The options each shape takes beyond ``spacing`` and ``orientation``: a finite number
+#: (``"real"``, rad) or a whole number of things (``"count"``); None means the default.
+SHAPE_OPTIONS: dict[str, dict[str, str]] = {
+    "arc": {"span": "real"}, "polygon": {"sides": "count"}, "wedge": {"angle": "real"},
+    "echelon": {"angle": "real"}, "grid": {"cols": "count"}}
+#: Most sides or columns a shape may ask for (a polygon lays out every side's vertex).
+MAX_COUNT = 10_000
+
+
+def _real(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _option_problems(name: str, options: dict[str, Any]) -> list[str]:
+    known = SHAPE_OPTIONS.get(name, {})
+    out = []
+    for k, v in options.items():
+        kind = known.get(k)
+        if kind is None:
+            out.append(f"{name} takes no option {str(k)[:64]!r}; "
+                       + (f"its options are {sorted(known)}" if known else "it has none"))
+        elif v is None:
+            continue
+        elif kind == "real" and not _real(v):
+            out.append(f"{name} {k} must be a finite number (rad), got {v!r:.64}")
+        elif kind == "count" and not (_real(v) and v == int(v) and 1 <= v <= MAX_COUNT):
+            out.append(f"{name} {k} must be a whole number in [1, {MAX_COUNT}], got {v!r:.64}")
+    return out
+
+
+def shape_offsets(name: str, n: int, /, *, spacing: float = 1.0, orientation: float = 0.0,
                   **options: Any) -> Array:
     """Slot offsets ``(n, 2)`` of a named shape (robot 0 at the origin).
+
+    ``options`` are the shape's own (:data:`SHAPE_OPTIONS`); any other is refused.
 
     Examples
     --------
@@ -207,17 +239,19 @@ def shape_offsets(name: str, n: int, *, spacing: float = 1.0, orientation: float
     [[0.0, 0.0], [-2.0, 0.0], [-4.0, 0.0]]
     """
     if not isinstance(name, str) or name not in SHAPES:
-        raise FormationError("unknown shape", [f"{name!r}; known: {sorted(SHAPES)}"])
+        raise FormationError("unknown shape", [f"{name!r:.64}; known: {sorted(SHAPES)}"])
     if not isinstance(n, int) or n < 1:
         raise FormationError("bad shape size", [f"need >= 1 robot, got {n!r}"])
-    if not (isinstance(spacing, (int, float)) and math.isfinite(spacing) and spacing > 0):
-        raise FormationError("bad shape option", [f"spacing must be > 0, got {spacing!r}"])
-    if not math.isfinite(orientation):
-        raise FormationError("bad shape option", [f"orientation must be finite, got {orientation}"])
-    try:
-        pts = SHAPES[name](n, float(spacing), **options)
-    except TypeError as exc:
-        raise FormationError("bad shape option", [f"{name}: {exc}"]) from None
+    probs = _option_problems(name, options)
+    if not (_real(spacing) and spacing > 0):
+        probs.insert(0, f"spacing must be a number > 0 (m), got {spacing!r:.64}")
+    if not _real(orientation):
+        probs.insert(0, f"orientation must be a finite number (rad), got {orientation!r:.64}")
+    if probs:
+        raise FormationError("bad shape option", probs)
+    kw = {k: (int(v) if SHAPE_OPTIONS[name][k] == "count" else float(v))
+          for k, v in options.items() if v is not None}
+    pts = SHAPES[name](n, float(spacing), **kw)
     c, s = math.cos(orientation), math.sin(orientation)
     rot = np.array([[c, -s], [s, c]])
     return (pts @ rot.T) + 0.0
@@ -250,7 +284,7 @@ def _tree(offsets: Array, architecture: str) -> tuple[int | None, ...]:
     return tuple(parents)
 
 
-def make_shape(name: str, n: int, *, spacing: float = 1.0, architecture: str = "global",
+def make_shape(name: str, n: int, /, *, spacing: float = 1.0, architecture: str = "global",
                orientation: float = 0.0, **options: Any) -> ShapeSpec:
     """Lay out a named shape and its leader-follower tree.
 

@@ -12,7 +12,9 @@ from numpy.testing import assert_allclose
 
 from formation_lib.director import Director
 from formation_lib.errors import FormationError
+from formation_lib.graph import FormationGraph
 from formation_lib.scenario import load_scenario
+from formation_lib.shapes import SHAPES
 
 
 def _poses(setup):
@@ -95,6 +97,25 @@ def test_a_robot_back_from_a_hang_takes_the_slot_nearest_to_it(architecture: str
     want = {"r0": 0, "r1": 1, "r2": 2, "r4": 3, "r5": 4, "r6": 5, "r7": 6}
     assert_allclose([slots[r][:2] for r in want], [(-1.0 * k, 0.0) for k in want.values()],
                     atol=1e-9)
+
+
+def test_a_robot_joins_after_a_reshape_that_named_its_order() -> None:
+    from services.coordinator import open_formation
+
+    setup = open_formation("column", 1.0).setup
+    pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(4)}
+    d = Director(setup)
+    for rid in pose:
+        d.change("attach", {"id": rid}, 0.0, pose.__getitem__)
+    d.change("reshape", {"shape": "line", "spacing": 1.5, "order": ["r2", "r0", "r1", "r3"]},
+             1.0, pose.__getitem__)
+    pose["r4"] = (-5.0, 0.0, 0.0)
+    d.change("attach", {"id": "r4"}, 2.0, pose.__getitem__)
+    # Into the line's next slot, the others where the ordered reshape put them.
+    want = FormationGraph.from_shape(["r2", "r0", "r1", "r3", "r4"], "line", spacing=1.5)
+    got, slots = d.graph.slots({"r2": (0.0, 0.0, 0.0)}), want.slots({"r2": (0.0, 0.0, 0.0)})
+    assert sorted(got) == sorted(slots)
+    assert_allclose([got[r] for r in slots], list(slots.values()), atol=1e-12)
 
 
 def test_attach_nearest_without_poses_goes_to_the_tail_and_works_on_a_split() -> None:
@@ -283,3 +304,35 @@ def test_split_takes_a_motion_of_its_own_and_refuses_bad_ones_changing_nothing()
     assert p3["motion"] == sc.setup.laws.motion["motion"]
     assert p3["speed"] == sc.setup.laws.motion["speed"]
     assert_allclose(p3["heading"], pose("R3")[2])
+
+
+_junk = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers(-2**64, 2**64) | st.text(max_size=6)
+    | st.sampled_from(["R1", "R2", "R3", "R4", "local", "global"]),
+    lambda ch: st.lists(ch, max_size=4) | st.dictionaries(st.text(max_size=4), ch, max_size=3),
+    max_leaves=8)
+_option_names = st.sampled_from(["spacing", "architecture", "order", "orientation", "angle",
+                                 "span", "sides", "cols", "name", "n", "self", "shape",
+                                 "version", "ids"]) | st.text(max_size=6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(shape=st.sampled_from(sorted(SHAPES)), opts=st.dictionaries(_option_names, _junk,
+                                                                   max_size=4))
+def test_a_reshape_with_any_options_applies_or_is_refused_changing_nothing(
+        shape: str, opts: dict[str, object]) -> None:
+    # Every shape is a valid name here (the coordinator's fuzz test cannot send one, as it
+    # must not change the graph): what its options do is refused by our own checks, never
+    # by a Python error from deep inside.
+    from formation_lib.errors import ParameterError
+
+    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+    d, pose = Director(sc.setup), _poses(sc.setup)
+    before, cmds = d.graph, dict(d.commands)
+    try:
+        d.change("reshape", {"shape": shape, **opts}, 0.0, pose)
+    except (FormationError, ParameterError) as exc:
+        assert str(exc)
+        assert d.graph is before and d.commands == cmds
+    else:
+        assert d.graph.version == before.version + 1

@@ -75,6 +75,12 @@ def test_syntax_error_names_the_line() -> None:
     (('speed = 0.5', 'speed = nan'), "leader.speed (line 20): must be a finite number"),
     (('dt = 0.05', 'dt = 0.05\nwibble = 3'), "wibble (line 5): unknown key"),
     (('law = "relative"', 'law = "lnf"'), "the leader must be stationary"),
+    (('shape = "column"', 'shape = "column"\noptions = 3'),
+     "formation.options (line 16): must be a table of the shape's options"),
+    (('shape = "column"', 'shape = "wedge"\noptions = {span = 1.0}'),
+     "wedge takes no option 'span'; its options are ['angle']"),
+    (('shape = "column"', 'shape = "polygon"\noptions = {sides = 2.5}'),
+     "polygon sides must be a whole number"),
 ])
 def test_bad_fields_are_named(edit: tuple[str, str], expect: str) -> None:
     probs = _problems(GOOD.replace(*edit))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -84,7 +85,50 @@ def test_shape_errors() -> None:
         make_shape("line", 3, sides=4)
 
 
-@settings(max_examples=50)
+@pytest.mark.parametrize(("shape", "opts", "why"), [
+    ("line", {"orientation": None}, "orientation must be a finite number"),
+    ("line", {"orientation": "x"}, "orientation must be a finite number"),
+    ("line", {"orientation": math.inf}, "orientation must be a finite number"),
+    ("line", {"spacing": True}, "spacing must be a number > 0"),
+    ("wedge", {"angle": "wide"}, "wedge angle must be a finite number"),
+    ("wedge", {"angle": [0.5]}, "wedge angle must be a finite number"),
+    ("arc", {"span": math.nan}, "arc span must be a finite number"),
+    ("polygon", {"sides": 4.5}, "polygon sides must be a whole number"),
+    ("polygon", {"sides": 10**12}, "polygon sides must be a whole number"),  # no 1e12 vertices
+    ("polygon", {"sides": True}, "polygon sides must be a whole number"),
+    ("grid", {"cols": 0}, "grid cols must be a whole number"),
+    ("grid", {"cols": {}}, "grid cols must be a whole number"),
+    ("column", {"angle": 0.3}, "column takes no option 'angle'; it has none"),
+    ("wedge", {"span": 1.0}, "wedge takes no option 'span'; its options are ['angle']"),
+    ("line", {"name": "circle"}, "line takes no option 'name'"),  # not the shape's name
+    ("line", {"n": 7}, "line takes no option 'n'"),
+])
+def test_a_bad_shape_option_is_named_in_the_error(shape: str, opts: dict[str, Any],
+                                                  why: str) -> None:
+    with pytest.raises(FormationError, match="bad shape option") as exc:
+        make_shape(shape, 4, **opts)
+    assert str(exc.value).count(why) == 1, str(exc.value)
+    # A graph refuses it alike, and names no reshape argument as taken twice.
+    g = FormationGraph.from_shape(["a", "b", "c", "d"], "line")
+    with pytest.raises(FormationError, match="bad shape option"):
+        g.reshape_to(shape, **opts)
+
+
+def test_shape_options_are_what_each_shape_takes() -> None:
+    import inspect
+
+    from formation_lib.shapes import SHAPE_OPTIONS
+
+    for name, fn in SHAPES.items():
+        params = list(inspect.signature(fn).parameters)[2:]  # after (n, spacing)
+        assert sorted(params) == sorted(SHAPE_OPTIONS.get(name, {})), name
+    # None is the shape's default; a whole float counts as a whole number.
+    assert_allclose(shape_offsets("wedge", 5, angle=None), shape_offsets("wedge", 5))
+    assert_allclose(shape_offsets("polygon", 6, sides=3.0), shape_offsets("polygon", 6, sides=3))
+
+
+# No deadline: the first example imports scipy.optimize (0.7 s on a loaded machine).
+@settings(max_examples=50, deadline=None)
 @given(n=st.integers(1, 6), seed=st.integers(0, 10_000))
 def test_assignment_minimises_total_travel(n: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
