@@ -1,7 +1,14 @@
-"""The benchmarks run (no timing is asserted: numbers live in docs/performance.md)."""
+"""The benchmarks run (no timing is asserted: numbers live in docs/performance.md).
+
+Marker ``bench``: about 70 s, so out of the default suite; ``.ci/run`` runs it.
+"""
 
 import subprocess
 import sys
+
+import pytest
+
+pytestmark = pytest.mark.bench
 
 
 def test_engine_benchmark_runs_quick() -> None:

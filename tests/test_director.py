@@ -316,6 +316,9 @@ _option_names = st.sampled_from(["spacing", "architecture", "order", "orientatio
                                  "version", "ids"]) | st.text(max_size=6)
 
 
+_EX3 = load_scenario("examples/ex3_mobile_line_dp.toml")
+
+
 @settings(max_examples=300, deadline=None)
 @given(shape=st.sampled_from(sorted(SHAPES)), opts=st.dictionaries(_option_names, _junk,
                                                                    max_size=4))
@@ -326,8 +329,7 @@ def test_a_reshape_with_any_options_applies_or_is_refused_changing_nothing(
     # by a Python error from deep inside.
     from formation_lib.errors import ParameterError
 
-    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
-    d, pose = Director(sc.setup), _poses(sc.setup)
+    d, pose = Director(_EX3.setup), _poses(_EX3.setup)
     before, cmds = d.graph, dict(d.commands)
     try:
         d.change("reshape", {"shape": shape, **opts}, 0.0, pose)
