@@ -109,12 +109,16 @@ class Command:
             if motion == "circle" and not (_finite(self.params.get("radius", 0.0))
                                            and self.params.get("radius", 0.0) != 0):
                 out.append("motion 'circle' needs a non-zero radius (m, > 0 turns left)")
-            if motion == "waypoints":
+            if motion == "waypoints" or "waypoints" in self.params:
                 wps = self.params.get("waypoints")
-                if not wps or not all(isinstance(w, (list, tuple)) and len(w) == 2
-                                      and all(_finite(c) for c in w) for w in wps):
-                    out.append("motion 'waypoints' needs a list of finite [x, y] points")
-        for k in ("k_s", "K", "handover", "speed"):
+                if not (isinstance(wps, (list, tuple)) and wps
+                        and all(isinstance(w, (list, tuple)) and len(w) == 2
+                                and all(_finite(c) for c in w) for w in wps)):
+                    out.append("motion 'waypoints' needs a list of finite [x, y] points, "
+                               f"got {wps!r:.64}")
+            if not isinstance(self.params.get("loop", False), bool):
+                out.append(f"params.loop must be true or false, got {self.params['loop']!r:.64}")
+        for k in ("k_s", "K", "handover", "speed", "printed_m", "printed_a"):
             if k in self.params and not _finite(self.params[k]):
                 out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
         if _finite(speed := self.params.get("speed", 0.0)) and speed < 0:

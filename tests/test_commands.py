@@ -1,0 +1,100 @@
+"""A command either is refused naming what is wrong, or every law can run it.
+
+``Command.problems`` is the one gate between the wire and the controller: whatever it lets
+through, ``FleetController.set_command`` must take without a Python error, or a robot would
+keep half of a new command (``set_command`` writes its columns one by one).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import re
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formation_lib import TrackerParams
+from formation_lib.commands import INIT_LAWS, KEEP_LAWS, LAWS, Command
+from formation_lib.controller import FleetController
+from formation_lib.errors import ParameterError
+
+TRK = TrackerParams(v_max=1.0, omega_max=2.0)
+#: What each law needs besides its params, valid.
+BASE: dict[str, dict[str, Any]] = {
+    "follow": {"leader": "r0", "range": 1.5, "angle": 0.3},
+    "goto": {"target": [2.0, 1.0, 0.5]},
+    "path": {}, "idle": {}, "hold": {}}
+#: Every params key the controller reads (checked against its source below).
+PARAMS = ("init", "keep", "k_s", "K", "handover", "printed_m", "printed_a", "motion", "speed",
+          "heading", "radius", "waypoints", "loop")
+GOOD = {"init": list(INIT_LAWS), "keep": list(KEEP_LAWS), "k_s": [0.5],
+        "K": [1.5], "handover": [0.05], "printed_m": [0.3], "printed_a": [1.0],
+        "motion": ["stationary", "straight", "circle", "waypoints"], "speed": [0.4],
+        "heading": [0.2], "radius": [3.0], "waypoints": [[[1.0, 0.0], [2.0, 1.0]]],
+        "loop": [True, False]}
+
+junk = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers(-2**64, 2**64) | st.text(max_size=5)
+    | st.sampled_from(["relative", "pursuit", "waypoints", "circle"]),
+    lambda ch: st.lists(ch, max_size=3) | st.dictionaries(st.text(max_size=3), ch, max_size=2),
+    max_leaves=6)
+
+
+def test_the_params_listed_here_are_every_one_the_controller_reads() -> None:
+    src = inspect.getsource(FleetController.set_command)
+    assert set(re.findall(r'prm\.get\("(\w+)"', src)) == set(PARAMS)
+    assert set(BASE) == set(LAWS)
+
+
+def _run(cmd: Command) -> None:
+    c = FleetController(2, TRK, 0.05)
+    c.set_command(1, cmd, (0.0, 0.0, 0.0), 0.0)
+    u, w = c.step(0.05, np.zeros((2, 3)), np.zeros((2, 2)), np.array([[1.0, 1.0, 0.0]] * 2),
+                  np.zeros((2, 2)), np.ones(2, dtype=bool))
+    assert np.isfinite(u).all() and np.isfinite(w).all()
+
+
+@settings(max_examples=400, deadline=None)
+@given(law=st.sampled_from(LAWS),
+       params=st.dictionaries(st.sampled_from(PARAMS), junk, max_size=3),
+       good=st.dictionaries(st.sampled_from(PARAMS), st.integers(0, 3), max_size=3))
+def test_junk_params_are_refused_or_run(law: str, params: dict[str, Any],
+                                        good: dict[str, int]) -> None:
+    prm = {k: GOOD[k][i % len(GOOD[k])] for k, i in good.items()} | params
+    try:
+        cmd = Command.from_dict({"law": law, **BASE[law], "params": prm})
+    except ParameterError as exc:
+        assert str(exc).startswith("invalid command: ")
+        return
+    _run(cmd)
+
+
+@pytest.mark.parametrize(("params", "why"), [
+    ({"motion": "waypoints", "waypoints": 5}, "motion 'waypoints' needs a list of finite"),
+    ({"motion": "straight", "waypoints": "ab"}, "motion 'waypoints' needs a list of finite"),
+    ({"motion": "waypoints", "waypoints": [[1.0, 2.0]], "loop": "yes"},
+     "params.loop must be true or false"),
+    ({"printed_m": "x"}, "params.printed_m must be a finite number"),
+    ({"printed_a": [1.0]}, "params.printed_a must be a finite number"),
+    ({"k_s": math.nan}, "params.k_s must be a finite number"),
+])
+def test_a_bad_param_is_named(params: dict[str, Any], why: str) -> None:
+    law = "path" if "motion" in params else "follow"
+    with pytest.raises(ParameterError) as exc:
+        Command.from_dict({"law": law, **BASE[law], "params": params})
+    assert str(exc.value).count(why) == 1, str(exc.value)
+
+
+def test_a_refused_command_leaves_the_robot_as_it_was() -> None:
+    c = FleetController(2, TRK, 0.05)
+    old = Command.from_dict({"law": "path", "params": {"motion": "straight", "speed": 0.3}})
+    c.set_command(1, old, (0.0, 0.0, 0.0), 0.0)
+    before = (c.commands[1], int(c.law[1]), float(c.speed[1]), c.revision)
+    bad = Command(law="follow", leader="r0", range=1.0, angle=0.2, params={"printed_m": "x"})
+    with pytest.raises(ParameterError, match="printed_m"):
+        c.set_command(1, bad, (0.0, 0.0, 0.0), 0.0)
+    assert (c.commands[1], int(c.law[1]), float(c.speed[1]), c.revision) == before
