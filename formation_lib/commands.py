@@ -15,7 +15,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
-from .errors import ParameterError
+from .errors import ParameterError, finite_number
 from .ids import id_problem
 
 if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed without it
@@ -35,11 +35,6 @@ KEEP_LAWS = ("pursuit", "proportional", "direct")
 #: Motion programs of a root.
 MOTIONS = ("stationary", "straight", "circle", "waypoints")
 
-_NUM = (int, float)
-
-
-def _finite(x: object) -> bool:
-    return isinstance(x, _NUM) and not isinstance(x, bool) and math.isfinite(float(x))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -82,9 +77,9 @@ class Command:
                 out.append("law 'follow' needs a leader")
             elif (p := id_problem(self.leader)) is not None:
                 out.append(f"leader: {p}")
-            if not (_finite(self.range) and self.range > 0):
+            if not (finite_number(self.range) and self.range > 0):
                 out.append(f"range must be finite and > 0, got {self.range!r}")
-            if not (_finite(self.angle) and -math.pi < self.angle <= math.pi):
+            if not (finite_number(self.angle) and -math.pi < self.angle <= math.pi):
                 out.append(f"angle must be in (-pi, pi], got {self.angle!r}")
             init = self.params.get("init", "relative")
             keep = self.params.get("keep", "pursuit")
@@ -92,36 +87,36 @@ class Command:
                 out.append(f"params.init must be one of {INIT_LAWS}, got {init!r}")
             if keep not in KEEP_LAWS:
                 out.append(f"params.keep must be one of {KEEP_LAWS}, got {keep!r}")
-            if keep == "pursuit" and _finite(self.angle) and abs(self.angle) >= math.pi / 2:
+            if keep == "pursuit" and finite_number(self.angle) and abs(self.angle) >= math.pi / 2:
                 out.append(f"deviated pursuit needs |angle| < pi/2 (c0 = -angle, eq. 23), "
                            f"got {self.angle!r}: use keep = 'proportional' or another shape")
         if self.law == "goto":
             t = self.target
-            if t is None or len(t) != 3 or not all(_finite(v) for v in t):
+            if t is None or len(t) != 3 or not all(finite_number(v) for v in t):
                 out.append(f"law 'goto' needs a finite target (x, y, theta), got {t!r}")
         if self.law == "path":
             motion = self.params.get("motion", "stationary")
             if motion not in MOTIONS:
                 out.append(f"params.motion must be one of {MOTIONS}, got {motion!r}")
             for k in ("heading", "radius"):  # (the rest: below, for every law)
-                if k in self.params and not _finite(self.params[k]):
+                if k in self.params and not finite_number(self.params[k]):
                     out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
-            if motion == "circle" and not (_finite(self.params.get("radius", 0.0))
+            if motion == "circle" and not (finite_number(self.params.get("radius", 0.0))
                                            and self.params.get("radius", 0.0) != 0):
                 out.append("motion 'circle' needs a non-zero radius (m, > 0 turns left)")
             if motion == "waypoints" or "waypoints" in self.params:
                 wps = self.params.get("waypoints")
                 if not (isinstance(wps, (list, tuple)) and wps
                         and all(isinstance(w, (list, tuple)) and len(w) == 2
-                                and all(_finite(c) for c in w) for w in wps)):
+                                and all(finite_number(c) for c in w) for w in wps)):
                     out.append("motion 'waypoints' needs a list of finite [x, y] points, "
                                f"got {wps!r:.64}")
             if not isinstance(self.params.get("loop", False), bool):
                 out.append(f"params.loop must be true or false, got {self.params['loop']!r:.64}")
         for k in ("k_s", "K", "handover", "speed", "printed_m", "printed_a"):
-            if k in self.params and not _finite(self.params[k]):
+            if k in self.params and not finite_number(self.params[k]):
                 out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
-        if _finite(speed := self.params.get("speed", 0.0)) and speed < 0:
+        if finite_number(speed := self.params.get("speed", 0.0)) and speed < 0:
             # The tracker would clip it to 0: the robot would stand still, not reverse.
             out.append(f"params.speed must be >= 0 (m/s; a unicycle drives forward), "
                        f"got {speed!r}")

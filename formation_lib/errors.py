@@ -6,7 +6,28 @@ that only know ``ValueError`` still catch it.
 
 from __future__ import annotations
 
-__all__ = ["FormationError", "ParameterError", "ScenarioError"]
+import math
+
+__all__ = ["FormationError", "ParameterError", "ScenarioError", "finite_number"]
+
+
+def finite_number(x: object) -> bool:
+    """True for a finite int or float that is not a bool (the test every numeric input
+    from outside passes: wire messages and files give ``True`` or ``"1"`` too).
+
+    An int too large for a float (JSON carries any number of digits) is not finite.
+
+    >>> finite_number(2), finite_number(True), finite_number(float("nan")), finite_number("1")
+    (True, False, False, False)
+    >>> finite_number(10**400)
+    False
+    """
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:
+        return False
 
 
 class FormationError(ValueError):

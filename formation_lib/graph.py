@@ -34,6 +34,9 @@ def _as_matrix(name: str, value: object, n: int, problems: list[str]) -> Array |
     except (TypeError, ValueError):
         problems.append(f"{name} is not a numeric matrix")
         return None
+    except OverflowError:  # (an int past a float's range; JSON carries any)
+        problems.append(f"{name} holds a number too large for a float")
+        return None
     if n == 0 and arr.size == 0:
         return arr.reshape(0, 0)  # an empty formation: [] is its 0 x 0 matrix
     if arr.ndim != 2 or arr.shape[0] != arr.shape[1]:

@@ -445,7 +445,7 @@ def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
         G = form.get("Gamma")
         try:
             Gr = (np.asarray(G, dtype=float) * rd.k).tolist() if G is not None else G
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             Gr = G
         try:
             return FormationGraph.from_dict({"ids": gid, "A": form.get("A"), "D": form.get("D"),

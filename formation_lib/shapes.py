@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .angles import wrap
-from .errors import FormationError
+from .errors import FormationError, finite_number
 
 __all__ = ["MAX_COUNT", "SHAPES", "SHAPE_OPTIONS", "ShapeSpec", "make_shape", "shape_offsets"]
 
@@ -206,10 +206,6 @@ SHAPE_OPTIONS: dict[str, dict[str, str]] = {
 MAX_COUNT = 10_000
 
 
-def _real(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _option_problems(name: str, options: dict[str, Any]) -> list[str]:
     known = SHAPE_OPTIONS.get(name, {})
     out = []
@@ -220,9 +216,9 @@ def _option_problems(name: str, options: dict[str, Any]) -> list[str]:
                        + (f"its options are {sorted(known)}" if known else "it has none"))
         elif v is None:
             continue
-        elif kind == "real" and not _real(v):
+        elif kind == "real" and not finite_number(v):
             out.append(f"{name} {k} must be a finite number (rad), got {v!r:.64}")
-        elif kind == "count" and not (_real(v) and v == int(v) and 1 <= v <= MAX_COUNT):
+        elif kind == "count" and not (finite_number(v) and v == int(v) and 1 <= v <= MAX_COUNT):
             out.append(f"{name} {k} must be a whole number in [1, {MAX_COUNT}], got {v!r:.64}")
     return out
 
@@ -243,9 +239,9 @@ def shape_offsets(name: str, n: int, /, *, spacing: float = 1.0, orientation: fl
     if not isinstance(n, int) or n < 1:
         raise FormationError("bad shape size", [f"need >= 1 robot, got {n!r}"])
     probs = _option_problems(name, options)
-    if not (_real(spacing) and spacing > 0):
+    if not (finite_number(spacing) and spacing > 0):
         probs.insert(0, f"spacing must be a number > 0 (m), got {spacing!r:.64}")
-    if not _real(orientation):
+    if not finite_number(orientation):
         probs.insert(0, f"orientation must be a finite number (rad), got {orientation!r:.64}")
     if probs:
         raise FormationError("bad shape option", probs)

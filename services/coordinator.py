@@ -27,7 +27,7 @@ import zenoh
 
 from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
-from formation_lib.errors import FormationError, ParameterError
+from formation_lib.errors import FormationError, ParameterError, finite_number
 from formation_lib.ids import id_problem
 from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario
@@ -487,8 +487,9 @@ class Coordinator:
         for k in ("range", "angle", "spacing"):
             if k in args:
                 v = args[k]
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    raise FormationError(f"bad {k}", [f"{k} must be a finite number, got {v!r}"])
+                if not finite_number(v):
+                    raise FormationError(f"bad {k}",
+                                         [f"{k} must be a finite number, got {v!r:.64}"])
         if name == "graph":
             ids = args["ids"]
             if not isinstance(ids, list) or sorted(map(str, ids)) != sorted(

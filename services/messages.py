@@ -8,7 +8,6 @@ Query payloads may also be JSON (recognised by the encoding or a leading ``{``).
 from __future__ import annotations
 
 import json
-import math
 import sys
 from typing import Annotated, Any, Literal
 
@@ -17,7 +16,7 @@ import msgspec
 
 from formation_lib.commands import Command
 from formation_lib.controller import MODES
-from formation_lib.errors import ParameterError
+from formation_lib.errors import ParameterError, finite_number
 from formation_lib.ids import id_problem
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
@@ -48,8 +47,8 @@ def _map(obj: Any, what: str) -> dict[str, Any]:
 
 def _num(d: dict[str, Any], key: str, what: str) -> float:
     v = d.get(key)
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise MessageError(f"{what}.{key} must be a finite number, got {v!r}")
+    if not finite_number(v):
+        raise MessageError(f"{what}.{key} must be a finite number, got {v!r:.64}")
     return float(v)
 
 
@@ -229,6 +228,20 @@ def encode_event(t: float, kind: str, version: int, detail: dict[str, Any]) -> b
     return pack({"t": float(t), "kind": kind, "version": int(version), "detail": detail})
 
 
+#: The integers msgpack carries; a JSON payload is held to the same, so that no number
+#: too large for a float (JSON allows any number of digits) gets past the decoder.
+INT_RANGE = (-2**63, 2**64 - 1)
+
+
+def _json_int(text: str) -> int:
+    # (length first: int() of a 5 000-digit string is itself a ValueError)
+    v = int(text) if len(text) <= 21 else None
+    if v is None or not INT_RANGE[0] <= v <= INT_RANGE[1]:
+        raise MessageError(f"payload integer {text[:24]}{'...' if len(text) > 24 else ''} "
+                           "is out of range: at most 64 bits, as in msgpack")
+    return v
+
+
 def decode_payload(data: bytes | None, encoding: str | None = None) -> dict[str, Any] | None:
     """A query payload: ``None`` (a read), or a map from msgpack or JSON."""
     if data is None or len(data) == 0:
@@ -237,7 +250,7 @@ def decode_payload(data: bytes | None, encoding: str | None = None) -> dict[str,
     is_json = (encoding is not None and "json" in encoding) or stripped[:1] == b"{"
     if is_json:
         try:
-            obj = json.loads(data.decode("utf-8"))
+            obj = json.loads(data.decode("utf-8"), parse_int=_json_int)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise MessageError(f"payload is not valid JSON: {exc}") from None
     else:

@@ -142,6 +142,9 @@ def test_shape_problems() -> None:
                                      np.zeros((2, 2)))
     with pytest.raises(FormationError, match="not a numeric matrix"):
         FormationGraph.from_matrices(["a"], [["x"]], [[0]], [[0]])
+    with pytest.raises(FormationError, match="D holds a number too large for a float"):
+        FormationGraph.from_matrices(["a", "b"], [[0, 1], [0, 0]], [[0, 10**400], [0, 0]],
+                                     [[0, 0], [0, 0]])
     with pytest.raises(FormationError, match="missing field 'Gamma'"):
         FormationGraph.from_dict({"ids": ["a"], "A": [[0]], "D": [[0]]})
     with pytest.raises(FormationError, match="unknown follower id 'zz'"):

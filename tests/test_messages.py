@@ -20,6 +20,7 @@ from services import messages
 from services.messages import (
     MessageError,
     decode_clock,
+    decode_payload,
     decode_pose,
     encode_clock,
     encode_pose,
@@ -240,3 +241,15 @@ def test_the_tick_schema_agrees_with_the_rules(d: dict[str, Any]) -> None:
         out = decode_clock(data)
         assert {k: out[k] for k in ("step", "t", "dt", "changed")} == {
             k: named.get(k, {}) for k in ("step", "t", "dt", "changed")}
+
+
+@pytest.mark.parametrize("text", [str(2**64), str(-2**63 - 1), "1" + "0" * 400, "9" * 5000],
+                         ids=["2^64", "-2^63-1", "401 digits", "5000 digits"])
+def test_a_json_payload_carries_the_integers_msgpack_does(text: str) -> None:
+    # Past 64 bits JSON still parses, and the number then breaks float() deep inside
+    # (OverflowError, not a ValueError) or, past 4300 digits, int() itself.
+    with pytest.raises(MessageError, match="out of range: at most 64 bits"):
+        decode_payload(b'{"range": ' + text.encode() + b'}')
+    assert decode_payload(b'{"range": 18446744073709551615, "steps": -9223372036854775808}') \
+        == {"range": 2**64 - 1, "steps": -2**63}
+    assert decode_payload(b'{"range": 1e400}') == {"range": math.inf}  # refused later, named

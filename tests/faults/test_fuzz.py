@@ -217,7 +217,29 @@ def test_huge_payloads(live: Any) -> None:
     _check(live, "remove", msgpack.packb({"id": "x" * 1_000_000}))
 
 
+@pytest.mark.parametrize("name", ["shape", "rejoin", "graph", "sim", "add"])
+def test_json_integers_past_64_bits_are_refused_as_msgpack_would_be(live: Any,
+                                                                   name: str) -> None:
+    # Complete requests, so that only the number is wrong: it used to reach float()
+    # (an OverflowError, answered "internal") or, past 4300 digits, break int() itself.
+    g0 = live[1]
+    big = "__BIG__"
+    payload = {"shape": {"shape": "line", "spacing": big},
+               "rejoin": {"sub_leader": "r3", "leader": "r1", "range": big, "angle": 0.0},
+               "graph": {k: g0[k] for k in ("ids", "A", "Gamma")}
+               | {"D": [[big if x else x for x in row] for row in g0["D"]]},
+               "sim": {"action": "step", "steps": big},
+               "add": {"id": "r1", "leader": "r2", "range": 1.0, "angle": big}}[name]
+    for digits in ("1" + "0" * 400, "9" * 5000):
+        raw = json.dumps(payload).replace(f'"{big}"', digits).encode()
+        _check(live, name, raw)
+        ok, body = _ask(live[0], name, raw)
+        assert not ok and body["error"] == "bad_payload", body
+        assert "out of range: at most 64 bits" in body["message"], body
+
+
 def test_still_answers_and_runs_afterwards(live: Any) -> None:
+    # (last: it changes the graph the others hold to)
     session, g0, coord = live
     ok, status = _ask(session, "sim", b"")
     assert ok and status["version"] == g0["version"]
@@ -233,3 +255,4 @@ def test_still_answers_and_runs_afterwards(live: Any) -> None:
         sub.undeclare()
     ok, status = _ask(session, "sim", b"")
     assert status["step"] > step
+
