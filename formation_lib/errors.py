@@ -7,11 +7,12 @@ that only know ``ValueError`` still catch it.
 from __future__ import annotations
 
 import math
+from typing import TypeGuard
 
 __all__ = ["FormationError", "ParameterError", "ScenarioError", "finite_number"]
 
 
-def finite_number(x: object) -> bool:
+def finite_number(x: object) -> TypeGuard[int | float]:
     """True for a finite int or float that is not a bool (the test every numeric input
     from outside passes: wire messages and files give ``True`` or ``"1"`` too).
 
