@@ -455,7 +455,7 @@ def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
                 rd.bad(("formation",), p)
             return None, True
     shape = form.get("shape")
-    if shape not in SHAPES:
+    if not isinstance(shape, str) or shape not in SHAPES:
         rd.bad(("formation", "shape"), f"must be one of {sorted(SHAPES)} (or give A, D, Gamma),"
                                        f" got {shape!r}")
         return None, False
@@ -576,20 +576,26 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
         if kind == "split" and "motion" in args:
             # The new root's own motion, its fields as in [leader] (angles in the file's
             # unit); without one it goes on as the formation does.
-            args = {"at": args["at"], "motion": _motion(rd, args, path)}
+            args = {**{k: args[k] for k in ("at",) if k in args},
+                    "motion": _motion(rd, args, path)}
         if kind == "move":
             args = {"motion": _motion(rd, {**args, "motion": args.get("motion", "straight")},
                                       path),
                     "init": rd.choice(args, "init", path, INIT_LAWS, "relative"),
                     "keep": rd.choice(args, "keep", path, KEEP_LAWS, "pursuit")}
         if kind == "reshape":
-            if "shape" in args and args["shape"] not in SHAPES:
+            if "shape" in args and (not isinstance(args["shape"], str)
+                                    or args["shape"] not in SHAPES):
                 rd.bad((*path, "shape"), f"must be one of {sorted(SHAPES)}")
             for key in ("orientation", "angle", "span"):  # the angles among shape options
                 if key in args:
                     args[key] = rd.num(args, key, path, 0.0, angle=True)
             if "Gamma" in args:
-                args["Gamma"] = (np.asarray(args["Gamma"], dtype=float) * rd.k).tolist()
+                try:
+                    args["Gamma"] = (np.asarray(args["Gamma"], dtype=float) * rd.k).tolist()
+                except (TypeError, ValueError, OverflowError):
+                    rd.bad((*path, "Gamma"), "must be a square matrix of angles, got "
+                                             f"{args['Gamma']!r:.64}")
         if t is not None:
             out.append(Event(t=t, kind=kind, args=args))
     return out

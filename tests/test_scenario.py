@@ -6,6 +6,8 @@ import math
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from formation_lib.errors import ScenarioError
 from formation_lib.scenario import load_scenario, parse_scenario
@@ -128,3 +130,48 @@ def test_a_split_event_gives_the_new_root_its_own_motion() -> None:
 def test_unreadable_file() -> None:
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario("/nonexistent/scenario.toml")
+
+
+# TOML values, as text, that a file may put anywhere.
+_scalar = st.sampled_from(["0", "-1", "1e400", "nan", "inf", "true", '"x"', '""', '"*"',
+                           "9223372036854775807", "2.5", "45.0", '"line"', '"polygon"',
+                           '"straight"', '"waypoints"', '"circle"', '"pursuit"', '"R1"',
+                           '"R3"', '"R9"'])
+_toml = st.recursive(
+    _scalar, lambda ch: st.lists(ch, max_size=3).map(lambda xs: "[" + ", ".join(xs) + "]")
+    | st.dictionaries(st.sampled_from(["motion", "speed", "heading", "waypoints", "x"]), ch,
+                      max_size=2).map(
+        lambda d: "{" + ", ".join(f"{k} = {v}" for k, v in d.items()) + "}"),
+    max_leaves=5)
+_EVENT_FIELDS = {
+    "reshape": ["shape", "spacing", "architecture", "order", "angle", "sides", "orientation",
+                "D", "Gamma"],
+    "split": ["at", "motion", "speed"], "rejoin": ["sub_leader", "leader", "range", "angle"],
+    "add": ["id", "leader", "range", "angle", "pose"], "remove": ["id"],
+    "set_leader": ["follower", "leader", "range", "angle"],
+    "move": ["motion", "init", "keep", "speed"]}
+_EX3 = (EX / "ex3_mobile_line_dp.toml").read_text()
+
+
+@settings(max_examples=150, deadline=None)
+@given(data=st.data())
+def test_an_event_with_any_fields_loads_or_is_refused_by_name(data: st.DataObject) -> None:
+    kind = data.draw(st.sampled_from(sorted(_EVENT_FIELDS)))
+    fields = data.draw(st.lists(st.sampled_from(_EVENT_FIELDS[kind]), unique=True,
+                                max_size=4))
+    text = (_EX3 + f'\n[[events]]\nt = {data.draw(st.sampled_from(["1.0", "nan", "-1.0"]))}'
+            f'\nkind = "{kind}"\n' + "".join(f"{f} = {data.draw(_toml)}\n" for f in fields))
+    try:
+        parse_scenario(text)
+    except ScenarioError as exc:
+        assert exc.problems  # each naming the field (the cases below check how)
+
+
+@pytest.mark.parametrize(("event", "field", "expect"), [
+    ('kind = "split"\nmotion = {motion = "stationary"}', "events[0].at", "is required"),
+    ('kind = "reshape"\nGamma = ["R1"]', "events[0].Gamma", "must be a square matrix of angles"),
+    ('kind = "reshape"\nshape = ["line"]', "events[0].shape", "must be one of"),
+])
+def test_a_bad_event_field_is_named(event: str, field: str, expect: str) -> None:
+    probs = _problems(_EX3 + "\n[[events]]\nt = 1.0\n" + event + "\n")
+    assert any(p.startswith(field) and expect in p for p in probs), probs
