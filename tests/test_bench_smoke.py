@@ -1,6 +1,6 @@
 """The benchmarks run (no timing is asserted: numbers live in docs/performance.md).
 
-Marker ``bench``: about 70 s, so out of the default suite; ``.ci/run`` runs it.
+Marker ``slow``: about 70 s, so out of the default suite; ``.ci/run`` runs it.
 """
 
 import subprocess
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-pytestmark = pytest.mark.bench
+pytestmark = pytest.mark.slow
 
 
 def test_engine_benchmark_runs_quick() -> None:

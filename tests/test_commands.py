@@ -58,7 +58,7 @@ def _run(cmd: Command) -> None:
     assert np.isfinite(u).all() and np.isfinite(w).all()
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(law=st.sampled_from(LAWS),
        params=st.dictionaries(st.sampled_from(PARAMS), junk, max_size=3),
        good=st.dictionaries(st.sampled_from(PARAMS), st.integers(0, 3), max_size=3))

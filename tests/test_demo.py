@@ -7,9 +7,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 
+@pytest.mark.slow  # 30-60 s here: .ci/run runs it after the default suite
 def test_demo_with_four_robots(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", "4",

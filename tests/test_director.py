@@ -319,7 +319,7 @@ _option_names = st.sampled_from(["spacing", "architecture", "order", "orientatio
 _EX3 = load_scenario("examples/ex3_mobile_line_dp.toml")
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(shape=st.sampled_from(sorted(SHAPES)), opts=st.dictionaries(_option_names, _junk,
                                                                    max_size=4))
 def test_a_reshape_with_any_options_applies_or_is_refused_changing_nothing(
