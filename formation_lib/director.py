@@ -104,24 +104,33 @@ class Director:
             law_cfg = LawConfig(**laws)
             commands = {r: Command.from_dict(c) for r, c in snap["commands"].items()}
             t = float(snap["t"])
+            if not math.isfinite(t):
+                raise FormationError("invalid snapshot", [f"t must be finite, got {t}"])
             plan = snap.get("plan")
             if plan is None or self.runner is None:
                 fits = plan is None and self.runner is None
             else:
-                fits = len(plan["started"]) == len(self.runner.steps)
+                fits = (len(plan["started"]) == len(self.runner.steps)
+                        == len(plan["finished"]))
             if not fits:
                 raise FormationError("snapshot does not fit", [
                     "its initialization plan differs from the scenario's"])
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            # Everything read before anything is kept: a bad snapshot changes nothing.
+            motions: dict[str, Mapping[str, Any]] = {
+                str(k): dict(v) for k, v in snap.get("motions", {}).items()}
+            shape = snap.get("shape")
+            if shape is not None:
+                shape = dict(shape)
+            progress = (None if plan is None else
+                        ([bool(x) for x in plan["started"]], [bool(x) for x in plan["finished"]]))
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             if isinstance(exc, FormationError):
                 raise
             raise FormationError("invalid snapshot", [f"{type(exc).__name__}: {exc}"]) from None
         self.graph, self.laws, self.commands = graph, law_cfg, commands
-        self.motions = {k: dict(v) for k, v in snap.get("motions", {}).items()}
-        self.shape = snap.get("shape")
-        if self.runner is not None and plan is not None:
-            self.runner.started = [bool(x) for x in plan["started"]]
-            self.runner.finished = [bool(x) for x in plan["finished"]]
+        self.motions, self.shape = motions, shape
+        if self.runner is not None and progress is not None:
+            self.runner.started, self.runner.finished = progress
         # Events up to t were applied before the snapshot was taken.
         self.pending = [e for e in self.pending if e.t > t + 1e-9]
         self._note(t, "restored", version=graph.version)

@@ -16,6 +16,7 @@ import logging
 import math
 import os
 import queue
+import sys
 import threading
 import time
 from functools import partial
@@ -172,7 +173,8 @@ class Coordinator:
             self.step = int(snap["step"])
             self.removed = set(snap.get("removed", []))
             self.t0 = time.monotonic() - (time.time() - float(snap["wall0"]))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError,
+                OverflowError) as exc:
             raise FormationError("cannot restore the coordinator", [
                 f"{self.state}: {exc}"]) from None
         self._logged = len(self.director.log)
@@ -755,9 +757,13 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
     # first use, that is 0.7 s here - a real-time loop stalled that long mid-run.
     import scipy.optimize  # noqa: F401
     with zenoh.open(config) as session:
-        c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
-                        join_timeout=join_timeout, rtf=rtf, deadline=deadline, state=state,
-                        relay=relay)
+        try:
+            c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
+                            join_timeout=join_timeout, rtf=rtf, deadline=deadline,
+                            state=state, relay=relay)
+        except FormationError as exc:  # a state file it cannot take back
+            print(f"formation coordinator: {exc}", file=sys.stderr)
+            return 2
         try:
             ok = c.run(stop, steps)
         finally:

@@ -16,6 +16,15 @@ from formation_lib.graph import FormationGraph
 from formation_lib.scenario import load_scenario
 from formation_lib.shapes import SHAPES
 
+_junk = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers(-2**64, 2**64) | st.text(max_size=6)
+    | st.sampled_from(["R1", "R2", "R3", "R4", "local", "global"]),
+    lambda ch: st.lists(ch, max_size=4) | st.dictionaries(st.text(max_size=4), ch, max_size=3),
+    max_leaves=8)
+_option_names = st.sampled_from(["spacing", "architecture", "order", "orientation", "angle",
+                                 "span", "sides", "cols", "name", "n", "self", "shape",
+                                 "version", "ids"]) | st.text(max_size=6)
+
 
 def _poses(setup):
     start = {r.id: r.pose for r in setup.robots}
@@ -62,6 +71,29 @@ def test_restore_refuses_a_broken_snapshot_and_keeps_its_state() -> None:
     with pytest.raises(FormationError, match="invalid snapshot"):
         d.restore({"graph": before})
     assert d.graph.to_dict() == before
+
+
+@settings(max_examples=150, deadline=None)
+@given(path=st.sampled_from([("t",), ("motions",), ("shape",), ("laws",), ("commands",),
+                             ("plan",), ("plan", "started"), ("plan", "finished"),
+                             ("graph", "D"), ("laws", "anchor"), ("motions", "R1")]),
+       junk=_junk)
+def test_a_snapshot_with_anything_in_one_field_restores_or_changes_nothing(
+        path: tuple[str, ...], junk: object) -> None:
+    # A state file is ours, but a hand edit or a bad disk may put anything anywhere.
+    setup = load_scenario("examples/ex1_line_init.toml").setup  # (with a plan)
+    d = Director(setup)
+    snap = json.loads(json.dumps(d.snapshot(0.0)))
+    node = snap
+    for k in path[:-1]:
+        node = node.setdefault(k, {}) if isinstance(node.get(k), dict) else node[k]
+    node[path[-1]] = junk
+    before = json.dumps(d.snapshot(0.0), sort_keys=True)
+    try:
+        d.restore(snap)
+    except FormationError as exc:
+        assert str(exc)
+        assert json.dumps(d.snapshot(0.0), sort_keys=True) == before
 
 
 @pytest.mark.parametrize("architecture", ["local", "global"])
@@ -304,16 +336,6 @@ def test_split_takes_a_motion_of_its_own_and_refuses_bad_ones_changing_nothing()
     assert p3["motion"] == sc.setup.laws.motion["motion"]
     assert p3["speed"] == sc.setup.laws.motion["speed"]
     assert_allclose(p3["heading"], pose("R3")[2])
-
-
-_junk = st.recursive(
-    st.none() | st.booleans() | st.floats() | st.integers(-2**64, 2**64) | st.text(max_size=6)
-    | st.sampled_from(["R1", "R2", "R3", "R4", "local", "global"]),
-    lambda ch: st.lists(ch, max_size=4) | st.dictionaries(st.text(max_size=4), ch, max_size=3),
-    max_leaves=8)
-_option_names = st.sampled_from(["spacing", "architecture", "order", "orientation", "angle",
-                                 "span", "sides", "cols", "name", "n", "self", "shape",
-                                 "version", "ids"]) | st.text(max_size=6)
 
 
 _EX3 = load_scenario("examples/ex3_mobile_line_dp.toml")

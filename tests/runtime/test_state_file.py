@@ -1,0 +1,82 @@
+"""A coordinator's state file: what it saved it takes back; a broken one is refused by
+name at start (the process exits with that message), never a traceback."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from formation_lib.errors import FormationError
+from services.coordinator import Coordinator, open_formation
+
+from .zfix import hub
+
+FLEET = "sf"
+
+
+def _coordinator(h: object, path: Path) -> Coordinator:
+    return Coordinator(h.open(), FLEET, open_formation("column", 1.5),  # type: ignore[attr-defined]
+                       clock="realtime", state=path)
+
+
+def test_what_it_saved_it_takes_back(tmp_path: Path) -> None:
+    path = tmp_path / "coordinator.json"
+    with hub() as h:
+        a = _coordinator(h, path)
+        a.step = 41
+        a.save()
+        b = _coordinator(h, path)
+        assert b.restored and b.step == 41
+        assert b.director.graph.to_dict() == a.director.graph.to_dict()
+
+
+def _good(tmp_path: Path) -> dict[str, object]:
+    path = tmp_path / "good.json"
+    with hub() as h:
+        _coordinator(h, path).save()
+    snap: dict[str, object] = json.loads(path.read_text())
+    return snap
+
+
+@pytest.mark.parametrize("edit", [
+    "[1, 2]", '"x"', "{", "{}",
+    {"director": 3}, {"step": "many"}, {"wall0": 10**400}, {"removed": 5},
+    {"director": {"graph": {"ids": [], "A": [], "D": [], "Gamma": []}}},
+    {"director": "motions", "value": 7}, {"director": "t", "value": float("nan")},
+], ids=["list", "string", "cut", "empty", "director", "step", "wall0", "removed",
+        "director-partial", "motions", "t"])
+def test_a_broken_state_file_is_refused_by_name(tmp_path: Path, edit: object) -> None:
+    path = tmp_path / "coordinator.json"
+    if isinstance(edit, str):
+        path.write_text(edit)
+    else:
+        snap = _good(tmp_path)
+        assert isinstance(edit, dict)
+        if "value" in edit:  # a field inside the director's snapshot
+            director = snap["director"]
+            assert isinstance(director, dict)
+            director[edit["director"]] = edit["value"]
+        else:
+            snap.update(edit)
+        # (10**400 written as JSON digits, nan as NaN: both parse)
+        path.write_text(json.dumps(snap))
+    with hub() as h, pytest.raises(FormationError, match="cannot restore the coordinator"):
+        _coordinator(h, path)
+
+
+def test_the_service_exits_2_with_the_message(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from services import coordinator
+    from services.zconf import zenoh_config
+
+    path = tmp_path / "coordinator.json"
+    path.write_text("[1, 2]")
+    with hub() as h:
+        rc = coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
+                              scenario=open_formation("column", 1.5), clock="realtime",
+                              state=path)
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "formation coordinator: cannot restore the coordinator" in err and str(path) in err
