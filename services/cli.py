@@ -203,7 +203,19 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from formation_lib.plot import plot_trajectories
     from services.replay import read_recording
 
-    rec = read_recording(args.mcap)
+    try:
+        rec = read_recording(args.mcap)
+    except (OSError, ValueError) as exc:
+        print(f"formation plot: {exc}", file=sys.stderr)
+        return 2
+    if not rec.ids:
+        print(f"formation plot: no robot poses in {args.mcap} "
+              f"({sum(rec.counts.values())} messages, {rec.skipped} not readable)",
+              file=sys.stderr)
+        return 2
+    if rec.skipped:
+        print(f"formation plot: left out {rec.skipped} messages that are not the logger's",
+              file=sys.stderr)
     edges = list(rec.graph.edges) if rec.graph is not None else None
     p = plot_trajectories(rec.t, rec.ids, rec.poses, args.output, title=str(args.mcap),
                           edges=edges)
@@ -238,7 +250,7 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
     try:
         n = recover_mcap(args.mcap, args.output)
-    except OSError as exc:
+    except (OSError, ValueError) as exc:
         print(f"formation recover: {exc}", file=sys.stderr)
         return 2
     print(f"{args.output}: {n} messages")

@@ -2,20 +2,27 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import McapError
+from mcap.exceptions import InvalidMagic, McapError
 from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from formation_lib.errors import finite_number
 from formation_lib.graph import FormationGraph
 
-__all__ = ["Recording", "iter_mcap", "read_recording", "recover_mcap"]
+__all__ = ["Recording", "RecordingError", "iter_mcap", "read_recording", "recover_mcap"]
+
+
+class RecordingError(ValueError):
+    """A file is not an MCAP recording at all (a logger killed before it wrote anything
+    whole is still one: an empty one)."""
 
 
 @dataclass
@@ -31,6 +38,9 @@ class Recording:
     complete: bool = True  # False: the file ends early (logger killed); read to its last chunk
     # (K, N): when the logger received each pose (s, its wall clock), NaN where none
     received: np.ndarray | None = None
+    # messages left out because they are not what the logger writes (not JSON, a pose
+    # without finite x, y, theta, t or a whole seq >= 0, an event whose graph is invalid)
+    skipped: int = 0
 
     def frame_at(self, t: float | None = None,
                  among: list[str] | None = None) -> np.ndarray:
@@ -68,13 +78,18 @@ class _Stream:
 
     def records(self) -> Any:
         with open(self.path, "rb") as fh:
+            first = True
             try:
                 for rec in StreamReader(fh, skip_magic=False, emit_chunks=False,
                                         validate_crcs=self.validate_crcs).records:
+                    first = False
                     if isinstance(rec, Footer):
                         self.complete = True
                     yield rec
             except (McapError, EOFError, ValueError) as exc:
+                if first and isinstance(exc, InvalidMagic):  # not an MCAP file at all
+                    raise RecordingError(f"{self.path} is not an MCAP recording "
+                                         f"({exc})") from None
                 # A chunk cut short (SIGKILL mid-write): everything before it is whole.
                 self.error = f"{type(exc).__name__}: {exc}"
 
@@ -99,14 +114,17 @@ def iter_mcap(path: str | Path, validate_crcs: bool = True) -> Any:
 def recover_mcap(src: str | Path, dst: str | Path) -> int:
     """Rewrite a logger MCAP cut short by a crash as a finished, indexed file (summary,
     chunk and message indexes) that any MCAP tool opens; returns messages kept."""
-    st = _Stream(src)
+    records = _Stream(src).records()
+    # The first record read before the output is opened: a source that is missing or no
+    # MCAP at all leaves no output behind.
+    first = next(records, None)
     n = 0
     with open(dst, "wb") as out:
         w = Writer(out, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
         w.start(profile="", library="formation recover")
         schema_ids: dict[int, int] = {0: 0}
         channel_ids: dict[int, int] = {}
-        for rec in st.records():
+        for rec in itertools.chain([] if first is None else [first], records):
             if isinstance(rec, Schema):
                 schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
             elif isinstance(rec, Channel):
@@ -131,6 +149,7 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
     events: list[dict[str, Any]] = []
     counts: dict[str, int] = {}
     graph = None
+    skipped = 0
     it = iter_mcap(path, validate_crcs)
     complete = False
     while True:
@@ -141,15 +160,30 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             break
         topic = channel.topic
         counts[topic] = counts.get(topic, 0) + 1
-        msg = json.loads(message.data)
-        if topic.endswith("/pose") and "seq" in msg:
-            by_robot.setdefault(msg["id"], {})[int(msg["seq"])] = (
-                msg["t"], msg["x"], msg["y"], msg["theta"], message.log_time * 1e-9)
+        try:
+            msg = json.loads(message.data)
+        except (ValueError, UnicodeDecodeError):
+            skipped += 1
+            continue
+        if not isinstance(msg, dict):
+            skipped += 1
+        elif topic.endswith("/pose") and "seq" in msg:
+            seq, rid = msg["seq"], msg.get("id")
+            vals = [msg.get(k) for k in ("t", "x", "y", "theta")]
+            if (isinstance(rid, str) and isinstance(seq, int) and not isinstance(seq, bool)
+                    and seq >= 0 and all(finite_number(v) for v in vals)):
+                by_robot.setdefault(rid, {})[seq] = (*vals, message.log_time * 1e-9)
+            else:
+                skipped += 1
         elif topic.endswith("/events"):
             events.append(msg)
-            g = msg.get("detail", {}).get("graph")
+            detail = msg.get("detail")
+            g = detail.get("graph") if isinstance(detail, dict) else None
             if g is not None:
-                graph = FormationGraph.from_dict(g)
+                try:
+                    graph = FormationGraph.from_dict(g)
+                except ValueError:
+                    skipped += 1
     ids = sorted(by_robot)
     steps = max((max(d) for d in by_robot.values()), default=-1) + 1
     poses = np.full((steps, len(ids), 3), np.nan)
@@ -161,4 +195,4 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             t[seq] = tt
             received[seq, j] = heard
     return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts,
-                     complete=complete, received=received)
+                     complete=complete, received=received, skipped=skipped)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -78,3 +79,71 @@ def test_an_unknown_robot_is_named(tmp_path: Path) -> None:
     rec = read_recording(tmp_path / "r.mcap")
     with pytest.raises(ValueError, match=r"no poses of \['zz'\]"):
         rec.frame_at(among=["a", "zz"])
+
+
+def test_a_file_that_is_no_mcap_is_refused_by_name_and_recover_leaves_nothing(
+        tmp_path: Path) -> None:
+    from services.replay import RecordingError, recover_mcap
+
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(bytes(range(256)) * 4)
+    with pytest.raises(RecordingError, match="junk.mcap is not an MCAP recording"):
+        read_recording(junk)
+    with pytest.raises(RecordingError):
+        recover_mcap(junk, tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+    with pytest.raises(FileNotFoundError):
+        recover_mcap(tmp_path / "none.mcap", tmp_path / "out.mcap")
+    assert not (tmp_path / "out.mcap").exists()
+    # A logger killed as it started (the magic and nothing whole): an empty recording.
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(b"\x89MCAP0\r\n")
+    rec = read_recording(cut)
+    assert rec.ids == [] and not rec.complete
+
+
+def test_messages_that_are_not_the_loggers_are_left_out_and_counted(tmp_path: Path) -> None:
+    from mcap.writer import Writer
+
+    path = tmp_path / "mixed.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh)
+        w.start()
+        pose = w.register_channel(keys.pose("f", "a"), "json", 0)
+        events = w.register_channel(keys.events("f"), "json", 0)
+        good = [{"id": "a", "seq": k, "t": 0.1 * k, "x": float(k), "y": 0.0, "theta": 0.0}
+                for k in range(3)]
+        bad = [b"\x93not json", b"[1, 2]", b'{"id": "a", "seq": -1, "t": 0, "x": 0, "y": 0, '
+               b'"theta": 0}', b'{"id": "a", "seq": "4", "t": 0, "x": 0, "y": 0, "theta": 0}',
+               b'{"id": "a", "seq": 5, "t": 0, "x": NaN, "y": 0, "theta": 0}',
+               b'{"id": 7, "seq": 6, "t": 0, "x": 0, "y": 0, "theta": 0}',
+               b'{"id": "a", "seq": 7, "t": 0, "y": 0, "theta": 0}']
+        for k, data in enumerate([json.dumps(g).encode() for g in good] + bad):
+            w.add_message(pose, k, data, k)
+        w.add_message(events, 99, b'{"t": 1, "kind": "graph", "detail": {"graph": {"A": 1}}}',
+                      99)
+        w.add_message(events, 100, b'{"t": 1, "kind": "joined", "detail": 3}', 100)
+        w.finish()
+    rec = read_recording(path)
+    assert rec.ids == ["a"] and rec.skipped == len(bad) + 1
+    assert_allclose(rec.poses[:, 0, 0], [0.0, 1.0, 2.0])
+    assert len(rec.events) == 2 and rec.graph is None
+
+
+def test_formation_plot_says_why_it_cannot_plot(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    empty = tmp_path / "empty.mcap"
+    log = McapLog(empty)
+    log.close()
+    for path, said in ((junk, "is not an MCAP recording"), (empty, "no robot poses in"),
+                       (tmp_path / "none.mcap", "No such file")):
+        res = subprocess.run([sys.executable, "-m", "services.cli", "plot", str(path), "-o",
+                              str(tmp_path / "p.png")], capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 2 and said in res.stderr, res.stderr
+        assert "Traceback" not in res.stderr
+    assert not (tmp_path / "p.png").exists()
