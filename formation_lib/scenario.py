@@ -316,7 +316,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         rd.bad(("keep", "K"), f"must be in [1, 2] (eq. 24), got {K}")
     form = rd.table(doc, "formation")
     anchor = rd.pose(form, "anchor", ("formation",), required=static)
-    graph, order_given = _formation(rd, form, ids)
+    options = _shape_options(rd, form) if "A" not in form else {}
+    graph, order_given = _formation(rd, form, ids, options)
     laws = LawConfig(static=static, anchor=anchor, motion=motion,
                      init="none" if static else init_law, keep=keep_law,
                      k_s=rd.num(keep, "k_s", ("keep",), 0.5) or 0.0, K=K or 1.5,
@@ -344,7 +345,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                     poses, shape, anchor=anchor, spacing=float(form.get("spacing", 1.0)),
                     architecture=form.get("architecture", "global"), sequential=sequential,
                     via_line=init.get("via_line"), orientation=float(form.get("orientation", 0))
-                    * rd.k, **dict(form.get("options", {})))
+                    * rd.k, **options)
                 graph = plan.graph
             except FormationError as exc:
                 rd.bad(("formation",), str(exc))
@@ -359,9 +360,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     if "shape" in form and "A" not in form:
         shape_spec = {"shape": form["shape"], "spacing": float(form.get("spacing", 1.0)),
                       "architecture": form.get("architecture", "global"),
-                      "orientation": float(form.get("orientation", 0.0)) * rd.k}
-        for k, v in dict(form.get("options", {})).items():
-            shape_spec[k] = float(v) * rd.k if k in ("angle", "span") else v
+                      "orientation": float(form.get("orientation", 0.0)) * rd.k, **options}
     setup = Setup(robots=tuple(robots), graph=graph, laws=laws, dt=dt, duration=duration,
                   shape=shape_spec,
                   plan=plan,
@@ -433,8 +432,22 @@ def _motion(rd: _Reader, leader: Mapping[str, Any],
     return out
 
 
-def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
-               ) -> tuple[FormationGraph | None, bool]:
+def _shape_options(rd: _Reader, form: Mapping[str, Any]) -> dict[str, Any]:
+    """``[formation].options``, its angles (``angle``, ``span``) in radians."""
+    options = form.get("options", {})
+    if not isinstance(options, Mapping):
+        rd.bad(("formation", "options"), "must be a table of the shape's options "
+                                         f"(span, sides, angle, cols), got {options!r:.64}")
+        return {}
+    options = dict(options)
+    for k in ("angle", "span"):
+        if k in options and isinstance(options[k], (int, float)):
+            options[k] = float(options[k]) * rd.k
+    return options
+
+
+def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str],
+               options: dict[str, Any]) -> tuple[FormationGraph | None, bool]:
     from .graph import FormationGraph
     allowed = {"shape", "spacing", "architecture", "orientation", "options", "order", "anchor",
                "ids", "A", "D", "Gamma"}
@@ -467,15 +480,6 @@ def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str]
     arch = rd.choice(form, "architecture", ("formation",), ("global", "local"), "global")
     spacing = rd.num(form, "spacing", ("formation",), 1.0, positive=True) or 1.0
     orient = rd.num(form, "orientation", ("formation",), 0.0, angle=True) or 0.0
-    options = form.get("options", {})
-    if not isinstance(options, Mapping):
-        rd.bad(("formation", "options"), "must be a table of the shape's options "
-                                         f"(span, sides, angle, cols), got {options!r:.64}")
-        options = {}
-    options = dict(options)
-    for k in ("angle", "span"):
-        if k in options and isinstance(options[k], (int, float)):
-            options[k] = float(options[k]) * rd.k
     try:
         g = FormationGraph.from_shape(order or ids, shape, spacing=spacing, architecture=arch,
                                       orientation=orient, **options)

@@ -175,3 +175,34 @@ def test_an_event_with_any_fields_loads_or_is_refused_by_name(data: st.DataObjec
 def test_a_bad_event_field_is_named(event: str, field: str, expect: str) -> None:
     probs = _problems(_EX3 + "\n[[events]]\nt = 1.0\n" + event + "\n")
     assert any(p.startswith(field) and expect in p for p in probs), probs
+
+
+def test_a_static_shape_takes_its_option_angles_in_the_files_unit() -> None:
+    # The plan of a static formation was handed [formation].options unconverted: a
+    # wedge's angle = 60 (degrees) reached it as 60 rad and the file was refused.
+    text = """
+name = "w"
+angles = "degrees"
+dt = 0.05
+duration = 30.0
+[[robots]]
+id = "a"
+pose = [0.0, 0.0, 0.0]
+[[robots]]
+id = "b"
+pose = [-3.0, 2.0, 0.0]
+[[robots]]
+id = "c"
+pose = [-3.0, -2.0, 0.0]
+[formation]
+shape = "wedge"
+spacing = 2.0
+options = { angle = 60.0 }
+anchor = [5.0, 0.0, 0.0]
+[init]
+law = "lnf"
+"""
+    setup = parse_scenario(text).setup
+    assert setup.shape is not None and setup.shape["angle"] == pytest.approx(math.radians(60))
+    assert sorted(abs(g) for _, g in setup.graph.edges.values()) == pytest.approx(
+        [math.radians(60)] * 2)
