@@ -36,7 +36,6 @@ KEEP_LAWS = ("pursuit", "proportional", "direct")
 MOTIONS = ("stationary", "straight", "circle", "waypoints")
 
 
-
 @dataclass(frozen=True, kw_only=True)
 class Command:
     """One robot's command.
