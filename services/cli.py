@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import formation_lib as fl
+from formation_lib.shapes import SHAPES
 
 
 def _floats(text: str, n: int) -> list[float]:
@@ -289,6 +290,21 @@ def _split_payload(a: argparse.Namespace) -> dict[str, Any]:
     return {"at": a.at, "motion": motion}
 
 
+def _shape_payload(a: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {"shape": a.shape, "spacing": a.spacing}
+    if a.architecture:
+        out["architecture"] = a.architecture
+    if a.order is not None:
+        out["order"] = [r.strip() for r in a.order.split(",") if r.strip()]
+    for name in ("sides", "cols"):
+        if getattr(a, name) is not None:
+            out[name] = getattr(a, name)
+    for name in ("orientation", "span", "angle"):
+        if getattr(a, name) is not None:
+            out[name] = math.radians(getattr(a, name))
+    return out
+
+
 def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     def cmd(name: str, queryable: str, help_: str, build: Any = None) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_)
@@ -299,12 +315,20 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
 
     cmd("graph", "graph", "print the formation graph")
     cmd("robots", "robots", "print every robot's liveness, leader and last pose")
-    p = cmd("shape", "shape", "reshape the formation to a named shape",
-            lambda a: {"shape": a.shape, "spacing": a.spacing,
-                       **({"architecture": a.architecture} if a.architecture else {})})
-    p.add_argument("shape")
-    p.add_argument("--spacing", type=float, default=2.0)
-    p.add_argument("--architecture", choices=["global", "local"])
+    p = cmd("shape", "shape", "reshape the formation to a named shape", _shape_payload)
+    p.add_argument("shape", choices=sorted(SHAPES))
+    p.add_argument("--spacing", type=float, default=2.0, help="m")
+    p.add_argument("--architecture", choices=["global", "local"],
+                   help="default: the formation's current one")
+    p.add_argument("--orientation", type=float, help="rotation of the layout, degrees")
+    p.add_argument("--order", help="robot ids, comma-separated, the new leader first "
+                                   "(default: the first root, then the graph's order)")
+    # The shapes' own options (shapes.SHAPE_OPTIONS); the coordinator says which shape
+    # takes which, so a wrong one is refused there, by name.
+    p.add_argument("--sides", type=int, help="polygon: number of sides")
+    p.add_argument("--cols", type=int, help="grid: number of columns")
+    p.add_argument("--span", type=float, help="arc: angle it spans, degrees")
+    p.add_argument("--angle", type=float, help="wedge, echelon: sweep of the arms, degrees")
     p = cmd("split", "split", "split the subtree under a robot off", _split_payload)
     p.add_argument("at")
     p.add_argument("--motion", choices=["stationary", "straight", "circle"],

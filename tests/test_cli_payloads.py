@@ -42,3 +42,20 @@ def test_split_gives_the_new_root_a_motion_of_its_own() -> None:
         payload("split", "R3", "--speed", "1")
     with pytest.raises(SystemExit):
         payload("split", "R3", "--motion", "warp")
+
+
+def test_shape_options_on_the_command_line() -> None:
+    """Each shape option the library names can be given (angles in degrees), and only
+    the ones given are sent: the coordinator keeps the defaults for the rest."""
+    from formation_lib.shapes import SHAPE_OPTIONS
+
+    flags = {"sides": ("4", 4), "cols": ("3", 3), "span": ("90", math.pi / 2),
+             "angle": ("30", math.pi / 6)}
+    assert {o for opts in SHAPE_OPTIONS.values() for o in opts} == set(flags)
+    for name, (text, wire) in flags.items():
+        _, p = payload("shape", "grid", f"--{name}", text)
+        assert set(p) == {"shape", "spacing", name} and math.isclose(p[name], wire)
+    _, p = payload("shape", "polygon", "--orientation", "-90", "--order", "R2, R1,R3")
+    assert p["order"] == ["R2", "R1", "R3"] and math.isclose(p["orientation"], -math.pi / 2)
+    with pytest.raises(SystemExit):
+        payload("shape", "blob")

@@ -11,8 +11,10 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 import pytest
 
+from formation_lib.graph import FormationGraph
 from formation_lib.scenario import load_scenario
 from services import keys
 from services.client import QueryError, ask
@@ -164,6 +166,27 @@ def test_client_commands_on_the_command_line(live: Any) -> None:
     bad = subprocess.run(base + ["split", "R1"] + zargs, capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 1 and "already a root" in bad.stderr
+    # A shape's own options from the command line: refused by name where they do not
+    # belong (nothing changed), and otherwise the graph the library lays out.
+    before = ask(client, FLEET, "graph")
+    wrong = subprocess.run(base + ["shape", "wedge", "--sides", "5"] + zargs,
+                           capture_output=True, text=True, timeout=60)
+    assert wrong.returncode == 1 and "wedge takes no option 'sides'" in wrong.stderr
+    assert ask(client, FLEET, "graph") == before
+    good = subprocess.run(base + ["shape", "polygon", "--sides", "4", "--spacing", "1.5",
+                                  "--orientation", "30", "--order", "R2,R1,R3,R4"] + zargs,
+                          capture_output=True, text=True, timeout=60)
+    assert good.returncode == 0, good.stderr
+    want = FormationGraph.from_matrices(before["ids"], before["A"], before["D"],
+                                        before["Gamma"]).reshape_to(
+        "polygon", spacing=1.5, sides=4, orientation=math.radians(30),
+        order=["R2", "R1", "R3", "R4"])
+    got = ask(client, FLEET, "graph")
+    ids, A, D, Gamma = want.to_matrices()
+    assert got["ids"] == ids and got["roots"] == ["R2"]
+    np.testing.assert_array_equal(got["A"], A)
+    np.testing.assert_allclose(got["D"], D, atol=1e-12)
+    np.testing.assert_allclose(got["Gamma"], Gamma, atol=1e-12)
 
 
 def coord_port(live: Any) -> int:
