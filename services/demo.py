@@ -17,7 +17,6 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from importlib import resources
@@ -37,14 +36,28 @@ from .procs import free_port, stop
 from .replay import read_recording
 from .zconf import zenoh_config
 
-__all__ = ["run_demo", "demo_scenario"]
+__all__ = ["MAX_ROBOTS", "run_demo", "demo_scenario"]
+
+#: Most robot processes the demo starts.
+MAX_ROBOTS = 200
 
 
-def demo_scenario(robots: int, duration: float | None, path: Path) -> Path:
-    """The packaged story with ``robots`` robots (4 or more), written to ``path``."""
+def _check_robots(robots: int) -> None:
     if robots < 4:
         raise ValueError("the demo needs at least 4 robots (its split and rejoin use R3, "
                          "and one robot is killed)")
+    if robots > MAX_ROBOTS:
+        # Each robot is an OS process: a slip of the keyboard should not start a
+        # million of them on a laptop.
+        raise ValueError(f"the demo starts a process per robot: at most {MAX_ROBOTS}, "
+                         f"got {robots} (for more robots on one machine, host several in "
+                         "one process: formation robot --id r1,r2,...)")
+
+
+def demo_scenario(robots: int, duration: float | None, path: Path) -> Path:
+    """The packaged story with ``robots`` robots (4 to :data:`MAX_ROBOTS`), written to
+    ``path``."""
+    _check_robots(robots)
     text = resources.files("services").joinpath("demo.toml").read_text()
     head, _, rest = text.partition("[[robots]]")
     tail = rest[rest.index("[formation]"):]
@@ -70,9 +83,11 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
     """Run the demo; returns the exit code. The last robot's process is killed at
     ``kill_at`` simulated seconds (default: 52 % of the duration)."""
     out = Path(out)
+    _check_robots(robots)  # before anything is made
     out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="formation-demo-"))
-    scen_path = demo_scenario(robots, duration, tmp / "demo.toml")
+    # Kept with the outputs (not in a temporary directory, which was left behind): the
+    # run's own scenario, which `formation run` takes again in-process.
+    scen_path = demo_scenario(robots, duration, out / "demo.toml")
     sc = load_scenario(scen_path)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -191,7 +206,8 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
             f"   {r['angle_error_deg']:15.3f}")
     say(f"\n  steps {steps}, pose messages {poses}, {summary['steps_per_second']:.1f} steps/s "
         f"(wall), robots lost {summary['lost']}, graph version {g.version}")
-    say(f"  outputs: {out / 'run.mcap'}, {out / 'demo.png'}, {out / 'summary.json'}")
+    say(f"  outputs: {out / 'run.mcap'}, {out / 'demo.png'}, {out / 'summary.json'}; "
+        f"the scenario: {out / 'demo.toml'}")
     for f in fails:
         say(f"  FAILED {f}")
     return 1 if fails else 0

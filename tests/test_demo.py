@@ -22,6 +22,10 @@ def test_demo_with_four_robots(tmp_path: Path) -> None:
     assert summ["failures"] == [] and summ["lost"] == ["R4"]
     assert summ["max_range_error"] <= 0.05 and summ["steps"] == 2800
     assert (out / "demo.png").stat().st_size > 0
+    # The run's own scenario is kept with its outputs, and is the story for 4 robots.
+    from formation_lib.scenario import load_scenario
+    sc = load_scenario(out / "demo.toml")
+    assert [r.id for r in sc.setup.robots] == ["R1", "R2", "R3", "R4"]
     with (out / "run.mcap").open("rb") as fh:
         reader = make_reader(fh, validate_crcs=True)
         n = sum(1 for _ in reader.iter_messages())
@@ -36,7 +40,13 @@ def test_demo_with_four_robots(tmp_path: Path) -> None:
     assert str(out) not in ps
 
 
-def test_demo_refuses_too_few_robots(tmp_path: Path) -> None:
-    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", "2",
-                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 2 and "at least 4 robots" in res.stderr
+@pytest.mark.parametrize(("robots", "why"), [("2", "at least 4 robots"),
+                                              ("201", "at most 200, got 201")])
+def test_demo_refuses_a_robot_count_it_cannot_run(tmp_path: Path, robots: str,
+                                                   why: str) -> None:
+    """Refused before anything starts or is made: no process, no output directory."""
+    out = tmp_path / "demo"
+    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", robots,
+                          "--out", str(out)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and why in res.stderr
+    assert not out.exists()
