@@ -258,13 +258,25 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def query_payload(args: argparse.Namespace) -> dict[str, Any] | None:
+    """What a client command sends: ``None`` reads, a map changes."""
+    payload = args.build(args) if args.build is not None else None
+    if payload is not None and getattr(args, "expect_version", None) is not None:
+        payload["expect_version"] = args.expect_version
+    return payload
+
+
 def _cmd_query(args: argparse.Namespace) -> int:
     import zenoh
 
     from services.client import QueryError, ask
     from services.zconf import from_args
 
-    payload = args.build(args) if args.build is not None else None
+    try:
+        payload = query_payload(args)
+    except (OSError, ValueError) as exc:  # a graph file that cannot be read
+        print(f"formation {args.command}: {exc}", file=sys.stderr)
+        return 2
     with zenoh.open(from_args(args)) as session:
         try:
             reply = ask(session, args.fleet, args.queryable, payload, timeout=args.timeout)
@@ -290,6 +302,27 @@ def _split_payload(a: argparse.Namespace) -> dict[str, Any]:
     return {"at": a.at, "motion": motion}
 
 
+def _graph_payload(a: argparse.Namespace) -> dict[str, Any] | None:
+    """``formation graph --set FILE``: the file is what ``formation graph`` prints (JSON,
+    angles in radians), edited. Its ``version`` makes the change conditional on the graph
+    not having changed since it was read; ``roots`` follows from ``A`` and is dropped."""
+    if a.set is None:
+        return None
+    text = sys.stdin.read() if a.set == "-" else Path(a.set).read_text()
+    try:
+        g = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{a.set}: not JSON ({exc})") from None
+    if not isinstance(g, dict):
+        raise ValueError(f"{a.set}: a graph is a JSON object with ids, A, D and Gamma, "
+                         f"got {type(g).__name__}")
+    g.pop("roots", None)
+    version = g.pop("version", None)
+    if version is not None and not a.force and a.expect_version is None:
+        g["expect_version"] = version
+    return g
+
+
 def _shape_payload(a: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"shape": a.shape, "spacing": a.spacing}
     if a.architecture:
@@ -310,10 +343,21 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
         p = sub.add_parser(name, help=help_)
         add_zenoh_args(p)
         p.add_argument("--timeout", type=float, default=5.0)
+        if build is not None and name != "sim":
+            p.add_argument("--expect-version", type=int,
+                           help="change only if the graph is still at this version "
+                                "(otherwise the coordinator answers conflict)")
         p.set_defaults(func=_cmd_query, queryable=queryable, build=build)
         return p
 
-    cmd("graph", "graph", "print the formation graph")
+    p = cmd("graph", "graph", "print the formation graph, or replace it (--set)",
+            _graph_payload)
+    p.add_argument("--set", metavar="FILE",
+                   help="replace the graph with the one in FILE (- for stdin): JSON as "
+                        "this command prints it, with ids, A, D and Gamma (rad); its "
+                        "version, if any, is the one the change expects")
+    p.add_argument("--force", action="store_true",
+                   help="with --set: replace it whatever version it is at now")
     cmd("robots", "robots", "print every robot's liveness, leader and last pose")
     p = cmd("shape", "shape", "reshape the formation to a named shape", _shape_payload)
     p.add_argument("shape", choices=sorted(SHAPES))

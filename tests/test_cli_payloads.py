@@ -3,17 +3,19 @@ the command line, radians on the wire)."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
 
-from services.cli import build_parser
+from services.cli import build_parser, query_payload
 
 
 def payload(*argv: str) -> tuple[str, Any]:
     a = build_parser().parse_args(list(argv))
-    return a.queryable, a.build(a) if a.build is not None else None
+    return a.queryable, query_payload(a)
 
 
 def test_client_commands_build_their_payloads() -> None:
@@ -59,3 +61,36 @@ def test_shape_options_on_the_command_line() -> None:
     assert p["order"] == ["R2", "R1", "R3"] and math.isclose(p["orientation"], -math.pi / 2)
     with pytest.raises(SystemExit):
         payload("shape", "blob")
+
+
+def test_changes_can_expect_a_version() -> None:
+    for argv in (["shape", "line"], ["split", "R3"], ["remove", "R4"],
+                 ["rejoin", "R3", "R1"], ["leader", "R4", "R2"], ["add", "R9", "R1"]):
+        _, p = payload(*argv, "--expect-version", "7")
+        assert p["expect_version"] == 7, argv
+        assert "expect_version" not in payload(*argv)[1]
+    with pytest.raises(SystemExit):  # a read has no version to expect
+        payload("robots", "--expect-version", "7")
+
+
+def test_graph_set_sends_the_file_as_read_and_expects_its_version(tmp_path: Path) -> None:
+    """The file is what `formation graph` printed: its version becomes the change's
+    expected version (a conflict if the graph moved on), and roots, which follow from A,
+    are not sent."""
+    read = {"version": 4, "ids": ["R1", "R2"], "A": [[0, 1], [0, 0]],
+            "D": [[0, 2.5], [0, 0]], "Gamma": [[0, 0.3], [0, 0]], "roots": ["R1"]}
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps(read))
+    q, p = payload("graph", "--set", str(f))
+    assert q == "graph" and p == {"ids": ["R1", "R2"], "A": [[0, 1], [0, 0]],
+                                  "D": [[0, 2.5], [0, 0]], "Gamma": [[0, 0.3], [0, 0]],
+                                  "expect_version": 4}
+    assert "expect_version" not in payload("graph", "--set", str(f), "--force")[1]
+    assert payload("graph", "--set", str(f), "--expect-version", "9")[1]["expect_version"] == 9
+    assert payload("graph") == ("graph", None)
+    f.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="a JSON object with ids, A, D and Gamma"):
+        payload("graph", "--set", str(f))
+    f.write_text("{ids: ")
+    with pytest.raises(ValueError, match="not JSON"):
+        payload("graph", "--set", str(f))

@@ -189,5 +189,36 @@ def test_client_commands_on_the_command_line(live: Any) -> None:
     np.testing.assert_allclose(got["Gamma"], Gamma, atol=1e-12)
 
 
+def test_graph_read_edited_and_set_from_the_command_line(live: Any, tmp_path: Path) -> None:
+    """`formation graph > g.json`, an edit, `formation graph --set g.json`: the change
+    lands, and the same file again is a conflict (the graph moved on) that changes
+    nothing."""
+    import subprocess
+    import sys
+
+    client, coord, nodes = live
+    base = [sys.executable, "-m", "services.cli"]
+    zargs = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
+             "--fleet", FLEET]
+    read = subprocess.run(base + ["graph"] + zargs, capture_output=True, text=True, timeout=60)
+    assert read.returncode == 0, read.stderr
+    g = json.loads(read.stdout)
+    D = np.array(g["D"])
+    D[np.array(g["A"]) == 1] *= 1.25
+    g["D"] = D.tolist()
+    f = tmp_path / "g.json"
+    f.write_text(json.dumps(g))
+    res = subprocess.run(base + ["graph", "--set", str(f)] + zargs, capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    now = ask(client, FLEET, "graph")
+    assert now["version"] == g["version"] + 1
+    np.testing.assert_allclose(now["D"], D, rtol=1e-12)
+    again = subprocess.run(base + ["graph", "--set", str(f)] + zargs, capture_output=True,
+                           text=True, timeout=60)
+    assert again.returncode == 1 and "version conflict" in again.stderr
+    assert ask(client, FLEET, "graph") == now
+
+
 def coord_port(live: Any) -> int:
     return int(_HUB_PORT[0])
