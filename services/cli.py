@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import formation_lib as fl
+from formation_lib.commands import MOTIONS
 from formation_lib.shapes import SHAPES
 
 
@@ -287,11 +288,25 @@ def _cmd_query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _waypoints(text: str) -> list[list[float]]:
+    """``"X,Y X,Y ..."`` (m) -> ``[[x, y], ...]``."""
+    try:
+        return [list(_floats(w, 2)) for w in text.replace(";", " ").split()]
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"waypoints are X,Y pairs separated by spaces: "
+                                         f"{exc}") from None
+
+
 def _split_payload(a: argparse.Namespace) -> dict[str, Any]:
     if a.motion is None:
-        if (a.speed, a.heading, a.radius) != (None, None, None):
-            raise SystemExit("formation split: --speed, --heading and --radius need --motion")
+        if (a.speed, a.heading, a.radius, a.waypoints) != (None, None, None, None) or a.loop:
+            raise SystemExit("formation split: --speed, --heading, --radius, --waypoints "
+                             "and --loop need --motion")
         return {"at": a.at}
+    if (a.waypoints is not None or a.loop) and a.motion != "waypoints":
+        raise SystemExit("formation split: --waypoints and --loop go with --motion waypoints")
+    if a.motion == "waypoints" and not a.waypoints:
+        raise SystemExit("formation split: --motion waypoints needs --waypoints 'X,Y X,Y ...'")
     motion: dict[str, Any] = {"motion": a.motion}
     if a.speed is not None:
         motion["speed"] = a.speed
@@ -299,6 +314,10 @@ def _split_payload(a: argparse.Namespace) -> dict[str, Any]:
         motion["heading"] = math.radians(a.heading)
     if a.radius is not None:
         motion["radius"] = a.radius
+    if a.waypoints is not None:
+        motion["waypoints"] = a.waypoints
+    if a.loop:
+        motion["loop"] = True
     return {"at": a.at, "motion": motion}
 
 
@@ -375,8 +394,12 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     p.add_argument("--angle", type=float, help="wedge, echelon: sweep of the arms, degrees")
     p = cmd("split", "split", "split the subtree under a robot off", _split_payload)
     p.add_argument("at")
-    p.add_argument("--motion", choices=["stationary", "straight", "circle"],
+    p.add_argument("--motion", choices=list(MOTIONS),
                    help="the new root's own motion (default: it goes on as the formation did)")
+    p.add_argument("--waypoints", type=_waypoints,
+                   help="m, 'X,Y X,Y ...' (with --motion waypoints)")
+    p.add_argument("--loop", action="store_true",
+                   help="go round the waypoints again (with --motion waypoints)")
     p.add_argument("--speed", type=float, help="m/s (with --motion)")
     p.add_argument("--heading", type=float, help="degrees (with --motion; default: its own)")
     p.add_argument("--radius", type=float, help="m, > 0 turns left (with --motion circle)")

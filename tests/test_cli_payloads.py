@@ -42,6 +42,18 @@ def test_split_gives_the_new_root_a_motion_of_its_own() -> None:
     assert math.isclose(p["motion"]["heading"], math.pi / 2) and p["motion"]["radius"] == 3.0
     with pytest.raises(SystemExit, match="need --motion"):
         payload("split", "R3", "--speed", "1")
+    _, p = payload("split", "R3", "--motion", "waypoints", "--waypoints", "1,2 3.5,-4",
+                   "--loop")
+    assert p["motion"] == {"motion": "waypoints", "waypoints": [[1.0, 2.0], [3.5, -4.0]],
+                           "loop": True}
+    with pytest.raises(SystemExit, match="needs --waypoints"):
+        payload("split", "R3", "--motion", "waypoints")
+    with pytest.raises(SystemExit, match="go with --motion waypoints"):
+        payload("split", "R3", "--motion", "straight", "--loop")
+    with pytest.raises(SystemExit, match="need --motion"):
+        payload("split", "R3", "--waypoints", "1,2")
+    with pytest.raises(SystemExit):  # not X,Y pairs
+        payload("split", "R3", "--motion", "waypoints", "--waypoints", "1,2 3")
     with pytest.raises(SystemExit):
         payload("split", "R3", "--motion", "warp")
 

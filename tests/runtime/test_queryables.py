@@ -189,6 +189,39 @@ def test_client_commands_on_the_command_line(live: Any) -> None:
     np.testing.assert_allclose(got["Gamma"], Gamma, atol=1e-12)
 
 
+def test_split_on_waypoints_and_rejoin_from_the_command_line(live: Any) -> None:
+    """The new root gets the waypoints as its own program; a rejoin that expects the
+    split's version lands."""
+    import subprocess
+    import sys
+
+    client, coord, nodes = live
+    base = [sys.executable, "-m", "services.cli"]
+    zargs = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
+             "--fleet", FLEET]
+    res = subprocess.run(base + ["split", "R3", "--motion", "waypoints", "--waypoints",
+                                 "4,1 6,-2", "--loop", "--speed", "0.4"] + zargs,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    s = json.loads(res.stdout)
+    assert "R3" in s["roots"]
+    r3 = next(n for n in nodes if n.id == "R3")
+    for _ in range(100):  # the command reaches the robot on the next tick
+        ask(client, FLEET, "sim", {"action": "step", "steps": 1})
+        if r3.cmd is not None and r3.cmd.version == s["version"]:
+            break
+    assert r3.cmd is not None and r3.cmd.law == "path"
+    p = r3.cmd.params
+    assert p["motion"] == "waypoints" and p["loop"] is True and p["speed"] == 0.4
+    np.testing.assert_array_equal(p["waypoints"], [[4.0, 1.0], [6.0, -2.0]])
+    (top,) = [r for r in s["roots"] if r != "R3"]  # (an earlier test may have moved it)
+    res = subprocess.run(base + ["rejoin", "R3", top, "--range", "2", "--angle", "30",
+                                 "--expect-version", str(s["version"])] + zargs,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["roots"] == [top]
+
+
 def test_graph_read_edited_and_set_from_the_command_line(live: Any, tmp_path: Path) -> None:
     """`formation graph > g.json`, an edit, `formation graph --set g.json`: the change
     lands, and the same file again is a conflict (the graph moved on) that changes
