@@ -342,6 +342,14 @@ def _graph_payload(a: argparse.Namespace) -> dict[str, Any] | None:
     return g
 
 
+def _sim_payload(a: argparse.Namespace) -> dict[str, Any] | None:
+    if a.action is None:
+        if a.steps is not None:
+            raise SystemExit("formation sim: --steps goes with step")
+        return None  # a read
+    return {"action": a.action, **({"steps": a.steps} if a.steps is not None else {})}
+
+
 def _shape_payload(a: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"shape": a.shape, "spacing": a.spacing}
     if a.architecture:
@@ -416,10 +424,11 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
             p.add_argument(f)
         p.add_argument("--range", type=float, default=2.0, help="m")
         p.add_argument("--angle", type=float, default=0.0, help="degrees, leader frame")
-    p = cmd("sim", "sim", "start, pause or step a lockstep run",
-            lambda a: {"action": a.action, **({"steps": a.steps} if a.steps else {})})
-    p.add_argument("action", choices=["start", "pause", "step"])
-    p.add_argument("--steps", type=int)
+    p = cmd("sim", "sim", "read the clock, or start, pause or step a lockstep run",
+            _sim_payload)
+    p.add_argument("action", nargs="?", choices=["start", "pause", "step"],
+                   help="none: print the step, time and whether it runs")
+    p.add_argument("--steps", type=int, help="with step: how many (default 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:

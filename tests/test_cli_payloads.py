@@ -31,6 +31,10 @@ def test_client_commands_build_their_payloads() -> None:
                                                 "range": 2.0, "angle": 0.0}
     assert payload("remove", "R4") == ("remove", {"id": "R4"})
     assert payload("sim", "step", "--steps", "3") == ("sim", {"action": "step", "steps": 3})
+    assert payload("sim") == ("sim", None)  # reads the clock
+    assert payload("sim", "pause") == ("sim", {"action": "pause"})
+    with pytest.raises(SystemExit, match="--steps goes with step"):
+        payload("sim", "--steps", "3")
 
 
 def test_split_gives_the_new_root_a_motion_of_its_own() -> None:

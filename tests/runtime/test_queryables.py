@@ -166,6 +166,12 @@ def test_client_commands_on_the_command_line(live: Any) -> None:
     bad = subprocess.run(base + ["split", "R1"] + zargs, capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 1 and "already a root" in bad.stderr
+    clock = subprocess.run(base + ["sim"] + zargs, capture_output=True, text=True, timeout=60)
+    assert clock.returncode == 0, clock.stderr
+    assert json.loads(clock.stdout)["clock"] == "lockstep"
+    zero = subprocess.run(base + ["sim", "step", "--steps", "0"] + zargs, capture_output=True,
+                          text=True, timeout=60)
+    assert zero.returncode == 1 and "steps must be an integer >= 1" in zero.stderr
     # A shape's own options from the command line: refused by name where they do not
     # belong (nothing changed), and otherwise the graph the library lays out.
     before = ask(client, FLEET, "graph")
