@@ -15,8 +15,9 @@ __all__ = ["ID_PATTERN", "id_problem", "validate_id"]
 ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
 
-def id_problem(value: object) -> str | None:
-    """Why ``value`` is not a valid robot id, or ``None`` if it is.
+def id_problem(value: object, *, what: str = "id") -> str | None:
+    """Why ``value`` is not a valid robot id, or ``None`` if it is (``what`` names it in
+    the message: fleet names follow the same allowlist).
 
     Examples
     --------
@@ -26,10 +27,10 @@ def id_problem(value: object) -> str | None:
     "bad id 'a/b': ids match ^[A-Za-z0-9_-]{1,64}$"
     """
     if not isinstance(value, str):
-        return f"bad id {value!r}: ids are strings, got {type(value).__name__}"
+        return f"bad {what} {value!r}: {what}s are strings, got {type(value).__name__}"
     if ID_PATTERN.fullmatch(value) is None:
         shown = value if len(value) <= 40 else value[:37] + "..."
-        return f"bad id {shown!r}: ids match ^[A-Za-z0-9_-]{{1,64}}$"
+        return f"bad {what} {shown!r}: {what}s match ^[A-Za-z0-9_-]{{1,64}}$"
     return None
 
 

@@ -30,6 +30,38 @@ def _floats(text: str, n: int) -> list[float]:
     return vals
 
 
+def _number(text: str, *, zero: bool) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and (v >= 0 if zero else v > 0)):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number {'>=' if zero else '>'} 0, got {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    """An argparse type: a finite number > 0 (a rate, a period, a size)."""
+    return _number(text, zero=False)
+
+
+def _non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0 (a time into a run)."""
+    return _number(text, zero=True)
+
+
+def _count(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return v
+
+
 def _cmd_plan(args: argparse.Namespace) -> int:
     try:
         params = fl.PlannerParams(v_max=args.v_max, omega_max=args.omega_max,
@@ -153,7 +185,8 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     world: dict[str, Any] = {} if part is None else {
         "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
     return robot.main(from_args(args), fleet=args.fleet, specs=specs,
-                      dt=args.dt or (0.05 if part is None else part.dt), clock=args.clock,
+                      dt=args.dt if args.dt is not None else (0.05 if part is None
+                                                               else part.dt), clock=args.clock,
                       rate=args.rate, timeout=args.timeout,
                       mode="kinematic" if part is None else part.mode,
                       substeps=4 if part is None else part.substeps, stop=_stop_event(),
@@ -369,7 +402,7 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     def cmd(name: str, queryable: str, help_: str, build: Any = None) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_)
         add_zenoh_args(p)
-        p.add_argument("--timeout", type=float, default=5.0)
+        p.add_argument("--timeout", type=_positive, default=5.0, help="s")
         if build is not None and name != "sim":
             p.add_argument("--expect-version", type=int,
                            help="change only if the graph is still at this version "
@@ -471,29 +504,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
                    help="take pose and limits from this scenario's entry for --id")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--rate", type=float, default=20.0, help="real-time step rate, Hz")
-    p.add_argument("--timeout", type=float, default=0.5, help="leader pose timeout, s")
-    p.add_argument("--dt", type=float, help="step, s (default: the scenario's or 0.05)")
-    p.add_argument("--radius", type=float, default=0.25)
-    p.add_argument("--v-max", type=float, default=1.0)
-    p.add_argument("--omega-max", type=float, default=2.0)
+    p.add_argument("--rate", type=_positive, default=20.0, help="real-time step rate, Hz")
+    p.add_argument("--timeout", type=_positive, default=0.5, help="leader pose timeout, s")
+    p.add_argument("--dt", type=_positive, help="step, s (default: the scenario's or 0.05)")
+    p.add_argument("--radius", type=_positive, default=0.25, help="m")
+    p.add_argument("--v-max", type=_positive, default=1.0, help="m/s")
+    p.add_argument("--omega-max", type=_positive, default=2.0, help="rad/s")
     p.set_defaults(func=_cmd_robot)
 
     p = sub.add_parser("coordinator", help="the coordinator service")
     add_zenoh_args(p)
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
                    help="scenario file; without one, robots that join form --shape")
-    p.add_argument("--shape", default="column", help="shape of an open formation")
-    p.add_argument("--spacing", type=float, default=2.0, help="m, open formation")
+    p.add_argument("--shape", default="column", choices=sorted(SHAPES),
+                   help="shape of an open formation")
+    p.add_argument("--spacing", type=_positive, default=2.0, help="m, open formation")
     p.add_argument("--architecture", choices=["local", "global"], default="local",
                    help="open formation: follow a neighbour (local) or the first robot")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--rate", type=float, default=20.0, help="real-time rate, Hz")
-    p.add_argument("--steps", type=int, help="default: the scenario's duration / dt")
-    p.add_argument("--join-timeout", type=float, default=30.0, help="s")
-    p.add_argument("--rtf", type=float, help="lockstep: pace to this real-time factor "
+    p.add_argument("--rate", type=_positive, default=20.0, help="real-time rate, Hz")
+    p.add_argument("--steps", type=_count, help="default: the scenario's duration / dt")
+    p.add_argument("--join-timeout", type=_positive, default=30.0, help="s")
+    p.add_argument("--rtf", type=_positive, help="lockstep: pace to this real-time factor "
                    "(1 = real time; default: as fast as the machine allows)")
-    p.add_argument("--deadline", type=float, default=2.0,
+    p.add_argument("--deadline", type=_positive, default=2.0,
                    help="real time: a robot whose newest pose is older is hung and removed, s")
     p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
                    help="snapshot file: written on every change; a coordinator started "
@@ -510,10 +544,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_logger)
 
     p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
-    p.add_argument("--robots", type=int, default=6)
-    p.add_argument("--duration", type=float, help="simulated seconds (default: the story's)")
+    p.add_argument("--robots", type=int, default=6, help="robot processes, 4 to 200")
+    p.add_argument("--duration", type=_positive,
+                   help="simulated seconds (default: the story's)")
     p.add_argument("--realtime", action="store_true")
-    p.add_argument("--kill-at", type=float, help="simulated s at which a robot is killed "
+    p.add_argument("--kill-at", type=_non_negative, help="simulated s at which a robot is killed "
                    "(default: 52 %% of the duration)")
     p.add_argument("--out", default="runs/demo")
     p.set_defaults(func=_cmd_demo)

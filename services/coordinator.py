@@ -74,7 +74,9 @@ def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05
     from formation_lib.commands import LawConfig
     from formation_lib.engine import Setup
     from formation_lib.graph import FormationGraph
+    from formation_lib.shapes import make_shape
 
+    make_shape(shape, 2, spacing=spacing, architecture=architecture)  # a bad one: refused now
     setup = Setup(robots=(), graph=FormationGraph([], {}),
                   laws=LawConfig(motion={"motion": "stationary"}, init="relative",
                                  keep="direct"),
@@ -191,12 +193,20 @@ class Coordinator:
                 "wall0": time.time() - (time.monotonic() - self.t0),
                 "removed": sorted(self.removed), "director": self.director.snapshot(self.t)}
         tmp = self.state.with_name(self.state.name + ".tmp")
-        tmp.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "w") as fh:
-            json.dump(snap, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.state)
+        try:
+            tmp.parent.mkdir(parents=True, exist_ok=True)
+            with open(tmp, "w") as fh:
+                json.dump(snap, fh)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp, self.state)
+        except OSError as exc:
+            # A full disk must not take the formation down: it runs on, and the last
+            # snapshot that was written stays the one a restart takes back.
+            if self._drop("state_not_saved"):
+                log.warning("coordinator could not write its state file %s (%d so far): %s",
+                            self.state, self.dropped["state_not_saved"], exc)
+            return
         self._saved_at = time.monotonic()
 
     def _save_every(self, period: float) -> None:
@@ -740,6 +750,25 @@ class Coordinator:
             d.undeclare()
 
 
+def _state_problem(state: str | Path | None) -> str | None:
+    """Why the state file could never be written (tried before the run starts: the
+    directory is made, and the temporary file a save writes first is written once)."""
+    if state is None:
+        return None
+    path = Path(state)
+    if path.is_dir():
+        return f"--state {path} is a directory, not a file"
+    probe = path.with_name(path.name + ".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(probe, "a"):
+            pass
+        probe.unlink()
+    except OSError as exc:
+        return f"--state {path}: cannot write it: {exc}"
+    return None
+
+
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
          rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
          rtf: float | None = None, deadline: float = 2.0, state: str | Path | None = None,
@@ -753,6 +782,10 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
     it does.
     """
     stop = stop or threading.Event()
+    problem = _state_problem(state)
+    if problem is not None:
+        print(f"formation coordinator: {problem}", file=sys.stderr)
+        return 2
     # Attaching a robot assigns slots with scipy (formation_lib.plans): imported on
     # first use, that is 0.7 s here - a real-time loop stalled that long mid-run.
     import scipy.optimize  # noqa: F401

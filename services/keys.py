@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import functools
 
-from formation_lib.ids import validate_id
+from formation_lib.errors import FormationError
+from formation_lib.ids import id_problem, validate_id
 
 __all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
            "stats", "coordinator", "all_poses", "all_cmds", "all_alive", "everything", "robot_of"]
@@ -19,8 +20,11 @@ QUERYABLES = ("graph", "robots", "shape", "split", "rejoin", "add", "remove", "l
 
 
 def fleet_root(fleet: str) -> str:
-    """``formation/<fleet>``."""
-    return f"{PREFIX}/{validate_id(fleet)}"
+    """``formation/<fleet>`` (fleet names follow the robot ids' allowlist)."""
+    problem = id_problem(fleet, what="fleet name")
+    if problem is not None:
+        raise FormationError("invalid fleet name", [problem])
+    return f"{PREFIX}/{fleet}"
 
 
 def pose(fleet: str, rid: str) -> str:

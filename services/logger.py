@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import sys
 import threading
 import time
 from pathlib import Path
@@ -113,8 +114,8 @@ class McapLog:
 class LoggerNode:
     """Subscriptions feeding one :class:`McapLog` from this process's own loop."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, out: str | Path) -> None:
-        self.log = McapLog(out)
+    def __init__(self, session: zenoh.Session, fleet: str, out: str | Path | McapLog) -> None:
+        self.log = out if isinstance(out, McapLog) else McapLog(out)
         self.inbox: queue.Queue[tuple[str, bytes | None, bool]] = queue.Queue()
         self.undecoded = 0
         self._decls = [
@@ -160,10 +161,18 @@ def main(config: zenoh.Config, *, fleet: str, out: str | Path,
          stop: threading.Event | None = None) -> int:
     """Record until ``stop`` (SIGINT/SIGTERM set it in the CLI), then finish the file."""
     stop = stop or threading.Event()
-    with zenoh.open(config) as session:
-        node = LoggerNode(session, fleet, out)
-        try:
-            node.run(stop)
-        finally:
-            node.close()
+    try:
+        log_file = McapLog(out)  # before the session: a path it cannot write is said plainly
+    except OSError as exc:
+        print(f"formation logger: cannot write {out}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        with zenoh.open(config) as session:
+            node = LoggerNode(session, fleet, log_file)
+            try:
+                node.run(stop)
+            finally:
+                node.close()
+    finally:
+        log_file.close()  # (already closed unless the session never opened)
     return 0

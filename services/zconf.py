@@ -29,7 +29,21 @@ def add_zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--multicast", action="store_true",
                    default=os.environ.get("ZENOH_MULTICAST") == "1",
                    help="enable multicast scouting (off by default)")
-    p.add_argument("--fleet", default=os.environ.get("FORMATION_FLEET", "demo"))
+    p.add_argument("--fleet", type=_fleet, default=os.environ.get("FORMATION_FLEET", "demo"),
+                   help="the fleet's name: its keys are formation/FLEET/... "
+                        "(letters, digits, _ and -)")
+
+
+def _fleet(text: str) -> str:
+    from formation_lib.errors import FormationError
+
+    from .keys import fleet_root
+
+    try:
+        fleet_root(text)
+    except FormationError as exc:
+        raise argparse.ArgumentTypeError("; ".join(exc.problems)) from None
+    return text
 
 
 def _split(value: str | None) -> list[str]:

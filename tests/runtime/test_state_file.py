@@ -80,3 +80,47 @@ def test_the_service_exits_2_with_the_message(tmp_path: Path,
     assert rc == 2
     err = capsys.readouterr().err
     assert "formation coordinator: cannot restore the coordinator" in err and str(path) in err
+
+
+def test_a_state_file_it_could_never_write_is_refused_before_the_run(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from services import coordinator
+    from services.zconf import zenoh_config
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    for path, why in ((tmp_path, "is a directory"), (blocker / "c.json", "cannot write it")):
+        with hub() as h:
+            rc = coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
+                                  scenario=open_formation("column", 1.5), clock="realtime",
+                                  state=path)
+        assert rc == 2
+        err = capsys.readouterr().err
+        assert f"formation coordinator: --state {path}" in err and why in err
+    # A directory that is missing is made (at the first save, as before).
+    deep = tmp_path / "a" / "b" / "c.json"
+    assert coordinator._state_problem(deep) is None and not deep.exists()
+
+
+def test_a_save_that_fails_mid_run_is_counted_and_the_run_goes_on(tmp_path: Path) -> None:
+    """A full disk, say: the coordinator keeps running, the last snapshot written stays
+    the one a restart takes back, and the failures are counted (sim's `dropped`)."""
+    path = tmp_path / "d" / "coordinator.json"
+    with hub() as h:
+        c = _coordinator(h, path)
+        c.step = 7
+        c.save()
+        kept = path.read_text()
+        # The directory goes and a file takes its name: every later write fails.
+        path.unlink()
+        path.parent.rmdir()
+        path.parent.write_text("")
+        c.step = 8
+        c.save()
+        c.save()
+        assert c.dropped["state_not_saved"] == 2
+        assert c.sim({})["dropped"]["state_not_saved"] == 2
+        path.parent.unlink()
+        path.parent.mkdir()
+        path.write_text(kept)
+        assert _coordinator(h, path).step == 7

@@ -1,0 +1,89 @@
+"""Command-line values a service could not run with are refused by argparse, by flag and
+reason (exit 2), before any session opens or any file is made."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from formation_lib.errors import FormationError
+from services import keys
+from services.cli import main
+from services.coordinator import open_formation
+
+BAD = [
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--dt", "0"], "--dt: expected a finite number > 0"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--radius", "-1"], "--radius"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--rate", "nan"], "--rate"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--timeout", "-0.5"], "--timeout"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--v-max", "inf"], "--v-max"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--omega-max", "x"], "expected a number"),
+    (["coordinator", "--steps", "-5"], "--steps: expected a whole number >= 1"),
+    (["coordinator", "--steps", "2.5"], "--steps: expected a whole number"),
+    (["coordinator", "--shape", "blob"], "--shape: invalid choice"),
+    (["coordinator", "--spacing", "nan"], "--spacing"),
+    (["coordinator", "--rate", "0"], "--rate"),
+    (["coordinator", "--rtf", "-1"], "--rtf"),
+    (["coordinator", "--deadline", "0"], "--deadline"),
+    (["coordinator", "--join-timeout", "-1"], "--join-timeout"),
+    (["demo", "--kill-at", "-1"], "--kill-at: expected a finite number >= 0"),
+    (["demo", "--duration", "0"], "--duration"),
+    (["graph", "--timeout", "0"], "--timeout"),
+    (["graph", "--fleet", "a/b"], "--fleet: bad fleet name 'a/b'"),
+    (["logger", "--fleet", "**"], "--fleet: bad fleet name '**'"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--fleet", "x*"], "--fleet"),
+]
+
+
+@pytest.mark.parametrize(("argv", "why"), BAD, ids=[" ".join(a[:1] + a[-2:]) for a, _ in BAD])
+def test_a_value_no_service_could_run_with_is_refused(argv: list[str], why: str,
+                                                      capsys: pytest.CaptureFixture[str]
+                                                      ) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert why in capsys.readouterr().err
+
+
+def test_a_fleet_name_from_the_environment_is_checked_too(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setenv("FORMATION_FLEET", "a/*")
+    with pytest.raises(SystemExit):
+        main(["graph"])
+    assert "bad fleet name 'a/*'" in capsys.readouterr().err
+
+
+def test_good_values_pass() -> None:
+    from services.cli import build_parser
+
+    a = build_parser().parse_args(["demo", "--kill-at", "0", "--duration", "30"])
+    assert a.kill_at == 0.0 and a.duration == 30.0
+    a = build_parser().parse_args(["robot", "--id", "r1", "--dt", "0.01", "--fleet", "f_1-b"])
+    assert a.dt == 0.01 and a.fleet == "f_1-b"
+
+
+def test_fleet_keys_name_the_fleet_in_their_error() -> None:
+    with pytest.raises(FormationError, match="invalid fleet name") as exc:
+        keys.pose("a/b", "r1")
+    assert exc.value.problems == ["bad fleet name 'a/b': fleet names match ^[A-Za-z0-9_-]{1,64}$"]
+    with pytest.raises(FormationError, match="invalid robot id"):
+        keys.pose("f", "a/b")
+
+
+@pytest.mark.parametrize(("shape", "spacing", "arch", "why"), [
+    ("blob", 2.0, "local", "unknown shape"), ("line", float("nan"), "local", "spacing"),
+    ("line", 0.0, "global", "spacing"), ("line", 1.0, "star", "unknown architecture")])
+def test_an_open_formation_it_could_not_lay_out_is_refused_at_once(
+        shape: str, spacing: float, arch: str, why: str) -> None:
+    with pytest.raises(FormationError, match=why):
+        open_formation(shape, spacing, architecture=arch)
+
+
+def test_the_logger_says_when_it_cannot_write_its_file(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]
+                                                       ) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["logger", "--out", str(blocker / "run.mcap")]) == 2
+    assert f"formation logger: cannot write {blocker / 'run.mcap'}" in capsys.readouterr().err
