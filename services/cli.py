@@ -100,11 +100,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from formation_lib.output import write_run
     from formation_lib.plot import describe
     from formation_lib.scenario import load_scenario
+    from services.paths import write_problem
 
     try:
         sc = load_scenario(args.scenario)
     except ValueError as exc:
         print(f"formation run: {exc}", file=sys.stderr)
+        return 2
+    problem = write_problem(args.out, directory=True)  # before the run, not after it
+    if problem is not None:
+        print(f"formation run: --out {problem}", file=sys.stderr)
         return 2
     engine = args.engine or sc.engine
     sim = Simulation(sc.setup, engine)
@@ -236,12 +241,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     from formation_lib.plot import plot_trajectories
+    from services.paths import write_problem
     from services.replay import read_recording
 
     try:
         rec = read_recording(args.mcap)
     except (OSError, ValueError) as exc:
         print(f"formation plot: {exc}", file=sys.stderr)
+        return 2
+    problem = write_problem(args.output)
+    if problem is not None:
+        print(f"formation plot: -o {problem}", file=sys.stderr)
         return 2
     if not rec.ids:
         print(f"formation plot: no robot poses in {args.mcap} "
@@ -275,8 +285,13 @@ def _cmd_acl(args: argparse.Namespace) -> int:
         return 2
     if args.output == "-":
         print(text, end="")
-    else:
+        return 0
+    try:
         Path(args.output).write_text(text)
+    except OSError as exc:
+        print(f"formation acl: cannot write {args.output}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
     return 0
 
 
@@ -586,7 +601,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=os.environ.get("FORMATION_LOG", "WARNING").upper(),
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     args = build_parser().parse_args(argv)
-    return int(args.func(args))
+    try:
+        return int(args.func(args))
+    except Exception as exc:
+        z = sys.modules.get("zenoh")
+        if z is None or not isinstance(exc, z.ZError):
+            raise
+        # A config it cannot take (--config, --connect, ZENOH_MODE) or an endpoint it
+        # cannot listen on: said plainly, as a bad flag is.
+        print(f"formation {args.command}: zenoh: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

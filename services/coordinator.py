@@ -46,6 +46,7 @@ from .messages import (
     recent_poses,
     wants_json,
 )
+from .paths import write_problem
 
 __all__ = ["Coordinator", "main", "open_formation"]
 
@@ -751,22 +752,11 @@ class Coordinator:
 
 
 def _state_problem(state: str | Path | None) -> str | None:
-    """Why the state file could never be written (tried before the run starts: the
-    directory is made, and the temporary file a save writes first is written once)."""
+    """Why the state file could never be written (tried before the run starts)."""
     if state is None:
         return None
-    path = Path(state)
-    if path.is_dir():
-        return f"--state {path} is a directory, not a file"
-    probe = path.with_name(path.name + ".tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(probe, "a"):
-            pass
-        probe.unlink()
-    except OSError as exc:
-        return f"--state {path}: cannot write it: {exc}"
-    return None
+    problem = write_problem(state)
+    return None if problem is None else f"--state {state}: {problem}"
 
 
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",

@@ -87,3 +87,43 @@ def test_the_logger_says_when_it_cannot_write_its_file(tmp_path: Path,
     blocker.write_text("")
     assert main(["logger", "--out", str(blocker / "run.mcap")]) == 2
     assert f"formation logger: cannot write {blocker / 'run.mcap'}" in capsys.readouterr().err
+
+
+def test_outputs_it_cannot_write_are_refused_before_the_work(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`formation run` is refused before it simulates, `plot` before it draws."""
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["run", str(examples / "ex1_line_init.toml"), "--out",
+                 str(blocker / "runs"), "--quiet"]) == 2
+    assert f"formation run: --out cannot write {blocker / 'runs'}" in capsys.readouterr().err
+    assert main(["run", str(examples / "ex1_line_init.toml"), "--out", str(blocker),
+                 "--quiet"]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    assert main(["acl", "--robots", "r1", "--credentials", str(tmp_path / "creds"),
+                 "-o", str(blocker / "router.json5")]) == 2
+    assert "formation acl: cannot write" in capsys.readouterr().err
+
+
+def test_plot_to_a_place_it_cannot_write(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    from services.logger import McapLog
+
+    rec = tmp_path / "run.mcap"
+    log = McapLog(rec)
+    log.write("formation/f/robots/r1/pose", {"id": "r1", "seq": 0, "t": 0.0, "x": 0.0,
+                                             "y": 0.0, "theta": 0.0}, "pose")
+    log.close()
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["plot", str(rec), "-o", str(blocker / "x.png")]) == 2
+    assert f"formation plot: -o cannot write {blocker / 'x.png'}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["graph", "--connect", "nonsense", "--timeout", "1"],
+                                  ["graph", "--config", "/no/such.json5", "--timeout", "1"]])
+def test_a_zenoh_config_it_cannot_take_is_said_plainly(
+        argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    assert "formation graph: zenoh: " in capsys.readouterr().err

@@ -89,7 +89,7 @@ def test_a_state_file_it_could_never_write_is_refused_before_the_run(
 
     blocker = tmp_path / "file"
     blocker.write_text("")
-    for path, why in ((tmp_path, "is a directory"), (blocker / "c.json", "cannot write it")):
+    for path, why in ((tmp_path, "is a directory"), (blocker / "c.json", "cannot write")):
         with hub() as h:
             rc = coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
                                   scenario=open_formation("column", 1.5), clock="realtime",
