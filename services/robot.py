@@ -23,6 +23,7 @@ import logging
 import math
 import os
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -43,7 +44,7 @@ from formation_lib.avoidance import (
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
-from formation_lib.errors import ParameterError
+from formation_lib.errors import FormationError, ParameterError
 from formation_lib.kinematics import unicycle_step1
 from formation_lib.spec import RobotSpec
 
@@ -58,7 +59,7 @@ from .messages import (
     recent_poses,
 )
 
-__all__ = ["Host", "RobotNode", "main"]
+__all__ = ["Host", "RobotIdInUse", "RobotNode", "main", "running_elsewhere"]
 
 log = logging.getLogger("formation.robot")
 
@@ -114,6 +115,25 @@ class Leader:
             self.sub = None
 
 
+class RobotIdInUse(FormationError):
+    """A robot of this process is already running in the fleet, in another process."""
+
+
+def running_elsewhere(session: zenoh.Session, fleet: str, ids: Sequence[str], *,
+                      timeout: float = 2.0) -> list[str]:
+    """Which of ``ids`` already hold a liveliness token in ``fleet``.
+
+    A check at start, not a lock: two processes started within the same millisecond
+    can both pass it. Through a router as a client (the demo, compose) it is exact and
+    takes about 1 ms: the router answers for every token it knows. A peer that has just
+    opened may not have met the peer that holds a token yet, and then misses it.
+    """
+    found = {keys.robot_of(str(r.ok.key_expr))
+             for r in session.liveliness().get(keys.all_alive(fleet), timeout=timeout)
+             if r.ok is not None}
+    return [r for r in ids if r in found]
+
+
 class Host:
     """The robots of one process, their state and their loop (``main`` wraps it in a
     session).
@@ -146,6 +166,13 @@ class Host:
         ids = [s.id for s in specs]
         if not ids or len(set(ids)) != len(ids):
             raise ParameterError(f"a host needs distinct robot ids, got {ids}")
+        taken = running_elsewhere(session, fleet, ids)
+        if taken:
+            # Two processes with one id would publish on one key: followers and the
+            # coordinator would take the two bodies' poses, interleaved, for one robot.
+            raise RobotIdInUse("robot id in use", [
+                f"robot {r!r} is already running in fleet {fleet!r} (another process holds "
+                "its liveliness token)" for r in taken])
         self.session = session
         self.fleet = fleet
         self.dt = dt
@@ -747,9 +774,13 @@ def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec], dt: fl
     stop = stop or threading.Event()
     trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
     with zenoh.open(config) as session:
-        host = Host(session, fleet, specs, dt=dt, clock=clock, rate=rate, timeout=timeout,
-                    mode=mode, substeps=substeps, avoidance=avoidance, circles=circles,
-                    segments=segments)
+        try:
+            host = Host(session, fleet, specs, dt=dt, clock=clock, rate=rate, timeout=timeout,
+                        mode=mode, substeps=substeps, avoidance=avoidance, circles=circles,
+                        segments=segments)
+        except RobotIdInUse as exc:
+            print(f"formation robot: {exc}", file=sys.stderr)
+            return 2
         if trace:
             host.trace = []
         try:
