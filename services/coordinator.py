@@ -780,6 +780,14 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
     # first use, that is 0.7 s here - a real-time loop stalled that long mid-run.
     import scipy.optimize  # noqa: F401
     with zenoh.open(config) as session:
+        # One coordinator per fleet: a second would tick and command the same robots.
+        # (A check at start, exact through a router, as the robots' id check.)
+        token_key = keys.coordinator_alive(fleet)
+        if any(r.ok is not None for r in session.liveliness().get(token_key, timeout=2.0)):
+            print(f"formation coordinator: a coordinator is already running for fleet "
+                  f"{fleet!r} (another process holds {token_key})", file=sys.stderr)
+            return 2
+        token = session.liveliness().declare_token(token_key)
         try:
             c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
                             join_timeout=join_timeout, rtf=rtf, deadline=deadline,
@@ -791,4 +799,5 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
             ok = c.run(stop, steps)
         finally:
             c.close()
+            token.undeclare()
     return 0 if ok else 1

@@ -13,7 +13,8 @@ from formation_lib.errors import FormationError
 from formation_lib.ids import id_problem, validate_id
 
 __all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
-           "stats", "coordinator", "all_poses", "all_cmds", "all_alive", "everything", "robot_of"]
+           "stats", "coordinator", "coordinator_alive", "all_poses", "all_cmds", "all_alive",
+           "everything", "robot_of"]
 
 PREFIX = "formation"
 QUERYABLES = ("graph", "robots", "shape", "split", "rejoin", "add", "remove", "leader", "sim")
@@ -60,6 +61,11 @@ def events(fleet: str) -> str:
 def telemetry(fleet: str) -> str:
     """Coordinator: formation errors."""
     return f"{fleet_root(fleet)}/telemetry"
+
+
+def coordinator_alive(fleet: str) -> str:
+    """The liveliness token the fleet's coordinator process holds (one per fleet)."""
+    return f"{fleet_root(fleet)}/coordinator/alive"
 
 
 def coordinator(fleet: str, name: str) -> str:

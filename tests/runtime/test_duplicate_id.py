@@ -67,3 +67,39 @@ def test_a_second_process_with_a_running_id_is_refused(
         again = RobotNode(_client(h), FLEET, _spec("r1"))
         assert _tokens(watch) == [keys.alive(FLEET, "r1")]
         again.close()
+
+
+def test_one_coordinator_per_fleet(capsys: pytest.CaptureFixture[str]) -> None:
+    from services import coordinator
+    from services.coordinator import open_formation
+
+    with hub() as h:
+        cfg = lambda: zenoh_config("client", connect=[h.endpoint])  # noqa: E731
+        stop = threading.Event()
+        rc: list[int] = []
+        first = threading.Thread(target=lambda: rc.append(coordinator.main(
+            cfg(), fleet=FLEET, scenario=open_formation("column", 1.5), clock="realtime",
+            stop=stop)))
+        first.start()
+        try:
+            watch = _client(h)
+            deadline = time.monotonic() + 20
+            while not any(r.ok is not None for r in watch.liveliness().get(
+                    keys.coordinator_alive(FLEET), timeout=1.0)):
+                assert time.monotonic() < deadline, "the first coordinator never came up"
+            assert coordinator.main(cfg(), fleet=FLEET, scenario=open_formation("line", 1.0),
+                                    clock="realtime", stop=threading.Event()) == 2
+            assert "a coordinator is already running for fleet 'dup'" in capsys.readouterr().err
+            # The first one still answers, with its own formation.
+            from services.client import ask
+            assert ask(watch, FLEET, "sim")["clock"] == "realtime"
+        finally:
+            stop.set()
+            first.join(timeout=20)
+        assert len(rc) == 1 and rc[0] != 2  # the first was not refused
+        # Another fleet has its own.
+        stop2 = threading.Event()
+        stop2.set()
+        assert coordinator.main(cfg(), fleet="other", scenario=open_formation("line", 1.0),
+                                clock="realtime", stop=stop2) != 2
+        assert "already running" not in capsys.readouterr().err
