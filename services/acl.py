@@ -7,8 +7,9 @@ Every service logs in with Zenoh's user/password authentication (``ZENOH_USER``,
   and is delivered what is published there; nothing outside ``formation/**`` passes;
 - a robot ``<id>`` may publish, serve queries, reply and hold a liveliness token only
   under ``formation/*/robots/<id>/**`` (a robot cannot speak for another);
-- the coordinator alone may serve and reply on ``formation/*/coordinator/**`` and
-  publish the clock, events, telemetry and the robots' commands.
+- the coordinator alone may serve and reply on ``formation/*/coordinator/**``, hold
+  its liveliness token there, and publish the clock, events, telemetry and the robots'
+  commands.
 
 ``formation acl`` writes the router config (``zenoh/router.json5`` is its output for the
 compose robots); the rules are per robot id because Zenoh ACL has no per-user templates.
@@ -43,7 +44,7 @@ def access_control(robots: Sequence[str], *, coordinator: str = "coordinator",
         {"id": "deliver", "permission": "allow", "flows": ["egress"], "messages": _ALL,
          "key_exprs": [f"{keys.PREFIX}/**"]},
         {"id": "coordinator", "permission": "allow", "flows": ["ingress"],
-         "messages": ["put", "declare_queryable", "reply"],
+         "messages": ["put", "declare_queryable", "reply", "liveliness_token"],
          "key_exprs": [f"{root}/clock", f"{root}/events", f"{root}/telemetry",
                        f"{root}/robots/*/cmd", f"{root}/coordinator/**"]},
     ]

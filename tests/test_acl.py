@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -137,3 +138,26 @@ def test_clients_without_a_valid_login_are_refused(router: str, user: str | None
                                                    password: str | None) -> None:
     with pytest.raises(zenoh.ZError):
         _login(router, user, password, wait_ms=1500).close()
+
+
+def test_only_the_coordinator_holds_the_coordinator_token(router: str) -> None:
+    """The one-coordinator-per-fleet token: the coordinator's is seen, a robot's is not."""
+    op, r1, coord = _login(router, "operator"), _login(router, "r1"), _login(router,
+                                                                            "coordinator")
+    try:
+        key = keys.coordinator_alive(FLEET)
+        fake = r1.liveliness().declare_token(key)
+        own = r1.liveliness().declare_token(keys.alive(FLEET, "r1"))  # (allowed: a marker)
+        deadline = time.monotonic() + 10
+        while not any(r.ok is not None for r in op.liveliness().get(keys.alive(FLEET, "r1"),
+                                                                     timeout=1.0)):
+            assert time.monotonic() < deadline, "r1's own token never arrived"
+        assert not [r for r in op.liveliness().get(key, timeout=1.0) if r.ok is not None]
+        real = coord.liveliness().declare_token(key)
+        while not any(r.ok is not None for r in op.liveliness().get(key, timeout=1.0)):
+            assert time.monotonic() < deadline, "the coordinator's token never arrived"
+        for t in (fake, own, real):
+            t.undeclare()
+    finally:
+        for s in (op, r1, coord):
+            s.close()
