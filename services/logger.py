@@ -106,9 +106,15 @@ class McapLog:
 
     def close(self) -> None:
         if not self.closed:
-            self.writer.finish()
-            self._fh.close()
             self.closed = True
+            try:
+                self.writer.finish()
+            except OSError:
+                pass  # (a full disk: the chunks written before stay readable)
+            try:
+                self._fh.close()
+            except OSError:
+                pass
 
 
 class LoggerNode:
@@ -118,6 +124,7 @@ class LoggerNode:
         self.log = out if isinstance(out, McapLog) else McapLog(out)
         self.inbox: queue.Queue[tuple[str, bytes | None, bool]] = queue.Queue()
         self.undecoded = 0
+        self.failed: OSError | None = None
         self._decls = [
             session.declare_subscriber(keys.everything(fleet), lambda s: self.inbox.put(
                 (str(s.key_expr), s.payload.to_bytes(), True))),
@@ -139,17 +146,22 @@ class LoggerNode:
             self.log.write(key, {"bytes": len(data), "error": str(exc)}, "raw")
 
     def run(self, stop: threading.Event) -> None:
-        while not stop.is_set():
-            try:
-                item = self.inbox.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.handle(*item)
-        while True:  # what is queued still goes in
-            try:
-                self.handle(*self.inbox.get_nowait())
-            except queue.Empty:
-                break
+        """Record until ``stop``; a write that fails (a full disk) ends the recording
+        and is kept in :attr:`failed`."""
+        try:
+            while not stop.is_set():
+                try:
+                    item = self.inbox.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                self.handle(*item)
+            while True:  # what is queued still goes in
+                try:
+                    self.handle(*self.inbox.get_nowait())
+                except queue.Empty:
+                    break
+        except OSError as exc:
+            self.failed = exc
 
     def close(self) -> None:
         for d in self._decls:
@@ -175,4 +187,9 @@ def main(config: zenoh.Config, *, fleet: str, out: str | Path,
                 node.close()
     finally:
         log_file.close()  # (already closed unless the session never opened)
+    if node.failed is not None:
+        print(f"formation logger: stopped recording: cannot write {out}: "
+              f"{node.failed.strerror or node.failed}; the chunks written before it stay "
+              "readable (formation recover makes a finished file of them)", file=sys.stderr)
+        return 1
     return 0

@@ -192,3 +192,35 @@ def test_a_coordinator_without_scenario_forms_whoever_joins() -> None:
             for n in nodes:
                 n.close()
             coord.close()
+
+
+def test_a_logger_that_cannot_write_stops_and_says_why(
+        capsys: Any) -> None:
+    """A full disk (/dev/full: every write is ENOSPC): the logger ends its recording with
+    exit 1 and the reason, instead of a traceback from its loop."""
+    import msgpack
+
+    from services import logger
+    from services.zconf import zenoh_config
+
+    with hub() as h:
+        rc: list[int] = []
+        stop = threading.Event()
+        th = threading.Thread(target=lambda: rc.append(logger.main(
+            zenoh_config("peer", connect=[h.endpoint]), fleet="full", out="/dev/full",
+            stop=stop)))
+        th.start()
+        pub = h.open()
+        deadline = time.monotonic() + 20
+        try:
+            while th.is_alive():  # until its subscription is up and the write fails
+                pub.put(keys.events("full"), msgpack.packb({"t": 0.0, "kind": "note"}))
+                th.join(0.05)
+                assert time.monotonic() < deadline, "the logger never stopped"
+        finally:
+            stop.set()
+            th.join(10)
+    assert rc == [1]
+    err = capsys.readouterr().err
+    assert "formation logger: stopped recording: cannot write /dev/full" in err
+    assert "No space left on device" in err
