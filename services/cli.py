@@ -307,6 +307,30 @@ def _cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_watch(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from services.client import watch
+    from services.zconf import from_args
+
+    topics = [t for t in args.what.split(",") if t]
+
+    def show(m: dict[str, Any]) -> None:
+        print(json.dumps(m, default=str), flush=True)  # one JSON object a line (for jq)
+
+    stop = _stop_event()
+    with zenoh.open(from_args(args)) as session:
+        try:
+            watch(session, args.fleet, topics, show, stop=stop, count=args.count,
+                  duration=args.duration)
+        except ValueError as exc:
+            print(f"formation watch: {exc}", file=sys.stderr)
+            return 2
+        except BrokenPipeError:  # `formation watch | head`: the reader has gone
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
 def query_payload(args: argparse.Namespace) -> dict[str, Any] | None:
     """What a client command sends: ``None`` reads, a map changes."""
     payload = args.build(args) if args.build is not None else None
@@ -590,6 +614,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap")
     p.add_argument("-o", "--output", required=True)
     p.set_defaults(func=_cmd_recover)
+
+    p = sub.add_parser("watch", help="print a fleet's events, telemetry, ticks, poses or "
+                       "commands as they happen, one JSON object a line")
+    add_zenoh_args(p)
+    p.add_argument("--what", default="events",
+                   help="comma-separated: events, telemetry, clock, poses, commands "
+                        "(default: events)")
+    p.add_argument("--count", type=_count, help="stop after this many messages")
+    p.add_argument("--for", dest="duration", type=_positive, metavar="SECONDS",
+                   help="stop after this long")
+    p.set_defaults(func=_cmd_watch)
 
     _add_client_commands(sub, add_zenoh_args)
     return parser

@@ -1,10 +1,13 @@
-"""Queries to the coordinator, for people and scripts (``formation graph``, ...)."""
+"""Queries to the coordinator, and a live view of a fleet's traffic, for people and
+scripts (``formation graph``, ``formation watch``, ...)."""
 
 from __future__ import annotations
 
 import json
+import queue
 import threading
 import time
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -12,7 +15,12 @@ import zenoh
 from . import keys
 from .messages import MessageError, pack, unpack
 
-__all__ = ["QueryError", "ask", "robot_stats"]
+__all__ = ["QueryError", "WATCHABLE", "ask", "robot_stats", "watch"]
+
+#: What ``watch`` can follow: name -> the fleet's key expression for it.
+WATCHABLE: dict[str, Callable[[str], str]] = {
+    "events": keys.events, "telemetry": keys.telemetry, "clock": keys.clock,
+    "poses": keys.all_poses, "commands": keys.all_cmds}
 
 
 class QueryError(RuntimeError):
@@ -82,3 +90,38 @@ def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] |
         probs = err.get("problems", []) if isinstance(err, dict) else []
         raise QueryError(msg + "".join(f"\n  - {p}" for p in probs), err)
     raise QueryError(f"no coordinator answered on {key} within {timeout} s")
+
+
+def watch(session: zenoh.Session, fleet: str, topics: Sequence[str],
+          on_message: Callable[[dict[str, Any]], None], *, stop: threading.Event,
+          count: int | None = None, duration: float | None = None) -> int:
+    """Hand each message on ``topics`` (names of :data:`WATCHABLE`) to ``on_message`` as
+    ``{"topic", "key", "message"}``, decoded (a message that does not decode comes as
+    ``{"raw": hex}``), until ``stop`` is set, ``count`` messages came or ``duration``
+    seconds passed. Returns how many came. ``on_message`` runs in the caller's thread,
+    never in a Zenoh callback."""
+    unknown = [t for t in topics if t not in WATCHABLE]
+    if unknown or not topics:
+        raise ValueError(f"unknown topics {unknown}; watch one or more of {sorted(WATCHABLE)}")
+    inbox: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
+    subs = [session.declare_subscriber(
+        WATCHABLE[t](fleet),
+        lambda sm, t=t: inbox.put((t, str(sm.key_expr), sm.payload.to_bytes())))
+        for t in topics]
+    end = None if duration is None else time.monotonic() + duration
+    n = 0
+    try:
+        while not stop.is_set() and (count is None or n < count):
+            wait = 0.1 if end is None else min(0.1, end - time.monotonic())
+            if wait <= 0:
+                break
+            try:
+                topic, key, data = inbox.get(timeout=wait)
+            except queue.Empty:
+                continue
+            on_message({"topic": topic, "key": key, "message": _decode(data)})
+            n += 1
+    finally:
+        for sub in subs:
+            sub.undeclare()
+    return n

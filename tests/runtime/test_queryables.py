@@ -261,3 +261,69 @@ def test_graph_read_edited_and_set_from_the_command_line(live: Any, tmp_path: Pa
 
 def coord_port(live: Any) -> int:
     return int(_HUB_PORT[0])
+
+
+def test_watch_prints_the_ticks_and_events_as_json_lines(live: Any) -> None:
+    """`formation watch`: one JSON object a line, each message decoded, until --count."""
+    import subprocess
+    import sys
+
+    client, coord, nodes = live
+    base = [sys.executable, "-m", "services.cli"]
+    zargs = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
+             "--fleet", FLEET]
+    w = subprocess.Popen(base + ["watch", "--what", "clock,events", "--count", "3"] + zargs,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        while w.poll() is None:  # until its subscriptions are up and three came
+            ask(client, FLEET, "sim", {"action": "step", "steps": 1})
+            assert time.monotonic() < deadline, "watch never saw three messages"
+            try:
+                w.wait(0.05)
+            except subprocess.TimeoutExpired:
+                pass
+        out, err = w.communicate(timeout=10)
+    finally:
+        if w.poll() is None:
+            w.kill()
+            w.communicate()
+    assert w.returncode == 0, err
+    lines = [json.loads(x) for x in out.splitlines()]
+    assert len(lines) == 3
+    for m in lines:
+        assert m["topic"] in ("clock", "events") and m["key"].startswith(f"formation/{FLEET}/")
+    ticks = [m["message"] for m in lines if m["topic"] == "clock"]
+    assert ticks and all(isinstance(t["step"], int) and "dt" in t for t in ticks)
+
+
+def test_watch_in_process_decodes_what_it_can_and_stops_when_told() -> None:
+    from services.client import watch
+
+    with hub() as h:
+        s, pub = h.open(), h.open()
+        with pytest.raises(ValueError, match="unknown topics \\['nope'\\]"):
+            watch(s, "w", ["events", "nope"], print, stop=threading.Event())
+        assert watch(s, "w", ["events"], print, stop=threading.Event(), duration=0.2) == 0
+        got: list[dict[str, Any]] = []
+        done = threading.Event()
+
+        def take(m: dict[str, Any]) -> None:
+            got.append(m)
+            if m["topic"] == "poses":
+                done.set()
+        th = threading.Thread(target=watch, args=(s, "w", ["events", "poses"], take),
+                              kwargs={"stop": done})
+        th.start()
+        deadline = time.monotonic() + 20
+        while not got:  # until the subscription is up
+            pub.put(keys.events("w"), b"\xc1 not msgpack")
+            done.wait(0.05)
+            assert time.monotonic() < deadline
+        pub.put(keys.pose("w", "r1"), msgpack.packb({"id": "r1", "seq": 3}))
+        th.join(10)
+        assert not th.is_alive()
+        assert got[0] == {"topic": "events", "key": "formation/w/events",
+                          "message": {"raw": b"\xc1 not msgpack".hex()}}
+        assert got[-1] == {"topic": "poses", "key": "formation/w/robots/r1/pose",
+                           "message": {"id": "r1", "seq": 3}}
