@@ -15,6 +15,7 @@ from typing import Any
 
 import formation_lib as fl
 from formation_lib.commands import MOTIONS
+from formation_lib.ids import id_problem
 from formation_lib.shapes import SHAPES
 
 
@@ -60,6 +61,14 @@ def _count(text: str) -> int:
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
     return v
+
+
+def _robot_id(text: str) -> str:
+    """An argparse type: a valid robot id."""
+    problem = id_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
@@ -328,6 +337,24 @@ def _cmd_watch(args: argparse.Namespace) -> int:
             return 2
         except BrokenPipeError:  # `formation watch | head`: the reader has gone
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
+def _cmd_stats(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from services.client import alive_robots, robot_stats
+    from services.zconf import from_args
+
+    with zenoh.open(from_args(args)) as session:
+        ids = args.ids or alive_robots(session, args.fleet, timeout=args.timeout)
+        out = {rid: robot_stats(session, args.fleet, rid, timeout=args.timeout) for rid in ids}
+    print(json.dumps(out, indent=2, default=str))
+    silent = [rid for rid, st in out.items() if st is None]
+    if silent:
+        print(f"formation stats: no answer from {silent} within {args.timeout} s",
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -625,6 +652,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--for", dest="duration", type=_positive, metavar="SECONDS",
                    help="stop after this long")
     p.set_defaults(func=_cmd_watch)
+
+    p = sub.add_parser("stats", help="each robot's own count of what it dropped (by "
+                       "reason), its step, command and late steps")
+    add_zenoh_args(p)
+    p.add_argument("ids", nargs="*", type=_robot_id,
+                   help="robot ids (default: every robot whose liveliness token this "
+                        "session sees: all of them through a router as a client)")
+    p.add_argument("--timeout", type=_positive, default=5.0, help="s")
+    p.set_defaults(func=_cmd_stats)
 
     _add_client_commands(sub, add_zenoh_args)
     return parser

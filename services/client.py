@@ -8,6 +8,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any
 
 import zenoh
@@ -15,7 +16,7 @@ import zenoh
 from . import keys
 from .messages import MessageError, pack, unpack
 
-__all__ = ["QueryError", "WATCHABLE", "ask", "robot_stats", "watch"]
+__all__ = ["QueryError", "WATCHABLE", "alive_robots", "ask", "robot_stats", "watch"]
 
 #: What ``watch`` can follow: name -> the fleet's key expression for it.
 WATCHABLE: dict[str, Callable[[str], str]] = {
@@ -35,10 +36,18 @@ def robot_stats(session: zenoh.Session, fleet: str, rid: str, *, timeout: float 
                 ) -> dict[str, Any] | None:
     """A robot's ``stats`` (drops by reason, step, command, late steps), or None if it
     did not answer."""
-    for r in session.get(keys.stats(fleet, rid), timeout=timeout):
+    for r in _replies(session, keys.stats(fleet, rid), timeout):
         if r.ok is not None:
             return unpack(r.ok.payload.to_bytes())  # type: ignore[no-any-return]
     return None
+
+
+def alive_robots(session: zenoh.Session, fleet: str, *, timeout: float = 5.0) -> list[str]:
+    """The ids of the fleet's robots whose processes hold their liveliness tokens."""
+    found = {keys.robot_of(str(r.ok.key_expr))
+             for r in session.liveliness().get(keys.all_alive(fleet), timeout=timeout)
+             if r.ok is not None}
+    return sorted(r for r in found if r is not None)
 
 
 def _decode(data: bytes) -> Any:
@@ -48,21 +57,12 @@ def _decode(data: bytes) -> Any:
         return {"raw": data.hex()}
 
 
-def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] | None = None,
-        *, timeout: float = 5.0, as_json: bool = False) -> Any:
-    """Send one query; returns the decoded reply or raises :class:`QueryError`."""
-    key = keys.coordinator(fleet, name)
-    body: bytes | None = None
-    if payload is not None:
-        body = json.dumps(payload).encode() if as_json else pack(payload)
-    kw: dict[str, Any] = {"timeout": timeout}
-    if body is not None:
-        kw["payload"] = body
-        kw["encoding"] = "application/json" if as_json else "application/msgpack"
+def _replies(session: zenoh.Session, key: str, timeout: float, **kw: Any) -> list[Any]:
+    """The replies to one get on ``key``, sent once a queryable is known to match."""
     querier = session.declare_querier(key, timeout=timeout)
     try:
-        # A fresh session learns about the coordinator's queryable a moment after it
-        # connects: wait for the match (an event), not for a reply that cannot come.
+        # A fresh session learns about a queryable a moment after it connects: wait for
+        # the match (an event), not for a reply that cannot come.
         matched = threading.Event()
         listener = querier.declare_matching_listener(
             lambda st: matched.set() if st.matching else None)
@@ -77,11 +77,26 @@ def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] |
     deadline = time.monotonic() + timeout
     replies: list[Any] = []
     while not replies:
-        kw["timeout"] = max(0.1, deadline - time.monotonic())
-        replies = list(session.get(key, **kw))
+        replies = list(session.get(key, **{**kw, "timeout": max(0.1, deadline
+                                                                - time.monotonic())}))
         if replies or time.monotonic() >= deadline:
             break
         matched.wait(0.1)
+    return replies
+
+
+def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] | None = None,
+        *, timeout: float = 5.0, as_json: bool = False) -> Any:
+    """Send one query; returns the decoded reply or raises :class:`QueryError`."""
+    key = keys.coordinator(fleet, name)
+    body: bytes | None = None
+    if payload is not None:
+        body = json.dumps(payload).encode() if as_json else pack(payload)
+    kw: dict[str, Any] = {}
+    if body is not None:
+        kw["payload"] = body
+        kw["encoding"] = "application/json" if as_json else "application/msgpack"
+    replies = _replies(session, key, timeout, **kw)
     for r in replies:
         if r.ok is not None:
             return _decode(r.ok.payload.to_bytes())
@@ -104,10 +119,10 @@ def watch(session: zenoh.Session, fleet: str, topics: Sequence[str],
     if unknown or not topics:
         raise ValueError(f"unknown topics {unknown}; watch one or more of {sorted(WATCHABLE)}")
     inbox: queue.SimpleQueue[tuple[str, str, bytes]] = queue.SimpleQueue()
-    subs = [session.declare_subscriber(
-        WATCHABLE[t](fleet),
-        lambda sm, t=t: inbox.put((t, str(sm.key_expr), sm.payload.to_bytes())))
-        for t in topics]
+
+    def post(topic: str, sm: zenoh.Sample) -> None:
+        inbox.put((topic, str(sm.key_expr), sm.payload.to_bytes()))
+    subs = [session.declare_subscriber(WATCHABLE[t](fleet), partial(post, t)) for t in topics]
     end = None if duration is None else time.monotonic() + duration
     n = 0
     try:

@@ -49,6 +49,7 @@ from formation_lib.kinematics import unicycle_step1
 from formation_lib.spec import RobotSpec
 
 from . import keys
+from .client import alive_robots
 from .messages import (
     MessageError,
     decode_clock,
@@ -128,9 +129,7 @@ def running_elsewhere(session: zenoh.Session, fleet: str, ids: Sequence[str], *,
     takes about 1 ms: the router answers for every token it knows. A peer that has just
     opened may not have met the peer that holds a token yet, and then misses it.
     """
-    found = {keys.robot_of(str(r.ok.key_expr))
-             for r in session.liveliness().get(keys.all_alive(fleet), timeout=timeout)
-             if r.ok is not None}
+    found = set(alive_robots(session, fleet, timeout=timeout))
     return [r for r in ids if r in found]
 
 

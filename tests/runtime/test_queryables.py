@@ -327,3 +327,26 @@ def test_watch_in_process_decodes_what_it_can_and_stops_when_told() -> None:
                           "message": {"raw": b"\xc1 not msgpack".hex()}}
         assert got[-1] == {"topic": "poses", "key": "formation/w/robots/r1/pose",
                            "message": {"id": "r1", "seq": 3}}
+
+
+def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
+    import subprocess
+    import sys
+
+    client, coord, nodes = live
+    base = [sys.executable, "-m", "services.cli"]
+    # As a client of the router: it answers for every liveliness token at once (a peer
+    # that has just opened may not have met every robot yet).
+    zargs = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
+             "--fleet", FLEET]
+    res = subprocess.run(base + ["stats"] + zargs, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    st = json.loads(res.stdout)
+    assert sorted(st) == ["R1", "R2", "R3", "R4"]
+    assert all(s["id"] == rid and isinstance(s["seq"], int) and "dropped" in s
+               for rid, s in st.items())
+    res = subprocess.run(base + ["stats", "R2", "nobody", "--timeout", "2"] + zargs,
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 1 and "no answer from ['nobody']" in res.stderr
+    st = json.loads(res.stdout)
+    assert st["nobody"] is None and st["R2"]["id"] == "R2"
