@@ -41,16 +41,32 @@ def slot_errors(graph: FormationGraph, ids: list[str], poses: Array,
     """Per robot ``(distance to slot m, heading error rad)``.
 
     Slots come from the roots' actual poses, or from ``anchor`` for the first
-    root (a static formation).
+    root (a static formation). A root whose pose is not known (NaN: a robot attached a
+    moment before its first pose came) gives NaN for every robot of its tree.
+
+    Examples
+    --------
+    >>> g = FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.0)})
+    >>> slot_errors(g, ["L", "f"], [[0.0, 0.0, 0.0], [-2.0, 0.5, 0.0]])["f"]
+    (0.5, 0.0)
+    >>> slot_errors(g, ["L", "f"], [[np.nan] * 3, [-2.0, 0.5, 0.0]])["f"]
+    (nan, nan)
     """
     idx = {r: k for k, r in enumerate(ids)}
     P = np.asarray(poses, dtype=float).tolist()
     roots = {r: tuple(P[idx[r]]) for r in graph.roots}
     if anchor is not None and graph.roots:
         roots[graph.roots[0]] = anchor
+    unknown = [r for r, p in roots.items() if not all(math.isfinite(v) for v in p)]
+    for r in unknown:
+        roots[r] = (0.0, 0.0, 0.0)  # (placeholder: its tree's errors are NaN below)
     slots = graph.slots(roots)
-    return {r: (math.hypot(p[0] - P[idx[r]][0], p[1] - P[idx[r]][1]),
-                wrap1(P[idx[r]][2] - p[2])) for r, p in slots.items()}
+    out = {r: (math.hypot(p[0] - P[idx[r]][0], p[1] - P[idx[r]][1]),
+               wrap1(P[idx[r]][2] - p[2])) for r, p in slots.items()}
+    for r in unknown:
+        for m in graph.subtree(r):
+            out[m] = (math.nan, math.nan)
+    return out
 
 
 def min_clearance(result: Result) -> float:

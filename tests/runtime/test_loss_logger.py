@@ -224,3 +224,29 @@ def test_a_logger_that_cannot_write_stops_and_says_why(
     err = capsys.readouterr().err
     assert "formation logger: stopped recording: cannot write /dev/full" in err
     assert "No space left on device" in err
+
+
+def test_telemetry_with_a_root_attached_before_its_first_pose() -> None:
+    """A robot's token can come before its first pose: the root of an open formation is
+    then attached with no pose yet. Telemetry leaves its tree out; it used to raise (a
+    root pose of NaN) and end the coordinator's loop, so no one else was attached."""
+    from services.coordinator import Coordinator, open_formation
+    from services.messages import encode_pose
+
+    with hub() as h:
+        c = Coordinator(h.open(), "tn", open_formation("column", 2.0), clock="realtime")
+        try:
+            c.started = True
+            c.handle("alive", (keys.alive("tn", "a"), True))
+            c.attach_joining()
+            assert c.director.graph.ids == ("a",) and "a" not in c.poses
+            c.telemetry()  # (raised FormationError: bad root pose)
+            c.handle("pose", (keys.pose("tn", "a"),
+                              encode_pose("a", 0, 0.0, (1.0, 2.0, 0.0), 0.0, 0.0, "hold"),
+                              time.monotonic()))
+            c.handle("alive", (keys.alive("tn", "b"), True))
+            c.attach_joining()
+            assert c.director.graph.leader_of("b") == "a"
+            c.telemetry()
+        finally:
+            c.close()
