@@ -44,6 +44,7 @@ from .messages import (
     encode_reply,
     encode_telemetry,
     recent_poses,
+    unpack,
     wants_json,
 )
 from .paths import write_problem
@@ -134,6 +135,10 @@ class Coordinator:
         self.seen: dict[str, float] = {}
         self.heard = 0.0  # arrival time of the newest pose handled
         self.hung: set[str] = set()  # alive but silent past the deadline: removed
+        # Each live robot's clock as its stats report it (None: it did not say). A robot
+        # on the other clock never steps with this coordinator: a lockstep barrier
+        # would wait for it forever, a real-time run would go on with it standing still.
+        self.clocks: dict[str, str | None] = {}
         self.dropped: dict[str, int] = {}
         self.state = None if state is None else Path(state)
         self.restored = False
@@ -307,12 +312,34 @@ class Coordinator:
             if up:
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
+                self._ask_clock(rid)
                 if self.started and rid not in self.director.graph:
                     self.attach(rid)
             elif rid in self.alive:
                 self.alive.discard(rid)
                 self.hung.discard(rid)
+                self.clocks.pop(rid, None)
                 self.event("lost", robot=rid)
+                self.lose(rid)
+        elif kind == "clock_of":
+            rid, replies = item
+            clock = None
+            for data in replies:
+                try:
+                    st = unpack(data)
+                except MessageError:
+                    continue
+                if isinstance(st, dict) and st.get("clock") in ("lockstep", "realtime"):
+                    clock = st["clock"]
+            if rid not in self.alive:
+                return  # (gone meanwhile)
+            self.clocks[rid] = clock
+            if clock is not None and clock != self.clock_mode and self.started:
+                # (Before the start, join() refuses the run instead.)
+                why = self.clock_problem(rid) + "; it is left out of the formation"
+                log.error("coordinator: %s", why)
+                self.event("error", message=why)
+                self.joining.pop(rid, None)
                 self.lose(rid)
         elif kind == "query":
             name, query = item
@@ -326,12 +353,31 @@ class Coordinator:
                     query.reply_err(encode_reply({"error": "internal", "message": repr(exc),
                                                   "problems": []}, False))
 
+    def _ask_clock(self, rid: str) -> None:
+        """Ask a robot that joined which clock it runs (its stats); the answer, or none
+        within 2 s, comes back through the inbox as ``clock_of``."""
+        got: list[bytes] = []
+
+        def on_reply(r: zenoh.Reply) -> None:
+            if r.ok is not None:
+                got.append(r.ok.payload.to_bytes())
+        # The robot declares its stats queryable before its token: the route is there.
+        self.session.get(keys.stats(self.fleet, rid), zenoh.handlers.Callback(
+            on_reply, lambda: self.inbox.put(("clock_of", (rid, got)))), timeout=2.0)
+
+    def clock_problem(self, rid: str) -> str:
+        other = self.clocks.get(rid)
+        return (f"robot {rid!r} runs on the {other} clock and this coordinator on "
+                f"{self.clock_mode}: start both with the same --clock")
+
     def attach(self, rid: str, slot: str = "tail") -> None:
         """A robot outside the graph joined: it gets the next free slot of the shape
         (``slot="nearest"``: the slot nearest to where it is, for a robot coming back)
         once what came in with it is handled (:meth:`attach_joining`), so that robots
         that join together take one change between them, not one each (an attach
         costs O(n): joined one by one, 1 000 robots cost O(n^2))."""
+        if self.clocks.get(rid, self.clock_mode) not in (None, self.clock_mode):
+            return  # (refused when its clock came in)
         self.removed.discard(rid)
         # It steps from the next tick on: its first pose due is the next step's.
         self.joined_at[rid] = self.step
@@ -541,14 +587,30 @@ class Coordinator:
         """Wait for every scenario robot to be alive and to have published a pose."""
         end = time.monotonic() + self.join_timeout
         while not stop.is_set() and time.monotonic() < end:
-            if all(r in self.alive and r in self.poses for r in self.expected):
-                return True
+            if all(r in self.alive and r in self.poses and r in self.clocks
+                   for r in self.expected):
+                wrong = [r for r in self.expected
+                         if self.clocks[r] not in (None, self.clock_mode)]
+                if not wrong:
+                    return True
+                why = "; ".join(self.clock_problem(r) for r in sorted(wrong))
+                log.error("coordinator: the run cannot start: %s", why)
+                self.event("error", message=f"the run cannot start: {why}")
+                return False
             self.drain(0.05)
         missing = [r for r in self.expected if r not in self.alive or r not in self.poses]
         self.event("error", message=f"robots never joined: {missing}")
         return False
 
     def telemetry(self) -> None:
+        try:
+            self._telemetry()
+        except Exception:  # a bug in a report must not take the formation down
+            if self._drop("telemetry_failed"):
+                log.exception("coordinator telemetry failed (%d so far)",
+                              self.dropped["telemetry_failed"])
+
+    def _telemetry(self) -> None:
         ids = self.live()
         if not ids:
             return

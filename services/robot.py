@@ -325,7 +325,8 @@ class Host:
         tr = self.leaders.get(m.leader) if m.leader is not None else None
         via = (None if m.leader is None else "host" if tr is None
                else "key" if tr.sub is not None else "tick")
-        return {"id": m.id, "seq": self.seq, "t": self.t, "mode": self.ctrl.modes[m.k],
+        return {"id": m.id, "clock": self.clock, "seq": self.seq, "t": self.t,
+                "mode": self.ctrl.modes[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
                 "leader_via": via, "dropped": self.counters_of(m).dropped}
@@ -664,6 +665,7 @@ class Host:
         def fresh(tr: Leader | None) -> bool:
             return tr is not None and tr.latest is not None and tr.latest[0]["seq"] != used
         get, get_nowait = self.inbox.get, self.inbox.get_nowait
+        warned_ticks = False
 
         def prepare() -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
             # What a step needs that no message changes (our bodies move only when we
@@ -690,6 +692,13 @@ class Host:
                 tick = self._handle(*item)
                 if tick is not None and tick.get("stop"):
                     return
+                if tick is not None and not warned_ticks:
+                    # Ticks come from a lockstep coordinator, which waits for us to step
+                    # on them: say so (it leaves us out of its formation too).
+                    warned_ticks = True
+                    log.error("robot %s runs on its own real-time clock but the "
+                              "coordinator ticks (lockstep): start it with --clock lockstep",
+                              self.members[0].id)
                 if time.monotonic() >= nxt:
                     break  # a step is due: what keeps coming (a storm) waits for after it
                 if item[0] == "mail" and tr is not None and tr.latest is not before:
