@@ -44,7 +44,9 @@ def test_a_second_process_with_a_running_id_is_refused(
     with hub() as h:
         first = RobotNode(h.open(), FLEET, _spec("r1"))
         watch = _client(h)
-        assert _tokens(watch) == [keys.alive(FLEET, "r1")]
+        deadline = time.monotonic() + 10
+        while _tokens(watch) != [keys.alive(FLEET, "r1")]:  # until the router has it
+            assert time.monotonic() < deadline, "r1's token never reached the router"
         with pytest.raises(RobotIdInUse, match="robot 'r1' is already running in fleet 'dup'"):
             RobotNode(_client(h), FLEET, _spec("r1"))
         # A host that would take it among others is refused whole, naming only it.
@@ -65,7 +67,8 @@ def test_a_second_process_with_a_running_id_is_refused(
         while running_elsewhere(watch, FLEET, ["r1"]):  # its token goes with it
             assert time.monotonic() < deadline, "r1's token outlived its node"
         again = RobotNode(_client(h), FLEET, _spec("r1"))
-        assert _tokens(watch) == [keys.alive(FLEET, "r1")]
+        while _tokens(watch) != [keys.alive(FLEET, "r1")]:
+            assert time.monotonic() < deadline + 10, "the new r1's token never came"
         again.close()
 
 
