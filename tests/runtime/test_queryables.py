@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -153,35 +155,25 @@ def test_angles_stay_radians_on_the_wire(live: Any) -> None:
 
 
 def test_client_commands_on_the_command_line(live: Any) -> None:
-    import subprocess
-    import sys
-
     client, coord, nodes = live
-    endpoint = f"tcp/127.0.0.1:{coord_port(live)}"
-    base = [sys.executable, "-m", "services.cli"]
-    zargs = ["--mode", "peer", "--connect", endpoint, "--fleet", FLEET]
-    out = subprocess.run(base + ["graph"] + zargs, capture_output=True, text=True, timeout=60)
+    out = _cli("graph")
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["ids"] == ["R1", "R2", "R3", "R4"]
-    bad = subprocess.run(base + ["split", "R1"] + zargs, capture_output=True, text=True,
-                         timeout=60)
+    bad = _cli("split", "R1")
     assert bad.returncode == 1 and "already a root" in bad.stderr
-    clock = subprocess.run(base + ["sim"] + zargs, capture_output=True, text=True, timeout=60)
+    clock = _cli("sim")
     assert clock.returncode == 0, clock.stderr
     assert json.loads(clock.stdout)["clock"] == "lockstep"
-    zero = subprocess.run(base + ["sim", "step", "--steps", "0"] + zargs, capture_output=True,
-                          text=True, timeout=60)
+    zero = _cli("sim", "step", "--steps", "0")
     assert zero.returncode == 1 and "steps must be an integer >= 1" in zero.stderr
     # A shape's own options from the command line: refused by name where they do not
     # belong (nothing changed), and otherwise the graph the library lays out.
     before = ask(client, FLEET, "graph")
-    wrong = subprocess.run(base + ["shape", "wedge", "--sides", "5"] + zargs,
-                           capture_output=True, text=True, timeout=60)
+    wrong = _cli("shape", "wedge", "--sides", "5")
     assert wrong.returncode == 1 and "wedge takes no option 'sides'" in wrong.stderr
     assert ask(client, FLEET, "graph") == before
-    good = subprocess.run(base + ["shape", "polygon", "--sides", "4", "--spacing", "1.5",
-                                  "--orientation", "30", "--order", "R2,R1,R3,R4"] + zargs,
-                          capture_output=True, text=True, timeout=60)
+    good = _cli("shape", "polygon", "--sides", "4", "--spacing", "1.5", "--orientation", "30",
+                "--order", "R2,R1,R3,R4")
     assert good.returncode == 0, good.stderr
     want = FormationGraph.from_matrices(before["ids"], before["A"], before["D"],
                                         before["Gamma"]).reshape_to(
@@ -198,16 +190,10 @@ def test_client_commands_on_the_command_line(live: Any) -> None:
 def test_split_on_waypoints_and_rejoin_from_the_command_line(live: Any) -> None:
     """The new root gets the waypoints as its own program; a rejoin that expects the
     split's version lands."""
-    import subprocess
-    import sys
 
     client, coord, nodes = live
-    base = [sys.executable, "-m", "services.cli"]
-    zargs = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
-             "--fleet", FLEET]
-    res = subprocess.run(base + ["split", "R3", "--motion", "waypoints", "--waypoints",
-                                 "4,1 6,-2", "--loop", "--speed", "0.4"] + zargs,
-                         capture_output=True, text=True, timeout=60)
+    res = _cli("split", "R3", "--motion", "waypoints", "--waypoints", "4,1 6,-2", "--loop",
+               "--speed", "0.4")
     assert res.returncode == 0, res.stderr
     s = json.loads(res.stdout)
     assert "R3" in s["roots"]
@@ -221,9 +207,8 @@ def test_split_on_waypoints_and_rejoin_from_the_command_line(live: Any) -> None:
     assert p["motion"] == "waypoints" and p["loop"] is True and p["speed"] == 0.4
     np.testing.assert_array_equal(p["waypoints"], [[4.0, 1.0], [6.0, -2.0]])
     (top,) = [r for r in s["roots"] if r != "R3"]  # (an earlier test may have moved it)
-    res = subprocess.run(base + ["rejoin", "R3", top, "--range", "2", "--angle", "30",
-                                 "--expect-version", str(s["version"])] + zargs,
-                         capture_output=True, text=True, timeout=60)
+    res = _cli("rejoin", "R3", top, "--range", "2", "--angle", "30",
+               "--expect-version", str(s["version"]))
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["roots"] == [top]
 
@@ -232,14 +217,9 @@ def test_graph_read_edited_and_set_from_the_command_line(live: Any, tmp_path: Pa
     """`formation graph > g.json`, an edit, `formation graph --set g.json`: the change
     lands, and the same file again is a conflict (the graph moved on) that changes
     nothing."""
-    import subprocess
-    import sys
 
     client, coord, nodes = live
-    base = [sys.executable, "-m", "services.cli"]
-    zargs = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
-             "--fleet", FLEET]
-    read = subprocess.run(base + ["graph"] + zargs, capture_output=True, text=True, timeout=60)
+    read = _cli("graph")
     assert read.returncode == 0, read.stderr
     g = json.loads(read.stdout)
     D = np.array(g["D"])
@@ -247,14 +227,12 @@ def test_graph_read_edited_and_set_from_the_command_line(live: Any, tmp_path: Pa
     g["D"] = D.tolist()
     f = tmp_path / "g.json"
     f.write_text(json.dumps(g))
-    res = subprocess.run(base + ["graph", "--set", str(f)] + zargs, capture_output=True,
-                         text=True, timeout=60)
+    res = _cli("graph", "--set", str(f))
     assert res.returncode == 0, res.stderr
     now = ask(client, FLEET, "graph")
     assert now["version"] == g["version"] + 1
     np.testing.assert_allclose(now["D"], D, rtol=1e-12)
-    again = subprocess.run(base + ["graph", "--set", str(f)] + zargs, capture_output=True,
-                           text=True, timeout=60)
+    again = _cli("graph", "--set", str(f))
     assert again.returncode == 1 and "version conflict" in again.stderr
     assert ask(client, FLEET, "graph") == now
 
@@ -263,16 +241,22 @@ def coord_port(live: Any) -> int:
     return int(_HUB_PORT[0])
 
 
+def _argv(*args: str, mode: str = "peer") -> list[str]:
+    """A `formation` command line against the live fleet's router."""
+    return [sys.executable, "-m", "services.cli", *args, "--mode", mode, "--connect",
+            f"tcp/127.0.0.1:{_HUB_PORT[0]}", "--fleet", FLEET]
+
+
+def _cli(*args: str, mode: str = "peer") -> subprocess.CompletedProcess[str]:
+    return subprocess.run(_argv(*args, mode=mode), capture_output=True, text=True,
+                          timeout=60)
+
+
 def test_watch_prints_the_ticks_and_events_as_json_lines(live: Any) -> None:
     """`formation watch`: one JSON object a line, each message decoded, until --count."""
-    import subprocess
-    import sys
 
     client, coord, nodes = live
-    base = [sys.executable, "-m", "services.cli"]
-    zargs = ["--mode", "peer", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
-             "--fleet", FLEET]
-    w = subprocess.Popen(base + ["watch", "--what", "clock,events", "--count", "3"] + zargs,
+    w = subprocess.Popen(_argv("watch", "--what", "clock,events", "--count", "3"),
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 30
@@ -330,23 +314,17 @@ def test_watch_in_process_decodes_what_it_can_and_stops_when_told() -> None:
 
 
 def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
-    import subprocess
-    import sys
 
     client, coord, nodes = live
-    base = [sys.executable, "-m", "services.cli"]
     # As a client of the router: it answers for every liveliness token at once (a peer
     # that has just opened may not have met every robot yet).
-    zargs = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{coord_port(live)}",
-             "--fleet", FLEET]
-    res = subprocess.run(base + ["stats"] + zargs, capture_output=True, text=True, timeout=60)
+    res = _cli("stats", mode="client")
     assert res.returncode == 0, res.stderr
     st = json.loads(res.stdout)
     assert sorted(st) == ["R1", "R2", "R3", "R4"]
     assert all(s["id"] == rid and isinstance(s["seq"], int) and "dropped" in s
                for rid, s in st.items())
-    res = subprocess.run(base + ["stats", "R2", "nobody", "--timeout", "2"] + zargs,
-                         capture_output=True, text=True, timeout=60)
+    res = _cli("stats", "R2", "nobody", "--timeout", "2", mode="client")
     assert res.returncode == 1 and "no answer from ['nobody']" in res.stderr
     st = json.loads(res.stdout)
     assert st["nobody"] is None and st["R2"]["id"] == "R2"

@@ -66,18 +66,23 @@ def test_a_broken_state_file_is_refused_by_name(tmp_path: Path, edit: object) ->
         _coordinator(h, path)
 
 
-def test_the_service_exits_2_with_the_message(tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def _service(state: Path) -> int:
+    """``formation coordinator --state STATE`` as the process runs it, in this one."""
     from services import coordinator
     from services.zconf import zenoh_config
 
+    with hub() as h:
+        return coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
+                                scenario=open_formation("column", 1.5), clock="realtime",
+                                state=state)
+
+
+def test_the_service_exits_2_with_the_message(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+
     path = tmp_path / "coordinator.json"
     path.write_text("[1, 2]")
-    with hub() as h:
-        rc = coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
-                              scenario=open_formation("column", 1.5), clock="realtime",
-                              state=path)
-    assert rc == 2
+    assert _service(path) == 2
     err = capsys.readouterr().err
     assert "formation coordinator: cannot restore the coordinator" in err and str(path) in err
 
@@ -85,21 +90,17 @@ def test_the_service_exits_2_with_the_message(tmp_path: Path,
 def test_a_state_file_it_could_never_write_is_refused_before_the_run(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from services import coordinator
-    from services.zconf import zenoh_config
 
     blocker = tmp_path / "file"
     blocker.write_text("")
     for path, why in ((tmp_path, "is a directory"), (blocker / "c.json", "cannot write")):
-        with hub() as h:
-            rc = coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
-                                  scenario=open_formation("column", 1.5), clock="realtime",
-                                  state=path)
-        assert rc == 2
+        assert _service(path) == 2
         err = capsys.readouterr().err
         assert f"formation coordinator: --state {path}" in err and why in err
-    # A directory that is missing is made (at the first save, as before).
+    # Missing directories are made (as the first save would), and no file is left.
     deep = tmp_path / "a" / "b" / "c.json"
-    assert coordinator._state_problem(deep) is None and not deep.exists()
+    assert coordinator._state_problem(deep) is None and deep.parent.is_dir()
+    assert list(deep.parent.iterdir()) == []
 
 
 def test_a_save_that_fails_mid_run_is_counted_and_the_run_goes_on(tmp_path: Path) -> None:
