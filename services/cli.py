@@ -213,6 +213,11 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     from services.zconf import from_args
 
     rtf = args.rtf
+    if args.clock == "realtime" and (args.relay or rtf is not None):
+        # Both pace or feed lockstep ticks, which a real-time run does not send.
+        print("formation coordinator: --relay and --rtf go with --clock lockstep",
+              file=sys.stderr)
+        return 2
     try:
         if args.scenario:
             sc = load_scenario(args.scenario)
