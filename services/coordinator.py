@@ -179,7 +179,10 @@ class Coordinator:
                     f"{self.state} holds fleet {snap.get('fleet')!r}, not {self.fleet!r}"])
             self.director.restore(snap["director"])
             self.step = int(snap["step"])
-            self.removed = set(snap.get("removed", []))
+            removed = snap.get("removed", [])
+            if not isinstance(removed, list) or any(id_problem(r) for r in removed):
+                raise ValueError(f"removed must list robot ids, got {removed!r:.100}")
+            self.removed = set(removed)
             self.t0 = time.monotonic() - (time.time() - float(snap["wall0"]))
         except (OSError, ValueError, KeyError, TypeError, AttributeError,
                 OverflowError) as exc:

@@ -43,9 +43,11 @@ def _good(tmp_path: Path) -> dict[str, object]:
 @pytest.mark.parametrize("edit", [
     "[1, 2]", '"x"', "{", "{}",
     {"director": 3}, {"step": "many"}, {"wall0": 10**400}, {"removed": 5},
+    {"removed": ["R1", "a/*"]},
     {"director": {"graph": {"ids": [], "A": [], "D": [], "Gamma": []}}},
     {"director": "motions", "value": 7}, {"director": "t", "value": float("nan")},
 ], ids=["list", "string", "cut", "empty", "director", "step", "wall0", "removed",
+        "removed-ids",
         "director-partial", "motions", "t"])
 def test_a_broken_state_file_is_refused_by_name(tmp_path: Path, edit: object) -> None:
     path = tmp_path / "coordinator.json"
