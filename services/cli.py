@@ -198,9 +198,8 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         return 2
     world: dict[str, Any] = {} if part is None else {
         "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
-    return robot.main(from_args(args), fleet=args.fleet, specs=specs,
-                      dt=args.dt if args.dt is not None else (0.05 if part is None
-                                                               else part.dt), clock=args.clock,
+    dt = args.dt if args.dt is not None else 0.05 if part is None else part.dt
+    return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt, clock=args.clock,
                       rate=args.rate, timeout=args.timeout,
                       mode="kinematic" if part is None else part.mode,
                       substeps=4 if part is None else part.substeps, stop=_stop_event(),
