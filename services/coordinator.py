@@ -453,7 +453,8 @@ class Coordinator:
                         "leader": g.leader_of(rid) if rid in g else None,
                         "pose": None if p is None else [p["x"], p["y"], p["theta"]],
                         "seq": None if p is None else p["seq"],
-                        "mode": None if p is None else p["mode"]}
+                        "mode": None if p is None else p["mode"],
+                        "clock": self.clocks.get(rid)}
         return out
 
     def answer(self, name: str, query: zenoh.Query) -> None:

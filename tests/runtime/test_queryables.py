@@ -76,6 +76,7 @@ def test_read_graph_and_robots(live: Any) -> None:
     assert ok and gj["version"] == g["version"]
     robots = ask(client, FLEET, "robots")
     assert robots["R2"]["leader"] == "R1" and robots["R2"]["alive"]
+    assert {r["clock"] for r in robots.values()} == {"lockstep"}  # as each robot said
 
 
 def test_good_changes_msgpack_and_json_reach_the_robots(live: Any) -> None:
