@@ -11,9 +11,13 @@ everything up to the last complete chunk is readable with
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import json
 import logging
+import os
 import queue
+import stat
 import sys
 import threading
 import time
@@ -79,7 +83,20 @@ class McapLog:
     def __init__(self, path: str | Path, chunk_size: int = 64 * 1024) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._fh = self.path.open("wb")
+        # Locked before it is emptied: a second logger (or demo) given the same file
+        # must not truncate the recording the first one is writing.
+        fd = os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise OSError(errno.EBUSY, "another logger is writing it", str(self.path)) from None
+        except OSError:
+            os.close(fd)
+            raise
+        if stat.S_ISREG(os.fstat(fd).st_mode):  # (a pipe or a device is written as it is)
+            os.ftruncate(fd, 0)
+        self._fh = os.fdopen(fd, "wb")
         self.writer = Writer(self._fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.writer.start(profile="", library="formation")
         self.schemas = {name: self.writer.register_schema(

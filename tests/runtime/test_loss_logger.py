@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from mcap.reader import make_reader
 
 from formation_lib.scenario import load_scenario
@@ -250,3 +251,27 @@ def test_telemetry_with_a_root_attached_before_its_first_pose() -> None:
             c.telemetry()
         finally:
             c.close()
+
+
+def test_a_second_logger_on_the_same_file_is_refused_and_the_first_goes_on(
+        tmp_path: Path, capsys: Any) -> None:
+    """Two loggers (or two demos) given one output: the second used to truncate the
+    recording the first was writing. Now it is refused before it touches the file."""
+    from services import logger
+    from services.logger import McapLog
+    from services.zconf import zenoh_config
+
+    path = tmp_path / "run.mcap"
+    first = McapLog(path)
+    first.write("formation/f/events", {"t": 0.0, "kind": "note"}, "events")
+    with pytest.raises(OSError, match="another logger is writing it"):
+        McapLog(path)
+    assert logger.main(zenoh_config("peer"), fleet="f", out=path) == 2
+    assert "another logger is writing it" in capsys.readouterr().err
+    first.write("formation/f/events", {"t": 1.0, "kind": "note"}, "events")
+    first.close()
+    with path.open("rb") as fh:
+        msgs = [m.log_time for _, _, m in make_reader(fh, validate_crcs=True).iter_messages()]
+    assert len(msgs) == 2
+    again = McapLog(path)  # free once the first has closed it
+    again.close()
