@@ -11,6 +11,7 @@ scenario's tolerances.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -85,6 +86,22 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
     out = Path(out)
     _check_robots(robots)  # before anything is made
     out.mkdir(parents=True, exist_ok=True)
+    # One demo at a time in a directory: a second one would write over the first's
+    # scenario and logs while it runs (its logger is refused the MCAP, see McapLog).
+    lock = (out / ".demo.lock").open("w")
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        lock.close()
+        raise ValueError(f"another demo is running in {out}: give it another --out") from None
+    try:
+        return _run_demo(robots, duration, realtime, out, kill_at, fleet, quiet)
+    finally:
+        lock.close()
+
+
+def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
+              kill_at: float | None, fleet: str, quiet: bool) -> int:
     # Kept with the outputs (not in a temporary directory, which was left behind): the
     # run's own scenario, which `formation run` takes again in-process.
     scen_path = demo_scenario(robots, duration, out / "demo.toml")

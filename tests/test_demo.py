@@ -50,3 +50,18 @@ def test_demo_refuses_a_robot_count_it_cannot_run(tmp_path: Path, robots: str,
                           "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and why in res.stderr
     assert not out.exists()
+
+
+def test_a_second_demo_in_the_same_directory_is_refused(tmp_path: Path) -> None:
+    """While a demo holds its directory (here: this test holds the lock as a running
+    demo does), another one there is refused before it starts anything."""
+    import fcntl
+
+    out = tmp_path / "demo"
+    out.mkdir()
+    with (out / ".demo.lock").open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--out", str(out)],
+                             capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "another demo is running in" in res.stderr
+    assert sorted(p.name for p in out.iterdir()) == [".demo.lock"]  # nothing written
