@@ -8,17 +8,14 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from formation_lib.engine import RobotSpec
 from formation_lib.scenario import load_scenario
 from formation_lib.tracking import TrackerParams
-from services import keys
 from services.client import robot_stats
 from services.coordinator import Coordinator, open_formation
-from services.messages import unpack
 from services.robot import RobotNode
 
 from .zfix import fleet, hub
@@ -28,34 +25,31 @@ EX = Path(__file__).resolve().parents[2] / "examples"
 
 @pytest.mark.parametrize(("coord_clock", "robot_clock"), [("lockstep", "realtime"),
                                                           ("realtime", "lockstep")])
-def test_a_run_on_another_clock_than_its_robots_is_refused(coord_clock: str,
-                                                           robot_clock: str) -> None:
+def test_a_run_on_another_clock_than_its_robots_is_refused(
+        coord_clock: str, robot_clock: str, caplog: pytest.LogCaptureFixture) -> None:
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = f"clk{coord_clock[0]}"
     with hub() as h, fleet(h, sc, name, robot_kw={"clock": robot_clock},
                            clock=coord_clock, join_timeout=30) as (coord, nodes, stop):
-        events: list[dict[str, Any]] = []
-        sub = h.open().declare_subscriber(keys.events(name), lambda s: events.append(
-            unpack(s.payload.to_bytes())))
         t0 = time.monotonic()
         assert coord.run(stop, steps=50) is False
         assert time.monotonic() - t0 < 20  # refused once the clocks are in, not timed out
         st = robot_stats(h.open(), name, "R2")
         assert st is not None and st["clock"] == robot_clock
-        sub.undeclare()
-    errors = [e["detail"]["message"] for e in events if e["kind"] == "error"]
-    assert errors and errors[-1].startswith("the run cannot start: robot 'R1' runs on the "
-                                            f"{robot_clock} clock and this coordinator on "
-                                            f"{coord_clock}")
+    # (Read from the coordinator's log: the same words go out as its error event, which
+    # a subscriber opened a moment before could miss.)
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"
+              and r.name == "formation.coordinator"]
+    assert errors and errors[-1].startswith("coordinator: the run cannot start: robot 'R1' "
+                                            f"runs on the {robot_clock} clock and this "
+                                            f"coordinator on {coord_clock}")
     assert all(f"robot '{r}'" in errors[-1] for r in ("R1", "R2", "R3", "R4"))
 
 
-def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run() -> None:
+def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run(
+        caplog: pytest.LogCaptureFixture) -> None:
     name = "clkopen"
     with hub() as h:
-        events: list[dict[str, Any]] = []
-        sub = h.open().declare_subscriber(keys.events(name), lambda s: events.append(
-            unpack(s.payload.to_bytes())))
         coord = Coordinator(h.open(), name, open_formation("column", 2.0), clock="realtime")
         stop = threading.Event()
         ct = threading.Thread(target=coord.run, args=(stop, 100000), daemon=True)
@@ -71,10 +65,11 @@ def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run() -> No
         try:
             deadline = time.monotonic() + 30
             def refused() -> bool:
-                return any(e["kind"] == "error" and "robot 'b' runs on the lockstep clock"
-                           in e["detail"]["message"] for e in list(events))
+                return any("robot 'b' runs on the lockstep clock" in r.getMessage()
+                           and "left out of the formation" in r.getMessage()
+                           for r in list(caplog.records))
             while not (sorted(coord.director.graph.ids) == ["a", "c"] and refused()):
-                assert time.monotonic() < deadline, (coord.director.graph.ids, events)
+                assert time.monotonic() < deadline, (coord.director.graph.ids, coord.clocks)
                 stop.wait(0.05)
         finally:
             stop.set()
@@ -84,5 +79,4 @@ def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run() -> No
             for n in nodes:
                 n.close()
             coord.close()
-            sub.undeclare()
         assert "b" not in coord.director.graph
