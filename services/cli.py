@@ -394,7 +394,7 @@ def _cmd_query(args: argparse.Namespace) -> int:
 def _waypoints(text: str) -> list[list[float]]:
     """``"X,Y X,Y ..."`` (m) -> ``[[x, y], ...]``."""
     try:
-        return [list(_floats(w, 2)) for w in text.replace(";", " ").split()]
+        return [_floats(w, 2) for w in text.replace(";", " ").split()]
     except argparse.ArgumentTypeError as exc:
         raise argparse.ArgumentTypeError(f"waypoints are X,Y pairs separated by spaces: "
                                          f"{exc}") from None
@@ -440,7 +440,7 @@ def _graph_payload(a: argparse.Namespace) -> dict[str, Any] | None:
                          f"got {type(g).__name__}")
     g.pop("roots", None)
     version = g.pop("version", None)
-    if version is not None and not a.force and a.expect_version is None:
+    if version is not None and not a.force:  # (query_payload puts --expect-version over it)
         g["expect_version"] = version
     return g
 
