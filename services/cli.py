@@ -31,6 +31,43 @@ def _floats(text: str, n: int) -> list[float]:
     return vals
 
 
+_UNITS = {"deg": math.pi / 180, "rad": 1.0}
+
+
+def _angle_in(text: str, unit: str) -> float:
+    """An angle in radians from ``text``: a number in ``unit`` (``deg`` or ``rad``), or one
+    that names its own unit (``90deg``, ``1.57rad``)."""
+    t = text.strip()
+    for suffix in _UNITS:
+        if t.endswith(suffix):
+            t, unit = t[:-len(suffix)].strip(), suffix
+            break
+    try:
+        v = float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an angle ({unit} unless it ends in deg or rad), got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite angle, got {text!r}")
+    return v * _UNITS[unit]
+
+
+def _degrees(text: str) -> float:
+    """An argparse type: an angle in degrees (or ending in ``rad``), as radians."""
+    return _angle_in(text, "deg")
+
+
+def _pose(text: str) -> list[float]:
+    """An argparse type: ``X,Y,THETA`` (m, m, and THETA in radians unless it ends in
+    ``deg``), THETA as radians."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(
+            f"expected X,Y,THETA (m, m, rad; or THETA ending in deg), got {text!r}")
+    xy = _floats(",".join(parts[:2]), 2)
+    return [*xy, _angle_in(parts[2], "rad")]
+
+
 def _number(text: str, *, zero: bool) -> float:
     try:
         v = float(text)
@@ -75,7 +112,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     try:
         params = fl.PlannerParams(v_max=args.v_max, omega_max=args.omega_max,
                                   excursion_bound=args.bound)
-        plan = fl.plan_lnf(args.pose, args.target, math.radians(args.heading), params)
+        plan = fl.plan_lnf(args.pose, args.target, args.heading, params)
     except ValueError as exc:
         print(f"formation plan: {exc}", file=sys.stderr)
         return 2
@@ -414,7 +451,7 @@ def _split_payload(a: argparse.Namespace) -> dict[str, Any]:
     if a.speed is not None:
         motion["speed"] = a.speed
     if a.heading is not None:
-        motion["heading"] = math.radians(a.heading)
+        motion["heading"] = a.heading
     if a.radius is not None:
         motion["radius"] = a.radius
     if a.waypoints is not None:
@@ -464,7 +501,7 @@ def _shape_payload(a: argparse.Namespace) -> dict[str, Any]:
             out[name] = getattr(a, name)
     for name in ("orientation", "span", "angle"):
         if getattr(a, name) is not None:
-            out[name] = math.radians(getattr(a, name))
+            out[name] = getattr(a, name)
     return out
 
 
@@ -494,15 +531,15 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     p.add_argument("--spacing", type=float, default=2.0, help="m")
     p.add_argument("--architecture", choices=["global", "local"],
                    help="default: the formation's current one")
-    p.add_argument("--orientation", type=float, help="rotation of the layout, degrees")
+    p.add_argument("--orientation", type=_degrees, help="rotation of the layout, degrees")
     p.add_argument("--order", help="robot ids, comma-separated, the new leader first "
                                    "(default: the first root, then the graph's order)")
     # The shapes' own options (shapes.SHAPE_OPTIONS); the coordinator says which shape
     # takes which, so a wrong one is refused there, by name.
     p.add_argument("--sides", type=int, help="polygon: number of sides")
     p.add_argument("--cols", type=int, help="grid: number of columns")
-    p.add_argument("--span", type=float, help="arc: angle it spans, degrees")
-    p.add_argument("--angle", type=float, help="wedge, echelon: sweep of the arms, degrees")
+    p.add_argument("--span", type=_degrees, help="arc: angle it spans, degrees")
+    p.add_argument("--angle", type=_degrees, help="wedge, echelon: sweep of the arms, degrees")
     p = cmd("split", "split", "split the subtree under a robot off", _split_payload)
     p.add_argument("at")
     p.add_argument("--motion", choices=list(MOTIONS),
@@ -512,7 +549,7 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     p.add_argument("--loop", action="store_true",
                    help="go round the waypoints again (with --motion waypoints)")
     p.add_argument("--speed", type=float, help="m/s (with --motion)")
-    p.add_argument("--heading", type=float, help="degrees (with --motion; default: its own)")
+    p.add_argument("--heading", type=_degrees, help="degrees (with --motion; default: its own)")
     p.add_argument("--radius", type=float, help="m, > 0 turns left (with --motion circle)")
     p = cmd("remove", "remove", "remove a robot (followers re-attached, slots kept)",
             lambda a: {"id": a.id})
@@ -522,11 +559,11 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
                                     ("add", "add", ("id", "leader"))):
         p = cmd(name, queryable, f"{name}: " + ", ".join(fields) + ", range, angle (deg)",
                 lambda a, f=fields: {**{k: getattr(a, k) for k in f}, "range": a.range,
-                                     "angle": math.radians(a.angle)})
+                                     "angle": a.angle})
         for f in fields:
             p.add_argument(f)
         p.add_argument("--range", type=float, default=2.0, help="m")
-        p.add_argument("--angle", type=float, default=0.0, help="degrees, leader frame")
+        p.add_argument("--angle", type=_degrees, default=0.0, help="degrees, leader frame")
     p = cmd("sim", "sim", "read the clock, or start, pause or step a lockstep run",
             _sim_payload)
     p.add_argument("action", nargs="?", choices=["start", "pause", "step"],
@@ -539,10 +576,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"formation {fl.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("plan", help="plan a static LNF initialization (eqs. 10-12) and print it")
-    p.add_argument("--pose", type=lambda s: _floats(s, 3), required=True,
-                   help="X,Y,THETA (m, m, rad)")
+    p.add_argument("--pose", type=_pose, required=True,
+                   help="X,Y,THETA (m, m, rad; THETA may end in deg: 5,-4,143deg)")
     p.add_argument("--target", type=lambda s: _floats(s, 2), required=True, help="X,Y (m)")
-    p.add_argument("--heading", type=float, default=0.0, help="final heading, degrees")
+    p.add_argument("--heading", type=_degrees, default=0.0, help="final heading, degrees")
     p.add_argument("--v-max", type=float, default=1.0, help="speed limit, m/s")
     p.add_argument("--omega-max", type=float, default=2.0, help="turn-rate limit, rad/s")
     p.add_argument("--bound", type=float, default=3.0, help="excursion bound s_max/s0")
@@ -568,9 +605,11 @@ def build_parser() -> argparse.ArgumentParser:
                    "FORMATION_ID" not in os.environ,
                    help="robot id; a comma-separated list hosts those robots in this process "
                    "on one session (each still its own component on the wire)")
-    p.add_argument("--pose", type=lambda s: _floats(s, 3),
-                   default=_floats(os.environ["FORMATION_POSE"], 3)
-                   if "FORMATION_POSE" in os.environ else None, help="X,Y,THETA (m, m, rad)")
+    # A string default goes through the type as a flag would: a bad FORMATION_POSE is an
+    # error of this command, not a traceback of every command.
+    p.add_argument("--pose", type=_pose, default=os.environ.get("FORMATION_POSE"),
+                   help="X,Y,THETA (m, m, rad; THETA may end in deg: 0,0,90deg); "
+                        "default: FORMATION_POSE")
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
                    help="take pose and limits from this scenario's entry for --id")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")

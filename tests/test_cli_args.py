@@ -134,3 +134,21 @@ def test_lockstep_only_flags_with_a_real_time_coordinator(
         flag: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["coordinator", "--clock", "realtime", *flag]) == 2
     assert "--relay and --rtf go with --clock lockstep" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("pose", ["bad", "1,2", "1,2,3,4", "1,nan,0", "0,0,xdeg"])
+def test_a_bad_pose_from_the_environment_is_an_error_of_the_robot_command_only(
+        pose: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+        ) -> None:
+    """``FORMATION_POSE`` is read for ``formation robot``; a bad one used to be a
+    traceback of every command (it was parsed while the parser was built)."""
+    from services.cli import build_parser
+
+    monkeypatch.setenv("FORMATION_POSE", pose)
+    assert build_parser().parse_args(["graph"]).queryable == "graph"
+    with pytest.raises(SystemExit) as exc:
+        main(["robot", "--id", "r1"])
+    assert exc.value.code == 2
+    assert "--pose" in capsys.readouterr().err
+    monkeypatch.setenv("FORMATION_POSE", "1,2,90deg")
+    assert build_parser().parse_args(["robot", "--id", "r1"]).pose[:2] == [1.0, 2.0]

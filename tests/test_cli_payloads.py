@@ -110,3 +110,39 @@ def test_graph_set_sends_the_file_as_read_and_expects_its_version(tmp_path: Path
     f.write_text("{ids: ")
     with pytest.raises(ValueError, match="not JSON"):
         payload("graph", "--set", str(f))
+
+
+@pytest.mark.parametrize(("argv", "wire"), [
+    (("rejoin", "R3", "R1", "--angle", "35"), math.radians(35)),
+    (("rejoin", "R3", "R1", "--angle", "35deg"), math.radians(35)),
+    (("rejoin", "R3", "R1", "--angle", "0.5rad"), 0.5),
+    (("leader", "R4", "R2", "--angle", "-1.25 rad"), -1.25),
+    (("shape", "wedge", "--angle", "1rad"), 1.0),
+    (("split", "R3", "--motion", "straight", "--heading", "3.14159rad"), 3.14159),
+])
+def test_an_angle_can_name_its_unit(argv: tuple[str, ...], wire: float) -> None:
+    """Angles on the command line are degrees, or radians when they end in ``rad``: what
+    goes on the wire is radians either way."""
+    _, p = payload(*argv)
+    got = p["motion"]["heading"] if argv[0] == "split" else p["angle"]
+    assert math.isclose(got, wire)
+
+
+@pytest.mark.parametrize("text", ["nan", "infdeg", "45 degrees", "rad", "", "1e400"])
+def test_an_angle_that_is_no_number_is_refused(text: str,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        payload("rejoin", "R3", "R1", "--angle", text)
+    assert exc.value.code == 2
+    assert "--angle" in capsys.readouterr().err
+
+
+def test_a_pose_theta_is_radians_unless_it_says_deg() -> None:
+    """``--pose X,Y,THETA``: THETA in radians as it always was (``FORMATION_POSE`` users),
+    or in degrees when it ends in ``deg``."""
+    a = build_parser().parse_args(["plan", "--pose", "5,-4,2.5", "--target", "1,1"])
+    assert a.pose == [5.0, -4.0, 2.5]
+    a = build_parser().parse_args(["plan", "--pose", "5,-4,90deg", "--target", "1,1"])
+    assert a.pose[:2] == [5.0, -4.0] and math.isclose(a.pose[2], math.pi / 2)
+    a = build_parser().parse_args(["robot", "--id", "r1", "--pose", "0,0,-45deg"])
+    assert math.isclose(a.pose[2], -math.pi / 4)
