@@ -388,15 +388,26 @@ def _cmd_stats(args: argparse.Namespace) -> int:
     from services.zconf import from_args
 
     with zenoh.open(from_args(args)) as session:
-        ids = args.ids or alive_robots(session, args.fleet, timeout=args.timeout)
-        out = {rid: robot_stats(session, args.fleet, rid, timeout=args.timeout) for rid in ids}
+        alive = alive_robots(session, args.fleet, timeout=args.timeout)
+        # A named robot with no liveliness token has no process to answer: say so at
+        # once instead of waiting out the timeout for its stats queryable. Only a client
+        # sees every token at once (its router answers for them); a peer that has just
+        # opened may not have met them all yet, so it asks anyway.
+        exact = args.mode == "client"
+        gone = [rid for rid in args.ids if rid not in alive] if exact else []
+        ids = [rid for rid in args.ids if rid not in gone] if args.ids else alive
+        out: dict[str, Any] = {rid: None for rid in args.ids}
+        out.update({rid: robot_stats(session, args.fleet, rid, timeout=args.timeout)
+                    for rid in ids})
     print(json.dumps(out, indent=2, default=str))
-    silent = [rid for rid, st in out.items() if st is None]
+    if gone:
+        print(f"formation stats: not alive in fleet {args.fleet!r} (no liveliness token): "
+              f"{gone}", file=sys.stderr)
+    silent = [rid for rid in ids if out[rid] is None]
     if silent:
         print(f"formation stats: no answer from {silent} within {args.timeout} s",
               file=sys.stderr)
-        return 1
-    return 0
+    return 1 if gone or silent else 0
 
 
 def query_payload(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -701,7 +712,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(p)
     p.add_argument("ids", nargs="*", type=_robot_id,
                    help="robot ids (default: every robot whose liveliness token this "
-                        "session sees: all of them through a router as a client)")
+                        "session sees: all of them through a router as a client, and "
+                        "then an id with no token is reported at once)")
     p.add_argument("--timeout", type=_positive, default=5.0, help="s")
     p.set_defaults(func=_cmd_stats)
 

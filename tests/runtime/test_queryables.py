@@ -325,7 +325,16 @@ def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
     assert sorted(st) == ["R1", "R2", "R3", "R4"]
     assert all(s["id"] == rid and isinstance(s["seq"], int) and "dropped" in s
                for rid, s in st.items())
-    res = _cli("stats", "R2", "nobody", "--timeout", "2", mode="client")
-    assert res.returncode == 1 and "no answer from ['nobody']" in res.stderr
+    # A robot with no token is named at once: the timeout (past the runner's own 60 s)
+    # is not waited out for a queryable that no process serves.
+    res = _cli("stats", "nobody", "R2", "--timeout", "300", mode="client")
+    assert res.returncode == 1
+    assert "not alive in fleet 'qtest' (no liveliness token): ['nobody']" in res.stderr
+    assert "no answer" not in res.stderr
     st = json.loads(res.stdout)
+    assert list(st) == ["nobody", "R2"]
     assert st["nobody"] is None and st["R2"]["id"] == "R2"
+    # A peer may not have met every token yet: it asks, and waits out its timeout.
+    res = _cli("stats", "R2", "nobody", "--timeout", "2")
+    assert res.returncode == 1 and "no answer from ['nobody'] within 2.0 s" in res.stderr
+    assert json.loads(res.stdout)["R2"]["id"] == "R2"
