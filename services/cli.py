@@ -217,6 +217,12 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from services.zconf import from_args
 
     ids = [r for r in str(args.id).split(",") if r]
+    if args.clock == "lockstep" and (args.rate, args.timeout) != (None, None):
+        # Lockstep robots step on the coordinator's ticks and wait for their leaders'
+        # poses of the step before, however long: neither value would do anything.
+        print("formation robot: --rate and --timeout go with --clock realtime (in lockstep "
+              "the coordinator's ticks pace the run: see its --rtf)", file=sys.stderr)
+        return 2
     try:
         if not ids:
             raise ValueError("give --id")
@@ -237,7 +243,8 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
     dt = args.dt if args.dt is not None else 0.05 if part is None else part.dt
     return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt, clock=args.clock,
-                      rate=args.rate, timeout=args.timeout,
+                      rate=20.0 if args.rate is None else args.rate,
+                      timeout=0.5 if args.timeout is None else args.timeout,
                       mode="kinematic" if part is None else part.mode,
                       substeps=4 if part is None else part.substeps, stop=_stop_event(),
                       **world)
@@ -254,6 +261,11 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
         print("formation coordinator: --relay and --rtf go with --clock lockstep",
               file=sys.stderr)
         return 2
+    if args.clock == "lockstep" and args.rate is not None:
+        print("formation coordinator: --rate goes with --clock realtime (a lockstep run "
+              "goes as fast as its robots answer, or at --rtf times real time)",
+              file=sys.stderr)
+        return 2
     try:
         if args.scenario:
             sc = load_scenario(args.scenario)
@@ -266,7 +278,8 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
     return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
-                            rate=args.rate, steps=args.steps, join_timeout=args.join_timeout,
+                            rate=20.0 if args.rate is None else args.rate, steps=args.steps,
+                            join_timeout=args.join_timeout,
                             rtf=rtf, deadline=args.deadline, state=args.state,
                             relay=args.relay, stop=_stop_event())
 
@@ -624,8 +637,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
                    help="take pose and limits from this scenario's entry for --id")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--rate", type=_positive, default=20.0, help="real-time step rate, Hz")
-    p.add_argument("--timeout", type=_positive, default=0.5, help="leader pose timeout, s")
+    p.add_argument("--rate", type=_positive,
+                   help="step rate, Hz (--clock realtime; default 20)")
+    p.add_argument("--timeout", type=_positive,
+                   help="a leader's pose older than this is not used, s (--clock realtime; "
+                        "default 0.5)")
     p.add_argument("--dt", type=_positive, help="step, s (default: the scenario's or 0.05)")
     p.add_argument("--radius", type=_positive, default=0.25, help="m")
     p.add_argument("--v-max", type=_positive, default=1.0, help="m/s")
@@ -642,7 +658,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--architecture", choices=["local", "global"], default="local",
                    help="open formation: follow a neighbour (local) or the first robot")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--rate", type=_positive, default=20.0, help="real-time rate, Hz")
+    p.add_argument("--rate", type=_positive,
+                   help="ticks of the real-time clock, Hz (--clock realtime; default 20)")
     p.add_argument("--steps", type=_count, help="default: the scenario's duration / dt")
     p.add_argument("--join-timeout", type=_positive, default=30.0, help="s")
     p.add_argument("--rtf", type=_positive, help="lockstep: pace to this real-time factor "

@@ -136,6 +136,31 @@ def test_lockstep_only_flags_with_a_real_time_coordinator(
     assert "--relay and --rtf go with --clock lockstep" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(("argv", "why"), [
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--rate", "10"],
+     "formation robot: --rate and --timeout go with --clock realtime"),
+    (["robot", "--id", "r1", "--pose", "0,0,0", "--timeout", "2"],
+     "formation robot: --rate and --timeout go with --clock realtime"),
+    (["coordinator", "--rate", "50"], "formation coordinator: --rate goes with --clock realtime"),
+])
+def test_real_time_only_flags_in_lockstep(argv: list[str], why: str,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """A lockstep run is paced by the coordinator's ticks: a rate or a leader timeout
+    given to it would do nothing, and used to be taken without a word."""
+    assert main(argv) == 2
+    assert why in capsys.readouterr().err
+
+
+def test_real_time_flags_keep_their_defaults() -> None:
+    from services.cli import build_parser
+
+    a = build_parser().parse_args(["robot", "--id", "r1", "--clock", "realtime",
+                                   "--rate", "10", "--timeout", "2"])
+    assert (a.rate, a.timeout) == (10.0, 2.0)
+    a = build_parser().parse_args(["coordinator", "--clock", "realtime"])
+    assert a.rate is None  # main() gives the service its default of 20 Hz
+
+
 @pytest.mark.parametrize("pose", ["bad", "1,2", "1,2,3,4", "1,nan,0", "0,0,xdeg"])
 def test_a_bad_pose_from_the_environment_is_an_error_of_the_robot_command_only(
         pose: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
