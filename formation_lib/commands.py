@@ -21,7 +21,8 @@ from .ids import id_problem
 if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed without it
     from .graph import FormationGraph
 
-__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "Command", "LawConfig", "commands_for"]
+__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "Command", "LawConfig", "commands_for",
+           "gain_problem"]
 
 #: Laws a robot can run.
 LAWS = ("idle", "hold", "goto", "path", "follow")
@@ -34,6 +35,39 @@ INIT_LAWS = ("direct", "relative", "relative_printed", "none")
 KEEP_LAWS = ("pursuit", "proportional", "direct")
 #: Motion programs of a root.
 MOTIONS = ("stationary", "straight", "circle", "waypoints")
+
+# Law parameters: (lowest, highest, whether the lowest itself is allowed, what it is).
+_GAINS: dict[str, tuple[float, float, bool, str]] = {
+    "k_s": (0.0, math.inf, True, "the range gain (1/s): below 0 it drives the range away "
+                                 "from D"),
+    "K": (1.0, 2.0, True, "the proportional-angle gain, in [1, 2] (eq. 24)"),
+    "handover": (0.0, math.inf, False, "the slot error of the switch to keeping (m)"),
+    "printed_m": (0.0, math.inf, False, "m of the printed relative approach (1/s)"),
+    "printed_a": (0.0, math.inf, False, "a of the printed relative approach (1/s)"),
+}
+
+
+def gain_problem(name: str, value: object) -> str | None:
+    """What is wrong with law parameter ``name`` set to ``value`` (None: nothing).
+
+    Examples
+    --------
+    >>> gain_problem("K", 1.5) is None
+    True
+    >>> gain_problem("K", 5.0)
+    'K must be the proportional-angle gain, in [1, 2] (eq. 24), got 5.0'
+    >>> gain_problem("k_s", -1)
+    'k_s must be >= 0, the range gain (1/s): below 0 it drives the range away from D, got -1'
+    """
+    if not finite_number(value):
+        return f"{name} must be a finite number, got {value!r:.64}"
+    lo, hi, closed, what = _GAINS[name]
+    v = float(value)  # type: ignore[arg-type]
+    if lo <= v <= hi and (closed or v > lo):
+        return None
+    if hi < math.inf:
+        return f"{name} must be {what}, got {value!r}"
+    return f"{name} must be {'>=' if closed else '>'} {lo:g}, {what}, got {value!r}"
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -112,9 +146,12 @@ class Command:
                                f"got {wps!r:.64}")
             if not isinstance(self.params.get("loop", False), bool):
                 out.append(f"params.loop must be true or false, got {self.params['loop']!r:.64}")
-        for k in ("k_s", "K", "handover", "speed", "printed_m", "printed_a"):
-            if k in self.params and not finite_number(self.params[k]):
-                out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
+        for k in ("k_s", "K", "handover", "printed_m", "printed_a"):
+            # A gain out of its range would pass here and fail the law at every step.
+            if k in self.params and (p := gain_problem(k, self.params[k])) is not None:
+                out.append(f"params.{p}")
+        if "speed" in self.params and not finite_number(self.params["speed"]):
+            out.append(f"params.speed must be a finite number, got {self.params['speed']!r}")
         if finite_number(speed := self.params.get("speed", 0.0)) and speed < 0:
             # The tracker would clip it to 0: the robot would stand still, not reverse.
             out.append(f"params.speed must be >= 0 (m/s; a unicycle drives forward), "
@@ -195,6 +232,16 @@ class LawConfig:
     K: float = 1.5
     handover: float = 0.05
     printed: Mapping[str, float] = field(default_factory=lambda: {"m": 0.3, "a": 1.0})
+
+    def __post_init__(self) -> None:
+        probs = [p for k, v in self.follow_params().items()
+                 if k in _GAINS and (p := gain_problem(k, v)) is not None]
+        for k, v in (("init", self.init), ("keep", self.keep)):
+            allowed = INIT_LAWS if k == "init" else KEEP_LAWS
+            if v not in allowed:
+                probs.append(f"{k} must be one of {allowed}, got {v!r:.64}")
+        if probs:
+            raise ParameterError("invalid law config: " + "; ".join(probs))
 
     def follow_params(self) -> dict[str, Any]:
         return {"init": self.init, "keep": self.keep, "k_s": self.k_s, "K": self.K,

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .avoidance import AvoidanceParams
-from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for
+from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for, gain_problem
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES
@@ -312,15 +312,18 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         rd.bad(("init", "law"), "'lnf' is static initialization: the leader must be "
                                 "stationary (set [init].law to a mobile law)")
     K = rd.num(keep, "K", ("keep",), 1.5)
-    if K is not None and not 1.0 <= K <= 2.0:
-        rd.bad(("keep", "K"), f"must be in [1, 2] (eq. 24), got {K}")
+    k_s = rd.num(keep, "k_s", ("keep",), 0.5)
+    for name, v in (("K", K), ("k_s", k_s)):
+        if v is not None and (p := gain_problem(name, v)) is not None:
+            rd.bad(("keep", name), p.removeprefix(f"{name} "))
     form = rd.table(doc, "formation")
     anchor = rd.pose(form, "anchor", ("formation",), required=static)
     options = _shape_options(rd, form) if "A" not in form else {}
     graph, order_given = _formation(rd, form, ids, options)
     laws = LawConfig(static=static, anchor=anchor, motion=motion,
                      init="none" if static else init_law, keep=keep_law,
-                     k_s=rd.num(keep, "k_s", ("keep",), 0.5) or 0.0, K=K or 1.5,
+                     k_s=0.5 if k_s is None or k_s < 0 else k_s,
+                     K=K if K is not None and 1.0 <= K <= 2.0 else 1.5,
                      handover=rd.num(init, "handover", ("init",), 0.05, positive=True) or 0.05,
                      printed={"m": rd.num(init, "m", ("init",), 0.3, positive=True) or 0.3,
                               "a": rd.num(init, "a", ("init",), 1.0, positive=True) or 1.0})

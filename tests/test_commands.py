@@ -81,6 +81,11 @@ def test_junk_params_are_refused_or_run(law: str, params: dict[str, Any],
     ({"printed_m": "x"}, "params.printed_m must be a finite number"),
     ({"printed_a": [1.0]}, "params.printed_a must be a finite number"),
     ({"k_s": math.nan}, "params.k_s must be a finite number"),
+    ({"keep": "proportional", "K": 5.0}, "params.K must be the proportional-angle gain, in [1, 2]"),
+    ({"K": 0.5}, "params.K must be the proportional-angle gain, in [1, 2] (eq. 24), got 0.5"),
+    ({"k_s": -1.0}, "params.k_s must be >= 0, the range gain"),
+    ({"handover": 0.0}, "params.handover must be > 0"),
+    ({"printed_a": -1.0}, "params.printed_a must be > 0"),
 ])
 def test_a_bad_param_is_named(params: dict[str, Any], why: str) -> None:
     law = "path" if "motion" in params else "follow"
@@ -98,3 +103,38 @@ def test_a_refused_command_leaves_the_robot_as_it_was() -> None:
     with pytest.raises(ParameterError, match="printed_m"):
         c.set_command(1, bad, (0.0, 0.0, 0.0), 0.0)
     assert (c.commands[1], int(c.law[1]), float(c.speed[1]), c.revision) == before
+
+
+@settings(max_examples=200, deadline=None)
+@given(keep=st.sampled_from(KEEP_LAWS), init=st.sampled_from(INIT_LAWS),
+       gain=st.sampled_from(["k_s", "K", "handover", "printed_m", "printed_a"]),
+       value=st.floats(allow_nan=False, allow_infinity=False, min_value=-10, max_value=10))
+def test_a_gain_out_of_its_range_is_refused_not_failed_at_every_step(
+        keep: str, init: str, gain: str, value: float) -> None:
+    """A K of 5 passed the check and then failed the proportional-angle law at every
+    step: what the check lets through must run under every law that reads it."""
+    try:
+        cmd = Command.from_dict({"law": "follow", **BASE["follow"],
+                                 "params": {"keep": keep, "init": init, gain: value}})
+    except ParameterError as exc:
+        assert f"params.{gain} must be" in str(exc)
+        return
+    c = FleetController(2, TRK, 0.05)
+    c.set_command(1, cmd, (0.0, 0.0, 0.0), 0.0)
+    for lead in ([1.0, 1.0, 0.0], [0.0, 1.5, 0.3]):  # far (init), then in the slot (keep)
+        u, w = c.step(0.05, np.zeros((2, 3)), np.zeros((2, 2)), np.array([lead] * 2),
+                      np.zeros((2, 2)), np.ones(2, dtype=bool))
+        assert np.isfinite(u).all() and np.isfinite(w).all()
+
+
+@pytest.mark.parametrize(("kw", "why"), [
+    ({"K": 2.5}, "K must be the proportional-angle gain"), ({"k_s": -0.1}, "k_s must be >= 0"),
+    ({"keep": "blob"}, "keep must be one of"), ({"init": "lnf"}, "init must be one of"),
+    ({"handover": math.inf}, "handover must be a finite number")])
+def test_a_law_config_out_of_range_is_refused_when_made(kw: dict[str, Any], why: str) -> None:
+    """In the library too: a LawConfig with a gain out of range used to be taken and fail
+    in the engine's first step (or, for a law it did not run, never)."""
+    from formation_lib.commands import LawConfig
+
+    with pytest.raises(ParameterError, match=f"invalid law config: {re.escape(why)}"):
+        LawConfig(**kw)

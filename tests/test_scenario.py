@@ -83,6 +83,10 @@ def test_syntax_error_names_the_line() -> None:
      "wedge takes no option 'span'; its options are ['angle']"),
     (('shape = "column"', 'shape = "polygon"\noptions = {sides = 2.5}'),
      "polygon sides must be a whole number"),
+    (('law = "pursuit"', 'law = "proportional"\nK = 2.5'),
+     "keep.K (line 27): must be the proportional-angle gain, in [1, 2] (eq. 24), got 2.5"),
+    (('law = "pursuit"', 'law = "pursuit"\nk_s = -0.5'),
+     "keep.k_s (line 27): must be >= 0, the range gain (1/s)"),
 ])
 def test_bad_fields_are_named(edit: tuple[str, str], expect: str) -> None:
     probs = _problems(GOOD.replace(*edit))

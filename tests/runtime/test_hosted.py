@@ -15,7 +15,7 @@ from formation_lib.scenario import parse_scenario
 from formation_lib.spec import RobotSpec
 from services import keys
 from services.client import robot_stats
-from services.messages import unpack
+from services.messages import pack, unpack
 from services.robot import Host
 
 from .zfix import fleet, hub
@@ -117,14 +117,18 @@ def test_a_bad_command_counts_against_its_own_robot_only() -> None:
         try:
             with cv:  # the tokens come after the subscriptions: then a put reaches them
                 assert cv.wait_for(lambda: len(up) == 3, 10), up
-            for junk in (b"\xc1", b"\x93\x01\x02\x03", b'{"law": "fly"}'):
+            # The last is well formed but for its gain (K out of [1, 2], eq. 24): taken, it
+            # failed the law at every step of the robot.
+            gain = pack({"version": 1, "law": "follow", "leader": "A", "range": 1.0,
+                         "angle": 0.2, "params": {"keep": "proportional", "K": 5.0}})
+            for junk in (b"\xc1", b"\x93\x01\x02\x03", b'{"law": "fly"}', gain):
                 obs.put(keys.cmd("hbad", "B"), junk)
-            def b_dropped_3() -> dict[str, Any] | None:
+            def b_dropped_4() -> dict[str, Any] | None:
                 st = robot_stats(obs, "hbad", "B")
-                return st if st and st["dropped"].get("cmd", 0) >= 3 else None
+                return st if st and st["dropped"].get("cmd", 0) >= 4 else None
 
-            st = _until(b_dropped_3, 20, "B's drops")
-            assert st["id"] == "B" and st["dropped"] == {"cmd": 3}
+            st = _until(b_dropped_4, 20, "B's drops")
+            assert st["id"] == "B" and st["dropped"] == {"cmd": 4}
             for r in "AC":
                 other = robot_stats(obs, "hbad", r)
                 assert other is not None and other["id"] == r and not other["dropped"], other
