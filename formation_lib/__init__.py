@@ -58,13 +58,17 @@ from .tracking import TrackerParams, track
 __version__ = "0.1.0"
 
 if TYPE_CHECKING:  # what the lazy names below resolve to, for type checkers and IDEs
+    from .engine import Result, Setup, simulate
     from .graph import FormationGraph, validate_matrices
     from .plans import InitPlan, PlanStep, assign_slots, plan_initialization
+    from .scenario import Scenario, load_scenario, parse_scenario
 
-# The graph (networkx) and the planner (scipy) load on first use: a robot process,
-# which needs neither, stays small and starts fast.
+# The graph (networkx), the planner (scipy) and the engines load on first use: a robot
+# process, which needs none of them, stays small and starts fast.
 _LAZY = {"FormationGraph": "graph", "validate_matrices": "graph", "InitPlan": "plans",
-         "PlanStep": "plans", "assign_slots": "plans", "plan_initialization": "plans"}
+         "PlanStep": "plans", "assign_slots": "plans", "plan_initialization": "plans",
+         "Scenario": "scenario", "load_scenario": "scenario", "parse_scenario": "scenario",
+         "Setup": "engine", "Result": "engine", "simulate": "engine"}
 
 
 def __getattr__(name: str) -> object:
@@ -90,6 +94,9 @@ __all__ = [
     "PlanStep",
     "PlannerParams",
     "PursuitParams",
+    "Result",
+    "Scenario",
+    "Setup",
     "ShapeSpec",
     "TrackerParams",
     "angle_diff",
@@ -102,7 +109,9 @@ __all__ = [
     "lnf_command",
     "lnf_constants",
     "lnf_heading",
+    "load_scenario",
     "make_shape",
+    "parse_scenario",
     "plan_direct",
     "plan_initialization",
     "plan_lnf",
@@ -116,6 +125,7 @@ __all__ = [
     "relative_geometry",
     "relative_rates",
     "shape_offsets",
+    "simulate",
     "slot_error",
     "slot_point",
     "track",

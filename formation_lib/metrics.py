@@ -8,12 +8,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .angles import wrap1
+from .angles import wrap, wrap1
 from .controller import MODES
 from .engine import Result
+from .errors import ParameterError, finite_number
 from .graph import FormationGraph
 
-__all__ = ["edge_errors", "slot_errors", "min_clearance", "summary"]
+__all__ = ["edge_errors", "edge_error_series", "settle_time", "slot_errors", "min_clearance",
+           "summary"]
 
 Array = NDArray[np.float64]
 
@@ -34,6 +36,84 @@ def edge_errors(graph: FormationGraph, ids: list[str], poses: Array
         g = math.atan2(ly - fy, lx - fx)
         out[(u, v)] = (s - rng, wrap1(g - lth - ang))
     return out
+
+
+def edge_error_series(result: Result, graph: FormationGraph | None = None
+                      ) -> tuple[list[tuple[str, str]], Array, Array]:
+    """Every edge's range and angle error at every recorded step, against ``graph``'s D
+    and Gamma (default: the run's final graph).
+
+    Returns ``(edges, range_err (K + 1, E) m, angle_err (K + 1, E) rad)``, computed as
+    :func:`edge_errors` does; NaN where either robot of an edge is absent.
+
+    Examples
+    --------
+    >>> from formation_lib.engine import Result
+    >>> g = FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.0)})
+    >>> P = np.array([[[0.0, 0.0, 0.0], [-3.0, 0.0, 0.0]], [[0.0, 0.0, 0.0], [-2.0, 0.0, 0.0]]])
+    >>> z = np.zeros((2, 2))
+    >>> res = Result(["L", "f"], np.array([0.0, 0.1]), P, z, z, z.astype(int), g, [], 0, {},
+    ...              np.full(2, 0.25), np.zeros((0, 3)), np.zeros((0, 5)))
+    >>> edge_error_series(res)[1].ravel().tolist()
+    [1.0, 0.0]
+    """
+    g = result.graph if graph is None else graph
+    idx = {r: k for k, r in enumerate(result.ids)}
+    edges = list(g.edges)
+    P = result.poses
+    n = len(result.t)
+    if not edges:
+        return edges, np.zeros((n, 0)), np.zeros((n, 0))
+    u = np.array([idx[a] for a, _ in edges])
+    v = np.array([idx[b] for _, b in edges])
+    rng = np.array([g.edges[e][0] for e in edges])
+    ang = np.array([g.edges[e][1] for e in edges])
+    d = P[:, u, :2] - P[:, v, :2]
+    range_err = np.hypot(d[..., 0], d[..., 1]) - rng
+    angle_err = wrap(np.arctan2(d[..., 1], d[..., 0]) - P[:, u, 2] - ang)
+    return edges, range_err, angle_err
+
+
+def settle_time(result: Result, *, range_tol: float, angle_tol: float | None = None,
+                graph: FormationGraph | None = None) -> float | None:
+    """When the formation settled: the first recorded time from which every edge's
+    range error stays within ``range_tol`` (m) - and its angle error within
+    ``angle_tol`` (rad), if given - to the end of the run. ``None``: it never did.
+
+    Against ``graph`` (default: the run's final one), so a run whose graph changes
+    settles, at the earliest, once the last change is made. A step where a robot of an
+    edge is absent counts as not settled.
+
+    Examples
+    --------
+    A range error of 1 m halving every 0.1 s is within 0.2 m from t = 0.3 s on:
+
+    >>> from formation_lib.engine import Result
+    >>> g = FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.0)})
+    >>> t = np.arange(6) * 0.1
+    >>> P = np.zeros((6, 2, 3))
+    >>> P[:, 1, 0] = -2.0 - 0.5 ** np.arange(6)
+    >>> z = np.zeros((6, 2))
+    >>> res = Result(["L", "f"], t, P, z, z, z.astype(int), g, [], 0, {}, np.full(2, 0.25),
+    ...              np.zeros((0, 3)), np.zeros((0, 5)))
+    >>> round(settle_time(res, range_tol=0.2), 9)
+    0.3
+    >>> settle_time(res, range_tol=0.01) is None
+    True
+    """
+    if not (finite_number(range_tol) and range_tol >= 0):
+        raise ParameterError(f"range_tol must be a finite number >= 0 (m), got {range_tol!r}")
+    if angle_tol is not None and not (finite_number(angle_tol) and angle_tol >= 0):
+        raise ParameterError(f"angle_tol must be a finite number >= 0 (rad), got {angle_tol!r}")
+    _, re, ae = edge_error_series(result, graph)
+    with np.errstate(invalid="ignore"):  # NaN (absent) compares False: not settled
+        ok: NDArray[np.bool_] = np.asarray((np.abs(re) <= range_tol).all(axis=1))
+        if angle_tol is not None:
+            ok &= (np.abs(ae) <= angle_tol).all(axis=1)
+    if not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(result.t[0 if len(bad) == 0 else bad[-1] + 1])
 
 
 def slot_errors(graph: FormationGraph, ids: list[str], poses: Array,

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 import re
 import tomllib
-from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,7 +29,7 @@ from .spec import EVENT_KINDS, Event, RobotSpec
 from .tracking import TrackerParams
 
 if TYPE_CHECKING:
-    from .engine import Setup
+    from .engine import Result, Setup
     from .graph import FormationGraph
 
 __all__ = ["Scenario", "RobotSetup", "load_scenario", "load_robot", "parse_scenario", "EXPECT_KEYS"]
@@ -71,6 +71,54 @@ class Scenario:
     anchor: tuple[float, float, float] | None = None
     description: str = ""
     source: str = "<string>"
+
+    def run(self, engine: str | None = None, *,
+            progress: Callable[[int, int], None] | None = None) -> Result:
+        """Run it to the end in-process on ``engine`` (default: the file's ``engine``).
+
+        ``progress(k, total)`` is called after each step.
+        """
+        from .engine import Simulation
+
+        return Simulation(self.setup, engine or self.engine).run(progress=progress)
+
+    def summary(self, result: Result) -> dict[str, Any]:
+        """:func:`~formation_lib.metrics.summary` of a run of it: slot errors of a static
+        formation are measured against its anchor. :meth:`check` takes it."""
+        from .metrics import summary
+
+        return summary(result, self.anchor)
+
+    def with_laws(self, **changes: Any) -> Scenario:
+        """A copy whose laws have ``changes`` - ``init``, ``keep``, ``k_s``, ``K``,
+        ``handover``, ``motion`` (the roots' motion program) - checked as
+        :class:`~formation_lib.commands.LawConfig` checks them: one line of a parameter
+        sweep. Everything else (robots, graph, plan, criteria) stays as it is.
+
+        Examples
+        --------
+        >>> sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+        >>> sc.with_laws(keep="proportional", K=1.2).setup.laws.K
+        1.2
+        >>> sc.with_laws(K=3.0)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        formation_lib.errors.ParameterError: invalid law config: K must be ... [1, 2] ...
+        """
+        fixed = {"static", "anchor"} & set(changes)
+        if fixed:
+            # They decide the plan and the slots, made when the file was read.
+            raise ParameterError(f"with_laws cannot change {sorted(fixed)}: they come with "
+                                 "the scenario's initialization (edit the file)")
+        known = {f.name for f in fields(LawConfig)} - {"static", "anchor"}
+        unknown = sorted(set(changes) - known)
+        if unknown:
+            raise ParameterError(f"with_laws: unknown law fields {unknown}; known: "
+                                 f"{sorted(known)}")
+        laws = replace(self.setup.laws, **changes)
+        if not laws.static:
+            commands_for(self.setup.graph, laws)  # every command checked, as at load
+        return replace(self, setup=replace(self.setup, laws=laws))
 
     def check(self, summ: Mapping[str, Any]) -> list[str]:
         """Which ``[expect]`` criteria a run's summary fails (empty: success)."""

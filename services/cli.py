@@ -141,8 +141,6 @@ def _progress(k: int, total: int) -> None:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from formation_lib.engine import Simulation
-    from formation_lib.metrics import summary
     from formation_lib.output import write_run
     from formation_lib.plot import describe
     from formation_lib.scenario import load_scenario
@@ -158,10 +156,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"formation run: --out {problem}", file=sys.stderr)
         return 2
     engine = args.engine or sc.engine
-    sim = Simulation(sc.setup, engine)
     show = not args.quiet and sys.stderr.isatty()
-    result = sim.run(progress=_progress if show else None)
-    summ = summary(result, sc.anchor)
+    result = sc.run(engine, progress=_progress if show else None)
+    summ = sc.summary(result)
     failures = sc.check(summ)
     summ["engine"] = engine
     summ["scenario"] = sc.name
