@@ -110,3 +110,45 @@ def test_formation_run_writes_outputs_and_checks_expectations(tmp_path: Path) ->
     res = subprocess.run([sys.executable, "-m", "services.cli", "run", str(bad)],
                          capture_output=True, text=True)
     assert res.returncode == 2 and "duration" in res.stderr
+
+
+def test_sweep_example_compares_keep_laws_and_gains(tmp_path: Path) -> None:
+    """examples/sweep.py: one row per combination, as the library measures it - deviated
+    pursuit holds Example 3's echelon at every gain, proportional angle holds the range
+    and ends a column (docs/laws.md); a gain out of range is a row that says why."""
+    out = tmp_path / "sweep.csv"
+    res = subprocess.run(
+        [sys.executable, str(EX / "sweep.py"), str(EX / "ex3_mobile_line_dp.toml"),
+         "--set", "keep=pursuit,proportional", "--set", "K=1.5,3", "--duration", "40",
+         "--engine", "vector", "--csv", str(out)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.splitlines()
+    assert lines[0].startswith("| keep | K | settle_s |") and len(lines) == 2 + 4
+    import csv
+
+    rows = list(csv.DictReader(out.open()))
+    assert [(r["keep"], r["K"]) for r in rows] == [
+        ("pursuit", "1.5"), ("pursuit", "3.0"), ("proportional", "1.5"), ("proportional", "3.0")]
+    dp, pa = rows[0], rows[2]
+    assert dp["expect"] == "pass" and 0 < float(dp["settle_s"]) < 40
+    assert float(dp["angle_err_deg"]) < 1.0 and float(dp["range_err_m"]) < 0.01
+    assert float(pa["range_err_m"]) < 1e-3 and abs(float(pa["angle_err_deg"]) - 45.0) < 0.5
+    assert pa["settle_s"] == "" and pa["expect"].startswith("max_slot_error")
+    for bad in (rows[1], rows[3]):
+        assert bad["expect"].startswith("refused: invalid law config: K must be")
+    # The same runs as the library's, row for row.
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    from dataclasses import replace
+
+    sc = replace(sc, setup=replace(sc.setup, duration=40.0))
+    summ = sc.summary(sc.with_laws(keep="pursuit", K=1.5).run("vector"))
+    assert math.isclose(float(dp["range_err_m"]), summ["max_range_error"], rel_tol=1e-9)
+
+
+def test_sweep_example_refuses_what_it_cannot_sweep() -> None:
+    for argv, why in ((["--set", "speed=1"], "NAME one of"), (["--set", "K=x"], "K: could not"),
+                      (["--set", "K=1", "--set", "K=2"], "set twice")):
+        res = subprocess.run([sys.executable, str(EX / "sweep.py"),
+                              str(EX / "ex3_mobile_line_dp.toml"), *argv],
+                             capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and why in res.stderr, res.stderr

@@ -143,3 +143,18 @@ def test_proportional_angle_range_term_and_bounds() -> None:
     assert_allclose(s[-1], 1.5, atol=1e-6)
     with pytest.raises(ParameterError, match="1 <= K <= 2"):
         proportional_angle([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], 1.0, K=2.5)
+
+
+@pytest.mark.parametrize(("K", "theta_i"), [(1.5, 0.6), (1.2, -0.9), (2.0, 0.3)])
+def test_proportional_angle_line_of_sight_behind_a_straight_leader(K: float,
+                                                                   theta_i: float) -> None:
+    """Proportional angle holds the range, not the angle Gamma: with the range held, the
+    follower must end with its leader's velocity, so theta_j = K gamma_ij = theta_i and
+    gamma_ij -> theta_i / K - a bearing (gamma - theta_i) in the leader's frame set by the
+    leader's heading alone, whatever the start (docs/laws.md)."""
+    _, out = integrate_pair(lambda f, li, vi: proportional_angle(f, li, vi, K=K),
+                            np.array([0.0, 0.0, theta_i]), np.array([-2.5, 0.8]),
+                            lambda t: 1.0, lambda t: 0.0, 120.0)
+    s, g = _geom(out)
+    assert_allclose(s, s[0], rtol=1e-9)
+    assert_allclose(wrap(g[-1] - theta_i / K), 0.0, atol=1e-4)
