@@ -361,9 +361,9 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                                 "stationary (set [init].law to a mobile law)")
     K = rd.num(keep, "K", ("keep",), 1.5)
     k_s = rd.num(keep, "k_s", ("keep",), 0.5)
-    for name, v in (("K", K), ("k_s", k_s)):
-        if v is not None and (p := gain_problem(name, v)) is not None:
-            rd.bad(("keep", name), p.removeprefix(f"{name} "))
+    for gain, v in (("K", K), ("k_s", k_s)):
+        if v is not None and (p := gain_problem(gain, v)) is not None:
+            rd.bad(("keep", gain), p.removeprefix(f"{gain} "))
     form = rd.table(doc, "formation")
     anchor = rd.pose(form, "anchor", ("formation",), required=static)
     options = _shape_options(rd, form) if "A" not in form else {}

@@ -47,10 +47,12 @@ law = "pursuit"
 def test_every_example_loads(path: Path) -> None:
     sc = load_scenario(path)
     assert sc.setup.steps > 0 and sc.expect
+    assert sc.name == sc.setup.name == path.stem  # (each file names itself after its file)
 
 
 def test_good_minimal_scenario() -> None:
     sc = parse_scenario(GOOD)
+    assert sc.name == sc.setup.name == "t"
     assert sc.setup.graph.leader_of("b") == "a"
     assert sc.setup.laws.static is False
 
