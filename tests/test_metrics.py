@@ -8,42 +8,21 @@ import math
 
 import numpy as np
 import pytest
+from test_scenario import GOOD
 
 from formation_lib import parse_scenario
 from formation_lib.errors import ParameterError
 from formation_lib.metrics import edge_error_series, edge_errors, settle_time
 
-COLUMN = """
-name = "settle"
-dt = 0.05
-duration = {duration}
 
-[defaults]
-v_max = 2.0
-omega_max = 2.0
-
-[[robots]]
-id = "L"
-pose = [0.0, 0.0, 0.0]
-[[robots]]
-id = "f"
-pose = [{x}, 0.0, 0.0]
-
-[formation]
-shape = "column"
-spacing = 2.0
-
-[leader]
-motion = "straight"
-speed = 0.5
-
-[init]
-law = "none"
-
-[keep]
-law = "pursuit"
-k_s = {k_s}
-"""
+def column(*, duration: float, x: float, k_s: float) -> str:
+    """test_scenario's two-robot column, the follower at ``x`` (its slot: -2 m), kept by
+    deviated pursuit from the first step with range gain ``k_s``."""
+    return (GOOD.replace("duration = 10.0", f"duration = {duration}")
+            .replace("pose = [-2.0, 0.0, 0.0]", f"pose = [{x}, 0.0, 0.0]")
+            .replace('law = "relative"', 'law = "none"')
+            .replace("[[robots]]", "[defaults]\nv_max = 2.0\nomega_max = 2.0\n\n[[robots]]", 1)
+            + f"k_s = {k_s}\n")
 
 
 def _steps_to(e1: float, k_s: float, dt: float, tol: float) -> int:
@@ -63,10 +42,10 @@ def test_settle_time_of_an_exponential_range_error(k_s: float, e0: float, tol: f
     differs, as the leader's speed of step 0 is 0 (the follower drives at ``k_s e0``, not
     below 0: a unicycle does not reverse) while the leader moves off at 0.5 m/s."""
     dt, v_leader = 0.05, 0.5
-    sc = parse_scenario(COLUMN.format(duration=30.0, x=-2.0 - e0, k_s=k_s))
+    sc = parse_scenario(column(duration=30.0, x=-2.0 - e0, k_s=k_s))
     res = sc.run("vector")
     edges, re, ae = edge_error_series(res)
-    assert edges == [("L", "f")]
+    assert edges == [("a", "b")]
     e1 = e0 + v_leader * dt - max(0.0, k_s * e0) * dt
     k = np.arange(1, len(res.t))
     np.testing.assert_allclose(re[1:, 0], e1 * (1 - k_s * dt) ** (k - 1), rtol=1e-9,
@@ -83,7 +62,7 @@ def test_settle_time_of_an_exponential_range_error(k_s: float, e0: float, tol: f
 
 
 def test_the_series_ends_on_the_final_edge_errors() -> None:
-    sc = parse_scenario(COLUMN.format(duration=5.0, x=-3.5, k_s=0.5))
+    sc = parse_scenario(column(duration=5.0, x=-3.5, k_s=0.5))
     res = sc.run("pymunk")
     edges, re, ae = edge_error_series(res)
     final = edge_errors(res.graph, res.ids, res.poses[-1])
@@ -93,7 +72,7 @@ def test_the_series_ends_on_the_final_edge_errors() -> None:
 
 
 def test_an_absent_robot_is_not_settled() -> None:
-    sc = parse_scenario(COLUMN.format(duration=5.0, x=-2.0, k_s=0.5))
+    sc = parse_scenario(column(duration=5.0, x=-2.0, k_s=0.5))
     res = sc.run("vector")
     assert settle_time(res, range_tol=0.03) == 0.0  # in its slot but for step 1's 2.5 cm
     res.poses[-1, 1] = np.nan  # the follower gone at the end
@@ -104,6 +83,6 @@ def test_an_absent_robot_is_not_settled() -> None:
 @pytest.mark.parametrize("kw", [{"range_tol": -1.0}, {"range_tol": math.nan},
                                 {"range_tol": 0.1, "angle_tol": -0.1}])
 def test_a_tolerance_that_is_no_tolerance_is_refused(kw: dict[str, float]) -> None:
-    sc = parse_scenario(COLUMN.format(duration=1.0, x=-2.0, k_s=0.5))
+    sc = parse_scenario(column(duration=1.0, x=-2.0, k_s=0.5))
     with pytest.raises(ParameterError, match="_tol must be a finite number >= 0"):
         settle_time(sc.run("vector"), **kw)
