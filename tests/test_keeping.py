@@ -154,7 +154,7 @@ def test_proportional_angle_line_of_sight_behind_a_straight_leader(K: float,
     leader's heading alone, whatever the start (docs/laws.md)."""
     _, out = integrate_pair(lambda f, li, vi: proportional_angle(f, li, vi, K=K),
                             np.array([0.0, 0.0, theta_i]), np.array([-2.5, 0.8]),
-                            lambda t: 1.0, lambda t: 0.0, 120.0)
+                            lambda t: 1.0, lambda t: 0.0, 120.0, dt=0.05)
     s, g = _geom(out)
-    assert_allclose(s, s[0], rtol=1e-9)
+    assert_allclose(s, s[0], rtol=1e-7)  # (RK4 at 0.05 s; the range's own test: 1e-9)
     assert_allclose(wrap(g[-1] - theta_i / K), 0.0, atol=1e-4)
