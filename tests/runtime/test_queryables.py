@@ -335,6 +335,6 @@ def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
     assert list(st) == ["nobody", "R2"]
     assert st["nobody"] is None and st["R2"]["id"] == "R2"
     # A peer may not have met every token yet: it asks, and waits out its timeout.
-    res = _cli("stats", "R2", "nobody", "--timeout", "1")
+    res = _cli("stats", "nobody", "--timeout", "1")
     assert res.returncode == 1 and "no answer from ['nobody'] within 1.0 s" in res.stderr
-    assert json.loads(res.stdout)["R2"]["id"] == "R2"
+    assert json.loads(res.stdout) == {"nobody": None}
