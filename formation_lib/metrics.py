@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from .angles import wrap, wrap1
 from .controller import MODES
 from .engine import Result
-from .errors import ParameterError, finite_number
+from .errors import FormationError, ParameterError, finite_number
 from .graph import FormationGraph
 
 __all__ = ["edge_errors", "edge_error_series", "settle_time", "slot_errors", "min_clearance",
@@ -59,6 +59,10 @@ def edge_error_series(result: Result, graph: FormationGraph | None = None
     """
     g = result.graph if graph is None else graph
     idx = {r: k for k, r in enumerate(result.ids)}
+    unknown = [r for r in g.ids if r not in idx]
+    if unknown:
+        raise FormationError("the graph names robots the run does not have",
+                             [f"no robot {r!r} in the run" for r in unknown])
     edges = list(g.edges)
     P = result.poses
     n = len(result.t)

@@ -86,3 +86,14 @@ def test_a_tolerance_that_is_no_tolerance_is_refused(kw: dict[str, float]) -> No
     sc = parse_scenario(column(duration=1.0, x=-2.0, k_s=0.5))
     with pytest.raises(ParameterError, match="_tol must be a finite number >= 0"):
         settle_time(sc.run("vector"), **kw)
+
+
+def test_a_graph_of_other_robots_is_refused_by_name() -> None:
+    from formation_lib import FormationError, FormationGraph
+
+    res = parse_scenario(column(duration=1.0, x=-2.0, k_s=0.5)).run("vector")
+    other = FormationGraph(["a", "z"], {("a", "z"): (2.0, 0.0)})
+    with pytest.raises(FormationError, match="the graph names robots the run does not have"
+                       ) as exc:
+        settle_time(res, range_tol=0.1, graph=other)
+    assert exc.value.problems == ["no robot 'z' in the run"]
