@@ -15,7 +15,7 @@ from .errors import FormationError, ParameterError, finite_number
 from .graph import FormationGraph
 
 __all__ = ["edge_errors", "edge_error_series", "settle_time", "slot_errors", "min_clearance",
-           "summary"]
+           "pose_differences", "summary"]
 
 Array = NDArray[np.float64]
 
@@ -118,6 +118,51 @@ def settle_time(result: Result, *, range_tol: float, angle_tol: float | None = N
         return None
     bad = np.flatnonzero(~ok)
     return float(result.t[0 if len(bad) == 0 else bad[-1] + 1])
+
+
+def pose_differences(ids: list[str], poses: Array, ref_ids: list[str], ref_poses: Array, *,
+                     tol: float = 1e-6) -> dict[str, Any]:
+    """How far a run (``poses (K, N, 3)``, robots ``ids``) is from a reference run of the
+    same story, step by step: a distributed lockstep run against the engine, say.
+
+    Over the steps both have (rows ``0 .. min(K, K_ref) - 1``) and the robots both have,
+    where both poses are known (finite), per robot: the largest position difference
+    (m), the largest heading difference (rad, wrapped) and the first step where either
+    is over ``tol`` (None: never). JSON-safe.
+
+    Examples
+    --------
+    >>> P = np.zeros((3, 1, 3))
+    >>> Q = P.copy()
+    >>> Q[2, 0, 0] = 1e-3
+    >>> d = pose_differences(["a"], P, ["a"], Q, tol=1e-6)["robots"]["a"]
+    >>> d["max_position_m"], d["first_over_tol"]
+    (0.001, 2)
+    """
+    if not (finite_number(tol) and tol >= 0):
+        raise ParameterError(f"tol must be a finite number >= 0, got {tol!r}")
+    a, b = np.asarray(poses, dtype=float), np.asarray(ref_poses, dtype=float)
+    for arr, what, n in ((a, "poses", len(ids)), (b, "ref_poses", len(ref_ids))):
+        if arr.ndim != 3 or arr.shape[1:] != (n, 3):
+            raise ParameterError(f"{what} must be (K, {n}, 3) for its {n} ids, got "
+                                 f"{arr.shape}")
+    k = min(len(a), len(b))
+    both = [r for r in ids if r in set(ref_ids)]
+    out: dict[str, Any] = {"steps": k, "robots": {},
+                           "only_in_run": [r for r in ids if r not in both],
+                           "only_in_reference": [r for r in ref_ids if r not in both]}
+    for rid in both:
+        p, q = a[:k, ids.index(rid)], b[:k, ref_ids.index(rid)]
+        known = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
+        dp = np.where(known, np.hypot(p[:, 0] - q[:, 0], p[:, 1] - q[:, 1]), 0.0)
+        dh = np.where(known, np.abs(wrap(np.where(known, p[:, 2] - q[:, 2], 0.0))), 0.0)
+        over = np.flatnonzero((dp > tol) | (dh > tol))
+        out["robots"][rid] = {
+            "steps_compared": int(known.sum()),
+            "max_position_m": float(dp.max(initial=0.0)),
+            "max_heading_rad": float(dh.max(initial=0.0)),
+            "first_over_tol": int(over[0]) if len(over) else None}
+    return out
 
 
 def slot_errors(graph: FormationGraph, ids: list[str], poses: Array,

@@ -173,6 +173,44 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from formation_lib.metrics import pose_differences
+    from formation_lib.scenario import load_scenario
+    from services.replay import read_recording
+
+    try:
+        rec = read_recording(args.mcap)
+        sc = load_scenario(args.scenario)
+    except (OSError, ValueError) as exc:
+        print(f"formation compare: {exc}", file=sys.stderr)
+        return 2
+    if not rec.ids:
+        print(f"formation compare: no robot poses in {args.mcap}", file=sys.stderr)
+        return 2
+    # The engine runs as many steps as the recording holds (row k: the poses of step k).
+    steps = len(rec.t) - 1
+    sc = replace(sc, setup=replace(sc.setup, duration=max(steps, 1) * sc.setup.dt))
+    engine = args.engine or sc.engine
+    ref = sc.run(engine)
+    out = pose_differences(rec.ids, rec.poses, ref.ids, ref.poses, tol=args.tol)
+    out = {"run": str(args.mcap), "scenario": sc.name, "engine": engine, "tol": args.tol,
+           **out}
+    print(json.dumps(out, indent=2))
+    worse = sorted(r for r, d in out["robots"].items() if d["first_over_tol"] is not None)
+    if worse or out["only_in_run"] or out["only_in_reference"] or not out["robots"]:
+        print(f"formation compare: differs from the engine beyond {args.tol:g}: "
+              + "; ".join([f"{r} from step {out['robots'][r]['first_over_tol']}"
+                           for r in worse]
+                          + [f"robots only in the run {out['only_in_run']}"] * bool(
+                              out["only_in_run"])
+                          + [f"robots only in the scenario {out['only_in_reference']}"] * bool(
+                              out["only_in_reference"])), file=sys.stderr)
+        return 1
+    return 0
+
+
 def _stop_event() -> threading.Event:
     """An event set by SIGINT/SIGTERM: services close their sessions and exit cleanly."""
     stop = threading.Event()
@@ -691,6 +729,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap")
     p.add_argument("-o", "--output", default="run.png")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("compare", help="compare a logger MCAP with the in-process engine "
+                       "run of its scenario, step by step (a lockstep run equals it)")
+    p.add_argument("mcap")
+    p.add_argument("scenario", help="the scenario the run ran (TOML)")
+    p.add_argument("--engine", choices=["pymunk", "vector"], help="default: the file's")
+    p.add_argument("--tol", type=_non_negative, default=1e-6,
+                   help="largest difference allowed, m and rad (default 1e-6)")
+    p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("bench", help="the benchmark suite (python -m bench; run it from "
                        "the repository: it writes docs/performance.md)")

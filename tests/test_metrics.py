@@ -97,3 +97,29 @@ def test_a_graph_of_other_robots_is_refused_by_name() -> None:
                        ) as exc:
         settle_time(res, range_tol=0.1, graph=other)
     assert exc.value.problems == ["no robot 'z' in the run"]
+
+
+def test_pose_differences_compare_what_both_runs_have() -> None:
+    """Steps both runs have, robots both have, poses both know; headings wrapped."""
+    from formation_lib.metrics import pose_differences
+
+    a = np.zeros((5, 2, 3))
+    b = np.zeros((4, 2, 3))
+    a[3, 0] = (0.3, 0.4, np.pi - 1e-3)  # 0.5 m off, heading 2e-3 rad off across +-pi
+    b[3, 0, 2] = -np.pi + 1e-3
+    a[1, 1] = np.nan  # robot y absent at step 1 of the run
+    got = pose_differences(["x", "y"], a, ["y", "x"], b[:, ::-1], tol=0.1)
+    assert got["steps"] == 4 and got["only_in_run"] == [] == got["only_in_reference"]
+    x, y = got["robots"]["x"], got["robots"]["y"]
+    assert x["steps_compared"] == 4 and x["first_over_tol"] == 3
+    np.testing.assert_allclose([x["max_position_m"], x["max_heading_rad"]], [0.5, 2e-3],
+                               rtol=1e-9)
+    assert y == {"steps_compared": 3, "max_position_m": 0.0, "max_heading_rad": 0.0,
+                 "first_over_tol": None}
+    got = pose_differences(["x", "z"], a, ["x", "y"], b)
+    assert got["only_in_run"] == ["z"] and got["only_in_reference"] == ["y"]
+    assert list(got["robots"]) == ["x"]
+    with pytest.raises(ParameterError, match=r"poses must be \(K, 3, 3\) for its 3 ids"):
+        pose_differences(["x", "y", "z"], a, ["x"], b[:, :1])
+    with pytest.raises(ParameterError, match="tol must be a finite number >= 0"):
+        pose_differences(["x", "y"], a, ["x", "y"], b, tol=-1)

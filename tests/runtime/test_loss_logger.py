@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -56,7 +57,8 @@ def test_closing_a_robot_reparents_its_followers_within_a_second() -> None:
         sub.undeclare()
 
 
-def test_logger_mcap_holds_every_pose(tmp_path: Path) -> None:
+def test_logger_mcap_holds_every_pose(tmp_path: Path,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "logtest"
     out = tmp_path / "run.mcap"
@@ -92,6 +94,20 @@ def test_logger_mcap_holds_every_pose(tmp_path: Path) -> None:
         # seq 0 is republished while waiting for the first tick: count distinct steps.
         j = rec.ids.index(rid)
         assert int((~__import__("numpy").isnan(rec.poses[:, j, 0])).sum()) == seq + 1
+    # What the logger wrote is the engine's run, step for step (formation compare).
+    from services.cli import main
+
+    assert main(["compare", str(out), str(EX / "ex3_mobile_line_dp.toml")]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["steps"] == 151 and sorted(got["robots"]) == ["R1", "R2", "R3", "R4"]
+    assert all(d["steps_compared"] == 151 and d["max_position_m"] <= 1e-9
+               and d["max_heading_rad"] <= 1e-9 for d in got["robots"].values()), got
+    other = tmp_path / "other.toml"  # the same story with another range gain
+    other.write_text((EX / "ex3_mobile_line_dp.toml").read_text()
+                     .replace("k_s = 0.5", "k_s = 0.6"))
+    assert main(["compare", str(out), str(other)]) == 1
+    err = capsys.readouterr().err
+    assert "formation compare: differs from the engine beyond 1e-06: R2 from step" in err
 
 
 def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
