@@ -86,10 +86,15 @@ def describe(summary: dict[str, Any]) -> str:
     """One line: the headline numbers of a run's summary."""
     c = summary.get("min_clearance")
     clear = "n/a" if c is None else f"{c:.3f} m"
-    return (f"max slot error {summary['max_slot_error']:.4f} m, max heading error "
+    line = (f"max slot error {summary['max_slot_error']:.4f} m, max heading error "
             f"{summary['max_heading_error_deg']:.3f} deg, max range error "
             f"{summary['max_range_error']:.4f} m, max angle error "
             f"{summary['max_angle_error_deg']:.3f} deg, min clearance {clear}, "
             f"contacts {summary['contacts']}")
+    if "settled_at" in summary:
+        at = summary["settled_at"]
+        line += (", never within its range and angle criteria" if at is None
+                 else f", within its range and angle criteria from {at:.2f} s")
+    return line
 
 

@@ -84,10 +84,20 @@ class Scenario:
 
     def summary(self, result: Result) -> dict[str, Any]:
         """:func:`~formation_lib.metrics.summary` of a run of it: slot errors of a static
-        formation are measured against its anchor. :meth:`check` takes it."""
-        from .metrics import summary
+        formation are measured against its anchor. :meth:`check` takes it.
 
-        return summary(result, self.anchor)
+        With a ``max_range_error`` criterion it also says when the formation met its
+        criteria for good: ``settled_at`` (s, or None) is
+        :func:`~formation_lib.metrics.settle_time` with ``max_range_error`` (and
+        ``max_angle_error``, if set) as the tolerances.
+        """
+        from .metrics import settle_time, summary
+
+        out = summary(result, self.anchor)
+        if "max_range_error" in self.expect:
+            out["settled_at"] = settle_time(result, range_tol=self.expect["max_range_error"],
+                                            angle_tol=self.expect.get("max_angle_error"))
+        return out
 
     def with_laws(self, **changes: Any) -> Scenario:
         """A copy whose laws have ``changes`` - ``init``, ``keep``, ``k_s``, ``K``,

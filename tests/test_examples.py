@@ -152,3 +152,23 @@ def test_sweep_example_refuses_what_it_cannot_sweep() -> None:
                               str(EX / "ex3_mobile_line_dp.toml"), *argv],
                              capture_output=True, text=True, timeout=60)
         assert res.returncode == 2 and why in res.stderr, res.stderr
+
+
+def test_a_summary_says_when_the_run_met_its_range_and_angle_criteria() -> None:
+    """Example 3's summary: ``settled_at`` is the step from which every edge stays within
+    ``max_range_error`` and ``max_angle_error``, the step before it is not."""
+    from formation_lib.metrics import edge_error_series
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    res = sc.run("vector")
+    s = sc.summary(res)
+    at = s["settled_at"]
+    assert at is not None and 0 < at < res.t[-1]
+    k = int(round(at / sc.setup.dt))
+    _, re, ae = edge_error_series(res)
+    within = ((np.abs(re) <= sc.expect["max_range_error"])
+              & (np.abs(ae) <= sc.expect["max_angle_error"])).all(axis=1)
+    assert within[k:].all() and not within[k - 1]
+    assert json.loads(json.dumps(s))["settled_at"] == at
+    # No range criterion, no claim.
+    assert "settled_at" not in load_scenario(EX / "ex1_line_init.toml").summary(res)
