@@ -23,7 +23,6 @@ import itertools
 import math
 import sys
 import time
-from dataclasses import replace
 from typing import Any
 
 from formation_lib import load_scenario
@@ -55,8 +54,6 @@ def sweep(path: str, grid: dict[str, list[Any]], *, engine: str | None = None,
           angle_tol: float = math.radians(2.0)) -> list[dict[str, Any]]:
     """One row per combination of ``grid``'s values (the first name varies slowest)."""
     base = load_scenario(path)
-    if duration is not None:
-        base = replace(base, setup=replace(base.setup, duration=duration))
     rows = []
     names = list(grid)
     for combo in itertools.product(*(grid[n] for n in names)):
@@ -67,7 +64,7 @@ def sweep(path: str, grid: dict[str, list[Any]], *, engine: str | None = None,
             rows.append({**row, "expect": f"refused: {exc}"})
             continue
         t0 = time.perf_counter()
-        res = sc.run(engine)
+        res = sc.run(engine, duration=duration)
         wall = time.perf_counter() - t0
         summ = sc.summary(res)
         failures = sc.check(summ)

@@ -155,7 +155,7 @@ def pose_differences(ids: list[str], poses: Array, ref_ids: list[str], ref_poses
         p, q = a[:k, ids.index(rid)], b[:k, ref_ids.index(rid)]
         known = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
         dp = np.where(known, np.hypot(p[:, 0] - q[:, 0], p[:, 1] - q[:, 1]), 0.0)
-        dh = np.where(known, np.abs(wrap(np.where(known, p[:, 2] - q[:, 2], 0.0))), 0.0)
+        dh = np.abs(wrap(np.where(known, p[:, 2] - q[:, 2], 0.0)))
         over = np.flatnonzero((dp > tol) | (dh > tol))
         out["robots"][rid] = {
             "steps_compared": int(known.sum()),

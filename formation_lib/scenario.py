@@ -72,15 +72,17 @@ class Scenario:
     description: str = ""
     source: str = "<string>"
 
-    def run(self, engine: str | None = None, *,
+    def run(self, engine: str | None = None, *, duration: float | None = None,
             progress: Callable[[int, int], None] | None = None) -> Result:
-        """Run it to the end in-process on ``engine`` (default: the file's ``engine``).
+        """Run it to the end in-process on ``engine`` (default: the file's ``engine``), or
+        for ``duration`` s instead of the file's.
 
         ``progress(k, total)`` is called after each step.
         """
         from .engine import Simulation
 
-        return Simulation(self.setup, engine or self.engine).run(progress=progress)
+        setup = self.setup if duration is None else replace(self.setup, duration=duration)
+        return Simulation(setup, engine or self.engine).run(progress=progress)
 
     def summary(self, result: Result) -> dict[str, Any]:
         """:func:`~formation_lib.metrics.summary` of a run of it: slot errors of a static
@@ -371,17 +373,20 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                                 "stationary (set [init].law to a mobile law)")
     K = rd.num(keep, "K", ("keep",), 1.5)
     k_s = rd.num(keep, "k_s", ("keep",), 0.5)
+    # The gains in range; one out of range is reported, and its default stands in.
+    gains: dict[str, float] = {}
     for gain, v in (("K", K), ("k_s", k_s)):
         if v is not None and (p := gain_problem(gain, v)) is not None:
             rd.bad(("keep", gain), p.removeprefix(f"{gain} "))
+        elif v is not None:
+            gains[gain] = v
     form = rd.table(doc, "formation")
     anchor = rd.pose(form, "anchor", ("formation",), required=static)
     options = _shape_options(rd, form) if "A" not in form else {}
     graph, order_given = _formation(rd, form, ids, options)
     laws = LawConfig(static=static, anchor=anchor, motion=motion,
                      init="none" if static else init_law, keep=keep_law,
-                     k_s=0.5 if k_s is None or k_s < 0 else k_s,
-                     K=K if K is not None and 1.0 <= K <= 2.0 else 1.5,
+                     k_s=gains.get("k_s", 0.5), K=gains.get("K", 1.5),
                      handover=rd.num(init, "handover", ("init",), 0.05, positive=True) or 0.05,
                      printed={"m": rd.num(init, "m", ("init",), 0.3, positive=True) or 0.3,
                               "a": rd.num(init, "a", ("init",), 1.0, positive=True) or 1.0})

@@ -174,8 +174,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from dataclasses import replace
-
     from formation_lib.metrics import pose_differences
     from formation_lib.scenario import load_scenario
     from services.replay import read_recording
@@ -190,25 +188,28 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         print(f"formation compare: no robot poses in {args.mcap}", file=sys.stderr)
         return 2
     # The engine runs as many steps as the recording holds (row k: the poses of step k).
-    steps = len(rec.t) - 1
-    sc = replace(sc, setup=replace(sc.setup, duration=max(steps, 1) * sc.setup.dt))
     engine = args.engine or sc.engine
-    ref = sc.run(engine)
+    ref = sc.run(engine, duration=max(len(rec.t) - 1, 1) * sc.setup.dt)
     out = pose_differences(rec.ids, rec.poses, ref.ids, ref.poses, tol=args.tol)
     out = {"run": str(args.mcap), "scenario": sc.name, "engine": engine, "tol": args.tol,
            **out}
     print(json.dumps(out, indent=2))
-    worse = sorted(r for r, d in out["robots"].items() if d["first_over_tol"] is not None)
-    if worse or out["only_in_run"] or out["only_in_reference"] or not out["robots"]:
+    why = [f"{r} from step {d['first_over_tol']}" for r, d in sorted(out["robots"].items())
+           if d["first_over_tol"] is not None]
+    if out["only_in_run"]:
+        why.append(f"robots only in the run {out['only_in_run']}")
+    if out["only_in_reference"]:
+        why.append(f"robots only in the scenario {out['only_in_reference']}")
+    if why or not out["robots"]:
         print(f"formation compare: differs from the engine beyond {args.tol:g}: "
-              + "; ".join([f"{r} from step {out['robots'][r]['first_over_tol']}"
-                           for r in worse]
-                          + [f"robots only in the run {out['only_in_run']}"] * bool(
-                              out["only_in_run"])
-                          + [f"robots only in the scenario {out['only_in_reference']}"] * bool(
-                              out["only_in_reference"])), file=sys.stderr)
+              + "; ".join(why), file=sys.stderr)
         return 1
     return 0
+
+
+def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The flags among ``names`` that were given: the rest keep the service's defaults."""
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
 
 
 def _stop_event() -> threading.Event:
@@ -278,8 +279,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
     dt = args.dt if args.dt is not None else 0.05 if part is None else part.dt
     return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt, clock=args.clock,
-                      rate=20.0 if args.rate is None else args.rate,
-                      timeout=0.5 if args.timeout is None else args.timeout,
+                      **_given(args, "rate", "timeout"),
                       mode="kinematic" if part is None else part.mode,
                       substeps=4 if part is None else part.substeps, stop=_stop_event(),
                       **world)
@@ -313,7 +313,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
     return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
-                            rate=20.0 if args.rate is None else args.rate, steps=args.steps,
+                            **_given(args, "rate"), steps=args.steps,
                             join_timeout=args.join_timeout,
                             rtf=rtf, deadline=args.deadline, state=args.state,
                             relay=args.relay, stop=_stop_event())

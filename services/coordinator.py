@@ -337,7 +337,7 @@ class Coordinator:
             if rid not in self.alive:
                 return  # (gone meanwhile)
             self.clocks[rid] = clock
-            if clock is not None and clock != self.clock_mode and self.started:
+            if self._on_other_clock(rid) and self.started:
                 # (Before the start, join() refuses the run instead.)
                 why = self.clock_problem(rid) + "; it is left out of the formation"
                 log.error("coordinator: %s", why)
@@ -368,6 +368,11 @@ class Coordinator:
         self.session.get(keys.stats(self.fleet, rid), zenoh.handlers.Callback(
             on_reply, lambda: self.inbox.put(("clock_of", (rid, got)))), timeout=2.0)
 
+    def _on_other_clock(self, rid: str) -> bool:
+        """Robot ``rid`` said it runs on the other clock (one that did not say, or has not
+        yet, is taken to run on ours)."""
+        return self.clocks.get(rid) not in (None, self.clock_mode)
+
     def clock_problem(self, rid: str) -> str:
         other = self.clocks.get(rid)
         return (f"robot {rid!r} runs on the {other} clock and this coordinator on "
@@ -379,7 +384,7 @@ class Coordinator:
         once what came in with it is handled (:meth:`attach_joining`), so that robots
         that join together take one change between them, not one each (an attach
         costs O(n): joined one by one, 1 000 robots cost O(n^2))."""
-        if self.clocks.get(rid, self.clock_mode) not in (None, self.clock_mode):
+        if self._on_other_clock(rid):
             return  # (refused when its clock came in)
         self.removed.discard(rid)
         # It steps from the next tick on: its first pose due is the next step's.
@@ -593,8 +598,7 @@ class Coordinator:
         while not stop.is_set() and time.monotonic() < end:
             if all(r in self.alive and r in self.poses and r in self.clocks
                    for r in self.expected):
-                wrong = [r for r in self.expected
-                         if self.clocks[r] not in (None, self.clock_mode)]
+                wrong = [r for r in self.expected if self._on_other_clock(r)]
                 if not wrong:
                     return True
                 why = "; ".join(self.clock_problem(r) for r in sorted(wrong))

@@ -138,10 +138,7 @@ def test_sweep_example_compares_keep_laws_and_gains(tmp_path: Path) -> None:
         assert bad["expect"].startswith("refused: invalid law config: K must be")
     # The same runs as the library's, row for row.
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
-    from dataclasses import replace
-
-    sc = replace(sc, setup=replace(sc.setup, duration=40.0))
-    summ = sc.summary(sc.with_laws(keep="pursuit", K=1.5).run("vector"))
+    summ = sc.summary(sc.with_laws(keep="pursuit", K=1.5).run("vector", duration=40.0))
     assert math.isclose(float(dp["range_err_m"]), summ["max_range_error"], rel_tol=1e-9)
 
 
