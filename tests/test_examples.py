@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from formation_lib.engine import simulate
 from formation_lib.metrics import summary
@@ -62,6 +63,7 @@ def test_example3_mobile_line_by_deviated_pursuit() -> None:
     assert math.isclose(lead[-1, 0], 0.5 * r.t[-1], rel_tol=1e-9)
 
 
+@pytest.mark.slow  # 8-10 s: the default suite keeps to its budget (see pyproject.toml)
 def test_circle_from_line_one_after_another() -> None:
     s, r, sc = _run("circle_from_line")
     steps = [e for e in r.events if e["kind"] == "plan_step"]
@@ -73,6 +75,7 @@ def test_circle_from_line_one_after_another() -> None:
     assert s["max_slot_error"] <= 0.02 and r.contacts == 0
 
 
+@pytest.mark.slow  # 9-12 s
 def test_twenty_robots_cross_the_obstacle_field() -> None:
     s, r, sc = _run("obstacle_field_20")
     assert len(s["robots"]) == 20

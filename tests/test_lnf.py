@@ -153,15 +153,16 @@ def _simulate(law, poses, tg, vmax, wmax, t_end, dt=0.05):  # type: ignore[no-un
     return end, s0, smax, vmax_seen
 
 
-def test_proposition_over_1000_random_starts() -> None:
+@pytest.mark.parametrize("n", [200, pytest.param(1000, marks=pytest.mark.slow)])
+def test_proposition_over_random_starts(n: int) -> None:
     """The paper's proposition, under a turn-rate-limited unicycle, for the planner.
 
     Success: ``s_p <= 1e-3 s0 + 1 mm`` and heading error <= 0.5 deg at 1.2 x the
     planned duration, speed never above v_max, excursion <= 3 s0. The paper as
     printed (principal c0, a = 1/s, m = v_max/s0 from the start, speed clipped) is
-    run on the same cases and its failures are listed.
+    run on the same cases and its failures are listed. The default suite takes the
+    200 starts of the same seed; the slow one (``-m slow``) 1 000.
     """
-    n = 1000
     poses, tg, thf, vmax, wmax = _random_cases(n, seed=2026)
     params = [PlannerParams(v_max=v, omega_max=w) for v, w in zip(vmax, wmax, strict=True)]
     plans = plan_lnf_many(poses, tg, thf, params)
