@@ -48,6 +48,7 @@ from .messages import (
     wants_json,
 )
 from .paths import write_problem
+from .routes import DeclaredKeys
 
 __all__ = ["Coordinator", "main", "open_formation"]
 
@@ -163,6 +164,10 @@ class Coordinator:
         for name in keys.QUERYABLES:
             self._decls.append(session.declare_queryable(
                 keys.coordinator(fleet, name), partial(self._post_query, name)))
+        # The poses of the fleet's robots are routed from a cache (services/routes.py).
+        self.routes = DeclaredKeys(session)
+        for r in self.expected:
+            self.routes.declare(keys.pose(fleet, r))
         if self.state is not None and self.state.exists():
             self._restore()
 
@@ -313,12 +318,14 @@ class Coordinator:
             if rid is None:
                 return
             if up:
+                self.routes.declare(keys.pose(self.fleet, rid))
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
                 self._ask_clock(rid)
                 if self.started and rid not in self.director.graph:
                     self.attach(rid)
             elif rid in self.alive:
+                self.routes.undeclare(keys.pose(self.fleet, rid))
                 self.alive.discard(rid)
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)
@@ -819,6 +826,7 @@ class Coordinator:
     def close(self) -> None:
         for d in self._decls:
             d.undeclare()
+        self.routes.close()
 
 
 def _state_problem(state: str | Path | None) -> str | None:

@@ -29,6 +29,7 @@ from mcap.writer import CompressionType, Writer
 
 from . import keys
 from .messages import MessageError, unpack
+from .routes import DeclaredKeys
 
 __all__ = ["SCHEMAS", "McapLog", "main", "schema_for"]
 
@@ -148,10 +149,22 @@ class LoggerNode:
             session.liveliness().declare_subscriber(keys.all_alive(fleet), lambda s: self.inbox.put(
                 (str(s.key_expr), None, s.kind == zenoh.SampleKind.PUT)), history=True),
         ]
+        # The fleet's own keys and every live robot's pose key are routed from a cache
+        # (services/routes.py); the rarer keys (commands, stats) are matched as they come.
+        self.fleet = fleet
+        self.routes = DeclaredKeys(session)
+        for key in (keys.clock(fleet), keys.events(fleet), keys.telemetry(fleet)):
+            self.routes.declare(key)
 
     def handle(self, key: str, data: bytes | None, up: bool) -> None:
         if data is None:
-            self.log.write(key, {"id": keys.robot_of(key) or "", "alive": up}, "alive")
+            rid = keys.robot_of(key)
+            if rid is not None:
+                if up:
+                    self.routes.declare(keys.pose(self.fleet, rid))
+                else:
+                    self.routes.undeclare(keys.pose(self.fleet, rid))
+            self.log.write(key, {"id": rid or "", "alive": up}, "alive")
             return
         try:
             msg = unpack(data)
@@ -183,6 +196,7 @@ class LoggerNode:
     def close(self) -> None:
         for d in self._decls:
             d.undeclare()
+        self.routes.close()
         self.log.close()
 
 

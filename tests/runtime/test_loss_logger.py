@@ -52,6 +52,10 @@ def test_closing_a_robot_reparents_its_followers_within_a_second() -> None:
         th.join(timeout=60)
         g = coord.director.graph
         assert "R2" not in g and g.leader_of("R3") == "R1"
+        # The pose keys of the live robots stay declared (routed from a cache); the
+        # lost robot's is let go.
+        assert keys.pose(name, "R2") not in coord.routes
+        assert all(keys.pose(name, r) in coord.routes for r in ("R1", "R3", "R4"))
         r3 = next(n for n in nodes if n.id == "R3")
         assert r3.cmd is not None and r3.cmd.leader == "R1"
         sub.undeclare()
@@ -70,14 +74,20 @@ def test_logger_mcap_holds_every_pose(tmp_path: Path,
         with fleet(h, sc, name) as (coord, nodes, stop):
             assert coord.run(stop, steps=150)
             published = {n.id: n.seq for n in nodes}
-        # Every robot's pose of every step is in before the logger stops.
+            # Each robot's pose key was declared when its token came (routed from a cache).
+            assert all(keys.pose(name, r) in logger.routes for r in published)
+        # Every robot's pose of every step is in before the logger stops. The robots
+        # have closed: as their tokens go, their keys are let go.
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline:
             if sum(1 for k in list(logger.log.counts) if k.endswith("/pose")) == 4 and all(
                     logger.log.counts.get(keys.pose(name, r), 0) >= s + 1
-                    for r, s in published.items()):
+                    for r, s in published.items()) and not any(
+                    keys.pose(name, r) in logger.routes for r in published):
                 break
             lstop.wait(0.05)
+        assert not any(keys.pose(name, r) in logger.routes for r in published)
+        assert keys.clock(name) in logger.routes
         lstop.set()
         lt.join(timeout=10)
         logger.close()
