@@ -49,7 +49,6 @@ from formation_lib.kinematics import unicycle_step1
 from formation_lib.spec import RobotSpec
 
 from . import keys
-from .client import alive_robots
 from .messages import (
     MessageError,
     decode_clock,
@@ -128,9 +127,16 @@ def running_elsewhere(session: zenoh.Session, fleet: str, ids: Sequence[str], *,
     can both pass it. Through a router as a client (the demo, compose) it is exact and
     takes about 1 ms: the router answers for every token it knows. A peer that has just
     opened may not have met the peer that holds a token yet, and then misses it.
+
+    It asks for each of ``ids``' tokens (the queries in flight together), not for the
+    fleet's: a session that has had every token as a reply matches each sample it later
+    takes through a wildcard subscription (a robot with collision avoidance listens to
+    every pose) against all of them, O(N) a sample (bare sessions, 100 tokens: 35 against
+    7 us of Zenoh's receive threads a sample; see services/routes.py).
     """
-    found = set(alive_robots(session, fleet, timeout=timeout))
-    return [r for r in ids if r in found]
+    pending = [(r, session.liveliness().get(keys.alive(fleet, r), timeout=timeout))
+               for r in ids]
+    return [r for r, replies in pending if any(rep.ok is not None for rep in replies)]
 
 
 class Host:

@@ -62,6 +62,12 @@ def test_a_second_process_with_a_running_id_is_refused(
         # Other ids, and the same id in another fleet, are free.
         assert running_elsewhere(watch, FLEET, ["r2", "r3"]) == []
         assert running_elsewhere(watch, "other", ["r1"]) == []
+        # Each id is asked for on its own key: the taken ones come back in order.
+        fourth = RobotNode(h.open(), FLEET, _spec("r4"))
+        while running_elsewhere(watch, FLEET, ["r4"]) != ["r4"]:
+            assert time.monotonic() < deadline, "r4's token never reached the router"
+        assert running_elsewhere(watch, FLEET, ["r4", "r2", "r1"]) == ["r4", "r1"]
+        fourth.close()
         first.close()
         deadline = time.monotonic() + 10
         while running_elsewhere(watch, FLEET, ["r1"]):  # its token goes with it
