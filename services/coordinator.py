@@ -164,10 +164,8 @@ class Coordinator:
         for name in keys.QUERYABLES:
             self._decls.append(session.declare_queryable(
                 keys.coordinator(fleet, name), partial(self._post_query, name)))
-        # The poses of the fleet's robots are routed from a cache (services/routes.py).
+        # Live robots' poses are routed from a cache (services/routes.py).
         self.routes = DeclaredKeys(session)
-        for r in self.expected:
-            self.routes.declare(keys.pose(fleet, r))
         if self.state is not None and self.state.exists():
             self._restore()
 
@@ -318,14 +316,14 @@ class Coordinator:
             if rid is None:
                 return
             if up:
-                self.routes.declare(keys.pose(self.fleet, rid))
+                self.routes.robot(self.fleet, rid, alive=True)
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
                 self._ask_clock(rid)
                 if self.started and rid not in self.director.graph:
                     self.attach(rid)
             elif rid in self.alive:
-                self.routes.undeclare(keys.pose(self.fleet, rid))
+                self.routes.robot(self.fleet, rid, alive=False)
                 self.alive.discard(rid)
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)

@@ -160,10 +160,7 @@ class LoggerNode:
         if data is None:
             rid = keys.robot_of(key)
             if rid is not None:
-                if up:
-                    self.routes.declare(keys.pose(self.fleet, rid))
-                else:
-                    self.routes.undeclare(keys.pose(self.fleet, rid))
+                self.routes.robot(self.fleet, rid, alive=up)
             self.log.write(key, {"id": rid or "", "alive": up}, "alive")
             return
         try:

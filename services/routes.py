@@ -18,6 +18,8 @@ import logging
 
 import zenoh
 
+from . import keys
+
 __all__ = ["DeclaredKeys"]
 
 log = logging.getLogger(__name__)
@@ -55,6 +57,15 @@ class DeclaredKeys:
             self.session.undeclare(ke)
         except zenoh.ZError as exc:  # (a session closing under us)
             log.debug("could not undeclare %r: %s", key, exc)
+
+    def robot(self, fleet: str, rid: str, alive: bool) -> None:
+        """A robot's pose key: declared while its liveliness token is up (its poses
+        come after it: a robot declares its token last)."""
+        key = keys.pose(fleet, rid)
+        if alive:
+            self.declare(key)
+        else:
+            self.undeclare(key)
 
     def close(self) -> None:
         for key in list(self._declared):

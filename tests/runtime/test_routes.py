@@ -43,6 +43,10 @@ def test_declared_keys_bookkeeping_and_a_bad_key_is_logged_not_raised(
         dk.undeclare(a)  # a key not declared: nothing to do
         dk.undeclare("never/declared")
         assert a not in dk and len(dk) == 1
+        dk.robot("rt", "c", alive=True)  # a robot's pose key follows its token
+        assert keys.pose("rt", "c") in dk
+        dk.robot("rt", "c", alive=False)
+        assert keys.pose("rt", "c") not in dk and len(dk) == 1
         with caplog.at_level(logging.DEBUG, logger="services.routes"):
             dk.declare("bad//key")  # not a key expression: the cache is all it costs
         assert "bad//key" not in dk and "could not declare 'bad//key'" in caplog.text
