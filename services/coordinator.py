@@ -491,14 +491,14 @@ class Coordinator:
                     raise FormationError("robots is read-only", ["send no payload"])
                 reply = self.robots_reply()
             elif name == "graph" and payload is None:
-                reply = None  # answered from the cache below
+                reply = None  # the graph, answered from the cache below
             elif name == "sim":
                 reply = self.sim(payload or {})
             else:
                 if payload is None:
                     raise FormationError(f"{name} changes the formation", ["send a payload"])
                 self.change(name, payload)
-                reply = self.graph_reply()
+                reply = None  # the new graph: encoded once, for this and the reads after
         except FormationError as exc:
             code = "conflict" if exc.summary == "version conflict" else "invalid"
             self._err(query, code, exc.summary, exc.problems, as_json)
@@ -513,8 +513,7 @@ class Coordinator:
             log.warning("%s: unchecked bad input: %s: %s", name, type(exc).__name__, exc)
             self._err(query, "invalid", f"{name}: {exc}", [], as_json)
             return
-        body = (self._graph_body(as_json) if name == "graph" and payload is None
-                else encode_reply(reply, as_json))
+        body = self._graph_body(as_json) if reply is None else encode_reply(reply, as_json)
         query.reply(query.key_expr, body,
                     encoding="application/json" if as_json else "application/msgpack")
 

@@ -28,8 +28,21 @@ class MessageError(ValueError):
     """A message could not be decoded or is invalid."""
 
 
+def _plain(obj: Any) -> Any:
+    # What msgpack-python would also take: a float subclass (numpy.float64) as a float.
+    if isinstance(obj, float):
+        return float(obj)
+    raise TypeError(f"cannot encode {type(obj).__name__} in a message")
+
+
+# msgpack-python's packb(use_bin_type=True) bytes, at a fraction of its cost (a graph of
+# 100 robots, three 100 x 100 matrices: 1.9 -> 0.27 ms); JSON likewise, 8.6 -> 0.45 ms.
+_PACKER = msgspec.msgpack.Encoder(enc_hook=_plain)
+_JSON = msgspec.json.Encoder(enc_hook=_plain)
+
+
 def pack(obj: Any) -> bytes:
-    return msgpack.packb(obj, use_bin_type=True)
+    return _PACKER.encode(obj)
 
 
 def unpack(data: bytes) -> Any:
@@ -75,13 +88,12 @@ POSE_FIELDS = _Pose.__struct_fields__
 # Every robot encodes its pose and decodes its leader's every step, and the coordinator
 # decodes them all: msgspec does either in ~0.6 us against ~3 and ~5 us for msgpack
 # with the checks in Python (the wire format is unchanged).
-_ENCODER = msgspec.msgpack.Encoder()
 _POSE_DECODER = msgspec.msgpack.Decoder(_Pose)
 
 
 def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
                 mode: str) -> bytes:
-    return _ENCODER.encode(_Pose(rid, int(seq), float(t), float(pose[0]), float(pose[1]),
+    return _PACKER.encode(_Pose(rid, int(seq), float(t), float(pose[0]), float(pose[1]),
                                  float(pose[2]), float(v), float(omega), mode))
 
 
@@ -160,7 +172,7 @@ def encode_clock(step: int, t: float, dt: float, changed: dict[str, int], versio
         d["poses"] = {k: msgspec.Raw(v) for k, v in poses.items()}  # no decode, no copy
     if stop:
         d["stop"] = True
-    return _ENCODER.encode(d)  # (msgspec: the bytes msgpack.packb makes of d)
+    return _PACKER.encode(d)  # (msgspec: the bytes msgpack.packb makes of d)
 
 
 class _Clock(msgspec.Struct, frozen=True):
@@ -268,7 +280,8 @@ def wants_json(payload: bytes | None, encoding: str | None, parameters: str) -> 
 
 
 def encode_reply(obj: Any, as_json: bool) -> bytes:
-    return json.dumps(obj).encode() if as_json else pack(obj)
+    """A query's reply (a NaN, which no reply should hold, is JSON's ``null``)."""
+    return _JSON.encode(obj) if as_json else _PACKER.encode(obj)
 
 
 def recent_poses(session: Any, key: str, timeout: float) -> list[bytes]:

@@ -47,6 +47,10 @@ def test_forest_round_trips_through_matrices_and_dicts(g: FormationGraph) -> Non
     assert FormationGraph.from_dict(json.loads(json.dumps(d))) == g
     assert FormationGraph.from_dict(msgpack.unpackb(msgpack.packb(d))) == g
     assert all(isinstance(x, int) for row in d["A"] for x in row)
+    # The dict's lists are the matrices, entry for entry (they are built apart).
+    assert (d["ids"], d["A"], d["D"], d["Gamma"]) == (ids, A.astype(int).tolist(),
+                                                      D.tolist(), G.tolist())
+    assert d["version"] == g.version and d["roots"] == list(g.roots)
 
 
 @given(forests())

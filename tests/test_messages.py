@@ -253,3 +253,43 @@ def test_a_json_payload_carries_the_integers_msgpack_does(text: str) -> None:
     assert decode_payload(b'{"range": 18446744073709551615, "steps": -9223372036854775808}') \
         == {"range": 2**64 - 1, "steps": -2**63}
     assert decode_payload(b'{"range": 1e400}') == {"range": math.inf}  # refused later, named
+
+
+# Plain message values: what pack and encode_reply are given (string keys, as every map
+# on the wire has them; JSON has no bytes).
+def _plain(scalars: st.SearchStrategy[Any]) -> st.SearchStrategy[Any]:
+    return st.recursive(scalars, lambda inner: st.lists(inner, max_size=4)
+                        | st.dictionaries(st.text(max_size=6), inner, max_size=4),
+                        max_leaves=20)
+
+
+_SCALARS = (st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1)
+            | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8))
+
+
+@settings(max_examples=300, deadline=None)
+@given(_plain(_SCALARS | st.binary(max_size=8)))
+def test_pack_gives_msgpack_bytes(obj: Any) -> None:
+    """pack (msgspec) writes what msgpack-python's packb writes, and it reads back."""
+    assert pack(obj) == msgpack.packb(obj, use_bin_type=True)
+    assert msgpack.unpackb(pack(obj), raw=False) == obj
+    assert messages.encode_reply(obj, False) == pack(obj)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_plain(_SCALARS))
+def test_a_json_reply_reads_back_as_what_was_sent(obj: Any) -> None:
+    import json
+
+    assert json.loads(messages.encode_reply(obj, True)) == json.loads(json.dumps(obj))
+
+
+def test_numpy_floats_pack_as_floats_and_other_types_are_refused() -> None:
+    import numpy as np
+
+    assert pack({"a": np.float64(1.5)}) == msgpack.packb({"a": 1.5})
+    assert messages.encode_reply({"a": np.float64(1.5)}, True) == b'{"a":1.5}'
+    with pytest.raises(TypeError, match="cannot encode int64"):
+        pack({"a": np.int64(3)})
+    with pytest.raises(TypeError, match="cannot encode complex"):
+        messages.encode_reply({"a": 1j}, True)
