@@ -270,8 +270,12 @@ class Coordinator:
         self._stirred = True
         for rid in ch.removed:
             self.removed.add(rid)
+        # Batched, not express: a change sends a command to each robot it moves, and
+        # express puts each its own write (and the router's read). 100 robots reshaped
+        # through a router: 25 -> 10 ms a change. A batch leaves at once when the link
+        # is free, and the tick that names the change goes after it on the same link.
         for rid, cmd in ch.commands.items():
-            self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=True,
+            self.session.put(keys.cmd(self.fleet, rid), encode_cmd(cmd), express=False,
                              congestion_control=zenoh.CongestionControl.BLOCK)
             self.changed[rid] = cmd.version
         self._flush_log()
