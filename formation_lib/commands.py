@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed wit
     from .graph import FormationGraph
 
 __all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "Command", "LawConfig", "commands_for",
-           "gain_problem"]
+           "gain_problem", "params_problems"]
 
 #: Laws a robot can run.
 LAWS = ("idle", "hold", "goto", "path", "follow")
@@ -100,6 +100,10 @@ class Command:
 
     def problems(self) -> list[str]:
         """Every problem with this command (empty when valid)."""
+        return self._link_problems() + params_problems(self.law, self.params)
+
+    def _link_problems(self) -> list[str]:
+        # What is this robot's own: its version, law, leader, range, angle and target.
         out: list[str] = []
         if not isinstance(self.version, int) or isinstance(self.version, bool) or self.version < 0:
             out.append(f"version must be an integer >= 0, got {self.version!r}")
@@ -114,56 +118,25 @@ class Command:
                 out.append(f"range must be finite and > 0, got {self.range!r}")
             if not (finite_number(self.angle) and -math.pi < self.angle <= math.pi):
                 out.append(f"angle must be in (-pi, pi], got {self.angle!r}")
-            init = self.params.get("init", "relative")
-            keep = self.params.get("keep", "pursuit")
-            if init not in INIT_LAWS:
-                out.append(f"params.init must be one of {INIT_LAWS}, got {init!r}")
-            if keep not in KEEP_LAWS:
-                out.append(f"params.keep must be one of {KEEP_LAWS}, got {keep!r}")
-            if keep == "pursuit" and finite_number(self.angle) and abs(self.angle) >= math.pi / 2:
+            if (self.params.get("keep", "pursuit") == "pursuit" and finite_number(self.angle)
+                    and abs(self.angle) >= math.pi / 2):
                 out.append(f"deviated pursuit needs |angle| < pi/2 (c0 = -angle, eq. 23), "
                            f"got {self.angle!r}: use keep = 'proportional' or another shape")
         if self.law == "goto":
             t = self.target
             if t is None or len(t) != 3 or not all(finite_number(v) for v in t):
                 out.append(f"law 'goto' needs a finite target (x, y, theta), got {t!r}")
-        if self.law == "path":
-            motion = self.params.get("motion", "stationary")
-            if motion not in MOTIONS:
-                out.append(f"params.motion must be one of {MOTIONS}, got {motion!r}")
-            for k in ("heading", "radius"):  # (the rest: below, for every law)
-                if k in self.params and not finite_number(self.params[k]):
-                    out.append(f"params.{k} must be a finite number, got {self.params[k]!r}")
-            if motion == "circle" and not (finite_number(self.params.get("radius", 0.0))
-                                           and self.params.get("radius", 0.0) != 0):
-                out.append("motion 'circle' needs a non-zero radius (m, > 0 turns left)")
-            if motion == "waypoints" or "waypoints" in self.params:
-                wps = self.params.get("waypoints")
-                if not (isinstance(wps, (list, tuple)) and wps
-                        and all(isinstance(w, (list, tuple)) and len(w) == 2
-                                and all(finite_number(c) for c in w) for w in wps)):
-                    out.append("motion 'waypoints' needs a list of finite [x, y] points, "
-                               f"got {wps!r:.64}")
-            if not isinstance(self.params.get("loop", False), bool):
-                out.append(f"params.loop must be true or false, got {self.params['loop']!r:.64}")
-        for k in ("k_s", "K", "handover", "printed_m", "printed_a"):
-            # A gain out of its range would pass here and fail the law at every step.
-            if k in self.params and (p := gain_problem(k, self.params[k])) is not None:
-                out.append(f"params.{p}")
-        if "speed" in self.params and not finite_number(self.params["speed"]):
-            out.append(f"params.speed must be a finite number, got {self.params['speed']!r}")
-        if finite_number(speed := self.params.get("speed", 0.0)) and speed < 0:
-            # The tracker would clip it to 0: the robot would stand still, not reverse.
-            out.append(f"params.speed must be >= 0 (m/s; a unicycle drives forward), "
-                       f"got {speed!r}")
         return out
 
-    def check(self) -> Command:
-        """Return self, or raise :class:`ParameterError` listing every problem."""
-        probs = self.problems()
+    def check(self, params_problems: list[str] | None = None) -> Command:
+        """Return self, or raise :class:`ParameterError` listing every problem
+        (``params_problems``: those of this command's law and params, when known)."""
+        probs = (self.problems() if params_problems is None
+                 else self._link_problems() + params_problems)
         if probs:
             raise ParameterError("invalid command: " + "; ".join(probs))
         return self
+
 
     def to_dict(self) -> dict[str, Any]:
         return {"version": self.version, "law": self.law, "leader": self.leader,
@@ -193,6 +166,56 @@ class Command:
         except TypeError as exc:
             raise ParameterError(f"invalid command: {exc}") from None
         return cmd.check()
+
+
+def params_problems(law: str, params: Mapping[str, Any]) -> list[str]:
+    """Every problem with a command's law parameters (see :meth:`Command.problems`).
+
+    Examples
+    --------
+    >>> params_problems("follow", {"keep": "pursuit", "K": 1.5})
+    []
+    >>> params_problems("path", {"motion": "circle"})
+    ["motion 'circle' needs a non-zero radius (m, > 0 turns left)"]
+    """
+    out: list[str] = []
+    if law == "follow":
+        init = params.get("init", "relative")
+        keep = params.get("keep", "pursuit")
+        if init not in INIT_LAWS:
+            out.append(f"params.init must be one of {INIT_LAWS}, got {init!r}")
+        if keep not in KEEP_LAWS:
+            out.append(f"params.keep must be one of {KEEP_LAWS}, got {keep!r}")
+    if law == "path":
+        motion = params.get("motion", "stationary")
+        if motion not in MOTIONS:
+            out.append(f"params.motion must be one of {MOTIONS}, got {motion!r}")
+        for k in ("heading", "radius"):  # (the rest: below, for every law)
+            if k in params and not finite_number(params[k]):
+                out.append(f"params.{k} must be a finite number, got {params[k]!r}")
+        if motion == "circle" and not (finite_number(params.get("radius", 0.0))
+                                       and params.get("radius", 0.0) != 0):
+            out.append("motion 'circle' needs a non-zero radius (m, > 0 turns left)")
+        if motion == "waypoints" or "waypoints" in params:
+            wps = params.get("waypoints")
+            if not (isinstance(wps, (list, tuple)) and wps
+                    and all(isinstance(w, (list, tuple)) and len(w) == 2
+                            and all(finite_number(c) for c in w) for w in wps)):
+                out.append("motion 'waypoints' needs a list of finite [x, y] points, "
+                           f"got {wps!r:.64}")
+        if not isinstance(params.get("loop", False), bool):
+            out.append(f"params.loop must be true or false, got {params['loop']!r:.64}")
+    for k in ("k_s", "K", "handover", "printed_m", "printed_a"):
+        # A gain out of its range would pass here and fail the law at every step.
+        if k in params and (p := gain_problem(k, params[k])) is not None:
+            out.append(f"params.{p}")
+    if "speed" in params and not finite_number(params["speed"]):
+        out.append(f"params.speed must be a finite number, got {params['speed']!r}")
+    if finite_number(speed := params.get("speed", 0.0)) and speed < 0:
+        # The tracker would clip it to 0: the robot would stand still, not reverse.
+        out.append(f"params.speed must be >= 0 (m/s; a unicycle drives forward), "
+                   f"got {speed!r}")
+    return out
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -269,6 +292,8 @@ def commands_for(graph: FormationGraph, config: LawConfig,
             out[rid] = Command(version=graph.version, law="goto", target=slots[rid])
         return out
     follow = config.follow_params()
+    # Every follower's params are these: their problems are found once, not per robot.
+    follow_problems = params_problems("follow", follow)
     made: dict[str, Command] = {}
     for rid, lead, rng, ang in graph.links():
         if lead is None:
@@ -278,7 +303,8 @@ def commands_for(graph: FormationGraph, config: LawConfig,
             made[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
                                 angle=ang, params=dict(follow))
     for rid in graph.ids:  # in id order, as they always came
-        out[rid] = made[rid].check()
+        c = made[rid]
+        out[rid] = c.check(follow_problems if c.law == "follow" else None)
     return out
 
 

@@ -63,15 +63,16 @@ def edge_error_series(result: Result, graph: FormationGraph | None = None
     if unknown:
         raise FormationError("the graph names robots the run does not have",
                              [f"no robot {r!r} in the run" for r in unknown])
-    edges = list(g.edges)
+    ge = g.edges  # (a copy each time it is read)
+    edges = list(ge)
     P = result.poses
     n = len(result.t)
     if not edges:
         return edges, np.zeros((n, 0)), np.zeros((n, 0))
     u = np.array([idx[a] for a, _ in edges])
     v = np.array([idx[b] for _, b in edges])
-    rng = np.array([g.edges[e][0] for e in edges])
-    ang = np.array([g.edges[e][1] for e in edges])
+    rng = np.array([ge[e][0] for e in edges])
+    ang = np.array([ge[e][1] for e in edges])
     d = P[:, u, :2] - P[:, v, :2]
     range_err = np.hypot(d[..., 0], d[..., 1]) - rng
     angle_err = wrap(np.arctan2(d[..., 1], d[..., 0]) - P[:, u, 2] - ang)

@@ -64,6 +64,28 @@ def test_matrix_semantics(g: FormationGraph) -> None:
     assert A.sum() == len(g) - len(g.roots)
 
 
+@given(forests())
+def test_the_graph_reads_as_its_networkx_digraph(g: FormationGraph) -> None:
+    """The graph is held as plain maps; networkx, over the digraph it hands out, gives
+    every relation the same answer."""
+    import networkx as nx
+
+    dg = g.digraph
+    assert list(dg.nodes) == list(g.ids)
+    assert {(u, v): (d["range"], d["angle"]) for u, v, d in dg.edges(data=True)} == g.edges
+    assert list(g.edges) == list(dg.edges)  # leaders in id order, as always listed
+    assert g.roots == tuple(r for r in g.ids if dg.in_degree(r) == 0)
+    for r in g.ids:
+        assert r in g
+        assert g.leader_of(r) == next(iter(dg.predecessors(r)), None)
+        assert g.followers_of(r) == tuple(f for f in g.ids if dg.has_edge(r, f))
+        assert set(g.subtree(r)) == nx.descendants(dg, r) | {r}
+    assert g.order() == tuple(nx.lexicographical_topological_sort(dg, key=g.ids.index))
+    with pytest.raises(nx.NetworkXError):
+        dg.add_edge(g.ids[0], "new")  # a view: the graph cannot be changed through it
+    assert "new" not in g and ["unhashable"] not in g
+
+
 def test_diamond_of_four_matches_the_paper_entry_by_entry() -> None:
     # Fig. 5: R1 leads; R2 left-behind, R3 right-behind, R4 behind; side s = 2 m.
     g = FormationGraph.from_shape(["R1", "R2", "R3", "R4"], "diamond", spacing=2.0)
