@@ -28,7 +28,7 @@ import zenoh
 from mcap.writer import CompressionType, Writer
 
 from . import keys
-from .messages import MessageError, unpack
+from .messages import MessageError, to_json, unpack
 from .routes import DeclaredKeys
 
 __all__ = ["SCHEMAS", "McapLog", "main", "schema_for"]
@@ -115,7 +115,9 @@ class McapLog:
             self.channels[topic] = ch
         now = time.time_ns() if t_ns is None else t_ns
         n = self.counts.get(topic, 0)
-        self.writer.add_message(ch, log_time=now, data=json.dumps(_jsonable(message)).encode(),
+        # Strict JSON: a robot that sends a NaN gets null there, and the file stays
+        # readable by any JSON reader.
+        self.writer.add_message(ch, log_time=now, data=to_json(_jsonable(message)),
                                 publish_time=now, sequence=n)
         self.counts[topic] = n + 1
         # A chunk the writer has finished goes to disk now, not when Python's buffer fills:

@@ -21,7 +21,7 @@ from formation_lib.ids import id_problem
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
            "decode_cmd", "encode_clock", "decode_clock", "encode_event", "encode_telemetry",
-           "decode_payload", "encode_reply", "wants_json", "recent_poses"]
+           "decode_payload", "encode_reply", "to_json", "wants_json", "recent_poses"]
 
 
 class MessageError(ValueError):
@@ -43,6 +43,13 @@ _JSON = msgspec.json.Encoder(enc_hook=_plain)
 
 def pack(obj: Any) -> bytes:
     return _PACKER.encode(obj)
+
+
+def to_json(obj: Any) -> bytes:
+    """Strict JSON (RFC 8259): a NaN or an infinity, which JSON has no number for, is
+    ``null``, as JavaScript writes it (``json.dumps`` would write ``NaN``, which a JSON
+    reader such as Foxglove's refuses)."""
+    return _JSON.encode(obj)
 
 
 def unpack(data: bytes) -> Any:
@@ -280,8 +287,8 @@ def wants_json(payload: bytes | None, encoding: str | None, parameters: str) -> 
 
 
 def encode_reply(obj: Any, as_json: bool) -> bytes:
-    """A query's reply (a NaN, which no reply should hold, is JSON's ``null``)."""
-    return _JSON.encode(obj) if as_json else _PACKER.encode(obj)
+    """A query's reply, in JSON (:func:`to_json`) or msgpack."""
+    return to_json(obj) if as_json else _PACKER.encode(obj)
 
 
 def recent_poses(session: Any, key: str, timeout: float) -> list[bytes]:

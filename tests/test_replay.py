@@ -130,6 +130,33 @@ def test_messages_that_are_not_the_loggers_are_left_out_and_counted(tmp_path: Pa
     assert len(rec.events) == 2 and rec.graph is None
 
 
+def test_a_logged_nan_is_strict_json_null_and_the_pose_is_left_out(tmp_path: Path) -> None:
+    """What a bad robot sends is recorded as it came, as JSON that any reader takes:
+    JSON has no NaN or infinity (Foxglove's reader refuses the ``NaN`` json.dumps
+    writes), so they are null."""
+    from mcap.reader import make_reader
+
+    path = tmp_path / "nan.mcap"
+    log = McapLog(path)
+    msgs = [{"id": "a", "seq": 0, "t": 0.0, "x": 1.0, "y": 0.0, "theta": 0.0},
+            {"id": "a", "seq": 1, "t": 0.05, "x": float("nan"), "y": float("inf"),
+             "theta": -float("inf"), "extra": {3: b"\x00\x01", "l": (1.5, None)}}]
+    for k, m in enumerate(msgs):
+        log.write(keys.pose("f", "a"), m, "pose", t_ns=k)
+    log.close()
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"not strict JSON: {token}")
+    with path.open("rb") as fh:
+        got = [json.loads(m.data, parse_constant=refuse)
+               for _, _, m in make_reader(fh).iter_messages()]
+    assert got[0] == msgs[0]
+    assert got[1] == {"id": "a", "seq": 1, "t": 0.05, "x": None, "y": None, "theta": None,
+                      "extra": {"3": {"bytes": 2}, "l": [1.5, None]}}
+    rec = read_recording(path)
+    assert rec.skipped == 1 and int((~np.isnan(rec.poses[:, 0, 0])).sum()) == 1
+
+
 def test_formation_plot_says_why_it_cannot_plot(tmp_path: Path) -> None:
     import subprocess
     import sys
