@@ -140,6 +140,23 @@ class Cluster:
                 return t, c
         return None
 
+    def chain(self, want: tuple[str, str, str]) -> tuple[tuple[str, str, str], list[str]]:
+        """Three robots ``(up, mid, down)`` where ``up`` leads ``mid`` and ``mid`` leads
+        ``down`` in the coordinator's graph now: ``want`` if it still holds, else the
+        first such chain; and the coordinator's deadline removals so far. (On a shared
+        machine a stall of a second can make the deadline remove a robot that did not
+        hang, and it comes back in another slot: a test of what a fault does to a
+        leader and its follower takes them from the graph as it is.)"""
+        g = self.ask("graph")
+        ids = g["ids"]
+        lead = {ids[j]: ids[i] for i, row in enumerate(g["A"]) for j, a in enumerate(row) if a}
+        removed = [e["detail"].get("robot") for _, e in self.events
+                   if e.get("kind") == "lost" and e.get("detail", {}).get("reason") == "deadline"]
+        found = chain_in(lead, want)
+        if found is None:
+            raise AssertionError(f"no chain of three in {lead}; deadline removals {removed}")
+        return found, removed
+
     def ask(self, name: str, payload: Any = None, timeout: float = 5.0) -> Any:
         return ask(self.session, self.fleet, name, payload, timeout=timeout)
 
@@ -170,6 +187,26 @@ def cluster(tmp: Path, fleet: str = FLEET) -> Iterator[Cluster]:
         yield c
     finally:
         c.close()
+
+
+def chain_in(lead: dict[str, str], want: tuple[str, str, str]) -> tuple[str, str, str] | None:
+    """``want`` if ``lead`` (follower -> leader) holds it as a chain ``up -> mid -> down``,
+    else the first chain of three in it, else None.
+
+    >>> chain_in({"b": "a", "c": "b"}, ("a", "b", "c"))
+    ('a', 'b', 'c')
+    >>> chain_in({"b": "a", "d": "c", "c": "b"}, ("x", "y", "z"))
+    ('b', 'c', 'd')
+    >>> chain_in({"b": "a", "c": "a"}, ("a", "b", "c")) is None
+    True
+    """
+    up, mid, down = want
+    if lead.get(down) == mid and lead.get(mid) == up:
+        return want
+    for d, m in lead.items():
+        if m in lead:
+            return lead[m], m, d
+    return None
 
 
 def seq_gaps(seqs: list[int]) -> int:

@@ -135,13 +135,15 @@ def test_realtime_robots_keep_their_rate_under_a_storm(tmp_path: Path, report: d
         c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
                 "--steps", "400")
         c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 40, 60, "step 40")
-        calm = {r: _rate(c, r, c.fleet)[0] for r in ("r2", "r3")}
-        # 10x the pose rate (20 Hz) on r2's key; r3 follows r2.
-        rogue = Rogue(c.session, c.fleet, "r2", "r3", rate=200.0)
+        # r3 follows r2 in the scenario (see Cluster.chain).
+        (_, lead, fol), removed_before = c.chain(("r1", "r2", "r3"))
+        calm = {r: _rate(c, r, c.fleet)[0] for r in (lead, fol)}
+        # 10x the pose rate (20 Hz) on the leader's key.
+        rogue = Rogue(c.session, c.fleet, lead, fol, rate=200.0)
         rogue.start()
         try:
             stormy = {}
-            for r in ("r2", "r3"):
+            for r in (lead, fol):
                 stormy[r], last = _rate(c, r, c.fleet)
             st3 = last
         finally:
@@ -158,5 +160,7 @@ def test_realtime_robots_keep_their_rate_under_a_storm(tmp_path: Path, report: d
     for r in calm:
         assert stormy[r] >= 0.8 * calm[r], (calm, stormy)
     report["storm_realtime"] = {"rate_calm_hz": calm, "rate_storm_hz": stormy,
-                                "rogue_messages": rogue.sent, "r3_dropped": st3["dropped"],
+                                "rogue_messages": rogue.sent, "follower": fol,
+                                "follower_dropped": st3["dropped"],
+                                "deadline_removals_before": removed_before,
                                 "coordinator_dropped": status["dropped"]}
