@@ -128,15 +128,13 @@ class Command:
                 out.append(f"law 'goto' needs a finite target (x, y, theta), got {t!r}")
         return out
 
-    def check(self, params_problems: list[str] | None = None) -> Command:
+    def check(self, known: list[str] | None = None) -> Command:
         """Return self, or raise :class:`ParameterError` listing every problem
-        (``params_problems``: those of this command's law and params, when known)."""
-        probs = (self.problems() if params_problems is None
-                 else self._link_problems() + params_problems)
+        (``known``: the :func:`params_problems` of its law and params, found beforehand)."""
+        probs = self.problems() if known is None else self._link_problems() + known
         if probs:
             raise ParameterError("invalid command: " + "; ".join(probs))
         return self
-
 
     def to_dict(self) -> dict[str, Any]:
         return {"version": self.version, "law": self.law, "leader": self.leader,

@@ -467,10 +467,9 @@ class FormationGraph:
         A = [[0] * n for _ in range(n)]
         D = [[0.0] * n for _ in range(n)]
         G = [[0.0] * n for _ in range(n)]
-        for r, lead, rng, ang in self._chain():
-            if lead is not None:
-                i, j = index[lead], index[r]
-                A[i][j], D[i][j], G[i][j] = 1, rng, ang
+        for (u, v), (rng, ang) in self._edges.items():
+            i, j = index[u], index[v]
+            A[i][j], D[i][j], G[i][j] = 1, rng, ang
         return {"version": self._version, "ids": list(self._ids), "A": A, "D": D,
                 "Gamma": G, "roots": list(self.roots)}
 

@@ -288,7 +288,7 @@ def wants_json(payload: bytes | None, encoding: str | None, parameters: str) -> 
 
 def encode_reply(obj: Any, as_json: bool) -> bytes:
     """A query's reply, in JSON (:func:`to_json`) or msgpack."""
-    return to_json(obj) if as_json else _PACKER.encode(obj)
+    return to_json(obj) if as_json else pack(obj)
 
 
 def recent_poses(session: Any, key: str, timeout: float) -> list[bytes]:

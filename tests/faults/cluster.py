@@ -19,6 +19,7 @@ from typing import Any
 
 import zenoh
 
+from formation_lib.graph import FormationGraph
 from services import keys
 from services.client import ask
 from services.messages import decode_pose, unpack
@@ -147,9 +148,8 @@ class Cluster:
         machine a stall of a second can make the deadline remove a robot that did not
         hang, and it comes back in another slot: a test of what a fault does to a
         leader and its follower takes them from the graph as it is.)"""
-        g = self.ask("graph")
-        ids = g["ids"]
-        lead = {ids[j]: ids[i] for i, row in enumerate(g["A"]) for j, a in enumerate(row) if a}
+        links = FormationGraph.from_dict(self.ask("graph")).links()
+        lead = {r: up for r, up, *_ in links if up is not None}
         removed = [e["detail"].get("robot") for _, e in self.events
                    if e.get("kind") == "lost" and e.get("detail", {}).get("reason") == "deadline"]
         found = chain_in(lead, want)

@@ -145,7 +145,7 @@ def test_realtime_robots_keep_their_rate_under_a_storm(tmp_path: Path, report: d
             stormy = {}
             for r in (lead, fol):
                 stormy[r], last = _rate(c, r, c.fleet)
-            st3 = last
+            st_fol = last  # the follower's stats, after the storm
         finally:
             rogue.stop.set()
             rogue.join(5)
@@ -155,12 +155,12 @@ def test_realtime_robots_keep_their_rate_under_a_storm(tmp_path: Path, report: d
             assert c.wait_exit(r, 20) == 0, c.log(r)[-2000:]
         final = c.event("done")[1]["detail"]["graph"]
     assert sorted(final["ids"]) == ROBOTS  # the storm removed nobody
-    assert st3["dropped"].get("lpose", 0) > 0 and st3["dropped"].get("cmd", 0) > 0
+    assert st_fol["dropped"].get("lpose", 0) > 0 and st_fol["dropped"].get("cmd", 0) > 0
     assert status["dropped"].get("pose", 0) > 0
     for r in calm:
         assert stormy[r] >= 0.8 * calm[r], (calm, stormy)
     report["storm_realtime"] = {"rate_calm_hz": calm, "rate_storm_hz": stormy,
                                 "rogue_messages": rogue.sent, "follower": fol,
-                                "follower_dropped": st3["dropped"],
+                                "follower_dropped": st_fol["dropped"],
                                 "deadline_removals_before": removed_before,
                                 "coordinator_dropped": status["dropped"]}
