@@ -136,6 +136,8 @@ class Coordinator:
         self.seen: dict[str, float] = {}
         self.heard = 0.0  # arrival time of the newest pose handled
         self.hung: set[str] = set()  # alive but silent past the deadline: removed
+        self.checked: float | None = None  # monotonic time of the last deadline check
+        self.stalls = 0  # checks that found the coordinator itself had not run
         # Each live robot's clock as its stats report it (None: it did not say). A robot
         # on the other clock never steps with this coordinator: a lockstep barrier
         # would wait for it forever, a real-time run would go on with it standing still.
@@ -790,6 +792,7 @@ class Coordinator:
         if not self.restored:  # a restored run keeps its clock (t0 from the snapshot)
             self.t0 = time.monotonic()
         nxt = time.monotonic()
+        self.checked = nxt
         while not stop.is_set() and self.t < duration:
             self.drain(max(0.0, nxt - time.monotonic()))
             if time.monotonic() < nxt:
@@ -811,8 +814,25 @@ class Coordinator:
         Ages count to now when the inbox is empty, else to the arrival of the newest
         pose handled: a starved coordinator (100 real-time robot processes on 2 cores)
         runs seconds behind its inbox, and judged by its own clock it removed and
-        re-attached robots that had never stopped (1 213 times in 100 s)."""
-        now = time.monotonic() if self.inbox.empty() else self.heard
+        re-attached robots that had never stopped (1 213 times in 100 s).
+
+        A coordinator that did not run for more than half the deadline between two
+        checks (the machine stalled, or its process was stopped) does not count the
+        excess against anyone: on a shared machine a stall of a few seconds stops the
+        robots too, and judged by the gap it removed every one of them."""
+        clock = time.monotonic()
+        if self.checked is not None:
+            gap = clock - self.checked
+            if gap > self.deadline / 2:
+                self.stalls += 1
+                excess = gap - self.deadline / 2
+                for rid in self.seen:
+                    self.seen[rid] += excess
+                self.event("stalled", seconds=round(gap, 3))
+                log.warning("coordinator did not run for %.2f s: the deadline does not "
+                            "count %.2f s of it", gap, excess)
+        self.checked = clock
+        now = clock if self.inbox.empty() else self.heard
         for rid in self.live():
             seen = self.seen.get(rid)
             if seen is not None and now - seen > self.deadline:

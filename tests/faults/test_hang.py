@@ -1,9 +1,11 @@
 """SIGSTOP a robot (alive, silent): followers and the coordinator see the hang; SIGCONT
-brings it back as a new member."""
+brings it back as a new member. SIGSTOP every process at once (a stall of the machine):
+nobody is removed."""
 
 from __future__ import annotations
 
 import signal
+import time
 from pathlib import Path
 
 from .cluster import cluster
@@ -53,3 +55,38 @@ def test_sigstop_then_sigcont_realtime(tmp_path: Path, report: dict) -> None:
         "coordinator_deadline_s": round(lost[0] - stopped, 4),
         "rejoined_s": round(back[0] - resumed, 4), "new_command_s": round(cmd3[0] - resumed, 4),
         "leader_after": cmd3[1]["leader"]}
+
+
+def test_a_stall_of_every_process_removes_no_one(tmp_path: Path, report: dict) -> None:
+    with cluster(tmp_path) as c:
+        c.spawn_robots(ROBOTS, SCENARIO, "--clock", "realtime", "--timeout", "0.5")
+        c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
+                "--steps", "400", "--deadline", "1.0")
+        c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 60, 60, "step 60")
+        v0 = c.ask("graph")["version"]
+        order = ["coordinator", *ROBOTS, "router"]
+        stopped = time.monotonic()
+        for name in order:
+            c.signal(name, signal.SIGSTOP)
+        try:
+            # The fault itself: everything stands still for three deadlines, as a shared
+            # machine does when it stalls (no event to wait for: nothing runs).
+            time.sleep(3.0)
+        finally:
+            for name in reversed(order):
+                resumed = c.signal(name, signal.SIGCONT)
+        stall = c.wait_for(lambda: c.event("stalled", after=resumed), 10,
+                           "the coordinator to notice its own stall")
+        assert stall[1]["detail"]["seconds"] >= 3.0 - 0.05
+        at = max(c.seq[r] for r in ROBOTS)
+        c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= at + 20, 20,
+                   "every robot 20 steps on")
+        assert c.event("lost", after=stopped) is None, c.log("coordinator")[-3000:]
+        assert c.ask("graph")["version"] == v0
+        assert c.wait_exit("coordinator", 60) == 0, c.log("coordinator")[-3000:]
+        for r in ROBOTS:
+            assert c.wait_exit(r, 20) == 0, c.log(r)[-2000:]
+    report["stall_of_every_process"] = {
+        "stopped_s": round(resumed - stopped, 3),
+        "coordinator_saw_s": stall[1]["detail"]["seconds"],
+        "noticed_s": round(stall[0] - resumed, 4)}
