@@ -700,7 +700,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rtf", type=_positive, help="lockstep: pace to this real-time factor "
                    "(1 = real time; default: as fast as the machine allows)")
     p.add_argument("--deadline", type=_positive, default=2.0,
-                   help="real time: a robot whose newest pose is older is hung and removed, s")
+                   help="real time: a robot whose newest pose is older is hung and removed, s "
+                   "(a stall of the coordinator itself past half of it is not counted)")
     p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
                    help="snapshot file: written on every change; a coordinator started "
                    "again with it carries on")
