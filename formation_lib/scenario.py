@@ -24,7 +24,7 @@ from .avoidance import AvoidanceParams
 from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for, gain_problem
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
-from .shapes import SHAPES, shape_problem
+from .shapes import SHAPES, is_shape
 from .spec import EVENT_KINDS, Event, RobotSpec
 from .tracking import TrackerParams
 
@@ -534,7 +534,7 @@ def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str],
                 rd.bad(("formation",), p)
             return None, True
     shape = form.get("shape")
-    if shape_problem(shape) is not None:
+    if not is_shape(shape):
         rd.bad(("formation", "shape"), f"must be one of {sorted(SHAPES)} (or give A, D, Gamma),"
                                        f" got {shape!r}")
         return None, False
@@ -654,7 +654,7 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
                     "init": rd.choice(args, "init", path, INIT_LAWS, "relative"),
                     "keep": rd.choice(args, "keep", path, KEEP_LAWS, "pursuit")}
         if kind == "reshape":
-            if "shape" in args and shape_problem(args["shape"]) is not None:
+            if "shape" in args and not is_shape(args["shape"]):
                 rd.bad((*path, "shape"), f"must be one of {sorted(SHAPES)}")
             for key in ("orientation", "angle", "span"):  # the angles among shape options
                 if key in args:

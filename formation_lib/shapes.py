@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeGuard
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,8 +27,8 @@ from numpy.typing import NDArray
 from .angles import wrap
 from .errors import FormationError, finite_number
 
-__all__ = ["MAX_COUNT", "SHAPES", "SHAPE_OPTIONS", "ShapeSpec", "make_shape", "shape_offsets",
-           "shape_problem"]
+__all__ = ["MAX_COUNT", "SHAPES", "SHAPE_OPTIONS", "ShapeSpec", "is_shape", "make_shape",
+           "shape_offsets"]
 
 Array = NDArray[np.float64]
 
@@ -207,19 +207,15 @@ SHAPE_OPTIONS: dict[str, dict[str, str]] = {
 MAX_COUNT = 10_000
 
 
-def shape_problem(name: object) -> str | None:
-    """Why ``name`` is not a shape, or None if it is one of :data:`SHAPES`.
+def is_shape(name: object) -> TypeGuard[str]:
+    """Whether ``name`` is one of :data:`SHAPES`.
 
     Examples
     --------
-    >>> shape_problem("circle") is None
-    True
-    >>> shape_problem("blob")[:40]
-    "unknown shape 'blob'; known: ['arc', 'ci"
+    >>> is_shape("circle"), is_shape("blob"), is_shape(["line"])
+    (True, False, False)
     """
-    if isinstance(name, str) and name in SHAPES:
-        return None
-    return f"unknown shape {name!r:.64}; known: {sorted(SHAPES)}"
+    return isinstance(name, str) and name in SHAPES
 
 
 def _option_problems(name: str, options: dict[str, Any]) -> list[str]:
@@ -250,7 +246,7 @@ def shape_offsets(name: str, n: int, /, *, spacing: float = 1.0, orientation: fl
     >>> shape_offsets("column", 3, spacing=2.0).tolist()
     [[0.0, 0.0], [-2.0, 0.0], [-4.0, 0.0]]
     """
-    if shape_problem(name) is not None:
+    if not is_shape(name):
         raise FormationError("unknown shape", [f"{name!r:.64}; known: {sorted(SHAPES)}"])
     if not isinstance(n, int) or n < 1:
         raise FormationError("bad shape size", [f"need >= 1 robot, got {n!r}"])
