@@ -8,16 +8,22 @@ import signal
 import time
 from pathlib import Path
 
-from .cluster import cluster
+from .cluster import Cluster, cluster
 from .test_kill import ROBOTS, SCENARIO
+
+
+def _start(c: Cluster, steps: int) -> None:
+    """The scenario's robots and a coordinator in real time (a 1 s pose deadline), run
+    to step 60."""
+    c.spawn_robots(ROBOTS, SCENARIO, "--clock", "realtime", "--timeout", "0.5")
+    c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
+            "--steps", str(steps), "--deadline", "1.0")
+    c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 60, 60, "step 60")
 
 
 def test_sigstop_then_sigcont_realtime(tmp_path: Path, report: dict) -> None:
     with cluster(tmp_path) as c:
-        c.spawn_robots(ROBOTS, SCENARIO, "--clock", "realtime", "--timeout", "0.5")
-        c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
-                "--steps", "500", "--deadline", "1.0")
-        c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 60, 60, "step 60")
+        _start(c, steps=500)
         # r3 leads r4 and follows r2 in the scenario (see Cluster.chain).
         (up, mid, down), removed_before = c.chain(("r2", "r3", "r4"))
         stopped = c.signal(mid, signal.SIGSTOP)
@@ -59,10 +65,7 @@ def test_sigstop_then_sigcont_realtime(tmp_path: Path, report: dict) -> None:
 
 def test_a_stall_of_every_process_removes_no_one(tmp_path: Path, report: dict) -> None:
     with cluster(tmp_path) as c:
-        c.spawn_robots(ROBOTS, SCENARIO, "--clock", "realtime", "--timeout", "0.5")
-        c.spawn("coordinator", "coordinator", "--scenario", SCENARIO, "--clock", "realtime",
-                "--steps", "400", "--deadline", "1.0")
-        c.wait_for(lambda: min(c.seq.get(r, 0) for r in ROBOTS) >= 60, 60, "step 60")
+        _start(c, steps=400)
         v0 = c.ask("graph")["version"]
         order = ["coordinator", *ROBOTS, "router"]
         stopped = time.monotonic()
