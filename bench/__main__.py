@@ -47,14 +47,17 @@ def main(argv: list[str] | None = None) -> int:
                 cres = coord.run(site, a.quick, a.repeats)
             finally:
                 site.close()
+        ch = cres["change"]
         rows = [(n, cres[n]["bare"], cres[n]["graph"], cres[n]["graph"] / cres[n]["bare"],
                  cres[n]["shape"], cres[n]["shape"] / cres[n]["bare"]) for n in (10, 100)]
         lines = [head, "", *table(["robots", "bare queryable q/s (floor)", "graph reads q/s",
                                    "× floor", "shape changes q/s", "× floor"], rows), "",
-                 f"A shape change -> every affected robot running its new command: "
-                 f"{cres['change_s'] * 1e3:.1f} ms ({4 if a.quick else 10} robot processes, "
-                 "real time, polled through the robots' stats queryables; median of "
-                 f"{max(3, 2 * a.repeats + 1)} changes).", "",
+                 f"A shape change -> every robot it changes running its new command: "
+                 f"{ch['running']:.1f} ms (the querier has the reply after {ch['reply']:.1f} "
+                 f"ms, the last robot its command after {ch['received']:.1f} ms; a robot "
+                 "takes a command at its next step, up to a period later; "
+                 f"{4 if a.quick else 10} robot processes, real time 20 Hz, from the robots' "
+                 f"traces; medians of {max(3, 2 * a.repeats + 1)} changes).", "",
                  "Robots joining an open formation (a global column; the coordinator's "
                  "director, in-process; robots that join within one pass of its inbox are "
                  "attached together) against building and checking the graph they end up "

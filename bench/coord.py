@@ -26,7 +26,7 @@ from services.messages import pack
 from services.zconf import zenoh_config
 
 from .common import median_of, wait_until
-from .runtime import Site, _stats, scenario
+from .runtime import Site, _stats, read_trace, scenario
 
 
 def _qps(session: zenoh.Session, key: str, payloads: Sequence[bytes | None], seconds: float
@@ -80,15 +80,18 @@ def queries(site: Site, n: int, seconds: float, repeats: int) -> dict[str, float
     return out
 
 
-def change_to_robots(site: Site, n: int, repeats: int) -> float:
-    """A ``shape`` change -> every robot has applied its new command (robot stats), s;
-    the median of ``repeats`` changes (one sample is a 50 ms robot period and a poll of
-    every robot's stats)."""
+def change_to_robots(site: Site, n: int, repeats: int) -> dict[str, float]:
+    """A ``shape`` change -> every robot it changes running its new command, ms: the
+    medians over ``repeats`` changes of ``reply`` (the querier has the coordinator's
+    reply), ``received`` (the last of those robots' loops has its command) and
+    ``running`` (the last of them has taken it at a step: a robot takes a command at its
+    next step, up to a period later). From the robots' ``FORMATION_TRACE``; one
+    monotonic clock on one machine."""
     fleet = f"chg{n}"
     sc = scenario(n, 1e6, site.tmp / f"chg{n}.toml")
-    site.robots(fleet, sc, n, "--clock", "realtime")
-    site.spawn("chg-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
-               "--scenario", str(sc), "--clock", "realtime", "--steps", "100000")
+    robots = site.robots(fleet, sc, n, "--clock", "realtime", trace=True)
+    coord = site.spawn("chg-coord", "-m", "services.cli", "coordinator", *site.zargs(fleet),
+                       "--scenario", str(sc), "--clock", "realtime", "--steps", "100000")
     ask(site.session, fleet, "graph", timeout=60)
 
     def versions() -> dict[str, Any]:
@@ -98,15 +101,28 @@ def change_to_robots(site: Site, n: int, repeats: int) -> float:
         return all(v == version for r, v in versions().items() if r != "r0")
     wait_until(lambda: sum(v is not None for v in versions().values()) == n, 60,
                "every robot running a command")
-    took = []
+    changes: list[tuple[int, int, int]] = []  # (version, asked ns, replied ns)
     for k in range(repeats):
-        t0 = time.monotonic()
+        t0 = time.monotonic_ns()
         g = ask(site.session, fleet, "shape", {"shape": "column",
                                                 "spacing": 1.6 if k % 2 == 0 else 1.0})
+        changes.append((g["version"], t0, time.monotonic_ns()))
+        # (the polls only say when to go on: the times are the robots' own)
         wait_until(partial(followers_at, g["version"]), 30, "every follower running the change",
                    poll=0.005)
-        took.append(time.monotonic() - t0)
-    return statistics.median(took)  # Site.close ends the processes
+    coord.terminate()  # it ticks stop: the robots end and write their traces
+    coord.wait(30)
+    for r in robots:
+        r.wait(30)
+    got = [read_trace(site.trace_of(fleet, f"r{k}"), "cmd") for k in range(n)]
+    took = [read_trace(site.trace_of(fleet, f"r{k}"), "take") for k in range(n)]
+    out: dict[str, list[float]] = {"reply": [], "received": [], "running": []}
+    for version, t0, replied in changes:
+        changed = [k for k in range(n) if version in got[k]]
+        out["reply"].append((replied - t0) / 1e6)
+        out["received"].append(max(got[k][version] - t0 for k in changed) / 1e6)
+        out["running"].append(max(took[k][version] - t0 for k in changed) / 1e6)
+    return {what: statistics.median(v) for what, v in out.items()}
 
 
 def joins(n: int, repeats: int) -> dict[str, float]:
@@ -146,7 +162,7 @@ def run(site: Site, quick: bool, repeats: int) -> dict[int | str, Any]:
     for n in (10, 100):
         res[n] = queries(site, n, 0.5 if quick else 2.0, repeats)
     res["joins"] = {n: joins(n, repeats) for n in ((10, 100) if quick else (100, 300, 1000))}
-    res["change_s"] = change_to_robots(site, 4 if quick else 10, max(3, 2 * repeats + 1))
+    res["change"] = change_to_robots(site, 4 if quick else 10, max(3, 2 * repeats + 1))
     return res
 
 

@@ -65,14 +65,20 @@ class Site:
         self.procs.append(p)
         return p
 
-    def robots(self, fleet: str, sc: Path, n: int, *extra: str, hosts: int = 0) -> list[Any]:
+    def robots(self, fleet: str, sc: Path, n: int, *extra: str, hosts: int = 0,
+               trace: bool = False) -> list[Any]:
         """Robots r0..r{n-1} of scenario ``sc``: a process each, or shared out over
-        ``hosts`` processes (one session each)."""
+        ``hosts`` processes (one session each). ``trace``: each process writes its
+        ``FORMATION_TRACE`` to :meth:`trace_of` its first robot when it ends."""
         groups = ([[f"r{k}"] for k in range(n)] if not hosts else
                   [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
         return [self.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot",
                            *self.zargs(fleet), "--id", ",".join(g), "--scenario", str(sc),
-                           *extra) for g in groups]
+                           *extra, env={"FORMATION_TRACE": str(self.trace_of(fleet, g[0]))}
+                           if trace else None) for g in groups]
+
+    def trace_of(self, fleet: str, robot: str) -> Path:
+        return self.tmp / f"trace-{fleet}-{robot}.txt"
 
     def close(self) -> None:
         self.session.close()
@@ -98,6 +104,17 @@ def _alive(site: Site, fleet: str, n: int, timeout: float) -> None:
 
 
 # ----------------------------------------------------------------------------- latency
+def read_trace(path: Path, kind: str) -> dict[int, int]:
+    """A robot's ``FORMATION_TRACE`` events of one kind: seq (or command version) ->
+    monotonic ns of its first occurrence (e.g. the first step that used pose seq)."""
+    out: dict[int, int] = {}
+    for ln in path.read_text().splitlines():
+        k, q, ns = ln.split()
+        if k == kind:
+            out.setdefault(int(q), int(ns))
+    return out
+
+
 def latency_floor(site: Site, count: int, second: bool = False) -> list[float]:
     """One-way put -> callback between two bare processes, µs. ``second``: a third
     process subscribes to the same key (as the coordinator does to every pose)."""
@@ -123,25 +140,15 @@ def latency_runtime(site: Site, seconds: float) -> dict[str, list[float]]:
     -> the follower's callback has it) and ``robot`` (callback -> the step uses it)."""
     sc = scenario(2, 1e6, site.tmp / "pair.toml")
     fleet = "pair"
-    traces = {r: site.tmp / f"trace-{r}.txt" for r in ("r0", "r1")}
-    robots = [site.spawn(r, "-m", "services.cli", "robot", *site.zargs(fleet), "--id", r,
-                         "--scenario", str(sc), "--clock", "realtime",
-                         env={"FORMATION_TRACE": str(traces[r])}) for r in ("r0", "r1")]
+    robots = site.robots(fleet, sc, 2, "--clock", "realtime", trace=True)
     coord = site.spawn("coord-pair", "-m", "services.cli", "coordinator", *site.zargs(fleet),
                        "--scenario", str(sc), "--clock", "realtime",
                        "--steps", str(int(seconds * 20)))
     coord.wait(seconds + 60)
     for r in robots:
         r.wait(30)
-
-    def events(robot: str, kind: str) -> dict[int, int]:
-        out: dict[int, int] = {}
-        for ln in traces[robot].read_text().splitlines():
-            k, q, ns = ln.split()
-            if k == kind:
-                out.setdefault(int(q), int(ns))  # the first: e.g. the first step that used q
-        return out
-    pub, recv, use = events("r0", "pub"), events("r1", "recv"), events("r1", "use")
+    r0, r1 = site.trace_of(fleet, "r0"), site.trace_of(fleet, "r1")
+    pub, recv, use = read_trace(r0, "pub"), read_trace(r1, "recv"), read_trace(r1, "use")
     seqs = [q for q in use if q in pub and q in recv and q > 20]
     return {"total": [(use[q] - pub[q]) / 1e3 for q in seqs],
             "wire": [(recv[q] - pub[q]) / 1e3 for q in seqs],

@@ -208,8 +208,8 @@ class Host:
         self.mail: deque[tuple[str, Any, Any, float | None]] = deque()
         self.wake_on_mail = False
         self.late = 0  # real time: steps taken more than one period after they were due
-        # (event, seq, monotonic ns) of the first robot's publishes and leader-pose uses,
-        # for the benchmarks.
+        # (event, seq or command version, monotonic ns) of the first robot's publishes,
+        # leader-pose uses, commands received and commands taken, for the benchmarks.
         self.trace: list[tuple[str, int, int]] | None = None
         self.stopped = threading.Event()
         self.started_lockstep = False
@@ -416,6 +416,8 @@ class Host:
             if kind == "cmd":
                 cmd = decode_cmd(data)
                 self.members[ref].cmds[cmd.version] = cmd
+                if self.trace is not None and ref == 0:
+                    self.trace.append(("cmd", cmd.version, time.monotonic_ns()))
             elif kind == "clock":
                 return decode_clock(data)
             elif kind == "other":
@@ -443,15 +445,17 @@ class Host:
             # Sent again (a restarted coordinator) or re-versioned: keep running it, do
             # not restart it (a restarted path would start over at its first waypoint).
             m.cmd = cmd
-            return
-        try:
-            self.ctrl.set_command(m.k, cmd, pose, self.t)
-        except ValueError as exc:
-            self._drop([m], "cmd", f"refused: {exc}")
-            return
-        m.cmd = cmd
-        m.applied += 1
-        self._follow(m, cmd.leader if cmd.law == "follow" else None)
+        else:
+            try:
+                self.ctrl.set_command(m.k, cmd, pose, self.t)
+            except ValueError as exc:
+                self._drop([m], "cmd", f"refused: {exc}")
+                return
+            m.cmd = cmd
+            m.applied += 1
+            self._follow(m, cmd.leader if cmd.law == "follow" else None)
+        if self.trace is not None and m.k == 0:
+            self.trace.append(("take", v, time.monotonic_ns()))
 
     @staticmethod
     def _blank_inputs(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

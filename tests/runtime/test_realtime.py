@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from functools import partial
 from typing import Any
 
 from formation_lib.commands import Command
@@ -60,3 +61,50 @@ def test_realtime_follower_keeps_then_marks_leader_lost() -> None:
         th.join(timeout=5)
         sub.undeclare()
         node.close()
+
+
+def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
+    """FORMATION_TRACE (the benchmarks' change -> command figure): a command's arrival in
+    the loop and its taking are traced, in that order, with no step between them; a
+    command sent again with the same task is taken (and traced) without a restart."""
+    fleet_name = "rtrace"
+    with hub() as h:
+        spec = RobotSpec(id="R", pose=(0.0, 0.0, 0.0))
+        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0)
+        node.trace = []
+        stop = threading.Event()
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        test = h.open()
+        stepped = threading.Condition()
+
+        def on_pose(_: Any) -> None:
+            with stepped:
+                stepped.notify_all()
+        sub = test.declare_subscriber(keys.pose(fleet_name, "R"), on_pose)
+        cmds = [Command(version=1, law="goto", target=(1.0, 0.0, 0.0)),
+                Command(version=2, law="goto", target=(0.0, 1.0, 0.0)),
+                Command(version=3, law="goto", target=(0.0, 1.0, 0.0))]  # same task as 2
+
+        def running(cmd: Command) -> bool:
+            if node.cmd is not None and node.cmd.version == cmd.version:
+                return True
+            # Sent again after every step until taken: the first may race the subscription.
+            test.put(keys.cmd(fleet_name, "R"), encode_cmd(cmd))
+            return False
+        try:
+            for cmd in cmds:
+                with stepped:
+                    assert stepped.wait_for(partial(running, cmd), timeout=5.0), cmd
+            assert node.members[0].applied == 2  # version 3 kept version 2's task running
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            sub.undeclare()
+            node.close()
+    trace = node.trace
+    for cmd in cmds:
+        got = next(i for i, (k, v, _) in enumerate(trace) if (k, v) == ("cmd", cmd.version))
+        took = next(i for i, (k, v, _) in enumerate(trace) if (k, v) == ("take", cmd.version))
+        assert got < took and trace[got][2] <= trace[took][2]
+        assert not any(k == "pub" for k, _, _ in trace[got:took]), trace[got:took + 1]
