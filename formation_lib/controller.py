@@ -40,7 +40,11 @@ from .pursuit import deviated_pursuit, pursuit_law
 from .tracking import TrackerParams, track_arrays, track_law
 from .xp import SCALAR
 
-__all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE"]
+__all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE", "HOLD_FRACTION"]
+
+#: A follower approaching a slot at rest holds it within this fraction of its handover
+#: radius, facing as its leader does (see ``FleetController``).
+HOLD_FRACTION = 0.1
 
 #: Default arrival tolerance of a ``goto``: (range m, heading rad).
 ARRIVE = (0.02, math.radians(2.0))
@@ -161,12 +165,13 @@ class FleetController:
     planned: NDArray[np.bool_]
     ff_ok: NDArray[np.bool_]
     avoided: NDArray[np.bool_]
+    held: NDArray[np.bool_]
 
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
                "turn", "prev_cmd", "pm", "pa", "cos_c0")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
-    _BOOLS = ("planned", "ff_ok", "avoided")
+    _BOOLS = ("planned", "ff_ok", "avoided", "held")
 
     def _alloc(self, n: int) -> None:
         for k in self._FLOATS:
@@ -250,6 +255,7 @@ class FleetController:
         self.version[i] = cmd.version
         self.ff_ok[i] = False
         self.avoided[i] = False
+        self.held[i] = False
         if law == L_GOTO:
             self._legs[i], self._leg_i[i] = legs, 0
             if legs:
@@ -610,7 +616,20 @@ class FleetController:
             d = ini[dj]
             v, th = direct_command(P[d], Ps[dj], Vs[dj], t - self.t0[d], m=self.m[d],
                                    a=self.a[d], c0=self.c0[d], c1=self.c1[d])
-            v_cmd[d], th_cmd[d] = v, th
+            # At a slot at rest (its leader holding still), within HOLD_FRACTION of the
+            # handover radius: hold it, facing as the leader does. The direction of a vanishing
+            # error is noise, and a robot that turned with it swung every slot defined
+            # in its frame (the local architecture) by range x turn: its followers
+            # chased them for good. "At rest": the slot moves slower than the approach
+            # would close that radius.
+            r_hold = HOLD_FRACTION * self.hand[d]
+            held = ((err[dj] <= r_hold)
+                    & (np.hypot(Vs[dj, 0], Vs[dj, 1]) <= self.m[d] * r_hold))
+            v_cmd[d] = np.where(held, 0.0, v)
+            th_cmd[d] = np.where(held, LP[d, 2], th)
+            # Into or out of a hold the commanded heading jumps: not a rate to feed forward.
+            self.ff_ok[d[held != self.held[d]]] = False
+            self.held[d] = held
         pr = ini[(self.init[ini] == 1) & ~direct]
         if len(pr):
             v, th = relative_command_printed(P[pr], LP[pr], t - self.t0[pr], s_des=self.rng[pr],

@@ -8,6 +8,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from formation_lib.graph import FormationGraph
 
 from .cluster import cluster
@@ -15,12 +17,15 @@ from .cluster import cluster
 MAX_ROBOTS, STORM_S = 20, 30.0
 
 
-def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
+@pytest.mark.parametrize("architecture", ["local", "global"])
+def test_join_and_leave_storm(tmp_path: Path, report: dict, architecture: str) -> None:
+    """``local`` (the open formation's default): each robot follows a neighbour, chains
+    up to 6 deep, every slot in its leader's frame; ``global``: all follow the first."""
     rng = random.Random(7)
     pause = threading.Event()  # never set
     with cluster(tmp_path) as c:
         c.spawn("coordinator", "coordinator", "--clock", "realtime", "--shape", "grid",
-                "--spacing", "1.5", "--architecture", "global", "--steps", "100000",
+                "--spacing", "1.5", "--architecture", architecture, "--steps", "100000",
                 "--deadline", "3.0")
         c.ask("graph", timeout=20)  # up and answering
         running: dict[str, float] = {}
@@ -72,6 +77,7 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
                 return False
             return all(abs(e["range_error"]) < 0.05 and abs(e["angle_error"]) < 0.05
                        for e in tel["edges"])
+        t_end = time.monotonic()
         try:
             c.wait_for(settled, 120, "every running robot in its slot")
         except AssertionError:
@@ -80,6 +86,7 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
                     for e in c.telemetry["edges"]}
             modes = {k: (v["mode"], v["leader"]) for k, v in rob.items()}
             raise AssertionError(f"edge errors: {errs}; robots: {modes}") from None
+        settle_s = time.monotonic() - t_end
         worst = max(abs(e["range_error"]) for e in c.telemetry["edges"])
         for rid, p in list(c.procs.items()) + [(f"dead{i}", p) for i, p in enumerate(c.dead)]:
             code = p.poll()
@@ -90,6 +97,7 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict) -> None:
                 code = c.wait_exit(rid, 20)
                 assert code in (0, -signal.SIGKILL), f"{rid}: {code}: {c.log(rid)[-2000:]}"
     assert versions == sorted(versions) and checks >= 10
-    report["join_leave_storm"] = {"started": n, "sigterm": stops, "sigkill": kills,
-                                  "graph_checks": checks, "final_robots": len(alive),
-                                  "final_version": versions[-1], "worst_range_error_m": worst}
+    report[f"join_leave_storm_{architecture}"] = {
+        "started": n, "sigterm": stops, "sigkill": kills, "graph_checks": checks,
+        "final_robots": len(alive), "final_version": versions[-1],
+        "settled_s": round(settle_s, 1), "worst_range_error_m": worst}
