@@ -79,7 +79,10 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict, architecture: str) -
                        for e in tel["edges"])
         t_end = time.monotonic()
         try:
-            c.wait_for(settled, 120, "every running robot in its slot")
+            # Local chains settle layer by layer (each waits for its leader to hold): 63 s
+            # in the run recorded in docs/reliability.md, against 13 s for the global one.
+            c.wait_for(settled, 180 if architecture == "local" else 120,
+                       "every running robot in its slot")
         except AssertionError:
             rob = c.ask("robots")
             errs = {e["follower"]: (round(e["range_error"], 3), round(e["angle_error"], 3))
