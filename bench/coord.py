@@ -118,7 +118,9 @@ def change_to_robots(site: Site, n: int, repeats: int) -> dict[str, float]:
     took = [read_trace(site.trace_of(fleet, f"r{k}"), "take") for k in range(n)]
     out: dict[str, list[float]] = {"reply": [], "received": [], "running": []}
     for version, t0, replied in changes:
-        changed = [k for k in range(n) if version in got[k]]
+        # (a root whose command was only re-versioned may not have stepped on it before
+        # the run ended: it is not waited for, and not counted)
+        changed = [k for k in range(n) if version in got[k] and version in took[k]]
         out["reply"].append((replied - t0) / 1e6)
         out["received"].append(max(got[k][version] - t0 for k in changed) / 1e6)
         out["running"].append(max(took[k][version] - t0 for k in changed) / 1e6)
