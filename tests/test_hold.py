@@ -4,7 +4,8 @@ Before, a follower that reached a slot whose leader held still kept steering by 
 direction of a vanishing error (noise) and turned on the spot for good. In the local
 architecture every slot is defined in its leader's frame, so each such turn swung its
 followers' slots by range x turn: a static local grid of 12 robots had not formed
-after 120 s (range errors of 8.5 m).
+after 120 s (range errors of 8.5 m in the pymunk engine, 0.74 m in the vector engine
+this test runs).
 """
 
 from __future__ import annotations
