@@ -57,6 +57,12 @@ def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
     cfg = zenoh.Config.from_file(config) if config else zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    if mode == "router" and not multicast and cfg.get_json("scouting/delay") == "null":
+        # A router's open sleeps scouting/delay (0.5 s by default) whatever it has to
+        # scout, to let multicast find its peers first; with multicast off there is none
+        # to find. (A peer's open waits on its start conditions, bounded by that delay -
+        # the declarations of the nodes it connects to among them - so peers keep it.)
+        cfg.insert_json5("scouting/delay", "0")
     if connect:
         cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
         if mode == "client":

@@ -17,7 +17,11 @@ from services.zconf import zenoh_config
 
 
 class Hub:
-    """A router session every other session connects to (the star the runtime uses)."""
+    """A router session every other session connects to as a client: the star the
+    runtime uses (the demo, compose and the bench run every service as a client of a
+    router). A peer's open may wait out scouting/delay (0.5 s) for peers it heard of
+    through the router and cannot reach; a client's does not. The tests that run a
+    service in peer mode say so."""
 
     def __init__(self) -> None:
         self.port = free_port()
@@ -26,7 +30,7 @@ class Hub:
         self.sessions: list[zenoh.Session] = [self.session]
 
     def open(self) -> zenoh.Session:
-        s = zenoh.open(zenoh_config("peer", connect=[self.endpoint]))
+        s = zenoh.open(zenoh_config("client", connect=[self.endpoint]))
         self.sessions.append(s)
         return s
 

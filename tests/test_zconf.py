@@ -1,0 +1,47 @@
+"""``zenoh_config``: what the shared flags make of a ``zenoh.Config``."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import zenoh
+
+from services.procs import free_port
+from services.zconf import zenoh_config
+
+
+def _delay(cfg: zenoh.Config) -> object:
+    return json.loads(cfg.get_json("scouting/delay"))
+
+
+def test_a_router_without_multicast_does_not_sleep_out_the_scouting_delay() -> None:
+    assert _delay(zenoh_config("router", listen=["tcp/127.0.0.1:0"])) == 0
+
+
+def test_peers_clients_multicast_and_a_config_file_keep_their_delay(tmp_path: Path) -> None:
+    # A peer's open waits (bounded by the delay) for its start conditions; with
+    # multicast on, a router's sleep is what lets scouting find its peers.
+    assert _delay(zenoh_config("peer")) is None
+    assert _delay(zenoh_config("client")) is None
+    assert _delay(zenoh_config("router", multicast=True)) is None
+    f = tmp_path / "router.json5"
+    f.write_text('{ scouting: { delay: 250 } }')
+    assert _delay(zenoh_config("router", config=str(f))) == 250
+
+
+def test_such_a_router_routes_between_clients_as_soon_as_it_is_open() -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    got = threading.Event()
+    with zenoh.open(zenoh_config("router", listen=[ep])), \
+            zenoh.open(zenoh_config("client", connect=[ep])) as a, \
+            zenoh.open(zenoh_config("client", connect=[ep])) as b:
+        with a.declare_subscriber("zconf/test", lambda s: got.set()):
+            # (a subscription takes a moment to reach the router: put until one lands)
+            with b.declare_publisher("zconf/test") as pub:
+                for _ in range(100):
+                    pub.put(b"x")
+                    if got.wait(0.05):
+                        break
+        assert got.is_set()
