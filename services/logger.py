@@ -68,7 +68,19 @@ def schema_for(key: str) -> str:
     return last if last in SCHEMAS else "raw"
 
 
+_SCALARS = frozenset({str, int, float, bool, type(None)})
+
+
 def _jsonable(obj: Any) -> Any:
+    """``obj`` with its bytes as ``{"bytes": n}`` and its keys as strings, for JSON."""
+    if type(obj) is dict:
+        # Most messages (every pose) are flat maps of scalars under string keys: taken
+        # as they are, without a copy (the walk below was a third of a pose's write).
+        for k, v in obj.items():
+            if type(k) is not str or type(v) not in _SCALARS:
+                break
+        else:
+            return obj
     if isinstance(obj, bytes):
         return {"bytes": len(obj)}
     if isinstance(obj, dict):
