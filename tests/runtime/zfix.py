@@ -1,4 +1,5 @@
-"""Real Zenoh peers for service tests: multicast off, loopback, a free port per test."""
+"""Real Zenoh sessions for service tests (a router and its clients): multicast off, loopback, a
+free port per test."""
 
 from __future__ import annotations
 
