@@ -173,6 +173,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 1 if failures else 0
 
 
+def _say_outliers(cmd: str, n: int) -> None:
+    if n:
+        print(f"formation {cmd}: left out {n} poses of steps far from the run's others "
+              f"(stray seqs)", file=sys.stderr)
+
+
+MAX_COMPARE_FROM = 1_000_000  # steps the engine runs to reach a late recording's first
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from formation_lib.metrics import pose_differences
     from formation_lib.scenario import load_scenario
@@ -187,12 +196,22 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     if not rec.ids:
         print(f"formation compare: no robot poses in {args.mcap}", file=sys.stderr)
         return 2
-    # The engine runs as many steps as the recording holds (row k: the poses of step k).
+    first = rec.first_step
+    if first > MAX_COMPARE_FROM:
+        print(f"formation compare: {args.mcap} starts at step {first} (its logger started "
+              f"late); the engine would have to run {first} steps to reach it, more than "
+              f"{MAX_COMPARE_FROM}", file=sys.stderr)
+        return 2
+    # The engine runs through the last step the recording holds (row k: step first + k).
     engine = args.engine or sc.engine
-    ref = sc.run(engine, duration=max(len(rec.t) - 1, 1) * sc.setup.dt)
-    out = pose_differences(rec.ids, rec.poses, ref.ids, ref.poses, tol=args.tol)
+    ref = sc.run(engine, duration=max(first + len(rec.t) - 1, 1) * sc.setup.dt)
+    out = pose_differences(rec.ids, rec.poses, ref.ids, ref.poses[first:], tol=args.tol)
+    for d in out["robots"].values():
+        if d["first_over_tol"] is not None:
+            d["first_over_tol"] += first
     out = {"run": str(args.mcap), "scenario": sc.name, "engine": engine, "tol": args.tol,
-           **out}
+           "first_step": first, **out}
+    _say_outliers("compare", rec.outliers)
     print(json.dumps(out, indent=2))
     why = [f"{r} from step {d['first_over_tol']}" for r, d in sorted(out["robots"].items())
            if d["first_over_tol"] is not None]
@@ -359,6 +378,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if rec.skipped:
         print(f"formation plot: left out {rec.skipped} messages that are not the logger's",
               file=sys.stderr)
+    _say_outliers("plot", rec.outliers)
     edges = list(rec.graph.edges) if rec.graph is not None else None
     p = plot_trajectories(rec.t, rec.ids, rec.poses, args.output, title=str(args.mcap),
                           edges=edges)

@@ -188,7 +188,7 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
             last[j] = rec.poses[ok[-1], j]
     errs = edge_errors(g, rec.ids, last)
     poses = sum(v for k, v in rec.counts.items() if k.endswith("/pose"))
-    steps = int(np.nanmax([np.flatnonzero(np.isfinite(rec.poses[:, j, 0])).max()
+    steps = rec.first_step + int(np.nanmax([np.flatnonzero(np.isfinite(rec.poses[:, j, 0])).max()
                            for j in range(len(rec.ids))]))
     rows = [{"leader": u, "follower": v, "range_error": e[0],
              "angle_error_deg": math.degrees(e[1])} for (u, v), e in errs.items()]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import json
 from dataclasses import dataclass
@@ -41,6 +42,17 @@ class Recording:
     # messages left out because they are not what the logger writes (not JSON, a pose
     # without finite x, y, theta, t or a whole seq >= 0, an event whose graph is invalid)
     skipped: int = 0
+    # the step of row 0 (0 unless the first pose logged is of a step past STEP_SLACK:
+    # a logger started late in a long run)
+    first_step: int = 0
+    # well-formed poses left out because their seq lies far from the run's other steps
+    # (see :func:`read_recording`)
+    outliers: int = 0
+
+    @property
+    def steps(self) -> np.ndarray:
+        """The step (pose ``seq``) of each row of :attr:`poses`."""
+        return self.first_step + np.arange(len(self.t))
 
     def frame_at(self, t: float | None = None,
                  among: list[str] | None = None) -> np.ndarray:
@@ -139,11 +151,52 @@ def recover_mcap(src: str | Path, dst: str | Path) -> int:
     return n
 
 
+STEP_SLACK = 10_000  # steps: a gap in the steps logged that is always laid out
+STEP_DENSITY = 4  # rows laid out per step logged, at most (beyond STEP_SLACK)
+
+
+def _step_layout(seqs: set[int]) -> tuple[int, int, int]:
+    """``(first, lo, stop)``: the steps ``seqs`` logged are laid out in rows
+    ``first .. stop - 1``, and those in ``lo .. stop - 1`` are kept.
+
+    A pose's ``seq`` is any integer >= 0 on the wire and the rows are dense, so one
+    stray pose (a seq of 2**40, published by anyone on a robot's key) would ask for
+    terabytes. The steps kept are therefore the longest run of consecutive logged
+    steps (the earliest of equals) whose span is at most ``STEP_DENSITY`` rows per
+    step plus ``STEP_SLACK``: whatever was published, the rows are at most 4 × the
+    steps logged plus 20 000, while a run with no strays (even one that lost most
+    of its poses for a while, or a late logger's) keeps every step. Rows start at
+    step 0 unless the first step kept is past ``STEP_SLACK`` (a logger that started
+    late in a long run).
+    """
+    order = sorted(seqs)
+    if not order:
+        return 0, 0, 0
+    n = len(order)
+    lo, hi = 0, n - 1
+    if order[hi] - order[lo] - STEP_DENSITY * (n - 1) > STEP_SLACK:  # not all of it fits
+        # Window [i, e] fits iff g[e] - g[i] <= STEP_SLACK (its span less 4 a step). The
+        # smallest such i is the first where the running maximum of g reaches
+        # g[e] - STEP_SLACK.
+        g = [s - STEP_DENSITY * k for k, s in enumerate(order)]
+        top = list(itertools.accumulate(g, max))
+        lo, hi = 0, 0
+        for e, ge in enumerate(g):
+            i = bisect.bisect_left(top, ge - STEP_SLACK, 0, e + 1)
+            if e - i > hi - lo:
+                lo, hi = i, e
+    first = 0 if order[lo] <= STEP_SLACK else order[lo]
+    return first, order[lo], order[hi] + 1
+
+
 def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
-    """Read a logger MCAP (CRCs checked); poses are indexed by their ``seq``.
+    """Read a logger MCAP (CRCs checked); row ``k`` of the poses is step (``seq``)
+    ``first_step + k``, and ``first_step`` is 0 but for a logger that started late in a
+    long run.
 
     A file whose logger was killed is read up to its last complete chunk
-    (``complete`` is then False).
+    (``complete`` is then False). Poses of steps far from the run's others (by the rule
+    of :func:`_step_layout`) are left out and counted in ``outliers``.
     """
     by_robot: dict[str, dict[int, tuple[float, float, float, float, float]]] = {}
     events: list[dict[str, Any]] = []
@@ -184,15 +237,20 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
                     graph = FormationGraph.from_dict(g)
                 except ValueError:
                     skipped += 1
-    ids = sorted(by_robot)
-    steps = max((max(d) for d in by_robot.values()), default=-1) + 1
+    first, lo, stop = _step_layout({s for d in by_robot.values() for s in d})
+    outliers = sum(1 for d in by_robot.values() for s in d if not lo <= s < stop)
+    ids = sorted(rid for rid, d in by_robot.items() if any(lo <= s < stop for s in d))
+    steps = stop - first
     poses = np.full((steps, len(ids), 3), np.nan)
     t = np.full(steps, np.nan)
     received = np.full((steps, len(ids)), np.nan)
     for j, rid in enumerate(ids):
         for seq, (tt, x, y, th, heard) in by_robot[rid].items():
-            poses[seq, j] = (x, y, th)
-            t[seq] = tt
-            received[seq, j] = heard
+            if lo <= seq < stop:
+                k = seq - first
+                poses[k, j] = (x, y, th)
+                t[k] = tt
+                received[k, j] = heard
     return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts,
-                     complete=complete, received=received, skipped=skipped)
+                     complete=complete, received=received, skipped=skipped,
+                     first_step=first, outliers=outliers)

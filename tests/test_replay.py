@@ -7,11 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from services import keys
 from services.logger import McapLog
-from services.replay import read_recording
+from services.replay import STEP_DENSITY, STEP_SLACK, _step_layout, read_recording
 
 PERIOD = 0.05  # s
 T0 = 1_000.0  # s, the logger's wall clock at the first pose
@@ -174,3 +176,120 @@ def test_formation_plot_says_why_it_cannot_plot(tmp_path: Path) -> None:
         assert res.returncode == 2 and said in res.stderr, res.stderr
         assert "Traceback" not in res.stderr
     assert not (tmp_path / "p.png").exists()
+
+
+def _log_poses(path: Path, rows: list[tuple[str, int, list[float]]]) -> None:
+    """Poses ``(robot, seq, (x, y, theta))`` logged in the given order, 1 ms apart."""
+    log = McapLog(path)
+    for i, (rid, seq, (x, y, th)) in enumerate(rows):
+        log.write(keys.pose("f", rid), {"id": rid, "seq": seq, "t": seq * PERIOD, "x": x,
+                                        "y": y, "theta": th}, "pose", t_ns=i * 1_000_000)
+    log.close()
+
+
+def test_a_stray_pose_of_a_far_step_is_left_out_not_laid_out(tmp_path: Path) -> None:
+    """Any integer seq >= 0 is a valid pose on the wire; the rows are dense, so one pose of
+    step 2**40 (24 TiB of rows) published on a robot's key must not cost the recording."""
+    run = [(rid, k, [float(k), float(j), 0.0]) for k in range(5)
+           for j, rid in enumerate(("a", "b"))]
+    stray = [("a", 2**40, [9.0, 9.0, 0.0]), ("z", 2**62, [1.0, 1.0, 0.0]),
+             ("b", 3 + 4 * 10 + STEP_SLACK, [7.0, 7.0, 0.0])]
+    _log_poses(tmp_path / "r.mcap", run[:6] + stray + run[6:])
+    rec = read_recording(tmp_path / "r.mcap")
+    assert rec.ids == ["a", "b"] and rec.outliers == 3 and rec.skipped == 0
+    assert rec.poses.shape == (5, 2, 3) and rec.first_step == 0
+    assert_allclose(rec.poses[:, :, 0], np.repeat(np.arange(5.0)[:, None], 2, axis=1))
+    assert_allclose(rec.steps, np.arange(5))
+
+
+def test_a_late_logger_lays_out_the_steps_it_heard_from_the_first(tmp_path: Path) -> None:
+    first = 5 * STEP_SLACK
+    _log_poses(tmp_path / "r.mcap", [("a", first + k, [float(k), 0.0, 0.0]) for k in range(4)])
+    rec = read_recording(tmp_path / "r.mcap")
+    assert rec.first_step == first and rec.outliers == 0 and rec.poses.shape == (4, 1, 3)
+    assert_allclose(rec.steps, first + np.arange(4))
+    assert_allclose(rec.t, (first + np.arange(4)) * PERIOD)
+    assert_allclose(rec.poses[:, 0, 0], np.arange(4.0))
+
+
+def test_a_run_that_lost_most_of_its_poses_for_a_while_keeps_every_step(
+        tmp_path: Path) -> None:
+    # 40 steps, then 8 000 lost (the logger cut off), then 40 more: every step is kept.
+    seqs = [*range(40), *range(8_040, 8_080)]
+    _log_poses(tmp_path / "r.mcap", [("a", s, [float(s), 0.0, 0.0]) for s in seqs])
+    rec = read_recording(tmp_path / "r.mcap")
+    assert rec.outliers == 0 and len(rec.t) == 8_080
+    assert_allclose(np.flatnonzero(np.isfinite(rec.poses[:, 0, 0])), seqs)
+
+
+def test_a_late_joiner_in_a_late_logged_run_loses_only_its_pose_before_the_first_tick(
+        tmp_path: Path) -> None:
+    # A lockstep robot says where it is (seq 0) until its first tick, then is at step k-1.
+    k = 3 * STEP_SLACK
+    rows = [("a", k + i, [float(i), 0.0, 0.0]) for i in range(3)]
+    _log_poses(tmp_path / "r.mcap", [rows[0], ("j", 0, [5.0, 5.0, 0.0]), *rows[1:],
+                                     ("j", k + 2, [5.0, 5.0, 0.0])])
+    rec = read_recording(tmp_path / "r.mcap")
+    assert rec.first_step == k and rec.outliers == 1 and rec.ids == ["a", "j"]
+    assert_allclose(rec.poses[:, 1, 0], [np.nan, np.nan, 5.0])
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.one_of(st.integers(0, 3 * STEP_SLACK), st.integers(0, 2**64 - 1)),
+                min_size=0, max_size=60),
+       st.integers(0, 2 * STEP_SLACK), st.integers(0, 300))
+def test_the_step_layout_is_bounded_and_keeps_a_window_as_long_as_any_whole_run(
+        extra: list[int], start: int, n: int) -> None:
+    run = set(range(start, start + n))
+    seqs = run | set(extra)
+    first, lo, stop = _step_layout(seqs)
+    order = sorted(seqs)
+    kept = [s for s in order if lo <= s < stop]
+    assert stop - first <= STEP_DENSITY * len(seqs) + 2 * STEP_SLACK  # bounded rows
+    if seqs:
+        at = order.index(kept[0])
+        assert kept == order[at:at + len(kept)] and kept[-1] == stop - 1  # a window
+        assert first == (0 if lo <= STEP_SLACK else lo)
+    assert len(kept) >= n  # the run alone would fit
+    if not extra:
+        assert kept == order  # a whole run keeps every step
+    if all(s <= STEP_SLACK for s in seqs):
+        assert kept == order and first == 0
+
+
+def test_formation_plot_says_how_many_stray_poses_it_left_out(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from services.cli import main
+
+    _log_poses(tmp_path / "r.mcap", [("a", k, [float(k), 0.0, 0.0]) for k in range(5)]
+               + [("a", 2**40, [0.0, 0.0, 0.0])])
+    assert main(["plot", str(tmp_path / "r.mcap"), "-o", str(tmp_path / "p.png")]) == 0
+    assert "left out 1 poses of steps far from the run's others" in capsys.readouterr().err
+    assert (tmp_path / "p.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_formation_compare_of_a_late_logger_compares_its_steps_by_number(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from formation_lib.scenario import load_scenario
+    from services.cli import main
+
+    toml = Path(__file__).parent.parent / "examples" / "ex3_mobile_line_dp.toml"
+    sc = load_scenario(toml)
+    first, n = STEP_SLACK + 7, 12
+    ref = sc.run("vector", duration=(first + n - 1) * sc.setup.dt)
+    rows = [(rid, k, list(ref.poses[k, j])) for k in range(first, first + n)
+            for j, rid in enumerate(ref.ids)]
+    _log_poses(tmp_path / "r.mcap", rows)
+    assert main(["compare", str(tmp_path / "r.mcap"), str(toml), "--engine", "vector"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["first_step"] == first and got["steps"] == n
+    assert all(d["steps_compared"] == n and d["max_position_m"] == 0.0
+               for d in got["robots"].values())
+    # One pose off by 1 mm at step first + 5: named by its step, not its row.
+    bad = [(rid, k, [p[0] + 1e-3, *p[1:]] if (rid, k) == (ref.ids[1], first + 5) else p)
+           for rid, k, p in rows]
+    _log_poses(tmp_path / "bad.mcap", bad)
+    assert main(["compare", str(tmp_path / "bad.mcap"), str(toml), "--engine", "vector"]) == 1
+    got = json.loads(capsys.readouterr().out)
+    assert got["robots"][ref.ids[1]]["first_over_tol"] == first + 5
