@@ -112,6 +112,11 @@ class Coordinator:
         self.expected = [r.id for r in self.setup.robots]
         self.alive: set[str] = set()
         self.poses: dict[str, dict[str, Any]] = {}
+        # Robots whose token went: a process started again under the id counts its
+        # steps from 0 (real time), so its first pose must not be judged against the
+        # last one's seq (every pose until it passed that would have been dropped as out
+        # of order, and the robot called hung).
+        self.ended: set[str] = set()
         # seq -> robot -> its pose of that step, as it came (the barrier's roll call, and
         # what a relaying tick carries)
         self.by_seq: dict[int, dict[str, bytes]] = {}
@@ -299,7 +304,7 @@ class Coordinator:
                                 self.dropped["pose"], exc)
                 return
             old = self.poses.get(msg["id"])
-            if old is not None and msg["seq"] < old["seq"]:
+            if old is not None and msg["seq"] < old["seq"] and msg["id"] not in self.ended:
                 # History we asked for fills the barrier; anything else going back is stale.
                 if self.clock_mode != "lockstep" or msg["seq"] < self.step - 1:
                     self._drop("out_of_order")
@@ -307,6 +312,7 @@ class Coordinator:
                 self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
                 return
             self.poses[msg["id"]] = msg
+            self.ended.discard(msg["id"])
             self.seen[msg["id"]] = heard
             self.heard = max(self.heard, heard)
             self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
@@ -331,6 +337,7 @@ class Coordinator:
             elif rid in self.alive:
                 self.routes.robot(self.fleet, rid, alive=False)
                 self.alive.discard(rid)
+                self.ended.add(rid)
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)
                 self.event("lost", robot=rid)
