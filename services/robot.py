@@ -208,6 +208,7 @@ class Host:
         self.mail: deque[tuple[str, Any, Any, float | None]] = deque()
         self.wake_on_mail = False
         self.late = 0  # real time: steps taken more than one period after they were due
+        self.failed = False  # the last control step raised: the robots held still
         # (event, seq or command version, monotonic ns) of the first robot's publishes,
         # leader-pose uses, commands received and commands taken, for the benchmarks.
         self.trace: list[tuple[str, int, int]] | None = None
@@ -297,7 +298,7 @@ class Host:
     def publish(self) -> None:
         P = self.world.poses().tolist()  # floats once, not numpy scalars field by field
         V = self.vel.tolist()
-        modes = self.ctrl.modes
+        modes = ["hold"] * len(self.members) if self.failed else self.ctrl.modes
         if self.trace is not None:
             self.trace.append(("pub", self.seq, time.monotonic_ns()))
         for m in self.members:
@@ -332,7 +333,7 @@ class Host:
         via = (None if m.leader is None else "host" if tr is None
                else "key" if tr.sub is not None else "tick")
         return {"id": m.id, "clock": self.clock, "seq": self.seq, "t": self.t,
-                "mode": self.ctrl.modes[m.k],
+                "mode": "hold" if self.failed else self.ctrl.modes[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
                 "leader_via": via, "dropped": self.counters_of(m).dropped}
@@ -543,7 +544,19 @@ class Host:
     def _advance(self, t: float, P: np.ndarray, LP: np.ndarray, LV: np.ndarray,
                  ok: np.ndarray) -> None:
         nb = self._neighbours(P) if self.avoidance is not None else None
-        v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
+        try:
+            v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
+            self.failed = False
+        except Exception as exc:  # noqa: BLE001 - a law that fails must not end the process
+            # Commands are checked before they are taken, so this is a bug, not bad input:
+            # hold still (the pose says "hold"), say so loudly and count it in the stats,
+            # and try again next step - the coordinator and the followers still hear us.
+            self.failed = True
+            if self.shared.drop("step_failed"):
+                log.error("host %s: its control step failed (%d so far); holding still",
+                          self.members[0].id, self.shared.dropped["step_failed"],
+                          exc_info=exc)
+            v = w = np.zeros(len(self.members))
         self.world.step(v, w, self.dt)
         vel = np.empty((len(v), 2))
         vel[:, 0], vel[:, 1] = v, w  # (np.column_stack: a dispatcher and copies, per step)

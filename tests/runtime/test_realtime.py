@@ -7,10 +7,13 @@ import time
 from functools import partial
 from typing import Any
 
+import pytest
+
 from formation_lib.commands import Command
 from formation_lib.engine import RobotSpec
 from formation_lib.tracking import TrackerParams
 from services import keys
+from services.client import robot_stats
 from services.messages import encode_cmd, encode_pose, unpack
 from services.robot import RobotNode
 
@@ -108,3 +111,63 @@ def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
         took = next(i for i, (k, v, _) in enumerate(trace) if (k, v) == ("take", cmd.version))
         assert got < took and trace[got][2] <= trace[took][2]
         assert not any(k == "pub" for k, _, _ in trace[got:took]), trace[got:took + 1]
+
+
+def test_a_control_step_that_raises_holds_still_and_the_process_goes_on(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """Commands are checked before a robot takes them, so a law that raises is a bug; it
+    must still not end the process (the robot would vanish from the fleet): the robot
+    holds still and says so, counts it, and steps again."""
+    fleet_name = "fail"
+    with hub() as h:
+        spec = RobotSpec(id="G", pose=(0.0, 0.0, 0.0), tracker=TrackerParams(v_max=1.0))
+        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=50.0)
+        real, armed, failures = node.ctrl.step, threading.Event(), [0]
+
+        def flaky(*a: Any, **kw: Any) -> Any:
+            if armed.is_set() and failures[0] < 3:
+                failures[0] += 1
+                raise ZeroDivisionError("injected")
+            return real(*a, **kw)
+        node.ctrl.step = flaky  # type: ignore[method-assign]
+        stop = threading.Event()
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        test = h.open()
+        seen: list[dict[str, Any]] = []
+        cv = threading.Condition()
+
+        def on_pose(s: Any) -> None:
+            with cv:
+                seen.append(unpack(s.payload.to_bytes()))
+                cv.notify_all()
+        sub = test.declare_subscriber(keys.pose(fleet_name, "G"), on_pose)
+        cmd = Command(version=1, law="goto", target=(20.0, 0.0, 0.0))
+        try:
+            with cv:
+                for _ in range(100):  # the command may race the subscription: resend it
+                    test.put(keys.cmd(fleet_name, "G"), encode_cmd(cmd))
+                    if cv.wait_for(lambda: seen and seen[-1]["v"] > 0.1, 0.1):
+                        break
+                assert seen and seen[-1]["v"] > 0.1, seen[-3:]
+                armed.set()
+                at = len(seen)
+                assert cv.wait_for(lambda: failures[0] == 3 and len(seen) > at + 10
+                                   and seen[-1]["v"] > 0.1, 10), seen[-5:]
+                after = list(seen[at:])
+            assert th.is_alive()
+            held = [m for m in after if m["mode"] == "hold"]
+            assert len(held) == 3 and all(m["v"] == 0.0 and m["omega"] == 0.0 for m in held)
+            seqs = [m["seq"] for m in after]
+            assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no step skipped
+            st = robot_stats(test, fleet_name, "G")
+            assert st is not None and st["dropped"] == {"step_failed": 3}, st
+            assert st["mode"] != "hold"  # stepping again
+            errs = [r for r in caplog.records if "control step failed" in r.getMessage()]
+            assert errs and errs[0].exc_info is not None
+            assert errs[0].exc_info[0] is ZeroDivisionError
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            sub.undeclare()
+            node.close()
