@@ -117,8 +117,8 @@ class Coordinator:
         # last one's seq (every pose until it passed that would have been dropped as out
         # of order, and the robot called hung).
         self.ended: set[str] = set()
-        # seq -> robot -> its pose of that step, as it came (the barrier's roll call, and
-        # what a relaying tick carries)
+        # Lockstep: seq -> robot -> its pose of that step, as it came (the barrier's roll
+        # call, and what a relaying tick carries), from step - 1 on
         self.by_seq: dict[int, dict[str, bytes]] = {}
         # Lockstep: each tick carries the leaders' poses of the step before, so a robot
         # takes one message a step (the tick) instead of two (the tick and its leader's
@@ -315,7 +315,11 @@ class Coordinator:
             self.ended.discard(msg["id"])
             self.seen[msg["id"]] = heard
             self.heard = max(self.heard, heard)
-            self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
+            if self.clock_mode == "lockstep" and msg["seq"] >= self.step - 1:
+                # The barrier's roll call, emptied step by step. Only lockstep has one: in
+                # real time every pose kept here was kept for good (≈ 370 bytes a pose,
+                # 2.6 GB an hour at 100 robots and 20 Hz); nor is a step already past kept.
+                self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
             if msg["id"] in self.hung and msg["id"] in self.alive:
                 # It hung and was removed; it speaks again: a new member.
                 self.hung.discard(msg["id"])
