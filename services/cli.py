@@ -9,7 +9,8 @@ import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -231,12 +232,51 @@ def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
     return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
 
 
-def _stop_event() -> threading.Event:
-    """An event set by SIGINT/SIGTERM: services close their sessions and exit cleanly."""
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
+@contextmanager
+def _stop_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM while the block runs: services close their sessions
+    and exit cleanly.
+
+    The signals are taken by a thread of their own (``sigwait``) and blocked in the main
+    thread, instead of by a handler that runs wherever the main thread is: a
+    ``queue.SimpleQueue.get(timeout)`` such a handler interrupts can block for good
+    (CPython 3.11 recomputes the time left after the handler and, when that has gone
+    negative, waits with no timeout: a robot whose inbox stayed empty never exited,
+    about one SIGTERM in 500), and ``Event.set()`` in a handler deadlocks if the main
+    thread holds that event's lock. Threads started in the block inherit the mask;
+    one started before it (numpy's) that takes a signal has the handler forward it to
+    the signal thread. Enter it before the session opens. On the way out the mask and
+    the handlers are put back.
+    """
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    return stop
+    done = threading.Event()
+
+    def take() -> None:
+        while not done.is_set():
+            signal.sigwait(STOP_SIGNALS)
+            if not done.is_set():
+                stop.set()
+    th = threading.Thread(target=take, name="stop-signals", daemon=True)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    th.start()
+    ident = th.ident
+    assert ident is not None
+
+    def forward(sig: int, _frame: Any) -> None:
+        signal.pthread_kill(ident, sig)  # (no lock taken here, unlike stop.set())
+    handlers = {sig: signal.signal(sig, forward) for sig in STOP_SIGNALS}
+    try:
+        yield stop
+    finally:
+        done.set()
+        signal.pthread_kill(ident, signal.SIGTERM)  # its sigwait takes it and it ends
+        th.join(timeout=5)
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
@@ -245,7 +285,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
 
     listen = args.listen or ["tcp/127.0.0.1:7447"]
     cfg = zenoh_config("router", args.connect, listen, args.config, args.multicast)
-    return router.main(cfg, stop=_stop_event())
+    with _stop_signals() as stop:
+        return router.main(cfg, stop=stop)
 
 
 def _robot_spec(args: argparse.Namespace, rid: str, part: Any) -> Any:
@@ -297,11 +338,11 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     world: dict[str, Any] = {} if part is None else {
         "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
     dt = args.dt if args.dt is not None else 0.05 if part is None else part.dt
-    return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt, clock=args.clock,
-                      **_given(args, "rate", "timeout"),
-                      mode="kinematic" if part is None else part.mode,
-                      substeps=4 if part is None else part.substeps, stop=_stop_event(),
-                      **world)
+    with _stop_signals() as stop:
+        return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt,
+                          clock=args.clock, **_given(args, "rate", "timeout"),
+                          mode="kinematic" if part is None else part.mode,
+                          substeps=4 if part is None else part.substeps, stop=stop, **world)
 
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
@@ -331,18 +372,20 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
-    return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, clock=args.clock,
-                            **_given(args, "rate"), steps=args.steps,
-                            join_timeout=args.join_timeout,
-                            rtf=rtf, deadline=args.deadline, state=args.state,
-                            relay=args.relay, stop=_stop_event())
+    with _stop_signals() as stop:
+        return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc,
+                                clock=args.clock, **_given(args, "rate"), steps=args.steps,
+                                join_timeout=args.join_timeout, rtf=rtf,
+                                deadline=args.deadline, state=args.state, relay=args.relay,
+                                stop=stop)
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
     from services import logger
     from services.zconf import from_args
 
-    return logger.main(from_args(args), fleet=args.fleet, out=args.out, stop=_stop_event())
+    with _stop_signals() as stop:
+        return logger.main(from_args(args), fleet=args.fleet, out=args.out, stop=stop)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -436,8 +479,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     def show(m: dict[str, Any]) -> None:
         print(json.dumps(m, default=str), flush=True)  # one JSON object a line (for jq)
 
-    stop = _stop_event()
-    with zenoh.open(from_args(args)) as session:
+    with _stop_signals() as stop, zenoh.open(from_args(args)) as session:
         try:
             watch(session, args.fleet, topics, show, stop=stop, count=args.count,
                   duration=args.duration)

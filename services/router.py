@@ -15,5 +15,9 @@ def main(config: zenoh.Config, *, stop: threading.Event | None = None) -> int:
     """Route until ``stop`` is set (SIGINT/SIGTERM in the CLI)."""
     stop = stop or threading.Event()
     with zenoh.open(config):
-        stop.wait()
+        # In slices: a stop signal that reached another thread (numpy's, started before
+        # the CLI blocked the signals) is forwarded by a handler that runs only when this
+        # thread runs Python (services.cli._stop_signals).
+        while not stop.wait(0.1):
+            pass
     return 0
