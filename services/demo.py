@@ -188,8 +188,9 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
             last[j] = rec.poses[ok[-1], j]
     errs = edge_errors(g, rec.ids, last)
     poses = sum(v for k, v in rec.counts.items() if k.endswith("/pose"))
-    steps = rec.first_step + int(np.nanmax([np.flatnonzero(np.isfinite(rec.poses[:, j, 0])).max()
-                           for j in range(len(rec.ids))]))
+    last_row = int(np.nanmax([np.flatnonzero(np.isfinite(rec.poses[:, j, 0])).max()
+                              for j in range(len(rec.ids))]))
+    steps = rec.first_step + last_row
     rows = [{"leader": u, "follower": v, "range_error": e[0],
              "angle_error_deg": math.degrees(e[1])} for (u, v), e in errs.items()]
     max_r = max((abs(e[0]) for e in errs.values()), default=0.0)
