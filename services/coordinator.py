@@ -303,10 +303,14 @@ class Coordinator:
                     log.warning("coordinator dropped a pose on %s (%d so far): %s", key,
                                 self.dropped["pose"], exc)
                 return
+            # The barrier's roll call, emptied step by step. Only lockstep has one: in real
+            # time every pose kept there was kept for good (≈ 370 bytes a pose, 2.6 GB an
+            # hour at 100 robots and 20 Hz); nor is a step already past kept.
+            roll_call = self.clock_mode == "lockstep" and msg["seq"] >= self.step - 1
             old = self.poses.get(msg["id"])
             if old is not None and msg["seq"] < old["seq"] and msg["id"] not in self.ended:
                 # History we asked for fills the barrier; anything else going back is stale.
-                if self.clock_mode != "lockstep" or msg["seq"] < self.step - 1:
+                if not roll_call:
                     self._drop("out_of_order")
                     return
                 self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
@@ -315,10 +319,7 @@ class Coordinator:
             self.ended.discard(msg["id"])
             self.seen[msg["id"]] = heard
             self.heard = max(self.heard, heard)
-            if self.clock_mode == "lockstep" and msg["seq"] >= self.step - 1:
-                # The barrier's roll call, emptied step by step. Only lockstep has one: in
-                # real time every pose kept here was kept for good (≈ 370 bytes a pose,
-                # 2.6 GB an hour at 100 robots and 20 Hz); nor is a step already past kept.
+            if roll_call:
                 self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
             if msg["id"] in self.hung and msg["id"] in self.alive:
                 # It hung and was removed; it speaks again: a new member.

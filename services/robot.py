@@ -295,10 +295,14 @@ class Host:
     def poses(self) -> np.ndarray:
         return self.world.poses()
 
+    def modes(self) -> list[str]:
+        """Each hosted robot's mode as it tells it: ``hold`` after a failed step."""
+        return ["hold"] * len(self.members) if self.failed else self.ctrl.modes
+
     def publish(self) -> None:
         P = self.world.poses().tolist()  # floats once, not numpy scalars field by field
         V = self.vel.tolist()
-        modes = ["hold"] * len(self.members) if self.failed else self.ctrl.modes
+        modes = self.modes()
         if self.trace is not None:
             self.trace.append(("pub", self.seq, time.monotonic_ns()))
         for m in self.members:
@@ -333,7 +337,7 @@ class Host:
         via = (None if m.leader is None else "host" if tr is None
                else "key" if tr.sub is not None else "tick")
         return {"id": m.id, "clock": self.clock, "seq": self.seq, "t": self.t,
-                "mode": "hold" if self.failed else self.ctrl.modes[m.k],
+                "mode": self.modes()[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
                 "leader_via": via, "dropped": self.counters_of(m).dropped}
