@@ -5,7 +5,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +48,9 @@ class Recording:
     # well-formed poses left out because their seq lies far from the run's other steps
     # (see :func:`read_recording`)
     outliers: int = 0
+    # each robot's columns of :attr:`ids`, in the order of its lives: ``[rid]``, or
+    # ``[rid, rid#2, ...]`` for a robot started again that counted its steps anew
+    lives: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def steps(self) -> np.ndarray:
@@ -60,23 +63,32 @@ class Recording:
         as an ``(N, 3)`` array in the order of :attr:`ids`, NaN for a robot with none.
 
         ``t`` defaults to the last instant at which every robot of ``among`` (default:
-        all) had been heard from. In real time this, not a row of :attr:`poses`, is
-        the formation at one instant: each robot counts its own steps, so the robots'
-        step k are not one instant (a few steps apart is a few times 2.5 cm at 0.5 m/s).
+        all, each in its newest life) had been heard from. In real time this, not a row
+        of :attr:`poses`, is the formation at one instant: each robot counts its own
+        steps, so the robots' step k are not one instant (a few steps apart is a few
+        times 2.5 cm at 0.5 m/s). A robot's earlier life is NaN from the instant its
+        next was first heard from.
         """
         if self.received is None:
             raise ValueError("this recording has no receive times")
         unknown = sorted(set(among or ()) - set(self.ids))
         if unknown:
             raise ValueError(f"no poses of {unknown} in this recording (it has {self.ids})")
+        # When each column stops being the robot: its next life's first pose (inf: never).
+        until = np.full(len(self.ids), np.inf)
+        for names in self.lives.values():
+            for was, then in itertools.pairwise(names):
+                until[self.ids.index(was)] = np.nanmin(self.received[:, self.ids.index(then)])
         if t is None:
-            cols = [self.ids.index(r) for r in (self.ids if among is None else among)]
-            t = min((float(np.nanmax(c)) for c in self.received[:, cols].T
+            if among is None:
+                among = [c for c in self.ids if until[self.ids.index(c)] == np.inf]
+            at = [self.ids.index(r) for r in among]
+            t = min((float(np.nanmax(c)) for c in self.received[:, at].T
                      if np.isfinite(c).any()), default=-np.inf)
         heard = np.where(self.received <= t, self.received, -np.inf)  # NaN <= t is False
         newest, each = np.argmax(heard, axis=0), np.arange(len(self.ids))
         out = self.poses[newest, each]  # (fancy indexing: a copy)
-        out[~np.isfinite(heard[newest, each])] = np.nan
+        out[~np.isfinite(heard[newest, each]) | (until <= t)] = np.nan
         return out
 
 
@@ -197,8 +209,18 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
     A file whose logger was killed is read up to its last complete chunk
     (``complete`` is then False). Poses of steps far from the run's others (by the rule
     of :func:`_step_layout`) are left out and counted in ``outliers``.
+
+    A robot whose liveliness token went and came back (a process started again under
+    its id) begins a new life there. A life that goes on from the steps of the one
+    before (lockstep: the fleet's step) stays in the robot's column; one that counts
+    its steps anew (real time, from 0) would overwrite the rows before, and gets a
+    column of its own, ``<id>#2`` (then ``#3``, ...; ``#`` is never in an id): see
+    :attr:`Recording.lives`.
     """
-    by_robot: dict[str, dict[int, tuple[float, float, float, float, float]]] = {}
+    # (robot, life) -> seq -> (t, x, y, theta, received)
+    by_life: dict[tuple[str, int], dict[int, tuple[float, float, float, float, float]]] = {}
+    life: dict[str, int] = {}
+    gone: set[str] = set()  # robots whose token went (their next token is a new life)
     events: list[dict[str, Any]] = []
     counts: dict[str, int] = {}
     graph = None
@@ -225,9 +247,19 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             vals = [msg.get(k) for k in ("t", "x", "y", "theta")]
             if (isinstance(rid, str) and isinstance(seq, int) and not isinstance(seq, bool)
                     and seq >= 0 and all(finite_number(v) for v in vals)):
-                by_robot.setdefault(rid, {})[seq] = (*vals, message.log_time * 1e-9)
+                by_life.setdefault((rid, life.get(rid, 0)), {})[seq] = (
+                    *vals, message.log_time * 1e-9)
             else:
                 skipped += 1
+        elif topic.endswith("/alive"):
+            rid, up = msg.get("id"), msg.get("alive")
+            if not (isinstance(rid, str) and isinstance(up, bool)):
+                skipped += 1
+            elif not up:
+                gone.add(rid)
+            elif rid in gone:
+                gone.discard(rid)
+                life[rid] = life.get(rid, 0) + 1
         elif topic.endswith("/events"):
             events.append(msg)
             detail = msg.get("detail")
@@ -237,20 +269,31 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
                     graph = FormationGraph.from_dict(g)
                 except ValueError:
                     skipped += 1
-    first, lo, stop = _step_layout({s for d in by_robot.values() for s in d})
-    outliers = sum(1 for d in by_robot.values() for s in d if not lo <= s < stop)
-    ids = sorted(rid for rid, d in by_robot.items() if any(lo <= s < stop for s in d))
+    first, lo, stop = _step_layout({s for d in by_life.values() for s in d})
+    outliers = sum(1 for d in by_life.values() for s in d if not lo <= s < stop)
+    columns: dict[str, dict[int, tuple[float, float, float, float, float]]] = {}
+    lives: dict[str, list[str]] = {}
+    for (rid, _), d in sorted(by_life.items()):
+        kept = {s: row for s, row in d.items() if lo <= s < stop}
+        if not kept:
+            continue
+        names = lives.setdefault(rid, [])
+        if names and min(kept) > max(columns[names[-1]]):
+            columns[names[-1]].update(kept)  # goes on from the life before
+        else:
+            names.append(rid if not names else f"{rid}#{len(names) + 1}")
+            columns[names[-1]] = kept
+    ids = sorted(columns)
     steps = stop - first
     poses = np.full((steps, len(ids), 3), np.nan)
     t = np.full(steps, np.nan)
     received = np.full((steps, len(ids)), np.nan)
-    for j, rid in enumerate(ids):
-        for seq, (tt, x, y, th, heard) in by_robot[rid].items():
-            if lo <= seq < stop:
-                k = seq - first
-                poses[k, j] = (x, y, th)
-                t[k] = tt
-                received[k, j] = heard
+    for j, col in enumerate(ids):
+        for seq, (tt, x, y, th, heard) in columns[col].items():
+            k = seq - first
+            poses[k, j] = (x, y, th)
+            t[k] = tt
+            received[k, j] = heard
     return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts,
                      complete=complete, received=received, skipped=skipped,
-                     first_step=first, outliers=outliers)
+                     first_step=first, outliers=outliers, lives=lives)

@@ -178,13 +178,62 @@ def test_formation_plot_says_why_it_cannot_plot(tmp_path: Path) -> None:
     assert not (tmp_path / "p.png").exists()
 
 
-def _log_poses(path: Path, rows: list[tuple[str, int, list[float]]]) -> None:
-    """Poses ``(robot, seq, (x, y, theta))`` logged in the given order, 1 ms apart."""
+def _log_poses(path: Path, rows: list[tuple[str, int, list[float]]]
+               | list[tuple[str, int, list[float]] | tuple[str, bool]]) -> None:
+    """Poses ``(robot, seq, (x, y, theta))`` and liveliness ``(robot, alive)`` logged in
+    the given order, 1 ms apart, as the logger writes them."""
     log = McapLog(path)
-    for i, (rid, seq, (x, y, th)) in enumerate(rows):
+    for i, row in enumerate(rows):
+        if len(row) == 2:
+            rid, up = row
+            log.write(keys.alive("f", rid), {"id": rid, "alive": up}, "alive",
+                      t_ns=i * 1_000_000)
+            continue
+        rid, seq, (x, y, th) = row
         log.write(keys.pose("f", rid), {"id": rid, "seq": seq, "t": seq * PERIOD, "x": x,
                                         "y": y, "theta": th}, "pose", t_ns=i * 1_000_000)
     log.close()
+
+
+def test_a_robot_started_again_counting_from_0_gets_a_column_of_its_own(
+        tmp_path: Path) -> None:
+    """Real time: a process started again under its id counts its steps from 0, so its
+    second life must not overwrite the first's rows."""
+    first = [("a", k, [float(k), 0.0, 0.0]) for k in range(6)]
+    second = [("a", k, [10.0 + k, 1.0, 0.0]) for k in range(3)]
+    b = [("b", k, [float(k), 5.0, 0.0]) for k in range(10)]
+    rows = [("a", True), ("b", True), *first, b[0], b[1],
+            ("a", 4, [4.0, 0.0, 0.0]),  # a stale copy in the same life: not a new one
+            ("a", False), ("a", 5, [5.0, 0.0, 0.0]),  # in flight when its token went
+            *b[2:6], ("a", True), *second, *b[6:]]
+    _log_poses(tmp_path / "r.mcap", rows)
+    rec = read_recording(tmp_path / "r.mcap")
+    assert rec.ids == ["a", "a#2", "b"] and rec.skipped == 0
+    assert rec.lives == {"a": ["a", "a#2"], "b": ["b"]}
+    assert_allclose(rec.poses[:6, 0, 0], np.arange(6.0))
+    assert_allclose(rec.poses[:3, 1], [[10.0, 1.0, 0.0], [11.0, 1.0, 0.0], [12.0, 1.0, 0.0]])
+    assert np.isnan(rec.poses[3:, 1]).all()
+    # The fleet when the second life was last heard from: a in it, b at its newest by
+    # then, the first life gone from the frame.
+    end = rec.frame_at()
+    assert_allclose(end[1:, 0], [12.0, 5.0]) and np.isnan(end[0]).all()
+    # Before the second life was heard from: the first life's last pose, no second.
+    t_before = rows.index(second[0]) * 1e-3
+    before = rec.frame_at(t_before - 1e-6)
+    assert_allclose(before[0], [5.0, 0.0, 0.0]) and np.isnan(before[1]).all()
+
+
+def test_a_life_that_goes_on_from_the_steps_before_stays_in_its_column(
+        tmp_path: Path) -> None:
+    # Lockstep: a robot started again takes the fleet's step; and a token cut off by
+    # its lease and back, the process running on, goes on counting.
+    rows = [("a", True), *[("a", k, [float(k), 0.0, 0.0]) for k in range(4)],
+            ("a", False), ("a", True), *[("a", k, [float(k), 0.0, 0.0]) for k in range(7, 9)],
+            ("a", False), ("a", True), ("a", 9, [9.0, 0.0, 0.0])]
+    _log_poses(tmp_path / "r.mcap", rows)
+    rec = read_recording(tmp_path / "r.mcap")
+    assert rec.ids == ["a"] and rec.lives == {"a": ["a"]}
+    assert_allclose(np.flatnonzero(np.isfinite(rec.poses[:, 0, 0])), [0, 1, 2, 3, 7, 8, 9])
 
 
 def test_a_stray_pose_of_a_far_step_is_left_out_not_laid_out(tmp_path: Path) -> None:

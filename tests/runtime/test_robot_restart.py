@@ -5,10 +5,15 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from services import keys
 from services.client import ask
+from services.logger import LoggerNode
+from services.replay import read_recording
 from services.robot import RobotNode
 
 from .test_deadline import _coordinator, _pose
@@ -24,6 +29,10 @@ def test_a_new_life_of_a_robot_is_ordered_from_its_own_first_pose() -> None:
         coord.handle("pose", _pose("r1", 499, now))  # going back in one life: stale
         assert coord.poses["r1"]["seq"] == 500 and coord.dropped["out_of_order"] == 1
         coord.handle("alive", (keys.alive("dl", "r1"), False))
+        # The last life's final pose, sent before its token went, can come after: Zenoh
+        # sends the token's undeclaration ahead of queued data. It is the old life's.
+        coord.handle("pose", _pose("r1", 501, time.monotonic()))
+        assert coord.poses["r1"]["seq"] == 501
         coord.handle("alive", (keys.alive("dl", "r1"), True))
         coord.handle("pose", _pose("r1", 0, time.monotonic()))
         coord.handle("pose", _pose("r1", 1, time.monotonic()))
@@ -32,7 +41,8 @@ def test_a_new_life_of_a_robot_is_ordered_from_its_own_first_pose() -> None:
         assert coord.poses["r1"]["seq"] == 1 and coord.dropped["out_of_order"] == 2
 
 
-def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung() -> None:
+def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung(
+        tmp_path: Path) -> None:
     fleet, rate, deadline = "again", 50.0, 1.0
     sc = _column(3)  # r0 <- r1 <- r2
     specs = {r.id: r for r in sc.setup.robots}
@@ -53,6 +63,9 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung() -> 
                             deadline=deadline)
         stop = threading.Event()
         ct = threading.Thread(target=coord.run, args=(stop, 10**6), daemon=True)
+        logger = LoggerNode(h.open(), fleet, tmp_path / "run.mcap")
+        lt = threading.Thread(target=logger.run, args=(stop,), daemon=True)
+        lt.start()
         running = {rid: start(rid) for rid in specs}
         ct.start()
         obs = h.open()
@@ -63,6 +76,7 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung() -> 
             last = node.seq
             ev.set()
             th.join(5)
+            ended = node.seq
             node.close()  # its token goes: lost, removed, r2 led by r0
             _until(lambda: not robots()["r1"]["in_graph"], 10, "r1 removed")
             running["r1"] = start("r1")  # the same id again, its seq from 0
@@ -80,11 +94,22 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung() -> 
             assert r1["seq"] > first, (first, r1)
             assert "r1" not in coord.hung
             assert coord.dropped.get("out_of_order", 0) == 0, dict(coord.dropped)
+            again_seq = running["r1"][0].seq
         finally:
             stop.set()
             ct.join(10)
+            lt.join(10)
+            logger.close()
             for node, ev, th in running.values():
                 ev.set()
                 th.join(5)
                 node.close()
             coord.close()
+    # The recording keeps both lives of r1, the first's rows not overwritten by the
+    # second's (it counted from 0 again).
+    rec = read_recording(tmp_path / "run.mcap")
+    assert rec.lives["r1"] == ["r1", "r1#2"] and rec.lives["r0"] == ["r0"]
+    lives = [np.flatnonzero(np.isfinite(rec.poses[:, rec.ids.index(c), 0]))
+             for c in ("r1", "r1#2")]
+    assert ended - 1 <= lives[0].max() <= ended and len(lives[0]) >= last - 1
+    assert lives[1].min() == 0 and first < lives[1].max() <= again_seq
