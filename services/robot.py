@@ -65,6 +65,13 @@ log = logging.getLogger("formation.robot")
 
 #: Poses a robot keeps for a follower that starts following it late.
 HISTORY = 16
+#: Real time: a pose whose seq goes back starts a new life of its robot (a process
+#: started again under the id counts its steps from 0) when the robot's newest pose
+#: came more than this long before it, s. Within one life a publisher's poses come in
+#: order; a process takes longer than this to start (0.3 s spawn -> first pose, bare).
+#: A robot does not watch the fleet's tokens, which would tell it (that costs every
+#: sample its wildcard subscription takes: docs/performance.md).
+NEW_LIFE_GAP = 0.25
 
 
 @dataclass
@@ -194,6 +201,7 @@ class Host:
                                     np.zeros((0, 5)) if segments is None else segments)
         self.index = {rid: k for k, rid in enumerate(ids)}
         self.others: dict[str, dict[str, Any]] = {}  # robots outside the host: latest poses
+        self.others_seen: dict[str, float] = {}  # when each came (monotonic s)
         self.leaders: dict[str, Leader] = {}
         self.vel = np.zeros((len(specs), 2))
         self.seq = 0
@@ -247,7 +255,7 @@ class Host:
             self._decls.append(session.declare_subscriber(
                 keys.all_poses(fleet),
                 lambda s: self.mail.append(("other", str(s.key_expr), s.payload.to_bytes(),
-                                            None))))
+                                            time.monotonic()))))
         # Last: declarations travel in order, so once the coordinator sees a token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
         self.tokens = [session.liveliness().declare_token(keys.alive(fleet, m.id))
@@ -401,13 +409,17 @@ class Host:
             if msg["seq"] in tr.poses:
                 return None  # a duplicate (history we also got live): nothing new
             if tr.latest is not None and msg["seq"] < tr.latest[0]["seq"]:
-                # Older than the newest: history that fills a gap is kept, a pose that
-                # is too old to be needed (seq going back) is dropped and counted.
-                if msg["seq"] >= self.seq - 1:
-                    tr.poses[msg["seq"]] = msg
+                if self._new_life(tr.latest[1], seen):
+                    tr.poses.clear()  # the steps of the life before are not this one's
                 else:
-                    self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
-                return None
+                    # Older than the newest: history that fills a gap is kept, a pose
+                    # that is too old to be needed (seq going back) is dropped and counted.
+                    if msg["seq"] >= self.seq - 1:
+                        tr.poses[msg["seq"]] = msg
+                    else:
+                        self._drop(self._followers(tr), "out_of_order",
+                                   f"seq {msg['seq']}")
+                    return None
             seq = msg["seq"]
             tr.poses[seq] = msg
             tr.latest = (msg, time.monotonic() if seen is None else seen)
@@ -431,11 +443,21 @@ class Host:
                     return None
                 msg = decode_pose(data, expect_id=rid)
                 old = self.others.get(rid)
-                if old is None or msg["seq"] >= old["seq"]:
+                if (old is None or msg["seq"] >= old["seq"]
+                        or self._new_life(self.others_seen[rid], seen)):
                     self.others[rid] = msg
+                    self.others_seen[rid] = time.monotonic() if seen is None else seen
         except MessageError as exc:
             self._drop([self.members[ref]] if kind == "cmd" else None, kind, exc)
         return None
+
+    def _new_life(self, newest: float, seen: float | None) -> bool:
+        """A pose going back, arrived at ``seen``, is of a new life of its robot (see
+        :data:`NEW_LIFE_GAP`; ``newest``: when the robot's newest pose came). Only in real
+        time: in lockstep a robot started again takes the fleet's step, and history we
+        asked for (``seen`` None) is never one."""
+        return (self.clock == "realtime" and seen is not None
+                and seen - newest > NEW_LIFE_GAP)
 
     def _take_cmd(self, m: Member, version: int | None, pose: np.ndarray) -> None:
         """Apply robot ``m``'s newest received command (at least ``version`` if given)."""

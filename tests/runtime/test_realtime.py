@@ -171,3 +171,110 @@ def test_a_control_step_that_raises_holds_still_and_the_process_goes_on(
             th.join(timeout=5)
             sub.undeclare()
             node.close()
+
+
+def _until(pred: Any, timeout: float, pace: threading.Event, what: str,
+           each: Any = None) -> None:
+    """Wait (paced by ``pace``, 0.05 s, doing ``each`` every round) until ``pred``."""
+    end = time.monotonic() + timeout
+    while not pred():
+        assert time.monotonic() < end, f"timed out waiting for {what}"
+        if each is not None:
+            each()
+        pace.wait(0.05)
+
+
+def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
+    """Real time, no coordinator to re-link it: the leader's process is started again
+    under its id and counts its steps from 0. Its poses are of a new life, not stale
+    ones to drop until their seq passes the last life's (the follower lost meanwhile)."""
+    fleet_name = "reborn"
+    with hub() as h:
+        spec = RobotSpec(id="F", pose=(-2.0, 0.0, 0.0), tracker=TrackerParams(v_max=1.5))
+        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0, timeout=0.3)
+        stop = threading.Event()
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        test = h.open()
+        modes: list[str] = []
+        sub = test.declare_subscriber(keys.pose(fleet_name, "F"),
+                                      lambda s: modes.append(unpack(s.payload.to_bytes())["mode"]))
+        cmd = Command(version=1, law="follow", leader="L", range=2.0, angle=0.0,
+                      params={"init": "none", "keep": "pursuit", "k_s": 0.5})
+        lead = test.declare_publisher(keys.pose(fleet_name, "L"))
+        pace = threading.Event()
+        life = {"k": 0, "t0": time.monotonic(), "y": 0.0}
+
+        def publish() -> None:
+            t = time.monotonic() - life["t0"]
+            if life["k"] % 10 == 0:  # the command may race the subscription: resend it
+                test.put(keys.cmd(fleet_name, "F"), encode_cmd(cmd))
+            lead.put(encode_pose("L", life["k"], t, (0.5 * t, life["y"], 0.0), 0.5, 0.0,
+                                 "keep"))
+            life["k"] += 1
+
+        try:
+            _until(lambda: life["k"] >= 80 and modes[-1:] == ["keep"], 10, pace,
+                   "F keeping behind L's first life", publish)
+            pace.wait(0.5)  # the leader's process is down and started again
+            _until(lambda: modes[-1:] == ["lost"], 3, pace, "F to call L lost")
+            life.update(k=0, t0=time.monotonic(), y=1.0)
+            # Within 40 steps of the new life (half the first's), F keeps behind it again.
+            _until(lambda: modes[-1:] == ["keep"], 2, pace, "F keeping behind L's new life",
+                   publish)
+            latest = node.leaders["L"].latest
+            assert latest is not None and latest[0]["seq"] < 40 and latest[0]["y"] == 1.0
+            assert node.counters.dropped.get("out_of_order", 0) == 0, node.counters.dropped
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            sub.undeclare()
+            node.close()
+
+
+def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
+    """Collision avoidance listens to every robot's pose: a neighbour started again under
+    its id (real time, seq from 0) must be seen where it is now, not kept as a ghost where
+    its last life ended until its seq passes that life's."""
+    from formation_lib.avoidance import AvoidanceParams
+
+    fleet_name = "ghost"
+    with hub() as h:
+        spec = RobotSpec(id="A", pose=(0.0, 0.0, 0.0))
+        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
+                         avoidance=AvoidanceParams())
+        stop = threading.Event()
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        th.start()
+        test = h.open()
+        pub = test.declare_publisher(keys.pose(fleet_name, "B"))
+        pace = threading.Event()
+        life = {"k": 0, "x": 5.0}
+
+        def publish() -> None:
+            pub.put(encode_pose("B", life["k"], 0.05 * life["k"], (life["x"], 0.0, 0.0), 0.0,
+                                0.0, "idle"))
+            life["k"] += 1
+
+        def seen() -> dict[str, Any]:
+            return node.others.get("B") or {}
+
+        try:
+            _until(lambda: seen().get("seq", -1) >= 30, 10, pace, "B's first life", publish)
+            pace.wait(0.5)  # B's process is down and started again
+            life.update(k=0, x=-5.0)
+            _until(lambda: seen().get("x") == -5.0 and seen()["seq"] >= 3, 2, pace,
+                   "B where its new life is", publish)
+            assert seen()["seq"] < 30
+            # And within that life, a pose that goes back is still not taken: a pose of
+            # C's, sent after it, says when it has been read.
+            k = life["k"] - 1
+            pub.put(encode_pose("B", 0, 0.0, (9.0, 9.0, 0.0), 0.0, 0.0, "idle"))
+            test.put(keys.pose(fleet_name, "C"),
+                     encode_pose("C", 0, 0.0, (0.0, 9.0, 0.0), 0.0, 0.0, "idle"))
+            _until(lambda: "C" in node.others, 2, pace, "C's pose")
+            assert seen()["seq"] == k and seen()["x"] == -5.0
+        finally:
+            stop.set()
+            th.join(timeout=5)
+            node.close()
