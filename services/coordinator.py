@@ -112,14 +112,16 @@ class Coordinator:
         self.expected = [r.id for r in self.setup.robots]
         self.alive: set[str] = set()
         self.poses: dict[str, dict[str, Any]] = {}
-        # Robots whose token went and came back: a process started again under the id
-        # counts its steps from 0 (real time), so its first pose must not be judged
-        # against the last one's seq (every pose until it passed that would have been
-        # dropped as out of order, and the robot called hung). The new life begins at
-        # the token's return, not at the first pose after it went: Zenoh sends a
-        # token's undeclaration ahead of data still queued, so the last life's final
-        # poses can come after it (seen: then every pose of the new life was dropped).
-        self.reborn: set[str] = set()
+        # Robots whose token went, until a pose of theirs goes back: a process started
+        # again under the id counts its steps from 0 (real time), so its first pose
+        # must not be judged against the last life's seq (every pose until it passed
+        # that would have been dropped as out of order, and the robot called hung).
+        # Neither the token nor the first pose marks the new life: Zenoh can deliver
+        # the old life's last poses after the token's delete, and the new life's first
+        # pose ahead of its token (both seen). A pose going on from the last is taken
+        # as always; the first going back is the new life's. (A robot cut off by its
+        # lease and back goes on counting: at worst one stale pose is taken later.)
+        self.ended: set[str] = set()
         # Lockstep: seq -> robot -> its pose of that step, as it came (the barrier's roll
         # call, and what a relaying tick carries), from step - 1 on
         self.by_seq: dict[int, dict[str, bytes]] = {}
@@ -311,7 +313,8 @@ class Coordinator:
             # hour at 100 robots and 20 Hz); nor is a step already past kept.
             roll_call = self.clock_mode == "lockstep" and msg["seq"] >= self.step - 1
             old = self.poses.get(msg["id"])
-            if old is not None and msg["seq"] < old["seq"] and msg["id"] not in self.reborn:
+            back = old is not None and msg["seq"] < old["seq"]
+            if back and msg["id"] not in self.ended:
                 # History we asked for fills the barrier; anything else going back is stale.
                 if not roll_call:
                     self._drop("out_of_order")
@@ -319,7 +322,8 @@ class Coordinator:
                 self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
                 return
             self.poses[msg["id"]] = msg
-            self.reborn.discard(msg["id"])
+            if back:
+                self.ended.discard(msg["id"])  # the new life's first pose
             self.seen[msg["id"]] = heard
             self.heard = max(self.heard, heard)
             if roll_call:
@@ -336,8 +340,6 @@ class Coordinator:
             if rid is None:
                 return
             if up:
-                if rid not in self.alive and rid in self.poses:
-                    self.reborn.add(rid)  # it was here before: a new life
                 self.routes.robot(self.fleet, rid, alive=True)
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
@@ -347,6 +349,7 @@ class Coordinator:
             elif rid in self.alive:
                 self.routes.robot(self.fleet, rid, alive=False)
                 self.alive.discard(rid)
+                self.ended.add(rid)
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)
                 self.event("lost", robot=rid)

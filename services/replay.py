@@ -210,17 +210,21 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
     (``complete`` is then False). Poses of steps far from the run's others (by the rule
     of :func:`_step_layout`) are left out and counted in ``outliers``.
 
-    A robot whose liveliness token went and came back (a process started again under
-    its id) begins a new life there. A life that goes on from the steps of the one
-    before (lockstep: the fleet's step) stays in the robot's column; one that counts
-    its steps anew (real time, from 0) would overwrite the rows before, and gets a
-    column of its own, ``<id>#2`` (then ``#3``, ...; ``#`` is never in an id): see
+    A robot process started again under its id begins a new life with its first pose
+    going back after its liveliness token went (as the coordinator takes it: the old
+    life's last poses can be logged after the token's delete, the new life's first
+    ahead of its new token). A life that goes on from the steps of the one before
+    (lockstep: the fleet's step) stays in the robot's column, but for the pose it gives
+    before its first tick (seq 0: left out, counted in ``outliers``); one that counts its
+    steps anew (real time, from 0) would overwrite the rows before, and gets a column
+    of its own, ``<id>#2`` (then ``#3``, ...; ``#`` is never in an id): see
     :attr:`Recording.lives`.
     """
     # (robot, life) -> seq -> (t, x, y, theta, received)
     by_life: dict[tuple[str, int], dict[int, tuple[float, float, float, float, float]]] = {}
     life: dict[str, int] = {}
-    gone: set[str] = set()  # robots whose token went (their next token is a new life)
+    top: dict[str, int] = {}  # each robot's largest seq in its current life
+    gone: set[str] = set()  # robots whose token went (their next pose going back: a life)
     events: list[dict[str, Any]] = []
     counts: dict[str, int] = {}
     graph = None
@@ -247,7 +251,13 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             vals = [msg.get(k) for k in ("t", "x", "y", "theta")]
             if (isinstance(rid, str) and isinstance(seq, int) and not isinstance(seq, bool)
                     and seq >= 0 and all(finite_number(v) for v in vals)):
-                by_life.setdefault((rid, life.get(rid, 0)), {})[seq] = (
+                if rid in gone and seq < top[rid]:
+                    gone.discard(rid)
+                    life[rid] += 1
+                    top[rid] = seq
+                life.setdefault(rid, 0)
+                top[rid] = max(top.get(rid, seq), seq)
+                by_life.setdefault((rid, life[rid]), {})[seq] = (
                     *vals, message.log_time * 1e-9)
             else:
                 skipped += 1
@@ -255,11 +265,8 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             rid, up = msg.get("id"), msg.get("alive")
             if not (isinstance(rid, str) and isinstance(up, bool)):
                 skipped += 1
-            elif not up:
+            elif not up and rid in top:
                 gone.add(rid)
-            elif rid in gone:
-                gone.discard(rid)
-                life[rid] = life.get(rid, 0) + 1
         elif topic.endswith("/events"):
             events.append(msg)
             detail = msg.get("detail")
@@ -278,11 +285,17 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
         if not kept:
             continue
         names = lives.setdefault(rid, [])
-        if names and min(kept) > max(columns[names[-1]]):
-            columns[names[-1]].update(kept)  # goes on from the life before
-        else:
-            names.append(rid if not names else f"{rid}#{len(names) + 1}")
-            columns[names[-1]] = kept
+        if names:
+            prev = columns[names[-1]]
+            lowest, *rest = sorted(kept)
+            if all(s > max(prev) for s in rest):  # goes on from the life before
+                if lowest <= max(prev):  # its pose before its first tick
+                    del kept[lowest]
+                    outliers += 1
+                prev.update(kept)
+                continue
+        names.append(rid if not names else f"{rid}#{len(names) + 1}")
+        columns[names[-1]] = kept
     ids = sorted(columns)
     steps = stop - first
     poses = np.full((steps, len(ids), 3), np.nan)

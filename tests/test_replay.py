@@ -205,7 +205,7 @@ def test_a_robot_started_again_counting_from_0_gets_a_column_of_its_own(
     rows = [("a", True), ("b", True), *first, b[0], b[1],
             ("a", 4, [4.0, 0.0, 0.0]),  # a stale copy in the same life: not a new one
             ("a", False), ("a", 5, [5.0, 0.0, 0.0]),  # in flight when its token went
-            *b[2:6], ("a", True), *second, *b[6:]]
+            *b[2:6], second[0], ("a", True), *second[1:], *b[6:]]  # (ahead of its token)
     _log_poses(tmp_path / "r.mcap", rows)
     rec = read_recording(tmp_path / "r.mcap")
     assert rec.ids == ["a", "a#2", "b"] and rec.skipped == 0
@@ -223,17 +223,22 @@ def test_a_robot_started_again_counting_from_0_gets_a_column_of_its_own(
     assert_allclose(before[0], [5.0, 0.0, 0.0]) and np.isnan(before[1]).all()
 
 
+@pytest.mark.parametrize("late", [0, 5 * STEP_SLACK])
 def test_a_life_that_goes_on_from_the_steps_before_stays_in_its_column(
-        tmp_path: Path) -> None:
-    # Lockstep: a robot started again takes the fleet's step; and a token cut off by
-    # its lease and back, the process running on, goes on counting.
-    rows = [("a", True), *[("a", k, [float(k), 0.0, 0.0]) for k in range(4)],
-            ("a", False), ("a", True), *[("a", k, [float(k), 0.0, 0.0]) for k in range(7, 9)],
-            ("a", False), ("a", True), ("a", 9, [9.0, 0.0, 0.0])]
+        tmp_path: Path, late: int) -> None:
+    # Lockstep: a robot started again says where it is (seq 0) until its first tick,
+    # then takes the fleet's step; and a token cut off by its lease and back, the
+    # process running on, goes on counting. (late: a logger started late in a long run.)
+    rows = [("a", True), *[("a", late + k, [float(k), 0.0, 0.0]) for k in range(4)],
+            ("a", False), ("a", True), ("a", 0, [6.5, 0.0, 0.0]), ("a", 0, [6.5, 0.0, 0.0]),
+            *[("a", late + k, [float(k), 0.0, 0.0]) for k in range(7, 9)],
+            ("a", False), ("a", True), ("a", late + 9, [9.0, 0.0, 0.0])]
     _log_poses(tmp_path / "r.mcap", rows)
     rec = read_recording(tmp_path / "r.mcap")
-    assert rec.ids == ["a"] and rec.lives == {"a": ["a"]}
+    assert rec.ids == ["a"] and rec.lives == {"a": ["a"]} and rec.outliers == 1
+    assert rec.first_step == late
     assert_allclose(np.flatnonzero(np.isfinite(rec.poses[:, 0, 0])), [0, 1, 2, 3, 7, 8, 9])
+    assert_allclose(rec.poses[[0, 7], 0, 0], [0.0, 7.0])  # step 0 is the first life's
 
 
 def test_a_stray_pose_of_a_far_step_is_left_out_not_laid_out(tmp_path: Path) -> None:

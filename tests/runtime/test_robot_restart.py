@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from services import keys
 from services.client import ask
@@ -21,7 +22,8 @@ from .test_hosted import _column, _until
 from .zfix import hub
 
 
-def test_a_new_life_of_a_robot_is_ordered_from_its_own_first_pose() -> None:
+@pytest.mark.parametrize("token_first", [True, False])
+def test_a_new_life_of_a_robot_is_ordered_from_its_own_first_pose(token_first: bool) -> None:
     with _coordinator() as coord:
         now = time.monotonic()
         coord.started = True
@@ -29,12 +31,17 @@ def test_a_new_life_of_a_robot_is_ordered_from_its_own_first_pose() -> None:
         coord.handle("pose", _pose("r1", 499, now))  # going back in one life: stale
         assert coord.poses["r1"]["seq"] == 500 and coord.dropped["out_of_order"] == 1
         coord.handle("alive", (keys.alive("dl", "r1"), False))
-        # The last life's final pose, sent before its token went, can come after: Zenoh
-        # sends the token's undeclaration ahead of queued data. It is the old life's.
+        # The last life's final pose, sent before its token went, can come after it
+        # (Zenoh delivers a token's delete ahead of data still on its way). It goes on
+        # from the last: the old life's.
         coord.handle("pose", _pose("r1", 501, time.monotonic()))
         assert coord.poses["r1"]["seq"] == 501
-        coord.handle("alive", (keys.alive("dl", "r1"), True))
+        # The new life's first pose can come ahead of its token, too.
+        if token_first:
+            coord.handle("alive", (keys.alive("dl", "r1"), True))
         coord.handle("pose", _pose("r1", 0, time.monotonic()))
+        if not token_first:
+            coord.handle("alive", (keys.alive("dl", "r1"), True))
         coord.handle("pose", _pose("r1", 1, time.monotonic()))
         assert coord.poses["r1"]["seq"] == 1 and coord.dropped["out_of_order"] == 1
         coord.handle("pose", _pose("r1", 0, time.monotonic()))  # and again within the new
