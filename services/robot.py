@@ -406,20 +406,20 @@ class Host:
             except MessageError as exc:
                 self._drop(self._followers(tr), "lpose", exc)
                 return None
-            if msg["seq"] in tr.poses:
+            latest = tr.latest
+            back = latest is not None and msg["seq"] < latest[0]["seq"]
+            if back and latest is not None and self._new_life(latest[1], seen):
+                tr.poses.clear()  # the steps of the life before are not this one's
+            elif msg["seq"] in tr.poses:
                 return None  # a duplicate (history we also got live): nothing new
-            if tr.latest is not None and msg["seq"] < tr.latest[0]["seq"]:
-                if self._new_life(tr.latest[1], seen):
-                    tr.poses.clear()  # the steps of the life before are not this one's
+            elif back:
+                # Older than the newest: history that fills a gap is kept, a pose that
+                # is too old to be needed (seq going back) is dropped and counted.
+                if msg["seq"] >= self.seq - 1:
+                    tr.poses[msg["seq"]] = msg
                 else:
-                    # Older than the newest: history that fills a gap is kept, a pose
-                    # that is too old to be needed (seq going back) is dropped and counted.
-                    if msg["seq"] >= self.seq - 1:
-                        tr.poses[msg["seq"]] = msg
-                    else:
-                        self._drop(self._followers(tr), "out_of_order",
-                                   f"seq {msg['seq']}")
-                    return None
+                    self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
+                return None
             seq = msg["seq"]
             tr.poses[seq] = msg
             tr.latest = (msg, time.monotonic() if seen is None else seen)

@@ -214,12 +214,16 @@ def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
             life["k"] += 1
 
         try:
-            _until(lambda: life["k"] >= 80 and modes[-1:] == ["keep"], 10, pace,
+            _until(lambda: life["k"] >= 50 and modes[-1:] == ["keep"], 10, pace,
                    "F keeping behind L's first life", publish)
+            assert {3, 4, 5} <= set(node.leaders["L"].poses)  # (F keeps them by seq)
             pace.wait(0.5)  # the leader's process is down and started again
             _until(lambda: modes[-1:] == ["lost"], 3, pace, "F to call L lost")
-            life.update(k=0, t0=time.monotonic(), y=1.0)
-            # Within 40 steps of the new life (half the first's), F keeps behind it again.
+            # The new life's first poses lost on the way (its session just opened): F
+            # hears it from seq 3, a seq F holds a pose of from the first life.
+            life.update(k=3, t0=time.monotonic(), y=1.0)
+            # Within 40 steps of the new life (fewer than the first's, whose poses F keeps
+            # by seq), F keeps behind it again.
             _until(lambda: modes[-1:] == ["keep"], 2, pace, "F keeping behind L's new life",
                    publish)
             latest = node.leaders["L"].latest
