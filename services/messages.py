@@ -21,7 +21,8 @@ from formation_lib.ids import id_problem
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
            "decode_cmd", "encode_clock", "decode_clock", "encode_event", "encode_telemetry",
-           "decode_payload", "encode_reply", "to_json", "wants_json", "recent_poses"]
+           "decode_payload", "encode_reply", "to_json", "wants_json", "recent_poses",
+           "recent_poses_by_key"]
 
 
 class MessageError(ValueError):
@@ -294,12 +295,19 @@ def encode_reply(obj: Any, as_json: bool) -> bytes:
 def recent_poses(session: Any, key: str, timeout: float) -> list[bytes]:
     """Ask a robot's pose key for its recent poses (the robot answers with a msgpack list
     of encoded pose messages). Raises :class:`MessageError` on a malformed answer."""
-    out: list[bytes] = []
+    return [data for _, data in recent_poses_by_key(session, key, timeout)]
+
+
+def recent_poses_by_key(session: Any, key: str, timeout: float) -> list[tuple[str, bytes]]:
+    """:func:`recent_poses` of every robot whose pose key matches ``key`` (a wildcard:
+    the fleet's), each with the key it came on."""
+    out: list[tuple[str, bytes]] = []
     for r in session.get(key, timeout=timeout):
         if r.ok is None:
             continue
         items = unpack(r.ok.payload.to_bytes())
         if not isinstance(items, list) or not all(isinstance(x, bytes) for x in items):
             raise MessageError("a pose history is a list of encoded poses")
-        out += items
+        on = str(r.ok.key_expr)
+        out += [(on, x) for x in items]
     return out

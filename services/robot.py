@@ -57,6 +57,7 @@ from .messages import (
     encode_pose,
     pack,
     recent_poses,
+    recent_poses_by_key,
 )
 
 __all__ = ["Host", "RobotIdInUse", "RobotNode", "main", "running_elsewhere"]
@@ -202,6 +203,12 @@ class Host:
         self.index = {rid: k for k, rid in enumerate(ids)}
         self.others: dict[str, dict[str, Any]] = {}  # robots outside the host: latest poses
         self.others_seen: dict[str, float] = {}  # when each came (monotonic s)
+        # Lockstep: each outside robot's last poses by seq. Its pose of step k-1, not its
+        # newest, is its place in step k (as in the engine): a neighbour's pose of k-1
+        # can come after tick k, and one of step k before we take it (both seen).
+        self.others_steps: dict[str, dict[int, dict[str, Any]]] = {}
+        self.wake_on_others = False
+        self.others_fetched = False
         self.leaders: dict[str, Leader] = {}
         self.vel = np.zeros((len(specs), 2))
         self.seq = 0
@@ -252,10 +259,8 @@ class Host:
         if avoidance is not None:
             # The collision cone needs the neighbours: every robot's pose, ours excepted.
             # (Read at each step, never a reason to wake the loop.)
-            self._decls.append(session.declare_subscriber(
-                keys.all_poses(fleet),
-                lambda s: self.mail.append(("other", str(s.key_expr), s.payload.to_bytes(),
-                                            time.monotonic()))))
+            self._decls.append(session.declare_subscriber(keys.all_poses(fleet),
+                                                          self._post_other))
         # Last: declarations travel in order, so once the coordinator sees a token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
         self.tokens = [session.liveliness().declare_token(keys.alive(fleet, m.id))
@@ -320,15 +325,17 @@ class Host:
             m.pub.put(data)
 
     @staticmethod
-    def _answer(query: zenoh.Query, body: Any) -> None:
+    def _answer(query: zenoh.Query, key: str, body: Any) -> None:
+        # On our own key, not the query's: a get on a wildcard (the fleet's pose keys)
+        # must say whose answer each is.
         with query:
-            query.reply(query.key_expr, pack(body))
+            query.reply(key, pack(body))
 
     def _answer_history(self, m: Member, query: zenoh.Query) -> None:
-        self._answer(query, list(m.history))
+        self._answer(query, keys.pose(self.fleet, m.id), list(m.history))
 
     def _answer_stats(self, m: Member, query: zenoh.Query) -> None:
-        self._answer(query, self.stats(m))
+        self._answer(query, keys.stats(self.fleet, m.id), self.stats(m))
 
     def counters_of(self, m: Member) -> Counters:
         """Everything robot ``m`` dropped: its own and what every hosted robot received."""
@@ -381,6 +388,14 @@ class Host:
         # then found the mail empty gets the wake-up of any pose appended after.)
         self.mail.append(("lpose", leader, sample.payload.to_bytes(), time.monotonic()))
         if self.wake_on_mail:
+            self.inbox.put(("mail", None, None))
+
+    def _post_other(self, sample: zenoh.Sample) -> None:
+        # A callback, as _post; it wakes the loop only while a lockstep step waits for
+        # its neighbours' poses.
+        self.mail.append(("other", str(sample.key_expr), sample.payload.to_bytes(),
+                          time.monotonic()))
+        if self.wake_on_others:
             self.inbox.put(("mail", None, None))
 
     def _read_mail(self) -> None:
@@ -442,6 +457,14 @@ class Host:
                 if rid is None or rid in self.index:
                     return None
                 msg = decode_pose(data, expect_id=rid)
+                if self.clock == "lockstep":
+                    steps = self.others_steps.setdefault(rid, {})
+                    steps[msg["seq"]] = msg
+                    if len(steps) > 8:
+                        top = max(steps)
+                        for q in [q for q in steps if q < top - 4]:
+                            del steps[q]
+                    return None
                 old = self.others.get(rid)
                 if (old is None or msg["seq"] >= old["seq"]
                         or self._new_life(self.others_seen[rid], seen)):
@@ -685,10 +708,55 @@ class Host:
                         break
                     self._fetch_history(tr)
             self._read_mail()
+            if self.avoidance is not None:
+                nxt = self._neighbours_of(want, stop)
+                if nxt is not None:
+                    backlog.append(nxt)
             self._advance(self.t, P, *self._inputs(P, want, None))
             self.seq = k
             self.t = k * self.dt
             self.publish()
+
+    def _neighbours_of(self, want: int, stop: threading.Event) -> dict[str, Any] | None:
+        """Lockstep: the outside robots as of step ``want`` (the step before this one)
+        in :attr:`others`, as the engine sees them; a clock tick that arrives meanwhile
+        is returned.
+
+        Each robot heard from at step ``want - 1`` has published ``want`` too (the tick
+        came after the coordinator had it): it is waited for, 1 s at most (a robot
+        that left meanwhile: its last pose stays, as the engine keeps a removed body).
+        At the first tick every robot's recent poses are asked for (the fleet's history
+        get): one said before our subscription was known would be missing.
+        """
+        if not self.others_fetched:
+            self.others_fetched = True
+            self._fetch_others()
+        self._read_mail()
+        due = [r for r, st in self.others_steps.items() if want - 1 in st and want not in st]
+        nxt = None
+        if due:
+            self.wake_on_others = True
+            try:
+                nxt = self._wait(lambda: all(want in self.others_steps[r] for r in due),
+                                 stop, 1.0)
+            finally:
+                self.wake_on_others = False
+        frame = {}
+        for rid, st in self.others_steps.items():
+            at = [q for q in st if q <= want]
+            if at:
+                frame[rid] = st[max(at)]
+        self.others = frame
+        return nxt
+
+    def _fetch_others(self) -> None:
+        """File every outside robot's recent poses (a history get on the fleet's pose
+        keys)."""
+        try:
+            for key, data in recent_poses_by_key(self.session, keys.all_poses(self.fleet), 2.0):
+                self._handle("other", key, data)
+        except (MessageError, zenoh.ZError) as exc:
+            self._drop(None, "history", exc)
 
     def _run_realtime(self, stop: threading.Event) -> None:
         """Step at ``rate``. A lone follower (one robot in the process, led from outside)

@@ -141,3 +141,75 @@ def test_a_hosts_neighbours_are_what_each_robot_sees_alone() -> None:
                 np.testing.assert_array_equal(got.radii, want.radii)
         finally:
             host.close()
+
+
+def test_a_lockstep_step_sees_each_neighbour_as_of_the_step_before() -> None:
+    """The engine steps k from every robot's pose of step k-1. Over Zenoh a neighbour's
+    pose of step k can be in before a robot takes step k (it got the tick first), and
+    one of k-1 after the tick (another path through the router): both were seen, and
+    the robot took the wrong pose (a two-host run 6 mm off the engine)."""
+    import time
+
+    from formation_lib.avoidance import AvoidanceParams
+    from formation_lib.spec import RobotSpec
+    from services.messages import encode_pose
+    from services.robot import Host
+
+    fleet_name = "nbstep"
+    with hub() as h:
+        host = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
+                    avoidance=AvoidanceParams())
+        test = h.open()
+
+        def put(rid: str, seq: int) -> None:
+            test.put(keys.pose(fleet_name, rid),
+                     encode_pose(rid, seq, 0.05 * seq, (float(seq), 1.0, 0.0), 0.5, 0.0, "keep"))
+
+        def until(pred: Any, what: str) -> None:
+            end = time.monotonic() + 5.0
+            while not pred():
+                assert time.monotonic() < end, f"timed out waiting for {what}"
+                stop.wait(0.01)
+
+        stop = threading.Event()
+        try:
+            for rid, seq in (("B", 3), ("B", 4), ("B", 5), ("C", 3)):
+                put(rid, seq)
+            until(lambda: len(host.mail) == 4, "the four poses in the robot's mail")
+            got: list[Any] = []
+            th = threading.Thread(target=lambda: got.append(host._neighbours_of(4, stop)))
+            th.start()
+            # C was at step 3, so it publishes step 4: the step waits for it.
+            until(lambda: host.wake_on_others, "the step to wait for C")
+            assert th.is_alive()
+            put("C", 4)
+            th.join(5.0)
+            assert not th.is_alive() and got == [None]
+            assert {r: m["seq"] for r, m in host.others.items()} == {"B": 4, "C": 4}
+            assert host.others["B"]["x"] == 4.0
+        finally:
+            stop.set()
+            host.close()
+
+
+def test_a_neighbour_that_spoke_before_us_is_fetched_at_the_first_step() -> None:
+    # B said where it is before A's subscription existed: at its first step A asks the
+    # fleet's pose keys for their recent poses, and sees B as of step 0.
+    from formation_lib.avoidance import AvoidanceParams
+    from formation_lib.spec import RobotSpec
+    from services.robot import Host
+
+    fleet_name = "nbfirst"
+    with hub() as h:
+        b = Host(h.open(), fleet_name, [RobotSpec(id="B", pose=(2.0, 3.0, 0.5))])
+        b.publish()
+        a = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
+                 avoidance=AvoidanceParams())
+        try:
+            assert a._neighbours_of(0, threading.Event()) is None
+            m = a.others["B"]
+            assert (m["seq"], m["x"], m["y"], m["theta"]) == (0, 2.0, 3.0, 0.5)
+            assert a.others_fetched and len(a.others) == 1
+        finally:
+            a.close()
+            b.close()
