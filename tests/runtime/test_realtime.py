@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from functools import partial
 from typing import Any
 
@@ -20,50 +22,59 @@ from services.robot import RobotNode
 from .zfix import hub
 
 
+@contextmanager
+def _running(node: RobotNode) -> Iterator[tuple[threading.Event, threading.Thread]]:
+    """``node`` run in a thread for the block; then stopped and closed."""
+    stop = threading.Event()
+    th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        yield stop, th
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        node.close()
+
+
 def test_realtime_follower_keeps_then_marks_leader_lost() -> None:
     fleet_name = "rt"
     with hub() as h:
         spec = RobotSpec(id="F", pose=(-2.0, 0.3, 0.0), tracker=TrackerParams(v_max=1.5))
         node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0, timeout=0.3)
-        stop = threading.Event()
-        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        th.start()
-        test = h.open()
-        seen: list[dict[str, Any]] = []
-        lost = threading.Event()
-        keeping = threading.Event()
+        with _running(node):
+            test = h.open()
+            seen: list[dict[str, Any]] = []
+            lost = threading.Event()
+            keeping = threading.Event()
 
-        def on_pose(s: Any) -> None:
-            m = unpack(s.payload.to_bytes())
-            seen.append(m)
-            if m["mode"] == "keep" and m["v"] > 0.3:
-                keeping.set()
-            if m["mode"] == "lost":
-                lost.set()
+            def on_pose(s: Any) -> None:
+                m = unpack(s.payload.to_bytes())
+                seen.append(m)
+                if m["mode"] == "keep" and m["v"] > 0.3:
+                    keeping.set()
+                if m["mode"] == "lost":
+                    lost.set()
 
-        sub = test.declare_subscriber(keys.pose(fleet_name, "F"), on_pose)
-        cmd = Command(version=1, law="follow", leader="L", range=2.0, angle=0.0,
-                      params={"init": "none", "keep": "pursuit", "k_s": 0.5})
-        lead = test.declare_publisher(keys.pose(fleet_name, "L"))
-        t0 = time.monotonic()
-        k = 0
-        while time.monotonic() - t0 < 8.0 and not keeping.is_set():
-            if k % 10 == 0:  # the command may race the subscription: resend it
-                test.put(keys.cmd(fleet_name, "F"), encode_cmd(cmd))
-            t = time.monotonic() - t0
-            lead.put(encode_pose("L", k, t, (0.5 * t, 0.0, 0.0), 0.5, 0.0, "keep"))
-            k += 1
-            keeping.wait(0.05)
-        assert keeping.is_set(), seen[-3:]
-        t_stop = time.monotonic()  # the leader goes silent
-        assert lost.wait(3.0)
-        # Timeout 0.3 s, plus a step and the delivery.
-        assert time.monotonic() - t_stop < 1.0
-        assert all(m["v"] == 0.0 for m in seen if m["mode"] == "lost")  # braked to hold
-        stop.set()
-        th.join(timeout=5)
-        sub.undeclare()
-        node.close()
+            sub = test.declare_subscriber(keys.pose(fleet_name, "F"), on_pose)
+            cmd = Command(version=1, law="follow", leader="L", range=2.0, angle=0.0,
+                          params={"init": "none", "keep": "pursuit", "k_s": 0.5})
+            lead = test.declare_publisher(keys.pose(fleet_name, "L"))
+            t0 = time.monotonic()
+            k = 0
+            while time.monotonic() - t0 < 8.0 and not keeping.is_set():
+                if k % 10 == 0:  # the command may race the subscription: resend it
+                    test.put(keys.cmd(fleet_name, "F"), encode_cmd(cmd))
+                t = time.monotonic() - t0
+                lead.put(encode_pose("L", k, t, (0.5 * t, 0.0, 0.0), 0.5, 0.0, "keep"))
+                k += 1
+                keeping.wait(0.05)
+            assert keeping.is_set(), seen[-3:]
+            t_stop = time.monotonic()  # the leader goes silent
+            assert lost.wait(3.0)
+            # Timeout 0.3 s, plus a step and the delivery.
+            assert time.monotonic() - t_stop < 1.0
+            assert all(m["v"] == 0.0 for m in seen if m["mode"] == "lost")  # braked to hold
+            sub.undeclare()
 
 
 def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
@@ -75,36 +86,31 @@ def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
         spec = RobotSpec(id="R", pose=(0.0, 0.0, 0.0))
         node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0)
         node.trace = []
-        stop = threading.Event()
-        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        th.start()
-        test = h.open()
-        stepped = threading.Condition()
+        with _running(node):
+            test = h.open()
+            stepped = threading.Condition()
 
-        def on_pose(_: Any) -> None:
-            with stepped:
-                stepped.notify_all()
-        sub = test.declare_subscriber(keys.pose(fleet_name, "R"), on_pose)
-        cmds = [Command(version=1, law="goto", target=(1.0, 0.0, 0.0)),
-                Command(version=2, law="goto", target=(0.0, 1.0, 0.0)),
-                Command(version=3, law="goto", target=(0.0, 1.0, 0.0))]  # same task as 2
-
-        def running(cmd: Command) -> bool:
-            if node.cmd is not None and node.cmd.version == cmd.version:
-                return True
-            # Sent again after every step until taken: the first may race the subscription.
-            test.put(keys.cmd(fleet_name, "R"), encode_cmd(cmd))
-            return False
-        try:
-            for cmd in cmds:
+            def on_pose(_: Any) -> None:
                 with stepped:
-                    assert stepped.wait_for(partial(running, cmd), timeout=5.0), cmd
-            assert node.members[0].applied == 2  # version 3 kept version 2's task running
-        finally:
-            stop.set()
-            th.join(timeout=5)
-            sub.undeclare()
-            node.close()
+                    stepped.notify_all()
+            sub = test.declare_subscriber(keys.pose(fleet_name, "R"), on_pose)
+            cmds = [Command(version=1, law="goto", target=(1.0, 0.0, 0.0)),
+                    Command(version=2, law="goto", target=(0.0, 1.0, 0.0)),
+                    Command(version=3, law="goto", target=(0.0, 1.0, 0.0))]  # same task as 2
+
+            def running(cmd: Command) -> bool:
+                if node.cmd is not None and node.cmd.version == cmd.version:
+                    return True
+                # Sent again after every step until taken: the first may race the subscription.
+                test.put(keys.cmd(fleet_name, "R"), encode_cmd(cmd))
+                return False
+            try:
+                for cmd in cmds:
+                    with stepped:
+                        assert stepped.wait_for(partial(running, cmd), timeout=5.0), cmd
+                assert node.members[0].applied == 2  # version 3 kept version 2's task running
+            finally:
+                sub.undeclare()
     trace = node.trace
     for cmd in cmds:
         got = next(i for i, (k, v, _) in enumerate(trace) if (k, v) == ("cmd", cmd.version))
@@ -130,47 +136,42 @@ def test_a_control_step_that_raises_holds_still_and_the_process_goes_on(
                 raise ZeroDivisionError("injected")
             return real(*a, **kw)
         node.ctrl.step = flaky  # type: ignore[method-assign]
-        stop = threading.Event()
-        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        th.start()
-        test = h.open()
-        seen: list[dict[str, Any]] = []
-        cv = threading.Condition()
+        with _running(node) as (_, th):
+            test = h.open()
+            seen: list[dict[str, Any]] = []
+            cv = threading.Condition()
 
-        def on_pose(s: Any) -> None:
-            with cv:
-                seen.append(unpack(s.payload.to_bytes()))
-                cv.notify_all()
-        sub = test.declare_subscriber(keys.pose(fleet_name, "G"), on_pose)
-        cmd = Command(version=1, law="goto", target=(20.0, 0.0, 0.0))
-        try:
-            with cv:
-                for _ in range(100):  # the command may race the subscription: resend it
-                    test.put(keys.cmd(fleet_name, "G"), encode_cmd(cmd))
-                    if cv.wait_for(lambda: seen and seen[-1]["v"] > 0.1, 0.1):
-                        break
-                assert seen and seen[-1]["v"] > 0.1, seen[-3:]
-                armed.set()
-                at = len(seen)
-                assert cv.wait_for(lambda: failures[0] == 3 and len(seen) > at + 10
-                                   and seen[-1]["v"] > 0.1, 10), seen[-5:]
-                after = list(seen[at:])
-            assert th.is_alive()
-            held = [m for m in after if m["mode"] == "hold"]
-            assert len(held) == 3 and all(m["v"] == 0.0 and m["omega"] == 0.0 for m in held)
-            seqs = [m["seq"] for m in after]
-            assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no step skipped
-            st = robot_stats(test, fleet_name, "G")
-            assert st is not None and st["dropped"] == {"step_failed": 3}, st
-            assert st["mode"] != "hold"  # stepping again
-            errs = [r for r in caplog.records if "control step failed" in r.getMessage()]
-            assert errs and errs[0].exc_info is not None
-            assert errs[0].exc_info[0] is ZeroDivisionError
-        finally:
-            stop.set()
-            th.join(timeout=5)
-            sub.undeclare()
-            node.close()
+            def on_pose(s: Any) -> None:
+                with cv:
+                    seen.append(unpack(s.payload.to_bytes()))
+                    cv.notify_all()
+            sub = test.declare_subscriber(keys.pose(fleet_name, "G"), on_pose)
+            cmd = Command(version=1, law="goto", target=(20.0, 0.0, 0.0))
+            try:
+                with cv:
+                    for _ in range(100):  # the command may race the subscription: resend it
+                        test.put(keys.cmd(fleet_name, "G"), encode_cmd(cmd))
+                        if cv.wait_for(lambda: seen and seen[-1]["v"] > 0.1, 0.1):
+                            break
+                    assert seen and seen[-1]["v"] > 0.1, seen[-3:]
+                    armed.set()
+                    at = len(seen)
+                    assert cv.wait_for(lambda: failures[0] == 3 and len(seen) > at + 10
+                                       and seen[-1]["v"] > 0.1, 10), seen[-5:]
+                    after = list(seen[at:])
+                assert th.is_alive()
+                held = [m for m in after if m["mode"] == "hold"]
+                assert len(held) == 3 and all(m["v"] == 0.0 and m["omega"] == 0.0 for m in held)
+                seqs = [m["seq"] for m in after]
+                assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))  # no step skipped
+                st = robot_stats(test, fleet_name, "G")
+                assert st is not None and st["dropped"] == {"step_failed": 3}, st
+                assert st["mode"] != "hold"  # stepping again
+                errs = [r for r in caplog.records if "control step failed" in r.getMessage()]
+                assert errs and errs[0].exc_info is not None
+                assert errs[0].exc_info[0] is ZeroDivisionError
+            finally:
+                sub.undeclare()
 
 
 def _until(pred: Any, timeout: float, pace: threading.Event, what: str,
@@ -192,48 +193,47 @@ def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
     with hub() as h:
         spec = RobotSpec(id="F", pose=(-2.0, 0.0, 0.0), tracker=TrackerParams(v_max=1.5))
         node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0, timeout=0.3)
-        stop = threading.Event()
-        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        th.start()
-        test = h.open()
-        modes: list[str] = []
-        sub = test.declare_subscriber(keys.pose(fleet_name, "F"),
-                                      lambda s: modes.append(unpack(s.payload.to_bytes())["mode"]))
-        cmd = Command(version=1, law="follow", leader="L", range=2.0, angle=0.0,
-                      params={"init": "none", "keep": "pursuit", "k_s": 0.5})
-        lead = test.declare_publisher(keys.pose(fleet_name, "L"))
-        pace = threading.Event()
-        life = {"k": 0, "t0": time.monotonic(), "y": 0.0}
+        with _running(node):
+            test = h.open()
+            modes: list[str] = []
+            sub = test.declare_subscriber(
+                keys.pose(fleet_name, "F"),
+                lambda s: modes.append(unpack(s.payload.to_bytes())["mode"]))
+            cmd = Command(version=1, law="follow", leader="L", range=2.0, angle=0.0,
+                          params={"init": "none", "keep": "pursuit", "k_s": 0.5})
+            lead = test.declare_publisher(keys.pose(fleet_name, "L"))
+            pace = threading.Event()
+            life = {"k": 0, "t0": time.monotonic(), "y": 0.0}
 
-        def publish() -> None:
-            t = time.monotonic() - life["t0"]
-            if life["k"] % 10 == 0:  # the command may race the subscription: resend it
-                test.put(keys.cmd(fleet_name, "F"), encode_cmd(cmd))
-            lead.put(encode_pose("L", life["k"], t, (0.5 * t, life["y"], 0.0), 0.5, 0.0,
-                                 "keep"))
-            life["k"] += 1
+            def publish() -> None:
+                t = time.monotonic() - life["t0"]
+                if life["k"] % 10 == 0:  # the command may race the subscription: resend it
+                    test.put(keys.cmd(fleet_name, "F"), encode_cmd(cmd))
+                lead.put(encode_pose("L", life["k"], t, (0.5 * t, life["y"], 0.0), 0.5, 0.0,
+                                     "keep"))
+                life["k"] += 1
 
-        try:
-            _until(lambda: life["k"] >= 50 and modes[-1:] == ["keep"], 10, pace,
-                   "F keeping behind L's first life", publish)
-            assert {3, 4, 5} <= set(node.leaders["L"].poses)  # (F keeps them by seq)
-            pace.wait(0.5)  # the leader's process is down and started again
-            _until(lambda: modes[-1:] == ["lost"], 3, pace, "F to call L lost")
-            # The new life's first poses lost on the way (its session just opened): F
-            # hears it from seq 3, a seq F holds a pose of from the first life.
-            life.update(k=3, t0=time.monotonic(), y=1.0)
-            # Within 40 steps of the new life (fewer than the first's, whose poses F keeps
-            # by seq), F keeps behind it again.
-            _until(lambda: modes[-1:] == ["keep"], 2, pace, "F keeping behind L's new life",
-                   publish)
-            latest = node.leaders["L"].latest
-            assert latest is not None and latest[0]["seq"] < 40 and latest[0]["y"] == 1.0
-            assert node.counters.dropped.get("out_of_order", 0) == 0, node.counters.dropped
-        finally:
-            stop.set()
-            th.join(timeout=5)
-            sub.undeclare()
-            node.close()
+            try:
+                _until(lambda: life["k"] >= 50 and modes[-1:] == ["keep"], 10, pace,
+                       "F keeping behind L's first life", publish)
+                held = set(node.leaders["L"].poses)  # (F keeps the last ones by seq)
+                s0 = min(held) + 1
+                assert s0 in held
+                pace.wait(0.5)  # the leader's process is down and started again
+                _until(lambda: modes[-1:] == ["lost"], 3, pace, "F to call L lost")
+                # The new life's first poses lost on the way (its session just opened): F
+                # hears it from s0 on, a seq F holds a pose of from the first life.
+                life.update(k=s0, t0=time.monotonic(), y=1.0)
+                # Within 40 steps of the new life (fewer than the first's, whose poses F keeps
+                # by seq), F keeps behind it again.
+                _until(lambda: modes[-1:] == ["keep"], 2, pace, "F keeping behind L's new life",
+                       publish)
+                latest = node.leaders["L"].latest
+                assert latest is not None and latest[0]["seq"] < s0 + 40
+                assert latest[0]["y"] == 1.0
+                assert node.counters.dropped.get("out_of_order", 0) == 0, node.counters.dropped
+            finally:
+                sub.undeclare()
 
 
 def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
@@ -247,23 +247,20 @@ def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
         spec = RobotSpec(id="A", pose=(0.0, 0.0, 0.0))
         node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
                          avoidance=AvoidanceParams())
-        stop = threading.Event()
-        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
-        th.start()
-        test = h.open()
-        pub = test.declare_publisher(keys.pose(fleet_name, "B"))
-        pace = threading.Event()
-        life = {"k": 0, "x": 5.0}
+        with _running(node):
+            test = h.open()
+            pub = test.declare_publisher(keys.pose(fleet_name, "B"))
+            pace = threading.Event()
+            life = {"k": 0, "x": 5.0}
 
-        def publish() -> None:
-            pub.put(encode_pose("B", life["k"], 0.05 * life["k"], (life["x"], 0.0, 0.0), 0.0,
-                                0.0, "idle"))
-            life["k"] += 1
+            def publish() -> None:
+                pub.put(encode_pose("B", life["k"], 0.05 * life["k"], (life["x"], 0.0, 0.0), 0.0,
+                                    0.0, "idle"))
+                life["k"] += 1
 
-        def seen() -> dict[str, Any]:
-            return node.others.get("B") or {}
+            def seen() -> dict[str, Any]:
+                return node.others.get("B") or {}
 
-        try:
             _until(lambda: seen().get("seq", -1) >= 30, 10, pace, "B's first life", publish)
             pace.wait(0.5)  # B's process is down and started again
             life.update(k=0, x=-5.0)
@@ -278,7 +275,3 @@ def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
                      encode_pose("C", 0, 0.0, (0.0, 9.0, 0.0), 0.0, 0.0, "idle"))
             _until(lambda: "C" in node.others, 2, pace, "C's pose")
             assert seen()["seq"] == k and seen()["x"] == -5.0
-        finally:
-            stop.set()
-            th.join(timeout=5)
-            node.close()
