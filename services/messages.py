@@ -295,19 +295,30 @@ def encode_reply(obj: Any, as_json: bool) -> bytes:
 def recent_poses(session: Any, key: str, timeout: float) -> list[bytes]:
     """Ask a robot's pose key for its recent poses (the robot answers with a msgpack list
     of encoded pose messages). Raises :class:`MessageError` on a malformed answer."""
-    return [data for _, data in recent_poses_by_key(session, key, timeout)]
+    got, bad = recent_poses_by_key(session, key, timeout)
+    if bad:
+        raise MessageError(bad[0])
+    return [data for _, data in got]
 
 
-def recent_poses_by_key(session: Any, key: str, timeout: float) -> list[tuple[str, bytes]]:
+def recent_poses_by_key(session: Any, key: str, timeout: float
+                        ) -> tuple[list[tuple[str, bytes]], list[str]]:
     """:func:`recent_poses` of every robot whose pose key matches ``key`` (a wildcard:
-    the fleet's), each with the key it came on."""
+    the fleet's), each with the key it came on; and what was wrong with each malformed
+    answer (left out: one bad answer must not cost the others)."""
     out: list[tuple[str, bytes]] = []
+    bad: list[str] = []
     for r in session.get(key, timeout=timeout):
         if r.ok is None:
             continue
-        items = unpack(r.ok.payload.to_bytes())
-        if not isinstance(items, list) or not all(isinstance(x, bytes) for x in items):
-            raise MessageError("a pose history is a list of encoded poses")
         on = str(r.ok.key_expr)
+        try:
+            items = unpack(r.ok.payload.to_bytes())
+        except MessageError as exc:
+            bad.append(f"{on}: {exc}")
+            continue
+        if not isinstance(items, list) or not all(isinstance(x, bytes) for x in items):
+            bad.append(f"{on}: a pose history is a list of encoded poses")
+            continue
         out += [(on, x) for x in items]
-    return out
+    return out, bad

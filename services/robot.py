@@ -753,10 +753,14 @@ class Host:
         """File every outside robot's recent poses (a history get on the fleet's pose
         keys)."""
         try:
-            for key, data in recent_poses_by_key(self.session, keys.all_poses(self.fleet), 2.0):
-                self._handle("other", key, data)
-        except (MessageError, zenoh.ZError) as exc:
+            got, bad = recent_poses_by_key(self.session, keys.all_poses(self.fleet), 2.0)
+        except zenoh.ZError as exc:
             self._drop(None, "history", exc)
+            return
+        for why in bad:
+            self._drop(None, "history", why)
+        for key, data in got:
+            self._handle("other", key, data)
 
     def _run_realtime(self, stop: threading.Event) -> None:
         """Step at ``rate``. A lone follower (one robot in the process, led from outside)

@@ -203,6 +203,9 @@ def test_a_neighbour_that_spoke_before_us_is_fetched_at_the_first_step() -> None
     with hub() as h:
         b = Host(h.open(), fleet_name, [RobotSpec(id="B", pose=(2.0, 3.0, 0.5))])
         b.publish()
+        # And a pose key that answers junk: it is counted, and costs no one else's answer.
+        rogue = h.open().declare_queryable(keys.pose(fleet_name, "Z"),
+                                           lambda q: q.reply(q.key_expr, b"\xc1"))
         a = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
                  avoidance=AvoidanceParams())
         try:
@@ -210,6 +213,8 @@ def test_a_neighbour_that_spoke_before_us_is_fetched_at_the_first_step() -> None
             m = a.others["B"]
             assert (m["seq"], m["x"], m["y"], m["theta"]) == (0, 2.0, 3.0, 0.5)
             assert a.others_fetched and len(a.others) == 1
+            assert a.shared.dropped == {"history": 1}, a.shared.dropped
         finally:
+            rogue.undeclare()
             a.close()
             b.close()
