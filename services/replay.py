@@ -287,9 +287,10 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
         names = lives.setdefault(rid, [])
         if names:
             prev = columns[names[-1]]
+            ended = max(prev)
             lowest, *rest = sorted(kept)
-            if all(s > max(prev) for s in rest):  # goes on from the life before
-                if lowest <= max(prev):  # its pose before its first tick
+            if not rest or rest[0] > ended:  # goes on from the life before
+                if lowest <= ended:  # its pose before its first tick
                     del kept[lowest]
                     outliers += 1
                 prev.update(kept)

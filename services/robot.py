@@ -201,7 +201,9 @@ class Host:
         self.discs = obstacle_discs(np.zeros((0, 3)) if circles is None else circles,
                                     np.zeros((0, 5)) if segments is None else segments)
         self.index = {rid: k for k, rid in enumerate(ids)}
-        self.others: dict[str, dict[str, Any]] = {}  # robots outside the host: latest poses
+        # Robots outside the host: their latest poses (real time), or each as of the step
+        # before (lockstep, from others_steps)
+        self.others: dict[str, dict[str, Any]] = {}
         self.others_seen: dict[str, float] = {}  # when each came (monotonic s)
         # Lockstep: each outside robot's last poses by seq. Its pose of step k-1, not its
         # newest, is its place in step k (as in the engine): a neighbour's pose of k-1
@@ -258,7 +260,8 @@ class Host:
             keys.clock(fleet), lambda s: put(("clock", None, s.payload.to_bytes()))))
         if avoidance is not None:
             # The collision cone needs the neighbours: every robot's pose, ours excepted.
-            # (Read at each step, never a reason to wake the loop.)
+            # (Read at each step; a reason to wake the loop only while a lockstep step
+            # waits for one.)
             self._decls.append(session.declare_subscriber(keys.all_poses(fleet),
                                                           self._post_other))
         # Last: declarations travel in order, so once the coordinator sees a token our
