@@ -39,7 +39,7 @@ class Changes:
     Attributes
     ----------
     commands : dict
-        New or changed commands, by robot id.
+        New or changed commands, by robot id; each robot removed gets ``idle``.
     added : list of dict
         Robots to create: ``{"id", "pose", ...}`` (the ``add`` arguments).
     removed : list of str
@@ -237,6 +237,11 @@ class Director:
         if kind in ("reshape", "attach"):
             self.shape = shape
         out.merge(cmds)
+        for rid in out.removed:
+            # Out of the formation, it stops: a robot simulated elsewhere (its own
+            # process) would otherwise run its last command on, chasing a slot that
+            # someone else may now hold. In process the engine takes its body out too.
+            out.commands[rid] = Command(version=new.version, law="idle")
         return out
 
     def _attach(self, g: FormationGraph, rids: list[str], nearest: bool,

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .avoidance import AvoidanceParams, NeighbourTable, heading_velocities, obstacle_discs
-from .commands import Command, LawConfig
+from .commands import LawConfig
 from .controller import FleetController
 from .director import Changes, Director
 from .errors import FormationError, ParameterError
@@ -298,11 +298,10 @@ class Simulation:
                                       radius=float(a.get("radius", self.radii[0])),
                                       tracker=self.setup.robots[0].tracker))
         P = self.poses()
-        for rid in ch.removed:
+        for rid in ch.removed:  # (its command, idle, is among the commands)
             i = self.index[rid]
             self.alive[i] = False
             self.physics.remove(i)
-            self.ctrl.set_command(i, Command(law="idle"), P[i], self.t)
         for rid, cmd in ch.commands.items():
             i = self.index[rid]
             self.ctrl.set_command(i, cmd, P[i], self.t)

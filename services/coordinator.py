@@ -785,7 +785,8 @@ class Coordinator:
             self._advance(t)
             k = self.step + 1
             live = set(self.live())
-            changed = {r: v for r, v in self.changed.items() if r in live}
+            # A robot taken out of the formation still steps: it takes its idle here.
+            changed = {r: v for r, v in self.changed.items() if r in self.alive}
             self.changed.clear()
             poses = None
             if self.relay:

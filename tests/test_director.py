@@ -360,3 +360,17 @@ def test_a_reshape_with_any_options_applies_or_is_refused_changing_nothing(
         assert d.graph is before and d.commands == cmds
     else:
         assert d.graph.version == before.version + 1
+
+
+def test_a_removed_robot_is_told_to_stop_and_its_followers_are_re_attached() -> None:
+    setup = load_scenario("examples/ex3_mobile_line_dp.toml").setup
+    pose_of = _poses(setup)
+    d = Director(setup)
+    d.start(0.0, pose_of)
+    assert d.graph.leader_of("R3") == "R2"
+    out = d.change("remove", {"id": "R2"}, 1.0, pose_of)
+    assert out.removed == ["R2"]
+    idle = out.commands["R2"]
+    assert (idle.law, idle.version) == ("idle", d.graph.version)
+    assert out.commands["R3"].leader == "R1"  # re-attached, in the same change
+    assert "R2" not in d.commands  # (no robot of the formation runs it)

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 from formation_lib.engine import simulate
 from formation_lib.scenario import load_scenario
+from formation_lib.spec import Event
 from services import keys
 from services.messages import unpack
 
@@ -138,3 +141,32 @@ def test_robots_listen_again_when_the_ticks_stop_relaying() -> None:
         assert seq == steps
         np.testing.assert_allclose(pose[:2], ref.poses[steps, k, :2], rtol=0, atol=1e-9)
     assert all(not d for d in dropped.values()), dropped
+
+
+def test_a_robot_removed_from_the_formation_stops_and_the_rest_equal_the_engine() -> None:
+    """``remove`` takes a robot out of the formation: its followers are re-attached and it
+    is sent ``idle``. In process the engine takes its body out; its own process stops
+    where it was, and every other robot still equals the engine."""
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    # R2 (led by R1, leading R3) leaves at step 60, while the line still closes up.
+    sc = dataclasses.replace(sc, setup=dataclasses.replace(
+        sc.setup, duration=10.0, events=(Event(t=3.0, kind="remove", args={"id": "R2"}),)))
+    steps = 160
+    ref = simulate(sc.setup, "pymunk")
+    k2 = ref.ids.index("R2")
+    alive = np.flatnonzero(np.isfinite(ref.poses[:, k2, 0]))
+    assert 50 < alive[-1] < steps  # (it left within the run)
+    with hub() as h, fleet(h, sc, "lock-remove") as (coord, nodes, stop):
+        assert coord.run(stop, steps=steps)
+        got = {n.id: (n.seq, n.pose().copy(), n.cmd) for n in nodes}
+        assert "R2" not in coord.director.graph
+        assert coord.director.graph.leader_of("R3") == "R1"
+    seq, pose, cmd = got["R2"]
+    assert cmd is not None and cmd.law == "idle", cmd
+    assert seq == steps  # it still steps with the fleet, standing still
+    assert_allclose(pose, ref.poses[alive[-1], k2], rtol=0, atol=1e-9)
+    for k, rid in enumerate(ref.ids):
+        if rid != "R2":
+            seq, pose, _ = got[rid]
+            assert seq == steps
+            assert_allclose(pose, ref.poses[steps, k], rtol=0, atol=1e-9, err_msg=rid)

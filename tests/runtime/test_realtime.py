@@ -15,11 +15,13 @@ from formation_lib.commands import Command
 from formation_lib.engine import RobotSpec
 from formation_lib.tracking import TrackerParams
 from services import keys
-from services.client import robot_stats
+from services.client import ask, robot_stats
 from services.messages import encode_cmd, encode_pose, unpack
 from services.robot import RobotNode
 
-from .zfix import hub
+from .test_hosted import _column
+from .test_hosted import _until as _until_q
+from .zfix import fleet, hub
 
 
 @contextmanager
@@ -275,3 +277,24 @@ def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
                      encode_pose("C", 0, 0.0, (0.0, 9.0, 0.0), 0.0, 0.0, "idle"))
             _until(lambda: "C" in node.others, 2, pace, "C's pose")
             assert seen()["seq"] == k and seen()["x"] == -5.0
+
+
+def test_a_robot_removed_from_the_formation_stops_where_it_is() -> None:
+    """Out of the formation (``remove``), a robot in real time stops at once and stays
+    put, its follower re-attached to its leader; before, it ran its last command on and
+    chased its old slot behind a leader still moving."""
+    rt = {"clock": "realtime", "rate": 20.0}
+    with hub() as h, fleet(h, _column(3), "rtrm", robot_kw=rt, **rt) as (coord, nodes, stop):
+        runner = threading.Thread(target=coord.run, args=(stop,), daemon=True)
+        runner.start()
+        obs = h.open()
+        r1 = nodes[1]
+        _until_q(lambda: r1.seq >= 20, 20, "r1 at step 20")
+        graph = ask(obs, "rtrm", "remove", {"id": "r1"})
+        assert "r1" not in graph["ids"]
+        _until_q(lambda: r1.cmd is not None and r1.cmd.law == "idle", 10, "r1 idle")
+        seq, pose, r0 = r1.seq, r1.pose().copy(), nodes[0].pose().copy()
+        _until_q(lambda: r1.seq >= seq + 10, 10, "r1 ten steps on")
+        assert (r1.pose() == pose).all(), (pose, r1.pose())
+        assert nodes[0].pose()[0] > r0[0] + 0.2  # while its old leader drove on
+        assert coord.director.graph.leader_of("r2") == "r0"
