@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import os
+import re
 import signal
 import sys
 import threading
@@ -692,8 +693,20 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     p.add_argument("--steps", type=int, help="with step: how many (default 1)")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse that takes a value starting with a minus sign and a digit as a value,
+    not an option: ``--pose -3,1,0``, ``--heading -45deg``, ``--target -1,1``. argparse
+    alone takes only plain negative numbers (``-45``) so and refused the rest with
+    "expected one argument". No option of ours looks like that."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # (what argparse matches such values with; subparsers are made of this class)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="formation", description=__doc__)
+    parser = _Parser(prog="formation", description=__doc__)
     parser.add_argument("--version", action="version", version=f"formation {fl.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("plan", help="plan a static LNF initialization (eqs. 10-12) and print it")

@@ -63,6 +63,37 @@ def test_good_values_pass() -> None:
     assert a.dt == 0.01 and a.fleet == "f_1-b"
 
 
+def test_values_that_start_with_a_minus_sign_are_values() -> None:
+    """A pose, a target or an angle with its unit can start with a minus sign; argparse
+    alone took only plain negative numbers and refused these with "expected one
+    argument" (the README's own ``--heading -45deg`` among them)."""
+    import math
+
+    from services.cli import build_parser
+
+    p = build_parser()
+    a = p.parse_args(["plan", "--pose", "-5,-4,-143deg", "--target", "-1,1", "--heading",
+                      "-45deg", "--v-max", "1"])
+    assert a.pose == pytest.approx([-5.0, -4.0, math.radians(-143)])
+    assert a.target == [-1.0, 1.0] and a.heading == pytest.approx(math.radians(-45))
+    a = p.parse_args(["robot", "--id", "r1", "--pose", "-.5,2,-1.5rad"])
+    assert a.pose == [-0.5, 2.0, -1.5]
+    a = p.parse_args(["leader", "R3", "R1", "--range", "2", "--angle", "-30deg"])
+    assert a.angle == pytest.approx(math.radians(-30))
+    a = p.parse_args(["split", "R3", "--motion", "waypoints", "--waypoints", "-3,2 4,-5"])
+    assert a.waypoints == [[-3.0, 2.0], [4.0, -5.0]]
+    a = p.parse_args(["leader", "R3", "R1", "--angle", "-30"])  # (as before)
+    assert a.angle == pytest.approx(math.radians(-30))
+
+
+def test_an_option_still_is_an_option_after_a_flag_that_needs_a_value(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["plan", "--pose", "--target", "1,1"])
+    assert exc.value.code == 2
+    assert "--pose: expected one argument" in capsys.readouterr().err
+
+
 def test_fleet_keys_name_the_fleet_in_their_error() -> None:
     with pytest.raises(FormationError, match="invalid fleet name") as exc:
         keys.pose("a/b", "r1")
