@@ -679,7 +679,8 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
     for name, queryable, fields in (("rejoin", "rejoin", ("sub_leader", "leader")),
                                     ("leader", "leader", ("follower", "leader")),
                                     ("add", "add", ("id", "leader"))):
-        p = cmd(name, queryable, f"{name}: " + ", ".join(fields) + ", range, angle (deg)",
+        p = cmd(name, queryable, f"{name} " + " ".join(f.upper() for f in fields)
+                + " [--range M] [--angle DEG]",
                 lambda a, f=fields: {**{k: getattr(a, k) for k in f}, "range": a.range,
                                      "angle": a.angle})
         for f in fields:
@@ -696,8 +697,8 @@ def _add_client_commands(sub: Any, add_zenoh_args: Any) -> None:
 class _Parser(argparse.ArgumentParser):
     """argparse that takes a value starting with a minus sign and a digit as a value,
     not an option: ``--pose -3,1,0``, ``--heading -45deg``, ``--target -1,1``. argparse
-    alone takes only plain negative numbers (``-45``) so and refused the rest with
-    "expected one argument". No option of ours looks like that."""
+    alone takes only plain negative numbers (``-45``) as values, and refused the rest
+    with "expected one argument". No option of ours looks like that."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
