@@ -35,6 +35,10 @@ from .angles import wrap
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_heading, plan_leg
 
+#: Closer than this (m) to the point, a robot is on it (:func:`plan_direct`): the
+#: direction of the line of sight is rounding noise, or none.
+AT_POINT = 1e-6
+
 __all__ = [
     "direct_command",
     "plan_direct",
@@ -129,9 +133,15 @@ def plan_direct(pose: ArrayLike, point: ArrayLike, point_vel: ArrayLike, *, v_ma
     rel_heading = math.atan2(rel_v[1], rel_v[0]) if np.hypot(*rel_v) > 1e-12 else float(p[2])
     if theta_f is None:
         theta_f = math.atan2(vp[1], vp[0]) if speed_p > 1e-12 else float(p[2])
+    q = np.asarray(point, dtype=float)
     rel_pose = np.array([p[0], p[1], rel_heading])
-    return plan_leg(rel_pose, np.asarray(point, dtype=float), float(theta_f),
-                    PlannerParams(v_max=budget, omega_max=omega_max))
+    if math.hypot(q[0] - p[0], q[1] - p[1]) < AT_POINT:
+        # On the point the line of sight has no direction (the planner refused s_0 = 0)
+        # and the command is V_P whatever the gains: plan them from just behind it,
+        # along the relative heading (the gains do not depend on the scale of s_0).
+        rel_pose[:2] = q - AT_POINT * np.array([math.cos(rel_heading), math.sin(rel_heading)])
+    return plan_leg(rel_pose, q, float(theta_f), PlannerParams(v_max=budget,
+                                                               omega_max=omega_max))
 
 
 def slot_point(leader_pose: ArrayLike, leader_v: ArrayLike, leader_omega: ArrayLike, *,

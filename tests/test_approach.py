@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from closedloop import run
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from formation_lib import ParameterError, TrackerParams, lnf_constants, track, unicycle_step
 from formation_lib.approach import (
@@ -146,3 +148,31 @@ def test_handover_to_deviated_pursuit_keeps_the_slot() -> None:
         errs.append(float(slot_error(X, _leader_straight(t)[0], range_=rng_, angle=ang)))
     assert mode == "keep"
     assert errs[-1] < 5e-3
+
+
+@settings(max_examples=50, deadline=None)
+@given(x=st.floats(-10, 10), y=st.floats(-10, 10), th=st.floats(-3.1, 3.1),
+       vx=st.floats(-0.5, 0.5), vy=st.floats(-0.5, 0.5), v0=st.floats(0.0, 1.0))
+def test_direct_approach_planned_on_the_point(x: float, y: float, th: float, vx: float,
+                                              vy: float, v0: float) -> None:
+    """On the point the line of sight has no direction: the gains are those of a robot
+    just behind it along its relative heading (they do not depend on how far behind),
+    and the command is the point's velocity."""
+    vp = np.array([vx, vy])
+    leg = plan_direct([x, y, th], [x, y], vp, v_max=2.0, omega_max=2.0, v0=v0)
+    rel = v0 * np.array([np.cos(th), np.sin(th)]) - vp
+    h = float(np.arctan2(rel[1], rel[0])) if np.hypot(*rel) > 1e-12 else th
+    for back in (1e-3, 0.1):
+        behind = [x - back * np.cos(h), y - back * np.sin(h), th]
+        ref = plan_direct(behind, [x, y], vp, v_max=2.0, omega_max=2.0, v0=v0)
+        np.testing.assert_allclose([leg.m, leg.a], [ref.m, ref.a], rtol=1e-6)
+        turn = np.angle(np.exp(1j * (np.array([leg.c0, leg.c1]) - [ref.c0, ref.c1])))
+        np.testing.assert_allclose(turn, 0.0, atol=1e-8)  # (angles: ±pi alike)
+    assert 0 < leg.s0 <= 2e-6  # (a start just behind the point)
+    # A hair's breadth off the point (its line of sight rounding noise) is on it too.
+    near = plan_direct([x + 1e-9, y, th], [x, y], vp, v_max=2.0, omega_max=2.0, v0=v0)
+    np.testing.assert_allclose([near.m, near.a, near.c0, near.c1],
+                               [leg.m, leg.a, leg.c0, leg.c1], rtol=1e-12, atol=1e-12)
+    v, heading = direct_command([x, y, th], [x, y], vp, 0.0, m=leg.m, a=leg.a, c0=leg.c0,
+                                c1=leg.c1)
+    np.testing.assert_allclose(float(v), np.hypot(vx, vy), atol=1e-12)

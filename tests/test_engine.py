@@ -233,3 +233,31 @@ def test_avoidance_of_the_whole_fleet_at_once_steers_as_robot_by_robot() -> None
             np.testing.assert_array_equal(a.poses(), b.poses())
             np.testing.assert_array_equal(a.ctrl.ff_ok, b.ctrl.ff_ok)
     assert ever.sum() >= 3, "too few robots ever deflected to test anything"
+
+
+@pytest.mark.parametrize("keep", ["direct", "pursuit"])
+@pytest.mark.parametrize("motion", ["stationary", "straight"])
+def test_robots_that_start_exactly_in_their_slots_stay_in_them(keep: str, motion: str) -> None:
+    """A follower on its slot had no line of sight to plan its approach along, and the
+    planner raised ("LNF leg needs the robot away from its target") at the first step,
+    ending the run."""
+    from formation_lib.approach import slot_error
+
+    ids = [f"r{k}" for k in range(4)]
+    g = FormationGraph.from_shape(ids, "column", spacing=2.0, architecture="local")
+    robots = tuple(RobotSpec(id=r, pose=(-2.0 * k, 0.0, 0.0), tracker=TrackerParams(v_max=1.5))
+                   for k, r in enumerate(ids))
+    laws = LawConfig(motion={"motion": motion, "speed": 0.5, "heading": 0.0},
+                     init="relative", keep=keep)
+    r = simulate(Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=10.0), "pymunk")
+    errs = np.array([[slot_error(r.poses[k, j], r.poses[k, j - 1], range_=2.0, angle=0.0)
+                      for j in range(1, 4)] for k in range(len(r.t))])
+    if motion == "straight":
+        # A follower sees its leader's pose of the step before: as the leader sets off,
+        # each is one step of 0.5 m/s behind (25 mm; 26.3 measured down the chain), and
+        # closes up after.
+        assert errs.max() <= 0.03, errs.max()
+        assert errs[-1].max() <= 1e-3, errs[-1]
+    else:
+        assert errs.max() <= 1e-12, errs.max()  # nothing moves at all
+    assert_allclose(r.poses[-1, 0, 0], 5.0 if motion == "straight" else 0.0, atol=1e-9)
