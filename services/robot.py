@@ -557,7 +557,13 @@ class Host:
         """What each hosted robot's collision cone considers: the robots outside (their
         latest poses, also ghosts in our space so that contacts count; taken to be of
         the robot's own radius) and the other hosted robots, within reach, and the
-        static discs; as rows of one table (:class:`NeighbourTable`)."""
+        static discs; as rows of one table (:class:`NeighbourTable`). In real time a
+        robot not heard from within the timeout is not known to be anywhere (its process
+        ended, or hung), as a leader is not: it is forgotten until it speaks again."""
+        if self.clock == "realtime":
+            now = time.monotonic()
+            for rid in [r for r, t in self.others_seen.items() if now - t > self.timeout]:
+                del self.others[rid], self.others_seen[rid]
         others = [m for m in self.others.values() if m["mode"] != "lost"]
         self.world.set_ghosts({f"ghost-{m['id']}": (m["x"], m["y"], m["theta"],
                                                     self.members[0].spec.radius)
@@ -726,10 +732,11 @@ class Host:
         is returned.
 
         Each robot heard from at step ``want - 1`` has published ``want`` too (the tick
-        came after the coordinator had it): it is waited for, 1 s at most (a robot
-        that left meanwhile: its last pose stays, as the engine keeps a removed body).
-        At the first tick every robot's recent poses are asked for (the fleet's history
-        get): one said before our subscription was known would be missing.
+        came after the coordinator had it): it is waited for, 1 s at most. One that has
+        not come by then has left (its process ended; the coordinator does not wait for
+        it): it is forgotten, as the engine takes a removed body out, until it speaks
+        again. At the first tick every robot's recent poses are asked for (the fleet's
+        history get): one said before our subscription was known would be missing.
         """
         if not self.others_fetched:
             self.others_fetched = True
@@ -744,6 +751,9 @@ class Host:
                                  stop, 1.0)
             finally:
                 self.wake_on_others = False
+            if nxt is None and not stop.is_set():  # (a tick ends the wait early: not gone)
+                for rid in [r for r in due if want not in self.others_steps[r]]:
+                    del self.others_steps[rid]
         frame = {}
         for rid, st in self.others_steps.items():
             at = [q for q in st if q <= want]

@@ -218,3 +218,56 @@ def test_a_neighbour_that_spoke_before_us_is_fetched_at_the_first_step() -> None
             rogue.undeclare()
             a.close()
             b.close()
+
+
+def test_a_lockstep_neighbour_that_left_is_forgotten_after_one_wait() -> None:
+    """A neighbour heard at step k-2 whose pose of k-1 does not come within the wait
+    has left (the coordinator no longer waits for it): it is forgotten, as the engine
+    takes a removed body out, instead of standing as an obstacle where it ended; it is
+    seen again as soon as it speaks."""
+    import time
+
+    from formation_lib.avoidance import AvoidanceParams
+    from formation_lib.spec import RobotSpec
+    from services.messages import encode_pose
+    from services.robot import Host
+
+    fleet_name = "nbleft"
+    with hub() as h:
+        host = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
+                    avoidance=AvoidanceParams())
+        test = h.open()
+
+        def put(rid: str, seq: int) -> None:
+            test.put(keys.pose(fleet_name, rid),
+                     encode_pose(rid, seq, 0.05 * seq, (float(seq), 1.0, 0.0), 0.5, 0.0, "keep"))
+
+        stop = threading.Event()
+        try:
+            for rid, seq in (("B", 3), ("B", 4), ("C", 3), ("C", 4)):
+                put(rid, seq)
+            end = time.monotonic() + 5.0
+            while len(host.mail) < 4:
+                assert time.monotonic() < end, "the four poses in the robot's mail"
+                stop.wait(0.01)
+            got: list[Any] = []
+            th = threading.Thread(target=lambda: got.append(host._neighbours_of(5, stop)))
+            th.start()
+            while not host.wake_on_others:
+                assert time.monotonic() < end, "the step to wait for B and C"
+                stop.wait(0.01)
+            put("C", 5)  # C goes on; B has gone
+            th.join(5.0)
+            assert not th.is_alive() and got == [None]
+            assert {r: m["seq"] for r, m in host.others.items()} == {"C": 5}
+            assert "B" not in host.others_steps
+            put("B", 6)  # B speaks again (a new process, or one that was stopped)
+            put("C", 6)
+            th = threading.Thread(target=lambda: got.append(host._neighbours_of(6, stop)))
+            th.start()
+            th.join(5.0)
+            assert not th.is_alive()
+            assert {r: m["seq"] for r, m in host.others.items()} == {"B": 6, "C": 6}
+        finally:
+            stop.set()
+            host.close()

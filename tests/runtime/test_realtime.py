@@ -298,3 +298,38 @@ def test_a_robot_removed_from_the_formation_stops_where_it_is() -> None:
         assert (r1.pose() == pose).all(), (pose, r1.pose())
         assert nodes[0].pose()[0] > r0[0] + 0.2  # while its old leader drove on
         assert coord.director.graph.leader_of("r2") == "r0"
+
+
+def test_a_neighbour_not_heard_from_within_the_timeout_is_forgotten() -> None:
+    """Collision avoidance keeps every robot's latest pose: one whose process ended stood
+    for good where it ended (and moving on its last velocity, for the cone). Not heard
+    from within the timeout, like a leader, it is not known to be anywhere: forgotten,
+    its ghost out of our space, until it speaks again."""
+    from formation_lib.avoidance import AvoidanceParams
+
+    fleet_name = "gone"
+    with hub() as h:
+        spec = RobotSpec(id="A", pose=(0.0, 0.0, 0.0))
+        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
+                         timeout=0.3, avoidance=AvoidanceParams())
+        with _running(node):
+            test = h.open()
+            pub = test.declare_publisher(keys.pose(fleet_name, "B"))
+            pace = threading.Event()
+            k = {"seq": 0}
+
+            def publish() -> None:
+                pub.put(encode_pose("B", k["seq"], 0.05 * k["seq"], (2.0, 1.0, 0.0), 0.5,
+                                    0.0, "keep"))
+                k["seq"] += 1
+
+            def ghosts() -> set[str]:
+                return set(getattr(node.world, "_ghosts", {}))
+
+            _until(lambda: "ghost-B" in ghosts(), 10, pace, "B in A's space", publish)
+            assert "B" in node.others
+            t0 = time.monotonic()
+            _until(lambda: "B" not in node.others and "ghost-B" not in ghosts(), 3, pace,
+                   "B forgotten")
+            assert time.monotonic() - t0 >= 0.2  # (not before its timeout, 0.3 s)
+            _until(lambda: "ghost-B" in ghosts(), 3, pace, "B back", publish)
