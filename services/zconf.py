@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 
 import zenoh
 
-__all__ = ["add_zenoh_args", "zenoh_config"]
+__all__ = ["add_zenoh_args", "from_args", "isolated", "zenoh_config"]
+
+log = logging.getLogger(__name__)
 
 
 def add_zenoh_args(p: argparse.ArgumentParser) -> None:
@@ -81,4 +84,22 @@ def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
 
 
 def from_args(args: argparse.Namespace) -> zenoh.Config:
+    """:func:`zenoh_config` of the shared flags; warns (logger ``services.zconf``) when
+    the session could reach no one."""
+    why = isolated(args)
+    if why is not None:
+        log.warning("%s", why)
     return zenoh_config(args.mode, args.connect, args.listen, args.config, args.multicast)
+
+
+def isolated(args: argparse.Namespace) -> str | None:
+    """Why a session of these flags reaches no one, or None: a peer (the default mode)
+    with no endpoint to connect to, none to be connected on (a peer listens on a random
+    port) and multicast off hears nothing, and a query just times out."""
+    if (args.mode != "peer" or args.connect or args.listen or args.multicast
+            or args.config):
+        return None
+    return ("this session reaches no one: peer mode (the default) with no --connect, no "
+            "--listen and multicast off. Connect it to a router, e.g. --mode client "
+            "--connect tcp/127.0.0.1:7447 (`formation router --listen tcp/127.0.0.1:7447`), "
+            "or give --multicast")

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import json
+import logging
 import threading
 from pathlib import Path
 
+import pytest
 import zenoh
 
 from services.procs import free_port
-from services.zconf import zenoh_config
+from services.zconf import from_args, isolated, zenoh_config
 
 
 def _delay(cfg: zenoh.Config) -> object:
@@ -45,3 +47,21 @@ def test_such_a_router_routes_between_clients_as_soon_as_it_is_open() -> None:
                     if got.wait(0.05):
                         break
         assert got.is_set()
+
+
+def test_a_session_that_reaches_no_one_is_warned_about(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """``formation graph`` with no flags was a peer with nothing to connect to, no known
+    port and multicast off: it only timed out. It still runs (a peer may be meant to be
+    connected to later), with a warning that says what to give."""
+    from services.cli import build_parser
+
+    p = build_parser()
+    with caplog.at_level(logging.WARNING, logger="services.zconf"):
+        from_args(p.parse_args(["graph"]))
+    assert "reaches no one" in caplog.text and "--connect" in caplog.text
+    for flags in (["--connect", "tcp/127.0.0.1:7447"], ["--listen", "tcp/127.0.0.1:0"],
+                  ["--multicast"], ["--mode", "router"], ["--config", "z.json5"]):
+        a = p.parse_args(["graph", *flags])
+        assert isolated(a) is None, flags
+    assert isolated(p.parse_args(["robot", "--id", "r1"])) is not None
