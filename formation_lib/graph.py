@@ -288,6 +288,14 @@ class FormationGraph:
         """A named shape (see :mod:`formation_lib.shapes`) over ``ids``; ``ids[0]`` leads."""
         from .shapes import make_shape
 
+        if isinstance(ids, (str, bytes)):  # (a sequence too: of one-letter ids)
+            raise FormationError("invalid formation graph", [
+                f"ids must be a list of robot ids, got {type(ids).__name__} {ids!r:.64}"])
+        problems: list[str] = []
+        _check_ids(list(ids), problems)
+        if problems:
+            # (Before the edges: a duplicate id would also show as a self-loop.)
+            raise FormationError("invalid formation graph", problems)
         spec = make_shape(shape, len(ids), spacing=spacing, architecture=architecture,
                           **options)
         return cls(list(ids), spec.edges(list(ids)), version)

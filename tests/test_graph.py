@@ -160,6 +160,20 @@ def test_all_problems_reported_together() -> None:
         assert piece in text
 
 
+def test_a_shape_over_bad_ids_says_only_what_is_wrong_with_them() -> None:
+    # A duplicate id also came out as a self-loop (its edge built from one id to itself),
+    # and a string was taken as ids one letter each.
+    with pytest.raises(FormationError) as exc:
+        FormationGraph.from_shape(["a", "a"], "line", spacing=2.0)
+    assert exc.value.problems == ["duplicate id 'a' (ids[1])"]
+    with pytest.raises(FormationError) as exc:
+        FormationGraph.from_shape(["a", "b/c"], "column")
+    assert exc.value.problems == [
+        "ids[1]: bad id 'b/c': ids match ^[A-Za-z0-9_-]{1,64}$"]
+    with pytest.raises(FormationError, match="ids must be a list of robot ids, got str"):
+        FormationGraph.from_shape("R1", "line")
+
+
 def test_shape_problems() -> None:
     with pytest.raises(FormationError, match="must be square"):
         FormationGraph.from_matrices(["a", "b"], [[0, 1]], [[0, 1]], [[0, 0]])
