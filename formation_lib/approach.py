@@ -123,6 +123,11 @@ def plan_direct(pose: ArrayLike, point: ArrayLike, point_vel: ArrayLike, *, v_ma
     """
     p = np.asarray(pose, dtype=float)
     vp = np.asarray(point_vel, dtype=float)
+    q = np.asarray(point, dtype=float)
+    if not (p.shape == (3,) and q.shape == (2,) and vp.shape == (2,)
+            and np.isfinite(p).all() and np.isfinite(q).all() and np.isfinite(vp).all()):
+        raise ParameterError(f"direct approach: pose (x, y, theta), point (x, y) and "
+                             f"point_vel (vx, vy) must be finite, got {p}, {q}, {vp}")
     speed_p = float(np.hypot(*vp)) if point_speed_max is None else float(point_speed_max)
     budget = v_max - speed_p
     if not budget > 0:
@@ -133,7 +138,6 @@ def plan_direct(pose: ArrayLike, point: ArrayLike, point_vel: ArrayLike, *, v_ma
     rel_heading = math.atan2(rel_v[1], rel_v[0]) if np.hypot(*rel_v) > 1e-12 else float(p[2])
     if theta_f is None:
         theta_f = math.atan2(vp[1], vp[0]) if speed_p > 1e-12 else float(p[2])
-    q = np.asarray(point, dtype=float)
     rel_pose = np.array([p[0], p[1], rel_heading])
     if math.hypot(q[0] - p[0], q[1] - p[1]) < AT_POINT:
         # On the point the line of sight has no direction (the planner refused s_0 = 0)

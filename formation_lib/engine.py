@@ -27,7 +27,7 @@ from .avoidance import AvoidanceParams, NeighbourTable, heading_velocities, obst
 from .commands import LawConfig
 from .controller import FleetController
 from .director import Changes, Director
-from .errors import FormationError, ParameterError
+from .errors import FormationError, ParameterError, finite_number
 from .graph import FormationGraph
 from .kinematics import unicycle_step
 from .plans import InitPlan
@@ -81,6 +81,21 @@ class Setup:
     substeps: int = 4
     name: str = "scenario"
     shape: Mapping[str, Any] | None = None  # {"shape": name, **options} it was made from
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (finite_number(self.dt) and self.dt > 0):
+            problems.append(f"dt must be a finite number > 0 (s), got {self.dt!r:.40}")
+        if not (finite_number(self.duration) and self.duration >= 0):
+            problems.append(f"duration must be a finite number >= 0 (s), got "
+                            f"{self.duration!r:.40}")
+        if self.mode not in ("kinematic", "dynamic"):
+            problems.append(f"mode must be 'kinematic' or 'dynamic', got {self.mode!r:.40}")
+        if isinstance(self.substeps, bool) or not (isinstance(self.substeps, int)
+                                                   and self.substeps >= 1):
+            problems.append(f"substeps must be an integer >= 1, got {self.substeps!r:.40}")
+        if problems:
+            raise ParameterError("bad setup: " + "; ".join(problems))
 
     @property
     def steps(self) -> int:

@@ -10,6 +10,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .errors import ParameterError, finite_number
+from .ids import id_problem
 from .tracking import TrackerParams
 
 __all__ = ["EVENT_KINDS", "Event", "RobotSpec"]
@@ -39,6 +41,22 @@ class RobotSpec:
     radius: float = 0.25
     mass: float = 10.0
     tracker: TrackerParams = field(default_factory=TrackerParams)
+
+    def __post_init__(self) -> None:
+        problems = []
+        why = id_problem(self.id)
+        if why is not None:
+            problems.append(why)
+        pose = self.pose
+        if (isinstance(pose, (str, bytes)) or not hasattr(pose, "__len__") or len(pose) != 3
+                or not all(finite_number(v) for v in pose)):
+            problems.append(f"pose must be 3 finite numbers (x, y, theta), got {pose!r:.80}")
+        for name in ("radius", "mass"):
+            v = getattr(self, name)
+            if not (finite_number(v) and v > 0):
+                problems.append(f"{name} must be a finite number > 0, got {v!r:.40}")
+        if problems:
+            raise ParameterError(f"bad robot {self.id!r:.70}: " + "; ".join(problems))
 
 
 @dataclass(frozen=True, kw_only=True)

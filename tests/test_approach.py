@@ -176,3 +176,14 @@ def test_direct_approach_planned_on_the_point(x: float, y: float, th: float, vx:
     v, heading = direct_command([x, y, th], [x, y], vp, 0.0, m=leg.m, a=leg.a, c0=leg.c0,
                                 c1=leg.c1)
     np.testing.assert_allclose(float(v), np.hypot(vx, vy), atol=1e-12)
+
+
+@pytest.mark.parametrize("bad", [
+    {"pose": [np.nan, 0.0, 0.0]}, {"point": [1.0, np.inf]}, {"point_vel": [np.nan, 0.0]},
+    {"pose": [0.0, 0.0]}])
+def test_direct_approach_refuses_what_is_not_finite(bad: dict[str, object]) -> None:
+    # A NaN pose was reported as a robot on its target ("needs the robot away from its
+    # target").
+    kw = {"pose": [0.0, 0.0, 0.0], "point": [1.0, 1.0], "point_vel": [0.0, 0.0], **bad}
+    with pytest.raises(ParameterError, match="must be finite"):
+        plan_direct(kw["pose"], kw["point"], kw["point_vel"], v_max=1.0, omega_max=1.0)

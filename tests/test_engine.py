@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ from numpy.testing import assert_allclose
 from formation_lib import FormationGraph, TrackerParams
 from formation_lib.commands import LawConfig
 from formation_lib.engine import Event, RobotSpec, Setup, Simulation, simulate
+from formation_lib.errors import ParameterError
 from formation_lib.metrics import edge_errors, summary
 from formation_lib.scenario import load_scenario
 
@@ -261,3 +263,28 @@ def test_robots_that_start_exactly_in_their_slots_stay_in_them(keep: str, motion
     else:
         assert errs.max() <= 1e-12, errs.max()  # nothing moves at all
     assert_allclose(r.poses[-1, 0, 0], 5.0 if motion == "straight" else 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("kw", "why"), [
+    ({"id": "a*"}, "bad id 'a*'"), ({"pose": (math.nan, 0.0, 0.0)}, "pose must be 3 finite"),
+    ({"pose": (0.0, 0.0)}, "pose must be 3 finite"), ({"pose": "0,0,0"}, "pose must be 3"),
+    ({"radius": 0.0}, "radius must be a finite number > 0"), ({"mass": math.inf}, "mass")])
+def test_a_robot_that_cannot_be_is_refused_when_it_is_made(kw: dict[str, object],
+                                                             why: str) -> None:
+    # Before, a NaN pose or a bad id went in and failed later, elsewhere (in the body,
+    # in a key) or not at all.
+    with pytest.raises(ParameterError, match=re.escape(why)):
+        RobotSpec(**{"id": "a", "pose": (0.0, 0.0, 0.0), **kw})  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("kw", "why"), [
+    ({"dt": 0.0}, "dt must be"), ({"dt": math.nan}, "dt must be"),
+    ({"duration": math.nan}, "duration must be"), ({"duration": -1.0}, "duration must be"),
+    ({"substeps": 0}, "substeps"), ({"substeps": 2.5}, "substeps"), ({"mode": "soft"}, "mode")])
+def test_a_setup_that_cannot_run_is_refused_when_it_is_made(kw: dict[str, object],
+                                                            why: str) -> None:
+    # Before: dt = 0 divided by zero when the run counted its steps, a NaN duration
+    # failed in round().
+    s = _column(2)
+    with pytest.raises(ParameterError, match=why):
+        Setup(**{**s.__dict__, **kw})
