@@ -3,15 +3,23 @@
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pytest
+import zenoh
 
+from formation_lib.avoidance import AvoidanceParams
 from formation_lib.engine import simulate
 from formation_lib.scenario import parse_scenario
+from formation_lib.spec import RobotSpec
 from services import keys
-from services.messages import unpack
+from services.messages import encode_pose, unpack
+from services.robot import Host
 
 from .zfix import fleet, hub
 
@@ -98,9 +106,7 @@ def test_a_hosts_neighbours_are_what_each_robot_sees_alone() -> None:
     # Robots of two radii in one host, others outside (taken to be of the robot's own
     # radius), one of its robots lost, discs: each robot's neighbours, from the host's
     # one table, are those it was given one by one, to the bit.
-    from formation_lib.avoidance import AvoidanceParams, make_neighbours
-    from formation_lib.spec import RobotSpec
-    from services.robot import Host
+    from formation_lib.avoidance import make_neighbours
 
     rng = np.random.default_rng(3)
     specs = [RobotSpec(id=f"h{k}", pose=(float(rng.uniform(-8, 8)), float(rng.uniform(-8, 8)),
@@ -143,62 +149,71 @@ def test_a_hosts_neighbours_are_what_each_robot_sees_alone() -> None:
             host.close()
 
 
+@dataclass
+class _Avoider:
+    """A lone lockstep robot ``A`` with avoidance (its steps run by the test) and a
+    session that speaks for its neighbours."""
+
+    host: Host
+    test: zenoh.Session
+    fleet: str
+    stop: threading.Event
+
+    def put(self, rid: str, seq: int) -> None:
+        self.test.put(keys.pose(self.fleet, rid), encode_pose(
+            rid, seq, 0.05 * seq, (float(seq), 1.0, 0.0), 0.5, 0.0, "keep"))
+
+    def until(self, pred: Any, what: str) -> None:
+        end = time.monotonic() + 5.0
+        while not pred():
+            assert time.monotonic() < end, f"timed out waiting for {what}"
+            self.stop.wait(0.01)
+
+    def step_from(self, want: int) -> tuple[threading.Thread, list[Any]]:
+        """``A``'s view of its neighbours as of step ``want``, worked out in a thread."""
+        got: list[Any] = []
+        th = threading.Thread(target=lambda: got.append(self.host._neighbours_of(want,
+                                                                                 self.stop)))
+        th.start()
+        return th, got
+
+
+@contextmanager
+def _avoider(fleet_name: str) -> Iterator[_Avoider]:
+    with hub() as h:
+        host = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
+                    avoidance=AvoidanceParams())
+        a = _Avoider(host, h.open(), fleet_name, threading.Event())
+        try:
+            yield a
+        finally:
+            a.stop.set()
+            host.close()
+
+
 def test_a_lockstep_step_sees_each_neighbour_as_of_the_step_before() -> None:
     """The engine steps k from every robot's pose of step k-1. Over Zenoh a neighbour's
     pose of step k can be in before a robot takes step k (it got the tick first), and
     one of k-1 after the tick (another path through the router): both were seen, and
     the robot took the wrong pose (a two-host run 6 mm off the engine)."""
-    import time
-
-    from formation_lib.avoidance import AvoidanceParams
-    from formation_lib.spec import RobotSpec
-    from services.messages import encode_pose
-    from services.robot import Host
-
-    fleet_name = "nbstep"
-    with hub() as h:
-        host = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
-                    avoidance=AvoidanceParams())
-        test = h.open()
-
-        def put(rid: str, seq: int) -> None:
-            test.put(keys.pose(fleet_name, rid),
-                     encode_pose(rid, seq, 0.05 * seq, (float(seq), 1.0, 0.0), 0.5, 0.0, "keep"))
-
-        def until(pred: Any, what: str) -> None:
-            end = time.monotonic() + 5.0
-            while not pred():
-                assert time.monotonic() < end, f"timed out waiting for {what}"
-                stop.wait(0.01)
-
-        stop = threading.Event()
-        try:
-            for rid, seq in (("B", 3), ("B", 4), ("B", 5), ("C", 3)):
-                put(rid, seq)
-            until(lambda: len(host.mail) == 4, "the four poses in the robot's mail")
-            got: list[Any] = []
-            th = threading.Thread(target=lambda: got.append(host._neighbours_of(4, stop)))
-            th.start()
-            # C was at step 3, so it publishes step 4: the step waits for it.
-            until(lambda: host.wake_on_others, "the step to wait for C")
-            assert th.is_alive()
-            put("C", 4)
-            th.join(5.0)
-            assert not th.is_alive() and got == [None]
-            assert {r: m["seq"] for r, m in host.others.items()} == {"B": 4, "C": 4}
-            assert host.others["B"]["x"] == 4.0
-        finally:
-            stop.set()
-            host.close()
+    with _avoider("nbstep") as a:
+        for rid, seq in (("B", 3), ("B", 4), ("B", 5), ("C", 3)):
+            a.put(rid, seq)
+        a.until(lambda: len(a.host.mail) == 4, "the four poses in the robot's mail")
+        th, got = a.step_from(4)
+        # C was at step 3, so it publishes step 4: the step waits for it.
+        a.until(lambda: a.host.wake_on_others, "the step to wait for C")
+        assert th.is_alive()
+        a.put("C", 4)
+        th.join(5.0)
+        assert not th.is_alive() and got == [None]
+        assert {r: m["seq"] for r, m in a.host.others.items()} == {"B": 4, "C": 4}
+        assert a.host.others["B"]["x"] == 4.0
 
 
 def test_a_neighbour_that_spoke_before_us_is_fetched_at_the_first_step() -> None:
     # B said where it is before A's subscription existed: at its first step A asks the
     # fleet's pose keys for their recent poses, and sees B as of step 0.
-    from formation_lib.avoidance import AvoidanceParams
-    from formation_lib.spec import RobotSpec
-    from services.robot import Host
-
     fleet_name = "nbfirst"
     with hub() as h:
         b = Host(h.open(), fleet_name, [RobotSpec(id="B", pose=(2.0, 3.0, 0.5))])
@@ -225,49 +240,21 @@ def test_a_lockstep_neighbour_that_left_is_forgotten_after_one_wait() -> None:
     has left (the coordinator no longer waits for it): it is forgotten, as the engine
     takes a removed body out, instead of standing as an obstacle where it ended; it is
     seen again as soon as it speaks."""
-    import time
-
-    from formation_lib.avoidance import AvoidanceParams
-    from formation_lib.spec import RobotSpec
-    from services.messages import encode_pose
-    from services.robot import Host
-
-    fleet_name = "nbleft"
-    with hub() as h:
-        host = Host(h.open(), fleet_name, [RobotSpec(id="A", pose=(0.0, 0.0, 0.0))],
-                    avoidance=AvoidanceParams())
-        test = h.open()
-
-        def put(rid: str, seq: int) -> None:
-            test.put(keys.pose(fleet_name, rid),
-                     encode_pose(rid, seq, 0.05 * seq, (float(seq), 1.0, 0.0), 0.5, 0.0, "keep"))
-
-        stop = threading.Event()
-        try:
-            for rid, seq in (("B", 3), ("B", 4), ("C", 3), ("C", 4)):
-                put(rid, seq)
-            end = time.monotonic() + 5.0
-            while len(host.mail) < 4:
-                assert time.monotonic() < end, "the four poses in the robot's mail"
-                stop.wait(0.01)
-            got: list[Any] = []
-            th = threading.Thread(target=lambda: got.append(host._neighbours_of(5, stop)))
-            th.start()
-            while not host.wake_on_others:
-                assert time.monotonic() < end, "the step to wait for B and C"
-                stop.wait(0.01)
-            put("C", 5)  # C goes on; B has gone
-            th.join(5.0)
-            assert not th.is_alive() and got == [None]
-            assert {r: m["seq"] for r, m in host.others.items()} == {"C": 5}
-            assert "B" not in host.others_steps
-            put("B", 6)  # B speaks again (a new process, or one that was stopped)
-            put("C", 6)
-            th = threading.Thread(target=lambda: got.append(host._neighbours_of(6, stop)))
-            th.start()
-            th.join(5.0)
-            assert not th.is_alive()
-            assert {r: m["seq"] for r, m in host.others.items()} == {"B": 6, "C": 6}
-        finally:
-            stop.set()
-            host.close()
+    with _avoider("nbleft") as a:
+        for rid, seq in (("B", 3), ("B", 4), ("C", 3), ("C", 4)):
+            a.put(rid, seq)
+        a.until(lambda: len(a.host.mail) == 4, "the four poses in the robot's mail")
+        th, got = a.step_from(5)
+        a.until(lambda: a.host.wake_on_others, "the step to wait for B and C")
+        a.put("C", 5)  # C goes on; B has gone
+        th.join(5.0)
+        assert not th.is_alive() and got == [None]
+        assert {r: m["seq"] for r, m in a.host.others.items()} == {"C": 5}
+        assert "B" not in a.host.others_steps
+        a.put("B", 6)  # B speaks again (a new process, or one that was stopped)
+        a.put("C", 6)
+        a.until(lambda: len(a.host.mail) == 2, "the two poses in the robot's mail")
+        th, got = a.step_from(6)
+        th.join(5.0)
+        assert not th.is_alive() and got == [None]
+        assert {r: m["seq"] for r, m in a.host.others.items()} == {"B": 6, "C": 6}
