@@ -291,14 +291,15 @@ class FormationGraph:
         if isinstance(ids, (str, bytes)):  # (a sequence too: of one-letter ids)
             raise FormationError("invalid formation graph", [
                 f"ids must be a list of robot ids, got {type(ids).__name__} {ids!r:.64}"])
+        ids = list(ids)
         problems: list[str] = []
-        _check_ids(list(ids), problems)
+        _check_ids(tuple(ids), problems)
         if problems:
             # (Before the edges: a duplicate id would also show as a self-loop.)
             raise FormationError("invalid formation graph", problems)
         spec = make_shape(shape, len(ids), spacing=spacing, architecture=architecture,
                           **options)
-        return cls(list(ids), spec.edges(list(ids)), version)
+        return cls(ids, spec.edges(ids), version)
 
     # ----------------------------------------------------------------- reading
     @property
