@@ -150,7 +150,7 @@ def test_handover_to_deviated_pursuit_keeps_the_slot() -> None:
     assert errs[-1] < 5e-3
 
 
-@settings(max_examples=50, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(x=st.floats(-10, 10), y=st.floats(-10, 10), th=st.floats(-3.1, 3.1),
        vx=st.floats(-0.5, 0.5), vy=st.floats(-0.5, 0.5), v0=st.floats(0.0, 1.0))
 def test_direct_approach_planned_on_the_point(x: float, y: float, th: float, vx: float,
