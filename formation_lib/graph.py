@@ -288,15 +288,13 @@ class FormationGraph:
         """A named shape (see :mod:`formation_lib.shapes`) over ``ids``; ``ids[0]`` leads."""
         from .shapes import make_shape
 
-        if isinstance(ids, (str, bytes)):  # (a sequence too: of one-letter ids)
-            raise FormationError("invalid formation graph", [
-                f"ids must be a list of robot ids, got {type(ids).__name__} {ids!r:.64}"])
-        ids = list(ids)
-        problems: list[str] = []
-        _check_ids(tuple(ids), problems)
+        # The ids alone first (a list of valid, distinct ids; a string is refused, not
+        # read as one-letter ids): built into edges, a duplicate would also show as a
+        # self-loop.
+        problems = validate_edges(ids, {})
         if problems:
-            # (Before the edges: a duplicate id would also show as a self-loop.)
             raise FormationError("invalid formation graph", problems)
+        ids = list(ids)
         spec = make_shape(shape, len(ids), spacing=spacing, architecture=architecture,
                           **options)
         return cls(ids, spec.edges(ids), version)
