@@ -20,7 +20,6 @@ from services.messages import encode_cmd, encode_pose, unpack
 from services.robot import RobotNode
 
 from .test_hosted import _column
-from .test_hosted import _until as _until_q
 from .zfix import fleet, hub
 
 
@@ -288,13 +287,13 @@ def test_a_robot_removed_from_the_formation_stops_where_it_is() -> None:
         runner = threading.Thread(target=coord.run, args=(stop,), daemon=True)
         runner.start()
         obs = h.open()
-        r1 = nodes[1]
-        _until_q(lambda: r1.seq >= 20, 20, "r1 at step 20")
+        r1, pace = nodes[1], threading.Event()
+        _until(lambda: r1.seq >= 20, 20, pace, "r1 at step 20")
         graph = ask(obs, "rtrm", "remove", {"id": "r1"})
         assert "r1" not in graph["ids"]
-        _until_q(lambda: r1.cmd is not None and r1.cmd.law == "idle", 10, "r1 idle")
+        _until(lambda: r1.cmd is not None and r1.cmd.law == "idle", 10, pace, "r1 idle")
         seq, pose, r0 = r1.seq, r1.pose().copy(), nodes[0].pose().copy()
-        _until_q(lambda: r1.seq >= seq + 10, 10, "r1 ten steps on")
+        _until(lambda: r1.seq >= seq + 10, 10, pace, "r1 ten steps on")
         assert (r1.pose() == pose).all(), (pose, r1.pose())
         assert nodes[0].pose()[0] > r0[0] + 0.2  # while its old leader drove on
         assert coord.director.graph.leader_of("r2") == "r0"
