@@ -601,7 +601,8 @@ class Coordinator:
         self.push(ch)
 
     def sim(self, payload: dict[str, Any]) -> dict[str, Any]:
-        """Read the clock, or ``start``, ``pause``, ``step`` (``steps``, default 1)."""
+        """Read the clock, or (lockstep) ``start``, ``pause``, ``step`` (``steps``, default
+        1: then paused again; ``running`` is true until they are taken)."""
         action = payload.get("action")
         if action not in (None, "start", "pause", "step"):
             raise FormationError("bad action", [f"action must be start, pause or step, "
@@ -611,6 +612,11 @@ class Coordinator:
             raise FormationError("bad steps", ["steps goes with action 'step'"])
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise FormationError("bad steps", [f"steps must be an integer >= 1, got {n!r}"])
+        if action is not None and self.clock_mode != "lockstep":
+            # Real-time robots keep their own time: nothing here could stop them.
+            raise FormationError("not a lockstep run", [
+                f"{action} needs a lockstep clock; this run is {self.clock_mode} (each robot "
+                "steps on its own timer)"])
         if action == "start":
             self.running, self.budget = True, None
         elif action == "pause":
@@ -769,7 +775,7 @@ class Coordinator:
     def _lockstep(self, stop: threading.Event, total: int) -> bool:
         self._wall0 = time.monotonic()
         while self.step < total and not stop.is_set():
-            if not self.running or self.budget == 0:
+            if not self.running:
                 self.drain(0.05)
                 continue
             if not self._barrier(self.step, stop):
@@ -802,6 +808,8 @@ class Coordinator:
             self.step = k
             if self.budget is not None:
                 self.budget -= 1
+                if self.budget == 0:  # stepped as asked: paused, and the clock says so
+                    self.running, self.budget = False, None
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
                 self._save_every(1.0)

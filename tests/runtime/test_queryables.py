@@ -103,6 +103,39 @@ def test_good_changes_msgpack_and_json_reach_the_robots(live: Any) -> None:
     assert j["roots"] == ["R1"] and j["version"] == s["version"] + 1
 
 
+def test_step_takes_its_steps_then_reads_paused(live: Any) -> None:
+    """``step`` runs the paused clock for its steps and pauses it again, and the clock
+    says so (it read "running" forever once the steps were taken)."""
+    client, coord, nodes = live
+    k0 = ask(client, FLEET, "sim")["step"]
+    assert not ask(client, FLEET, "sim")["running"]
+    ask(client, FLEET, "sim", {"action": "step", "steps": 3})
+    deadline = time.monotonic() + 20
+    while (clock := ask(client, FLEET, "sim"))["running"]:
+        assert time.monotonic() < deadline, "the steps were never taken"
+    assert clock["step"] == k0 + 3
+    # Paused: the robots answered tick k0 + 3 and no tick came after it.
+    while {r["seq"] for r in ask(client, FLEET, "robots").values()} != {k0 + 3}:
+        assert time.monotonic() < deadline, "the robots never took the last step"
+    assert ask(client, FLEET, "sim")["step"] == k0 + 3
+    assert {n.seq for n in nodes} == {k0 + 3}
+
+
+def test_pause_and_step_are_refused_in_real_time() -> None:
+    from services.coordinator import Coordinator, open_formation
+
+    with hub() as h:
+        coord = Coordinator(h.open(), "rtsim", open_formation("column", 1.5), clock="realtime")
+        try:
+            for action in ("pause", "step", "start"):
+                with pytest.raises(ValueError, match=f"{action} needs a lockstep clock"):
+                    coord.sim({"action": action})
+            assert coord.sim({})["clock"] == "realtime"  # reading the clock is fine
+            assert coord.running
+        finally:
+            coord.close()
+
+
 @pytest.mark.parametrize("name,payload,expect", [
     ("leader", {"follower": "R1", "leader": "R4", "range": 1.0, "angle": 0.0}, "cycle"),
     ("leader", {"follower": "R2", "leader": "R2", "range": 1.0, "angle": 0.0}, "self-loop"),
