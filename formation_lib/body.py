@@ -135,6 +135,7 @@ class World:
         self.space.gravity = (0.0, 0.0)
         self.bodies: list[pymunk.Body] = []
         self.controls: list[pymunk.Body] = []
+        self._out: dict[int, list[pymunk.Constraint]] = {}  # robots taken out: their joints
         self.params: list[BodyParams] = []
         self.contacts = 0
         self.contact_pairs: dict[tuple[str, str], int] = {}
@@ -240,12 +241,27 @@ class World:
             b.angle = th
 
     def remove_robot(self, k: int) -> None:
-        """Take robot ``k`` out of the space (its index stays reserved)."""
+        """Take robot ``k`` out of the space (its index stays reserved; its body keeps
+        its last pose, and :meth:`restore_robot` puts it back)."""
         b = self.bodies[k]
-        for c in list(b.constraints):
+        joints = list(b.constraints)
+        for c in joints:
             self.space.remove(c)
         self.space.remove(*b.shapes, b)
         self.space.remove(self.controls[k])
+        self._out[k] = joints
+        self._poses = self._raw = None
+
+    def restore_robot(self, k: int) -> None:
+        """Put robot ``k``, taken out by :meth:`remove_robot`, back where it was, at rest."""
+        joints = self._out.pop(k, None)
+        if joints is None:
+            raise ParameterError(f"robot {k} is not out of the space")
+        b, ctrl = self.bodies[k], self.controls[k]
+        b.velocity, b.angular_velocity = (0.0, 0.0), 0.0
+        ctrl.position, ctrl.angle = b.position, b.angle
+        ctrl.velocity, ctrl.angular_velocity = (0.0, 0.0), 0.0
+        self.space.add(b, *b.shapes, ctrl, *joints)
         self._poses = self._raw = None
 
     def poses(self) -> NDArray[np.float64]:

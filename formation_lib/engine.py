@@ -158,6 +158,9 @@ class _VectorPhysics:
     def remove(self, k: int) -> None:
         pass
 
+    def restore(self, k: int) -> None:
+        pass
+
     def poses(self) -> Array:
         return self.P
 
@@ -221,6 +224,9 @@ class _PymunkPhysics:
 
     def remove(self, k: int) -> None:
         self.world.remove_robot(k)
+
+    def restore(self, k: int) -> None:
+        self.world.restore_robot(k)
 
     def poses(self) -> Array:
         return self.world.poses()
@@ -319,6 +325,11 @@ class Simulation:
             self.physics.remove(i)
         for rid, cmd in ch.commands.items():
             i = self.index[rid]
+            if not self.alive[i] and rid in self.director.graph:
+                # Removed, and added again: back where it stopped, at rest.
+                self.alive[i] = True
+                self.physics.restore(i)
+                self.vel[i] = 0.0
             self.ctrl.set_command(i, cmd, P[i], self.t)
 
     @property

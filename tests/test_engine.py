@@ -73,6 +73,30 @@ def test_remove_reattaches_followers_and_the_column_closes() -> None:
     assert any(e["kind"] == "graph" and e["detail"]["why"] == "remove" for e in r.events)
 
 
+@pytest.mark.parametrize("engine", ["vector", "pymunk"])
+def test_a_removed_robot_added_again_goes_on_from_where_it_stopped(engine: str) -> None:
+    """``remove`` then ``add`` of the same robot: out, it stands (no body, NaN rows); back,
+    it starts at rest from where it stopped and takes its new slot. (Before, it was put
+    in the graph but never stepped again.)"""
+    s = _column(4)
+    s = Setup(**{**s.__dict__, "duration": 60.0, "events": (
+        Event(t=10.0, kind="remove", args={"id": "r3"}),
+        Event(t=15.0, kind="add", args={"id": "r3", "leader": "r1", "range": 2.0,
+                                        "angle": 0.8}))})
+    r = simulate(s, engine)
+    k = r.ids.index("r3")
+    # Out from step 200 (t = 10 s: row 200 is its pose then) to step 300 (t = 15 s).
+    out = np.flatnonzero(np.isnan(r.poses[:, k, 0]))
+    assert_allclose(out, np.arange(201, 301))
+    # Back, its first step starts from its pose of step 200: one step's reach from it.
+    step = r.poses[301, k] - r.poses[200, k]
+    assert 0 < math.hypot(step[0], step[1]) <= 1.5 * 0.05 + 1e-12
+    assert abs(step[2]) <= s.robots[3].tracker.omega_max * 0.05 + 1e-12
+    assert r.graph.leader_of("r3") == "r1"
+    errs = edge_errors(r.graph, r.ids, r.poses[-1])
+    assert abs(errs["r1", "r3"][0]) < 1e-2 and abs(errs["r1", "r3"][1]) < 1e-2, errs
+
+
 def test_split_rejoin_reshape_add_events() -> None:
     s = _column(4)
     events = (
