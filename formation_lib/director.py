@@ -23,11 +23,28 @@ from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
 from .shapes import make_shape
 
-__all__ = ["Changes", "Director", "CHANGE_KINDS"]
+__all__ = ["Changes", "Director", "CHANGE_KINDS", "due_step"]
 
 #: Formation changes (timed events, or requests to the coordinator).
 CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph", "attach",
                 "move")
+#: A timed event is due at the first step whose time is past it less this (s): step times
+#: are k * dt, which need not round to an event's t.
+EVENT_SLACK = 1e-9
+
+
+def due_step(t: float, dt: float) -> int:
+    """The step at whose start a timed event at ``t`` s is applied (steps of ``dt`` s).
+
+    >>> due_step(1.0, 0.05), due_step(1.01, 0.05), due_step(0.0, 0.05)
+    (20, 21, 0)
+    """
+    k = max(0, math.ceil((t - EVENT_SLACK) / dt))
+    while k > 0 and t <= (k - 1) * dt + EVENT_SLACK:  # (the division's rounding)
+        k -= 1
+    while t > k * dt + EVENT_SLACK:
+        k += 1
+    return k
 
 PoseOf = Callable[[str], tuple[float, float, float]]
 
@@ -132,7 +149,7 @@ class Director:
         if self.runner is not None and progress is not None:
             self.runner.started, self.runner.finished = progress
         # Events up to t were applied before the snapshot was taken.
-        self.pending = [e for e in self.pending if e.t > t + 1e-9]
+        self.pending = [e for e in self.pending if e.t > t + EVENT_SLACK]
         self._note(t, "restored", version=graph.version)
         return t
 
@@ -153,7 +170,7 @@ class Director:
     def step(self, t: float, pose_of: PoseOf, arrived: set[str] | None = None) -> Changes:
         """Apply the events due at ``t`` and advance the plan."""
         out = Changes()
-        while self.pending and self.pending[0].t <= t + 1e-9:
+        while self.pending and self.pending[0].t <= t + EVENT_SLACK:
             ev = self.pending.pop(0)
             try:
                 out.merge(self.change(ev.kind, dict(ev.args), t, pose_of))

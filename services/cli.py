@@ -185,9 +185,11 @@ MAX_COMPARE_FROM = 1_000_000  # steps the engine runs to reach a late recording'
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from formation_lib.metrics import pose_differences
     from formation_lib.scenario import load_scenario
-    from services.replay import read_recording
+    from services.replay import asked_changes, read_recording, with_changes
 
     try:
         rec = read_recording(args.mcap)
@@ -204,6 +206,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
               f"late); the engine would have to run {first} steps to reach it, more than "
               f"{MAX_COMPARE_FROM}", file=sys.stderr)
         return 2
+    # The changes asked for during the run are made at the same steps in the engine.
+    changes, bad = asked_changes(rec, sc.setup.dt)
+    if not args.no_changes:
+        sc = replace(sc, setup=with_changes(sc.setup, changes))
     # The engine runs through the last step the recording holds (row k: step first + k).
     engine = args.engine or sc.engine
     ref = sc.run(engine, duration=max(first + len(rec.t) - 1, 1) * sc.setup.dt)
@@ -211,9 +217,27 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for d in out["robots"].values():
         if d["first_over_tol"] is not None:
             d["first_over_tol"] += first
+    versions = {"run": max((e["version"] for e in rec.events if e.get("kind") == "graph"
+                            and isinstance(e.get("version"), int)), default=None),
+                "engine": max((e["version"] for e in ref.events if e["kind"] == "graph"),
+                              default=None)}
+    failed = [f"t = {e['t']:g} s: {e['detail'].get('event')}: {e['detail'].get('message')}"
+              for e in ref.events if e["kind"] == "error"]
     out = {"run": str(args.mcap), "scenario": sc.name, "engine": engine, "tol": args.tol,
-           "first_step": first, **out}
+           "first_step": first,
+           "changes_replayed": 0 if args.no_changes else len(changes),
+           "graph_version": versions, **out}
     _say_outliers("compare", rec.outliers)
+    if bad:
+        print(f"formation compare: left out {bad} change events that are not well formed",
+              file=sys.stderr)
+    for f in failed:
+        print(f"formation compare: in the engine, at {f}", file=sys.stderr)
+    if not args.no_changes and None not in versions.values() and len(set(versions.values())) > 1:
+        print(f"formation compare: the run's graph reached version {versions['run']}, the "
+              f"engine's {versions['engine']}: the run changed in ways neither the scenario "
+              "nor the changes asked for say (robots that joined, or were lost)",
+              file=sys.stderr)
     print(json.dumps(out, indent=2))
     why = [f"{r} from step {d['first_over_tol']}" for r, d in sorted(out["robots"].items())
            if d["first_over_tol"] is not None]
@@ -814,6 +838,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--engine", choices=["pymunk", "vector"], help="default: the file's")
     p.add_argument("--tol", type=_non_negative, default=1e-6,
                    help="largest difference allowed, m and rad (default 1e-6)")
+    p.add_argument("--no-changes", action="store_true",
+                   help="run the scenario as written, without the formation changes asked "
+                   "of the coordinator during the run (by default they are made at the "
+                   "same steps)")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("bench", help="the benchmark suite (python -m bench; run it from "

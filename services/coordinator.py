@@ -65,6 +65,10 @@ _ALLOWED = {"split": {"at", "motion"}, "rejoin": {"sub_leader", "leader", "range
             "leader": {"follower", "leader", "range", "angle"},
             "graph": {"ids", "A", "D", "Gamma", "G"}, "sim": {"action", "steps"}}
 _ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
+#: Longest a change waits for its lockstep step's end, s: a step stuck on a robot that
+#: does not answer must not hold the change past the querier's timeout (then it is made
+#: at once, on poses of two steps).
+HOLD_MAX = 1.0
 #: Largest query payload accepted, bytes (a 500-robot graph in matrix form is ~1 MB).
 MAX_PAYLOAD = 2 * 1024 * 1024
 
@@ -133,6 +137,9 @@ class Coordinator:
             log.warning("coordinator: relay applies to lockstep ticks; in real time there "
                         "are none, and robots listen to their leaders' keys")
         self.removed: set[str] = set()
+        # Removed on request (not lost): they stay out, at the start and after a restart
+        # of ours too, until they are added.
+        self.asked_out: set[str] = set()
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.step = 0
@@ -140,6 +147,12 @@ class Coordinator:
         self.started = False
         self.running = autostart
         self.budget: int | None = None  # steps allowed while paused ("step" action)
+        # Lockstep: between a tick and the last pose of its step the robots' poses are of
+        # two steps. A change asked for then waits for the step's end (``deferred``), so
+        # that it sees one step's poses, as a timed event does, and a run steered by hand
+        # can be replayed in-process (``formation compare``).
+        self.boundary = True
+        self.deferred: list[tuple[str, zenoh.Query, float]] = []
         self.deadline = deadline  # real time: a pose older than this means hung, s
         # robot -> monotonic time its newest pose arrived (in the callback, not when the
         # loop got to it: a loop behind its inbox must not see robots as silent)
@@ -198,6 +211,10 @@ class Coordinator:
             if not isinstance(removed, list) or any(id_problem(r) for r in removed):
                 raise ValueError(f"removed must list robot ids, got {removed!r:.100}")
             self.removed = set(removed)
+            asked_out = snap.get("asked_out", [])
+            if not isinstance(asked_out, list) or any(id_problem(r) for r in asked_out):
+                raise ValueError(f"asked_out must list robot ids, got {asked_out!r:.100}")
+            self.asked_out = set(asked_out)
             self.t0 = time.monotonic() - (time.time() - float(snap["wall0"]))
         except (OSError, ValueError, KeyError, TypeError, AttributeError,
                 OverflowError) as exc:
@@ -215,7 +232,8 @@ class Coordinator:
             return
         snap = {"fleet": self.fleet, "clock": self.clock_mode, "step": self.step,
                 "wall0": time.time() - (time.monotonic() - self.t0),
-                "removed": sorted(self.removed), "director": self.director.snapshot(self.t)}
+                "removed": sorted(self.removed), "asked_out": sorted(self.asked_out),
+                "director": self.director.snapshot(self.t)}
         tmp = self.state.with_name(self.state.name + ".tmp")
         try:
             tmp.parent.mkdir(parents=True, exist_ok=True)
@@ -376,15 +394,32 @@ class Coordinator:
                 self.lose(rid)
         elif kind == "query":
             name, query = item
-            self.attach_joining()  # a reader sees every robot that joined before it asked
-            with query:
-                try:
-                    self.answer(name, query)
-                except Exception as exc:  # a bug must not take the formation down
-                    log.exception("coordinator failed to answer %s", name)
-                    self._drop("query_failed")
-                    query.reply_err(encode_reply({"error": "internal", "message": repr(exc),
-                                                  "problems": []}, False))
+            if not self.boundary and name in _CHANGE and (
+                    name != "graph" or query.payload is not None):
+                self.deferred.append((name, query, time.monotonic()))
+                return
+            self._answer_query(name, query)
+
+    def _answer_query(self, name: str, query: zenoh.Query) -> None:
+        self.attach_joining()  # a reader sees every robot that joined before it asked
+        with query:
+            try:
+                self.answer(name, query)
+            except Exception as exc:  # a bug must not take the formation down
+                log.exception("coordinator failed to answer %s", name)
+                self._drop("query_failed")
+                query.reply_err(encode_reply({"error": "internal", "message": repr(exc),
+                                              "problems": []}, False))
+
+    def _release(self, older_than: float = 0.0) -> None:
+        """Answer the changes held for the step's end (all of them; or, mid-step, only
+        if the oldest has waited ``older_than`` s: a stuck step must not hold a change
+        past its querier's timeout)."""
+        if not self.deferred or time.monotonic() - self.deferred[0][2] < older_than:
+            return
+        held, self.deferred = self.deferred, []
+        for name, query, _ in held:
+            self._answer_query(name, query)
 
     def _ask_clock(self, rid: str) -> None:
         """Ask a robot that joined which clock it runs (its stats); the answer, or none
@@ -417,6 +452,7 @@ class Coordinator:
         if self._on_other_clock(rid):
             return  # (refused when its clock came in)
         self.removed.discard(rid)
+        self.asked_out.discard(rid)
         # It steps from the next tick on: its first pose due is the next step's.
         self.joined_at[rid] = self.step
         self.seen[rid] = time.monotonic()
@@ -599,6 +635,14 @@ class Coordinator:
                                                 "process first"])
         ch = self.director.change(_CHANGE[name], args, self.t, self.pose_of, expect)
         self.push(ch)
+        if name == "remove":
+            self.asked_out.add(args["id"])
+        elif name == "add":
+            self.asked_out.discard(args["id"])
+            self.removed.discard(args["id"])
+        # What was asked, as the timed event that would make the same change at this
+        # step: a recording holds what it takes to replay the run.
+        self.event("change", change=_CHANGE[name], args=args, step=self.step)
 
     def sim(self, payload: dict[str, Any]) -> dict[str, Any]:
         """Read the clock, or (lockstep) ``start``, ``pause``, ``step`` (``steps``, default
@@ -691,7 +735,7 @@ class Coordinator:
         # Robots keep their last command; send it again in case one was lost with us.
         self.push(Changes(commands={r: self.director.commands[r] for r in live
                                     if r in self.director.commands}))
-        for rid in sorted(self.alive - set(self.director.graph.ids)):
+        for rid in sorted(self.alive - set(self.director.graph.ids) - self.asked_out):
             self.attach(rid)
         self.attach_joining()
         self.event("restored", step=self.step, live=live)
@@ -705,7 +749,9 @@ class Coordinator:
                 return False
             self.push(self.director.start(0.0, self.pose_of))
             self.started = True
-            for rid in sorted(self.alive - set(self.director.graph.ids)):
+            # Robots outside the graph join it, but for those removed before the start:
+            # they stay out until they are added.
+            for rid in sorted(self.alive - set(self.director.graph.ids) - self.asked_out):
                 self.attach(rid)
             self.attach_joining()
             self.save()
@@ -770,16 +816,21 @@ class Coordinator:
                     self._hang(r)
                 end = time.monotonic() + self.barrier_timeout
             self.drain(0.05)
+            self._release(older_than=HOLD_MAX)
         return False
 
     def _lockstep(self, stop: threading.Event, total: int) -> bool:
         self._wall0 = time.monotonic()
         while self.step < total and not stop.is_set():
-            if not self.running:
-                self.drain(0.05)
-                continue
             if not self._barrier(self.step, stop):
                 return False
+            # The step's end: every pose of it is in, and the next tick not yet sent.
+            self.boundary = True
+            self._release()
+            while not self.running and not stop.is_set():
+                self.drain(0.05)
+            if stop.is_set():
+                break
             if self.rtf is not None:
                 # Pace: simulated time t may not run ahead of rtf x the wall time.
                 due = self._wall0 + self.step * self.dt / self.rtf
@@ -806,6 +857,7 @@ class Coordinator:
                                             poses=poses))
             self.by_seq.pop(self.step - 1, None)
             self.step = k
+            self.boundary = False
             if self.budget is not None:
                 self.budget -= 1
                 if self.budget == 0:  # stepped as asked: paused, and the clock says so
@@ -813,7 +865,10 @@ class Coordinator:
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
                 self._save_every(1.0)
-        return self._barrier(self.step, stop)
+        ok = self._barrier(self.step, stop)
+        self.boundary = True
+        self._release()
+        return ok
 
     def _realtime(self, stop: threading.Event, duration: float) -> bool:
         period = 1.0 / self.rate
@@ -873,6 +928,14 @@ class Coordinator:
         self.lose(rid)
 
     def close(self) -> None:
+        held, self.deferred = self.deferred, []
+        for name, query, _ in held:  # (a stop mid-step: refused, not left to time out)
+            raw = query.payload.to_bytes() if query.payload is not None else None
+            enc = str(query.encoding) if query.encoding is not None else None
+            with query:
+                self._err(query, "stopped", f"{name}: the coordinator stopped before the "
+                          "step ended; nothing changed", [],
+                          wants_json(raw, enc, str(query.parameters)))
         for d in self._decls:
             d.undeclare()
         self.routes.close()

@@ -5,9 +5,9 @@ from __future__ import annotations
 import bisect
 import itertools
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from mcap.exceptions import InvalidMagic, McapError
@@ -15,10 +15,20 @@ from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from formation_lib.director import due_step
 from formation_lib.errors import finite_number
 from formation_lib.graph import FormationGraph
+from formation_lib.spec import Event
 
-__all__ = ["Recording", "RecordingError", "iter_mcap", "read_recording", "recover_mcap"]
+if TYPE_CHECKING:
+    from formation_lib.engine import Setup
+
+__all__ = ["Recording", "RecordingError", "asked_changes", "iter_mcap", "read_recording",
+           "recover_mcap", "with_changes"]
+
+#: The changes asked of a coordinator that a timed event makes the same way (an ``attach``
+#: is a robot that joined, not a request).
+REPLAYABLE = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph")
 
 
 class RecordingError(ValueError):
@@ -311,3 +321,37 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
     return Recording(ids=ids, t=t, poses=poses, events=events, graph=graph, counts=counts,
                      complete=complete, received=received, skipped=skipped,
                      first_step=first, outliers=outliers, lives=lives)
+
+
+def asked_changes(rec: Recording, dt: float) -> tuple[list[Event], int]:
+    """The changes asked of the coordinator during a recorded run (its ``change``
+    events), as timed events at the times of the steps they were made at (``dt``: the
+    run's step, s); and how many ``change`` events were left out as not well formed."""
+    out: list[Event] = []
+    bad = 0
+    for e in rec.events:
+        if e.get("kind") != "change":
+            continue
+        d = e.get("detail")
+        step = d.get("step") if isinstance(d, dict) else None
+        if (not isinstance(d, dict) or d.get("change") not in REPLAYABLE
+                or not isinstance(d.get("args"), dict) or isinstance(step, bool)
+                or not isinstance(step, int) or step < 0):
+            bad += 1
+            continue
+        out.append(Event(t=step * dt, kind=d["change"], args=d["args"]))
+    return out, bad
+
+
+def with_changes(setup: Setup, changes: list[Event]) -> Setup:
+    """``setup`` with ``changes`` (at step times, as :func:`asked_changes` gives them)
+    among its timed events, in the order a lockstep coordinator makes them: at a step,
+    the changes asked for first, then the timed events due."""
+    dt = setup.dt
+    keyed = ([(due_step(e.t, dt), 0, i, e) for i, e in enumerate(changes)]
+             + [(due_step(e.t, dt), 1, i, e) for i, e in enumerate(setup.events)])
+    # Each at its step's own time: the director's stable sort by time then keeps the
+    # order (an event at 1.01 s is made at 1.05 s, after a change asked at that step).
+    events = tuple(Event(t=k * dt, kind=e.kind, args=e.args) for k, _, _, e in sorted(
+        keyed, key=lambda x: x[:3]))
+    return replace(setup, events=events)

@@ -347,3 +347,57 @@ def test_formation_compare_of_a_late_logger_compares_its_steps_by_number(
     assert main(["compare", str(tmp_path / "bad.mcap"), str(toml), "--engine", "vector"]) == 1
     got = json.loads(capsys.readouterr().out)
     assert got["robots"][ref.ids[1]]["first_over_tol"] == first + 5
+
+
+@settings(max_examples=200, deadline=None)
+@given(t=st.floats(0.0, 1000.0), dt=st.floats(1e-3, 0.5))
+def test_due_step_is_the_step_the_director_applies_an_event_at(t: float, dt: float) -> None:
+    from formation_lib.director import EVENT_SLACK, due_step
+
+    k = due_step(t, dt)
+    assert t <= k * dt + EVENT_SLACK  # due at step k ...
+    assert k == 0 or t > (k - 1) * dt + EVENT_SLACK  # ... and not at the one before
+
+
+def test_with_changes_orders_them_as_the_coordinator_makes_them() -> None:
+    """At a step, the changes asked for, then the timed events due there: each at its
+    step's own time, so that the director's stable sort by time keeps that order."""
+    from formation_lib.commands import LawConfig
+    from formation_lib.engine import Event, Setup
+    from formation_lib.graph import FormationGraph
+    from formation_lib.spec import RobotSpec
+    from services.replay import with_changes
+
+    ids = ["a", "b", "c"]
+    setup = Setup(robots=tuple(RobotSpec(id=r, pose=(-2.0 * k, 0.0, 0.0))
+                               for k, r in enumerate(ids)),
+                  graph=FormationGraph.from_shape(ids, "column", spacing=1.0),
+                  laws=LawConfig(), dt=0.05,
+                  events=(Event(t=1.01, kind="split", args={"at": "b"}),
+                          Event(t=0.5, kind="remove", args={"id": "c"})))
+    asked = [Event(t=1.05, kind="set_leader", args={"follower": "c", "leader": "a",
+                                                    "range": 1.0, "angle": 0.0}),
+             Event(t=0.0, kind="rejoin", args={"sub_leader": "b", "leader": "a",
+                                               "range": 1.0, "angle": 0.0})]
+    got = with_changes(setup, asked)
+    assert [(round(e.t / 0.05), e.kind) for e in got.events] == [
+        (0, "rejoin"), (10, "remove"), (21, "set_leader"), (21, "split")]
+    assert got.robots == setup.robots and got.graph is setup.graph
+
+
+def test_asked_changes_are_the_change_events_well_formed() -> None:
+    from services.replay import Recording, asked_changes
+
+    def ev(detail: object) -> dict[str, object]:
+        return {"t": 1.0, "kind": "change", "version": 1, "detail": detail}
+
+    good = {"change": "split", "args": {"at": "r2"}, "step": 20}
+    rec = Recording(ids=[], t=np.zeros(0), poses=np.zeros((0, 0, 3)), graph=None, counts={},
+                    events=[ev(good), {"t": 1.0, "kind": "graph", "version": 1, "detail": {}},
+                            ev({**good, "change": "attach"}), ev({**good, "step": -1}),
+                            ev({**good, "step": True}), ev({**good, "args": [1]}), ev("x"),
+                            ev({**good, "step": 30, "change": "remove", "args": {"id": "r4"}})])
+    changes, bad = asked_changes(rec, 0.05)
+    assert bad == 5
+    assert [(e.t, e.kind, dict(e.args)) for e in changes] == [
+        (20 * 0.05, "split", {"at": "r2"}), (30 * 0.05, "remove", {"id": "r4"})]

@@ -1,0 +1,113 @@
+"""A lockstep run steered by hand is replayed in-process: the changes asked of the
+coordinator are made at a step's end and recorded, and ``formation compare`` makes them
+at the same steps in the engine."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from formation_lib.scenario import load_scenario
+from services import keys
+from services.client import ask
+from services.logger import LoggerNode
+from services.replay import read_recording
+
+from .zfix import fleet, hub
+
+EX = Path(__file__).resolve().parents[2] / "examples"
+
+#: (R1's step to ask at, query, payload): while the line still closes up and turns, so
+#: that a change made on the poses of two steps would show.
+STEERING = [
+    (30, "split", {"at": "R3"}),
+    (60, "rejoin", {"sub_leader": "R3", "leader": "R2", "range": 2.0, "angle": 0.5}),
+    (90, "shape", {"shape": "column", "spacing": 1.5}),
+    (120, "remove", {"id": "R4"}),
+    (150, "add", {"id": "R4", "leader": "R3", "range": 2.0, "angle": -0.3}),
+    (180, "leader", {"follower": "R4", "leader": "R2", "range": 2.5, "angle": 0.4}),
+]
+
+
+@pytest.mark.parametrize("relay", [False, True])
+def test_a_run_steered_by_hand_equals_the_engine_given_the_same_changes(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], relay: bool) -> None:
+    from services.cli import main
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    name = f"steer{int(relay)}"
+    out = tmp_path / "run.mcap"
+    steps = 240
+    with hub() as h:
+        logger = LoggerNode(h.open(), name, out)
+        lstop = threading.Event()
+        lt = threading.Thread(target=logger.run, args=(lstop,), daemon=True)
+        lt.start()
+        with fleet(h, sc, name, relay=relay) as (coord, nodes, stop):
+            result: list[bool] = []
+            th = threading.Thread(target=lambda: result.append(coord.run(stop, steps)),
+                                  daemon=True)
+            th.start()
+            client = h.open()
+            r1 = next(n for n in nodes if n.id == "R1")
+            versions = []
+            deadline = time.monotonic() + 60
+            for at, query, payload in STEERING:
+                while r1.seq < at:  # asked while the robots step, not between steps
+                    assert time.monotonic() < deadline and th.is_alive(), "the run stalled"
+                    stop.wait(0.001)
+                versions.append(ask(client, name, query, payload)["version"])
+            th.join(timeout=60)
+            assert result == [True]
+            published = {n.id: n.seq for n in nodes}
+        # (every pose in before the logger stops)
+        while not all(logger.log.counts.get(keys.pose(name, r), 0) >= s + 1
+                      for r, s in published.items()):
+            assert time.monotonic() < deadline, "the logger missed poses"
+            lstop.wait(0.01)
+        lstop.set()
+        lt.join(timeout=10)
+        logger.close()
+    assert versions == list(range(1, len(STEERING) + 1))
+    assert main(["compare", str(out), str(EX / "ex3_mobile_line_dp.toml")]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["changes_replayed"] == len(STEERING)
+    assert got["graph_version"] == {"run": len(STEERING), "engine": len(STEERING)}
+    assert all(d["max_position_m"] <= 1e-9 and d["max_heading_rad"] <= 1e-9
+               for d in got["robots"].values()), got["robots"]
+    # Every step of every robot, but R4's while it was out (the engine has no body then).
+    at = {e["detail"]["change"]: e["detail"]["step"] for e in read_recording(out).events
+          if e["kind"] == "change"}
+    assert {r: d["steps_compared"] for r, d in got["robots"].items()} == {
+        "R1": steps + 1, "R2": steps + 1, "R3": steps + 1,
+        "R4": steps + 1 - (at["add"] - at["remove"])}
+    # Without them the engine runs the scenario as written, and the run is not that.
+    assert main(["compare", str(out), str(EX / "ex3_mobile_line_dp.toml"),
+                 "--no-changes"]) == 1
+    assert "R3 from step" in capsys.readouterr().err
+
+
+def test_a_robot_removed_before_the_start_stays_out_until_it_is_added() -> None:
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    with hub() as h, fleet(h, sc, "early-out") as (coord, nodes, stop):
+        coord.change("remove", {"id": "R4"})  # asked before the run starts
+        result: list[bool] = []
+        th = threading.Thread(target=lambda: result.append(coord.run(stop, 60)), daemon=True)
+        th.start()
+        client = h.open()
+        r1, r4 = (next(n for n in nodes if n.id == r) for r in ("R1", "R4"))
+        deadline = time.monotonic() + 30
+        while r1.seq < 20:
+            assert time.monotonic() < deadline and th.is_alive(), "the run stalled"
+            stop.wait(0.001)
+        assert "R4" not in ask(client, "early-out", "graph")["ids"]  # not attached at start
+        assert r4.cmd is not None and r4.cmd.law == "idle"
+        ask(client, "early-out", "add", {"id": "R4", "leader": "R3", "range": 2.0, "angle": 0.0})
+        assert "R4" in coord.live()  # a member again: the barrier waits for it
+        th.join(timeout=30)
+        assert result == [True]
+        assert r4.seq == 60 and r4.cmd is not None and r4.cmd.leader == "R3"
