@@ -376,9 +376,9 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     from services.zconf import from_args
 
     rtf = args.rtf
-    if args.clock == "realtime" and (args.relay or rtf is not None):
-        # Both pace or feed lockstep ticks, which a real-time run does not send.
-        print("formation coordinator: --relay and --rtf go with --clock lockstep",
+    if args.clock == "realtime" and (args.relay or rtf is not None or args.paused):
+        # Each paces, holds or feeds lockstep ticks, which a real-time run does not send.
+        print("formation coordinator: --relay, --rtf and --paused go with --clock lockstep",
               file=sys.stderr)
         return 2
     if args.clock == "lockstep" and args.rate is not None:
@@ -402,7 +402,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
                                 clock=args.clock, **_given(args, "rate"), steps=args.steps,
                                 join_timeout=args.join_timeout, rtf=rtf,
                                 deadline=args.deadline, state=args.state, relay=args.relay,
-                                stop=stop)
+                                paused=args.paused, stop=stop)
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
@@ -809,6 +809,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="lockstep: each tick carries the leaders' poses of the step before, "
                    "so a robot takes one message a step instead of two (it drops its "
                    "subscription to its leader's key while the ticks carry that pose)")
+    p.add_argument("--paused", action="store_true",
+                   help="lockstep: once every robot has joined, wait at step 0 for "
+                   "'formation sim start' or 'formation sim step'")
     p.set_defaults(func=_cmd_coordinator)
 
     p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")

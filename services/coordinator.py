@@ -952,14 +952,16 @@ def _state_problem(state: str | Path | None) -> str | None:
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
          rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
          rtf: float | None = None, deadline: float = 2.0, state: str | Path | None = None,
-         relay: bool = False, stop: threading.Event | None = None) -> int:
+         relay: bool = False, paused: bool = False, stop: threading.Event | None = None
+         ) -> int:
     """Run the coordinator for the scenario's duration (or ``steps``).
 
     With ``state``, the graph is snapshotted to that file on every change and a
     coordinator started again with the same file carries on from it. With ``relay``
     (lockstep), each tick carries the poses of the step before of the live robots that
     others follow, and the robots drop their subscriptions to their leaders' keys while
-    it does.
+    it does. With ``paused`` (lockstep), the run waits at step 0, every robot joined,
+    for a ``sim`` ``start`` or ``step``.
     """
     stop = stop or threading.Event()
     problem = _state_problem(state)
@@ -981,7 +983,7 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
         try:
             c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
                             join_timeout=join_timeout, rtf=rtf, deadline=deadline,
-                            state=state, relay=relay)
+                            state=state, relay=relay, autostart=not paused)
         except FormationError as exc:  # a state file it cannot take back
             print(f"formation coordinator: {exc}", file=sys.stderr)
             return 2

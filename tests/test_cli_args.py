@@ -160,11 +160,11 @@ def test_a_zenoh_config_it_cannot_take_is_said_plainly(
     assert "formation graph: zenoh: " in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("flag", [["--relay"], ["--rtf", "2"]])
+@pytest.mark.parametrize("flag", [["--relay"], ["--rtf", "2"], ["--paused"]])
 def test_lockstep_only_flags_with_a_real_time_coordinator(
         flag: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["coordinator", "--clock", "realtime", *flag]) == 2
-    assert "--relay and --rtf go with --clock lockstep" in capsys.readouterr().err
+    assert "--relay, --rtf and --paused go with --clock lockstep" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(("argv", "why"), [

@@ -371,3 +371,53 @@ def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
     res = _cli("stats", "nobody", "--timeout", "1")
     assert res.returncode == 1 and "no answer from ['nobody'] within 1.0 s" in res.stderr
     assert json.loads(res.stdout) == {"nobody": None}
+
+
+def test_a_coordinator_started_paused_waits_at_step_0_for_start_or_step() -> None:
+    """``formation coordinator --paused``: every robot joins, then nothing moves until a
+    ``sim step`` (one step, paused again) or ``sim start``."""
+    from services import coordinator
+    from services.robot import RobotNode
+    from services.zconf import zenoh_config
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    name = "paused"
+    with hub() as h:
+        nodes = [RobotNode(h.open(), name, spec, dt=sc.setup.dt) for spec in sc.setup.robots]
+        stop = threading.Event()
+        threads = [threading.Thread(target=n.run, args=(stop,), daemon=True) for n in nodes]
+        rc: list[int] = []
+        coord = threading.Thread(target=lambda: rc.append(coordinator.main(
+            zenoh_config("client", connect=[h.endpoint]), fleet=name, scenario=sc,
+            steps=50, paused=True, stop=stop)), daemon=True)
+        try:
+            for th in (*threads, coord):
+                th.start()
+            client = h.open()
+            deadline = time.monotonic() + 30
+            while True:  # joined: every robot's pose of step 0 is in
+                try:
+                    robots = ask(client, name, "robots", timeout=1.0)
+                    if len(robots) == 4 and all(r["seq"] == 0 for r in robots.values()):
+                        break
+                except QueryError:
+                    pass
+                assert time.monotonic() < deadline, "the robots never joined"
+            clock = ask(client, name, "sim")
+            assert clock["step"] == 0 and not clock["running"]
+            assert {n.seq for n in nodes} == {0}
+            ask(client, name, "sim", {"action": "step"})
+            while ask(client, name, "sim")["running"]:
+                assert time.monotonic() < deadline, "the step was never taken"
+            while {r["seq"] for r in ask(client, name, "robots").values()} != {1}:
+                assert time.monotonic() < deadline, "the robots never took step 1"
+            ask(client, name, "sim", {"action": "start"})
+            coord.join(timeout=30)
+            assert rc == [0] and {n.seq for n in nodes} == {50}
+        finally:
+            stop.set()
+            coord.join(timeout=10)
+            for th in threads:
+                th.join(timeout=5)
+            for n in nodes:
+                n.close()
