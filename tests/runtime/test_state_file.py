@@ -27,9 +27,12 @@ def test_what_it_saved_it_takes_back(tmp_path: Path) -> None:
         a = _coordinator(h, path)
         a.step = 41
         a.save()
+        a.asked_out = {"r7"}  # removed on request: stays out after a restart too
+        a.save()
         b = _coordinator(h, path)
         assert b.restored and b.step == 41
         assert b.director.graph.to_dict() == a.director.graph.to_dict()
+        assert b.asked_out == {"r7"}
 
 
 def _good(tmp_path: Path) -> dict[str, object]:
@@ -43,11 +46,11 @@ def _good(tmp_path: Path) -> dict[str, object]:
 @pytest.mark.parametrize("edit", [
     "[1, 2]", '"x"', "{", "{}",
     {"director": 3}, {"step": "many"}, {"wall0": 10**400}, {"removed": 5},
-    {"removed": ["R1", "a/*"]},
+    {"removed": ["R1", "a/*"]}, {"asked_out": "R1"}, {"asked_out": ["**"]},
     {"director": {"graph": {"ids": [], "A": [], "D": [], "Gamma": []}}},
     {"director": "motions", "value": 7}, {"director": "t", "value": float("nan")},
 ], ids=["list", "string", "cut", "empty", "director", "step", "wall0", "removed",
-        "removed-ids",
+        "removed-ids", "asked-out", "asked-out-ids",
         "director-partial", "motions", "t"])
 def test_a_broken_state_file_is_refused_by_name(tmp_path: Path, edit: object) -> None:
     path = tmp_path / "coordinator.json"
