@@ -30,9 +30,11 @@ R_HOLD = HOLD_FRACTION * HANDOVER
 
 
 def _follow(leader: tuple[float, float, float], leader_v: float, start: tuple[float, float, float],
-            rng: float, ang: float, t_end: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            rng: float, ang: float, t_end: float, held_for: float | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One follower keeping a slot by the direct approach behind a leader driving straight
-    at ``leader_v`` (0: holding still); its poses and turn rates, and the leader's poses."""
+    at ``leader_v`` (0: holding still); its poses and turn rates, and the leader's poses.
+    ``held_for`` (s): stop early once it has been within the hold radius that long."""
     ctrl = FleetController(1, TRK, DT)
     P = np.array([start], dtype=float)
     ctrl.set_command(0, Command(version=1, law="follow", leader="L", range=rng, angle=ang,
@@ -40,7 +42,12 @@ def _follow(leader: tuple[float, float, float], leader_v: float, start: tuple[fl
     L = np.array([leader], dtype=float)
     V = np.zeros((1, 2))
     poses, leads, omegas = [P[0].copy()], [L[0].copy()], [0.0]
+    inside = 0  # steps in a row within the hold radius
     for k in range(int(round(t_end / DT))):
+        if held_for is not None:
+            inside = inside + 1 if slot_error(P[0], L[0], range_=rng, angle=ang) <= R_HOLD else 0
+            if inside * DT >= held_for:
+                break
         v, w = ctrl.step(k * DT, P, V, L, np.array([[leader_v, 0.0]]), np.array([True]))
         P = unicycle_step(P, v, w, DT)
         L = unicycle_step(L, np.array([leader_v]), np.array([0.0]), DT)
@@ -49,6 +56,12 @@ def _follow(leader: tuple[float, float, float], leader_v: float, start: tuple[fl
         leads.append(L[0].copy())
         omegas.append(float(w[0]))
     return np.array(poses), np.array(omegas), np.array(leads)
+
+
+#: Longest the approach may take to reach a slot at rest (s). The LNF plan sets it: from
+#: 0.1 m off with the robot facing away (a found case), the tight-loop plan turns the
+#: robot once round on the way in and takes 84 s (its turn rate bounds the gain).
+ARRIVE_MAX = 150.0
 
 
 @settings(max_examples=10, deadline=None)
@@ -60,7 +73,11 @@ def test_a_follower_holds_a_slot_at_rest_facing_as_its_leader(
         lx: float, ly: float, lth: float, dist: float, bearing: float, th0: float, rng: float,
         ang: float) -> None:
     start = (lx + dist * math.cos(bearing), ly + dist * math.sin(bearing), th0)
-    poses, omegas, _ = _follow((lx, ly, lth), 0.0, start, rng, ang, 45.0)
+    # Until it has held the slot for 15 s: 5 s to come to face as its leader, then 10 s
+    # to show it holds.
+    poses, omegas, _ = _follow((lx, ly, lth), 0.0, start, rng, ang, ARRIVE_MAX + 15.0,
+                               held_for=15.0)
+    assert len(poses) < round((ARRIVE_MAX + 15.0) / DT), "it never came to hold its slot"
     tail = slice(-200, None)  # the last 10 s
     err = slot_error(poses[tail], (lx, ly, lth), range_=rng, angle=ang)
     assert np.all(err <= R_HOLD + 1e-9), float(err.max())
@@ -103,3 +120,10 @@ def test_a_static_local_grid_forms_and_faces_one_way() -> None:
     np.testing.assert_allclose(wrap(res.poses[-1, :, 2] - res.poses[-1, root, 2]), 0.0, atol=1e-6)
     # Formed for good: nothing moves over the last 10 s.
     np.testing.assert_allclose(res.poses[-200:] - res.poses[-1], 0.0, atol=1e-6)
+
+
+def test_the_slow_case_hypothesis_found_holds_once_there() -> None:
+    """0.1 m from a slot at rest, facing away: the plan loops once round (84 s planned);
+    once there it holds, facing as its leader does."""
+    test_a_follower_holds_a_slot_at_rest_facing_as_its_leader.hypothesis.inner_test(  # type: ignore[attr-defined]
+        lx=0.0, ly=0.0, lth=-0.375, dist=1.8125, bearing=0.0, th0=1.0, rng=1.75, ang=-2.8125)
