@@ -137,7 +137,12 @@ def plan_direct(pose: ArrayLike, point: ArrayLike, point_vel: ArrayLike, *, v_ma
     rel_v = v0 * np.array([math.cos(p[2]), math.sin(p[2])]) - vp
     rel_heading = math.atan2(rel_v[1], rel_v[0]) if np.hypot(*rel_v) > 1e-12 else float(p[2])
     if theta_f is None:
-        theta_f = math.atan2(vp[1], vp[0]) if speed_p > 1e-12 else float(p[2])
+        # A point at rest has no direction of its own: arrive along the line of sight,
+        # the shortest way in (arriving as the robot now heads loops round a point
+        # behind or beside it: 84 s to one 0.1 m off, the robot facing away).
+        away = math.hypot(q[0] - p[0], q[1] - p[1]) >= AT_POINT
+        theta_f = (math.atan2(vp[1], vp[0]) if speed_p > 1e-12 else
+                   math.atan2(q[1] - p[1], q[0] - p[0]) if away else float(p[2]))
     rel_pose = np.array([p[0], p[1], rel_heading])
     if math.hypot(q[0] - p[0], q[1] - p[1]) < AT_POINT:
         # On the point the line of sight has no direction (the planner refused s_0 = 0)

@@ -58,10 +58,9 @@ def _follow(leader: tuple[float, float, float], leader_v: float, start: tuple[fl
     return np.array(poses), np.array(omegas), np.array(leads)
 
 
-#: Longest the approach may take to reach a slot at rest (s). The LNF plan sets it: from
-#: 0.1 m off with the robot facing away (a found case), the tight-loop plan turns the
-#: robot once round on the way in and takes 84 s (its turn rate bounds the gain).
-ARRIVE_MAX = 150.0
+#: Longest the approach may take to reach a slot at rest and hold it, s (22 s at most in
+#: 60 random cases of this test's ranges).
+ARRIVE_MAX = 60.0
 
 
 @settings(max_examples=10, deadline=None)
@@ -123,7 +122,39 @@ def test_a_static_local_grid_forms_and_faces_one_way() -> None:
 
 
 def test_the_slow_case_hypothesis_found_holds_once_there() -> None:
-    """0.1 m from a slot at rest, facing away: the plan loops once round (84 s planned);
-    once there it holds, facing as its leader does."""
+    """0.1 m from a slot at rest, facing away. The approach planned to arrive heading as
+    the robot was, looped once round the slot and held it after 43 s (84 s planned); it
+    now arrives along the line of sight, holding after 12 s."""
+    poses, _, _ = _follow((0.0, 0.0, -0.375), 0.0, (1.8125, 0.0, 1.0), 1.75, -2.8125, 60.0,
+                          held_for=1.0)
+    assert (len(poses) - 1) * DT - 1.0 <= 25.0
     test_a_follower_holds_a_slot_at_rest_facing_as_its_leader.hypothesis.inner_test(  # type: ignore[attr-defined]
         lx=0.0, ly=0.0, lth=-0.375, dist=1.8125, bearing=0.0, th0=1.0, rng=1.75, ang=-2.8125)
+
+
+@settings(max_examples=5, deadline=None)
+@given(lth=st.floats(-math.pi, math.pi), rng=st.floats(0.5, 3.0),
+       ang=st.floats(-math.pi, math.pi), off=st.floats(0.01, 0.1),
+       bearing=st.floats(-math.pi, math.pi), th0=st.floats(-math.pi, math.pi))
+def test_close_to_a_slot_at_rest_it_comes_straight_in(lth: float, rng: float, ang: float,
+                                                      off: float, bearing: float,
+                                                      th0: float) -> None:
+    """Within 0.1 m of its slot at rest, facing any way, a follower holds it within 30 s
+    (20 s at most in 30 random cases; 26 s with the slot straight behind it, a U-turn):
+    it arrives along the line of sight, not heading as it started (a loop round the
+    slot: up to 43 s)."""
+    sx, sy = -rng * math.cos(lth + ang), -rng * math.sin(lth + ang)
+    start = (sx + off * math.cos(bearing), sy + off * math.sin(bearing), th0)
+    poses, _, _ = _follow((0.0, 0.0, lth), 0.0, start, rng, ang, 40.0, held_for=1.0)
+    assert (len(poses) - 1) * DT - 1.0 <= 30.0, "not holding its slot 30 s on"
+    err = slot_error(poses, (0.0, 0.0, lth), range_=rng, angle=ang)
+    assert err.max() <= off + 0.05  # no loop away from it on the way
+
+
+def test_a_point_at_rest_is_approached_along_the_line_of_sight() -> None:
+    from formation_lib.approach import plan_direct
+
+    leg = plan_direct([1.0, 2.0, 2.5], [-2.0, -2.0], [0.0, 0.0], v_max=1.0, omega_max=2.0)
+    assert math.isclose(leg.theta_f, math.atan2(-4.0, -3.0))
+    moving = plan_direct([1.0, 2.0, 2.5], [-2.0, -2.0], [0.0, 0.3], v_max=1.0, omega_max=2.0)
+    assert math.isclose(moving.theta_f, math.pi / 2)  # a moving point: its own heading
