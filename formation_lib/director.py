@@ -198,6 +198,11 @@ class Director:
             # this once; a newcomer takes the shape's next slot.
             shape = ({k: v for k, v in args.items() if k != "order"} if "shape" in args
                      else None)
+            if shape is not None and "architecture" not in shape:
+                # The architecture it had: the graph's, or before anyone joined, the
+                # one newcomers were to take.
+                shape["architecture"] = (new.architecture if len(new) else
+                                         (self.shape or {}).get("architecture", "local"))
         elif kind == "attach":
             rids = a["ids"] if "ids" in a else [a["id"]]
             if not isinstance(rids, (list, tuple)):

@@ -539,6 +539,12 @@ class FormationGraph:
         """
         from .shapes import make_shape
 
+        if not self._ids and not order:
+            # No robots yet (an open formation before anyone joined): the shape is
+            # checked and the graph stays empty; robots that join take its slots.
+            make_shape(shape, 1, spacing=spacing, architecture=architecture or "global",
+                       **options)
+            return self._changed([], {})
         if order is None:
             first = self.roots[0]
             order = [first] + [r for r in self.order() if r != first]

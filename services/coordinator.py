@@ -528,10 +528,15 @@ class Coordinator:
                         "clock": self.clocks.get(rid)}
         return out
 
-    def answer(self, name: str, query: zenoh.Query) -> None:
+    @staticmethod
+    def _read_query(query: zenoh.Query) -> tuple[bytes | None, str | None, bool]:
+        """A query's payload, its encoding, and whether the querier wants JSON back."""
         raw = query.payload.to_bytes() if query.payload is not None else None
         enc = str(query.encoding) if query.encoding is not None else None
-        as_json = wants_json(raw, enc, str(query.parameters))
+        return raw, enc, wants_json(raw, enc, str(query.parameters))
+
+    def answer(self, name: str, query: zenoh.Query) -> None:
+        raw, enc, as_json = self._read_query(query)
         if raw is not None and len(raw) > MAX_PAYLOAD:
             self._err(query, "too_large", f"payload of {len(raw)} bytes; at most {MAX_PAYLOAD}",
                       [], as_json)
@@ -930,13 +935,11 @@ class Coordinator:
     def close(self) -> None:
         held, self.deferred = self.deferred, []
         for name, query, _ in held:  # (a stop mid-step: refused, not left to time out)
-            raw = query.payload.to_bytes() if query.payload is not None else None
-            enc = str(query.encoding) if query.encoding is not None else None
             with query:
                 self._err(query, "stopped", f"{name}: the coordinator stopped before the "
-                          "step ended; nothing changed", [],
-                          wants_json(raw, enc, str(query.parameters)))
-        for d in self._decls:
+                          "step ended; nothing changed", [], self._read_query(query)[2])
+        decls, self._decls = self._decls, []  # (closing twice is closing once)
+        for d in decls:
             d.undeclare()
         self.routes.close()
 

@@ -374,3 +374,20 @@ def test_a_removed_robot_is_told_to_stop_and_its_followers_are_re_attached() -> 
     assert (idle.law, idle.version) == ("idle", d.graph.version)
     assert out.commands["R3"].leader == "R1"  # re-attached, in the same change
     assert "R2" not in d.commands  # (no robot of the formation runs it)
+
+
+def test_an_open_formation_reshaped_before_anyone_joined_gives_them_that_shape() -> None:
+    """``formation shape polygon`` before any robot joined: kept, in the architecture the
+    formation was to have, and the robots that join take its slots."""
+    from services.coordinator import open_formation
+
+    d = Director(open_formation("column", 1.5, architecture="local").setup)
+    d.start(0.0, lambda r: (0.0, 0.0, 0.0))
+    d.change("reshape", {"shape": "polygon", "spacing": 2.0, "sides": 5}, 0.0,
+             lambda r: (0.0, 0.0, 0.0))
+    poses = {f"r{k}": (math.cos(k), math.sin(k), 0.0) for k in range(5)}
+    d.change("attach", {"ids": list(poses)}, 0.0, lambda r: poses[r])
+    want = FormationGraph.from_shape(d.graph.order(), "polygon", spacing=2.0, sides=5,
+                                     architecture="local")
+    assert d.graph.architecture == "local"
+    assert d.graph.edges == want.edges

@@ -354,3 +354,15 @@ def test_empty_formation_round_trips() -> None:
     g = FormationGraph([], {}, 3)
     back = FormationGraph.from_dict(g.to_dict())
     assert back.ids == () and back.version == 3
+
+
+def test_an_empty_formation_takes_a_shape_for_the_robots_to_come() -> None:
+    """An open formation before anyone joined: a reshape is checked and kept (it raised
+    IndexError, which the coordinator answered as an internal error)."""
+    g = FormationGraph([], {})
+    g2 = g.reshape_to("polygon", spacing=2.0, sides=5)
+    assert len(g2) == 0 and g2.version == g.version + 1
+    with pytest.raises(FormationError, match="sides"):
+        g.reshape_to("polygon", spacing=2.0, sides=2)
+    with pytest.raises(FormationError):
+        g.reshape_to("blob")

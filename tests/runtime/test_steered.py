@@ -8,6 +8,7 @@ import json
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -111,3 +112,50 @@ def test_a_robot_removed_before_the_start_stays_out_until_it_is_added() -> None:
         th.join(timeout=30)
         assert result == [True]
         assert r4.seq == 60 and r4.cmd is not None and r4.cmd.leader == "R3"
+
+
+def test_a_change_held_mid_step_is_made_after_hold_max_or_refused_at_a_stop() -> None:
+    """Mid-step a change waits for the step's end; a step that does not end within
+    ``HOLD_MAX`` makes it anyway, and a coordinator that stops first refuses it
+    (``stopped``) instead of leaving the querier to its timeout."""
+    from services.client import QueryError
+    from services.coordinator import HOLD_MAX, Coordinator, open_formation
+
+    with hub() as h:
+        coord = Coordinator(h.open(), "held", open_formation("column", 1.5))
+        client = h.open()
+        try:
+            coord.boundary = False  # as between a tick and the last pose of its step
+            for outcome in ("made", "stopped"):
+                v0 = coord.director.graph.version
+                got: list[Any] = []
+                asker = threading.Thread(target=lambda got=got: got.append(_try(
+                    lambda: ask(client, "held", "shape", {"shape": "line", "spacing": 2.0},
+                                timeout=5.0))))
+                t0 = time.monotonic()
+                asker.start()
+                while not coord.deferred:  # it came in and is held
+                    coord.drain(0.05)
+                    assert time.monotonic() - t0 < 5.0, "the change never came in"
+                assert not got and coord.director.graph.version == v0
+                if outcome == "made":
+                    while coord.deferred:  # the barrier's loop, stuck on a step
+                        coord.drain(0.05)
+                        coord._release(older_than=HOLD_MAX)
+                    asker.join(timeout=5)
+                    assert time.monotonic() - t0 >= HOLD_MAX
+                    assert got[0]["version"] == v0 + 1 == coord.director.graph.version
+                else:
+                    coord.close()
+                    asker.join(timeout=5)
+                    assert isinstance(got[0], QueryError) and "stopped" in str(got[0])
+                    assert coord.director.graph.version == v0  # nothing changed
+        finally:
+            coord.close()
+
+
+def _try(fn: Any) -> Any:
+    try:
+        return fn()
+    except Exception as exc:  # noqa: BLE001 - handed to the test's thread to look at
+        return exc
