@@ -679,7 +679,15 @@ class Coordinator:
     def join(self, stop: threading.Event) -> bool:
         """Wait for every scenario robot to be alive and to have published a pose."""
         end = time.monotonic() + self.join_timeout
+        ask_at = time.monotonic() + 0.5
         while not stop.is_set() and time.monotonic() < end:
+            if self.clock_mode == "lockstep" and time.monotonic() > ask_at:
+                # A lockstep robot that started before us said where it was before we
+                # listened (and says it again less and less often): ask. (In real time
+                # robots speak every step.)
+                self._recover([r for r in self.expected if r in self.alive
+                               and r not in self.poses])
+                ask_at = time.monotonic() + 1.0
             if all(r in self.alive and r in self.poses and r in self.clocks
                    for r in self.expected):
                 wrong = [r for r in self.expected if self._on_other_clock(r)]

@@ -73,6 +73,9 @@ HISTORY = 16
 #: A robot does not watch the fleet's tokens, which would tell it (that costs every
 #: sample its wildcard subscription takes: docs/performance.md).
 NEW_LIFE_GAP = 0.25
+#: Lockstep, before the first tick: a robot says where it is again after the first of
+#: these (s), then twice as long each time, up to the second.
+REPUBLISH = (0.2, 5.0)
 
 
 @dataclass
@@ -661,7 +664,7 @@ class Host:
 
     def _run_lockstep(self, stop: threading.Event) -> None:
         backlog: list[dict[str, Any]] = []
-        last_pub = time.monotonic()
+        last_pub, gap = time.monotonic(), REPUBLISH[0]
         while not stop.is_set():
             tick: dict[str, Any] | None
             if backlog:
@@ -671,10 +674,12 @@ class Host:
                     item = self.inbox.get(timeout=0.2)
                 except queue.Empty:
                     self._read_mail()  # (no ticks for a while: keep the mail short)
-                    # Before the first tick, say where we are until the coordinator hears.
-                    if self.seq == 0 and time.monotonic() - last_pub > 0.2:
+                    # Before the first tick, say where we are until the coordinator hears,
+                    # less and less often (a run paused at step 0 would fill its log with
+                    # them; a coordinator that comes late asks for our pose).
+                    if self.seq == 0 and time.monotonic() - last_pub > gap:
                         self.publish()
-                        last_pub = time.monotonic()
+                        last_pub, gap = time.monotonic(), min(2.0 * gap, REPUBLISH[1])
                     continue
                 tick = self._handle(*item)
                 if tick is None:

@@ -421,3 +421,72 @@ def test_a_coordinator_started_paused_waits_at_step_0_for_start_or_step() -> Non
                 th.join(timeout=5)
             for n in nodes:
                 n.close()
+
+
+def test_robots_waiting_for_the_first_tick_say_so_less_and_less_often(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Before the first tick a lockstep robot says where it is again at 0.2, 0.6, 1.4,
+    3.0 s ... (up to every 5 s), not every 0.2 s: a run paused at step 0 for an hour
+    filled its log with 18 000 poses a robot. A coordinator that comes after the robots
+    stopped repeating themselves asks for their poses."""
+    from services import robot as robot_mod
+    from services.coordinator import Coordinator
+    from services.robot import RobotNode
+
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    name = "quiet"
+    with hub() as h:
+        nodes = [RobotNode(h.open(), name, spec, dt=sc.setup.dt) for spec in sc.setup.robots]
+        heard: list[float] = []  # R1's poses
+        said: set[str] = set()  # who has spoken since
+        watch = h.open()
+
+        def on_pose(s: Any) -> None:
+            rid = keys.robot_of(str(s.key_expr))
+            said.add(str(rid))
+            if rid == "R1":
+                heard.append(time.monotonic())
+
+        subs = [watch.declare_subscriber(keys.pose(name, r.id), on_pose)
+                for r in sc.setup.robots]
+        stop = threading.Event()
+        threads = [threading.Thread(target=n.run, args=(stop,), daemon=True) for n in nodes]
+        try:
+            t0 = time.monotonic()
+            for th in threads:
+                th.start()
+            while time.monotonic() - t0 < 3.5:  # (counting what comes, not sleeping)
+                stop.wait(0.05)
+            assert 3 <= len(heard) <= 5, [round(t - t0, 2) for t in heard]
+            # Now never again: only asking brings the coordinator the robots' poses.
+            monkeypatch.setattr(robot_mod, "REPUBLISH", (1e9, 1e9))
+            stop.set()
+            for th in threads:
+                th.join(timeout=5)
+            assert not any(th.is_alive() for th in threads)
+            stop = threading.Event()
+            for n in nodes:
+                n.stopped.clear()
+            threads = [threading.Thread(target=n.run, args=(stop,), daemon=True)
+                       for n in nodes]
+            said.clear()
+            for th in threads:
+                th.start()
+            deadline = time.monotonic() + 10
+            while len(said) < len(nodes):  # each has said where it is, once, to no one
+                assert time.monotonic() < deadline, f"only {sorted(said)} spoke"
+                stop.wait(0.01)
+            coord = Coordinator(h.open(), name, sc, join_timeout=10.0)
+            try:
+                assert coord.run(stop, steps=5)
+            finally:
+                coord.close()
+            assert {n.seq for n in nodes} == {5}
+        finally:
+            for sub in subs:
+                sub.undeclare()
+            stop.set()
+            for th in threads:
+                th.join(timeout=5)
+            for n in nodes:
+                n.close()
