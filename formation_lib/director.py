@@ -23,11 +23,15 @@ from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
 from .shapes import make_shape
 
-__all__ = ["Changes", "Director", "CHANGE_KINDS", "due_step"]
+__all__ = ["ASKABLE", "Changes", "Director", "CHANGE_KINDS", "due_step"]
 
 #: Formation changes (timed events, or requests to the coordinator).
 CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph", "attach",
                 "move")
+#: The changes a coordinator may be asked for; a timed event of the same kind makes them
+#: the same way, so a recorded run's asked changes replay as timed events. (``attach`` is
+#: a robot that joined and ``move`` a shape's own motion: not requests.)
+ASKABLE = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph")
 #: A timed event is due at the first step whose time is past it less this (s): step times
 #: are k * dt, which need not round to an event's t.
 EVENT_SLACK = 1e-9

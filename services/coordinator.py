@@ -54,6 +54,8 @@ __all__ = ["Coordinator", "main", "open_formation"]
 
 log = logging.getLogger("formation.coordinator")
 
+#: Query name -> the director's change: every change it may be asked for, and only those
+#: (a ``change`` event names one, and ``formation compare`` replays it as a timed event).
 _CHANGE = {"shape": "reshape", "split": "split", "rejoin": "rejoin", "add": "add",
            "remove": "remove", "leader": "set_leader", "graph": "graph"}
 _REQUIRED = {"split": ("at",), "rejoin": ("sub_leader", "leader", "range", "angle"),

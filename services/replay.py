@@ -15,7 +15,7 @@ from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from formation_lib.director import due_step
+from formation_lib.director import ASKABLE, due_step
 from formation_lib.errors import finite_number
 from formation_lib.graph import FormationGraph
 from formation_lib.spec import Event
@@ -25,11 +25,6 @@ if TYPE_CHECKING:
 
 __all__ = ["Recording", "RecordingError", "asked_changes", "iter_mcap", "read_recording",
            "recover_mcap", "with_changes"]
-
-#: The changes asked of a coordinator that a timed event makes the same way (an ``attach``
-#: is a robot that joined, not a request).
-REPLAYABLE = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph")
-
 
 class RecordingError(ValueError):
     """A file is not an MCAP recording at all (a logger killed before it wrote anything
@@ -334,7 +329,7 @@ def asked_changes(rec: Recording, dt: float) -> tuple[list[Event], int]:
             continue
         d = e.get("detail")
         step = d.get("step") if isinstance(d, dict) else None
-        if (not isinstance(d, dict) or d.get("change") not in REPLAYABLE
+        if (not isinstance(d, dict) or d.get("change") not in ASKABLE
                 or not isinstance(d.get("args"), dict) or isinstance(step, bool)
                 or not isinstance(step, int) or step < 0):
             bad += 1

@@ -401,3 +401,13 @@ def test_asked_changes_are_the_change_events_well_formed() -> None:
     assert bad == 5
     assert [(e.t, e.kind, dict(e.args)) for e in changes] == [
         (20 * 0.05, "split", {"at": "r2"}), (30 * 0.05, "remove", {"id": "r4"})]
+
+
+def test_every_change_a_coordinator_is_asked_for_is_one_compare_replays() -> None:
+    # The coordinator names its changes in `change` events by the director's kinds; one it
+    # could make but `asked_changes` did not know would be dropped as malformed.
+    from formation_lib.director import ASKABLE, CHANGE_KINDS
+    from services.coordinator import _CHANGE
+
+    assert sorted(_CHANGE.values()) == sorted(ASKABLE)
+    assert set(ASKABLE) <= set(CHANGE_KINDS)
