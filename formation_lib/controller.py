@@ -40,11 +40,18 @@ from .pursuit import deviated_pursuit, pursuit_law
 from .tracking import TrackerParams, track_arrays, track_law
 from .xp import SCALAR
 
-__all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE", "HOLD_FRACTION"]
+__all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE", "HOLD_FRACTION",
+           "REST_SPEED"]
 
 #: A follower approaching a slot at rest holds it within this fraction of its handover
 #: radius, facing as its leader does (see ``FleetController``).
 HOLD_FRACTION = 0.1
+
+#: A leader driving slower than this (m/s) has stopped: a follower that kept its slot while
+#: the leader drove stops where it is, within its handover radius of the slot, and turns
+#: to the leader's heading (see ``FleetController``). A leader braking to a stop passes it
+#: within a step; one creeping into a target by an LNF (v = m s) passes it a few mm out.
+REST_SPEED = 1e-3
 
 #: Default arrival tolerance of a ``goto``: (range m, heading rad).
 ARRIVE = (0.02, math.radians(2.0))
@@ -155,6 +162,7 @@ class FleetController:
     pm: Array
     pa: Array
     cos_c0: Array
+    stop_r: Array
     law: NDArray[np.int64]
     mode: NDArray[np.int64]
     motion: NDArray[np.int64]
@@ -166,12 +174,14 @@ class FleetController:
     ff_ok: NDArray[np.bool_]
     avoided: NDArray[np.bool_]
     held: NDArray[np.bool_]
+    moving: NDArray[np.bool_]
+    stopped: NDArray[np.bool_]
 
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
-               "turn", "prev_cmd", "pm", "pa", "cos_c0")
+               "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
-    _BOOLS = ("planned", "ff_ok", "avoided", "held")
+    _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
 
     def _alloc(self, n: int) -> None:
         for k in self._FLOATS:
@@ -183,6 +193,7 @@ class FleetController:
         self.commands: list[Command | None] = []
         self._group_cache: tuple[int, Any] = (-1, None)
         self._no_a_max = True
+        self._any_stopped = False  # (a robot leaving the followers may leave it set: harmless)
         self._legs: list[tuple[LNFLeg, ...]] = []
         self._leg_i: list[int] = []
         self._waypoints: list[Array] = []
@@ -256,6 +267,7 @@ class FleetController:
         self.ff_ok[i] = False
         self.avoided[i] = False
         self.held[i] = False
+        self.moving[i] = self.stopped[i] = False
         if law == L_GOTO:
             self._legs[i], self._leg_i[i] = legs, 0
             if legs:
@@ -418,13 +430,16 @@ class FleetController:
         x, y, th = np.asarray(poses, dtype=float).ravel().tolist()
         v_cmd, th_cmd, w_ff = 0.0, th, 0.0
         if law == L_FOLLOW:
+            lv = float(np.asarray(leader_vel, dtype=float).ravel()[0])
             if not bool(np.asarray(leader_ok).ravel()[0]):
                 self.mode[0] = LOST
-            elif mode != KEEP or self.keep[0] not in (0, 1):
-                return None
+                self.moving[0] = self.stopped[0] = False
+            elif (mode != KEEP or self.keep[0] not in (0, 1) or not abs(lv) > REST_SPEED
+                  or self.stopped[0]):
+                return None  # (a leader stopping, or stopped: the general path)
             else:
+                self.moving[0] = True
                 lx, ly, lth = np.asarray(leader_pose, dtype=float).ravel().tolist()
-                lv = float(np.asarray(leader_vel, dtype=float).ravel()[0])
                 k_s, s_des = float(self.k_s[0]), float(self.rng[0])
                 if self.keep[0] == 0:
                     c0 = -float(self.ang[0])
@@ -540,7 +555,9 @@ class FleetController:
         if okf.all():
             live = f
         else:
-            self.mode[f[~okf]] = LOST
+            gone = f[~okf]
+            self.mode[gone] = LOST
+            self.moving[gone] = self.stopped[gone] = False
             live = f[okf]
         if not len(live):
             return
@@ -551,6 +568,10 @@ class FleetController:
             self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
             self.planned[back] = False
             self.t0[back] = t
+        live = self._stop_with_leader(P, V, LP, LV, live, v_cmd, th_cmd)
+        if not len(live):
+            return
+        sl = _sel(live)
         mode, keep = self.mode[sl], self.keep[sl]
         # "direct" keeps the slot with the approach law itself: it stays on that path.
         ini = live[(mode == INIT) | (keep == 2)]
@@ -570,6 +591,53 @@ class FleetController:
                 v, th = proportional_angle(P[grp], LP[grp], LV[grp, 0], K=self.K[grp],
                                            k_s=self.k_s[grp], s_des=self.rng[grp])
             v_cmd[grp], th_cmd[grp] = v, th
+
+    def _stop_with_leader(self, P: Array, V: Array, LP: Array, LV: Array, live: Index,
+                          v_cmd: Array, th_cmd: Array) -> Index:
+        """Followers whose leader stopped while they kept their slot stop where they are
+        and face as the leader does; returns the others (``live``: followers with a
+        leader heard from).
+
+        A slot that comes to rest under a follower moving with it is one step's travel
+        (v dt) behind it: the follower saw the leader stop a step late. No keeping law
+        takes it back without a loop (the tracker does not reverse; the direct approach
+        to a point at rest behind comes about on a circle), and in the local architecture
+        each follower's turn swings its own followers' slots (range x turn), which they
+        chase in turn: a 4-robot echelon kept directly travelled 13 and 32 m in loops
+        after its root stopped, through each other. Deviated pursuit and proportional
+        angle, for their part, hold no bearing behind a still leader. So the follower
+        stops, within its handover radius of the slot and the step it drove late, until
+        the leader drives on (:data:`REST_SPEED`); a leader still all along (a static
+        formation, an open one) is approached as before, to within the hold radius.
+        """
+        sl = _sel(live)
+        rest = np.abs(LV[sl, 0]) <= REST_SPEED
+        keeping = self.mode[sl] == KEEP
+        if not self._any_stopped and not rest.any():
+            self.moving[sl] = keeping  # (a fleet under way: every step)
+            return live
+        stop = keeping & rest & (self.moving[sl] | self.stopped[sl])
+        self.moving[sl] = keeping & ~rest
+        was = self.stopped[sl]
+        if stop.any():
+            s = live[stop]
+            new = s[~was[stop]]
+            self.stop_r[new] = self.hand[new] + np.abs(V[new, 0]) * self.dt
+            Ps, _ = slot_point(LP[s], LV[s, 0], LV[s, 1], range_=self.rng[s],
+                               angle=self.ang[s])
+            err = np.hypot(Ps[:, 0] - P[s, 0], Ps[:, 1] - P[s, 1])
+            # Farther: it was not at its slot (deviated pursuit keeps the range, not the
+            # slot), or its leader swung the slot off by turning: it goes on by its law.
+            stop[np.flatnonzero(stop)[err > self.stop_r[s]]] = False
+        elif not was.any():
+            return live  # (nearly every step: nobody stops, nobody stopped)
+        self.ff_ok[live[stop != was]] = False  # the commanded heading jumps
+        self.stopped[sl] = stop
+        self._any_stopped = bool(self.stopped.any())
+        s = live[stop]
+        v_cmd[s] = 0.0
+        th_cmd[s] = LP[s, 2]
+        return live[~stop]
 
     def _follow_init(self, t: float, P: Array, V: Array, LP: Array, LV: Array, ini: Array,
                      v_cmd: Array, th_cmd: Array) -> None:

@@ -17,6 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
+from formation_lib.approach import slot_point
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command
 from formation_lib.controller import FleetController
@@ -108,11 +109,14 @@ def _command(kind: str, rng: float, ang: float, K: float) -> Command:
 @given(st.sampled_from(["pursuit", "proportional", "straight", "circle", "hold", "idle"]),
        coord, coord, angle, st.floats(0.5, 2.0), st.floats(-1.2, 1.2), st.floats(1.0, 2.0),
        st.one_of(st.none(), st.floats(0.2, 3.0)), st.floats(0.5, 4.0),
-       st.lists(st.booleans(), min_size=30, max_size=30))
+       st.lists(st.booleans(), min_size=30, max_size=30),
+       st.lists(st.booleans(), min_size=30, max_size=30), st.booleans())
 def test_lone_controller_equals_fleet(kind, x, y, th, rng, ang, K, a_max, k_th,  # type: ignore[no-untyped-def]
-                                      ok_steps) -> None:
+                                      ok_steps, drives, at_slot) -> None:
     """The lone robot's controller (fast path) against the same robot in a fleet of two
-    (the general path), over 30 steps of a closed loop with its leader sometimes lost."""
+    (the general path), over 30 steps of a closed loop with its leader sometimes lost,
+    sometimes stopped (``drives``), the follower starting anywhere or at its slot (where
+    it stops with its leader)."""
     trk = TrackerParams(v_max=1.5, omega_max=2.0, k_theta=k_th, a_max=a_max)
     dt = 0.05
     lone = FleetController(1, trk, dt)
@@ -123,11 +127,13 @@ def test_lone_controller_equals_fleet(kind, x, y, th, rng, ang, K, a_max, k_th, 
     for i in range(2):
         fleet.set_command(i, cmd, pose, 0.0)
     leader = np.array([x + 1.0, y - 0.5, th + 0.3])
+    if at_slot:
+        pose = np.array([*slot_point(leader, 0.3, 0.1, range_=rng, angle=ang)[0], leader[2]])
     P1, V1 = pose[None].copy(), np.zeros((1, 2))
     P2, V2 = np.repeat(pose[None], 2, axis=0), np.zeros((2, 2))
-    for k, ok in enumerate(ok_steps):
+    for k, (ok, drive) in enumerate(zip(ok_steps, drives, strict=True)):
         t = k * dt
-        LV = np.array([[0.3, 0.1]])
+        LV = np.array([[0.3, 0.1]]) if drive else np.zeros((1, 2))
         v1, w1 = lone.step(t, P1, V1, leader[None], LV, [ok])
         v2, w2 = fleet.step(t, P2, V2, np.repeat(leader[None], 2, axis=0),
                             np.repeat(LV, 2, axis=0), [ok, ok])
@@ -137,7 +143,7 @@ def test_lone_controller_equals_fleet(kind, x, y, th, rng, ang, K, a_max, k_th, 
         P2 = unicycle_step(P2, v2, w2, dt)
         P2[1] = P1[0]  # the fleet's copy follows the same trajectory
         V1, V2 = np.column_stack([v1, w1]), np.column_stack([v2, w2])
-        leader = unicycle_step(leader, 0.3, 0.1, dt)
+        leader = unicycle_step(leader, *LV[0], dt)
 
 
 def test_lone_body_equals_bodies_in_a_fleet() -> None:
