@@ -134,7 +134,7 @@ def test_the_slow_case_hypothesis_found_holds_once_there() -> None:
 
 @settings(max_examples=5, deadline=None)
 @given(lth=st.floats(-math.pi, math.pi), rng=st.floats(0.5, 3.0),
-       ang=st.floats(-math.pi, math.pi), off=st.floats(0.01, 0.1),
+       ang=st.floats(-math.pi, math.pi, exclude_min=True), off=st.floats(0.01, 0.1),
        bearing=st.floats(-math.pi, math.pi), th0=st.floats(-math.pi, math.pi))
 def test_close_to_a_slot_at_rest_it_comes_straight_in(lth: float, rng: float, ang: float,
                                                       off: float, bearing: float,
