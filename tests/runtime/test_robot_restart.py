@@ -101,7 +101,6 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung(
             assert r1["seq"] > first, (first, r1)
             assert "r1" not in coord.hung
             assert coord.dropped.get("out_of_order", 0) == 0, dict(coord.dropped)
-            again_seq = running["r1"][0].seq
         finally:
             stop.set()
             ct.join(10)
@@ -112,6 +111,8 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung(
                 th.join(5)
                 node.close()
             coord.close()
+    # (Read once it has stopped: it steps on until then, and the logger heard it.)
+    again_seq = running["r1"][0].seq
     # The recording keeps both lives of r1, the first's rows not overwritten by the
     # second's (it counted from 0 again).
     rec = read_recording(tmp_path / "run.mcap")
