@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from formation_lib import TrackerParams, unicycle_step
@@ -162,3 +164,45 @@ def test_a_follower_stopped_with_its_leader_keeps_its_slot_again_when_it_drives_
     # ... and keeping it again under way.
     assert speeds[505] > 0.4
     assert errs[-1] < 1e-3
+
+
+@settings(max_examples=15, deadline=None)
+@given(keep=st.sampled_from(["direct", "pursuit", "proportional"]),
+       speed=st.floats(0.2, 1.0), turn=st.floats(-0.2, 0.2), rng=st.floats(1.0, 3.0),
+       ang=st.floats(-1.2, 1.2), lth=st.floats(-math.pi, math.pi))
+def test_a_follower_stops_within_its_last_step_wherever_its_slot(
+        keep: str, speed: float, turn: float, rng: float, ang: float, lth: float) -> None:
+    """A follower keeping a slot anywhere around a leader on a line or an arc: the
+    leader stops, and the follower stops within the one step it drove late (its own
+    speed times dt) farther from its slot than it was, facing as the leader, and stays."""
+    trk = TrackerParams(v_max=1.5, omega_max=2.0)
+    ctrl = FleetController(1, trk, DT)
+    leader = np.array([0.0, 0.0, lth])
+    slot, vel = slot_point(leader, speed, turn, range_=rng, angle=ang)
+    P = np.array([[slot[0], slot[1], math.atan2(vel[1], vel[0])]])
+    ctrl.set_command(0, Command(version=1, law="follow", leader="L", range=rng, angle=ang,
+                                params={"init": "none", "keep": keep}), P[0], 0.0)
+    V, LV = np.zeros((1, 2)), np.array([[speed, turn]])
+    run_up, still = 200, 100
+    for k in range(run_up + still):
+        v, w = ctrl.step(k * DT, P, V, leader[None], LV, [True])
+        if k == run_up:  # the step that saw the leader's last step under way
+            slot, _ = slot_point(leader, 0.0, 0.0, range_=rng, angle=ang)
+            err_before = float(np.hypot(*(slot - P[0, :2])))
+            late = float(v[0])
+            at_stop = P[0, :2].copy()
+        P = unicycle_step(P, v, w, DT)
+        V = np.column_stack([v, w])
+        if k >= run_up:
+            LV = np.zeros((1, 2))  # stopped from here on
+        leader = unicycle_step(leader, *LV[0], DT)
+        if k > run_up:
+            assert_allclose(v, 0.0, atol=1e-12)
+    # (Keeping, that is, near the slot as the leader stops: the laws that keep a range
+    # and not a bearing may not be.)
+    assume(err_before < 0.02)
+    slot, _ = slot_point(leader, 0.0, 0.0, range_=rng, angle=ang)
+    err = float(np.hypot(*(slot - P[0, :2])))
+    assert float(np.hypot(*(P[0, :2] - at_stop))) <= late * DT + 1e-9
+    assert err <= err_before + late * DT + 1e-9
+    assert_allclose(math.remainder(P[0, 2] - leader[2], 2 * math.pi), 0.0, atol=1e-6)
