@@ -22,7 +22,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap, wrap1
-from .approach import direct_command, plan_direct, relative_command_printed, slot_point
+from .approach import (
+    direct_command,
+    plan_direct,
+    relative_command_printed,
+    slot_error,
+    slot_point,
+)
 from .avoidance import (
     AvoidanceParams,
     Neighbours,
@@ -623,9 +629,7 @@ class FleetController:
             s = live[stop]
             new = s[~was[stop]]
             self.stop_r[new] = self.hand[new] + np.abs(V[new, 0]) * self.dt
-            Ps, _ = slot_point(LP[s], LV[s, 0], LV[s, 1], range_=self.rng[s],
-                               angle=self.ang[s])
-            err = np.hypot(Ps[:, 0] - P[s, 0], Ps[:, 1] - P[s, 1])
+            err = slot_error(P[s], LP[s], range_=self.rng[s], angle=self.ang[s])
             # Farther: it was not at its slot (deviated pursuit keeps the range, not the
             # slot), or its leader swung the slot off by turning: it goes on by its law.
             stop[np.flatnonzero(stop)[err > self.stop_r[s]]] = False

@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from formation_lib import TrackerParams, unicycle_step
-from formation_lib.approach import slot_point
+from formation_lib.approach import slot_error, slot_point
 from formation_lib.commands import Command
 from formation_lib.controller import REST_SPEED, FleetController
 from formation_lib.scenario import parse_scenario
@@ -78,8 +78,8 @@ def _edges_off(graph, ids: list[str], P: np.ndarray) -> dict[tuple[str, str], fl
     """Each follower's distance to its slot, in its leader's frame (m)."""
     out = {}
     for (a, b), (rng, ang) in graph.edges.items():
-        slot, _ = slot_point(P[ids.index(a)], 0.0, 0.0, range_=rng, angle=ang)
-        out[(a, b)] = float(np.hypot(*(slot - P[ids.index(b), :2])))
+        out[(a, b)] = float(slot_error(P[ids.index(b)], P[ids.index(a)], range_=rng,
+                                       angle=ang))
     return out
 
 
@@ -122,7 +122,7 @@ def test_a_formation_stops_in_shape_when_its_root_stops(architecture: str, keep:
         assert off <= before[(a, b)] + step + 1e-9, (a, b, off, before[(a, b)])
         assert_allclose(math.remainder(P[-1, ids.index(b), 2] - P[-1, ids.index(a), 2],
                                        2 * math.pi), 0.0, atol=1e-6)
-    assert res.contacts == 0 if isinstance(res.contacts, int) else not len(res.contacts)
+    assert res.contacts == 0
 
 
 def _keep_behind(drive: list[bool], keep: str, speed: float = 0.5
@@ -145,8 +145,7 @@ def _keep_behind(drive: list[bool], keep: str, speed: float = 0.5
         V = np.column_stack([v, w])
         lv = speed if on else 0.0
         leader = unicycle_step(leader, lv, 0.0, DT)
-        slot, _ = slot_point(leader, 0.0, 0.0, range_=2.0, angle=0.0)
-        errs.append(float(np.hypot(*(slot - P[0, :2]))))
+        errs.append(float(slot_error(P[0], leader, range_=2.0, angle=0.0)))
         speeds.append(float(v[0]))
     return np.array(errs), np.array(speeds)
 
@@ -184,11 +183,11 @@ def test_a_follower_stops_within_its_last_step_wherever_its_slot(
                                 params={"init": "none", "keep": keep}), P[0], 0.0)
     V, LV = np.zeros((1, 2)), np.array([[speed, turn]])
     run_up, still = 200, 100
+    after: list[float] = []  # its speeds from the step after it saw the stop
     for k in range(run_up + still):
         v, w = ctrl.step(k * DT, P, V, leader[None], LV, [True])
         if k == run_up:  # the step that saw the leader's last step under way
-            slot, _ = slot_point(leader, 0.0, 0.0, range_=rng, angle=ang)
-            err_before = float(np.hypot(*(slot - P[0, :2])))
+            err_before = float(slot_error(P[0], leader, range_=rng, angle=ang))
             late = float(v[0])
             at_stop = P[0, :2].copy()
         P = unicycle_step(P, v, w, DT)
@@ -197,12 +196,12 @@ def test_a_follower_stops_within_its_last_step_wherever_its_slot(
             LV = np.zeros((1, 2))  # stopped from here on
         leader = unicycle_step(leader, *LV[0], DT)
         if k > run_up:
-            assert_allclose(v, 0.0, atol=1e-12)
+            after.append(float(v[0]))
     # (Keeping, that is, near the slot as the leader stops: the laws that keep a range
     # and not a bearing may not be.)
     assume(err_before < 0.02)
-    slot, _ = slot_point(leader, 0.0, 0.0, range_=rng, angle=ang)
-    err = float(np.hypot(*(slot - P[0, :2])))
+    assert_allclose(after, 0.0, atol=1e-12)
+    err = float(slot_error(P[0], leader, range_=rng, angle=ang))
     assert float(np.hypot(*(P[0, :2] - at_stop))) <= late * DT + 1e-9
     assert err <= err_before + late * DT + 1e-9
     assert_allclose(math.remainder(P[0, 2] - leader[2], 2 * math.pi), 0.0, atol=1e-6)
