@@ -16,7 +16,7 @@ given the chord velocity of the exact arc, so both land on the same point).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -122,6 +122,14 @@ class Result:
         What happened: graph changes, plan steps, errors.
     contacts : int
         Contacts begun (robot-robot and robot-obstacle).
+    contact_pairs : dict
+        Contacts begun by pair, ``(a, b) -> count``: robots by id, obstacles as
+        ``circleK`` and ``segmentK`` (K their index in the setup's ``circles`` and
+        ``segments``).
+    radii : ndarray (N,)
+        m.
+    circles, segments : ndarray
+        The setup's obstacles.
     """
 
     ids: list[str]
@@ -197,6 +205,24 @@ class _VectorPhysics:
             self.contacts += 1
             self.pairs[lo, hi] = self.pairs.get((lo, hi), 0) + 1
         self.touching = now
+
+
+def _by_id(pairs: Mapping[tuple[str, str], int], ids: Sequence[str]
+           ) -> dict[tuple[str, str], int]:
+    """Contact pairs with robots named by id: both physics name a body by its index
+    (``robotK``), which a reader of a run's summary cannot tell from its ids.
+
+    >>> _by_id({("robot0", "robot2"): 1, ("robot1", "segment0"): 2}, ["c", "b", "a"])
+    {('a', 'c'): 1, ('b', 'segment0'): 2}
+    """
+    def name(body: str) -> str:
+        return ids[int(body[5:])] if body.startswith("robot") else body
+
+    out: dict[tuple[str, str], int] = {}
+    for pair, count in pairs.items():
+        lo, hi = sorted(map(name, pair))
+        out[lo, hi] = out.get((lo, hi), 0) + count
+    return out
 
 
 def _segment_distance(P: Array, seg: Array) -> Array:
@@ -448,7 +474,8 @@ class Simulation:
                       v=col(1, None, 0.0), omega=col(2, None, 0.0),
                       modes=col(3, None, -1).astype(np.int64), graph=self.graph,
                       events=list(self.events), contacts=int(self.physics.contacts),
-                      contact_pairs=dict(self.physics.pairs), radii=self.radii.copy(),
+                      contact_pairs=_by_id(self.physics.pairs, self.ids),
+                      radii=self.radii.copy(),
                       circles=self.setup.circles, segments=self.setup.segments)
 
 

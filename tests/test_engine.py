@@ -312,3 +312,22 @@ def test_a_setup_that_cannot_run_is_refused_when_it_is_made(kw: dict[str, object
     s = _column(2)
     with pytest.raises(ParameterError, match=why):
         Setup(**{**s.__dict__, **kw})
+
+
+@pytest.mark.parametrize("engine", ["vector", "pymunk"])
+def test_contact_pairs_name_robots_by_id(engine: str) -> None:
+    # Ids out of their sorted order: a pair named by body index (robot0, robot1) would
+    # not say which robots met.
+    ids = ["b", "a", "c"]
+    g = FormationGraph(ids, {("b", "a"): (2.0, 0.0), ("b", "c"): (2.0, math.pi / 2)})
+    robots = (RobotSpec(id="b", pose=(0.0, 0.0, 0.0)), RobotSpec(id="a", pose=(0.3, 0.0, 0.0)),
+              RobotSpec(id="c", pose=(0.0, -6.0, 0.0)))
+    laws = LawConfig(motion={"motion": "straight", "speed": 0.5, "heading": 0.0},
+                     keep="direct")
+    s = Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=5.0,
+              circles=np.array([[0.0, -6.0, 0.5]]))
+    r = simulate(s, engine)
+    assert r.contacts == 2
+    assert r.contact_pairs == {("a", "b"): 1, ("c", "circle0"): 1}
+    assert sorted(summary(r)["contact_pairs"], key=lambda p: p["a"]) == [
+        {"a": "a", "b": "b", "count": 1}, {"a": "c", "b": "circle0", "count": 1}]
