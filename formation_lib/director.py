@@ -22,6 +22,7 @@ from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
 from .shapes import make_shape
+from .spec import added_radius
 
 __all__ = ["ASKABLE", "Changes", "Director", "CHANGE_KINDS", "due_step"]
 
@@ -97,6 +98,11 @@ class Director:
         self.log: list[dict[str, Any]] = []
         self.shape: dict[str, Any] | None = (dict(setup.shape) if getattr(setup, "shape", None)
                                              else None)
+        #: Body radii (m) of the robots whose size is known: slots closer than two bodies
+        #: are refused (:meth:`FormationGraph.too_close`).
+        self.radii: dict[str, float] = {r.id: float(r.radius) for r in setup.robots}
+        if problems := self.graph.slot_problems(self.radii):
+            raise FormationError("invalid formation", problems)
 
     def snapshot(self, t: float) -> dict[str, Any]:
         """The state a restarted coordinator needs (plain types, JSON safe), at time ``t``.
@@ -245,6 +251,11 @@ class Director:
             new = FormationGraph.from_dict({**a, "version": g.version + 1})
         else:
             raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
+        radii = self.radii
+        if kind == "add" and (r := added_radius(a, self.setup.robots)) is not None:
+            radii = {**radii, a["id"]: r}
+        if problems := new.slot_problems(radii):
+            raise FormationError(f"cannot {kind}", problems)
         # Check the commands before anything is kept: a rejected change changes nothing.
         saved, saved_laws = dict(self.motions), self.laws
         if kind == "move":
@@ -258,6 +269,7 @@ class Director:
         except (FormationError, ParameterError):
             self.motions, self.laws = saved, saved_laws
             raise
+        self.radii = radii
         for rid in out.removed:
             self.commands.pop(rid, None)
         if kind in ("reshape", "attach"):

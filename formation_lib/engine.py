@@ -31,6 +31,7 @@ from .errors import FormationError, ParameterError, finite_number
 from .graph import FormationGraph
 from .kinematics import unicycle_step
 from .plans import InitPlan
+from .proximity import overlapping_pairs
 from .spec import EVENT_KINDS, Event, RobotSpec
 
 __all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
@@ -182,18 +183,8 @@ class _VectorPhysics:
         idx = np.flatnonzero(alive)
         P, r = self.P[idx, :2], self.r[idx]
         now: set[tuple[str, str]] = set()
-        if len(idx) > 1:
-            if len(idx) <= 300:
-                d = np.hypot(*(P[:, None] - P[None]).transpose(2, 0, 1))
-                ii, jj = np.nonzero(np.triu(d < r[:, None] + r[None], 1))
-            else:
-                from scipy.spatial import cKDTree
-
-                pairs = cKDTree(P).query_pairs(2 * float(r.max()), output_type="ndarray")
-                ok = (np.hypot(*(P[pairs[:, 0]] - P[pairs[:, 1]]).T)
-                      < r[pairs[:, 0]] + r[pairs[:, 1]])
-                ii, jj = pairs[ok, 0], pairs[ok, 1]
-            now |= {(f"robot{idx[a]}", f"robot{idx[b]}") for a, b in zip(ii, jj, strict=True)}
+        ii, jj = overlapping_pairs(P, r)
+        now |= {(f"robot{idx[a]}", f"robot{idx[b]}") for a, b in zip(ii, jj, strict=True)}
         for k, (cx, cy, cr) in enumerate(self.circles):
             hit = np.hypot(P[:, 0] - cx, P[:, 1] - cy) < r + cr
             now |= {(f"circle{k}", f"robot{idx[a]}") for a in np.flatnonzero(hit)}
@@ -342,7 +333,7 @@ class Simulation:
                                     message=f"robot {a['id']!r} already exists")
                 continue
             self._add_robot(RobotSpec(id=a["id"], pose=tuple(a["pose"]),  # type: ignore[arg-type]
-                                      radius=float(a.get("radius", self.radii[0])),
+                                      radius=self.director.radii[a["id"]],
                                       tracker=self.setup.robots[0].tracker))
         P = self.poses()
         for rid in ch.removed:  # (its command, idle, is among the commands)

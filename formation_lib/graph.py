@@ -21,8 +21,15 @@ from numpy.typing import ArrayLike, NDArray
 from .angles import wrap1
 from .errors import FormationError
 from .ids import id_problem, validate_id
+from .proximity import overlapping_pairs
 
-__all__ = ["FormationGraph", "validate_edges", "validate_matrices"]
+__all__ = ["SLOT_TOL", "FormationGraph", "validate_edges", "validate_matrices"]
+
+#: Slots closer than this (m) are one slot, which two robots of one formation cannot
+#: both hold; bodies may overlap by as much before they are said to.
+SLOT_TOL = 1e-6
+#: Pairs named in a problem list; the rest are counted.
+_SHOWN = 5
 
 Array = NDArray[np.float64]
 Pose = tuple[float, float, float]
@@ -245,6 +252,10 @@ class FormationGraph:
         self._version = int(version)
         self._links: tuple[tuple[str, str | None, float, float], ...] | None = None
         self._g: nx.DiGraph | None = None
+        # Two robots on one slot (a rejoin or a new leader that puts a subtree on
+        # another robot, ranges and angles that cancel) can never both be in place.
+        if problems := self.slot_problems():
+            raise FormationError("invalid formation graph", problems)
 
     # ----------------------------------------------------------------- builders
     @classmethod
@@ -514,6 +525,69 @@ class FormationGraph:
         """Slot positions in each root's frame (root at the origin heading +x)."""
         s = self.slots({r: (0.0, 0.0, 0.0) for r in self.roots})
         return {r: (p[0], p[1]) for r, p in s.items()}
+
+    def too_close(self, radius: float | Mapping[str, float] = 0.0
+                  ) -> list[tuple[str, str, float]]:
+        """Robots of one formation whose bodies would overlap in their slots.
+
+        Two robots of radii ``r_a`` and ``r_b`` overlap when their slots are closer
+        than ``r_a + r_b`` by more than :data:`SLOT_TOL` (a shape spaced ``2 r`` lays
+        its bodies out touching, which is allowed); with radius 0 (the default, and for
+        robots a mapping does not name) when their slots are one, within
+        :data:`SLOT_TOL` - which no graph may have. Robots of different trees follow
+        different roots and are not compared.
+
+        Parameters
+        ----------
+        radius : float or mapping of id -> float
+            m.
+
+        Returns
+        -------
+        list of (str, str, float)
+            ``(a, b, distance)`` for each such pair, ``a`` before ``b`` in id order.
+
+        Examples
+        --------
+        >>> g = FormationGraph(["L", "a", "b"], {("L", "a"): (0.4, 0.0), ("L", "b"): (2.0, 0.0)})
+        >>> [(a, b, round(d, 9)) for a, b, d in g.too_close(0.25)]
+        [('L', 'a', 0.4)]
+        """
+        if not self._edges:
+            return []
+        off = self.offsets()
+        ids = self._ids
+        P = np.array([off[r] for r in ids])
+        r = (np.array([float(radius.get(x, 0.0)) for x in ids]) if isinstance(radius, Mapping)
+             else np.full(len(ids), float(radius)))
+        # A superset (closer than r_a + r_b + SLOT_TOL), then each pair's own test.
+        i, j = overlapping_pairs(P, r + SLOT_TOL / 2)
+        root = self.roots_of()
+        out = []
+        for a, b in zip(i.tolist(), j.tolist(), strict=True):
+            d = math.dist(P[a], P[b])
+            if root[ids[a]] == root[ids[b]] and d < max(r[a] + r[b] - SLOT_TOL, SLOT_TOL):
+                out.append((ids[a], ids[b], d))
+        return out
+
+    def slot_problems(self, radius: float | Mapping[str, float] = 0.0) -> list[str]:
+        """:meth:`too_close` as problems, one a pair: the first five, then how many more.
+
+        >>> g = FormationGraph(["L", "a", "b"], {("L", "a"): (0.4, 0.0), ("L", "b"): (2.0, 0.0)})
+        >>> g.slot_problems(0.25)
+        ["'L' and 'a' would overlap in their slots: 0.4 m apart, radii 0.25 + 0.25 m"]
+        """
+        pairs = self.too_close(radius)
+        out = []
+        for a, b, d in pairs[:_SHOWN]:
+            ra, rb = ((float(radius.get(a, 0.0)), float(radius.get(b, 0.0)))
+                      if isinstance(radius, Mapping) else (float(radius),) * 2)
+            out.append(f"{a!r} and {b!r} share a slot ({d:.2g} m apart)" if ra + rb == 0 else
+                       f"{a!r} and {b!r} would overlap in their slots: {d:.3g} m apart, radii "
+                       f"{ra:g} + {rb:g} m")
+        if len(pairs) > _SHOWN:
+            out.append(f"and {len(pairs) - _SHOWN} more pairs")
+        return out
 
     # ----------------------------------------------------------------- changes
     def _changed(self, ids: Iterable[str],

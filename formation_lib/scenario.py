@@ -25,7 +25,7 @@ from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for, ga
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES, is_shape
-from .spec import EVENT_KINDS, Event, RobotSpec
+from .spec import EVENT_KINDS, Event, RobotSpec, added_radius
 from .tracking import TrackerParams
 
 if TYPE_CHECKING:
@@ -419,7 +419,11 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         commands_for(graph, laws)
     except (FormationError, ParameterError) as exc:
         rd.bad(("formation",), f"{exc} (with [keep].law = {keep_law!r})")
-    _replay_events(rd, graph, events, laws)
+    # (Named at the spacing or the ranges given, which is what would be changed.)
+    where = next((("formation", k) for k in ("spacing", "D") if k in form), ("formation",))
+    for problem in graph.slot_problems({r.id: r.radius for r in robots}):
+        rd.bad(where, problem)
+    _replay_events(rd, graph, events, laws, robots)
     if rd.problems:
         raise ScenarioError(f"{source}: invalid scenario", rd.problems)
     shape_spec = None
@@ -671,8 +675,9 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
 
 
 def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
-                   laws: LawConfig) -> None:
+                   laws: LawConfig, robots: list[RobotSpec]) -> None:
     g = graph
+    radii = {r.id: r.radius for r in robots}
     for ev in sorted(events, key=lambda e: e.t):
         a = dict(ev.args)
         try:
@@ -690,8 +695,12 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                 g = g.set_leader(a["follower"], a["leader"], a["range"], a["angle"])
             elif ev.kind == "add":
                 g = g.add_robot(a["id"], a.get("leader"), a.get("range", 0.0), a.get("angle", 0.0))
+                if (r := added_radius(a, robots)) is not None:
+                    radii[a["id"]] = r
             elif ev.kind == "remove":
                 g = g.remove_robot(a["id"])
+            if problems := g.slot_problems(radii):
+                raise FormationError(f"cannot {ev.kind}", problems)
             if not laws.static:
                 commands_for(g, laws)
         except (FormationError, ParameterError, TypeError) as exc:

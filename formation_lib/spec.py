@@ -6,7 +6,7 @@ A robot process needs :class:`RobotSpec` and nothing of the graph or the planner
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -14,7 +14,7 @@ from .errors import ParameterError, finite_number
 from .ids import id_problem
 from .tracking import TrackerParams
 
-__all__ = ["EVENT_KINDS", "Event", "RobotSpec"]
+__all__ = ["EVENT_KINDS", "Event", "RobotSpec", "added_radius"]
 
 EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "move")
 
@@ -66,3 +66,19 @@ class Event:
     t: float
     kind: str
     args: Mapping[str, Any] = field(default_factory=dict)
+
+
+def added_radius(args: Mapping[str, Any], robots: Sequence[RobotSpec]) -> float | None:
+    """The radius (m) of the body an ``add`` change brings: its own ``radius``, else the
+    first robot's; None when it brings none (no ``pose``: a robot simulated elsewhere,
+    whose size the change does not say).
+
+    >>> first = [RobotSpec(id="L", pose=(0.0, 0.0, 0.0), radius=0.3)]
+    >>> added_radius({"id": "n", "pose": [1, 0, 0]}, first), added_radius({"id": "n"}, first)
+    (0.3, None)
+    """
+    if "radius" in args:
+        return float(args["radius"])
+    if "pose" not in args or not robots:
+        return None
+    return float(robots[0].radius)

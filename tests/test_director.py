@@ -391,3 +391,51 @@ def test_an_open_formation_reshaped_before_anyone_joined_gives_them_that_shape()
                                      architecture="local")
     assert d.graph.architecture == "local"
     assert d.graph.edges == want.edges
+
+
+def test_a_change_that_would_overlap_two_bodies_is_refused_changing_nothing() -> None:
+    # Example 3's robots are 0.25 m discs: slots closer than 0.5 m cannot all be held.
+    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+    d, pose = Director(sc.setup), _poses(sc.setup)
+    d.start(0.0, pose)
+    assert d.radii == {r: 0.25 for r in ("R1", "R2", "R3", "R4")}
+    before, cmds = d.graph, dict(d.commands)
+    refused = [
+        ("reshape", {"shape": "column", "spacing": 0.4},
+         "'R1' and 'R2' would overlap in their slots: 0.4 m apart, radii 0.25 + 0.25 m"),
+        ("add", {"id": "R5", "pose": [9.0, 9.0, 0.0], "leader": "R2", "range": 0.3,
+                 "angle": 0.0},
+         "'R2' and 'R5' would overlap in their slots: 0.3 m apart, radii 0.25 + 0.25 m"),
+        # A body of its own size: 1 m across, 0.7 m behind R4.
+        ("add", {"id": "R5", "pose": [9.0, 9.0, 0.0], "radius": 0.5, "leader": "R4",
+                 "range": 0.7, "angle": 0.0}, "radii 0.25 + 0.5 m"),
+        # R4 2 m behind R2 on the echelon's line: where R3 is.
+        ("set_leader", {"follower": "R4", "leader": "R2", "range": 2.0,
+                        "angle": -math.pi / 4}, "'R3' and 'R4' share a slot"),
+    ]
+    for kind, args, why in refused:
+        with pytest.raises(FormationError) as exc:
+            d.change(kind, args, 1.0, pose)
+        assert why in str(exc.value), exc.value
+        assert d.graph is before and d.commands == cmds and "R5" not in d.radii
+    # Bodies that touch in their slots (spacing 2r) are allowed, and a robot the change
+    # gives no body to (no pose: simulated elsewhere, its size unsaid) is only held to
+    # a slot of its own.
+    d.change("reshape", {"shape": "column", "spacing": 0.5}, 1.0, pose)
+    d.change("add", {"id": "R5", "leader": "R4", "range": 0.3, "angle": 0.0}, 2.0, pose)
+    assert "R5" not in d.radii and d.graph.edge("R4", "R5") == (0.3, 0.0)
+
+
+def test_a_formation_whose_bodies_overlap_in_their_slots_is_refused_at_the_start() -> None:
+    import dataclasses
+
+    from formation_lib.engine import RobotSpec, simulate
+
+    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+    big = dataclasses.replace(sc.setup, robots=tuple(
+        RobotSpec(id=r.id, pose=r.pose, radius=1.2, tracker=r.tracker)
+        for r in sc.setup.robots))
+    with pytest.raises(FormationError, match="invalid formation") as exc:
+        simulate(big, "vector")
+    assert "'R1' and 'R2' would overlap in their slots: 2 m apart, radii 1.2 + 1.2 m" in str(
+        exc.value)

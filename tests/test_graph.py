@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cmath
 import json
 import math
 from typing import Any
@@ -30,7 +31,32 @@ def forests(draw: st.DrawFn, min_n: int = 1, max_n: int = 10) -> FormationGraph:
                 draw(st.floats(0.1, 10.0)),
                 draw(st.one_of(st.floats(-math.pi, math.pi, exclude_min=True), st.just(math.pi))))
     perm = draw(st.permutations(ids))
-    return FormationGraph(perm, edges, draw(st.integers(0, 1000)))
+    version = draw(st.integers(0, 1000))
+    if slots_meet(ids, edges):
+        assume(False)  # two robots on one slot: no graph (tested on its own)
+    return FormationGraph(perm, edges, version)
+
+
+def _placed(ids: list[str], edges: dict) -> list[tuple[complex, str]]:  # type: ignore[type-arg]
+    """Each robot's slot (a complex number, its root at 0 heading +x) and root, worked out
+    here apart from the library: x_j = x_i - D e^(i Gamma) down each tree."""
+    lead = {f: ld for ld, f in edges}
+
+    def place(r: str) -> tuple[complex, str]:
+        if r not in lead:
+            return 0j, r
+        z, root = place(lead[r])
+        rng, ang = edges[(lead[r], r)]
+        return z - rng * cmath.exp(1j * ang), root
+
+    return [place(r) for r in ids]
+
+
+def slots_meet(ids: list[str], edges: dict, within: float = 1e-6) -> bool:  # type: ignore[type-arg]
+    """Whether two robots of one tree have slots closer than ``within`` (m)."""
+    p = _placed(ids, edges)
+    return any(ra == rb and abs(za - zb) < within
+               for k, (za, ra) in enumerate(p) for zb, rb in p[k + 1:])
 
 
 def _slots_array(g: FormationGraph, poses: dict) -> dict:  # type: ignore[type-arg]
@@ -316,6 +342,80 @@ def test_remove_root_promotes_nearest_follower() -> None:
     new = g.remove_robot("L")
     assert new.roots == ("a",)
     assert new.architecture == "global"
+
+
+# ------------------------------------------------------------- slots that meet
+def test_two_robots_on_one_slot_make_no_graph() -> None:
+    with pytest.raises(FormationError, match="'a' and 'b' share a slot"):
+        FormationGraph(["L", "a", "b"], {("L", "a"): (2.0, 0.5), ("L", "b"): (2.0, 0.5)})
+    # Through a chain: b sits 2 m behind a, which sits 2 m ahead of L.
+    with pytest.raises(FormationError, match="'L' and 'b' share a slot"):
+        FormationGraph(["L", "a", "b"], {("L", "a"): (2.0, math.pi), ("a", "b"): (2.0, 0.0)})
+    # A wedge's right wing rejoined ahead-left of its leader, as far as it trailed: the
+    # wing's own follower would stand on the leader.
+    g = FormationGraph.from_shape(["L", "a", "b", "c", "d"], "wedge", spacing=2.0,
+                                  architecture="local", angle=math.radians(30))
+    wing = next(f for f in g.followers_of("L") if g.followers_of(f))
+    tail = g.followers_of(wing)[0]
+    rng, ang = g.edge(wing, tail)
+    s = g.split(wing)
+    before = s.to_dict()
+    with pytest.raises(FormationError, match=f"'L' and '{tail}' share a slot"):
+        s.rejoin(wing, "L", rng, math.remainder(ang + math.pi, 2 * math.pi))
+    assert s.to_dict() == before
+    back = s.rejoin(wing, "L", *g.edge("L", wing))
+    assert back.slots({"L": (0, 0, 0)}) == g.slots({"L": (0, 0, 0)})
+
+
+def test_two_formations_may_hold_the_same_slots_about_their_roots() -> None:
+    g = FormationGraph(["L", "a", "M", "b"], {("L", "a"): (2.0, 0.0), ("M", "b"): (2.0, 0.0)})
+    assert g.too_close() == [] and g.too_close(0.5) == []
+
+
+@st.composite
+def crowded_forests(draw: st.DrawFn) -> tuple[list[str], dict]:  # type: ignore[type-arg]
+    # Few ranges and angles, so that slots meet often.
+    ids = [f"r{k}" for k in range(draw(st.integers(2, 8)))]
+    edges = {}
+    for k in range(1, len(ids)):
+        parent = draw(st.integers(-1, k - 1))
+        if parent >= 0:
+            edges[(ids[parent], ids[k])] = (
+                draw(st.sampled_from([1.0, 2.0])),
+                draw(st.sampled_from([math.pi, -math.pi / 2, 0.0, math.pi / 2, math.pi / 3])))
+    return ids, edges
+
+
+@settings(max_examples=200)
+@given(crowded_forests())
+def test_a_graph_is_refused_exactly_when_two_slots_meet(case: tuple) -> None:  # type: ignore[type-arg]
+    ids, edges = case
+    if slots_meet(ids, edges):
+        with pytest.raises(FormationError, match="share a slot"):
+            FormationGraph(ids, edges)
+    else:
+        assert FormationGraph(ids, edges).too_close() == []
+
+
+@settings(max_examples=100)
+@given(g=forests(min_n=2), data=st.data())
+def test_too_close_names_the_pairs_whose_bodies_overlap(g: FormationGraph,
+                                                        data: st.DataObject) -> None:
+    radius = {r: data.draw(st.floats(0.0, 3.0)) for r in g.ids}
+    placed = dict(zip(g.ids, _placed(list(g.ids), g.edges), strict=True))
+    want = []
+    for k, a in enumerate(g.ids):
+        for b in g.ids[k + 1:]:
+            (za, ra), (zb, rb) = placed[a], placed[b]
+            need = max(radius[a] + radius[b] - 1e-6, 1e-6)
+            assume(abs(abs(za - zb) - need) > 1e-9)  # not on the edge of the test
+            if ra == rb and abs(za - zb) < need:
+                want.append((a, b))
+    got = g.too_close(radius)
+    assert [(a, b) for a, b, _ in got] == want
+    for a, b, d in got:
+        assert_allclose(d, abs(placed[a][0] - placed[b][0]), atol=1e-9)
+    assert len(g.slot_problems(radius)) == min(len(want), 5) + (len(want) > 5)
 
 
 def test_split_rejoin_add_set_leader_errors() -> None:

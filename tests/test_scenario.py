@@ -121,6 +121,26 @@ def test_events_are_replayed_at_load() -> None:
     assert math.isclose(sc.setup.events[0].args["angle"], math.radians(30.0))
 
 
+def test_slots_too_close_for_the_bodies_are_refused_at_load() -> None:
+    # 0.25 m discs (the default) 0.4 m apart in their slots.
+    probs = _problems(GOOD.replace("spacing = 2.0", "spacing = 0.4"))
+    assert probs == ["formation.spacing (line 16): 'a' and 'b' would overlap in their slots: 0.4 m "
+                     "apart, radii 0.25 + 0.25 m"], probs
+    assert parse_scenario(GOOD.replace("spacing = 2.0", "spacing = 0.5"))  # touching: allowed
+    big = GOOD.replace('id = "b"', 'id = "b"\nradius = 1.9')
+    assert any("radii 0.25 + 1.9 m" in p for p in _problems(big))
+    # An event that would: a robot added 0.3 m behind b.
+    three = GOOD + ('\n[[robots]]\nid = "c"\npose = [5.0, 5.0, 0.0]\n'
+                    '[[events]]\nt = 1.0\nkind = "split"\nat = "b"\n'
+                    '[[events]]\nt = 2.0\nkind = "add"\nid = "d"\npose = [9.0, 0.0, 0.0]\n'
+                    'leader = "b"\nrange = 0.3\nangle = 0.0\n')
+    probs = _problems(three)
+    assert any(p.startswith("events[1]") and "add at t = 2 s fails: cannot add" in p
+               for p in probs), probs
+    assert any("'b' and 'd' would overlap in their slots: 0.3 m apart" in p
+               for p in probs), probs
+
+
 def test_a_split_event_gives_the_new_root_its_own_motion() -> None:
     split = '\n[[events]]\nt = 3.0\nkind = "split"\nat = "b"\n'
     sc = parse_scenario(GOOD + split + 'motion = "circle"\nradius = 3.0\nheading = 90.0\n')

@@ -241,7 +241,9 @@ def test_split_on_waypoints_and_rejoin_from_the_command_line(live: Any) -> None:
     assert p["motion"] == "waypoints" and p["loop"] is True and p["speed"] == 0.4
     np.testing.assert_array_equal(p["waypoints"], [[4.0, 1.0], [6.0, -2.0]])
     (top,) = [r for r in s["roots"] if r != "R3"]  # (an earlier test may have moved it)
-    res = _cli("rejoin", "R3", top, "--range", "2", "--angle", "30",
+    # 6 m back on the top's right, away from the rest: a slot too close to another
+    # robot's for their bodies is refused.
+    res = _cli("rejoin", "R3", top, "--range", "6", "--angle", "60",
                "--expect-version", str(s["version"]))
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["roots"] == [top]

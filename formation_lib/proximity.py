@@ -1,0 +1,57 @@
+"""Pairs of discs that overlap: contacts in the vector engine, slots too close in a graph.
+
+One search for both, so that "two robots meet" means the same thing wherever it is
+asked: a dense distance matrix for a few hundred discs, a k-d tree (scipy) beyond,
+where the matrix would cost O(n²) memory.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["overlapping_pairs"]
+
+#: Above this many discs the search builds a k-d tree instead of the distance matrix.
+DENSE_MAX = 300
+
+
+def overlapping_pairs(centres: ArrayLike, radii: ArrayLike
+                      ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Indices ``(i, j)``, ``i < j``, of the discs closer than their radii summed.
+
+    Parameters
+    ----------
+    centres : array_like (N, 2)
+        m.
+    radii : array_like (N,) or float
+        m, ``>= 0``. Discs that only touch (distance equal to the sum) do not overlap.
+
+    Returns
+    -------
+    i, j : ndarray of int
+        Sorted by ``i``, then ``j``.
+
+    Examples
+    --------
+    >>> i, j = overlapping_pairs([[0.0, 0.0], [0.4, 0.0], [1.0, 0.0]], 0.25)
+    >>> i.tolist(), j.tolist()
+    ([0], [1])
+    """
+    P = np.asarray(centres, dtype=float).reshape(-1, 2)
+    r = np.broadcast_to(np.asarray(radii, dtype=float), (len(P),))
+    n = len(P)
+    if n < 2:
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty.copy()
+    if n <= DENSE_MAX:
+        d = np.hypot(*(P[:, None] - P[None]).transpose(2, 0, 1))
+        i, j = np.nonzero(np.triu(d < r[:, None] + r[None], 1))
+        return i.astype(np.intp), j.astype(np.intp)
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(P).query_pairs(2 * float(r.max()), output_type="ndarray")
+    pairs = pairs[np.hypot(*(P[pairs[:, 0]] - P[pairs[:, 1]]).T)
+                  < r[pairs[:, 0]] + r[pairs[:, 1]]]
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    return pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
