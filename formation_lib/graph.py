@@ -227,7 +227,8 @@ class FormationGraph:
     # A forest with one leader per robot is held as plain maps; the networkx view is
     # made when asked for (:attr:`digraph`). A graph of 100 robots is built in a fifth
     # of the time, and the coordinator builds one for every change.
-    __slots__ = ("_ids", "_pos", "_edges", "_lead", "_kids", "_version", "_links", "_g")
+    __slots__ = ("_ids", "_pos", "_edges", "_lead", "_kids", "_version", "_links", "_g",
+                 "_plane")
 
     def __init__(self, ids: Sequence[str], edges: Mapping[tuple[str, str], tuple[float, float]],
                  version: int = 0) -> None:
@@ -252,6 +253,7 @@ class FormationGraph:
         self._version = int(version)
         self._links: tuple[tuple[str, str | None, float, float], ...] | None = None
         self._g: nx.DiGraph | None = None
+        self._plane: tuple[Array, NDArray[np.intp]] | None = None
         # Two robots on one slot (a rejoin or a new leader that puts a subtree on
         # another robot, ranges and angles that cancel) can never both be in place.
         if problems := self.slot_problems():
@@ -555,20 +557,39 @@ class FormationGraph:
         """
         if not self._edges:
             return []
-        off = self.offsets()
+        P, root = self._layout()
         ids = self._ids
-        P = np.array([off[r] for r in ids])
         r = (np.array([float(radius.get(x, 0.0)) for x in ids]) if isinstance(radius, Mapping)
              else np.full(len(ids), float(radius)))
         # A superset (closer than r_a + r_b + SLOT_TOL), then each pair's own test.
         i, j = overlapping_pairs(P, r + SLOT_TOL / 2)
-        root = self.roots_of()
         out = []
         for a, b in zip(i.tolist(), j.tolist(), strict=True):
             d = math.dist(P[a], P[b])
-            if root[ids[a]] == root[ids[b]] and d < max(r[a] + r[b] - SLOT_TOL, SLOT_TOL):
+            if root[a] == root[b] and d < max(r[a] + r[b] - SLOT_TOL, SLOT_TOL):
                 out.append((ids[a], ids[b], d))
         return out
+
+    def _layout(self) -> tuple[Array, NDArray[np.intp]]:
+        # Every robot's slot in its root's frame, in id order, and its root's index: the
+        # offsets without a dict, kept (a graph never changes) for the check the
+        # constructor makes and the one with radii the director makes after it.
+        if self._plane is None:
+            pos = self._pos
+            xs = [0.0] * len(self._ids)
+            ys = [0.0] * len(self._ids)
+            root = list(range(len(self._ids)))
+            cos, sin = math.cos, math.sin
+            for r, lead, rng, ang in self._chain():
+                if lead is not None:
+                    k, kl = pos[r], pos[lead]
+                    xs[k] = xs[kl] - rng * cos(ang)
+                    ys[k] = ys[kl] - rng * sin(ang)
+                    root[k] = root[kl]
+            P = np.column_stack((xs, ys))
+            root = np.array(root, dtype=np.intp)
+            self._plane = (P, root)
+        return self._plane
 
     def slot_problems(self, radius: float | Mapping[str, float] = 0.0) -> list[str]:
         """:meth:`too_close` as problems, one a pair: the first five, then how many more.
