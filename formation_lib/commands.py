@@ -306,6 +306,35 @@ def commands_for(graph: FormationGraph, config: LawConfig,
     return out
 
 
+def column_problems(graph: FormationGraph, config: LawConfig,
+                    radius: float | Mapping[str, float] = 0.0) -> list[str]:
+    """Robots that would overlap where proportional angle takes them (m, by id).
+
+    The law holds the ranges and not the angles (``docs/laws.md``): behind a leader
+    driving straight every link ends on one line, so each tree ends in a column
+    (:meth:`FormationGraph.too_close` with ``column``). Empty for any other law.
+    """
+    if config.static or config.keep != "proportional":
+        return []
+    column = graph.slot_problems(radius, column=True)
+    if not column:
+        return []
+    return ["keep = 'proportional' holds the ranges, not the angles: behind a leader driving "
+            "straight each formation ends in one column, every robot as far behind its root "
+            "as the ranges on its way there add up to; give robots of one formation "
+            "different such depths (a local architecture chains them), or keep = 'direct'",
+            *column]
+
+
+def crowding_problems(graph: FormationGraph, config: LawConfig,
+                      radius: float | Mapping[str, float] = 0.0) -> list[str]:
+    """Why the robots of ``graph`` could not all be in place under ``config`` without
+    touching (m, by id; robots a mapping does not name are held to slots of their own):
+    slots closer than the bodies (:meth:`FormationGraph.too_close`), and
+    :func:`column_problems`."""
+    return graph.slot_problems(radius) + column_problems(graph, config, radius)
+
+
 #: A command's fields but its version: what it asks a robot to do.
 _TASK = tuple(f.name for f in fields(Command) if f.name != "version")
 

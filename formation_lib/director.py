@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from .commands import Command, LawConfig, commands_for, same_task
+from .commands import Command, LawConfig, commands_for, crowding_problems, same_task
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
@@ -101,7 +101,7 @@ class Director:
         #: Body radii (m) of the robots whose size is known: slots closer than two bodies
         #: are refused (:meth:`FormationGraph.too_close`).
         self.radii: dict[str, float] = {r.id: float(r.radius) for r in setup.robots}
-        if problems := self.graph.slot_problems(self.radii):
+        if problems := crowding_problems(self.graph, self.laws, self.radii):
             raise FormationError("invalid formation", problems)
 
     def snapshot(self, t: float) -> dict[str, Any]:
@@ -254,7 +254,7 @@ class Director:
         radii = self.radii
         if kind == "add" and (r := added_radius(a, self.setup.robots)) is not None:
             radii = {**radii, a["id"]: r}
-        if problems := new.slot_problems(radii):
+        if problems := crowding_problems(new, laws if kind == "move" else self.laws, radii):
             raise FormationError(f"cannot {kind}", problems)
         # Check the commands before anything is kept: a rejected change changes nothing.
         saved, saved_laws = dict(self.motions), self.laws

@@ -528,7 +528,7 @@ class FormationGraph:
         s = self.slots({r: (0.0, 0.0, 0.0) for r in self.roots})
         return {r: (p[0], p[1]) for r, p in s.items()}
 
-    def too_close(self, radius: float | Mapping[str, float] = 0.0
+    def too_close(self, radius: float | Mapping[str, float] = 0.0, *, column: bool = False
                   ) -> list[tuple[str, str, float]]:
         """Robots of one formation whose bodies would overlap in their slots.
 
@@ -543,6 +543,11 @@ class FormationGraph:
         ----------
         radius : float or mapping of id -> float
             m.
+        column : bool
+            Test the robots where a law that holds the ranges and not the angles
+            (proportional angle, eqs. 24-25) takes them behind a leader driving
+            straight: every link of a tree on one line, each robot behind its root by
+            the ranges on its way to it.
 
         Returns
         -------
@@ -557,7 +562,7 @@ class FormationGraph:
         """
         if not self._edges:
             return []
-        P, root = self._layout()
+        P, root = self._layout(column)
         ids = self._ids
         r = (np.array([float(radius.get(x, 0.0)) for x in ids]) if isinstance(radius, Mapping)
              else np.full(len(ids), float(radius)))
@@ -570,41 +575,50 @@ class FormationGraph:
                 out.append((ids[a], ids[b], d))
         return out
 
-    def _layout(self) -> tuple[Array, NDArray[np.intp]]:
+    def _layout(self, column: bool = False) -> tuple[Array, NDArray[np.intp]]:
         # Every robot's slot in its root's frame, in id order, and its root's index: the
         # offsets without a dict, kept (a graph never changes) for the check the
         # constructor makes and the one with radii the director makes after it.
+        if column:
+            P, root = self._layout()
+            depth = np.zeros(len(self._ids))
+            pos = self._pos
+            for r, lead, rng, _ in self._chain():
+                if lead is not None:
+                    depth[pos[r]] = depth[pos[lead]] + rng
+            return np.column_stack((-depth, np.zeros(len(depth)))), root
         if self._plane is None:
             pos = self._pos
             xs = [0.0] * len(self._ids)
             ys = [0.0] * len(self._ids)
-            root = list(range(len(self._ids)))
+            top = list(range(len(self._ids)))
             cos, sin = math.cos, math.sin
             for r, lead, rng, ang in self._chain():
                 if lead is not None:
                     k, kl = pos[r], pos[lead]
                     xs[k] = xs[kl] - rng * cos(ang)
                     ys[k] = ys[kl] - rng * sin(ang)
-                    root[k] = root[kl]
-            P = np.column_stack((xs, ys))
-            root = np.array(root, dtype=np.intp)
-            self._plane = (P, root)
+                    top[k] = top[kl]
+            self._plane = (np.column_stack((xs, ys)), np.array(top, dtype=np.intp))
         return self._plane
 
-    def slot_problems(self, radius: float | Mapping[str, float] = 0.0) -> list[str]:
+    def slot_problems(self, radius: float | Mapping[str, float] = 0.0, *, column: bool = False
+                      ) -> list[str]:
         """:meth:`too_close` as problems, one a pair: the first five, then how many more.
 
         >>> g = FormationGraph(["L", "a", "b"], {("L", "a"): (0.4, 0.0), ("L", "b"): (2.0, 0.0)})
         >>> g.slot_problems(0.25)
         ["'L' and 'a' would overlap in their slots: 0.4 m apart, radii 0.25 + 0.25 m"]
         """
-        pairs = self.too_close(radius)
+        pairs = self.too_close(radius, column=column)
         out = []
         for a, b, d in pairs[:_SHOWN]:
             ra, rb = ((float(radius.get(a, 0.0)), float(radius.get(b, 0.0)))
                       if isinstance(radius, Mapping) else (float(radius),) * 2)
-            out.append(f"{a!r} and {b!r} share a slot ({d:.2g} m apart)" if ra + rb == 0 else
-                       f"{a!r} and {b!r} would overlap in their slots: {d:.3g} m apart, radii "
+            where = "in that column" if column else "in their slots"
+            out.append((f"{a!r} and {b!r} would meet {where} ({d:.2g} m apart)" if column else
+                        f"{a!r} and {b!r} share a slot ({d:.2g} m apart)") if ra + rb == 0 else
+                       f"{a!r} and {b!r} would overlap {where}: {d:.3g} m apart, radii "
                        f"{ra:g} + {rb:g} m")
         if len(pairs) > _SHOWN:
             out.append(f"and {len(pairs) - _SHOWN} more pairs")

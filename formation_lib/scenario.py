@@ -21,7 +21,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .avoidance import AvoidanceParams
-from .commands import INIT_LAWS, KEEP_LAWS, MOTIONS, LawConfig, commands_for, gain_problem
+from .commands import (
+    INIT_LAWS,
+    KEEP_LAWS,
+    MOTIONS,
+    LawConfig,
+    column_problems,
+    commands_for,
+    crowding_problems,
+    gain_problem,
+)
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES, is_shape
@@ -421,8 +430,11 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         rd.bad(("formation",), f"{exc} (with [keep].law = {keep_law!r})")
     # (Named at the spacing or the ranges given, which is what would be changed.)
     where = next((("formation", k) for k in ("spacing", "D") if k in form), ("formation",))
-    for problem in graph.slot_problems({r.id: r.radius for r in robots}):
+    radii = {r.id: r.radius for r in robots}
+    for problem in graph.slot_problems(radii):
         rd.bad(where, problem)
+    for problem in column_problems(graph, laws, radii):
+        rd.bad(("keep", "law"), problem)
     _replay_events(rd, graph, events, laws, robots)
     if rd.problems:
         raise ScenarioError(f"{source}: invalid scenario", rd.problems)
@@ -699,7 +711,7 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                     radii[a["id"]] = r
             elif ev.kind == "remove":
                 g = g.remove_robot(a["id"])
-            if problems := g.slot_problems(radii):
+            if problems := crowding_problems(g, laws, radii):
                 raise FormationError(f"cannot {ev.kind}", problems)
             if not laws.static:
                 commands_for(g, laws)

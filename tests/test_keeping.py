@@ -158,3 +158,41 @@ def test_proportional_angle_line_of_sight_behind_a_straight_leader(K: float,
     s, g = _geom(out)
     assert_allclose(s, s[0], rtol=1e-7)  # (RK4 at 0.05 s; the range's own test: 1e-9)
     assert_allclose(wrap(g[-1] - theta_i / K), 0.0, atol=1e-4)
+
+
+def _three(d2: float, d3: float, keep: str = "proportional"):  # type: ignore[no-untyped-def]
+    from formation_lib import FormationGraph
+    from formation_lib.commands import LawConfig
+    from formation_lib.engine import RobotSpec, Setup
+
+    g = FormationGraph(["L", "a", "b"], {("L", "a"): (d2, np.radians(30)),
+                                         ("L", "b"): (d3, np.radians(-30))})
+    robots = (RobotSpec(id="L", pose=(0.0, 0.0, 0.0)), RobotSpec(id="a", pose=(-2.0, -1.0, 0.0)),
+              RobotSpec(id="b", pose=(-2.5, 1.5, 0.0)))
+    laws = LawConfig(motion={"motion": "straight", "speed": 0.5, "heading": 0.0}, keep=keep,
+                     init="none")
+    return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=120.0)
+
+
+def test_proportional_angle_ends_each_formation_in_a_column_of_its_depths() -> None:
+    # Behind a leader driving along +x (gamma -> 0 for every K): the followers end
+    # straight behind it at their ranges, whatever their angles, 0.6 m apart here.
+    from formation_lib.engine import simulate
+
+    res = simulate(_three(2.0, 2.6), "vector")
+    L, a, b = res.poses[-1]
+    assert_allclose([a[1] - L[1], b[1] - L[1]], [0.0, 0.0], atol=2e-3)
+    assert_allclose([L[0] - a[0], L[0] - b[0]], [2.0, 2.6], atol=2e-3)
+    assert res.contacts == 0
+
+
+@pytest.mark.parametrize("d3", [2.0, 2.3])
+def test_proportional_angle_is_refused_where_its_column_would_overlap_two_bodies(
+        d3: float) -> None:
+    from formation_lib.engine import simulate
+    from formation_lib.errors import FormationError
+
+    with pytest.raises(FormationError, match="keep = 'proportional' holds the ranges") as exc:
+        simulate(_three(2.0, d3), "vector")
+    assert f"'a' and 'b' would overlap in that column: {d3 - 2.0:.3g} m apart" in str(exc.value)
+    simulate(_three(2.0, d3, keep="direct"), "vector")  # the slots themselves are clear
