@@ -154,8 +154,15 @@ def test_pause_and_step_are_refused_in_real_time() -> None:
                "D": [[0, 1, 1, 0], [0, 0, 1, 0], [0] * 4, [0] * 4], "Gamma": [[0] * 4] * 4},
      "2 leaders"),
     ("add", {"id": "ghost", "leader": "R1", "range": 1.0, "angle": 0.0}, "not alive"),
+    # Ex. 3's robots are 0.25 m discs.
+    ("shape", {"shape": "column", "spacing": 0.3},
+     "'R1' and 'R2' would overlap in their slots: 0.3 m apart, radii 0.25 + 0.25 m"),
+    ("graph", {"ids": ["R1", "R2", "R3", "R4"], "A": [[0, 1, 1, 1]] + [[0] * 4] * 3,
+               "D": [[0, 2, 2, 3]] + [[0] * 4] * 3, "Gamma": [[0, 0.5, 0.5, 0.5]] + [[0] * 4] * 3},
+     "'R2' and 'R3' share a slot"),
     ("sim", {"action": "fly"}, "action"),
-    ("split", {"at": "R3", "expect_version": 0}, "expected version 0"),
+    # (A version the graph never reaches here: 0 was the one it starts at.)
+    ("split", {"at": "R3", "expect_version": 999_999}, "expected version 999999"),
 ])
 def test_bad_changes_are_refused_and_change_nothing(live: Any, name: str, payload: Any,
                                                     expect: str) -> None:
