@@ -11,7 +11,7 @@ the same commands.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
@@ -333,6 +333,38 @@ def crowding_problems(graph: FormationGraph, config: LawConfig,
     slots closer than the bodies (:meth:`FormationGraph.too_close`), and
     :func:`column_problems`."""
     return graph.slot_problems(radius) + column_problems(graph, config, radius)
+
+
+def obstacle_problems(targets: Iterable[tuple[str, Sequence[float]]],
+                      radius: float | Mapping[str, float], circles: Any, segments: Any
+                      ) -> list[str]:
+    """Robots sent to a point (a static slot, a plan's step) where they would stand on
+    an obstacle.
+
+    Parameters
+    ----------
+    targets : iterable of (id, (x, y, theta))
+    radius : float or mapping of id -> float
+        m (0 for robots a mapping does not name: their target itself on an obstacle).
+    circles, segments : array_like (K, 3), (K, 5)
+        The setup's obstacles, m.
+
+    Examples
+    --------
+    >>> obstacle_problems([("R1", (4.0, 0.0, 0.0)), ("R2", (0.0, 0.0, 0.0))], 0.25,
+    ...                   [[4.0, 0.2, 0.6]], [])
+    ["'R1' would stand on circle0 at its target (4, 0), radius 0.25 m"]
+    """
+    from .proximity import obstacle_overlaps
+
+    goto = list(dict.fromkeys((rid, tuple(t)) for rid, t in targets))
+    if not goto or (len(circles) == 0 and len(segments) == 0):
+        return []
+    rr = [float(radius.get(rid, 0.0)) if isinstance(radius, Mapping) else float(radius)
+          for rid, _ in goto]
+    hits = obstacle_overlaps([t[:2] for _, t in goto], rr, circles, segments)
+    return [f"{goto[i][0]!r} would stand on {name} at its target ({goto[i][1][0]:.3g}, "
+            f"{goto[i][1][1]:.3g}), radius {rr[i]:g} m" for i, name in hits]
 
 
 #: A command's fields but its version: what it asks a robot to do.

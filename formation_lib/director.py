@@ -17,7 +17,14 @@ from typing import Any
 
 import numpy as np
 
-from .commands import Command, LawConfig, commands_for, crowding_problems, same_task
+from .commands import (
+    Command,
+    LawConfig,
+    commands_for,
+    crowding_problems,
+    obstacle_problems,
+    same_task,
+)
 from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
@@ -364,6 +371,10 @@ class Director:
     def _commands(self, t: float, graph: FormationGraph, why: str, pose_of: PoseOf) -> Changes:
         roots = {r: pose_of(r) for r in graph.roots} if self.laws.static else None
         cmds = commands_for(graph, self.laws, root_poses=roots, motions=self.motions)
+        if self.laws.static and (problems := obstacle_problems(
+                ((r, c.target) for r, c in cmds.items() if c.target is not None),
+                self.radii, self.setup.circles, self.setup.segments)):
+            raise FormationError("a slot on an obstacle", problems)
         changed = {rid: c for rid, c in cmds.items() if not same_task(self.commands.get(rid), c)}
         self.graph = graph
         self.commands.update(cmds)

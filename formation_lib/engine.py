@@ -31,7 +31,7 @@ from .errors import FormationError, ParameterError, finite_number
 from .graph import FormationGraph
 from .kinematics import unicycle_step
 from .plans import InitPlan
-from .proximity import overlapping_pairs
+from .proximity import obstacle_overlaps, overlapping_pairs
 from .spec import EVENT_KINDS, Event, RobotSpec
 
 __all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
@@ -185,12 +185,8 @@ class _VectorPhysics:
         now: set[tuple[str, str]] = set()
         ii, jj = overlapping_pairs(P, r)
         now |= {(f"robot{idx[a]}", f"robot{idx[b]}") for a, b in zip(ii, jj, strict=True)}
-        for k, (cx, cy, cr) in enumerate(self.circles):
-            hit = np.hypot(P[:, 0] - cx, P[:, 1] - cy) < r + cr
-            now |= {(f"circle{k}", f"robot{idx[a]}") for a in np.flatnonzero(hit)}
-        for k, seg in enumerate(self.segments):
-            hit = _segment_distance(P, seg) < r + seg[4]
-            now |= {(f"robot{idx[a]}", f"segment{k}") for a in np.flatnonzero(hit)}
+        now |= {(f"robot{idx[a]}", name)
+                for a, name in obstacle_overlaps(P, r, self.circles, self.segments)}
         for pair in now - self.touching:
             lo, hi = sorted(pair)
             self.contacts += 1
@@ -214,15 +210,6 @@ def _by_id(pairs: Mapping[tuple[str, str], int], ids: Sequence[str]
         lo, hi = sorted(map(name, pair))
         out[lo, hi] = out.get((lo, hi), 0) + count
     return out
-
-
-def _segment_distance(P: Array, seg: Array) -> Array:
-    a, b = seg[:2], seg[2:4]
-    ab = b - a
-    L2 = float(ab @ ab)
-    u = np.clip(((P - a) @ ab) / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(P))
-    closest = a + u[:, None] * ab
-    return np.hypot(*(P - closest).T)
 
 
 class _PymunkPhysics:

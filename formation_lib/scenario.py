@@ -30,6 +30,7 @@ from .commands import (
     commands_for,
     crowding_problems,
     gain_problem,
+    obstacle_problems,
 )
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
@@ -425,9 +426,15 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
             except FormationError as exc:
                 rd.bad(("formation",), str(exc))
     try:
-        commands_for(graph, laws)
+        first = commands_for(graph, laws)
     except (FormationError, ParameterError) as exc:
         rd.bad(("formation",), f"{exc} (with [keep].law = {keep_law!r})")
+    else:
+        steps = [(s.robot, s.target) for s in plan.steps] if plan is not None else []
+        for problem in obstacle_problems(
+                [*steps, *((r, c.target) for r, c in first.items() if c.target is not None)],
+                {r.id: r.radius for r in robots}, circles, segments):
+            rd.bad(("obstacles",), problem)
     # (Named at the spacing or the ranges given, which is what would be changed.)
     where = next((("formation", k) for k in ("spacing", "D") if k in form), ("formation",))
     radii = {r.id: r.radius for r in robots}

@@ -439,3 +439,22 @@ def test_a_formation_whose_bodies_overlap_in_their_slots_is_refused_at_the_start
         simulate(big, "vector")
     assert "'R1' and 'R2' would overlap in their slots: 2 m apart, radii 1.2 + 1.2 m" in str(
         exc.value)
+
+
+def test_a_static_change_that_puts_a_slot_on_an_obstacle_is_refused_changing_nothing() -> None:
+    import dataclasses
+
+    import numpy as np
+
+    sc = load_scenario("examples/ex2_diamond_init.toml")
+    # A column from the anchor (4, 0) heading +x, 3 m apart, ends R4 at (-5, 0).
+    setup = dataclasses.replace(sc.setup, circles=np.array([[-5.0, 0.3, 0.5]]))
+    d, pose = Director(setup), _poses(setup)
+    d.start(0.0, pose)
+    before, cmds = d.graph, dict(d.commands)
+    with pytest.raises(FormationError, match="a slot on an obstacle") as exc:
+        d.change("reshape", {"shape": "column", "spacing": 3.0}, 1.0, pose)
+    assert "'R4' would stand on circle0 at its target (-5, 0), radius 0.25 m" in str(exc.value)
+    assert d.graph is before and d.commands == cmds
+    d.change("reshape", {"shape": "column", "spacing": 2.0}, 1.0, pose)  # R4 at (-2, 0)
+    assert d.commands["R4"].target == pytest.approx((-2.0, 0.0, 0.0))

@@ -232,3 +232,25 @@ law = "lnf"
     assert setup.shape is not None and setup.shape["angle"] == pytest.approx(math.radians(60))
     assert sorted(abs(g) for _, g in setup.graph.edges.values()) == pytest.approx(
         [math.radians(60)] * 2)
+
+
+def test_a_static_slot_on_an_obstacle_is_refused_at_load() -> None:
+    # Example 2's diamond: R1's slot is its anchor (4, 0), R4's (-0.24, 0).
+    ex2 = (EX / "ex2_diamond_init.toml").read_text()
+    on_r1 = ex2 + '\n[avoidance]\nenabled = true\n\n[[obstacles]]\ncircle = [4.0, 0.5, 0.6]\n'
+    assert _problems(on_r1) == [
+        "obstacles: 'R1' would stand on circle0 at its target (4, 0), radius 0.25 m"]
+    # Touching (0.25 + 0.25 m from the slot) is not standing on it; a wall through R4's is.
+    near = ex2 + '\n[[obstacles]]\ncircle = [4.0, 0.5, 0.25]\n'
+    assert parse_scenario(near)
+    wall = near + '\n[[obstacles]]\nsegment = [-0.24, -1.0, -0.24, 1.0, 0.1]\n'
+    assert _problems(wall) == [
+        "obstacles: 'R4' would stand on segment0 at its target (-0.243, 0), radius 0.25 m"]
+    # Built one robot after another on a line first (Example 1's shape, sequential):
+    # a step of the plan is checked as well as the slot it ends on.
+    seq = ex2.replace('law = "lnf"', 'law = "lnf"\nsequential = true\nvia_line = true')
+    sc = parse_scenario(seq)
+    line = [s for s in sc.setup.plan.steps if s.phase == "line"]
+    x, y = line[-1].target[:2]
+    probs = _problems(seq + f'\n[[obstacles]]\ncircle = [{x}, {y}, 0.1]\n')
+    assert len(probs) == 1 and f"'{line[-1].robot}' would stand on circle0" in probs[0], probs
