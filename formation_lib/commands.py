@@ -326,13 +326,58 @@ def column_problems(graph: FormationGraph, config: LawConfig,
             *column]
 
 
-def crowding_problems(graph: FormationGraph, config: LawConfig,
-                      radius: float | Mapping[str, float] = 0.0) -> list[str]:
-    """Why the robots of ``graph`` could not all be in place under ``config`` without
-    touching (m, by id; robots a mapping does not name are held to slots of their own):
-    slots closer than the bodies (:meth:`FormationGraph.too_close`), and
-    :func:`column_problems`."""
-    return graph.slot_problems(radius) + column_problems(graph, config, radius)
+def speed_problems(graph: FormationGraph, config: LawConfig, v_max: Mapping[str, float],
+                   motions: Mapping[str, Mapping[str, Any]] | None = None) -> list[str]:
+    """Robots whose slot moves faster than they can drive (m/s, by id; robots the mapping
+    does not name are not tested).
+
+    A slot at ``(x, y)`` in the frame of a root driving at ``v`` on a circle of radius
+    ``R`` (turn rate ``w = v / R``; 0 on a line) moves at ``|(v - w y, w x)|``; a robot
+    whose ``v_max`` is less cannot keep it, ever. (A root on waypoints drives straight
+    between them; what its corners ask is not tested.) Static formations drive to
+    their slots and are not tested.
+    """
+    if config.static:
+        return []
+    out: list[str] = []
+    off = graph.offsets()
+    for rid, root in graph.roots_of().items():
+        if rid not in v_max:
+            continue
+        motion = (motions or {}).get(root, config.motion)
+        kind, v = motion.get("motion"), motion.get("speed", 0.0)
+        R: Any = motion.get("radius") if kind == "circle" else math.inf
+        if kind == "stationary":
+            continue
+        if not (finite_number(v) and v >= 0 and (kind != "circle" or finite_number(R) and R != 0)):
+            continue  # (a motion its own check refuses)
+        v, R = float(v), float(R)
+        x, y = off[rid]
+        need = math.hypot(v - v / R * y, v / R * x)
+        if not need > v_max[rid] * (1 + 1e-9):
+            continue
+        if rid == root:
+            out.append(f"{rid!r} is to drive at {v:g} m/s, more than its v_max "
+                       f"{v_max[rid]:g} m/s")
+            continue
+        on = (f"on a circle of radius {abs(R):g} m at {v:g} m/s" if math.isfinite(R) else
+              f"driving at {v:g} m/s")
+        out.append(f"{rid!r} would need {need:.3g} m/s to keep its slot behind {root!r} "
+                   f"({on}), more than its v_max {v_max[rid]:g} m/s")
+    return out
+
+
+def feasibility_problems(graph: FormationGraph, config: LawConfig,
+                         specs: Mapping[str, Any],
+                         motions: Mapping[str, Mapping[str, Any]] | None = None) -> list[str]:
+    """Why the robots of ``graph`` could not all be in place under ``config``: slots
+    closer than their bodies (:meth:`FormationGraph.too_close`), :func:`column_problems`
+    and :func:`speed_problems`, for the robots ``specs`` (id -> RobotSpec) names (the
+    others are held to slots of their own)."""
+    radii = {r: float(s.radius) for r, s in specs.items()}
+    return (graph.slot_problems(radii) + column_problems(graph, config, radii)
+            + speed_problems(graph, config, {r: float(s.tracker.v_max) for r, s in specs.items()},
+                             motions))
 
 
 def obstacle_problems(targets: Iterable[tuple[str, Sequence[float]]],

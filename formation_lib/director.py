@@ -21,7 +21,7 @@ from .commands import (
     Command,
     LawConfig,
     commands_for,
-    crowding_problems,
+    feasibility_problems,
     obstacle_problems,
     same_task,
 )
@@ -29,7 +29,7 @@ from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
 from .shapes import make_shape
-from .spec import added_radius
+from .spec import added_spec
 
 __all__ = ["ASKABLE", "Changes", "Director", "CHANGE_KINDS", "due_step"]
 
@@ -105,10 +105,11 @@ class Director:
         self.log: list[dict[str, Any]] = []
         self.shape: dict[str, Any] | None = (dict(setup.shape) if getattr(setup, "shape", None)
                                              else None)
-        #: Body radii (m) of the robots whose size is known: slots closer than two bodies
-        #: are refused (:meth:`FormationGraph.too_close`).
-        self.radii: dict[str, float] = {r.id: float(r.radius) for r in setup.robots}
-        if problems := crowding_problems(self.graph, self.laws, self.radii):
+        #: The robots whose size and limits are known (the setup's, and those added with
+        #: a pose): a formation they could not hold is refused
+        #: (:func:`~formation_lib.commands.feasibility_problems`).
+        self.specs: dict[str, Any] = {r.id: r for r in setup.robots}
+        if problems := feasibility_problems(self.graph, self.laws, self.specs, self.motions):
             raise FormationError("invalid formation", problems)
 
     def snapshot(self, t: float) -> dict[str, Any]:
@@ -258,11 +259,9 @@ class Director:
             new = FormationGraph.from_dict({**a, "version": g.version + 1})
         else:
             raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
-        radii = self.radii
-        if kind == "add" and (r := added_radius(a, self.setup.robots)) is not None:
-            radii = {**radii, a["id"]: r}
-        if problems := crowding_problems(new, laws if kind == "move" else self.laws, radii):
-            raise FormationError(f"cannot {kind}", problems)
+        specs = self.specs
+        if kind == "add" and (spec := added_spec(a, self.setup.robots)) is not None:
+            specs = {**specs, spec.id: spec}
         # Check the commands before anything is kept: a rejected change changes nothing.
         saved, saved_laws = dict(self.motions), self.laws
         if kind == "move":
@@ -272,11 +271,13 @@ class Director:
         if kind == "rejoin":
             self.motions.pop(a["sub_leader"], None)
         try:
+            if problems := feasibility_problems(new, self.laws, specs, self.motions):
+                raise FormationError(f"cannot {kind}", problems)
             cmds = self._commands(t, new, kind, pose_of)
         except (FormationError, ParameterError):
             self.motions, self.laws = saved, saved_laws
             raise
-        self.radii = radii
+        self.specs = specs
         for rid in out.removed:
             self.commands.pop(rid, None)
         if kind in ("reshape", "attach"):
@@ -373,7 +374,8 @@ class Director:
         cmds = commands_for(graph, self.laws, root_poses=roots, motions=self.motions)
         if self.laws.static and (problems := obstacle_problems(
                 ((r, c.target) for r, c in cmds.items() if c.target is not None),
-                self.radii, self.setup.circles, self.setup.segments)):
+                {r: sp.radius for r, sp in self.specs.items()}, self.setup.circles,
+                self.setup.segments)):
             raise FormationError("a slot on an obstacle", problems)
         changed = {rid: c for rid, c in cmds.items() if not same_task(self.commands.get(rid), c)}
         self.graph = graph

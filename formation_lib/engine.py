@@ -319,9 +319,7 @@ class Simulation:
                 self.director._note(self.t, "error", event="add",
                                     message=f"robot {a['id']!r} already exists")
                 continue
-            self._add_robot(RobotSpec(id=a["id"], pose=tuple(a["pose"]),  # type: ignore[arg-type]
-                                      radius=self.director.radii[a["id"]],
-                                      tracker=self.setup.robots[0].tracker))
+            self._add_robot(self.director.specs[a["id"]])
         P = self.poses()
         for rid in ch.removed:  # (its command, idle, is among the commands)
             i = self.index[rid]

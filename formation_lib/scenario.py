@@ -28,14 +28,15 @@ from .commands import (
     LawConfig,
     column_problems,
     commands_for,
-    crowding_problems,
+    feasibility_problems,
     gain_problem,
     obstacle_problems,
+    speed_problems,
 )
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES, is_shape
-from .spec import EVENT_KINDS, Event, RobotSpec, added_radius
+from .spec import EVENT_KINDS, Event, RobotSpec, added_spec
 from .tracking import TrackerParams
 
 if TYPE_CHECKING:
@@ -442,6 +443,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         rd.bad(where, problem)
     for problem in column_problems(graph, laws, radii):
         rd.bad(("keep", "law"), problem)
+    for problem in speed_problems(graph, laws, {r.id: r.tracker.v_max for r in robots}):
+        rd.bad(("leader", "speed"), problem)
     _replay_events(rd, graph, events, laws, robots)
     if rd.problems:
         raise ScenarioError(f"{source}: invalid scenario", rd.problems)
@@ -696,7 +699,8 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
 def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                    laws: LawConfig, robots: list[RobotSpec]) -> None:
     g = graph
-    radii = {r.id: r.radius for r in robots}
+    specs = {r.id: r for r in robots}
+    motions: dict[str, Any] = {}  # the roots' own, as the director keeps them
     for ev in sorted(events, key=lambda e: e.t):
         a = dict(ev.args)
         try:
@@ -708,17 +712,20 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                      else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             elif ev.kind == "split":
                 g = g.split(a["at"])
+                if a.get("motion") is not None:
+                    motions[a["at"]] = a["motion"]
             elif ev.kind == "rejoin":
                 g = g.rejoin(a["sub_leader"], a["leader"], a["range"], a["angle"])
+                motions.pop(a["sub_leader"], None)
             elif ev.kind == "set_leader":
                 g = g.set_leader(a["follower"], a["leader"], a["range"], a["angle"])
             elif ev.kind == "add":
                 g = g.add_robot(a["id"], a.get("leader"), a.get("range", 0.0), a.get("angle", 0.0))
-                if (r := added_radius(a, robots)) is not None:
-                    radii[a["id"]] = r
+                if (spec := added_spec(a, robots)) is not None:
+                    specs[spec.id] = spec
             elif ev.kind == "remove":
                 g = g.remove_robot(a["id"])
-            if problems := crowding_problems(g, laws, radii):
+            if problems := feasibility_problems(g, laws, specs, motions):
                 raise FormationError(f"cannot {ev.kind}", problems)
             if not laws.static:
                 commands_for(g, laws)

@@ -14,7 +14,7 @@ from .errors import ParameterError, finite_number
 from .ids import id_problem
 from .tracking import TrackerParams
 
-__all__ = ["EVENT_KINDS", "Event", "RobotSpec", "added_radius"]
+__all__ = ["EVENT_KINDS", "Event", "RobotSpec", "added_spec"]
 
 EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "move")
 
@@ -68,17 +68,18 @@ class Event:
     args: Mapping[str, Any] = field(default_factory=dict)
 
 
-def added_radius(args: Mapping[str, Any], robots: Sequence[RobotSpec]) -> float | None:
-    """The radius (m) of the body an ``add`` change brings: its own ``radius``, else the
-    first robot's; None when it brings none (no ``pose``: a robot simulated elsewhere,
-    whose size the change does not say).
+def added_spec(args: Mapping[str, Any], robots: Sequence[RobotSpec]) -> RobotSpec | None:
+    """The robot an ``add`` change brings into a simulation: at its ``pose``, with its own
+    ``radius`` or the first robot's, and the first robot's limits; None when it brings
+    none (no ``pose``: a robot simulated elsewhere, whose size and limits the change does
+    not say).
 
     >>> first = [RobotSpec(id="L", pose=(0.0, 0.0, 0.0), radius=0.3)]
-    >>> added_radius({"id": "n", "pose": [1, 0, 0]}, first), added_radius({"id": "n"}, first)
+    >>> added_spec({"id": "n", "pose": [1, 0, 0]}, first).radius, added_spec({"id": "n"}, first)
     (0.3, None)
     """
-    if "radius" in args:
-        return float(args["radius"])
     if "pose" not in args or not robots:
         return None
-    return float(robots[0].radius)
+    return RobotSpec(id=args["id"], pose=tuple(args["pose"]),  # type: ignore[arg-type]
+                     radius=float(args.get("radius", robots[0].radius)),
+                     tracker=robots[0].tracker)

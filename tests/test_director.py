@@ -398,7 +398,7 @@ def test_a_change_that_would_overlap_two_bodies_is_refused_changing_nothing() ->
     sc = load_scenario("examples/ex3_mobile_line_dp.toml")
     d, pose = Director(sc.setup), _poses(sc.setup)
     d.start(0.0, pose)
-    assert d.radii == {r: 0.25 for r in ("R1", "R2", "R3", "R4")}
+    assert {r: s.radius for r, s in d.specs.items()} == {r: 0.25 for r in ("R1", "R2", "R3", "R4")}
     before, cmds = d.graph, dict(d.commands)
     refused = [
         ("reshape", {"shape": "column", "spacing": 0.4},
@@ -417,13 +417,13 @@ def test_a_change_that_would_overlap_two_bodies_is_refused_changing_nothing() ->
         with pytest.raises(FormationError) as exc:
             d.change(kind, args, 1.0, pose)
         assert why in str(exc.value), exc.value
-        assert d.graph is before and d.commands == cmds and "R5" not in d.radii
+        assert d.graph is before and d.commands == cmds and "R5" not in d.specs
     # Bodies that touch in their slots (spacing 2r) are allowed, and a robot the change
     # gives no body to (no pose: simulated elsewhere, its size unsaid) is only held to
     # a slot of its own.
     d.change("reshape", {"shape": "column", "spacing": 0.5}, 1.0, pose)
     d.change("add", {"id": "R5", "leader": "R4", "range": 0.3, "angle": 0.0}, 2.0, pose)
-    assert "R5" not in d.radii and d.graph.edge("R4", "R5") == (0.3, 0.0)
+    assert "R5" not in d.specs and d.graph.edge("R4", "R5") == (0.3, 0.0)
 
 
 def test_a_formation_whose_bodies_overlap_in_their_slots_is_refused_at_the_start() -> None:

@@ -6,11 +6,12 @@ equals the commanded one), integrated with RK4 at dt = 0.01 s.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
@@ -196,3 +197,38 @@ def test_proportional_angle_is_refused_where_its_column_would_overlap_two_bodies
         simulate(_three(2.0, d3), "vector")
     assert f"'a' and 'b' would overlap in that column: {d3 - 2.0:.3g} m apart" in str(exc.value)
     simulate(_three(2.0, d3, keep="direct"), "vector")  # the slots themselves are clear
+
+
+@settings(max_examples=60, deadline=None)
+@given(rng=st.floats(0.5, 6.0), ang=st.floats(-3.1, 3.1), v=st.floats(0.1, 1.5),
+       R=st.one_of(st.floats(1.0, 20.0), st.floats(-20.0, -1.0), st.just(math.inf)),
+       v_max=st.floats(0.2, 3.0))
+def test_speed_problems_flag_a_slot_faster_than_its_robot(rng: float, ang: float, v: float,
+                                                          R: float, v_max: float) -> None:
+    # The slot's speed, by finite differences of the slot along the root's own path
+    # (eq. 1 on a circle or a line), against the robot's v_max.
+    from formation_lib import FormationGraph
+    from formation_lib.commands import LawConfig, speed_problems
+
+    g = FormationGraph(["L", "f"], {("L", "f"): (rng, ang)})
+    motion = ({"motion": "straight", "speed": v, "heading": 0.0} if math.isinf(R) else
+              {"motion": "circle", "speed": v, "radius": R, "heading": 0.0})
+    laws = LawConfig(motion=motion, keep="direct")
+
+    def slot(t: float) -> np.ndarray:
+        if math.isinf(R):
+            pose = (v * t, 0.0, 0.0)
+        else:
+            th = v / R * t
+            pose = (R * math.sin(th), R * (1 - math.cos(th)), th)
+        return np.array(g.slots({"L": pose})["f"][:2])
+
+    h = 1e-4
+    speed = float(np.hypot(*(slot(h) - slot(-h)) / (2 * h)))
+    assume(abs(speed - v_max) > 1e-5 and abs(v - v_max) > 1e-5)
+    probs = speed_problems(g, laws, {"L": v_max, "f": v_max})
+    assert any(p.startswith("'f' would need") for p in probs) == (speed > v_max), probs
+    assert any(p.startswith("'L' is to drive") for p in probs) == (v > v_max), probs
+    if speed > v_max:
+        need = float(next(p for p in probs if p.startswith("'f'")).split()[3])
+        assert_allclose(need, speed, rtol=5e-3)  # (printed to 3 digits)

@@ -254,3 +254,39 @@ def test_a_static_slot_on_an_obstacle_is_refused_at_load() -> None:
     x, y = line[-1].target[:2]
     probs = _problems(seq + f'\n[[obstacles]]\ncircle = [{x}, {y}, 0.1]\n')
     assert len(probs) == 1 and f"'{line[-1].robot}' would stand on circle0" in probs[0], probs
+
+
+def test_a_slot_faster_than_its_robot_is_refused_at_load() -> None:
+    # A wedge on a 4 m circle at 0.9 m/s: its outer wing's far slot, 3.46 m back and 2 m
+    # out, moves at 1.56 m/s, more than the robots' 1.5 (that run ended 4.9 m off).
+    text = GOOD.replace('shape = "column"', 'shape = "wedge"').replace(
+        'motion = "straight"\nspeed = 0.5', 'motion = "circle"\nspeed = 0.9\nradius = 4.0')
+    text = text.replace('law = "pursuit"', 'law = "direct"')
+    more = "".join(f'[[robots]]\nid = "{r}"\npose = [{-3 * k}.0, 5.0, 0.0]\nv_max = 1.5\n'
+                   for k, r in enumerate(["c", "d", "e"], start=1))
+    text = text.replace("[formation]", more + "\n[formation]")
+    probs = _problems(text)
+    assert len(probs) == 1 and probs[0].startswith(
+        "leader.speed (line "), probs
+    assert "'e' would need 1.56 m/s to keep its slot behind 'a' (on a circle of radius 4 m " \
+           "at 0.9 m/s), more than its v_max 1.5 m/s" in probs[0], probs
+    assert parse_scenario(text.replace("speed = 0.9", "speed = 0.8"))
+    # A root driving faster than it can (1 m/s, the default v_max), and an event that
+    # would make a slot too fast: b 2 m straight behind a on a 1 m circle.
+    assert any("'a' is to drive at 2 m/s, more than its v_max 1 m/s" in p
+               for p in _problems(GOOD.replace("speed = 0.5", "speed = 2.0")))
+    move = GOOD + ('\n[[events]]\nt = 1.0\nkind = "move"\nmotion = "circle"\nspeed = 0.5\n'
+                   'radius = {}\n')
+    probs = _problems(move.format(1.0))
+    assert len(probs) == 1 and "move at t = 1 s fails: cannot move" in probs[0], probs
+    assert ("'b' would need 1.12 m/s to keep its slot behind 'a' (on a circle of radius 1 m at "
+            "0.5 m/s), more than its v_max 1 m/s") in probs[0], probs
+    assert parse_scenario(move.format(3.0))  # 0.6 m/s
+    # A new root's own motion counts while it leads.
+    wide = GOOD + (
+        '\n[[events]]\nt = 1.0\nkind = "split"\nat = "b"\nmotion = "straight"\n'
+        'speed = {}\n[[events]]\nt = 2.0\nkind = "rejoin"\nsub_leader = "b"\n'
+        'leader = "a"\nrange = 3.0\nangle = 0.0\n')
+    assert any(p.startswith("events[0]") and "'b' is to drive at 1.2 m/s" in p
+               for p in _problems(wide.format(1.2)))
+    assert parse_scenario(wide.format(0.9))
