@@ -29,7 +29,7 @@ from .errors import FormationError, ParameterError
 from .graph import FormationGraph
 from .plans import PlanRunner, assign_slots
 from .shapes import make_shape
-from .spec import added_spec
+from .spec import RobotSpec, added_spec
 
 __all__ = ["ASKABLE", "Changes", "Director", "CHANGE_KINDS", "due_step"]
 
@@ -108,7 +108,7 @@ class Director:
         #: The robots whose size and limits are known (the setup's, and those added with
         #: a pose): a formation they could not hold is refused
         #: (:func:`~formation_lib.commands.feasibility_problems`).
-        self.specs: dict[str, Any] = {r.id: r for r in setup.robots}
+        self.specs: dict[str, RobotSpec] = {r.id: r for r in setup.robots}
         if problems := feasibility_problems(self.graph, self.laws, self.specs, self.motions):
             raise FormationError("invalid formation", problems)
 
@@ -263,7 +263,8 @@ class Director:
         if kind == "add" and (spec := added_spec(a, self.setup.robots)) is not None:
             specs = {**specs, spec.id: spec}
         # Check the commands before anything is kept: a rejected change changes nothing.
-        saved, saved_laws = dict(self.motions), self.laws
+        saved, saved_laws, saved_specs = dict(self.motions), self.laws, self.specs
+        self.specs = specs
         if kind == "move":
             self.laws = laws
         if motion is not None:
@@ -275,9 +276,8 @@ class Director:
                 raise FormationError(f"cannot {kind}", problems)
             cmds = self._commands(t, new, kind, pose_of)
         except (FormationError, ParameterError):
-            self.motions, self.laws = saved, saved_laws
+            self.motions, self.laws, self.specs = saved, saved_laws, saved_specs
             raise
-        self.specs = specs
         for rid in out.removed:
             self.commands.pop(rid, None)
         if kind in ("reshape", "attach"):

@@ -448,7 +448,8 @@ def test_a_static_change_that_puts_a_slot_on_an_obstacle_is_refused_changing_not
 
     sc = load_scenario("examples/ex2_diamond_init.toml")
     # A column from the anchor (4, 0) heading +x, 3 m apart, ends R4 at (-5, 0).
-    setup = dataclasses.replace(sc.setup, circles=np.array([[-5.0, 0.3, 0.5]]))
+    setup = dataclasses.replace(sc.setup, circles=np.array([[-5.0, 0.3, 0.5],
+                                                            [4.0, -2.7, 0.3]]))
     d, pose = Director(setup), _poses(setup)
     d.start(0.0, pose)
     before, cmds = d.graph, dict(d.commands)
@@ -458,3 +459,13 @@ def test_a_static_change_that_puts_a_slot_on_an_obstacle_is_refused_changing_not
     assert d.graph is before and d.commands == cmds
     d.change("reshape", {"shape": "column", "spacing": 2.0}, 1.0, pose)  # R4 at (-2, 0)
     assert d.commands["R4"].target == pytest.approx((-2.0, 0.0, 0.0))
+    # A robot added with a body of its own: 2 m right of R1, 0.7 m from circle1's centre,
+    # clear for the fleet's 0.25 m robots but not for its 0.6 m.
+    joining = {"id": "R5", "pose": [0.0, -6.0, 0.0], "leader": "R1", "range": 2.0,
+               "angle": math.pi / 2}
+    with pytest.raises(FormationError, match="'R5' would stand on circle1 at its target "
+                                             r"\(4, -2\), radius 0.6 m"):
+        d.change("add", {**joining, "radius": 0.6}, 2.0, pose)
+    assert "R5" not in d.specs and "R5" not in d.graph
+    d.change("add", joining, 2.0, pose)
+    assert d.specs["R5"].radius == 0.25
