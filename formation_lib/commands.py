@@ -15,6 +15,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from .errors import ParameterError, finite_number
 from .ids import id_problem
 
@@ -337,33 +339,37 @@ def speed_problems(graph: FormationGraph, config: LawConfig, v_max: Mapping[str,
     between them; what its corners ask is not tested.) Static formations drive to
     their slots and are not tested.
     """
-    if config.static:
+    if config.static or not v_max:
         return []
-    out: list[str] = []
-    off = graph.offsets()
-    for rid, root in graph.roots_of().items():
-        if rid not in v_max:
-            continue
+    ids = graph.ids
+    P, top = graph.frame_offsets()
+    # Each root's speed and turn rate, then every robot's slot speed at once.
+    v_root, w_root = np.zeros(len(ids)), np.zeros(len(ids))
+    say: dict[int, str] = {}
+    index = {r: k for k, r in enumerate(ids)}
+    for root in graph.roots:
+        k = index[root]
         motion = (motions or {}).get(root, config.motion)
         kind, v = motion.get("motion"), motion.get("speed", 0.0)
         R: Any = motion.get("radius") if kind == "circle" else math.inf
-        if kind == "stationary":
-            continue
-        if not (finite_number(v) and v >= 0 and (kind != "circle" or finite_number(R) and R != 0)):
-            continue  # (a motion its own check refuses)
-        v, R = float(v), float(R)
-        x, y = off[rid]
-        need = math.hypot(v - v / R * y, v / R * x)
-        if not need > v_max[rid] * (1 + 1e-9):
-            continue
+        if kind == "stationary" or not (finite_number(v) and v >= 0 and (
+                kind != "circle" or finite_number(R) and R != 0)):
+            continue  # (still, or a motion its own check refuses)
+        v_root[k], w_root[k] = float(v), float(v) / float(R)
+        say[k] = (f"on a circle of radius {abs(float(R)):g} m at {float(v):g} m/s"
+                  if kind == "circle" else f"driving at {float(v):g} m/s")
+    v, w = v_root[top], w_root[top]
+    need = np.hypot(v - w * P[:, 1], w * P[:, 0])
+    cap = np.array([float(v_max.get(r, math.inf)) for r in ids])
+    out: list[str] = []
+    for k in np.flatnonzero(need > cap * (1 + 1e-9)).tolist():
+        rid, root = ids[k], ids[top[k]]
         if rid == root:
-            out.append(f"{rid!r} is to drive at {v:g} m/s, more than its v_max "
-                       f"{v_max[rid]:g} m/s")
-            continue
-        on = (f"on a circle of radius {abs(R):g} m at {v:g} m/s" if math.isfinite(R) else
-              f"driving at {v:g} m/s")
-        out.append(f"{rid!r} would need {need:.3g} m/s to keep its slot behind {root!r} "
-                   f"({on}), more than its v_max {v_max[rid]:g} m/s")
+            out.append(f"{rid!r} is to drive at {v[k]:g} m/s, more than its v_max "
+                       f"{cap[k]:g} m/s")
+        else:
+            out.append(f"{rid!r} would need {need[k]:.3g} m/s to keep its slot behind "
+                       f"{root!r} ({say[top[k]]}), more than its v_max {cap[k]:g} m/s")
     return out
 
 

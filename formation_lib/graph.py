@@ -525,8 +525,9 @@ class FormationGraph:
 
     def offsets(self) -> dict[str, tuple[float, float]]:
         """Slot positions in each root's frame (root at the origin heading +x)."""
-        s = self.slots({r: (0.0, 0.0, 0.0) for r in self.roots})
-        return {r: (p[0], p[1]) for r, p in s.items()}
+        P, _ = self._layout()
+        pos = self._pos
+        return {r: (float(P[pos[r], 0]), float(P[pos[r], 1])) for r, *_ in self._chain()}
 
     def too_close(self, radius: float | Mapping[str, float] = 0.0, *, column: bool = False
                   ) -> list[tuple[str, str, float]]:
@@ -574,6 +575,18 @@ class FormationGraph:
             if root[a] == root[b] and d < max(r[a] + r[b] - SLOT_TOL, SLOT_TOL):
                 out.append((ids[a], ids[b], d))
         return out
+
+    def frame_offsets(self) -> tuple[Array, NDArray[np.intp]]:
+        """:meth:`offsets` as arrays in id order: ``(P, root)``, each robot's slot
+        ``P[k]`` (m) in the frame of its root ``ids[root[k]]``.
+
+        >>> g = FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.0)})
+        >>> P, root = g.frame_offsets()
+        >>> P.tolist(), root.tolist()
+        ([[0.0, 0.0], [-2.0, 0.0]], [0, 0])
+        """
+        P, root = self._layout()
+        return P.copy(), root.copy()
 
     def _layout(self, column: bool = False) -> tuple[Array, NDArray[np.intp]]:
         # Every robot's slot in its root's frame, in id order, and its root's index: the
