@@ -445,7 +445,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         rd.bad(("keep", "law"), problem)
     for problem in speed_problems(graph, laws, {r.id: r.tracker.v_max for r in robots}):
         rd.bad(("leader", "speed"), problem)
-    _replay_events(rd, graph, events, laws, robots)
+    _replay_events(rd, graph, events, laws, robots, circles, segments)
     if rd.problems:
         raise ScenarioError(f"{source}: invalid scenario", rd.problems)
     shape_spec = None
@@ -697,7 +697,8 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
 
 
 def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
-                   laws: LawConfig, robots: list[RobotSpec]) -> None:
+                   laws: LawConfig, robots: list[RobotSpec], circles: np.ndarray,
+                   segments: np.ndarray) -> None:
     g = graph
     specs = {r.id: r for r in robots}
     motions: dict[str, Any] = {}  # the roots' own, as the director keeps them
@@ -727,6 +728,13 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                 g = g.remove_robot(a["id"])
             if problems := feasibility_problems(g, laws, specs, motions):
                 raise FormationError(f"cannot {ev.kind}", problems)
+            if laws.static and len(g.roots) == 1 and (len(circles) or len(segments)):
+                # (Further roots of a static formation stand where they are at the time.)
+                at = commands_for(g, laws)
+                if problems := obstacle_problems(
+                        ((r, c.target) for r, c in at.items() if c.target is not None),
+                        {r: sp.radius for r, sp in specs.items()}, circles, segments):
+                    raise FormationError("a slot on an obstacle", problems)
             if not laws.static:
                 commands_for(g, laws)
         except (FormationError, ParameterError, TypeError) as exc:

@@ -290,3 +290,14 @@ def test_a_slot_faster_than_its_robot_is_refused_at_load() -> None:
     assert any(p.startswith("events[0]") and "'b' is to drive at 1.2 m/s" in p
                for p in _problems(wide.format(1.2)))
     assert parse_scenario(wide.format(0.9))
+
+
+def test_a_static_reshape_event_onto_an_obstacle_is_refused_at_load() -> None:
+    # Example 2 reshaped into a column 3 m apart from its anchor (4, 0): R4 at (-5, 0).
+    ex2 = (EX / "ex2_diamond_init.toml").read_text()
+    event = '\n[[events]]\nt = 60.0\nkind = "reshape"\nshape = "column"\nspacing = {}\n'
+    disc = '\n[[obstacles]]\ncircle = [-5.0, 0.3, 0.5]\n'
+    probs = _problems(ex2 + disc + event.format(3.0))
+    assert len(probs) == 1 and probs[0].startswith("events[0]"), probs
+    assert "'R4' would stand on circle0 at its target (-5, 0), radius 0.25 m" in probs[0]
+    assert parse_scenario(ex2 + disc + event.format(2.0))
