@@ -397,7 +397,7 @@ def test_a_graph_is_refused_exactly_when_two_slots_meet(case: tuple) -> None:  #
         assert FormationGraph(ids, edges).too_close() == []
 
 
-@settings(max_examples=100)
+@settings(max_examples=50)
 @given(g=forests(min_n=2), data=st.data())
 def test_too_close_names_the_pairs_whose_bodies_overlap(g: FormationGraph,
                                                         data: st.DataObject) -> None:

@@ -190,13 +190,14 @@ def test_proportional_angle_ends_each_formation_in_a_column_of_its_depths() -> N
 @pytest.mark.parametrize("d3", [2.0, 2.3])
 def test_proportional_angle_is_refused_where_its_column_would_overlap_two_bodies(
         d3: float) -> None:
+    from formation_lib.director import Director
     from formation_lib.engine import simulate
     from formation_lib.errors import FormationError
 
     with pytest.raises(FormationError, match="keep = 'proportional' holds the ranges") as exc:
         simulate(_three(2.0, d3), "vector")
     assert f"'a' and 'b' would overlap in that column: {d3 - 2.0:.3g} m apart" in str(exc.value)
-    simulate(_three(2.0, d3, keep="direct"), "vector")  # the slots themselves are clear
+    Director(_three(2.0, d3, keep="direct"))  # the slots themselves are clear
 
 
 @settings(max_examples=60, deadline=None)
