@@ -386,6 +386,11 @@ def feasibility_problems(graph: FormationGraph, config: LawConfig,
                              motions))
 
 
+def goto_targets(commands: Mapping[str, Command]) -> list[tuple[str, Sequence[float]]]:
+    """``(id, target)`` of each command that sends its robot to a point (``goto``)."""
+    return [(rid, c.target) for rid, c in commands.items() if c.target is not None]
+
+
 def obstacle_problems(targets: Iterable[tuple[str, Sequence[float]]],
                       radius: float | Mapping[str, float], circles: Any, segments: Any
                       ) -> list[str]:

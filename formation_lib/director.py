@@ -22,6 +22,7 @@ from .commands import (
     LawConfig,
     commands_for,
     feasibility_problems,
+    goto_targets,
     obstacle_problems,
     same_task,
 )
@@ -373,9 +374,8 @@ class Director:
         roots = {r: pose_of(r) for r in graph.roots} if self.laws.static else None
         cmds = commands_for(graph, self.laws, root_poses=roots, motions=self.motions)
         if self.laws.static and (problems := obstacle_problems(
-                ((r, c.target) for r, c in cmds.items() if c.target is not None),
-                {r: sp.radius for r, sp in self.specs.items()}, self.setup.circles,
-                self.setup.segments)):
+                goto_targets(cmds), {r: sp.radius for r, sp in self.specs.items()},
+                self.setup.circles, self.setup.segments)):
             raise FormationError("a slot on an obstacle", problems)
         changed = {rid: c for rid, c in cmds.items() if not same_task(self.commands.get(rid), c)}
         self.graph = graph

@@ -628,11 +628,14 @@ class FormationGraph:
         for a, b, d in pairs[:_SHOWN]:
             ra, rb = ((float(radius.get(a, 0.0)), float(radius.get(b, 0.0)))
                       if isinstance(radius, Mapping) else (float(radius),) * 2)
-            where = "in that column" if column else "in their slots"
-            out.append((f"{a!r} and {b!r} would meet {where} ({d:.2g} m apart)" if column else
-                        f"{a!r} and {b!r} share a slot ({d:.2g} m apart)") if ra + rb == 0 else
-                       f"{a!r} and {b!r} would overlap {where}: {d:.3g} m apart, radii "
-                       f"{ra:g} + {rb:g} m")
+            if ra + rb > 0:
+                where = "in that column" if column else "in their slots"
+                out.append(f"{a!r} and {b!r} would overlap {where}: {d:.3g} m apart, radii "
+                           f"{ra:g} + {rb:g} m")
+            elif column:
+                out.append(f"{a!r} and {b!r} would meet in that column ({d:.2g} m apart)")
+            else:
+                out.append(f"{a!r} and {b!r} share a slot ({d:.2g} m apart)")
         if len(pairs) > _SHOWN:
             out.append(f"and {len(pairs) - _SHOWN} more pairs")
         return out

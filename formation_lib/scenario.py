@@ -30,6 +30,7 @@ from .commands import (
     commands_for,
     feasibility_problems,
     gain_problem,
+    goto_targets,
     obstacle_problems,
     speed_problems,
 )
@@ -426,19 +427,19 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                 graph = plan.graph
             except FormationError as exc:
                 rd.bad(("formation",), str(exc))
+    first = None
     try:
         first = commands_for(graph, laws)
     except (FormationError, ParameterError) as exc:
         rd.bad(("formation",), f"{exc} (with [keep].law = {keep_law!r})")
-    else:
+    radii = {r.id: r.radius for r in robots}
+    if first is not None:
         steps = [(s.robot, s.target) for s in plan.steps] if plan is not None else []
-        for problem in obstacle_problems(
-                [*steps, *((r, c.target) for r, c in first.items() if c.target is not None)],
-                {r.id: r.radius for r in robots}, circles, segments):
+        for problem in obstacle_problems([*steps, *goto_targets(first)], radii, circles,
+                                         segments):
             rd.bad(("obstacles",), problem)
     # (Named at the spacing or the ranges given, which is what would be changed.)
     where = next((("formation", k) for k in ("spacing", "D") if k in form), ("formation",))
-    radii = {r.id: r.radius for r in robots}
     for problem in graph.slot_problems(radii):
         rd.bad(where, problem)
     for problem in column_problems(graph, laws, radii):
@@ -730,9 +731,8 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                 raise FormationError(f"cannot {ev.kind}", problems)
             if laws.static and len(g.roots) == 1 and (len(circles) or len(segments)):
                 # (Further roots of a static formation stand where they are at the time.)
-                at = commands_for(g, laws)
                 if problems := obstacle_problems(
-                        ((r, c.target) for r, c in at.items() if c.target is not None),
+                        goto_targets(commands_for(g, laws)),
                         {r: sp.radius for r, sp in specs.items()}, circles, segments):
                     raise FormationError("a slot on an obstacle", problems)
             if not laws.static:
