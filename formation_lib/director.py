@@ -113,6 +113,24 @@ class Director:
         if problems := feasibility_problems(self.graph, self.laws, self.specs, self.motions):
             raise FormationError("invalid formation", problems)
 
+    def learn(self, rid: str, *, radius: float, v_max: float) -> None:
+        """Robot ``rid`` says its size (m) and top speed (m/s): a robot simulated
+        elsewhere, its own process. The formations it is given from now on are checked
+        with them (:attr:`specs`); a robot the setup names keeps its start pose and its
+        other limits.
+        """
+        old = self.specs.get(rid)
+        if old is None:
+            # (The checks read no pose: a robot that joins is wherever it is.)
+            old = RobotSpec(id=rid, pose=(0.0, 0.0, 0.0))
+        self.specs[rid] = replace(old, radius=float(radius),
+                                  tracker=replace(old.tracker, v_max=float(v_max)))
+
+    def problems(self) -> list[str]:
+        """Why the robots :attr:`specs` names could not all hold the formation as it is
+        now (:func:`~formation_lib.commands.feasibility_problems`); [] when they can."""
+        return feasibility_problems(self.graph, self.laws, self.specs, self.motions)
+
     def snapshot(self, t: float) -> dict[str, Any]:
         """The state a restarted coordinator needs (plain types, JSON safe), at time ``t``.
 

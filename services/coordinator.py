@@ -44,6 +44,7 @@ from .messages import (
     encode_reply,
     encode_telemetry,
     recent_poses,
+    robot_body,
     unpack,
     wants_json,
 )
@@ -171,6 +172,12 @@ class Coordinator:
         self.state = None if state is None else Path(state)
         self.restored = False
         self.joining: dict[str, str] = {}  # robot -> slot kind: attached after this drain
+        # robot -> slot kind: attached once its stats have said its clock and its size
+        # (or it did not answer them): a slot its body does not fit is refused, not given
+        self.unheard: dict[str, str] = {}
+        # What each robot said of its body, (radius m, v_max m/s); the director checks
+        # the formation with it
+        self.bodies: dict[str, tuple[float, float]] = {}
         self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
         self._stirred = True  # something other than a pose came in since the barrier looked
         self._saved_at = 0.0
@@ -372,21 +379,29 @@ class Coordinator:
                 self.ended.add(rid)
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)
+                self.unheard.pop(rid, None)
                 self.event("lost", robot=rid)
                 self.lose(rid)
         elif kind == "clock_of":
             rid, replies = item
-            clock = None
+            clock, body = None, None
             for data in replies:
                 try:
                     st = unpack(data)
-                except MessageError:
+                    body = robot_body(st) or body
+                except MessageError as exc:
+                    if self._drop("malformed"):
+                        log.warning("coordinator: robot %r's stats: %s", rid, exc)
                     continue
-                if isinstance(st, dict) and st.get("clock") in ("lockstep", "realtime"):
+                if st.get("clock") in ("lockstep", "realtime"):
                     clock = st["clock"]
             if rid not in self.alive:
                 return  # (gone meanwhile)
             self.clocks[rid] = clock
+            if body is not None:
+                self.bodies[rid] = body
+                self.director.learn(rid, radius=body[0], v_max=body[1])
+            slot = self.unheard.pop(rid, None)
             if self._on_other_clock(rid) and self.started:
                 # (Before the start, join() refuses the run instead.)
                 why = self.clock_problem(rid) + "; it is left out of the formation"
@@ -394,6 +409,15 @@ class Coordinator:
                 self.event("error", message=why)
                 self.joining.pop(rid, None)
                 self.lose(rid)
+            elif slot is not None:
+                self.attach(rid, slot)
+            elif (self.started and body is not None and rid in self.director.graph
+                  and (problems := self.director.problems())):
+                # (A robot of the formation when we restarted, say: it keeps its slot.)
+                why = (f"robot {rid!r} says {self.body_said(rid)} and cannot hold the "
+                       f"formation: " + "; ".join(problems))
+                log.error("coordinator: %s", why)
+                self.event("error", message=why)
         elif kind == "query":
             name, query = item
             if not self.boundary and name in _CHANGE and (
@@ -423,6 +447,12 @@ class Coordinator:
         for name, query, _ in held:
             self._answer_query(name, query)
 
+    def _body_differs(self, rid: str) -> bool:
+        """Robot ``rid`` said a size or speed other than its scenario entry's."""
+        spec = next((r for r in self.setup.robots if r.id == rid), None)
+        return (rid in self.bodies and spec is not None
+                and self.bodies[rid] != (spec.radius, spec.tracker.v_max))
+
     def _ask_clock(self, rid: str) -> None:
         """Ask a robot that joined which clock it runs (its stats); the answer, or none
         within 2 s, comes back through the inbox as ``clock_of``."""
@@ -440,6 +470,10 @@ class Coordinator:
         yet, is taken to run on ours)."""
         return self.clocks.get(rid) not in (None, self.clock_mode)
 
+    def body_said(self, rid: str) -> str:
+        radius, v_max = self.bodies[rid]
+        return f"it has radius {radius:g} m and v_max {v_max:g} m/s"
+
     def clock_problem(self, rid: str) -> str:
         other = self.clocks.get(rid)
         return (f"robot {rid!r} runs on the {other} clock and this coordinator on "
@@ -453,6 +487,9 @@ class Coordinator:
         costs O(n): joined one by one, 1 000 robots cost O(n^2))."""
         if self._on_other_clock(rid):
             return  # (refused when its clock came in)
+        if rid not in self.clocks:
+            self.unheard[rid] = slot  # (attached when its stats come in: clock_of)
+            return
         self.removed.discard(rid)
         self.asked_out.discard(rid)
         # It steps from the next tick on: its first pose due is the next step's.
@@ -693,9 +730,15 @@ class Coordinator:
             if all(r in self.alive and r in self.poses and r in self.clocks
                    for r in self.expected):
                 wrong = [r for r in self.expected if self._on_other_clock(r)]
-                if not wrong:
+                if wrong:
+                    why = "; ".join(self.clock_problem(r) for r in sorted(wrong))
+                elif problems := self.director.problems():
+                    # The formation is checked with what the robots say of their bodies:
+                    # name those that say other than the scenario.
+                    why = "; ".join([f"robot {r!r} says {self.body_said(r)}" for r in
+                                     sorted(self.expected) if self._body_differs(r)] + problems)
+                else:
                     return True
-                why = "; ".join(self.clock_problem(r) for r in sorted(wrong))
                 log.error("coordinator: the run cannot start: %s", why)
                 self.event("error", message=f"the run cannot start: {why}")
                 return False

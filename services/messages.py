@@ -73,6 +73,27 @@ def _num(d: dict[str, Any], key: str, what: str) -> float:
     return float(v)
 
 
+def robot_body(stats: Any) -> tuple[float, float] | None:
+    """``(radius, v_max)`` (m, m/s) a robot's ``stats`` reply says it has, or None when it
+    says neither (a robot from before they were in its stats).
+
+    >>> robot_body({"id": "r1", "radius": 0.3, "v_max": 1.5}), robot_body({"id": "r1"})
+    ((0.3, 1.5), None)
+
+    Raises
+    ------
+    MessageError
+        When it says them wrong: not numbers, not finite, not > 0, or one of the two.
+    """
+    st = _map(stats, "stats")
+    if "radius" not in st and "v_max" not in st:
+        return None
+    radius, v_max = _num(st, "radius", "stats"), _num(st, "v_max", "stats")
+    if radius <= 0 or v_max <= 0:
+        raise MessageError(f"stats: radius and v_max must be > 0, got {radius:g} and {v_max:g}")
+    return radius, v_max
+
+
 _FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
 
 

@@ -353,7 +353,8 @@ class Host:
     def stats(self, m: Member) -> dict[str, Any]:
         """What robot ``m`` dropped, by reason, its step, its command's version and where
         its leader's poses come from (``leader_via``: its key, the ticks when relayed, or
-        the host's own state)."""
+        the host's own state), and its size and speed limit (``radius``, m; ``v_max``,
+        m/s: the coordinator holds it to slots its body fits and can keep)."""
         tr = self.leaders.get(m.leader) if m.leader is not None else None
         via = (None if m.leader is None else "host" if tr is None
                else "key" if tr.sub is not None else "tick")
@@ -361,7 +362,8 @@ class Host:
                 "mode": self.modes()[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
-                "leader_via": via, "dropped": self.counters_of(m).dropped}
+                "leader_via": via, "dropped": self.counters_of(m).dropped,
+                "radius": m.spec.radius, "v_max": m.spec.tracker.v_max}
 
     def _drop(self, who: Sequence[Member] | None, why: str, detail: object) -> None:
         """Count a dropped message against ``who`` (None: every hosted robot got it)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 from hypothesis import given, settings
@@ -469,3 +470,46 @@ def test_a_static_change_that_puts_a_slot_on_an_obstacle_is_refused_changing_not
     assert "R5" not in d.specs and "R5" not in d.graph
     d.change("add", joining, 2.0, pose)
     assert d.specs["R5"].radius == 0.25
+
+
+def test_what_a_robot_says_of_its_body_checks_what_it_is_given() -> None:
+    """A robot simulated elsewhere (its own process) says its radius and top speed: the
+    open formation it joins holds it to slots its body fits and it can keep."""
+    from services.coordinator import open_formation
+
+    d = Director(open_formation("column", 1.0, architecture="global").setup)
+    d.start(0.0, lambda r: (0.0, 0.0, 0.0))
+    at = lambda r: (0.0, 0.0, 0.0)  # noqa: E731
+    d.change("attach", {"ids": ["a", "b"]}, 0.0, at)  # (sizes unsaid: slots of their own)
+    d.learn("b", radius=0.25, v_max=1.0)
+    d.learn("big", radius=0.8, v_max=1.0)
+    before = d.graph
+    with pytest.raises(FormationError) as exc:
+        d.change("attach", {"ids": ["big"]}, 0.0, at)
+    assert ("'b' and 'big' would overlap in their slots: 1 m apart, radii 0.25 + 0.8 m"
+            in str(exc.value))
+    assert d.graph is before and d.problems() == []
+    d.learn("big", radius=0.3, v_max=1.0)
+    d.change("attach", {"ids": ["big"]}, 0.0, at)  # 1 m apart, 0.25 + 0.3 m: it fits
+    # Said later, by a robot already in its slot: reported, not applied to the graph.
+    d.learn("a", radius=0.8, v_max=1.0)
+    assert d.problems() == ["'a' and 'b' would overlap in their slots: 1 m apart, "
+                            "radii 0.8 + 0.25 m"]
+    # The root to drive at 1.2 m/s: a follower whose top speed is 1 m/s cannot keep up.
+    d.learn("a", radius=0.25, v_max=2.0)
+    with pytest.raises(FormationError, match=re.escape(
+            "'b' would need 1.2 m/s to keep its slot behind 'a' (driving at 1.2 m/s), "
+            "more than its v_max 1 m/s")):
+        d.change("move", {"motion": {"motion": "straight", "speed": 1.2}}, 0.0, at)
+    assert d.specs["b"].pose == (0.0, 0.0, 0.0) and d.specs["b"].radius == 0.25
+
+
+def test_a_setup_robot_that_says_its_body_keeps_its_start_pose_and_other_limits() -> None:
+    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+    d = Director(sc.setup)
+    first = d.specs["R2"]
+    d.learn("R2", radius=0.3, v_max=1.4)
+    now = d.specs["R2"]
+    assert (now.pose, now.mass, now.tracker.omega_max) == (first.pose, first.mass,
+                                                          first.tracker.omega_max)
+    assert (now.radius, now.tracker.v_max) == (0.3, 1.4)

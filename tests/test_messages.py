@@ -7,6 +7,7 @@ the field-by-field rules over random maps.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 import msgpack
@@ -293,3 +294,19 @@ def test_numpy_floats_pack_as_floats_and_other_types_are_refused() -> None:
         pack({"a": np.int64(3)})
     with pytest.raises(TypeError, match="cannot encode complex"):
         messages.encode_reply({"a": 1j}, True)
+
+
+def test_a_robots_body_is_read_from_its_stats_or_refused_by_name() -> None:
+    from services.messages import robot_body
+
+    assert robot_body({"id": "r1", "radius": 0.3, "v_max": 2}) == (0.3, 2.0)
+    assert robot_body({"id": "r1", "clock": "lockstep"}) is None  # (a robot from before)
+    for stats, said in [({"radius": 0.3}, "stats.v_max must be a finite number, got None"),
+                     ({"radius": "big", "v_max": 1.0}, "stats.radius must be a finite"),
+                     ({"radius": float("nan"), "v_max": 1.0}, "stats.radius must be a finite"),
+                     ({"radius": True, "v_max": 1.0}, "stats.radius must be a finite"),
+                     ({"radius": 0.3, "v_max": 0.0}, "must be > 0, got 0.3 and 0"),
+                     ({"radius": -0.3, "v_max": 1.0}, "must be > 0, got -0.3 and 1"),
+                     ([0.3, 1.0], "stats must be a map, got list")]:
+        with pytest.raises(MessageError, match=re.escape(said)):
+            robot_body(stats)

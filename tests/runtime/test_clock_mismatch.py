@@ -5,7 +5,6 @@ the run, or leaves a robot that joins later out, by name."""
 
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 
@@ -16,9 +15,8 @@ from formation_lib.scenario import load_scenario
 from formation_lib.tracking import TrackerParams
 from services.client import robot_stats
 from services.coordinator import Coordinator, open_formation
-from services.robot import RobotNode
 
-from .zfix import fleet, hub
+from .zfix import fleet, hub, open_run
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 
@@ -48,22 +46,17 @@ def test_a_run_on_another_clock_than_its_robots_is_refused(
 
 def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run(
         caplog: pytest.LogCaptureFixture) -> None:
-    name = "clkopen"
     with hub() as h:
-        coord = Coordinator(h.open(), name, open_formation("column", 2.0), clock="realtime")
-        stop = threading.Event()
-        ct = threading.Thread(target=coord.run, args=(stop, 100000), daemon=True)
-        ct.start()
+        coord = Coordinator(h.open(), "clkopen", open_formation("column", 2.0),
+                            clock="realtime")
         spec = lambda rid, x: RobotSpec(id=rid, pose=(x, 0.0, 0.0),  # noqa: E731
                                         tracker=TrackerParams(v_max=1.0))
-        nodes = [RobotNode(h.open(), name, spec("a", 0.0), clock="realtime"),
-                 RobotNode(h.open(), name, spec("b", -2.0), clock="lockstep"),
-                 RobotNode(h.open(), name, spec("c", -4.0), clock="realtime")]
-        ths = [threading.Thread(target=n.run, args=(stop,), daemon=True) for n in nodes]
-        for t in ths:
-            t.start()
-        try:
+        with open_run(h, coord) as (start, stop, _):
+            for rid, x, clock in (("a", 0.0, "realtime"), ("b", -2.0, "lockstep"),
+                                  ("c", -4.0, "realtime")):
+                start(spec(rid, x), clock=clock)
             deadline = time.monotonic() + 30
+
             def refused() -> bool:
                 return any("robot 'b' runs on the lockstep clock" in r.getMessage()
                            and "left out of the formation" in r.getMessage()
@@ -71,12 +64,4 @@ def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run(
             while not (sorted(coord.director.graph.ids) == ["a", "c"] and refused()):
                 assert time.monotonic() < deadline, (coord.director.graph.ids, coord.clocks)
                 stop.wait(0.05)
-        finally:
-            stop.set()
-            ct.join(timeout=10)
-            for t in ths:
-                t.join(timeout=5)
-            for n in nodes:
-                n.close()
-            coord.close()
         assert "b" not in coord.director.graph

@@ -3,15 +3,25 @@ made a burst of n joins cost O(n^2)), and one that cannot be attached keeps no o
 
 from __future__ import annotations
 
+import dataclasses
 import threading
+import time
+from pathlib import Path
 from typing import Any
 
-from formation_lib.errors import FormationError
-from services import keys
-from services.coordinator import Coordinator, open_formation
-from services.messages import decode_cmd
+import pytest
 
-from .zfix import hub
+from formation_lib.errors import FormationError
+from formation_lib.scenario import load_scenario
+from formation_lib.spec import RobotSpec
+from services import keys
+from services.client import robot_stats
+from services.coordinator import Coordinator, open_formation
+from services.messages import decode_cmd, unpack
+
+from .zfix import fleet, hub, joins, open_run
+
+EX = Path(__file__).resolve().parents[2] / "examples"
 
 
 def _coordinator(h: Any, fleet: str) -> Coordinator:
@@ -23,7 +33,7 @@ def _coordinator(h: Any, fleet: str) -> Coordinator:
 
 def _join(coord: Coordinator, fleet: str, rids: list[str]) -> None:
     for rid in rids:
-        coord.inbox.put(("alive", (keys.alive(fleet, rid), True)))
+        joins(coord, rid)
 
 
 def test_a_burst_of_joins_is_one_change_and_every_robot_gets_its_command() -> None:
@@ -101,3 +111,78 @@ def test_a_robot_lost_before_its_attach_is_not_attached() -> None:
             assert sorted(coord.director.graph.ids) == ["r0", "r2"]
         finally:
             coord.close()
+
+
+def _events(h: Any, coord: Coordinator) -> tuple[Any, list[dict[str, Any]], Any]:
+    """A subscriber to the coordinator's events, matched before the caller goes on."""
+    watcher = h.open()
+    seen: list[dict[str, Any]] = []
+    sub = watcher.declare_subscriber(keys.events(coord.fleet),
+                                     lambda s: seen.append(unpack(s.payload.to_bytes())))
+    deadline = time.monotonic() + 10
+    while not coord.pub_events.matching_status.matching:
+        assert time.monotonic() < deadline, "the events subscription never matched"
+        threading.Event().wait(0.01)
+    return watcher, seen, sub
+
+
+def test_a_robot_too_big_for_the_next_slot_is_refused_by_what_it_says() -> None:
+    """Robots say their radius and top speed in their stats; a coordinator forming an
+    open formation attaches each once it has said them, so a body that does not fit
+    the next free slot is left out with the reason, and the others go on joining."""
+    with hub() as h:
+        coord = Coordinator(h.open(), "jz", open_formation("column", 1.0,
+                                                           architecture="global"),
+                            clock="realtime")
+        watcher, seen, sub = _events(h, coord)
+        spec = lambda rid, x, r: RobotSpec(id=rid, pose=(x, 0.0, 0.0), radius=r)  # noqa: E731
+
+        def messages() -> list[str]:
+            return [e["detail"]["message"] for e in list(seen) if e["kind"] == "error"]
+
+        def until(what: Any, why: str) -> None:
+            deadline = time.monotonic() + 30
+            while not what():
+                assert time.monotonic() < deadline, why
+                time.sleep(0.05)
+        try:
+            with open_run(h, coord) as (start, _, _):
+                start(spec("a", 0.0, 0.25), clock="realtime")
+                start(spec("b", -1.0, 0.25), clock="realtime")
+                until(lambda: sorted(coord.director.graph.ids) == ["a", "b"],
+                      "a and b attached")
+                st = robot_stats(watcher, "jz", "b")
+                assert st is not None and (st["radius"], st["v_max"]) == (0.25, 1.0)
+                start(spec("big", -3.0, 0.8), clock="realtime")
+                refusal = "could not attach 'big': cannot attach:"
+                until(lambda: any(refusal in m for m in messages()), "no refusal")
+                start(spec("c", -2.0, 0.25), clock="realtime")
+                until(lambda: "c" in coord.director.graph, "c attached")
+                assert "big" not in coord.director.graph and "big" in coord.alive
+                assert coord.director.graph.edge("a", "c") is not None
+                msg = next(m for m in messages() if refusal in m)
+                assert msg.endswith("'b' and 'big' would overlap in their slots: 1 m apart, "
+                                    "radii 0.25 + 0.8 m"), msg
+        finally:
+            sub.undeclare()
+
+
+def test_a_run_whose_robot_says_a_body_its_slot_cannot_hold_is_refused(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The scenario gives R2 a 0.25 m radius; its process was started with 1.9 m
+    (``formation robot --radius``). The coordinator checks the formation with what the
+    robot says and refuses the run, by name, before anything moves."""
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    robots = [dataclasses.replace(r, radius=1.9) if r.id == "R2" else r
+              for r in sc.setup.robots]
+    with hub() as h, fleet(h, sc, "jr", robots=robots, clock="lockstep",
+                           join_timeout=30) as (coord, _, stop):
+        assert coord.run(stop, steps=50) is False
+        assert coord.step == 0
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"
+              and r.name == "formation.coordinator"]
+    assert errors and errors[-1].startswith(
+        "coordinator: the run cannot start: robot 'R2' says it has radius 1.9 m and v_max "), \
+        errors
+    assert "'R1' and 'R2' would overlap in their slots: 2 m apart, radii 0.25 + 1.9 m" \
+        in errors[-1]

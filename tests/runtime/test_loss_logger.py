@@ -17,7 +17,7 @@ from services.logger import LoggerNode
 from services.messages import unpack
 from services.replay import read_recording
 
-from .zfix import fleet, hub
+from .zfix import fleet, hub, joins, open_run
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 
@@ -192,33 +192,17 @@ def test_a_coordinator_without_scenario_forms_whoever_joins() -> None:
     from formation_lib.engine import RobotSpec
     from formation_lib.tracking import TrackerParams
     from services.coordinator import Coordinator, open_formation
-    from services.robot import RobotNode
 
-    name = "open"
     with hub() as h:
-        coord = Coordinator(h.open(), name, open_formation("column", 2.0), rtf=20.0)
-        stop = threading.Event()
-        ct = threading.Thread(target=coord.run, args=(stop, 1000), daemon=True)
-        ct.start()
-        nodes = [RobotNode(h.open(), name, RobotSpec(id=rid, pose=pose,
-                                                     tracker=TrackerParams(v_max=1.0)))
-                 for rid, pose in (("a", (0.0, 0.0, 0.0)), ("b", (-1.0, 1.5, 0.5)))]
-        ths = [threading.Thread(target=n.run, args=(stop,), daemon=True) for n in nodes]
-        for t in ths:
-            t.start()
-        ct.join(timeout=120)
-        try:
+        coord = Coordinator(h.open(), "open", open_formation("column", 2.0), rtf=20.0)
+        with open_run(h, coord, steps=1000) as (start, _, ct):
+            for rid, pose in (("a", (0.0, 0.0, 0.0)), ("b", (-1.0, 1.5, 0.5))):
+                start(RobotSpec(id=rid, pose=pose, tracker=TrackerParams(v_max=1.0)))
+            ct.join(timeout=120)
             g = coord.director.graph
             assert sorted(g.ids) == ["a", "b"] and len(g.roots) == 1
             follower = next(r for r in g.ids if g.leader_of(r) is not None)
             assert g.edge(g.roots[0], follower)[0] == 2.0
-        finally:
-            stop.set()
-            for t in ths:
-                t.join(timeout=5)
-            for n in nodes:
-                n.close()
-            coord.close()
 
 
 def test_a_logger_that_cannot_write_stops_and_says_why(
@@ -264,15 +248,15 @@ def test_telemetry_with_a_root_attached_before_its_first_pose() -> None:
         c = Coordinator(h.open(), "tn", open_formation("column", 2.0), clock="realtime")
         try:
             c.started = True
-            c.handle("alive", (keys.alive("tn", "a"), True))
-            c.attach_joining()
+            joins(c, "a")
+            c.drain(0.0)
             assert c.director.graph.ids == ("a",) and "a" not in c.poses
             c.telemetry()  # (raised FormationError: bad root pose)
             c.handle("pose", (keys.pose("tn", "a"),
                               encode_pose("a", 0, 0.0, (1.0, 2.0, 0.0), 0.0, 0.0, "hold"),
                               time.monotonic()))
-            c.handle("alive", (keys.alive("tn", "b"), True))
-            c.attach_joining()
+            joins(c, "b")
+            c.drain(0.0)
             assert c.director.graph.leader_of("b") == "a"
             c.telemetry()
         finally:

@@ -4,17 +4,27 @@ free port per test."""
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
 import zenoh
 
 from formation_lib.scenario import Scenario
+from formation_lib.spec import RobotSpec
+from services import keys
 from services.coordinator import Coordinator
+from services.messages import pack
 from services.procs import free_port
 from services.robot import Host, RobotNode
 from services.zconf import zenoh_config
+
+
+def joins(coord: Coordinator, rid: str, **stats: Any) -> None:
+    """Robot ``rid``'s token comes to ``coord`` (its inbox), then its stats' answer: one
+    with ``stats`` (``radius=0.6, v_max=1.0``, say), none without (no robot answered)."""
+    coord.inbox.put(("alive", (keys.alive(coord.fleet, rid), True)))
+    coord.inbox.put(("clock_of", (rid, [pack({"id": rid, **stats})] if stats else [])))
 
 
 class Hub:
@@ -73,28 +83,30 @@ class Hosted:
 
 @contextmanager
 def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
-          robot_kw: dict[str, Any] | None = None, **coord_kw: Any
-          ) -> Iterator[tuple[Coordinator, list[Any], threading.Event]]:
+          robot_kw: dict[str, Any] | None = None, robots: Sequence[RobotSpec] | None = None,
+          **coord_kw: Any) -> Iterator[tuple[Coordinator, list[Any], threading.Event]]:
     """A coordinator (caller runs it) and one thread per robot, each with its own session;
     with ``hosts``: the robots dealt out round-robin over that many hosts (a thread and a
-    session each), so that leaders and followers sit in different hosts."""
+    session each), so that leaders and followers sit in different hosts. ``robots``: the
+    robots' processes started with these specs instead of the scenario's."""
     stop = threading.Event()
     su = scenario.setup
+    specs = su.robots if robots is None else tuple(robots)
     kw: dict[str, Any] = {"dt": su.dt, "mode": su.mode, "substeps": su.substeps,
                           "avoidance": su.avoidance, "circles": su.circles,
                           "segments": su.segments, **(robot_kw or {})}
     runners: list[Any] = []
     nodes: list[Any] = []
     if hosts:
-        groups = [su.robots[g::hosts] for g in range(hosts)]
+        groups = [specs[g::hosts] for g in range(hosts)]
         for g in groups:
             host = Host(h.open(), fleet_name, g, **kw)
             runners.append(host)
             nodes += [Hosted(host, k) for k in range(len(g))]
-        order = {r.id: i for i, r in enumerate(su.robots)}
+        order = {r.id: i for i, r in enumerate(specs)}
         nodes.sort(key=lambda n: order[n.id])
     else:
-        for spec in su.robots:
+        for spec in specs:
             node = RobotNode(h.open(), fleet_name, spec, **kw)
             runners.append(node)
             nodes.append(node)
@@ -110,4 +122,33 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
             th.join(timeout=5)
         for r in runners:
             r.close()
+        coord.close()
+
+
+@contextmanager
+def open_run(h: Hub, coord: Coordinator, steps: int = 100000
+             ) -> Iterator[tuple[Callable[..., RobotNode], threading.Event, threading.Thread]]:
+    """``coord`` run for ``steps`` in a thread, and ``start(spec, **robot_kw)``: a robot
+    that joins it, on its own session and thread. On leaving, everything is stopped and
+    closed, the coordinator too."""
+    stop = threading.Event()
+    ct = threading.Thread(target=coord.run, args=(stop, steps), daemon=True)
+    ct.start()
+    runners: list[tuple[RobotNode, threading.Thread]] = []
+
+    def start(spec: RobotSpec, **robot_kw: Any) -> RobotNode:
+        node = RobotNode(h.open(), coord.fleet, spec, **robot_kw)
+        th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+        runners.append((node, th))
+        th.start()
+        return node
+    try:
+        yield start, stop, ct
+    finally:
+        stop.set()
+        ct.join(timeout=10)
+        for _, th in runners:
+            th.join(timeout=5)
+        for node, _ in runners:
+            node.close()
         coord.close()
