@@ -564,8 +564,15 @@ class Coordinator:
                         "pose": None if p is None else [p["x"], p["y"], p["theta"]],
                         "seq": None if p is None else p["seq"],
                         "mode": None if p is None else p["mode"],
-                        "clock": self.clocks.get(rid)}
+                        "clock": self.clocks.get(rid), **self._body_reply(rid)}
         return out
+
+    def _body_reply(self, rid: str) -> dict[str, float | None]:
+        """The radius and top speed the formation is checked with for ``rid`` (what it
+        said, or its scenario entry's); None: not known, held to a slot of its own."""
+        spec = self.director.specs.get(rid)
+        return {"radius": None if spec is None else spec.radius,
+                "v_max": None if spec is None else spec.tracker.v_max}
 
     @staticmethod
     def _read_query(query: zenoh.Query) -> tuple[bytes | None, str | None, bool]:

@@ -77,6 +77,7 @@ def test_read_graph_and_robots(live: Any) -> None:
     robots = ask(client, FLEET, "robots")
     assert robots["R2"]["leader"] == "R1" and robots["R2"]["alive"]
     assert {r["clock"] for r in robots.values()} == {"lockstep"}  # as each robot said
+    assert {(r["radius"], r["v_max"]) for r in robots.values()} == {(0.25, 1.5)}
 
 
 def test_good_changes_msgpack_and_json_reach_the_robots(live: Any) -> None:
