@@ -20,7 +20,9 @@ from formation_lib.scenario import load_scenario
 EX = Path(__file__).resolve().parent.parent / "examples"
 
 
-@pytest.mark.parametrize("name", ["ex1_line_init", "ex3_mobile_line_dp"])
+# (ex1's 7 s in the slow suite: the default suite keeps to its budget, pyproject.toml)
+@pytest.mark.parametrize("name", [pytest.param("ex1_line_init", marks=pytest.mark.slow),
+                                  "ex3_mobile_line_dp"])
 def test_vector_engine_agrees_with_pymunk_kinematic(name: str) -> None:
     sc = load_scenario(EX / f"{name}.toml")
     a = simulate(sc.setup, "pymunk")

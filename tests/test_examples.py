@@ -85,6 +85,7 @@ def test_twenty_robots_cross_the_obstacle_field() -> None:
     assert np.nanmin(r.poses[-1, :, 0]) > r.circles[:, 0].max()
 
 
+@pytest.mark.slow  # 8-9 s: three processes and a figure
 def test_formation_run_writes_outputs_and_checks_expectations(tmp_path: Path) -> None:
     out = tmp_path / "run"
     res = subprocess.run([sys.executable, "-m", "services.cli", "run",

@@ -21,7 +21,9 @@ EX = Path(__file__).resolve().parents[2] / "examples"
 
 
 @pytest.mark.parametrize("name,steps,hosts,relay", [
-    ("ex1_line_init", 400, 0, False), ("ex3_mobile_line_dp", 300, 0, False),
+    # (ex1 robot by robot, 7 s, in the slow suite: the default suite keeps to its budget)
+    pytest.param("ex1_line_init", 400, 0, False, marks=pytest.mark.slow),
+    ("ex3_mobile_line_dp", 300, 0, False),
     # Batch hosts: all robots in one (every leader at hand), and a chain dealt out over
     # two, so that every link crosses between hosts.
     ("ex1_line_init", 400, 1, False), ("ex3_mobile_line_dp", 300, 2, False),
