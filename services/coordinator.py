@@ -384,17 +384,18 @@ class Coordinator:
                 self.lose(rid)
         elif kind == "clock_of":
             rid, replies = item
+            if not replies and rid in self.clocks:
+                return  # (no answer says nothing new: a second ask of one life)
             clock, body = None, None
             for data in replies:
                 try:
                     st = unpack(data)
+                    if isinstance(st, dict) and st.get("clock") in ("lockstep", "realtime"):
+                        clock = st["clock"]  # (kept when its body is said wrong)
                     body = robot_body(st) or body
                 except MessageError as exc:
                     if self._drop("malformed"):
                         log.warning("coordinator: robot %r's stats: %s", rid, exc)
-                    continue
-                if st.get("clock") in ("lockstep", "realtime"):
-                    clock = st["clock"]
             if rid not in self.alive:
                 return  # (gone meanwhile)
             self.clocks[rid] = clock

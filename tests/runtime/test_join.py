@@ -186,3 +186,20 @@ def test_a_run_whose_robot_says_a_body_its_slot_cannot_hold_is_refused(
         errors
     assert "'R1' and 'R2' would overlap in their slots: 2 m apart, radii 0.25 + 1.9 m" \
         in errors[-1]
+
+
+def test_a_body_said_wrong_is_counted_and_the_robot_joins_with_its_clock() -> None:
+    """Bad input loses nothing: stats with a radius that is not a number still give the
+    robot's clock; the body is not taken, the reply is counted as malformed, and the
+    robot joins held to a slot of its own."""
+    with hub() as h:
+        coord = _coordinator(h, "jw")
+        try:
+            joins(coord, "a", clock="realtime", radius="big", v_max=1.0)
+            joins(coord, "b", clock="lockstep", radius=float("nan"), v_max=1.0)
+            coord.drain(0.0)
+            assert coord.clocks == {"a": "realtime", "b": "lockstep"}
+            assert coord.dropped["malformed"] == 2 and coord.bodies == {}
+            assert "a" not in coord.director.specs and coord.director.graph.ids == ("a",)
+        finally:
+            coord.close()
