@@ -175,9 +175,6 @@ class Coordinator:
         # robot -> slot kind: attached once its stats have said its clock and its size
         # (or it did not answer them): a slot its body does not fit is refused, not given
         self.unheard: dict[str, str] = {}
-        # What each robot said of its body, (radius m, v_max m/s); the director checks
-        # the formation with it
-        self.bodies: dict[str, tuple[float, float]] = {}
         self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
         self._stirred = True  # something other than a pose came in since the barrier looked
         self._saved_at = 0.0
@@ -400,7 +397,6 @@ class Coordinator:
                 return  # (gone meanwhile)
             self.clocks[rid] = clock
             if body is not None:
-                self.bodies[rid] = body
                 self.director.learn(rid, radius=body[0], v_max=body[1])
             slot = self.unheard.pop(rid, None)
             if self._on_other_clock(rid) and self.started:
@@ -448,11 +444,16 @@ class Coordinator:
         for name, query, _ in held:
             self._answer_query(name, query)
 
+    def _body(self, rid: str) -> tuple[float, float] | None:
+        """``(radius m, v_max m/s)`` the formation is checked with for ``rid``: what it
+        said (:meth:`Director.learn`), or its scenario entry's; None: not known."""
+        spec = self.director.specs.get(rid)
+        return None if spec is None else (spec.radius, spec.tracker.v_max)
+
     def _body_differs(self, rid: str) -> bool:
         """Robot ``rid`` said a size or speed other than its scenario entry's."""
         spec = next((r for r in self.setup.robots if r.id == rid), None)
-        return (rid in self.bodies and spec is not None
-                and self.bodies[rid] != (spec.radius, spec.tracker.v_max))
+        return spec is not None and self._body(rid) != (spec.radius, spec.tracker.v_max)
 
     def _ask_clock(self, rid: str) -> None:
         """Ask a robot that joined which clock it runs (its stats); the answer, or none
@@ -472,7 +473,7 @@ class Coordinator:
         return self.clocks.get(rid) not in (None, self.clock_mode)
 
     def body_said(self, rid: str) -> str:
-        radius, v_max = self.bodies[rid]
+        radius, v_max = self._body(rid) or (math.nan, math.nan)
         return f"it has radius {radius:g} m and v_max {v_max:g} m/s"
 
     def clock_problem(self, rid: str) -> str:
@@ -559,21 +560,17 @@ class Coordinator:
         g = self.director.graph
         out = {}
         for rid in sorted(set(g.ids) | self.alive | set(self.poses)):
-            p = self.poses.get(rid)
+            p, body = self.poses.get(rid), self._body(rid)
             out[rid] = {"alive": rid in self.alive, "in_graph": rid in g,
                         "leader": g.leader_of(rid) if rid in g else None,
                         "pose": None if p is None else [p["x"], p["y"], p["theta"]],
                         "seq": None if p is None else p["seq"],
                         "mode": None if p is None else p["mode"],
-                        "clock": self.clocks.get(rid), **self._body_reply(rid)}
+                        "clock": self.clocks.get(rid),
+                        # (what the formation is checked with: said, or the scenario's)
+                        "radius": None if body is None else body[0],
+                        "v_max": None if body is None else body[1]}
         return out
-
-    def _body_reply(self, rid: str) -> dict[str, float | None]:
-        """The radius and top speed the formation is checked with for ``rid`` (what it
-        said, or its scenario entry's); None: not known, held to a slot of its own."""
-        spec = self.director.specs.get(rid)
-        return {"radius": None if spec is None else spec.radius,
-                "v_max": None if spec is None else spec.tracker.v_max}
 
     @staticmethod
     def _read_query(query: zenoh.Query) -> tuple[bytes | None, str | None, bool]:

@@ -199,7 +199,8 @@ def test_a_body_said_wrong_is_counted_and_the_robot_joins_with_its_clock() -> No
             joins(coord, "b", clock="lockstep", radius=float("nan"), v_max=1.0)
             coord.drain(0.0)
             assert coord.clocks == {"a": "realtime", "b": "lockstep"}
-            assert coord.dropped["malformed"] == 2 and coord.bodies == {}
-            assert "a" not in coord.director.specs and coord.director.graph.ids == ("a",)
+            assert coord.dropped["malformed"] == 2
+            assert "a" not in coord.director.specs and "b" not in coord.director.specs
+            assert coord.director.graph.ids == ("a",)
         finally:
             coord.close()
