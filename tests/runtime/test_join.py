@@ -19,7 +19,7 @@ from services.client import robot_stats
 from services.coordinator import Coordinator, open_formation
 from services.messages import decode_cmd, unpack
 
-from .zfix import fleet, hub, joins, open_run
+from .zfix import fleet, hub, joins, open_run, until
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 
@@ -140,11 +140,6 @@ def test_a_robot_too_big_for_the_next_slot_is_refused_by_what_it_says() -> None:
         def messages() -> list[str]:
             return [e["detail"]["message"] for e in list(seen) if e["kind"] == "error"]
 
-        def until(what: Any, why: str) -> None:
-            deadline = time.monotonic() + 30
-            while not what():
-                assert time.monotonic() < deadline, why
-                time.sleep(0.05)
         try:
             with open_run(h, coord) as (start, _, _):
                 start(spec("a", 0.0, 0.25), clock="realtime")

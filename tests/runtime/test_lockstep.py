@@ -15,7 +15,7 @@ from formation_lib.spec import Event
 from services import keys
 from services.messages import unpack
 
-from .zfix import fleet, hub
+from .zfix import fleet, hub, until
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 
@@ -160,6 +160,10 @@ def test_a_robot_removed_from_the_formation_stops_and_the_rest_equal_the_engine(
     assert 50 < alive[-1] < steps  # (it left within the run)
     with hub() as h, fleet(h, sc, "lock-remove") as (coord, nodes, stop):
         assert coord.run(stop, steps=steps)
+        # The coordinator waits on the formation's robots alone: R2, out of it, may still
+        # be taking the last tick when the run ends.
+        r2 = next(n for n in nodes if n.id == "R2")
+        until(lambda: r2.seq >= steps, "R2 takes the last tick")
         got = {n.id: (n.seq, n.pose().copy(), n.cmd) for n in nodes}
         assert "R2" not in coord.director.graph
         assert coord.director.graph.leader_of("R3") == "R1"

@@ -4,6 +4,7 @@ free port per test."""
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
@@ -25,6 +26,15 @@ def joins(coord: Coordinator, rid: str, **stats: Any) -> None:
     with ``stats`` (``radius=0.6, v_max=1.0``, say), none without (no robot answered)."""
     coord.inbox.put(("alive", (keys.alive(coord.fleet, rid), True)))
     coord.inbox.put(("clock_of", (rid, [pack({"id": rid, **stats})] if stats else [])))
+
+
+def until(what: Callable[[], Any], why: str, timeout: float = 30.0) -> None:
+    """Wait until ``what()`` is true, failing with ``why`` after ``timeout`` s: for state a
+    thread of the test moves on its own (a robot's seq, the graph), with no event to wait on."""
+    deadline = time.monotonic() + timeout
+    while not what():
+        assert time.monotonic() < deadline, f"timed out ({timeout} s): {why}"
+        time.sleep(0.01)
 
 
 class Hub:
