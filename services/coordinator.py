@@ -175,6 +175,11 @@ class Coordinator:
         # robot -> slot kind: attached once its stats have said its clock and its size
         # (or it did not answer them): a slot its body does not fit is refused, not given
         self.unheard: dict[str, str] = {}
+        # robot -> (slot kind, why): alive, but no slot of the formation fitted it when it
+        # joined. Tried again after each change of the graph (a new spacing or shape, a
+        # robot gone may make room); the error is announced again only when why changes.
+        self.left_out: dict[str, tuple[str, str]] = {}
+        self._left_tried = -1  # graph version the left-out robots were last tried at
         self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
         self._stirred = True  # something other than a pose came in since the barrier looked
         self._saved_at = 0.0
@@ -377,6 +382,7 @@ class Coordinator:
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)
                 self.unheard.pop(rid, None)
+                self.left_out.pop(rid, None)
                 self.event("lost", robot=rid)
                 self.lose(rid)
         elif kind == "clock_of":
@@ -503,17 +509,28 @@ class Coordinator:
         """Attach the robots :meth:`attach` queued: one change per kind of slot. A batch
         that cannot be made is tried robot by robot, so that one robot that cannot be
         attached does not keep the others out."""
+        version = self.director.graph.version
+        if self.left_out and version != self._left_tried:
+            self._left_tried = version
+            for rid, (slot, _) in self.left_out.items():
+                self.attach(rid, slot)
         if not self.joining:
             return  # (every drain asks)
         joining, self.joining = self.joining, {}
         for slot in ("nearest", "tail"):
             rids = [r for r, s in joining.items() if s == slot and r not in self.director.graph]
             if len(rids) > 1 and self._attach_now(rids, slot) is None:
+                for rid in rids:
+                    self.left_out.pop(rid, None)
                 continue
             for rid in rids:  # one, or a batch that could not be made: one by one
                 why = self._attach_now([rid], slot)
-                if why is not None:
+                if why is None:
+                    self.left_out.pop(rid, None)
+                    continue
+                if self.left_out.get(rid, ("", ""))[1] != why:
                     self.event("error", message=f"could not attach {rid!r}: {why}")
+                self.left_out[rid] = (slot, why)
 
     def _attach_now(self, rids: list[str], slot: str) -> str | None:
         """One attach change for ``rids``; None, or why it could not be made."""
@@ -567,6 +584,8 @@ class Coordinator:
                         "seq": None if p is None else p["seq"],
                         "mode": None if p is None else p["mode"],
                         "clock": self.clocks.get(rid),
+                        # (alive, outside the graph: why no slot fitted it when last tried)
+                        "left_out": self.left_out[rid][1] if rid in self.left_out else None,
                         # (what the formation is checked with: said, or the scenario's)
                         "radius": None if body is None else body[0],
                         "v_max": None if body is None else body[1]}
@@ -682,8 +701,15 @@ class Coordinator:
         if name == "add" and args["id"] not in self.alive:
             raise FormationError("cannot add", [f"robot {args['id']!r} is not alive: start its "
                                                 "process first"])
+        if (name == "remove" and args["id"] in self.left_out
+                and args["id"] not in self.director.graph):
+            # Outside the graph already: asked to stay out, it is no longer tried.
+            self.left_out.pop(args["id"])
+            self.asked_out.add(args["id"])
+            return  # (no change event: the graph did not change, and a replay has no such robot)
         ch = self.director.change(_CHANGE[name], args, self.t, self.pose_of, expect)
         self.push(ch)
+        self.left_out.pop(str(args.get("id")), None)  # (out on request, or given a slot)
         if name == "remove":
             self.asked_out.add(args["id"])
         elif name == "add":

@@ -15,7 +15,7 @@ from formation_lib.errors import FormationError
 from formation_lib.scenario import load_scenario
 from formation_lib.spec import RobotSpec
 from services import keys
-from services.client import robot_stats
+from services.client import ask, robot_stats
 from services.coordinator import Coordinator, open_formation
 from services.messages import decode_cmd, unpack
 
@@ -158,6 +158,18 @@ def test_a_robot_too_big_for_the_next_slot_is_refused_by_what_it_says() -> None:
                 msg = next(m for m in messages() if refusal in m)
                 assert msg.endswith("'b' and 'big' would overlap in their slots: 1 m apart, "
                                     "radii 0.25 + 0.8 m"), msg
+                # Tried again after c's attach: now behind c, and said so once.
+                until(lambda: any("'c' and 'big'" in m for m in messages()), "c-big refusal")
+                out = ask(watcher, "jz", "robots")["big"]
+                assert not out["in_graph"] and "'c' and 'big' would overlap" in out["left_out"]
+                assert ask(watcher, "jz", "robots")["c"]["left_out"] is None
+                # A wider spacing makes room: the robot left out is attached with no one
+                # asking for it.
+                ask(watcher, "jz", "shape", {"shape": "column", "spacing": 2.0})
+                until(lambda: "big" in coord.director.graph, "big attached after the reshape")
+                assert coord.director.graph.leader_of("big") == "a"  # (global: all follow a)
+                assert ask(watcher, "jz", "robots")["big"]["left_out"] is None
+                assert sum("'big'" in m for m in messages()) == 2, messages()
         finally:
             sub.undeclare()
 
@@ -197,5 +209,36 @@ def test_a_body_said_wrong_is_counted_and_the_robot_joins_with_its_clock() -> No
             assert coord.dropped["malformed"] == 2
             assert "a" not in coord.director.specs and "b" not in coord.director.specs
             assert coord.director.graph.ids == ("a",)
+        finally:
+            coord.close()
+
+
+def test_a_robot_left_out_is_tried_after_each_change_until_asked_to_stay_out() -> None:
+    """A robot no slot fits stays alive outside the graph and is tried again after each
+    change of it; ``remove`` of it (outside the graph already) keeps it out, and a robot
+    lost is forgotten."""
+    with hub() as h:
+        coord = _coordinator(h, "jl")
+        try:
+            joins(coord, "a", clock="realtime", radius=0.25, v_max=1.0)
+            coord.drain(0.0)
+            joins(coord, "big", clock="realtime", radius=0.8, v_max=1.0)
+            joins(coord, "huge", clock="realtime", radius=0.9, v_max=1.0)
+            coord.drain(0.0)
+            assert coord.director.graph.ids == ("a",)
+            assert sorted(coord.left_out) == ["big", "huge"]
+            assert "radii 0.25 + 0.8 m" in coord.robots_reply()["big"]["left_out"]
+            coord.change("remove", {"id": "huge"})  # stay out: no longer tried
+            assert sorted(coord.left_out) == ["big"] and "huge" in coord.asked_out
+            coord.inbox.put(("alive", (keys.alive("jl", "big"), False)))
+            coord.drain(0.0)
+            assert coord.left_out == {}  # (lost: nothing to try)
+            joins(coord, "big", clock="realtime", radius=0.8, v_max=1.0)
+            coord.drain(0.0)
+            assert "big" in coord.left_out
+            coord.change("shape", {"shape": "column", "spacing": 2.0})
+            coord.attach_joining()  # (as the drain that handled the query would)
+            assert coord.director.graph.ids == ("a", "big") and coord.left_out == {}
+            assert "huge" not in coord.director.graph  # (asked out)
         finally:
             coord.close()
