@@ -32,7 +32,7 @@ from .plans import PlanRunner, assign_slots
 from .shapes import make_shape
 from .spec import RobotSpec, added_spec
 
-__all__ = ["ASKABLE", "Changes", "Director", "CHANGE_KINDS", "due_step"]
+__all__ = ["ASKABLE", "Changes", "Director", "CHANGE_KINDS", "apply_change", "due_step"]
 
 #: Formation changes (timed events, or requests to the coordinator).
 CHANGE_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "graph", "attach",
@@ -226,11 +226,19 @@ class Director:
         g = self.graph
         a = dict(args)
         out = Changes()
-        motion: tuple[str, Mapping[str, Any]] | None = None
         shape = self.shape
+        if kind == "attach":
+            rids = a["ids"] if "ids" in a else [a["id"]]
+            if not isinstance(rids, (list, tuple)):
+                raise FormationError("cannot attach", [
+                    f"ids must be a list of robot ids, got {type(rids).__name__}"])
+            new, shape = self._attach(g, list(rids), a.get("slot", "tail") == "nearest",
+                                      pose_of)
+            laws, motions = self.laws, self.motions
+        else:
+            new, laws, motions = apply_change(g, self.laws, self.motions, kind, a,
+                                              heading_of=lambda r: pose_of(r)[2])
         if kind == "reshape":
-            new = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
-                   else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
             # Kept for robots that join later, without the order: that was who went where
             # this once; a newcomer takes the shape's next slot.
             shape = ({k: v for k, v in args.items() if k != "order"} if "shape" in args
@@ -240,62 +248,24 @@ class Director:
                 # one newcomers were to take.
                 shape["architecture"] = (new.architecture if len(new) else
                                          (self.shape or {}).get("architecture", "local"))
-        elif kind == "attach":
-            rids = a["ids"] if "ids" in a else [a["id"]]
-            if not isinstance(rids, (list, tuple)):
-                raise FormationError("cannot attach", [
-                    f"ids must be a list of robot ids, got {type(rids).__name__}"])
-            rids = list(rids)
-            new, shape = self._attach(g, rids, a.get("slot", "tail") == "nearest", pose_of)
-        elif kind == "move":
-            # A static formation moves off: roots run the motion, followers follow.
-            new = g
-            laws = replace(self.laws, static=False, anchor=None,
-                           motion=_motion_arg("move", a["motion"]),
-                           init=a.get("init", "relative"), keep=a.get("keep", self.laws.keep))
-        elif kind == "split":
-            new = g.split(a["at"])
-            heading = pose_of(a["at"])[2]
-            # Without a motion of its own the new root goes on as the formation did.
-            motion = (a["at"], _motion_arg("split", a["motion"])
-                      if a.get("motion") is not None else
-                      {**dict(self.laws.motion), "heading": float(heading)})
-        elif kind == "rejoin":
-            new = g.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))
-        elif kind == "set_leader":
-            new = g.set_leader(a["follower"], a["leader"], float(a["range"]), float(a["angle"]))
-        elif kind == "add":
-            new = g.add_robot(a["id"], a.get("leader"), float(a.get("range", 0.0)),
-                              float(a.get("angle", 0.0)))
-            if "pose" in a:
-                out.added.append(a)
+        elif kind == "add" and "pose" in a:
+            out.added.append(a)
         elif kind == "remove":
-            new = g.remove_robot(a["id"])
             out.removed.append(a["id"])
             if self.runner is not None:
                 self.runner.forget(a["id"])
-        elif kind == "graph":
-            new = FormationGraph.from_dict({**a, "version": g.version + 1})
-        else:
-            raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
         specs = self.specs
         if kind == "add" and (spec := added_spec(a, self.setup.robots)) is not None:
             specs = {**specs, spec.id: spec}
         # Check the commands before anything is kept: a rejected change changes nothing.
-        saved, saved_laws, saved_specs = dict(self.motions), self.laws, self.specs
-        self.specs = specs
-        if kind == "move":
-            self.laws = laws
-        if motion is not None:
-            self.motions[motion[0]] = motion[1]
-        if kind == "rejoin":
-            self.motions.pop(a["sub_leader"], None)
+        if problems := feasibility_problems(new, laws, specs, motions):
+            raise FormationError(f"cannot {kind}", problems)
+        saved = self.motions, self.laws, self.specs
+        self.motions, self.laws, self.specs = dict(motions), laws, specs
         try:
-            if problems := feasibility_problems(new, self.laws, specs, self.motions):
-                raise FormationError(f"cannot {kind}", problems)
             cmds = self._commands(t, new, kind, pose_of)
         except (FormationError, ParameterError):
-            self.motions, self.laws, self.specs = saved, saved_laws, saved_specs
+            self.motions, self.laws, self.specs = saved
             raise
         for rid in out.removed:
             self.commands.pop(rid, None)
@@ -409,6 +379,78 @@ class Director:
             out.commands[st.robot] = cmd
             self._note(t, "plan_step", robot=st.robot, target=list(st.target), phase=st.phase)
         return out
+
+
+def apply_change(graph: FormationGraph, laws: Any, motions: Mapping[str, Mapping[str, Any]],
+                 kind: str, args: Mapping[str, Any],
+                 heading_of: Callable[[str], float] | None = None,
+                 ) -> tuple[FormationGraph, Any, dict[str, Mapping[str, Any]]]:
+    """The graph, the laws and the roots' own motions after one change (any of
+    :data:`CHANGE_KINDS` but ``attach``, which takes a director's shape and poses).
+
+    What a :class:`Director` makes of a timed event or a request, and what the scenario
+    loader replays to check a scenario's events before it runs; nothing is checked here
+    beyond what the graph's own operations check (see :func:`feasibility_problems`).
+
+    Parameters
+    ----------
+    graph : FormationGraph
+    laws : LawConfig
+    motions : mapping of str -> mapping
+        Roots that run a motion of their own (after a split), by id; not changed.
+    kind : str
+    args : mapping
+        The change's arguments, as in a timed event.
+    heading_of : callable, optional
+        Robot id -> its heading now (rad): a new root split off without a motion of its
+        own goes on as the formation did, on that heading. Without it, on the formation's
+        motion as it stands (what a check of speeds needs).
+
+    Raises
+    ------
+    FormationError
+        The change cannot be made on ``graph`` (nothing changes then).
+
+    Examples
+    --------
+    >>> from formation_lib.commands import LawConfig
+    >>> g = FormationGraph(["a", "b", "c"], {("a", "b"): (2.0, 0.0), ("b", "c"): (2.0, 0.0)})
+    >>> new, _, motions = apply_change(g, LawConfig(), {}, "split", {"at": "b"})
+    >>> new.roots, sorted(motions)
+    (('a', 'b'), ['b'])
+    """
+    a = dict(args)
+    out = dict(motions)
+    if kind == "reshape":
+        new = (graph.reshape_to(a.pop("shape"), **a) if "shape" in a
+               else graph.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
+    elif kind == "move":
+        # A static formation moves off: roots run the motion, followers follow.
+        new = graph
+        laws = replace(laws, static=False, anchor=None, motion=_motion_arg("move", a["motion"]),
+                       init=a.get("init", "relative"), keep=a.get("keep", laws.keep))
+    elif kind == "split":
+        new = graph.split(a["at"])
+        # Without a motion of its own the new root goes on as the formation did.
+        out[a["at"]] = (_motion_arg("split", a["motion"]) if a.get("motion") is not None
+                        else {**dict(laws.motion), "heading": float(heading_of(a["at"]))}
+                        if heading_of is not None else dict(laws.motion))
+    elif kind == "rejoin":
+        new = graph.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))
+        out.pop(a["sub_leader"], None)
+    elif kind == "set_leader":
+        new = graph.set_leader(a["follower"], a["leader"], float(a["range"]),
+                               float(a["angle"]))
+    elif kind == "add":
+        new = graph.add_robot(a["id"], a.get("leader"), float(a.get("range", 0.0)),
+                              float(a.get("angle", 0.0)))
+    elif kind == "remove":
+        new = graph.remove_robot(a["id"])
+    elif kind == "graph":
+        new = FormationGraph.from_dict({**a, "version": graph.version + 1})
+    else:
+        raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
+    return new, laws, out
 
 
 def _motion_arg(kind: str, value: object) -> dict[str, Any]:

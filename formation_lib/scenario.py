@@ -34,6 +34,7 @@ from .commands import (
     obstacle_problems,
     speed_problems,
 )
+from .director import apply_change
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES, is_shape
@@ -703,30 +704,13 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
     g = graph
     specs = {r.id: r for r in robots}
     motions: dict[str, Any] = {}  # the roots' own, as the director keeps them
+    # The director's own transitions (apply_change): what is checked here is what a
+    # run will make of each event.
     for ev in sorted(events, key=lambda e: e.t):
-        a = dict(ev.args)
         try:
-            if ev.kind == "move":
-                laws = replace(laws, static=False, anchor=None, motion=a["motion"],
-                               init=a["init"], keep=a["keep"])
-            elif ev.kind == "reshape":
-                g = (g.reshape_to(a.pop("shape"), **a) if "shape" in a
-                     else g.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
-            elif ev.kind == "split":
-                g = g.split(a["at"])
-                if a.get("motion") is not None:
-                    motions[a["at"]] = a["motion"]
-            elif ev.kind == "rejoin":
-                g = g.rejoin(a["sub_leader"], a["leader"], a["range"], a["angle"])
-                motions.pop(a["sub_leader"], None)
-            elif ev.kind == "set_leader":
-                g = g.set_leader(a["follower"], a["leader"], a["range"], a["angle"])
-            elif ev.kind == "add":
-                g = g.add_robot(a["id"], a.get("leader"), a.get("range", 0.0), a.get("angle", 0.0))
-                if (spec := added_spec(a, robots)) is not None:
-                    specs[spec.id] = spec
-            elif ev.kind == "remove":
-                g = g.remove_robot(a["id"])
+            g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+            if ev.kind == "add" and (spec := added_spec(ev.args, robots)) is not None:
+                specs[spec.id] = spec
             if problems := feasibility_problems(g, laws, specs, motions):
                 raise FormationError(f"cannot {ev.kind}", problems)
             if laws.static and len(g.roots) == 1 and (len(circles) or len(segments)):
@@ -736,7 +720,7 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                         {r: sp.radius for r, sp in specs.items()}, circles, segments):
                     raise FormationError("a slot on an obstacle", problems)
             if not laws.static:
-                commands_for(g, laws)
+                commands_for(g, laws, motions=motions)
         except (FormationError, ParameterError, TypeError) as exc:
             rd.bad(("events", events.index(ev)), f"{ev.kind} at t = {ev.t:g} s fails: {exc}")
             return
