@@ -301,3 +301,60 @@ def test_a_static_reshape_event_onto_an_obstacle_is_refused_at_load() -> None:
     assert len(probs) == 1 and probs[0].startswith("events[0]"), probs
     assert "'R4' would stand on circle0 at its target (-5, 0), radius 0.25 m" in probs[0]
     assert parse_scenario(ex2 + disc + event.format(2.0))
+
+
+_FOUR = GOOD.replace("[formation]", "".join(
+    f'[[robots]]\nid = "{r}"\npose = [{-2.0 * k}, 0.0, 0.0]\n'
+    for k, r in enumerate("cd", start=2)) + "\n[formation]")
+_IDS = st.sampled_from("abcd")
+_EVENT = st.one_of(
+    st.builds(lambda at, v: ("split", {"at": at} | ({} if v is None else {
+        "motion": {"motion": "straight", "speed": v}})), _IDS, st.sampled_from([None, 0.5, 1.2])),
+    st.builds(lambda s, lead, r, a: ("rejoin", {"sub_leader": s, "leader": lead, "range": r,
+                                                "angle": a}),
+              _IDS, _IDS, st.sampled_from([0.3, 2.0, 3.0]), st.sampled_from([0.0, 30.0])),
+    st.builds(lambda f, lead, r, a: ("set_leader", {"follower": f, "leader": lead, "range": r,
+                                                    "angle": a}),
+              _IDS, _IDS, st.sampled_from([0.3, 2.0, 3.0]), st.sampled_from([0.0, 30.0])),
+    st.builds(lambda r: ("remove", {"id": r}), _IDS),
+    st.builds(lambda s, d: ("reshape", {"shape": s, "spacing": d}),
+              st.sampled_from(["column", "line", "wedge"]), st.sampled_from([0.3, 2.0])))
+
+
+def _toml_event(t: float, kind: str, args: dict[str, object]) -> str:
+    flat = {**{k: v for k, v in args.items() if k != "motion"},
+            **dict(args.get("motion", {}))}  # type: ignore[call-overload]
+    return f"\n[[events]]\nt = {t}\nkind = \"{kind}\"\n" + "".join(
+        f"{k} = {v!r}\n".replace("'", '"') for k, v in flat.items())
+
+
+@settings(max_examples=120, deadline=None)
+@given(st.lists(_EVENT, min_size=1, max_size=4))
+def test_the_loader_refuses_exactly_the_events_a_run_would_refuse(
+        events: list[tuple[str, dict[str, object]]]) -> None:
+    """A scenario's events are checked at load time as the director makes them in a run:
+    the loader accepts them all iff a director applies them all, and otherwise names the
+    first one the director refuses."""
+    from formation_lib.director import Director
+    from formation_lib.errors import FormationError, ParameterError
+
+    base = parse_scenario(_FOUR).setup
+    d = Director(base)
+    start = {r.id: r.pose for r in base.robots}
+    first_bad = None
+    for k, (kind, args) in enumerate(events):
+        a = dict(args)
+        if "angle" in a:
+            a["angle"] = math.radians(float(a["angle"]))  # type: ignore[arg-type]
+        try:
+            d.change(kind, a, float(k + 1), lambda r: start[r])
+        except (FormationError, ParameterError, KeyError, TypeError):
+            first_bad = k
+            break
+    text = _FOUR + "".join(_toml_event(float(k + 1), kind, a)
+                           for k, (kind, a) in enumerate(events))
+    if first_bad is None:
+        assert len(parse_scenario(text).setup.events) == len(events)
+    else:
+        probs = _problems(text)
+        assert len(probs) == 1 and probs[0].startswith(f"events[{first_bad}]"), probs
