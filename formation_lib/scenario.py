@@ -34,7 +34,6 @@ from .commands import (
     obstacle_problems,
     speed_problems,
 )
-from .director import apply_change
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES, is_shape
@@ -701,6 +700,10 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
 def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
                    laws: LawConfig, robots: list[RobotSpec], circles: np.ndarray,
                    segments: np.ndarray) -> None:
+    # (Here, not at the top: a robot process loads scenarios too, and the director's
+    # planner is not for it.)
+    from .director import apply_change
+
     g = graph
     specs = {r.id: r for r in robots}
     motions: dict[str, Any] = {}  # the roots' own, as the director keeps them
