@@ -110,6 +110,8 @@ class Director:
         #: a pose): a formation they could not hold is refused
         #: (:func:`~formation_lib.commands.feasibility_problems`).
         self.specs: dict[str, RobotSpec] = {r.id: r for r in setup.robots}
+        # robot -> its spec before it said its body (None: not known), for unlearn
+        self._unsaid: dict[str, RobotSpec | None] = {}
         if problems := feasibility_problems(self.graph, self.laws, self.specs, self.motions):
             raise FormationError("invalid formation", problems)
 
@@ -120,11 +122,24 @@ class Director:
         other limits.
         """
         old = self.specs.get(rid)
+        self._unsaid.setdefault(rid, old)
         if old is None:
             # (The checks read no pose: a robot that joins is wherever it is.)
             old = RobotSpec(id=rid, pose=(0.0, 0.0, 0.0))
         self.specs[rid] = replace(old, radius=float(radius),
                                   tracker=replace(old.tracker, v_max=float(v_max)))
+
+    def unlearn(self, rid: str) -> None:
+        """Robot ``rid``'s process is gone: what it said (:meth:`learn`) goes with it, and
+        the robot is known again as the setup (or its ``add``) made it, or not at all. A
+        process started again under that id says its own body."""
+        if rid not in self._unsaid:
+            return
+        before = self._unsaid.pop(rid)
+        if before is None:
+            self.specs.pop(rid, None)
+        else:
+            self.specs[rid] = before
 
     def problems(self) -> list[str]:
         """Why the robots :attr:`specs` names could not all hold the formation as it is

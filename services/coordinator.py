@@ -385,6 +385,7 @@ class Coordinator:
                 self.left_out.pop(rid, None)
                 self.event("lost", robot=rid)
                 self.lose(rid)
+                self.director.unlearn(rid)
         elif kind == "clock_of":
             rid, replies = item
             if not replies and rid in self.clocks:

@@ -513,3 +513,23 @@ def test_a_setup_robot_that_says_its_body_keeps_its_start_pose_and_other_limits(
     assert (now.pose, now.mass, now.tracker.omega_max) == (first.pose, first.mass,
                                                           first.tracker.omega_max)
     assert (now.radius, now.tracker.v_max) == (0.3, 1.4)
+
+
+def test_what_a_robot_said_goes_with_its_process() -> None:
+    """``unlearn``: a robot's process is gone, and what it said of its body with it; the
+    robot is known again as the setup made it, or not at all, however often it said."""
+    sc = load_scenario("examples/ex3_mobile_line_dp.toml")
+    d = Director(sc.setup)
+    first = d.specs["R2"]
+    d.learn("R2", radius=0.3, v_max=1.4)
+    d.learn("R2", radius=0.4, v_max=1.2)
+    d.learn("new", radius=0.8, v_max=1.0)
+    d.unlearn("R2")
+    d.unlearn("new")
+    d.unlearn("R3")  # (said nothing: nothing to forget)
+    assert d.specs["R2"] == first and "new" not in d.specs
+    assert d.specs["R3"] == next(r for r in sc.setup.robots if r.id == "R3")
+    d.learn("R2", radius=0.5, v_max=1.0)  # a new life says its own
+    assert d.specs["R2"].radius == 0.5
+    d.unlearn("R2")
+    assert d.specs["R2"] == first

@@ -233,6 +233,7 @@ def test_a_robot_left_out_is_tried_after_each_change_until_asked_to_stay_out() -
             coord.inbox.put(("alive", (keys.alive("jl", "big"), False)))
             coord.drain(0.0)
             assert coord.left_out == {}  # (lost: nothing to try)
+            assert "big" not in coord.director.specs  # (its body went with its process)
             joins(coord, "big", clock="realtime", radius=0.8, v_max=1.0)
             coord.drain(0.0)
             assert "big" in coord.left_out
