@@ -396,10 +396,10 @@ class Director:
         return out
 
 
-def apply_change(graph: FormationGraph, laws: Any, motions: Mapping[str, Mapping[str, Any]],
-                 kind: str, args: Mapping[str, Any],
+def apply_change(graph: FormationGraph, laws: LawConfig,
+                 motions: Mapping[str, Mapping[str, Any]], kind: str, args: Mapping[str, Any],
                  heading_of: Callable[[str], float] | None = None,
-                 ) -> tuple[FormationGraph, Any, dict[str, Mapping[str, Any]]]:
+                 ) -> tuple[FormationGraph, LawConfig, dict[str, Mapping[str, Any]]]:
     """The graph, the laws and the roots' own motions after one change (any of
     :data:`CHANGE_KINDS` but ``attach``, which takes a director's shape and poses).
 

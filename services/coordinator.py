@@ -710,7 +710,8 @@ class Coordinator:
             return  # (no change event: the graph did not change, and a replay has no such robot)
         ch = self.director.change(_CHANGE[name], args, self.t, self.pose_of, expect)
         self.push(ch)
-        self.left_out.pop(str(args.get("id")), None)  # (out on request, or given a slot)
+        if "id" in args:  # (out on request, or given a slot: no longer tried)
+            self.left_out.pop(args["id"], None)
         if name == "remove":
             self.asked_out.add(args["id"])
         elif name == "add":
