@@ -290,7 +290,7 @@ class Director:
         for rid in out.removed:
             # Out of the formation, it stops: a robot simulated elsewhere (its own
             # process) would otherwise run its last command on, chasing a slot that
-            # someone else may now hold. In process the engine takes its body out too.
+            # someone else may now hold. In process the engine stops it there too.
             out.commands[rid] = Command(version=new.version, law="idle")
         return out
 

@@ -105,7 +105,8 @@ class Setup:
 
 @dataclass
 class Result:
-    """A run's record. Robots absent at a step (not yet added, removed) are NaN.
+    """A run's record. A robot not yet added is NaN; a removed one stands where it stopped
+    (mode ``idle``), as its process does in a distributed run.
 
     Attributes
     ----------
@@ -164,28 +165,20 @@ class _VectorPhysics:
         self.P = np.vstack([self.P, pose[None]])
         self.r = np.append(self.r, radius)
 
-    def remove(self, k: int) -> None:
-        pass
-
-    def restore(self, k: int) -> None:
-        pass
-
     def poses(self) -> Array:
         return self.P
 
-    def step(self, v: Array, w: Array, dt: float, alive: NDArray[np.bool_]) -> None:
-        new = unicycle_step(self.P, v, w, dt)
-        self.P = new if alive.all() else np.where(alive[:, None], new, self.P)
+    def step(self, v: Array, w: Array, dt: float) -> None:
+        self.P = unicycle_step(self.P, v, w, dt)
         if self.track:
-            self._contacts(alive)
+            self._contacts()
 
-    def _contacts(self, alive: NDArray[np.bool_]) -> None:
-        idx = np.flatnonzero(alive)
-        P, r = self.P[idx, :2], self.r[idx]
+    def _contacts(self) -> None:
+        P, r = self.P[:, :2], self.r
         now: set[tuple[str, str]] = set()
         ii, jj = overlapping_pairs(P, r)
-        now |= {(f"robot{idx[a]}", f"robot{idx[b]}") for a, b in zip(ii, jj, strict=True)}
-        now |= {(f"robot{idx[a]}", name)
+        now |= {(f"robot{a}", f"robot{b}") for a, b in zip(ii, jj, strict=True)}
+        now |= {(f"robot{a}", name)
                 for a, name in obstacle_overlaps(P, r, self.circles, self.segments)}
         for pair in now - self.touching:
             lo, hi = sorted(pair)
@@ -221,23 +214,15 @@ class _PymunkPhysics:
         self.world = World(poses, [BodyParams(radius=float(r), mass=float(m))
                                    for r, m in zip(radii, masses, strict=True)],
                            mode=mode, substeps=substeps, circles=circles, segments=segments)
-        self.alive = list(range(len(poses)))
 
     def add(self, pose: Array, radius: float, mass: float) -> None:
         self.world.add_robot(pose, self._BodyParams(radius=radius, mass=mass))
 
-    def remove(self, k: int) -> None:
-        self.world.remove_robot(k)
-
-    def restore(self, k: int) -> None:
-        self.world.restore_robot(k)
-
     def poses(self) -> Array:
         return self.world.poses()
 
-    def step(self, v: Array, w: Array, dt: float, alive: NDArray[np.bool_]) -> None:
-        idx = np.flatnonzero(alive)
-        self.world.step(v[idx], w[idx], dt, active=idx.tolist())
+    def step(self, v: Array, w: Array, dt: float) -> None:
+        self.world.step(v, w, dt)
 
     @property
     def contacts(self) -> int:
@@ -289,7 +274,6 @@ class Simulation:
         self.ctrl = FleetController(len(robots), [r.tracker for r in robots], setup.dt,
                                     radius=[r.radius for r in robots],
                                     avoidance=setup.avoidance)
-        self.alive = np.ones(len(robots), dtype=bool)
         self.vel = np.zeros((len(robots), 2))
         self.k = 0
         self._discs = obstacle_discs(setup.circles, setup.segments)
@@ -321,17 +305,11 @@ class Simulation:
                 continue
             self._add_robot(self.director.specs[a["id"]])
         P = self.poses()
-        for rid in ch.removed:  # (its command, idle, is among the commands)
-            i = self.index[rid]
-            self.alive[i] = False
-            self.physics.remove(i)
+        # A removed robot is not taken out: its command, idle, is among these, and it
+        # stands where it stopped - still a body that others meet and steer around, as
+        # its process is in a distributed run - until an ``add`` gives it a slot again.
         for rid, cmd in ch.commands.items():
             i = self.index[rid]
-            if not self.alive[i] and rid in self.director.graph:
-                # Removed, and added again: back where it stopped, at rest.
-                self.alive[i] = True
-                self.physics.restore(i)
-                self.vel[i] = 0.0
             self.ctrl.set_command(i, cmd, P[i], self.t)
 
     @property
@@ -347,21 +325,18 @@ class Simulation:
         self.index[spec.id] = len(self.ids) - 1
         self.physics.add(np.asarray(spec.pose, dtype=float), spec.radius, spec.mass)
         self.ctrl.add(spec.tracker, spec.radius)
-        self.alive = np.append(self.alive, True)
         self.vel = np.vstack([self.vel, np.zeros((1, 2))])
         self.radii = np.append(self.radii, spec.radius)
 
     def _neighbours(self, P: Array) -> NeighbourTable:
         from scipy.spatial import cKDTree
 
-        idx = np.flatnonzero(self.alive)
         reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
         n, d = len(P), self._discs
-        at = {int(i): k for k, i in enumerate(idx)}
         # One query for every robot (a query each cost more than the cone tests)
-        mates = cKDTree(P[idx, :2]).query_ball_point(P[idx, :2], reach) if len(idx) else []
-        discs = (cKDTree(d[:, :2]).query_ball_point(P[idx, :2], reach)
-                 if len(d) and len(idx) else [[]] * len(idx))
+        mates = cKDTree(P[:, :2]).query_ball_point(P[:, :2], reach) if n else []
+        discs = (cKDTree(d[:, :2]).query_ball_point(P[:, :2], reach)
+                 if len(d) and n else [[]] * n)
         v = self.vel[:, 0]
 
         def table() -> tuple[Array, Array, Array]:
@@ -370,12 +345,8 @@ class Simulation:
                     np.concatenate((heading_velocities(P, v), np.zeros((len(d), 2)))),
                     np.concatenate((self.radii, d[:, 2])))
 
-        def rows(i: int) -> list[int] | None:
-            k = at.get(i)
-            if k is None:
-                return None  # (not alive)
-            return ([int(idx[j]) for j in mates[k] if idx[j] != i]
-                    + [n + int(j) for j in discs[k]])
+        def rows(i: int) -> list[int]:
+            return [int(j) for j in mates[i] if j != i] + [n + int(j) for j in discs[i]]
 
         return NeighbourTable(n, table, rows)
 
@@ -395,17 +366,16 @@ class Simulation:
         if not self.record:
             self._rec.clear()
             self._t_rec.clear()
-        P = np.where(self.alive[:, None], self.poses(), np.nan)
-        modes = np.where(self.alive, self.ctrl.mode, -1)
         self._t_rec.append(self.t)
-        self._rec.append((P.copy(), self.vel[:, 0].copy(), self.vel[:, 1].copy(), modes.copy()))
+        self._rec.append((self.poses().copy(), self.vel[:, 0].copy(), self.vel[:, 1].copy(),
+                          self.ctrl.mode.copy()))
 
     # ----------------------------------------------------------------- stepping
     def step(self) -> None:
         """Advance one step."""
         arrived = None
         if self.director.needs_arrivals:
-            hit = self.ctrl.arrived(self.poses()) & self.alive
+            hit = self.ctrl.arrived(self.poses())
             arrived = {self.ids[i] for i in np.flatnonzero(hit)}
         self._apply(self.director.step(self.t, self._pose_of, arrived))
         P = self.poses()
@@ -413,12 +383,12 @@ class Simulation:
         # Where there is no leader these rows are unused (ok is False there). np.take:
         # the same rows as P[idx], four times faster on (100 000, 3) here.
         src = np.maximum(lead, 0)
-        ok = (lead >= 0) & np.take(self.alive, src)
+        ok = lead >= 0
         LP = np.take(P, src, axis=0)
         LV = np.take(self.vel, src, axis=0)
         nb = self._neighbours(P) if self.setup.avoidance is not None else None
-        v, w = self.ctrl.step(self.t, P, self.vel, LP, LV, ok, nb, active=self.alive)
-        self.physics.step(v, w, self.dt, self.alive)
+        v, w = self.ctrl.step(self.t, P, self.vel, LP, LV, ok, nb)
+        self.physics.step(v, w, self.dt)
         self.vel = np.column_stack([v, w])
         self.k += 1
         self._record()

@@ -741,8 +741,9 @@ class Host:
         Each robot heard from at step ``want - 1`` has published ``want`` too (the tick
         came after the coordinator had it): it is waited for, 1 s at most. One that has
         not come by then has left (its process ended; the coordinator does not wait for
-        it): it is forgotten, as the engine takes a removed body out, until it speaks
-        again. At the first tick every robot's recent poses are asked for (the fleet's
+        it): it is forgotten until it speaks again. (A robot removed from the formation
+        has not left: it still steps, and stands where it stopped, as in the engine.)
+        At the first tick every robot's recent poses are asked for (the fleet's
         history get): one said before our subscription was known would be missing.
         """
         if not self.others_fetched:

@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose
 
 from formation_lib import FormationGraph, TrackerParams
 from formation_lib.commands import LawConfig
+from formation_lib.controller import MODES
 from formation_lib.engine import Event, RobotSpec, Setup, Simulation, simulate
 from formation_lib.errors import ParameterError
 from formation_lib.metrics import edge_errors, summary
@@ -71,15 +72,20 @@ def test_remove_reattaches_followers_and_the_column_closes() -> None:
     assert_allclose(r.graph.edge("r1", "r3"), (4.0, 0.0), atol=1e-12)  # composed offset
     errs = edge_errors(r.graph, r.ids, r.poses[-1])
     assert max(abs(e[0]) for e in errs.values()) < 1e-3
-    assert np.all(np.isnan(r.poses[-1, r.ids.index("r2")]))
+    # Out of the formation it stops, and stands where it stopped (its process would).
+    k, at = r.ids.index("r2"), int(round(30.0 / s.dt))
+    assert_allclose(r.poses[at:, k], np.broadcast_to(r.poses[at, k], r.poses[at:, k].shape),
+                    rtol=0, atol=0)
+    assert (r.modes[at + 1:, k] == MODES.index("idle")).all()
+    assert (r.v[at + 1:, k] == 0).all() and (r.omega[at + 1:, k] == 0).all()
     assert any(e["kind"] == "graph" and e["detail"]["why"] == "remove" for e in r.events)
 
 
 @pytest.mark.parametrize("engine", ["vector", "pymunk"])
 def test_a_removed_robot_added_again_goes_on_from_where_it_stopped(engine: str) -> None:
-    """``remove`` then ``add`` of the same robot: out, it stands (no body, NaN rows); back,
-    it starts at rest from where it stopped and takes its new slot. (Before, it was put
-    in the graph but never stepped again.)"""
+    """``remove`` then ``add`` of the same robot: out, it stands where it stopped (idle,
+    still a body); back, it starts at rest from there and takes its new slot. (Before,
+    it was put in the graph but never stepped again.)"""
     s = _column(4)
     s = Setup(**{**s.__dict__, "duration": 60.0, "events": (
         Event(t=10.0, kind="remove", args={"id": "r3"}),
@@ -88,8 +94,10 @@ def test_a_removed_robot_added_again_goes_on_from_where_it_stopped(engine: str) 
     r = simulate(s, engine)
     k = r.ids.index("r3")
     # Out from step 200 (t = 10 s: row 200 is its pose then) to step 300 (t = 15 s).
-    out = np.flatnonzero(np.isnan(r.poses[:, k, 0]))
-    assert_allclose(out, np.arange(201, 301))
+    assert not np.isnan(r.poses[:, k]).any()
+    assert (r.poses[201:301, k] == r.poses[200, k]).all()
+    idle = np.flatnonzero(r.modes[:, k] == MODES.index("idle"))
+    assert_allclose(idle, np.arange(201, 301))
     # Back, its first step starts from its pose of step 200: one step's reach from it.
     step = r.poses[301, k] - r.poses[200, k]
     assert 0 < math.hypot(step[0], step[1]) <= 1.5 * 0.05 + 1e-12
@@ -179,7 +187,7 @@ def test_move_event_is_checked_at_load() -> None:
     assert parse_scenario(ok).setup.events[0].args["keep"] == "direct"
 
 
-def test_neighbours_are_every_live_robot_and_disc_within_reach_and_pack_as_they_are() -> None:
+def test_neighbours_are_every_robot_and_disc_within_reach_and_pack_as_they_are() -> None:
     from formation_lib.avoidance import make_neighbours, pack_neighbours
 
     sc = load_scenario(Path(__file__).resolve().parent.parent / "examples"
@@ -187,10 +195,10 @@ def test_neighbours_are_every_live_robot_and_disc_within_reach_and_pack_as_they_
     sim = Simulation(sc.setup, "vector")
     for _ in range(10):
         sim.step()
-    sim.alive[3] = False  # (as a removal leaves it)
     P = sim.poses() + [30.0, 0.0, 0.0]  # into the field: discs within reach too
+    P[3] = (1e4, 1e4, 0.0)  # far off: it sees nothing and no one sees it
     nb = sim._neighbours(P)
-    assert len(nb) == len(P) and nb[3] is None
+    assert len(nb) == len(P) and nb.rows(3) == []
     reach = float(sim.ctrl.v_max.max()) * 2 * sc.setup.avoidance.horizon + 2
     for i in range(len(P)):
         if i == 3:

@@ -21,7 +21,7 @@ from services import keys
 from services.messages import encode_pose, unpack
 from services.robot import Host
 
-from .zfix import fleet, hub
+from .zfix import fleet, hub, until
 
 SWAP = """
 name = "swap"
@@ -258,3 +258,82 @@ def test_a_lockstep_neighbour_that_left_is_forgotten_after_one_wait() -> None:
         th.join(5.0)
         assert not th.is_alive() and got == [None]
         assert {r: m["seq"] for r, m in a.host.others.items()} == {"B": 6, "C": 6}
+
+
+PASS_REMOVED = """
+name = "pass_removed"
+dt = 0.05
+duration = 10.0
+engine = "pymunk"
+[defaults]
+radius = 0.25
+v_max = 1.5
+omega_max = 2.0
+[[robots]]
+id = "a"
+pose = [0.0, 0.0, 0.0]
+[[robots]]
+id = "b"
+pose = [-1.5, 0.0, 0.0]
+[[robots]]
+id = "c"
+pose = [-3.0, 0.0, 0.0]
+[formation]
+shape = "column"
+spacing = 1.5
+architecture = "local"
+[leader]
+motion = "straight"
+speed = 0.5
+heading = 0.0
+[init]
+law = "none"
+[keep]
+law = "pursuit"
+k_s = 0.5
+[avoidance]
+enabled = true
+horizon = 3.0
+[[events]]
+t = 2.0
+kind = "remove"
+id = "b"
+"""
+
+
+def test_a_removed_robot_is_an_obstacle_where_it_stopped_as_in_the_engine() -> None:
+    """``remove`` of the middle of a column: ``c`` is re-attached behind ``a``, its slot
+    kept, so its way runs through the spot where ``b`` stopped. ``b``'s process stands
+    there, an obstacle its neighbour's collision cone sees; the engine keeps ``b``'s
+    body there too (it used to take it out, and ``c`` drove through it, 5 mm off its
+    centre), so ``c`` steers round it in both, and the run equals the engine."""
+    sc = parse_scenario(PASS_REMOVED)
+    steps = 200
+    ref = simulate(sc.setup, "pymunk")
+    ib, ic = ref.ids.index("b"), ref.ids.index("c")
+    stop_at = ref.poses[int(round(2.0 / sc.setup.dt)), ib]
+    assert (ref.poses[41:, ib] == stop_at).all()  # (it stopped, and stands)
+    gap = np.hypot(*(ref.poses[41:, ic, :2] - stop_at[:2]).T)
+    assert 0.5 <= gap.min() < 0.7  # close by, and never closer than r_b + r_c
+    assert ref.poses[steps, ic, 0] > stop_at[0] + 2  # (and it got past)
+    path: dict[int, tuple[float, float]] = {}
+    with hub() as h, fleet(h, sc, "pass-removed") as (coord, nodes, stop):
+        w = h.open()
+
+        def on_pose(s: Any) -> None:
+            m = unpack(s.payload.to_bytes())
+            if m["id"] == "c":
+                path[m["seq"]] = (m["x"], m["y"])
+
+        sub = w.declare_subscriber(keys.pose("pass-removed", "c"), on_pose)
+        assert coord.run(stop, steps=steps)
+        nb = next(n for n in nodes if n.id == "b")
+        until(lambda: nb.seq >= steps, "b takes the last tick")  # (not waited on: out)
+        final = {n.id: n.pose().copy() for n in nodes}
+        sub.undeclare()
+    for k, rid in enumerate(ref.ids):
+        np.testing.assert_allclose(final[rid], ref.poses[steps, k], rtol=0, atol=1e-9,
+                                   err_msg=rid)
+    seen = sorted(q for q in path if 41 <= q <= steps)
+    assert len(seen) >= steps - 45
+    assert min(np.hypot(*np.subtract(path[q], stop_at[:2])) for q in seen) >= 0.5

@@ -147,8 +147,8 @@ def test_robots_listen_again_when_the_ticks_stop_relaying() -> None:
 
 def test_a_robot_removed_from_the_formation_stops_and_the_rest_equal_the_engine() -> None:
     """``remove`` takes a robot out of the formation: its followers are re-attached and it
-    is sent ``idle``. In process the engine takes its body out; its own process stops
-    where it was, and every other robot still equals the engine."""
+    is sent ``idle``. Its own process stops where it was and steps on standing still, as
+    the engine keeps it, and every robot equals the engine."""
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     # R2 (led by R1, leading R3) leaves at step 60, while the line still closes up.
     sc = dataclasses.replace(sc, setup=dataclasses.replace(
@@ -156,8 +156,8 @@ def test_a_robot_removed_from_the_formation_stops_and_the_rest_equal_the_engine(
     steps = 160
     ref = simulate(sc.setup, "pymunk")
     k2 = ref.ids.index("R2")
-    alive = np.flatnonzero(np.isfinite(ref.poses[:, k2, 0]))
-    assert 50 < alive[-1] < steps  # (it left within the run)
+    moving = np.flatnonzero(ref.v[:, k2] != 0)
+    assert 50 < moving[-1] < steps  # (it left within the run)
     with hub() as h, fleet(h, sc, "lock-remove") as (coord, nodes, stop):
         assert coord.run(stop, steps=steps)
         # The coordinator waits on the formation's robots alone: R2, out of it, may still
@@ -170,9 +170,8 @@ def test_a_robot_removed_from_the_formation_stops_and_the_rest_equal_the_engine(
     seq, pose, cmd = got["R2"]
     assert cmd is not None and cmd.law == "idle", cmd
     assert seq == steps  # it still steps with the fleet, standing still
-    assert_allclose(pose, ref.poses[alive[-1], k2], rtol=0, atol=1e-9)
+    assert_allclose(pose, ref.poses[moving[-1], k2], rtol=0, atol=1e-9)
     for k, rid in enumerate(ref.ids):
-        if rid != "R2":
-            seq, pose, _ = got[rid]
-            assert seq == steps
-            assert_allclose(pose, ref.poses[steps, k], rtol=0, atol=1e-9, err_msg=rid)
+        seq, pose, _ = got[rid]
+        assert seq == steps
+        assert_allclose(pose, ref.poses[steps, k], rtol=0, atol=1e-9, err_msg=rid)

@@ -80,12 +80,12 @@ def test_a_run_steered_by_hand_equals_the_engine_given_the_same_changes(
     assert got["graph_version"] == {"run": len(STEERING), "engine": len(STEERING)}
     assert all(d["max_position_m"] <= 1e-9 and d["max_heading_rad"] <= 1e-9
                for d in got["robots"].values()), got["robots"]
-    # Every step of every robot, but R4's while it was out (the engine has no body then).
+    # Every step of every robot, R4's while it was out too (it stood where it stopped).
+    assert {r: d["steps_compared"] for r, d in got["robots"].items()} == {
+        r: steps + 1 for r in ("R1", "R2", "R3", "R4")}
     at = {e["detail"]["change"]: e["detail"]["step"] for e in read_recording(out).events
           if e["kind"] == "change"}
-    assert {r: d["steps_compared"] for r, d in got["robots"].items()} == {
-        "R1": steps + 1, "R2": steps + 1, "R3": steps + 1,
-        "R4": steps + 1 - (at["add"] - at["remove"])}
+    assert at["add"] - at["remove"] >= 20  # (it was out a while)
     # Without them the engine runs the scenario as written, and the run is not that.
     assert main(["compare", str(out), str(EX / "ex3_mobile_line_dp.toml"),
                  "--no-changes"]) == 1
