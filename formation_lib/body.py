@@ -135,7 +135,6 @@ class World:
         self.space.gravity = (0.0, 0.0)
         self.bodies: list[pymunk.Body] = []
         self.controls: list[pymunk.Body] = []
-        self._out: dict[int, list[pymunk.Constraint]] = {}  # robots taken out: their joints
         self.params: list[BodyParams] = []
         self.contacts = 0
         self.contact_pairs: dict[tuple[str, str], int] = {}
@@ -240,30 +239,6 @@ class World:
             b.position = (x, y)
             b.angle = th
 
-    def remove_robot(self, k: int) -> None:
-        """Take robot ``k`` out of the space (its index stays reserved; its body keeps
-        its last pose, and :meth:`restore_robot` puts it back)."""
-        b = self.bodies[k]
-        joints = list(b.constraints)
-        for c in joints:
-            self.space.remove(c)
-        self.space.remove(*b.shapes, b)
-        self.space.remove(self.controls[k])
-        self._out[k] = joints
-        self._poses = self._raw = None
-
-    def restore_robot(self, k: int) -> None:
-        """Put robot ``k``, taken out by :meth:`remove_robot`, back where it was, at rest."""
-        joints = self._out.pop(k, None)
-        if joints is None:
-            raise ParameterError(f"robot {k} is not out of the space")
-        b, ctrl = self.bodies[k], self.controls[k]
-        b.velocity, b.angular_velocity = (0.0, 0.0), 0.0
-        ctrl.position, ctrl.angle = b.position, b.angle
-        ctrl.velocity, ctrl.angular_velocity = (0.0, 0.0), 0.0
-        self.space.add(b, *b.shapes, ctrl, *joints)
-        self._poses = self._raw = None
-
     def poses(self) -> NDArray[np.float64]:
         """``(N, 3)`` poses, heading wrapped (a copy: read once per step, however often
         it is asked for - a robot process asks before and after every step)."""
@@ -284,11 +259,11 @@ class World:
         return self._raw
 
     def _rows(self, ids: NDArray[np.uintp]) -> NDArray[np.intp]:
-        """Each robot's record in pymunk's body order (-1: out of the space), worked out
-        again only when bodies come or go (ghosts, removals)."""
+        """Each robot's record in pymunk's body order, worked out again only when bodies
+        come or go (robots added, ghosts)."""
         if self._order is None or not np.array_equal(self._order[0], ids):
             at = {int(i): r for r, i in enumerate(ids.tolist())}
-            rows = np.array([at.get(b.id, -1) for b in self.bodies], dtype=np.intp)
+            rows = np.array([at[b.id] for b in self.bodies], dtype=np.intp)
             self._order = (ids.copy(), rows)
         return self._order[1]
 
@@ -307,20 +282,13 @@ class World:
         out = np.empty((len(rows), 3))
         out[:, 0:2] = rec[rows, _POS:_POS + 2]
         out[:, 2] = rec[rows, _ANG]
-        for k in np.flatnonzero(rows < 0):  # removed robots keep their last pose
-            b = self.bodies[k]
-            out[k] = (*b.position, b.angle)
         return out
 
-    def _drive_batch(self, idx: list[int], vel: NDArray[np.float64],
-                     omega: NDArray[np.float64]) -> None:
-        """Set the velocities of robots ``idx`` in one call (every other body's as it was)."""
+    def _drive_batch(self, vel: NDArray[np.float64], omega: NDArray[np.float64]) -> None:
+        """Set the velocities of every robot in one call (every other body's as it was)."""
         ids, rec = self._fetch(_DRIVE_ID)
         rec = rec.copy()
-        rows = self._rows(ids)[idx]
-        if (rows < 0).any():  # a removed robot is not driven (as body by body: no effect)
-            keep = rows >= 0
-            rows, vel, omega = rows[keep], vel[keep], np.asarray(omega)[keep]
+        rows = self._rows(ids)
         rec[rows, _VEL:_VEL + 2] = vel
         rec[rows, _OMEGA] = omega
         out = self._bufs[1]
@@ -335,24 +303,22 @@ class World:
             out.append((b.velocity.x * c + b.velocity.y * s, b.angular_velocity))
         return np.array(out, dtype=float).reshape(-1, 2)
 
-    def step(self, v: ArrayLike, omega: ArrayLike, dt: float,
-             active: Sequence[int] | None = None) -> None:
-        """Drive every (active) robot at ``(v, omega)`` for ``dt`` seconds."""
+    def step(self, v: ArrayLike, omega: ArrayLike, dt: float) -> None:
+        """Drive every robot at ``(v, omega)`` for ``dt`` seconds."""
         va = np.asarray(v, dtype=float)
         wa = np.asarray(omega, dtype=float)
-        idx = list(range(len(self.bodies)) if active is None else active)
         h = dt / self.substeps
         # Many bodies: read and drive them all in one call each (a Python attribute
         # access per body was most of an engine's step); the headings are this step's
         # read, taken before the bodies move.
         many = self.mode == "kinematic" and _batch is not None and len(self.bodies) >= _MANY
-        headings = self._read()[idx, 2] if many else None
+        headings = self._read()[:, 2] if many else None
         self._poses = self._raw = None
         if self.mode == "kinematic":
             if headings is not None:
-                self._drive_batch(idx, chord_velocity(headings, va, wa, dt), wa)
+                self._drive_batch(chord_velocity(headings, va, wa, dt), wa)
             else:
-                bodies = [self.bodies[k] for k in idx]
+                bodies = self.bodies
                 if len(bodies) <= _FEW:
                     # A robot process's one body: numpy's call overhead would be most of it.
                     vel = [chord_velocity1(b.angle, vb, wb, dt)
@@ -377,8 +343,7 @@ class World:
         for _ in range(self.substeps):
             # The drive pushes along the body's heading of this substep: that is
             # what keeps the wheels from slipping sideways while it turns.
-            for i, k in enumerate(idx):
-                b, ctrl = self.bodies[k], self.controls[k]
+            for i, (b, ctrl) in enumerate(zip(self.bodies, self.controls, strict=True)):
                 ctrl.position = b.position
                 ctrl.angle = b.angle
                 ctrl.velocity = (float(va[i] * math.cos(b.angle)),

@@ -321,8 +321,7 @@ class FleetController:
     # ----------------------------------------------------------------- the step
     def step(self, t: float, poses: ArrayLike, vel: ArrayLike, leader_pose: ArrayLike,
              leader_vel: ArrayLike, leader_ok: ArrayLike,
-             neighbours: Sequence[Neighbours | None] | None = None,
-             active: ArrayLike | None = None) -> tuple[Array, Array]:
+             neighbours: Sequence[Neighbours | None] | None = None) -> tuple[Array, Array]:
         """Unicycle inputs for every robot.
 
         Parameters
@@ -343,10 +342,8 @@ class FleetController:
             Per robot, what its collision cone considers (if avoidance is on). A
             sequence with a ``gather(idx)`` method (the engines') hands over the
             neighbours of many robots at once, packed (see ``_gather``).
-        active : (N,) bool, optional
-            Robots to compute (others get ``v = omega = 0``).
         """
-        if self.n == 1 and active is None and (self.avoidance is None or neighbours is None):
+        if self.n == 1 and (self.avoidance is None or neighbours is None):
             one = self._step1(t, poses, vel, leader_pose, leader_vel, leader_ok)
             if one is not None:
                 return one
@@ -355,11 +352,10 @@ class FleetController:
         LP = np.asarray(leader_pose, dtype=float).reshape(-1, 3)
         LV = np.asarray(leader_vel, dtype=float).reshape(-1, 2)
         ok = np.asarray(leader_ok, dtype=bool).reshape(-1)
-        act = np.ones(self.n, dtype=bool) if active is None else np.asarray(active, bool)
         v_cmd = np.zeros(self.n)
         th_cmd = P[:, 2].copy()
         w_ff = np.zeros(self.n)
-        law, g, pth, f = self._groups(act, active is None)
+        law, g, pth, f = self._groups()
         if len(g):
             self._goto(t, P, g, v_cmd, th_cmd)
         if len(pth):
@@ -368,12 +364,12 @@ class FleetController:
             self._follow(t, P, V, LP, LV, ok, f, v_cmd, th_cmd)
 
         if self.avoidance is not None and neighbours is not None:
-            self._avoid(P, v_cmd, th_cmd, act, neighbours)
+            self._avoid(P, v_cmd, th_cmd, neighbours)
         ff = np.where(self.ff_ok, wrap(th_cmd - self.prev_cmd) / self.dt, 0.0) + w_ff
         self.prev_cmd = th_cmd.copy()
         # A law that gives its own turn rate (a root on a circle) holds the heading
         # it has: differencing that command would count the turn twice.
-        self.ff_ok = act & (law != L_IDLE) & (w_ff == 0.0)
+        self.ff_ok = (law != L_IDLE) & (w_ff == 0.0)
         a_max = None if self._no_a_max else self.a_max
         v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=self.v_max, omega_max=self.w_max,
                             k_theta=self.k_th, a_max=a_max, v_prev=V[:, 0], dt=self.dt,
@@ -381,23 +377,23 @@ class FleetController:
         if self.avoidance is not None and neighbours is not None:
             # The body moves along its current heading while it turns to the
             # command: that motion must be clear too.
-            moving = np.flatnonzero((v > 0) & act)
+            moving = np.flatnonzero(v > 0)
             if len(moving):
                 near, nbs, _ = _gather(moving, neighbours)
                 if len(near):
                     v[near] = safe_speeds(P[near], v[near], self.radius[near], nbs,
                                           self.avoidance)
-        idle = ~act | (law == L_IDLE)
+        idle = law == L_IDLE
         v[idle] = 0.0
         w[idle] = 0.0
         return v, w
 
-    def _avoid(self, P: Array, v_cmd: Array, th_cmd: Array, act: NDArray[np.bool_],
+    def _avoid(self, P: Array, v_cmd: Array, th_cmd: Array,
                neighbours: Sequence[Neighbours | None]) -> None:
         """Collision-cone avoidance of the commands (in place): every moving robot with
         neighbours tested at once, :func:`avoid` only for those under a threat."""
         assert self.avoidance is not None
-        moving = np.flatnonzero((v_cmd > 0) & act)
+        moving = np.flatnonzero(v_cmd > 0)
         if not len(moving):
             return
         near, nbs, lonely = _gather(moving, neighbours)
@@ -483,19 +479,17 @@ class FleetController:
             v = w = 0.0
         return np.array([v]), np.array([w])
 
-    def _groups(self, act: NDArray[np.bool_], all_active: bool
-                ) -> tuple[NDArray[np.int64], Index, Index, Index]:
-        """Each robot's law (idle where inactive) and the indices running goto, path and
-        follow. Without ``active`` they change only with the commands: cached on
-        :attr:`revision`, because for one robot finding them costs more than its law."""
-        if all_active and self._group_cache[0] == self.revision:
+    def _groups(self) -> tuple[NDArray[np.int64], Index, Index, Index]:
+        """Each robot's law and the indices running goto, path and follow. They change
+        only with the commands: cached on :attr:`revision`, because for one robot finding
+        them costs more than its law."""
+        if self._group_cache[0] == self.revision:
             return self._group_cache[1]
-        law = np.where(act, self.law, L_IDLE)
+        law = self.law.copy()
         out = (law, (law == L_GOTO).nonzero()[0], (law == L_PATH).nonzero()[0],
                (law == L_FOLLOW).nonzero()[0])
         self._no_a_max = bool(np.all(np.isinf(self.a_max)))
-        if all_active:
-            self._group_cache = (self.revision, out)
+        self._group_cache = (self.revision, out)
         return out
 
     def _goto(self, t: float, P: Array, g: Index, v_cmd: Array, th_cmd: Array) -> None:

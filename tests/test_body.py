@@ -97,8 +97,8 @@ def _crowd(seed: int, mode: str) -> tuple[World, np.random.Generator]:
 def test_many_bodies_read_and_driven_in_one_call_equal_body_by_body(
         mode: str, monkeypatch: pytest.MonkeyPatch) -> None:
     # pymunk's batch API (one call for every body) and body-by-body attribute access
-    # must give the same bits, through ghosts coming and going, a robot removed and
-    # only some robots driven; pymunk documents the batch API as experimental.
+    # must give the same bits, through ghosts coming and going and a robot added;
+    # pymunk documents the batch API as experimental.
     import formation_lib.body as body
 
     if body._batch is None:
@@ -109,25 +109,21 @@ def test_many_bodies_read_and_driven_in_one_call_equal_body_by_body(
         out = []
         for k in range(120):
             n = len(world.bodies)
-            # from step 100 on every robot again, the removed one too (not driven)
-            active = [i for i in range(n) if i != 7] if 40 <= k < 100 else None
-            m = n if active is None else n - 1
-            world.step(rng.uniform(0, 1.2, m), rng.uniform(-1.5, 1.5, m), 0.05, active=active)
+            world.step(rng.uniform(0, 1.2, n), rng.uniform(-1.5, 1.5, n), 0.05)
             if k == 20:
                 world.set_ghosts({"g1": (1.0, 1.0, 0.0, 0.3), "g2": (-2.0, 0.5, 1.0, 0.3)})
             if k == 50:
                 world.set_ghosts({"g2": (-2.0, 0.6, 1.0, 0.3)})
             if k == 60:
-                world.remove_robot(7)
+                world.add_robot([0.5, -1.0, 0.3])
             out.append(world.poses())
-        return np.array(out), world.contacts
+        return np.concatenate(out), world.contacts
 
     batched, hits = run()
     monkeypatch.setattr(body, "_MANY", 10**9)
     one_by_one, hits1 = run()
     np.testing.assert_array_equal(batched, one_by_one)
     assert hits == hits1 > 0  # they met, so the ghosts and obstacles took part
-    np.testing.assert_array_equal(batched[60, 7], batched[-1, 7])  # removed: it stays put
 
 
 def test_a_spatial_hash_finds_the_same_contacts_as_the_tree(

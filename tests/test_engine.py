@@ -241,8 +241,8 @@ def test_avoidance_of_the_whole_fleet_at_once_steers_as_robot_by_robot() -> None
     from formation_lib.controller import FleetController
 
     class OneByOne(FleetController):
-        def _avoid(self, P, v_cmd, th_cmd, act, neighbours):  # type: ignore[no-untyped-def]
-            for i in np.flatnonzero((v_cmd > 0) & act).tolist():
+        def _avoid(self, P, v_cmd, th_cmd, neighbours):  # type: ignore[no-untyped-def]
+            for i in np.flatnonzero(v_cmd > 0).tolist():
                 nb = neighbours[i]
                 if nb is None or len(nb.radii) == 0:
                     self.avoided[i] = False
