@@ -342,7 +342,7 @@ class NeighbourTable(Sequence[Neighbours | None]):
 
     ``table()`` gives the table: centres (T, 2), velocities (T, 2) and radii (T,) of
     everything any robot may see (robots, discs). ``rows(i)`` gives the rows robot
-    ``i`` sees, in its order (None: nothing known, as for a robot not alive). Both are
+    ``i`` sees, in its order (None: nothing known). Both are
     called when first needed, and once. The controller gathers many robots'
     neighbours at once, padded (:meth:`gather`), and takes one robot's
     :class:`Neighbours` (``table[i]``) only for a robot under a threat: a robot that

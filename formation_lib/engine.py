@@ -117,7 +117,7 @@ class Result:
     v, omega : ndarray (K + 1, N)
         Inputs applied over the step that ended at each row.
     modes : ndarray (K + 1, N) of int
-        Index into :data:`formation_lib.controller.MODES` (-1: absent).
+        Index into :data:`formation_lib.controller.MODES` (-1: not yet added).
     graph : FormationGraph
         The formation at the end.
     events : list of dict
