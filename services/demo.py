@@ -55,9 +55,18 @@ def _check_robots(robots: int) -> None:
                          "one process: formation robot --id r1,r2,...)")
 
 
-def demo_scenario(robots: int, duration: float | None, path: Path) -> Path:
+#: When the demo kills its last robot's process, as a fraction of the run.
+KILL_AT = 0.52
+
+_REJOIN = re.compile(r'(?m)^\[\[events\]\]\n(?P<t>t = .*\n)kind = "rejoin"\n'
+                     r'sub_leader = "(?P<sub>[^"]+)"\nleader = .*\nrange = .*\nangle = .*\n')
+
+
+def demo_scenario(robots: int, duration: float | None, path: Path,
+                  kill_at: float | None = None) -> Path:
     """The packaged story with ``robots`` robots (4 to :data:`MAX_ROBOTS`), written to
-    ``path``."""
+    ``path``; its last robot to be killed at ``kill_at`` simulated seconds (default:
+    :data:`KILL_AT` of the duration)."""
     _check_robots(robots)
     text = resources.files("services").joinpath("demo.toml").read_text()
     head, _, rest = text.partition("[[robots]]")
@@ -74,8 +83,41 @@ def demo_scenario(robots: int, duration: float | None, path: Path) -> Path:
     out = head + "\n".join(lines) + "\n" + tail
     if duration is not None:
         out = re.sub(r"(?m)^duration = .*$", f"duration = {float(duration)}", out)
-    path.write_text(out)
+    path.write_text(_rejoin_where_it_left(out, f"R{robots}", kill_at))
     return path
+
+
+def _rejoin_where_it_left(text: str, victim: str, kill_at: float | None) -> str:
+    """The story with its rejoin putting the robot split off back where it left: under
+    the leader it had at the split, at the same range and angle. Who that is depends on
+    the number of robots (the diamond's slots are assigned, and the reshapes deal the
+    robots out from there) and on whether ``victim``, killed at ``kill_at`` (s), was
+    that leader; a fixed leader and offset stacked two robots in one slot for 16 of
+    the counts from 4 to 40, and the scenario was refused."""
+    from formation_lib.director import apply_change
+    from formation_lib.engine import Event
+    from formation_lib.scenario import parse_scenario
+
+    m = _REJOIN.search(text)
+    assert m is not None, "the packaged story has a rejoin"
+    sub = m["sub"]
+    su = parse_scenario(text[:m.start()] + text[m.end():]).setup  # (without the rejoin)
+    kill = KILL_AT * su.duration if kill_at is None else kill_at
+    events = sorted([*su.events, Event(t=kill, kind="remove", args={"id": victim})],
+                    key=lambda e: e.t)
+    g, laws, motions = su.graph, su.laws, {}
+    for ev in events:
+        if ev.kind == "split" and ev.args["at"] == sub:
+            break
+        g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+    else:
+        raise AssertionError("the packaged story splits where it rejoins")
+    leader = g.leader_of(sub)
+    assert leader is not None, f"{sub} leads the formation when it splits"
+    rng, ang = g.edge(leader, sub)
+    return (text[:m.start()] + f'[[events]]\n{m["t"]}kind = "rejoin"\nsub_leader = "{sub}"\n'
+            f'leader = "{leader}"\nrange = {rng!r}\nangle = {math.degrees(ang)!r}\n'
+            + text[m.end():])
 
 
 def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = False,
@@ -104,7 +146,7 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
               kill_at: float | None, fleet: str, quiet: bool) -> int:
     # Kept with the outputs (not in a temporary directory, which was left behind): the
     # run's own scenario, which `formation run` takes again in-process.
-    scen_path = demo_scenario(robots, duration, out / "demo.toml")
+    scen_path = demo_scenario(robots, duration, out / "demo.toml", kill_at)
     sc = load_scenario(scen_path)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -123,7 +165,7 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
     clock = "realtime" if realtime else "lockstep"
     victim = sc.setup.robots[-1].id
     if kill_at is None:
-        kill_at = 0.52 * sc.setup.duration
+        kill_at = KILL_AT * sc.setup.duration
     t_start = time.monotonic()
     code = 1
     try:

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 
@@ -65,3 +66,34 @@ def test_a_second_demo_in_the_same_directory_is_refused(tmp_path: Path) -> None:
                              capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "another demo is running in" in res.stderr
     assert sorted(p.name for p in out.iterdir()) == [".demo.lock"]  # nothing written
+
+
+@pytest.mark.parametrize("kill_at", [None, 10.0])
+def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left(
+        tmp_path: Path, kill_at: float | None) -> None:
+    """The story's rejoin puts R3 back in the slot it left, whoever leads it there (that
+    depends on the robot count, and on a robot killed before the reshapes): the loader
+    refuses a rejoin onto a taken slot. A fixed leader and offset were refused for 16
+    counts from 4 to 40 (``formation demo --robots 10`` stopped at once)."""
+    from formation_lib.director import apply_change
+    from formation_lib.engine import Event
+    from formation_lib.scenario import load_scenario
+    from services.demo import KILL_AT, demo_scenario
+
+    for n in [*range(4, 41), 200]:
+        sc = load_scenario(demo_scenario(n, None, tmp_path / "demo.toml", kill_at))
+        su = sc.setup
+        kill = Event(t=KILL_AT * su.duration if kill_at is None else kill_at, kind="remove",
+                     args={"id": f"R{n}"})  # (the coordinator removes a robot it lost)
+        g, laws, motions = su.graph, su.laws, {}
+        before = None
+        for ev in sorted([*su.events, kill], key=lambda e: e.t):
+            if ev.kind == "split":
+                root = g.roots[0]
+                before = g.slots({root: (0.0, 0.0, 0.0)})["R3"]
+            g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+            if ev.kind == "rejoin":
+                assert before is not None
+                after = g.slots({g.roots[0]: (0.0, 0.0, 0.0)})["R3"]
+                assert g.roots == (root,)
+                np.testing.assert_allclose(after, before, rtol=0, atol=1e-9, err_msg=str(n))
