@@ -20,6 +20,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -105,7 +106,8 @@ def _rejoin_where_it_left(text: str, victim: str, kill_at: float | None) -> str:
     kill = KILL_AT * su.duration if kill_at is None else kill_at
     events = sorted([*su.events, Event(t=kill, kind="remove", args={"id": victim})],
                     key=lambda e: e.t)
-    g, laws, motions = su.graph, su.laws, {}
+    g, laws = su.graph, su.laws
+    motions: dict[str, Mapping[str, Any]] = {}
     for ev in events:
         if ev.kind == "split" and ev.args["at"] == sub:
             break
