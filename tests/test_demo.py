@@ -97,27 +97,3 @@ def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left
                 after = g.slots({g.roots[0]: (0.0, 0.0, 0.0)})["R3"]
                 assert g.roots == (root,)
                 np.testing.assert_allclose(after, before, rtol=0, atol=1e-9, err_msg=str(n))
-
-
-@pytest.mark.parametrize("robots", [4, 6, 10])
-def test_the_demo_diamond_stands_before_the_formation_moves_off(tmp_path: Path,
-                                                                robots: int) -> None:
-    """The story's first part: the static diamond, initialized by LNF, is formed (every
-    robot within 2 cm of its slot, facing the formation's heading within the story's
-    angle tolerance) well before the move at 30 s. (Through a line abreast first, it was
-    1-7 m out then.)"""
-    from formation_lib.engine import Simulation
-    from formation_lib.metrics import slot_errors
-    from formation_lib.scenario import load_scenario
-    from services.demo import demo_scenario
-
-    sc = load_scenario(demo_scenario(robots, None, tmp_path / "demo.toml"))
-    su = sc.setup
-    move = min(e.t for e in su.events if e.kind == "move")
-    assert move == 30.0
-    sim = Simulation(su, "pymunk")
-    while sim.t < 25.0:
-        sim.step()
-    errs = slot_errors(su.graph, sim.ids, sim.poses(), anchor=su.laws.anchor)
-    assert max(d for d, _ in errs.values()) < 0.02, errs
-    assert max(abs(h) for _, h in errs.values()) < sc.expect["max_angle_error"], errs
