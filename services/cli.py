@@ -820,7 +820,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_logger)
 
     p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
-    p.add_argument("--robots", type=int, default=6, help="robot processes, 4 to 200")
+    p.add_argument("--robots", type=int, default=6,
+                   help="robot processes, 4 to 200 (the story settles up to 10)")
     p.add_argument("--duration", type=_positive,
                    help="simulated seconds (default: the story's)")
     p.add_argument("--realtime", action="store_true")
