@@ -821,7 +821,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
     p.add_argument("--robots", type=int, default=6,
-                   help="robot processes, 4 to 200 (the story settles up to 10)")
+                   help="robot processes, 4 to 200 (past 10, give it a longer --duration)")
     p.add_argument("--duration", type=_positive,
                    help="simulated seconds (default: the story's)")
     p.add_argument("--realtime", action="store_true")

@@ -99,14 +99,15 @@ def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left
                 np.testing.assert_allclose(after, before, rtol=0, atol=1e-9, err_msg=str(n))
 
 
-@pytest.mark.slow  # about 30 s: seven whole stories in process
-def test_the_story_holds_its_tolerances_up_to_ten_robots(tmp_path: Path) -> None:
+@pytest.mark.slow  # about 70 s: eight whole stories in process
+def test_the_story_holds_its_tolerances_up_to_ten_robots_and_twenty_in_240_s(
+        tmp_path: Path) -> None:
     """What the README says of ``--robots``: in process, the story ends within its own
-    ``[expect]`` for every count from 4 to 10 robots. (From 11 on the tail of the column
-    and of the line does not settle within the 140 s; the demo exits 1 then.)"""
+    ``[expect]`` for every count from 4 to 10 robots, and for 20 robots given 240 s. (From
+    11 on the tail of the column and of the line takes longer than the 140 s.)"""
     from formation_lib.scenario import load_scenario
     from services.demo import demo_scenario
 
-    for n in range(4, 11):
-        sc = load_scenario(demo_scenario(n, None, tmp_path / "demo.toml"))
+    for n, duration in [*((n, None) for n in range(4, 11)), (20, 240.0)]:
+        sc = load_scenario(demo_scenario(n, duration, tmp_path / "demo.toml"))
         assert sc.check(sc.summary(sc.run())) == [], n
