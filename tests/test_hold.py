@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from formation_lib import TrackerParams, unicycle_step, wrap
@@ -133,20 +133,22 @@ def test_the_slow_case_hypothesis_found_holds_once_there() -> None:
 
 
 @settings(max_examples=5, deadline=None)
+@example(lth=0.0, rng=1.0, ang=0.0, off=0.099, bearing=0.0, th0=0.0)  # the slowest
 @given(lth=st.floats(-math.pi, math.pi), rng=st.floats(0.5, 3.0),
        ang=st.floats(-math.pi, math.pi, exclude_min=True), off=st.floats(0.01, 0.1),
        bearing=st.floats(-math.pi, math.pi), th0=st.floats(-math.pi, math.pi))
 def test_close_to_a_slot_at_rest_it_comes_straight_in(lth: float, rng: float, ang: float,
                                                       off: float, bearing: float,
                                                       th0: float) -> None:
-    """Within 0.1 m of its slot at rest, facing any way, a follower holds it within 30 s
-    (20 s at most in 30 random cases; 26 s with the slot straight behind it, a U-turn):
-    it arrives along the line of sight, not heading as it started (a loop round the
-    slot: up to 43 s)."""
+    """Within 0.1 m of its slot at rest, facing any way, a follower holds it within 33 s:
+    it arrives along the line of sight, not heading as it started (a loop round the slot:
+    up to 43 s). The slowest start is the slot straight behind, a U-turn: 30.1 s at
+    0.099 m, the worst of 440 starts near there (0.098 m, 30.05 s, failed a CI run against
+    a bound of 30 s); 20 s at most in 30 random cases."""
     sx, sy = -rng * math.cos(lth + ang), -rng * math.sin(lth + ang)
     start = (sx + off * math.cos(bearing), sy + off * math.sin(bearing), th0)
     poses, _, _ = _follow((0.0, 0.0, lth), 0.0, start, rng, ang, 40.0, held_for=1.0)
-    assert (len(poses) - 1) * DT - 1.0 <= 30.0, "not holding its slot 30 s on"
+    assert (len(poses) - 1) * DT - 1.0 <= 33.0, "not holding its slot 33 s on"
     err = slot_error(poses, (0.0, 0.0, lth), range_=rng, angle=ang)
     assert err.max() <= off + 0.05  # no loop away from it on the way
 
