@@ -446,10 +446,9 @@ def apply_change(graph: FormationGraph, laws: LawConfig,
                        init=a.get("init", "relative"), keep=a.get("keep", laws.keep))
     elif kind == "split":
         new = graph.split(a["at"])
-        # Without a motion of its own the new root goes on as the formation did.
         out[a["at"]] = (_motion_arg("split", a["motion"]) if a.get("motion") is not None
-                        else {**dict(laws.motion), "heading": float(heading_of(a["at"]))}
-                        if heading_of is not None else dict(laws.motion))
+                        else _going_on(laws.motion, None if heading_of is None
+                                       else float(heading_of(a["at"]))))
     elif kind == "rejoin":
         new = graph.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))
         out.pop(a["sub_leader"], None)
@@ -466,6 +465,18 @@ def apply_change(graph: FormationGraph, laws: LawConfig,
     else:
         raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
     return new, laws, out
+
+
+def _going_on(motion: Mapping[str, Any], heading: float | None) -> dict[str, Any]:
+    """The motion of a root split off without one of its own: it goes on as the formation
+    did, on ``heading`` (rad; None: as the formation's motion stands, for a check of
+    speeds). On waypoints, that is straight on at the path's speed: the path is the
+    formation's, and driven from the new root's place its first points lie behind it (it
+    drove back to the first, its sub-formation in tow)."""
+    if motion.get("motion") == "waypoints":
+        return {"motion": "straight", "speed": motion.get("speed", 0.0),
+                "heading": 0.0 if heading is None else heading}
+    return dict(motion) if heading is None else {**dict(motion), "heading": heading}
 
 
 def _motion_arg(kind: str, value: object) -> dict[str, Any]:

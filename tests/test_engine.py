@@ -127,6 +127,30 @@ def test_split_rejoin_reshape_add_events() -> None:
     assert summ["errors"] == []
 
 
+def test_a_root_split_off_a_path_goes_on_not_back_to_its_first_waypoint() -> None:
+    """Split off a column on waypoints past its first corner, a new root without a motion
+    of its own drove back to the path's first waypoint (it started the path over) and
+    took its sub-formation round with it. It goes straight on at the path's speed, on
+    its heading at the split, as the formation did."""
+    s = _column(4)
+    path = {"motion": "waypoints", "speed": 0.5, "waypoints": [[5.0, 0.0], [92.0, 50.0]]}
+    s = Setup(**{**s.__dict__, "laws": LawConfig(motion=path), "duration": 70.0,
+                 "events": (Event(t=40.0, kind="split", args={"at": "r2"}),)})
+    r = simulate(s, "vector")
+    k = int(round(40.0 / s.dt))
+    sub = r.poses[k:, r.ids.index("r2")]
+    turn = math.atan2(50.0, 87.0)  # the path's heading past its corner
+    assert abs(sub[0, 2] - turn) < math.radians(3)  # (the column had turned)
+    assert_allclose(sub[:, 2], sub[0, 2], atol=1e-9)  # straight on, as it was heading
+    step = np.hypot(*np.diff(sub[:, :2], axis=0).T)
+    assert_allclose(step, 0.5 * s.dt, rtol=1e-9)  # at the path's speed
+    # Its follower r3 keeps its slot behind it, and the rest go on along the path.
+    errs = edge_errors(r.graph, r.ids, r.poses[-1])
+    assert r.graph.roots == ("r0", "r2")
+    assert max(abs(e[0]) for e in errs.values()) < 0.01, errs
+    assert r.poses[-1, 0, 0] > 30.0 and abs(r.poses[-1, 0, 2] - turn) < math.radians(0.5)
+
+
 def test_a_failing_event_is_logged_not_fatal() -> None:
     s = _column(3)
     s = Setup(**{**s.__dict__, "events": (Event(t=5.0, kind="split", args={"at": "r0"}),),
