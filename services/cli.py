@@ -821,12 +821,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
     p.add_argument("--robots", type=int, default=6,
-                   help="robot processes, 4 to 200 (past 10, give it a longer --duration)")
+                   help="robot processes, 4 to 200 (past 6 the story is told slower, in "
+                   "proportion: a longer formation takes longer to form)")
     p.add_argument("--duration", type=_positive,
-                   help="simulated seconds (default: the story's)")
+                   help="simulated seconds, over which the whole story is told (default: "
+                   "215, times robots/6 past 6 robots)")
     p.add_argument("--realtime", action="store_true")
     p.add_argument("--kill-at", type=_non_negative, help="simulated s at which a robot is killed "
-                   "(default: 52 %% of the duration)")
+                   "(default: 56 %% of the duration, in the line abreast)")
     p.add_argument("--out", default="runs/demo")
     p.set_defaults(func=_cmd_demo)
 

@@ -1,12 +1,12 @@
 """``formation demo``: router, coordinator, logger and N robots as separate OS processes.
 
 The story (``services/demo.toml``): the robots initialize a static diamond by
-linear navigation functions, move off as a column behind a leader on a path,
-reshape to a line abreast, one robot's process is killed and the coordinator
+linear navigation functions, move off as a column behind a leader on a path and
+turn, reshape to a line abreast, one robot's process is killed and the coordinator
 repairs the formation, a sub-formation splits off and rejoins. At the end the
 demo reads the logger's MCAP back, prints a summary table, writes the figure and
-the summary, and exits 0 only when the formation errors are within the
-scenario's tolerances.
+the summary, and exits 0 only when the formation held the scenario's tolerances
+as each phase ended (lockstep), and at the end.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Mapping
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from formation_lib.engine import Setup
+from formation_lib.graph import FormationGraph
 from formation_lib.metrics import edge_errors
 from formation_lib.plot import plot_trajectories
 from formation_lib.scenario import load_scenario
@@ -56,8 +59,14 @@ def _check_robots(robots: int) -> None:
                          "one process: formation robot --id r1,r2,...)")
 
 
-#: When the demo kills its last robot's process, as a fraction of the run.
-KILL_AT = 0.52
+#: When the demo kills its last robot's process, as a fraction of the run: in the line
+#: abreast, before the split.
+KILL_AT = 0.56
+
+#: The robot count the story's own clock is set for. A longer formation takes longer to
+#: form (its tail has further to go), so with more robots every phase is stretched in
+#: proportion: at 10 robots the column's tail takes 41 s to settle against 23 s at 6.
+STORY_ROBOTS = 6
 
 _REJOIN = re.compile(r'(?m)^\[\[events\]\]\n(?P<t>t = .*\n)kind = "rejoin"\n'
                      r'sub_leader = "(?P<sub>[^"]+)"\nleader = .*\nrange = .*\nangle = .*\n')
@@ -67,9 +76,16 @@ def demo_scenario(robots: int, duration: float | None, path: Path,
                   kill_at: float | None = None) -> Path:
     """The packaged story with ``robots`` robots (4 to :data:`MAX_ROBOTS`), written to
     ``path``; its last robot to be killed at ``kill_at`` simulated seconds (default:
-    :data:`KILL_AT` of the duration)."""
+    :data:`KILL_AT` of the duration).
+
+    The story is told over ``duration`` s: every event comes at the same fraction of the
+    run and the leader's path is stretched with it (its speed is kept). By default the
+    packaged duration, stretched by ``robots`` / :data:`STORY_ROBOTS` past that many."""
     _check_robots(robots)
     text = resources.files("services").joinpath("demo.toml").read_text()
+    base = float(re.findall(r"(?m)^duration = (.*)$", text)[0])
+    stretch = (float(duration) / base if duration is not None
+               else max(1.0, robots / STORY_ROBOTS))
     head, _, rest = text.partition("[[robots]]")
     tail = rest[rest.index("[formation]"):]
     lines = []
@@ -81,22 +97,92 @@ def demo_scenario(robots: int, duration: float | None, path: Path,
             y = (-1) ** k * (1.2 + 0.4 * (k % 3))
             th = (-1) ** k * 15.0
         lines.append(f'[[robots]]\nid = "R{k + 1}"\npose = [{x:.2f}, {y:.2f}, {th:.1f}]\n')
-    out = head + "\n".join(lines) + "\n" + tail
-    if duration is not None:
-        out = re.sub(r"(?m)^duration = .*$", f"duration = {float(duration)}", out)
-    path.write_text(_rejoin_where_it_left(out, f"R{robots}", kill_at))
+    out = _stretch(head + "\n".join(lines) + "\n" + tail, stretch)
+    path.write_text(_rejoin_where_it_left(out, kill_at))
     return path
 
 
-def _rejoin_where_it_left(text: str, victim: str, kill_at: float | None) -> str:
+def _stretch(text: str, f: float) -> str:
+    """The story ``f`` times as long: its duration, its events' times and its waypoints
+    (a leader at the same speed reaches each at the same fraction of the run)."""
+    def times(m: re.Match[str]) -> str:
+        return f"{m[1]}{float(m[2]) * f!r}"
+
+    def path(m: re.Match[str]) -> str:
+        return f"waypoints = {json.dumps([[x * f for x in p] for p in json.loads(m[1])])}"
+
+    text = re.sub(r"(?m)^(duration = |t = )([0-9.eE+-]+)", times, text)
+    return re.sub(r"(?m)^waypoints = (\[.*?\]\])", path, text)
+
+
+def story_phases(setup: Setup, victim: str | None, kill_at: float | None
+                 ) -> list[tuple[float, str, FormationGraph]]:
+    """The story's phases: ``(end s, what ends it, the formation held until then)``, the
+    last ending with the run. ``victim`` is killed at ``kill_at`` s (the coordinator
+    removes a robot it lost, as a ``remove`` event would); None: no one."""
+    from formation_lib.director import apply_change
+    from formation_lib.engine import Event
+
+    kill = [] if victim is None or kill_at is None else [
+        Event(t=kill_at, kind="remove", args={"id": victim})]
+    events = sorted([*setup.events, *kill], key=lambda e: e.t)
+    g, laws = setup.graph, setup.laws
+    motions: dict[str, Mapping[str, Any]] = {}
+    phases = []
+    k = 0
+    while k < len(events):
+        t = events[k].t
+        kinds = []
+        while k < len(events) and events[k].t == t:
+            ev = events[k]
+            kinds.append(f"kill {victim}" if ev.t == kill_at and ev.kind == "remove"
+                         and ev.args.get("id") == victim else ev.kind)
+            k += 1
+        phases.append((t, " + ".join(kinds), g))
+        for ev in events[k - len(kinds):k]:
+            g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+    phases.append((setup.duration, "end", g))
+    return [p for p in phases if p[0] > 0]
+
+
+def story_victim(setup: Setup, kill_at: float) -> str:
+    """The robot the demo kills at ``kill_at`` s: the last of the scenario's robots that
+    leads another in the formation then, so that the coordinator has followers to
+    re-attach (the last robot was often a tail, and its loss changed nothing else). The
+    leader and the robots the story splits off are spared. Without such a robot, the
+    last robot."""
+    spared = {setup.graph.roots[0]} | {str(e.args[k]) for e in setup.events
+                                       for k in ("at", "sub_leader") if k in e.args}
+    before = [e for e in setup.events if e.t < kill_at]
+    g = story_phases(replace(setup, events=tuple(before), duration=kill_at), None, None)[-1][2]
+    leads = [r.id for r in setup.robots if r.id not in spared and g.followers_of(r.id)]
+    return leads[-1] if leads else setup.robots[-1].id
+
+
+def phase_errors(phases: list[tuple[float, str, FormationGraph]], ids: list[str],
+                 t: np.ndarray, poses: np.ndarray, max_range: float,
+                 max_angle: float) -> list[dict[str, Any]]:
+    """Each phase as it ended, from ``poses`` (K, N, 3) at times ``t`` (K,), the last row
+    before its end: ``{"t", "until", "max_range_error" (m), "max_angle_error_deg",
+    "held"}``, held when within ``max_range`` (m) and ``max_angle`` (deg). NaN errors: a
+    robot of the phase had no pose then, and the phase is not held."""
+    out = []
+    for t_end, why, g in phases:
+        k = int(np.searchsorted(t, t_end - 1e-9)) - 1
+        errs = np.array(list(edge_errors(g, ids, poses[max(k, 0)]).values()) or [(0.0, 0.0)])
+        r, a = float(np.abs(errs[:, 0]).max()), math.degrees(float(np.abs(errs[:, 1]).max()))
+        out.append({"t": t_end, "until": why, "max_range_error": r, "max_angle_error_deg": a,
+                    "held": bool(r <= max_range and a <= max_angle)})
+    return out
+
+
+def _rejoin_where_it_left(text: str, kill_at: float | None) -> str:
     """The story with its rejoin putting the robot split off back where it left: under
     the leader it had at the split, at the same range and angle. Who that is depends on
     the number of robots (the diamond's slots are assigned, and the reshapes deal the
-    robots out from there) and on whether ``victim``, killed at ``kill_at`` (s), was
-    that leader; a fixed leader and offset stacked two robots in one slot for 16 of
-    the counts from 4 to 40, and the scenario was refused."""
-    from formation_lib.director import apply_change
-    from formation_lib.engine import Event
+    robots out from there) and on whether the robot killed at ``kill_at`` (s; see
+    :func:`story_victim`) was that leader; a fixed leader and offset stacked two robots
+    in one slot for 16 of the counts from 4 to 40, and the scenario was refused."""
     from formation_lib.scenario import parse_scenario
 
     m = _REJOIN.search(text)
@@ -104,16 +190,10 @@ def _rejoin_where_it_left(text: str, victim: str, kill_at: float | None) -> str:
     sub = m["sub"]
     su = parse_scenario(text[:m.start()] + text[m.end():]).setup  # (without the rejoin)
     kill = KILL_AT * su.duration if kill_at is None else kill_at
-    events = sorted([*su.events, Event(t=kill, kind="remove", args={"id": victim})],
-                    key=lambda e: e.t)
-    g, laws = su.graph, su.laws
-    motions: dict[str, Mapping[str, Any]] = {}
-    for ev in events:
-        if ev.kind == "split" and ev.args["at"] == sub:
-            break
-        g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
-    else:
-        raise AssertionError("the packaged story splits where it rejoins")
+    victim = story_victim(su, kill)
+    split = [g for _, why, g in story_phases(su, victim, kill) if "split" in why.split(" + ")]
+    assert split, "the packaged story splits where it rejoins"
+    g = split[0]  # the formation just before the split
     leader = g.leader_of(sub)
     assert leader is not None, f"{sub} leads the formation when it splits"
     rng, ang = g.edge(leader, sub)
@@ -126,7 +206,7 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
              out: str | Path = "runs/demo", kill_at: float | None = None, fleet: str = "demo",
              quiet: bool = False) -> int:
     """Run the demo; returns the exit code. The last robot's process is killed at
-    ``kill_at`` simulated seconds (default: 52 % of the duration)."""
+    ``kill_at`` simulated seconds (default: :data:`KILL_AT` of the duration)."""
     out = Path(out)
     _check_robots(robots)  # before anything is made
     out.mkdir(parents=True, exist_ok=True)
@@ -165,9 +245,9 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
 
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     clock = "realtime" if realtime else "lockstep"
-    victim = sc.setup.robots[-1].id
     if kill_at is None:
         kill_at = KILL_AT * sc.setup.duration
+    victim = story_victim(sc.setup, kill_at)
     t_start = time.monotonic()
     code = 1
     try:
@@ -210,7 +290,8 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
             sub.undeclare()
         coord_rc = procs["coordinator"].returncode
         stop(p for name, p in procs.items() if name != "router")  # the logger finishes its file
-        code = summarise(out, sc, victim, coord_rc, time.monotonic() - t_start, say)
+        code = summarise(out, sc, victim, coord_rc, time.monotonic() - t_start, say,
+                         phases=None if realtime else story_phases(sc.setup, victim, kill_at))
     finally:
         stop(procs.values())
         for fh in logs.values():
@@ -219,7 +300,10 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
 
 
 def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float,
-              say: Any) -> int:
+              say: Any, phases: list[tuple[float, str, FormationGraph]] | None = None) -> int:
+    """Read the run back, print and write its summary; 1 if it missed anything. With
+    ``phases`` (:func:`story_phases`; lockstep, where a row of poses is one instant),
+    every phase must hold the scenario's tolerances as it ends, not only the last."""
     rec = read_recording(out / "run.mcap")
     g = rec.graph
     if g is None:
@@ -249,6 +333,13 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
     if "max_angle_error" in sc.expect and max_a > math.degrees(sc.expect["max_angle_error"]):
         fails.append(f"max angle error {max_a:.3f} deg > "
                      f"{math.degrees(sc.expect['max_angle_error']):.3f}")
+    tol_r = sc.expect.get("max_range_error", math.inf)
+    tol_a = math.degrees(sc.expect.get("max_angle_error", math.inf))
+    held = [] if phases is None else phase_errors(phases[:-1], rec.ids, rec.t, rec.poses,
+                                                  tol_r, tol_a)  # (the end: above)
+    fails += [f"the formation before '{p['until']}' at t = {p['t']:g} s: range error "
+              f"{p['max_range_error']:.4f} m, angle error {p['max_angle_error_deg']:.3f} deg "
+              f"(tolerances {tol_r:g} m, {tol_a:g} deg)" for p in held if not p["held"]]
     if victim in g:
         fails.append(f"killed robot {victim} is still in the graph")
     if coord_rc != 0:
@@ -258,10 +349,18 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
                "pose_messages": poses, "steps": steps, "wall_seconds": wall,
                "steps_per_second": steps / wall if wall > 0 else None,
                "lost": [e["detail"].get("robot") for e in lost],
-               "graph_version": g.version, "failures": fails}
+               "graph_version": g.version,
+               "phases": held,
+               "failures": fails}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     plot_trajectories(rec.t, rec.ids, rec.poses, out / "demo.png", title="formation demo",
                       edges=list(g.edges))
+    if held:
+        say("\n  the formation as each phase ended")
+        say("  t (s)   before               range error (m)   angle error (deg)")
+        for p in held:
+            say(f"  {p['t']:6.1f}  {p['until']:<20} {p['max_range_error']:15.5f}   "
+                f"{p['max_angle_error_deg']:15.3f}{'' if p['held'] else '   MISSED'}")
     say("\n  edge           range error (m)   angle error (deg)")
     for r in rows:
         say(f"  {r['leader']:>4} -> {r['follower']:<4}   {r['range_error']:14.5f}"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -21,7 +22,11 @@ def test_demo_with_four_robots(tmp_path: Path) -> None:
     assert "killed robot R4" in res.stdout
     summ = json.loads((out / "summary.json").read_text())
     assert summ["failures"] == [] and summ["lost"] == ["R4"]
-    assert summ["max_range_error"] <= 0.05 and summ["steps"] == 2800
+    assert summ["max_range_error"] <= 0.05 and summ["steps"] == 4300
+    # Every phase held the story's tolerances as it ended, read back from the recording.
+    assert [p["until"] for p in summ["phases"]] == ["move + reshape", "reshape", "kill R4",
+                                                   "split", "rejoin"]
+    assert all(p["held"] for p in summ["phases"]), summ["phases"]
     assert (out / "demo.png").stat().st_size > 0
     # The run's own scenario is kept with its outputs, and is the story for 4 robots.
     from formation_lib.scenario import load_scenario
@@ -78,13 +83,14 @@ def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left
     from formation_lib.director import apply_change
     from formation_lib.engine import Event
     from formation_lib.scenario import load_scenario
-    from services.demo import KILL_AT, demo_scenario
+    from services.demo import KILL_AT, demo_scenario, story_victim
 
     for n in [*range(4, 41), 200]:
         sc = load_scenario(demo_scenario(n, None, tmp_path / "demo.toml", kill_at))
         su = sc.setup
-        kill = Event(t=KILL_AT * su.duration if kill_at is None else kill_at, kind="remove",
-                     args={"id": f"R{n}"})  # (the coordinator removes a robot it lost)
+        t_kill = KILL_AT * su.duration if kill_at is None else kill_at
+        kill = Event(t=t_kill, kind="remove", args={"id": story_victim(su, t_kill)})
+        # (the coordinator removes a robot it lost)
         g, laws, motions = su.graph, su.laws, {}
         before = None
         for ev in sorted([*su.events, kill], key=lambda e: e.t):
@@ -99,15 +105,71 @@ def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left
                 np.testing.assert_allclose(after, before, rtol=0, atol=1e-9, err_msg=str(n))
 
 
-@pytest.mark.slow  # about 70 s: eight whole stories in process
-def test_the_story_holds_its_tolerances_up_to_ten_robots_and_twenty_in_240_s(
+@pytest.mark.slow  # about 80 s: ten whole stories in process
+def test_every_phase_of_the_story_holds_its_tolerances_for_4_to_20_robots(
         tmp_path: Path) -> None:
-    """What the README says of ``--robots``: in process, the story ends within its own
-    ``[expect]`` for every count from 4 to 10 robots, and for 20 robots given 240 s. (From
-    11 on the tail of the column and of the line takes longer than the 140 s.)"""
+    """What the README says of ``--robots``: in process, with the robot the demo kills
+    taken out when it is killed, the formation of every phase of the story is within the
+    story's ``[expect]`` as the phase ends, and at the end, for every count from 4 to 10
+    robots and for 12, 15 and 20 (the story told slower in proportion past 6). Before,
+    with the story's clock fixed, only the end was: the diamond was 1 m out when it moved
+    off at 6 robots, the column 13 m and the line abreast 10 m as each gave way."""
+    import dataclasses
+
+    from formation_lib.engine import Event, Simulation
     from formation_lib.scenario import load_scenario
+    from services.demo import KILL_AT, demo_scenario, phase_errors, story_phases, story_victim
+
+    for n in [*range(4, 11), 12, 15, 20]:
+        sc = load_scenario(demo_scenario(n, None, tmp_path / "demo.toml"))
+        su = sc.setup
+        t_kill = KILL_AT * su.duration
+        victim = story_victim(su, t_kill)
+        kill = Event(t=t_kill, kind="remove", args={"id": victim})
+        res = Simulation(dataclasses.replace(su, events=(*su.events, kill)), "pymunk").run()
+        phases = phase_errors(story_phases(su, victim, t_kill), res.ids, res.t, res.poses,
+                              sc.expect["max_range_error"],
+                              math.degrees(sc.expect["max_angle_error"]))
+        assert len(phases) == 6 and all(p["held"] for p in phases), (n, phases)
+        assert sc.check(sc.summary(res)) == [], n
+
+
+def test_the_robot_the_demo_kills_leads_another_when_one_can(tmp_path: Path) -> None:
+    """The coordinator has followers to re-attach: the demo kills the last robot that
+    leads another in the line abreast (not R1, nor R3, which splits off), the last robot
+    when none does. Killing the last robot, a tail at 4, 5, 6 and 10 robots, changed
+    nothing else."""
+    from formation_lib.scenario import load_scenario
+    from services.demo import KILL_AT, demo_scenario, story_phases, story_victim
+
+    for n in [*range(4, 16), 40]:
+        su = load_scenario(demo_scenario(n, None, tmp_path / "demo.toml")).setup
+        t_kill = KILL_AT * su.duration
+        victim = story_victim(su, t_kill)
+        line = [g for _, why, g in story_phases(su, victim, t_kill)
+                if why == f"kill {victim}"][0]
+        leads = [r.id for r in su.robots if r.id not in ("R1", "R3") and line.followers_of(r.id)]
+        if leads:
+            assert victim == leads[-1] and line.followers_of(victim), n
+        else:
+            assert victim == f"R{n}", n
+    assert story_victim(load_scenario(demo_scenario(6, None, tmp_path / "d.toml")).setup,
+                        120.0) == "R4"  # R6 follows it, re-attached to R3
+
+
+def test_a_longer_run_tells_the_whole_story_slower(tmp_path: Path) -> None:
+    """``--duration`` stretches the story: every event at the same fraction of the run, and
+    the leader's path with it (its speed kept, it turns at the same fraction)."""
+    import tomllib
+
     from services.demo import demo_scenario
 
-    for n, duration in [*((n, None) for n in range(4, 11)), (20, 240.0)]:
-        sc = load_scenario(demo_scenario(n, duration, tmp_path / "demo.toml"))
-        assert sc.check(sc.summary(sc.run())) == [], n
+    short = tomllib.loads(demo_scenario(6, None, tmp_path / "a.toml").read_text())
+    long = tomllib.loads(demo_scenario(6, 430.0, tmp_path / "b.toml").read_text())
+    assert short["duration"] == 215.0 and long["duration"] == 430.0
+    assert [2 * e["t"] for e in short["events"]] == [e["t"] for e in long["events"]]
+    move = [e for e in long["events"] if e["kind"] == "move"][0]
+    assert move["waypoints"] == [[24.0, 0.0], [198.0, 100.0]] and move["speed"] == 0.4
+    # Past 6 robots, by default in proportion.
+    ten = tomllib.loads(demo_scenario(10, None, tmp_path / "c.toml").read_text())
+    assert math.isclose(ten["duration"], 215.0 * 10 / 6)
