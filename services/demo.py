@@ -59,8 +59,8 @@ def _check_robots(robots: int) -> None:
                          "one process: formation robot --id r1,r2,...)")
 
 
-#: When the demo kills its last robot's process, as a fraction of the run: in the line
-#: abreast, before the split.
+#: When the demo kills a robot's process (:func:`story_victim`), as a fraction of the
+#: run: in the line abreast, before the split.
 KILL_AT = 0.56
 
 #: The robot count the story's own clock is set for. A longer formation takes longer to
@@ -75,8 +75,8 @@ _REJOIN = re.compile(r'(?m)^\[\[events\]\]\n(?P<t>t = .*\n)kind = "rejoin"\n'
 def demo_scenario(robots: int, duration: float | None, path: Path,
                   kill_at: float | None = None) -> Path:
     """The packaged story with ``robots`` robots (4 to :data:`MAX_ROBOTS`), written to
-    ``path``; its last robot to be killed at ``kill_at`` simulated seconds (default:
-    :data:`KILL_AT` of the duration).
+    ``path``; a robot (:func:`story_victim`) to be killed at ``kill_at`` simulated
+    seconds (default: :data:`KILL_AT` of the duration).
 
     The story is told over ``duration`` s: every event comes at the same fraction of the
     run and the leader's path is stretched with it (its speed is kept). By default the
@@ -119,13 +119,15 @@ def story_phases(setup: Setup, victim: str | None, kill_at: float | None
                  ) -> list[tuple[float, str, FormationGraph]]:
     """The story's phases: ``(end s, what ends it, the formation held until then)``, the
     last ending with the run. ``victim`` is killed at ``kill_at`` s (the coordinator
-    removes a robot it lost, as a ``remove`` event would); None: no one."""
+    removes a robot it lost, as a ``remove`` event would); None: no one. What comes after
+    the run's end never happens in it, and is left out."""
     from formation_lib.director import apply_change
     from formation_lib.engine import Event
 
     kill = [] if victim is None or kill_at is None else [
         Event(t=kill_at, kind="remove", args={"id": victim})]
-    events = sorted([*setup.events, *kill], key=lambda e: e.t)
+    events = sorted([e for e in [*setup.events, *kill] if e.t <= setup.duration],
+                    key=lambda e: e.t)
     g, laws = setup.graph, setup.laws
     motions: dict[str, Mapping[str, Any]] = {}
     phases = []
@@ -141,8 +143,7 @@ def story_phases(setup: Setup, victim: str | None, kill_at: float | None
         phases.append((t, " + ".join(kinds), g))
         for ev in events[k - len(kinds):k]:
             g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
-    phases.append((setup.duration, "end", g))
-    return [p for p in phases if p[0] > 0]
+    return [p for p in phases if p[0] > 0] + [(setup.duration, "end", g)]
 
 
 def story_victim(setup: Setup, kill_at: float) -> str:

@@ -153,8 +153,11 @@ def test_the_robot_the_demo_kills_leads_another_when_one_can(tmp_path: Path) -> 
             assert victim == leads[-1] and line.followers_of(victim), n
         else:
             assert victim == f"R{n}", n
-    assert story_victim(load_scenario(demo_scenario(6, None, tmp_path / "d.toml")).setup,
-                        120.0) == "R4"  # R6 follows it, re-attached to R3
+    six = load_scenario(demo_scenario(6, None, tmp_path / "d.toml")).setup
+    assert story_victim(six, 120.0) == "R4"  # R6 follows it, re-attached to R3
+    # Killed at the start, in the diamond, or never (past the end): still a robot.
+    assert story_victim(six, 0.0) in {r.id for r in six.robots} - {"R1", "R3"}
+    assert story_victim(six, 1e6) in {r.id for r in six.robots} - {"R1", "R3"}
 
 
 def test_a_longer_run_tells_the_whole_story_slower(tmp_path: Path) -> None:
