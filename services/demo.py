@@ -21,8 +21,8 @@ import sys
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import replace
 from importlib import resources
+from itertools import groupby
 from pathlib import Path
 from typing import Any
 
@@ -131,17 +131,11 @@ def story_phases(setup: Setup, victim: str | None, kill_at: float | None
     g, laws = setup.graph, setup.laws
     motions: dict[str, Mapping[str, Any]] = {}
     phases = []
-    k = 0
-    while k < len(events):
-        t = events[k].t
-        kinds = []
-        while k < len(events) and events[k].t == t:
-            ev = events[k]
-            kinds.append(f"kill {victim}" if ev.t == kill_at and ev.kind == "remove"
-                         and ev.args.get("id") == victim else ev.kind)
-            k += 1
-        phases.append((t, " + ".join(kinds), g))
-        for ev in events[k - len(kinds):k]:
+    for t, same_time in groupby(events, key=lambda e: e.t):
+        group = list(same_time)
+        phases.append((t, " + ".join(f"kill {victim}" if kill and ev is kill[0] else ev.kind
+                                     for ev in group), g))
+        for ev in group:
             g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
     return [p for p in phases if p[0] > 0] + [(setup.duration, "end", g)]
 
@@ -154,8 +148,10 @@ def story_victim(setup: Setup, kill_at: float) -> str:
     last robot."""
     spared = {setup.graph.roots[0]} | {str(e.args[k]) for e in setup.events
                                        for k in ("at", "sub_leader") if k in e.args}
-    before = [e for e in setup.events if e.t < kill_at]
-    g = story_phases(replace(setup, events=tuple(before), duration=kill_at), None, None)[-1][2]
+    phases = story_phases(setup, None, None)
+    # The formation then: the one of the phase the kill falls in (before the events of its
+    # own instant), or the last.
+    g = next((g for t, _, g in phases if t >= kill_at), phases[-1][2])
     leads = [r.id for r in setup.robots if r.id not in spared and g.followers_of(r.id)]
     return leads[-1] if leads else setup.robots[-1].id
 
