@@ -30,7 +30,7 @@ import numpy as np
 import pymunk
 from numpy.typing import ArrayLike, NDArray
 
-from .angles import wrap
+from .angles import wrap, wrap1
 from .errors import ParameterError
 from .kinematics import chord_velocity, chord_velocity1
 
@@ -225,6 +225,8 @@ class World:
             self._ghosts: dict[str, pymunk.Body] = {}
         for name in [g for g in self._ghosts if g not in ghosts]:
             gone = self._ghosts.pop(name)
+            for sh in gone.shapes:
+                self._names.pop(sh, None)
             self.space.remove(*gone.shapes, gone)
         for name, (x, y, th, r) in ghosts.items():
             b = self._ghosts.get(name)
@@ -238,6 +240,50 @@ class World:
                 self._ghosts[name] = b
             b.position = (x, y)
             b.angle = th
+
+    @property
+    def lone(self) -> bool:
+        """One robot alone in a kinematic space, with no obstacle or ghost (a robot
+        process's world): :meth:`pose1` and :meth:`step1` drive it in Python floats."""
+        return self.mode == "kinematic" and len(self.bodies) == 1 and len(self._names) == 1
+
+    def pose1(self) -> tuple[float, float, float]:
+        """The first robot's pose, heading wrapped, in Python floats: the same bits as
+        ``poses()[0]`` without numpy (a robot process reads its one body every step).
+
+        Examples
+        --------
+        >>> w = World([[1.0, 2.0, 4.0]])
+        >>> w.pose1() == tuple(w.poses()[0].tolist())
+        True
+        """
+        b = self.bodies[0]
+        x, y = b.position
+        return x, y, wrap1(b.angle)
+
+    def step1(self, v: float, omega: float, dt: float) -> None:
+        """:meth:`step` of a :attr:`lone` world in Python floats: its one body on the
+        exact arc of ``(v, omega)`` (m/s, rad/s) for ``dt`` s. Nothing to meet, so
+        substeps would only repeat the same constant-velocity update: one update of
+        ``dt`` lands on the same chord end (to rounding) for a quarter of the cost.
+
+        Examples
+        --------
+        >>> w = World([[0.0, 0.0, 0.0]])
+        >>> w.step1(1.0, 0.0, 0.5)
+        >>> w.pose1()
+        (0.5, 0.0, 0.0)
+        """
+        if not self.lone:
+            raise ParameterError("step1 drives one robot alone in a kinematic world; "
+                                 f"this one has {len(self.bodies)} robots and "
+                                 f"{len(self._names) - len(self.bodies)} other shapes "
+                                 f"({self.mode})")
+        b = self.bodies[0]
+        self._poses = self._raw = None
+        b.velocity = chord_velocity1(b.angle, v, omega, dt)
+        b.angular_velocity = omega
+        self.space.step(dt)
 
     def poses(self) -> NDArray[np.float64]:
         """``(N, 3)`` poses, heading wrapped (a copy: read once per step, however often
@@ -307,6 +353,9 @@ class World:
         """Drive every robot at ``(v, omega)`` for ``dt`` seconds."""
         va = np.asarray(v, dtype=float)
         wa = np.asarray(omega, dtype=float)
+        if self.lone and va.size == wa.size == 1:
+            self.step1(float(va.reshape(-1)[0]), float(wa.reshape(-1)[0]), dt)
+            return
         h = dt / self.substeps
         # Many bodies: read and drive them all in one call each (a Python attribute
         # access per body was most of an engine's step); the headings are this step's
@@ -330,13 +379,6 @@ class World:
                 for b, (vx, vy), w in zip(bodies, vel, wa.tolist(), strict=True):
                     b.velocity = (vx, vy)
                     b.angular_velocity = w
-            if len(self._names) == 1:
-                # One shape in the space (a robot process's own body, no obstacles, no
-                # ghosts): nothing to meet, so the substeps would only repeat the same
-                # constant-velocity update. One update of dt lands on the same chord end
-                # (to rounding) for a quarter of the cost.
-                self.space.step(dt)
-                return
             for _ in range(self.substeps):
                 self.space.step(h)
             return

@@ -198,6 +198,7 @@ class FleetController:
             setattr(self, k, np.zeros(n, dtype=bool))
         self.commands: list[Command | None] = []
         self._group_cache: tuple[int, Any] = (-1, None)
+        self._lone_cache: tuple[int, tuple[Any, ...]] = (-1, ())
         self._no_a_max = True
         self._any_stopped = False  # (a robot leaving the followers may leave it set: harmless)
         self._legs: list[tuple[LNFLeg, ...]] = []
@@ -231,7 +232,7 @@ class FleetController:
     @property
     def modes(self) -> list[str]:
         """Mode name of each robot."""
-        return [MODES[m] for m in self.mode]
+        return [MODES[m] for m in self.mode.tolist()]
 
     def _planner(self, i: int) -> PlannerParams:
         return PlannerParams(v_max=float(self.v_max[i]), omega_max=float(self.w_max[i]))
@@ -422,62 +423,97 @@ class FleetController:
 
     def _step1(self, t: float, poses: ArrayLike, vel: ArrayLike, leader_pose: ArrayLike,
                leader_vel: ArrayLike, leader_ok: ArrayLike) -> tuple[Array, Array] | None:
-        """:meth:`step` of a lone robot (a robot process) in Python floats, for what
-        it runs nearly every step: idle, hold, a root's straight or circular path, a
+        """:meth:`step1` on :meth:`step`'s arrays (one row each)."""
+        pose = tuple(np.asarray(poses, dtype=float).ravel().tolist())
+        lead = None
+        if bool(np.asarray(leader_ok).ravel()[0]):
+            lead = (*np.asarray(leader_pose, dtype=float).ravel().tolist(),
+                    float(np.asarray(leader_vel, dtype=float).ravel()[0]))
+        one = self.step1(t, pose, float(np.asarray(vel, dtype=float).ravel()[0]), lead)
+        return None if one is None else (np.array([one[0]]), np.array([one[1]]))
+
+    def _lone(self) -> tuple[Any, ...]:
+        """The lone robot's command parameters as Python floats, read again only when
+        the commands change (:attr:`revision`): a numpy element read costs more than
+        the arithmetic it feeds."""
+        if self._lone_cache[0] != self.revision:
+            self._lone_cache = (self.revision, (
+                int(self.law[0]), int(self.keep[0]), float(self.k_s[0]), float(self.rng[0]),
+                -float(self.ang[0]), float(self.cos_c0[0]), float(self.K[0]),
+                int(self.motion[0]), float(self.speed[0]), float(self.heading[0]),
+                float(self.turn[0]), float(self.k_th[0]), float(self.w_max[0]),
+                float(self.v_max[0]), float(self.a_max[0])))
+        return self._lone_cache[1]
+
+    def step1(self, t: float, pose: tuple[float, float, float], v_prev: float,
+              leader: tuple[float, float, float, float] | None) -> tuple[float, float] | None:
+        """:meth:`step` of a lone robot (a robot process) in Python floats, for what it
+        runs nearly every step: idle, hold, a root's straight or circular path, a
         follower keeping its slot by pursuit or proportional angle, or braking for a
-        lost leader. The same formulas (:mod:`formation_lib.xp`) at a tenth of the
-        cost; None for the rest (approaches, waypoints, a leader coming back),
-        which take the general path."""
-        law, mode = int(self.law[0]), int(self.mode[0])
-        x, y, th = np.asarray(poses, dtype=float).ravel().tolist()
+        lost leader. The same formulas (:mod:`formation_lib.xp`), without numpy.
+
+        Parameters
+        ----------
+        t : float
+            Time of the state, s.
+        pose : (x, y, theta)
+            The robot's pose at step k-1, m and rad.
+        v_prev : float
+            Its speed over step k-1, m/s.
+        leader : (x, y, theta, v) or None
+            Its leader's pose and speed at step k-1; None when absent or stale.
+
+        Returns
+        -------
+        (v, omega) or None
+            The unicycle inputs, m/s and rad/s; None for the rest (approaches,
+            waypoints, a leader stopping or coming back), which take :meth:`step`'s
+            general path. Nothing changes then.
+        """
+        (law, keep, k_s, s_des, c0, cos_c0, K, motion, speed, heading, turn, k_th, w_max,
+         v_max, a_max) = self._lone()
+        mode = int(self.mode[0])
+        x, y, th = pose
         v_cmd, th_cmd, w_ff = 0.0, th, 0.0
         if law == L_FOLLOW:
-            lv = float(np.asarray(leader_vel, dtype=float).ravel()[0])
-            if not bool(np.asarray(leader_ok).ravel()[0]):
+            if leader is None:
                 self.mode[0] = LOST
                 self.moving[0] = self.stopped[0] = False
-            elif (mode != KEEP or self.keep[0] not in (0, 1) or not abs(lv) > REST_SPEED
-                  or self.stopped[0]):
-                return None  # (a leader stopping, or stopped: the general path)
             else:
+                lx, ly, lth, lv = leader
+                if (mode != KEEP or keep not in (0, 1) or not abs(lv) > REST_SPEED
+                        or self.stopped[0]):
+                    return None  # (a leader stopping, or stopped: the general path)
                 self.moving[0] = True
-                lx, ly, lth = np.asarray(leader_pose, dtype=float).ravel().tolist()
-                k_s, s_des = float(self.k_s[0]), float(self.rng[0])
-                if self.keep[0] == 0:
-                    c0 = -float(self.ang[0])
+                if keep == 0:
                     if not abs(c0) < math.pi / 2:
-                        deviated_pursuit(poses, leader_pose, lv, c0=c0)  # raises, says why
+                        deviated_pursuit(pose, leader[:3], lv, c0=c0)  # raises, says why
                     v_cmd, th_cmd = pursuit_law(SCALAR, lx, ly, lth, x, y, lv, c0, k_s, s_des,
-                                                float(self.cos_c0[0]))
+                                                cos_c0)
                 else:
-                    K = float(self.K[0])
                     if not 1.0 <= K <= 2.0:
-                        proportional_angle(poses, leader_pose, lv, K=K)  # raises, says why
+                        proportional_angle(pose, leader[:3], lv, K=K)  # raises, says why
                     v_cmd, th_cmd = proportional_law(SCALAR, lx, ly, lth, x, y, lv, K, k_s,
                                                      s_des)
         elif law == L_PATH:
-            motion = int(self.motion[0])
             if motion == 3:
                 return None
             if motion in (1, 2):
-                v_cmd = float(self.speed[0])
+                v_cmd = speed
             if motion == 1:
-                th_cmd = float(self.heading[0])
+                th_cmd = heading
             elif motion == 2:
-                w_ff = float(self.turn[0])
+                w_ff = turn
         elif law == L_GOTO:
             return None
-        ff = (wrap1(th_cmd - float(self.prev_cmd[0])) / self.dt if self.ff_ok[0] else 0.0) + w_ff
+        ff = (wrap1(th_cmd - self.prev_cmd.item(0)) / self.dt if self.ff_ok[0] else 0.0) + w_ff
         self.prev_cmd[0] = th_cmd
         self.ff_ok[0] = law != L_IDLE and w_ff == 0.0
-        a_max = float(self.a_max[0])
-        v, w = track_law(SCALAR, th, v_cmd, th_cmd, ff, float(self.k_th[0]),
-                         float(self.w_max[0]), float(self.v_max[0]),
-                         float(np.asarray(vel, dtype=float).ravel()[0]),
+        v, w = track_law(SCALAR, th, v_cmd, th_cmd, ff, k_th, w_max, v_max, v_prev,
                          None if math.isinf(a_max) else a_max * self.dt)
         if law == L_IDLE:
             v = w = 0.0
-        return np.array([v]), np.array([w])
+        return v, w
 
     def _groups(self) -> tuple[NDArray[np.int64], Index, Index, Index]:
         """Each robot's law and the indices running goto, path and follow. They change

@@ -216,6 +216,9 @@ class Host:
         self.others_fetched = False
         self.leaders: dict[str, Leader] = {}
         self.vel = np.zeros((len(specs), 2))
+        # One robot, no collision cone, its body alone in a kinematic space: a robot
+        # process's usual case, stepped in Python floats (_advance1).
+        self.lone = len(specs) == 1 and avoidance is None and self.world.lone
         self.seq = 0
         self.t = 0.0
         self.shared = Counters()  # drops of what every hosted robot receives (the clock)
@@ -319,7 +322,8 @@ class Host:
         return ["hold"] * len(self.members) if self.failed else self.ctrl.modes
 
     def publish(self) -> None:
-        P = self.world.poses().tolist()  # floats once, not numpy scalars field by field
+        # floats once, not numpy scalars field by field
+        P = [self.world.pose1()] if self.lone else self.world.poses().tolist()
         V = self.vel.tolist()
         modes = self.modes()
         if self.trace is not None:
@@ -520,13 +524,37 @@ class Host:
         """:meth:`_inputs` before any leader is filled in: no leader anywhere."""
         return P.copy(), np.zeros((len(P), 2)), np.zeros(len(P), dtype=bool)
 
+    def _leader_state(self, m: Member, want: int | None, now: float | None
+                      ) -> tuple[float, float, float, float, float] | None:
+        """Robot ``m``'s remote leader as ``(x, y, theta, v, omega)``: its pose of step
+        ``want`` (lockstep) or its latest, extrapolated to ``now`` and fresh within the
+        timeout (real time); None if it has none, or none we can use."""
+        tr = self.leaders.get(m.leader) if m.leader is not None else None
+        if tr is None:
+            return None
+        if now is None:
+            msg = tr.poses.get(want) if want is not None else None
+            if msg is None:
+                return None
+            return msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"]
+        if tr.latest is None:
+            return None
+        msg, seen = tr.latest
+        age = now - seen
+        if age > self.timeout:
+            return None
+        if self.trace is not None and m.k == 0:
+            self.trace.append(("use", msg["seq"], time.monotonic_ns()))
+        return (*unicycle_step1(msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"],
+                                age), msg["v"], msg["omega"])
+
     def _inputs(self, P: np.ndarray, want: int | None, now: float | None,
-                blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                first: Any = ...) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each robot's leader pose, velocity and presence: a hosted leader's state of
-        step k-1 (what it publishes), a remote one's pose of step ``want`` (lockstep) or
-        its latest, extrapolated to ``now`` and fresh within the timeout (real time).
-        ``blank``: :meth:`_blank_inputs` of ``P``, made beforehand (filled in here)."""
+        step k-1 (what it publishes), a remote one's from :meth:`_leader_state`.
+        ``blank``: :meth:`_blank_inputs` of ``P``, made beforehand (filled in here);
+        ``first``: the first robot's leader state, if asked for already."""
         LP, LV, ok = self._blank_inputs(P) if blank is None else blank
         for m in self.members:
             if m.leader is None:
@@ -535,27 +563,9 @@ class Host:
             if j is not None:
                 LP[m.k], LV[m.k], ok[m.k] = P[j], self.vel[j], True
                 continue
-            tr = self.leaders.get(m.leader)
-            if tr is None:
-                continue
-            if now is None:
-                msg = tr.poses.get(want) if want is not None else None
-                if msg is None:
-                    continue
-                LP[m.k] = (msg["x"], msg["y"], msg["theta"])
-            else:
-                if tr.latest is None:
-                    continue
-                msg, seen = tr.latest
-                age = now - seen
-                if age > self.timeout:
-                    continue
-                LP[m.k] = unicycle_step1(msg["x"], msg["y"], msg["theta"], msg["v"],
-                                         msg["omega"], age)
-                if self.trace is not None and m.k == 0:
-                    self.trace.append(("use", msg["seq"], time.monotonic_ns()))
-            LV[m.k] = (msg["v"], msg["omega"])
-            ok[m.k] = True
+            lead = first if m.k == 0 and first is not ... else self._leader_state(m, want, now)
+            if lead is not None:
+                LP[m.k], LV[m.k], ok[m.k] = lead[:3], lead[3:], True
         return LP, LV, ok
 
     def _neighbours(self, P: np.ndarray) -> NeighbourTable:
@@ -611,19 +621,58 @@ class Host:
             v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
             self.failed = False
         except Exception as exc:  # noqa: BLE001 - a law that fails must not end the process
-            # Commands are checked before they are taken, so this is a bug, not bad input:
-            # hold still (the pose says "hold"), say so loudly and count it in the stats,
-            # and try again next step - the coordinator and the followers still hear us.
-            self.failed = True
-            if self.shared.drop("step_failed"):
-                log.error("host %s: its control step failed (%d so far); holding still",
-                          self.members[0].id, self.shared.dropped["step_failed"],
-                          exc_info=exc)
+            self._step_failed(exc)
             v = w = np.zeros(len(self.members))
         self.world.step(v, w, self.dt)
         vel = np.empty((len(v), 2))
         vel[:, 0], vel[:, 1] = v, w  # (np.column_stack: a dispatcher and copies, per step)
         self.vel = vel
+
+    def _step_failed(self, exc: Exception) -> None:
+        # Commands are checked before they are taken, so this is a bug, not bad input:
+        # hold still (the pose says "hold"), say so loudly and count it in the stats,
+        # and try again next step - the coordinator and the followers still hear us.
+        self.failed = True
+        if self.shared.drop("step_failed"):
+            log.error("host %s: its control step failed (%d so far); holding still",
+                      self.members[0].id, self.shared.dropped["step_failed"], exc_info=exc)
+
+    def _advance1(self, lead: tuple[float, float, float, float, float] | None) -> bool:
+        """:meth:`_advance` of a :attr:`lone` host in Python floats (the law's and the
+        body's one-robot paths, ``FleetController.step1`` and ``World.step1``): the same
+        numbers without numpy, whose calls a robot process pays for with cold caches
+        every step (30 processes on 2 cores), more than for the maths. ``lead``: the
+        robot's :meth:`_leader_state`. False, with nothing changed, where the general
+        path is needed (``step1`` says when)."""
+        try:
+            out = self.ctrl.step1(self.t, self.world.pose1(), self.vel.item(0),
+                                  None if lead is None else lead[:4])
+            if out is None:
+                return False
+            self.failed = False
+        except Exception as exc:  # noqa: BLE001 - as in _advance
+            self._step_failed(exc)
+            out = (0.0, 0.0)
+        self.world.step1(out[0], out[1], self.dt)
+        self.vel[0] = out
+        return True
+
+    def _step(self, P: np.ndarray | None, want: int | None, now: float | None,
+              blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> bool:
+        """One control and body step of every hosted robot, at :attr:`t`, on the leader
+        poses of step ``want`` (lockstep) or of ``now`` (real time). ``P``: the poses
+        now, if made already (with ``blank``, its :meth:`_blank_inputs`). True if the
+        first robot's leader state was there to use."""
+        lead: Any = ...
+        if self.lone:
+            lead = self._leader_state(self.members[0], want, now)
+            if self._advance1(lead):
+                return lead is not None
+        if P is None:
+            P, blank = self.world.poses(), None
+        LP, LV, ok = self._inputs(P, want, now, blank, lead)
+        self._advance(self.t, P, LP, LV, ok)
+        return bool(ok[0])
 
     # ----------------------------------------------------------------- loops
     def run(self, stop: threading.Event | None = None) -> None:
@@ -703,8 +752,8 @@ class Host:
                 self.dt = tick["dt"]
                 self.ctrl.dt = tick["dt"]
             self.t = tick["t"]
-            P = self.world.poses()
             changed = tick.get("changed", {})
+            P = self.world.poses() if changed or not self.lone else None
             for m in self.members:
                 if m.id in changed:
                     ver = changed[m.id]
@@ -712,6 +761,7 @@ class Host:
                                      stop, 10.0)
                     if nxt is not None:
                         backlog.append(nxt)
+                    assert P is not None
                     self._take_cmd(m, ver, P[m.k])
             self._take_relayed(tick.get("poses", {}))  # (after the commands: new leaders)
             want = k - 1
@@ -728,7 +778,7 @@ class Host:
                 nxt = self._neighbours_of(want, stop)
                 if nxt is not None:
                     backlog.append(nxt)
-            self._advance(self.t, P, *self._inputs(P, want, None))
+            self._step(P, want, None)
             self.seq = k
             self.t = k * self.dt
             self.publish()
@@ -809,9 +859,12 @@ class Host:
         get, get_nowait = self.inbox.get, self.inbox.get_nowait
         warned_ticks = False
 
-        def prepare() -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        def prepare() -> tuple[np.ndarray | None, Any]:
             # What a step needs that no message changes (our bodies move only when we
-            # step them), made while we wait and not after the pose we wait for.
+            # step them), made while we wait and not after the pose we wait for. (A
+            # lone robot's float path needs neither.)
+            if self.lone:
+                return None, None
             P = self.world.poses()
             return P, self._blank_inputs(P)
         P, blank = prepare()
@@ -857,13 +910,14 @@ class Host:
             if now - nxt > period:
                 self.late += 1
             for m in self.members:
-                self._take_cmd(m, None, P[m.k])
+                if m.cmds:
+                    if P is None:
+                        P, blank = self.world.poses(), None
+                    self._take_cmd(m, None, P[m.k])
             self.t = now - t0
-            LP, LV, ok = self._inputs(P, None, now, blank)
             tr = lone_leader()
-            if tr is not None and ok[0] and tr.latest is not None:
+            if self._step(P, None, now, blank) and tr is not None and tr.latest is not None:
                 used = tr.latest[0]["seq"]
-            self._advance(self.t, P, LP, LV, ok)
             self.seq += 1
             self.publish()
             P, blank = prepare()

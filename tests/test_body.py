@@ -149,3 +149,26 @@ def test_a_spatial_hash_finds_the_same_contacts_as_the_tree(
     tree = run(10**9)
     np.testing.assert_array_equal(hashed[0], tree[0])
     assert hashed[1] == tree[1] > 0 and hashed[2] == tree[2]
+
+
+def test_a_lone_world_steps_in_floats_and_only_while_it_is_alone() -> None:
+    # A robot process's world: one kinematic body, nothing else. Its float step lands
+    # on the exact arc, as step() does; ghosts make it not alone (and step1 says why),
+    # and once they leave it is alone again (their shapes forgotten, not kept).
+    w = World([[0.0, 0.0, 3.0]])
+    assert w.lone
+    w.step1(1.0, 0.8, 0.5)
+    assert_allclose(w.pose1(), unicycle_step(np.array([0.0, 0.0, 3.0]), 1.0, 0.8, 0.5),
+                    atol=1e-12)
+    assert -math.pi < w.pose1()[2] <= math.pi
+    w.set_ghosts({"g": (3.0, 0.0, 0.0, 0.25)})
+    assert not w.lone
+    with pytest.raises(ParameterError, match="1 robots and 1 other shapes"):
+        w.step1(1.0, 0.0, 0.1)
+    w.set_ghosts({})
+    assert w.lone and len(w._names) == 1
+    for world in (World([[0.0, 0.0, 0.0]], mode="dynamic"), World([[0, 0, 0], [2, 0, 0]]),
+                  World([[0.0, 0.0, 0.0]], circles=[[5.0, 0.0, 1.0]])):
+        assert not world.lone
+        with pytest.raises(ParameterError, match="step1 drives one robot alone"):
+            world.step1(1.0, 0.0, 0.1)

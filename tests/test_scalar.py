@@ -1,7 +1,7 @@
 """The one-robot fast paths equal the vectorised ones.
 
 A robot process runs its law, tracker and body in Python floats (formation_lib.xp's
-SCALAR namespace, ``FleetController._step1``, ``World`` with few bodies); the
+SCALAR namespace, ``FleetController.step1``, ``World`` with few bodies); the
 in-process engines run the same formulas on numpy arrays. Over random
 configurations both give the same numbers to rounding (libm and numpy may differ
 in the last bit of a sine), and the lone controller keeps the same modes as the
