@@ -1,8 +1,10 @@
 """Inside one robot: the cost of a step (codec + law + physics) against its raw parts.
 
-A follower keeping its slot by deviated pursuit: decode the leader's pose (msgspec,
-checked against the schema), run the law and the tracker (``FleetController`` for one
-robot), step its pymunk body, encode its own pose. The raw parts: ``msgpack``
+A follower keeping its slot by deviated pursuit, as a robot process steps it: decode
+the leader's pose (msgspec, checked against the schema), run the law and the tracker
+and step its pymunk body in Python floats (``FleetController.step1``,
+``World.step1``), encode its own pose. Beside it the same law and body on one-row
+arrays (the general path, ``FleetController.step``, ``World.step``). The raw parts: ``msgpack``
 pack/unpack of the same map (the codec without the checks; msgspec with them is
 faster), one pymunk ``Space.step`` of one body, the law alone. And the law and body step
 of 50 robots in one host (one call for all), per robot.
@@ -58,13 +60,19 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
     decoded = decode_pose(leader, expect_id="r0")
 
     def full() -> None:
+        # As a robot process steps: its float lane (Host._advance1).
         m = decode_pose(leader, expect_id="r0")
-        P = world.poses()
-        v, w = ctrl.step(state["t"], P, vel, np.array([[m["x"], m["y"], m["theta"]]]),
-                         np.array([[m["v"], m["omega"]]]), ok)
-        world.step(v, w, 0.05)
+        out = ctrl.step1(state["t"], world.pose1(), 0.5, (m["x"], m["y"], m["theta"], m["v"]))
+        assert out is not None
+        world.step1(out[0], out[1], 0.05)
         state["t"] += 0.05
-        encode_pose("r1", 11, state["t"], world.poses()[0], float(v[0]), float(w[0]), "keep")
+        encode_pose("r1", 11, state["t"], world.pose1(), out[0], out[1], "keep")
+
+    def lane() -> None:
+        m = decoded
+        out = ctrl.step1(state["t"], world.pose1(), 0.5, (m["x"], m["y"], m["theta"], m["v"]))
+        assert out is not None
+        world.step1(out[0], out[1], 0.05)
 
     # A host of 50 followers (each behind the one ahead): the same law and body step, one
     # call for all - per robot.
@@ -95,9 +103,10 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
                                                                          expect_id="r0"),
         "encode_pose (msgspec)": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5,
                                                      0.0, "keep"),
-        "law + tracker (FleetController, 1 robot)": law,
-        "body step (World, one body alone)": lambda: world.step(np.array([0.5]), np.array([0.0]),
-                                                             0.05),
+        "law + body step, floats (FleetController.step1, World.step1: a robot process)": lane,
+        "law + tracker on arrays (FleetController.step, 1 robot)": law,
+        "body step on arrays (World.step, one body alone)": lambda: world.step(
+            np.array([0.5]), np.array([0.0]), 0.05),
         "raw msgpack.unpackb": lambda: msgpack.unpackb(leader),
         "raw msgpack.packb": lambda: msgpack.packb(obj),
         "raw pymunk Space.step, one body": lambda: space.step(0.0125),
@@ -106,5 +115,5 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
            for name, f in parts.items()}
     per_robot = median_of(lambda: _per_call(host, max(200, n // 20)), repeats)[0] / H
     rows = list(out.items())
-    rows.insert(5, (f"law + body step, {H} robots in one host (per robot)", per_robot))
+    rows.insert(6, (f"law + body step, {H} robots in one host (per robot)", per_robot))
     return dict(rows)
