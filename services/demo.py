@@ -325,13 +325,12 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
     np.fill_diagonal(d, np.inf)
     lost = [e for e in rec.events if e.get("kind") == "lost"]
     fails = []
-    if "max_range_error" in sc.expect and max_r > sc.expect["max_range_error"]:
-        fails.append(f"max range error {max_r:.4f} m > {sc.expect['max_range_error']}")
-    if "max_angle_error" in sc.expect and max_a > math.degrees(sc.expect["max_angle_error"]):
-        fails.append(f"max angle error {max_a:.3f} deg > "
-                     f"{math.degrees(sc.expect['max_angle_error']):.3f}")
     tol_r = sc.expect.get("max_range_error", math.inf)
     tol_a = math.degrees(sc.expect.get("max_angle_error", math.inf))
+    if max_r > tol_r:
+        fails.append(f"max range error {max_r:.4f} m > {tol_r}")
+    if max_a > tol_a:
+        fails.append(f"max angle error {max_a:.3f} deg > {tol_a:.3f}")
     held = [] if phases is None else phase_errors(phases[:-1], rec.ids, rec.t, rec.poses,
                                                   tol_r, tol_a)  # (the end: above)
     fails += [f"the formation before '{p['until']}' at t = {p['t']:g} s: range error "

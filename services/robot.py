@@ -494,8 +494,9 @@ class Host:
         return (self.clock == "realtime" and seen is not None
                 and seen - newest > NEW_LIFE_GAP)
 
-    def _take_cmd(self, m: Member, version: int | None, pose: np.ndarray) -> None:
-        """Apply robot ``m``'s newest received command (at least ``version`` if given)."""
+    def _take_cmd(self, m: Member, version: int | None) -> None:
+        """Apply robot ``m``'s newest received command (at least ``version`` if given),
+        from its pose now (read only then: the world caches its poses until it steps)."""
         if not m.cmds:
             return
         v = max(m.cmds)
@@ -509,7 +510,7 @@ class Host:
             m.cmd = cmd
         else:
             try:
-                self.ctrl.set_command(m.k, cmd, pose, self.t)
+                self.ctrl.set_command(m.k, cmd, self.world.poses()[m.k], self.t)
             except ValueError as exc:
                 self._drop([m], "cmd", f"refused: {exc}")
                 return
@@ -753,7 +754,7 @@ class Host:
                 self.ctrl.dt = tick["dt"]
             self.t = tick["t"]
             changed = tick.get("changed", {})
-            P = self.world.poses() if changed or not self.lone else None
+            P = None if self.lone else self.world.poses()
             for m in self.members:
                 if m.id in changed:
                     ver = changed[m.id]
@@ -761,8 +762,7 @@ class Host:
                                      stop, 10.0)
                     if nxt is not None:
                         backlog.append(nxt)
-                    assert P is not None
-                    self._take_cmd(m, ver, P[m.k])
+                    self._take_cmd(m, ver)
             self._take_relayed(tick.get("poses", {}))  # (after the commands: new leaders)
             want = k - 1
             for tr in list(self.leaders.values()):
@@ -910,10 +910,7 @@ class Host:
             if now - nxt > period:
                 self.late += 1
             for m in self.members:
-                if m.cmds:
-                    if P is None:
-                        P, blank = self.world.poses(), None
-                    self._take_cmd(m, None, P[m.k])
+                self._take_cmd(m, None)
             self.t = now - t0
             tr = lone_leader()
             if self._step(P, None, now, blank) and tr is not None and tr.latest is not None:
