@@ -19,6 +19,7 @@ host's own loop.
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 import os
@@ -76,6 +77,17 @@ NEW_LIFE_GAP = 0.25
 #: Lockstep, before the first tick: a robot says where it is again after the first of
 #: these (s), then twice as long each time, up to the second.
 REPUBLISH = (0.2, 5.0)
+
+#: A remote leader's state as a step takes it: ``(x, y, theta, v, omega)``, m, rad, m/s
+#: and rad/s.
+LeaderState = tuple[float, float, float, float, float]
+
+
+class _Unasked(enum.Enum):
+    """What :meth:`Host._inputs` gets when the first robot's leader state is not at
+    hand yet (None is an answer: no leader state to use)."""
+
+    UNASKED = enum.auto()
 
 
 @dataclass
@@ -526,7 +538,7 @@ class Host:
         return P.copy(), np.zeros((len(P), 2)), np.zeros(len(P), dtype=bool)
 
     def _leader_state(self, m: Member, want: int | None, now: float | None
-                      ) -> tuple[float, float, float, float, float] | None:
+                      ) -> LeaderState | None:
         """Robot ``m``'s remote leader as ``(x, y, theta, v, omega)``: its pose of step
         ``want`` (lockstep) or its latest, extrapolated to ``now`` and fresh within the
         timeout (real time); None if it has none, or none we can use."""
@@ -551,7 +563,8 @@ class Host:
 
     def _inputs(self, P: np.ndarray, want: int | None, now: float | None,
                 blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-                first: Any = ...) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                first: LeaderState | None | _Unasked = _Unasked.UNASKED
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Each robot's leader pose, velocity and presence: a hosted leader's state of
         step k-1 (what it publishes), a remote one's from :meth:`_leader_state`.
         ``blank``: :meth:`_blank_inputs` of ``P``, made beforehand (filled in here);
@@ -564,7 +577,8 @@ class Host:
             if j is not None:
                 LP[m.k], LV[m.k], ok[m.k] = P[j], self.vel[j], True
                 continue
-            lead = first if m.k == 0 and first is not ... else self._leader_state(m, want, now)
+            lead = (first if m.k == 0 and first is not _Unasked.UNASKED
+                    else self._leader_state(m, want, now))
             if lead is not None:
                 LP[m.k], LV[m.k], ok[m.k] = lead[:3], lead[3:], True
         return LP, LV, ok
@@ -638,7 +652,7 @@ class Host:
             log.error("host %s: its control step failed (%d so far); holding still",
                       self.members[0].id, self.shared.dropped["step_failed"], exc_info=exc)
 
-    def _advance1(self, lead: tuple[float, float, float, float, float] | None) -> bool:
+    def _advance1(self, lead: LeaderState | None) -> bool:
         """:meth:`_advance` of a :attr:`lone` host in Python floats (the law's and the
         body's one-robot paths, ``FleetController.step1`` and ``World.step1``): the same
         numbers without numpy, whose calls a robot process pays for with cold caches
@@ -664,7 +678,7 @@ class Host:
         poses of step ``want`` (lockstep) or of ``now`` (real time). ``P``: the poses
         now, if made already (with ``blank``, its :meth:`_blank_inputs`). True if the
         first robot's leader state was there to use."""
-        lead: Any = ...
+        lead: LeaderState | None | _Unasked = _Unasked.UNASKED
         if self.lone:
             lead = self._leader_state(self.members[0], want, now)
             if self._advance1(lead):
