@@ -140,6 +140,7 @@ class World:
         self.contact_pairs: dict[tuple[str, str], int] = {}
         self._poses: NDArray[np.float64] | None = None  # until the bodies move again
         self._raw: NDArray[np.float64] | None = None  # (N, 3), heading unwrapped, likewise
+        self._pose1: tuple[float, float, float] | None = None  # pose1(), likewise
         self._order: tuple[NDArray[np.uintp], NDArray[np.intp]] | None = None
         self._bufs = (_batch.Buffer(), _batch.Buffer()) if _batch is not None else ()
         self._hashed_for = 0  # robots the spatial hash was sized for (0: the tree)
@@ -205,7 +206,7 @@ class World:
         self.bodies.append(b)
         self.controls.append(ctrl)
         self.params.append(bp)
-        self._poses = self._raw = None
+        self._poses = self._raw = self._pose1 = None
         n = len(self.bodies)
         if n >= _HASH and n >= 2 * self._hashed_for:
             # Cells of a robot's diameter, ~10 cells a robot (Chipmunk's advice), sized
@@ -249,7 +250,8 @@ class World:
 
     def pose1(self) -> tuple[float, float, float]:
         """The first robot's pose, heading wrapped, in Python floats: the same bits as
-        ``poses()[0]`` without numpy (a robot process reads its one body every step).
+        ``poses()[0]`` without numpy (a robot process reads its one body every step,
+        for its law and for its pose message: read from pymunk once until it steps).
 
         Examples
         --------
@@ -257,9 +259,11 @@ class World:
         >>> w.pose1() == tuple(w.poses()[0].tolist())
         True
         """
-        b = self.bodies[0]
-        x, y = b.position
-        return x, y, wrap1(b.angle)
+        if self._pose1 is None:
+            b = self.bodies[0]
+            x, y = b.position
+            self._pose1 = (x, y, wrap1(b.angle))
+        return self._pose1
 
     def step1(self, v: float, omega: float, dt: float) -> None:
         """:meth:`step` of a :attr:`lone` world in Python floats: its one body on the
@@ -280,7 +284,7 @@ class World:
                                  f"{len(self._names) - len(self.bodies)} other shapes "
                                  f"({self.mode})")
         b = self.bodies[0]
-        self._poses = self._raw = None
+        self._poses = self._raw = self._pose1 = None
         b.velocity = chord_velocity1(b.angle, v, omega, dt)
         b.angular_velocity = omega
         self.space.step(dt)
@@ -362,7 +366,7 @@ class World:
         # read, taken before the bodies move.
         many = self.mode == "kinematic" and _batch is not None and len(self.bodies) >= _MANY
         headings = self._read()[:, 2] if many else None
-        self._poses = self._raw = None
+        self._poses = self._raw = self._pose1 = None
         if self.mode == "kinematic":
             if headings is not None:
                 self._drive_batch(chord_velocity(headings, va, wa, dt), wa)
