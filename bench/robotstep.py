@@ -59,20 +59,17 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
 
     decoded = decode_pose(leader, expect_id="r0")
 
-    def full() -> None:
+    def lane(m: dict[str, Any]) -> tuple[float, float]:
         # As a robot process steps: its float lane (Host._advance1).
-        m = decode_pose(leader, expect_id="r0")
         out = ctrl.step1(state["t"], world.pose1(), 0.5, (m["x"], m["y"], m["theta"], m["v"]))
         assert out is not None
         world.step1(out[0], out[1], 0.05)
-        state["t"] += 0.05
-        encode_pose("r1", 11, state["t"], world.pose1(), out[0], out[1], "keep")
+        return out
 
-    def lane() -> None:
-        m = decoded
-        out = ctrl.step1(state["t"], world.pose1(), 0.5, (m["x"], m["y"], m["theta"], m["v"]))
-        assert out is not None
-        world.step1(out[0], out[1], 0.05)
+    def full() -> None:
+        v, w = lane(decode_pose(leader, expect_id="r0"))
+        state["t"] += 0.05
+        encode_pose("r1", 11, state["t"], world.pose1(), v, w, "keep")
 
     # A host of 50 followers (each behind the one ahead): the same law and body step, one
     # call for all - per robot.
@@ -103,7 +100,8 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
                                                                          expect_id="r0"),
         "encode_pose (msgspec)": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5,
                                                      0.0, "keep"),
-        "law + body step, floats (FleetController.step1, World.step1: a robot process)": lane,
+        "law + body step, floats (FleetController.step1, World.step1: a robot process)":
+            lambda: lane(decoded),
         "law + tracker on arrays (FleetController.step, 1 robot)": law,
         "body step on arrays (World.step, one body alone)": lambda: world.step(
             np.array([0.5]), np.array([0.0]), 0.05),
