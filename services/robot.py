@@ -82,6 +82,10 @@ REPUBLISH = (0.2, 5.0)
 #: and rad/s.
 LeaderState = tuple[float, float, float, float, float]
 
+#: Each hosted robot's leader pose ``(N, 3)``, velocity ``(N, 2)`` and presence ``(N,)``,
+#: as a step takes them (:meth:`Host._inputs`).
+LeaderInputs = tuple[np.ndarray, np.ndarray, np.ndarray]
+
 
 class _Unasked(enum.Enum):
     """What :meth:`Host._inputs` gets when the first robot's leader state is not at
@@ -533,7 +537,7 @@ class Host:
             self.trace.append(("take", v, time.monotonic_ns()))
 
     @staticmethod
-    def _blank_inputs(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _blank_inputs(P: np.ndarray) -> LeaderInputs:
         """:meth:`_inputs` before any leader is filled in: no leader anywhere."""
         return P.copy(), np.zeros((len(P), 2)), np.zeros(len(P), dtype=bool)
 
@@ -562,9 +566,9 @@ class Host:
                                 age), msg["v"], msg["omega"])
 
     def _inputs(self, P: np.ndarray, want: int | None, now: float | None,
-                blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+                blank: LeaderInputs | None = None,
                 first: LeaderState | None | _Unasked = _Unasked.UNASKED
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> LeaderInputs:
         """Each robot's leader pose, velocity and presence: a hosted leader's state of
         step k-1 (what it publishes), a remote one's from :meth:`_leader_state`.
         ``blank``: :meth:`_blank_inputs` of ``P``, made beforehand (filled in here);
@@ -673,7 +677,7 @@ class Host:
         return True
 
     def _step(self, P: np.ndarray | None, want: int | None, now: float | None,
-              blank: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> bool:
+              blank: LeaderInputs | None = None) -> bool:
         """One control and body step of every hosted robot, at :attr:`t`, on the leader
         poses of step ``want`` (lockstep) or of ``now`` (real time). ``P``: the poses
         now, if made already (with ``blank``, its :meth:`_blank_inputs`). True if the
@@ -873,7 +877,7 @@ class Host:
         get, get_nowait = self.inbox.get, self.inbox.get_nowait
         warned_ticks = False
 
-        def prepare() -> tuple[np.ndarray | None, Any]:
+        def prepare() -> tuple[np.ndarray | None, LeaderInputs | None]:
             # What a step needs that no message changes (our bodies move only when we
             # step them), made while we wait and not after the pose we wait for. (A
             # lone robot's float path needs neither.)
