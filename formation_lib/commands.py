@@ -23,7 +23,8 @@ from .ids import id_problem
 if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed without it
     from .graph import FormationGraph
 
-__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "Command", "LawConfig", "commands_for",
+__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "MOTION_FIELDS", "Command",
+           "LawConfig", "commands_for",
            "gain_problem", "params_problems"]
 
 #: Laws a robot can run.
@@ -37,6 +38,8 @@ INIT_LAWS = ("direct", "relative", "relative_printed", "none")
 KEEP_LAWS = ("pursuit", "proportional", "direct")
 #: Motion programs of a root.
 MOTIONS = ("stationary", "straight", "circle", "waypoints")
+#: The fields a motion program may have (``[leader]`` of a scenario, a split's ``motion``).
+MOTION_FIELDS = ("motion", "speed", "heading", "radius", "waypoints", "loop")
 
 # Law parameters: (lowest, highest, whether the lowest itself is allowed, what it is).
 _GAINS: dict[str, tuple[float, float, bool, str]] = {

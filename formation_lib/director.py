@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from .commands import (
+    MOTION_FIELDS,
     Command,
     LawConfig,
     commands_for,
@@ -485,5 +486,9 @@ def _motion_arg(kind: str, value: object) -> dict[str, Any]:
     if not isinstance(value, Mapping):
         raise FormationError(f"cannot {kind}", [
             f"motion must be a map such as {{'motion': 'straight', 'speed': 0.5}}, "
-            f"got {value!r}"])
+            f"got {value!r:.100}"])
+    extra = sorted(str(k)[:32] for k in value if k not in MOTION_FIELDS)
+    if extra:
+        raise FormationError(f"cannot {kind}", [
+            f"motion has unknown fields {extra[:10]}; a motion takes {list(MOTION_FIELDS)}"])
     return dict(value)

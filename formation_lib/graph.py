@@ -21,9 +21,10 @@ from numpy.typing import ArrayLike, NDArray
 from .angles import wrap1
 from .errors import FormationError
 from .ids import id_problem, validate_id
+from .limits import MAX_RANGE
 from .proximity import overlapping_pairs
 
-__all__ = ["SLOT_TOL", "FormationGraph", "validate_edges", "validate_matrices"]
+__all__ = ["MAX_RANGE", "SLOT_TOL", "FormationGraph", "validate_edges", "validate_matrices"]
 
 #: Slots closer than this (m) are one slot, which two robots of one formation cannot
 #: both hold; bodies may overlap by as much before they are said to.
@@ -121,6 +122,9 @@ def validate_matrices(ids: object, A: object, D: object, Gamma: object) -> list[
     for i, j in np.argwhere(edge & ~(d > 0)):
         problems.append(f"D[{i}, {j}] = {d[i, j]} on edge {names[i]!r} -> {names[j]!r} "
                         "must be > 0")
+    for i, j in np.argwhere(edge & np.isfinite(d) & (d > MAX_RANGE))[:10]:
+        problems.append(f"D[{i}, {j}] = {d[i, j]:g} m on edge {names[i]!r} -> {names[j]!r} "
+                        f"is too long: at most {MAX_RANGE:g} m")
     for name, m in (("D", d), ("Gamma", g)):
         off = np.argwhere(~edge & np.isfinite(m) & (m != 0))
         for i, j in off[:10]:
@@ -175,6 +179,9 @@ def validate_edges(ids: object, edges: Mapping[tuple[str, str], object]) -> list
             problems.append(f"D on edge {li!r} -> {fj!r} is not finite ({rng})")
         elif not rng > 0:
             problems.append(f"D on edge {li!r} -> {fj!r} is {rng}: must be > 0")
+        elif rng > MAX_RANGE:
+            problems.append(f"D on edge {li!r} -> {fj!r} is {rng:g} m: at most "
+                            f"{MAX_RANGE:g} m")
         if not math.isfinite(ang):
             problems.append(f"Gamma on edge {li!r} -> {fj!r} is not finite ({ang})")
         elif not -math.pi < ang <= math.pi:

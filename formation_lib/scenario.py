@@ -24,6 +24,7 @@ from .avoidance import AvoidanceParams
 from .commands import (
     INIT_LAWS,
     KEEP_LAWS,
+    MOTION_FIELDS,
     MOTIONS,
     LawConfig,
     column_problems,
@@ -377,8 +378,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     init_law = rd.choice(init, "law", ("init",), ("lnf", *INIT_LAWS), "lnf")
     static = init_law == "lnf"
     keep_law = rd.choice(keep, "law", ("keep",), KEEP_LAWS, "pursuit")
-    leader = rd.table(doc, "leader", {"motion", "speed", "heading", "radius", "waypoints",
-                                      "loop"})
+    leader = rd.table(doc, "leader", set(MOTION_FIELDS))
     motion = _motion(rd, leader)
     if static and motion["motion"] != "stationary":
         rd.bad(("init", "law"), "'lnf' is static initialization: the leader must be "

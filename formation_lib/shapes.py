@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from .angles import wrap
 from .errors import FormationError, finite_number
+from .limits import MAX_RANGE
 
 __all__ = ["MAX_COUNT", "SHAPES", "SHAPE_OPTIONS", "ShapeSpec", "is_shape", "make_shape",
            "shape_offsets"]
@@ -253,6 +254,8 @@ def shape_offsets(name: str, n: int, /, *, spacing: float = 1.0, orientation: fl
     probs = _option_problems(name, options)
     if not (finite_number(spacing) and spacing > 0):
         probs.insert(0, f"spacing must be a number > 0 (m), got {spacing!r:.64}")
+    elif spacing > MAX_RANGE:
+        probs.insert(0, f"spacing is {spacing:g} m: at most {MAX_RANGE:g} m")
     if not finite_number(orientation):
         probs.insert(0, f"orientation must be a finite number (rad), got {orientation!r:.64}")
     if probs:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cmath
 import json
 import math
+import re
 from typing import Any
 
 import msgpack
@@ -466,3 +467,20 @@ def test_an_empty_formation_takes_a_shape_for_the_robots_to_come() -> None:
         g.reshape_to("polygon", spacing=2.0, sides=2)
     with pytest.raises(FormationError):
         g.reshape_to("blob")
+
+
+def test_ranges_and_spacings_past_the_limit_are_refused_with_the_limit() -> None:
+    """``leader --range 1e300`` was accepted (the follower stopped dead), and a shape with
+    spacing 1e300 was refused as "puts two robots on one slot"."""
+    from formation_lib.limits import MAX_RANGE
+    from formation_lib.shapes import make_shape
+
+    FormationGraph(["a", "b"], {("a", "b"): (MAX_RANGE, 0.0)})  # (the limit itself: taken)
+    for bad in (MAX_RANGE * 1.001, 1e6, 1e300):
+        with pytest.raises(FormationError, match=f"at most {MAX_RANGE:g} m"):
+            FormationGraph(["a", "b"], {("a", "b"): (bad, 0.0)})
+        with pytest.raises(FormationError, match=f"at most {MAX_RANGE:g} m"):
+            FormationGraph.from_matrices(["a", "b"], [[0, 1], [0, 0]], [[0, bad], [0, 0]],
+                                         [[0, 0], [0, 0]])
+        with pytest.raises(FormationError, match=re.escape(f"spacing is {bad:g} m: at most")):
+            make_shape("line", 3, spacing=bad)
