@@ -16,7 +16,8 @@ import zenoh
 from . import keys
 from .messages import MessageError, pack, unpack
 
-__all__ = ["QueryError", "WATCHABLE", "alive_robots", "ask", "robot_stats", "watch"]
+__all__ = ["QueryError", "WATCHABLE", "alive_robots", "ask", "queryable_for", "robot_stats",
+           "watch"]
 
 #: What ``watch`` can follow: name -> the fleet's key expression for it.
 WATCHABLE: dict[str, Callable[[str], str]] = {
@@ -85,10 +86,23 @@ def _replies(session: zenoh.Session, key: str, timeout: float, **kw: Any) -> lis
     return replies
 
 
+def queryable_for(name: str, payload: dict[str, Any] | None) -> str:
+    """The coordinator queryable a request goes to: ``graph`` and ``sim`` read on their
+    own keys and command on ``graph/set`` and ``sim/control`` (keys.COMMANDS)."""
+    if name == "graph" and payload is not None:
+        return "graph/set"
+    if name == "sim" and payload is not None and payload.get("action") is not None:
+        return "sim/control"
+    return name
+
+
 def ask(session: zenoh.Session, fleet: str, name: str, payload: dict[str, Any] | None = None,
         *, timeout: float = 5.0, as_json: bool = False) -> Any:
-    """Send one query; returns the decoded reply or raises :class:`QueryError`."""
-    key = keys.coordinator(fleet, name)
+    """Send one query; returns the decoded reply or raises :class:`QueryError`.
+
+    ``name``: one of ``keys.QUERYABLES``; a ``graph`` with a payload goes to
+    ``graph/set``, a ``sim`` with an action to ``sim/control``."""
+    key = keys.coordinator(fleet, queryable_for(name, payload))
     body: bytes | None = None
     if payload is not None:
         body = json.dumps(payload).encode() if as_json else pack(payload)

@@ -30,12 +30,14 @@ from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
 from formation_lib.errors import FormationError, ParameterError, finite_number
 from formation_lib.ids import id_problem
+from formation_lib.limits import MAX_SIM_STEPS
 from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario
 
 from . import keys
 from .messages import (
     MessageError,
+    check_depth,
     decode_payload,
     decode_pose,
     encode_clock,
@@ -48,6 +50,7 @@ from .messages import (
     unpack,
     wants_json,
 )
+from .pacing import Pacer
 from .paths import write_problem
 from .routes import DeclaredKeys
 
@@ -58,15 +61,16 @@ log = logging.getLogger("formation.coordinator")
 #: Query name -> the director's change: every change it may be asked for, and only those
 #: (a ``change`` event names one, and ``formation compare`` replays it as a timed event).
 _CHANGE = {"shape": "reshape", "split": "split", "rejoin": "rejoin", "add": "add",
-           "remove": "remove", "leader": "set_leader", "graph": "graph"}
+           "remove": "remove", "leader": "set_leader", "graph/set": "graph"}
 _REQUIRED = {"split": ("at",), "rejoin": ("sub_leader", "leader", "range", "angle"),
              "add": ("id",), "remove": ("id",), "leader": ("follower", "leader", "range", "angle"),
-             "shape": ("shape",), "graph": ("ids", "A", "D", "Gamma")}
+             "shape": ("shape",), "graph/set": ("ids", "A", "D", "Gamma")}
 #: Fields each query may carry (``shape`` also takes its shape's own options).
 _ALLOWED = {"split": {"at", "motion"}, "rejoin": {"sub_leader", "leader", "range", "angle"},
             "add": {"id", "leader", "range", "angle"}, "remove": {"id"},
             "leader": {"follower", "leader", "range", "angle"},
-            "graph": {"ids", "A", "D", "Gamma", "G"}, "sim": {"action", "steps"}}
+            "graph/set": {"ids", "A", "D", "Gamma", "G"}, "sim": {"action", "steps"},
+            "sim/control": {"action", "steps"}}
 _ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
 #: Longest a change waits for its lockstep step's end, s: a step stuck on a robot that
 #: does not answer must not hold the change past the querier's timeout (then it is made
@@ -74,6 +78,14 @@ _ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
 HOLD_MAX = 1.0
 #: Largest query payload accepted, bytes (a 500-robot graph in matrix form is ~1 MB).
 MAX_PAYLOAD = 2 * 1024 * 1024
+#: Real time: how far a robot's pose seq may run ahead of its last one, beyond twice
+#: the steps the time between them allows at the fleet's rate. A pose further ahead is
+#: dropped (one forged or corrupt seq must not become the robot's newest for good).
+SEQ_SLACK = 50
+#: Poses in a row, each going on from the one before, that make a stream the robot's
+#: own when they disagree with the seq it had (a stray far-ahead pose taken before them,
+#: or a process that counts anew): the coordinator re-bases on them.
+SEQ_STREAK = 3
 
 
 def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05,
@@ -175,6 +187,14 @@ class Coordinator:
         # robot -> slot kind: attached once its stats have said its clock and its size
         # (or it did not answer them): a slot its body does not fit is refused, not given
         self.unheard: dict[str, str] = {}
+        # Robots heard from (a valid pose) since their token came: only they are attached.
+        # A token alone says nothing of where a robot is, and anyone can hold one.
+        self.posed: set[str] = set()
+        self.unposed: dict[str, str] = {}  # robot -> slot kind: attached on its first pose
+        # Real time, robot -> (last seq, arrival, count) of poses that disagree with its
+        # newest but go on from each other (see SEQ_STREAK)
+        self.streak: dict[str, tuple[int, float, int]] = {}
+        self.pacer = Pacer(self.dt, rtf)
         # robot -> (slot kind, why): alive, but no slot of the formation fitted it when it
         # joined. Tried again after each change of the graph (a new spacing or shape, a
         # robot gone may make room); the error is announced again only when why changes.
@@ -213,6 +233,7 @@ class Coordinator:
         assert self.state is not None
         try:
             snap = json.loads(self.state.read_text())
+            check_depth(snap, "the state file")
             if snap.get("fleet") != self.fleet:
                 raise FormationError("snapshot of another fleet", [
                     f"{self.state} holds fleet {snap.get('fleet')!r}, not {self.fleet!r}"])
@@ -227,6 +248,9 @@ class Coordinator:
                 raise ValueError(f"asked_out must list robot ids, got {asked_out!r:.100}")
             self.asked_out = set(asked_out)
             self.t0 = time.monotonic() - (time.time() - float(snap["wall0"]))
+        except RecursionError:
+            raise FormationError("cannot restore the coordinator", [
+                f"{self.state}: nested too deep to be a state file"]) from None
         except (OSError, ValueError, KeyError, TypeError, AttributeError,
                 OverflowError) as exc:
             raise FormationError("cannot restore the coordinator", [
@@ -337,32 +361,54 @@ class Coordinator:
                     log.warning("coordinator dropped a pose on %s (%d so far): %s", key,
                                 self.dropped["pose"], exc)
                 return
+            rid = msg["id"]
+            lockstep = self.clock_mode == "lockstep"
+            if lockstep and msg["seq"] > self.step + 1 and (self.started or not self.restored):
+                # A robot steps only on our ticks: no pose of it can be of a step we have
+                # not sent (after a restart of ours, until we relearn, robots may be ahead
+                # by what the snapshot missed).
+                if self._drop("seq_ahead"):
+                    log.warning("coordinator dropped a pose of %s at seq %d, ahead of the "
+                                "clock at step %d (%d so far)", rid, msg["seq"], self.step,
+                                self.dropped["seq_ahead"])
+                return
             # The barrier's roll call, emptied step by step. Only lockstep has one: in real
             # time every pose kept there was kept for good (≈ 370 bytes a pose, 2.6 GB an
             # hour at 100 robots and 20 Hz); nor is a step already past kept.
-            roll_call = self.clock_mode == "lockstep" and msg["seq"] >= self.step - 1
-            old = self.poses.get(msg["id"])
+            roll_call = lockstep and msg["seq"] >= self.step - 1
+            old = self.poses.get(rid)
             back = old is not None and msg["seq"] < old["seq"]
-            if back and msg["id"] not in self.ended:
+            if not lockstep and old is not None and rid not in self.ended and (
+                    back or self._too_far_ahead(rid, old["seq"], msg["seq"], heard)):
+                if not self._rebases(rid, msg["seq"], heard):
+                    self._drop("out_of_order" if back else "seq_ahead")
+                    return
+                back = False  # (its own stream: taken as the robot's newest)
+            elif back and rid not in self.ended:
                 # History we asked for fills the barrier; anything else going back is stale.
                 if not roll_call:
                     self._drop("out_of_order")
                     return
-                self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
+                self.by_seq.setdefault(msg["seq"], {})[rid] = data
                 return
-            self.poses[msg["id"]] = msg
+            self.streak.pop(rid, None)
+            self.poses[rid] = msg
             if back:
-                self.ended.discard(msg["id"])  # the new life's first pose
-            self.seen[msg["id"]] = heard
+                self.ended.discard(rid)  # the new life's first pose
+            self.seen[rid] = heard
             self.heard = max(self.heard, heard)
             if roll_call:
-                self.by_seq.setdefault(msg["seq"], {})[msg["id"]] = data
-            if msg["id"] in self.hung and msg["id"] in self.alive:
-                # It hung and was removed; it speaks again: a new member.
-                self.hung.discard(msg["id"])
+                self.by_seq.setdefault(msg["seq"], {})[rid] = data
+            self.posed.add(rid)
+            if rid in self.unposed and rid in self.alive:
                 self._stirred = True
-                self.event("rejoined", robot=msg["id"])
-                self.attach(msg["id"], slot="nearest")
+                self.attach(rid, self.unposed.pop(rid))
+            if rid in self.hung and rid in self.alive:
+                # It hung and was removed; it speaks again: a new member.
+                self.hung.discard(rid)
+                self._stirred = True
+                self.event("rejoined", robot=rid)
+                self.attach(rid, slot="nearest")
         elif kind == "alive":
             key, up = item
             rid = keys.robot_of(key)
@@ -382,6 +428,9 @@ class Coordinator:
                 self.hung.discard(rid)
                 self.clocks.pop(rid, None)
                 self.unheard.pop(rid, None)
+                self.posed.discard(rid)
+                self.unposed.pop(rid, None)
+                self.streak.pop(rid, None)
                 self.left_out.pop(rid, None)
                 self.event("lost", robot=rid)
                 self.lose(rid)
@@ -424,8 +473,7 @@ class Coordinator:
                 self.event("error", message=why)
         elif kind == "query":
             name, query = item
-            if not self.boundary and name in _CHANGE and (
-                    name != "graph" or query.payload is not None):
+            if not self.boundary and name in _CHANGE:
                 self.deferred.append((name, query, time.monotonic()))
                 return
             self._answer_query(name, query)
@@ -436,10 +484,16 @@ class Coordinator:
             try:
                 self.answer(name, query)
             except Exception as exc:  # a bug must not take the formation down
-                log.exception("coordinator failed to answer %s", name)
-                self._drop("query_failed")
-                query.reply_err(encode_reply({"error": "internal", "message": repr(exc),
-                                              "problems": []}, False))
+                # (A line per reason, counted: a querier repeating it must not fill the log.)
+                if self._drop("query_failed"):
+                    log.exception("coordinator failed to answer %s (%d so far)", name,
+                                  self.dropped["query_failed"])
+                try:
+                    as_json = self._read_query(query)[2]
+                except Exception:
+                    as_json = False
+                query.reply_err(encode_reply({"error": "internal", "message": repr(exc)[:200],
+                                              "problems": []}, as_json))
 
     def _release(self, older_than: float = 0.0) -> None:
         """Answer the changes held for the step's end (all of them; or, mid-step, only
@@ -496,6 +550,12 @@ class Coordinator:
         costs O(n): joined one by one, 1 000 robots cost O(n^2))."""
         if self._on_other_clock(rid):
             return  # (refused when its clock came in)
+        if rid not in self.posed:
+            if rid not in self.unposed:
+                self.event("waiting", robot=rid, reason="no pose heard from it yet: it is "
+                           "attached once it publishes one")
+            self.unposed[rid] = slot  # (attached on its first pose: handle)
+            return
         if rid not in self.clocks:
             self.unheard[rid] = slot  # (attached when its stats come in: clock_of)
             return
@@ -622,8 +682,24 @@ class Coordinator:
                 reply = self.robots_reply()
             elif name == "graph" and payload is None:
                 reply = None  # the graph, answered from the cache below
+            elif name == "graph":
+                raise FormationError("graph only reads", [
+                    "replace the graph on coordinator/graph/set (formation graph --set): "
+                    "reads and commands have keys of their own, so that access control "
+                    "can tell them apart"])
             elif name == "sim":
+                if payload is not None and payload.get("action") is not None:
+                    raise FormationError("sim only reads", [
+                        "start, pause or step the clock on coordinator/sim/control "
+                        "(formation sim ACTION): reads and commands have keys of their "
+                        "own, so that access control can tell them apart"])
                 reply = self.sim(payload or {})
+            elif name == "sim/control":
+                if payload is None or payload.get("action") is None:
+                    raise FormationError("sim/control needs an action", [
+                        "send {action: start | pause | step}; read the clock on "
+                        "coordinator/sim"])
+                reply = self.sim(payload)
             else:
                 if payload is None:
                     raise FormationError(f"{name} changes the formation", ["send a payload"])
@@ -660,7 +736,7 @@ class Coordinator:
         probs = []
         allowed = _ALLOWED.get(name)
         if allowed is not None:
-            known = allowed if name == "sim" else allowed | {"expect_version"}
+            known = allowed if name.startswith("sim") else allowed | {"expect_version"}
             extra = sorted(str(k)[:64] for k in payload if k not in known)
             if extra:
                 probs.append(f"unknown fields {extra}; {name} takes {sorted(allowed)}")
@@ -692,7 +768,7 @@ class Coordinator:
                 if not finite_number(v):
                     raise FormationError(f"bad {k}",
                                          [f"{k} must be a finite number, got {v!r:.64}"])
-        if name == "graph":
+        if name == "graph/set":
             ids = args["ids"]
             if not isinstance(ids, list) or sorted(map(str, ids)) != sorted(
                     self.director.graph.ids):
@@ -731,8 +807,9 @@ class Coordinator:
         n = payload.get("steps", 1)
         if "steps" in payload and action != "step":
             raise FormationError("bad steps", ["steps goes with action 'step'"])
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise FormationError("bad steps", [f"steps must be an integer >= 1, got {n!r}"])
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SIM_STEPS:
+            raise FormationError("bad steps", [f"steps must be an integer >= 1 and at "
+                                               f"most {MAX_SIM_STEPS}, got {n!r:.64}"])
         if action is not None and self.clock_mode != "lockstep":
             # Real-time robots keep their own time: nothing here could stop them.
             raise FormationError("not a lockstep run", [
@@ -823,6 +900,12 @@ class Coordinator:
                 # The slowest robot is at min: it still waits for that tick. Robots
                 # ahead ignore the tick they have already run.
                 self.step = min(seqs)
+                # No robot can be two steps past the slowest: a pose that is came from
+                # no robot's clock (forged, or corrupt) and is forgotten.
+                for r in [r for r, p in self.poses.items() if p["seq"] > self.step + 1]:
+                    del self.poses[r]
+                for k in [k for k in self.by_seq if k > self.step + 1]:
+                    del self.by_seq[k]
         # Robots keep their last command; send it again in case one was lost with us.
         self.push(Changes(commands={r: self.director.commands[r] for r in live
                                     if r in self.director.commands}))
@@ -911,20 +994,24 @@ class Coordinator:
         return False
 
     def _lockstep(self, stop: threading.Event, total: int) -> bool:
-        self._wall0 = time.monotonic()
+        # Paced from where the run is: step 0, or the step it was restored at.
+        self.pacer.anchor(self.step, time.monotonic())
         while self.step < total and not stop.is_set():
             if not self._barrier(self.step, stop):
                 return False
             # The step's end: every pose of it is in, and the next tick not yet sent.
             self.boundary = True
             self._release()
-            while not self.running and not stop.is_set():
-                self.drain(0.05)
+            if not self.running:
+                while not self.running and not stop.is_set():
+                    self.drain(0.05)
+                # Resumed: paced from here (the pause is no debt to catch up on).
+                self.pacer.anchor(self.step, time.monotonic())
             if stop.is_set():
                 break
             if self.rtf is not None:
-                # Pace: simulated time t may not run ahead of rtf x the wall time.
-                due = self._wall0 + self.step * self.dt / self.rtf
+                # Pace: simulated time may not run ahead of rtf x the wall time.
+                due = self.pacer.due(self.step)
                 while not stop.is_set() and time.monotonic() < due:
                     # In slices: a stop (or a query) is seen within 0.1 s.
                     self.drain(max(0.0, min(0.1, due - time.monotonic())))
@@ -1011,6 +1098,32 @@ class Coordinator:
             seen = self.seen.get(rid)
             if seen is not None and now - seen > self.deadline:
                 self._hang(rid, age=round(now - seen, 3))
+
+    def _too_far_ahead(self, rid: str, last: int, seq: int, heard: float) -> bool:
+        """Real time: ``seq`` runs further ahead of ``last`` (heard at ``seen[rid]``) than
+        twice the fleet's rate allows, plus :data:`SEQ_SLACK`."""
+        then = self.seen.get(rid, heard)
+        return seq - last > SEQ_SLACK + 2.0 * self.rate * max(0.0, heard - then)
+
+    def _rebases(self, rid: str, seq: int, heard: float) -> bool:
+        """Real time: a pose that disagrees with the robot's newest seq (behind it, or too
+        far ahead) counts towards a streak of poses going on from each other; True once
+        :data:`SEQ_STREAK` of them came: that stream is the robot's own (one stray pose
+        cannot make one, and is then what is left behind)."""
+        last = self.streak.get(rid)
+        if last is not None and last[0] < seq and not (
+                seq - last[0] > SEQ_SLACK + 2.0 * self.rate * max(0.0, heard - last[1])):
+            n = last[2] + 1
+        else:
+            n = 1
+        if n < SEQ_STREAK:
+            self.streak[rid] = (seq, heard, n)
+            return False
+        self.streak.pop(rid, None)
+        if self._drop("seq_rebased"):
+            log.warning("coordinator: %s's poses go on from seq %d, not from the seq it had "
+                        "(%d re-based so far)", rid, seq, self.dropped["seq_rebased"])
+        return True
 
     def _hang(self, rid: str, **detail: Any) -> None:
         """Alive but silent: lost (removed) until it speaks again, then a new member."""

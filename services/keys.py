@@ -12,12 +12,18 @@ import functools
 from formation_lib.errors import FormationError
 from formation_lib.ids import id_problem, validate_id
 
-__all__ = ["PREFIX", "fleet_root", "pose", "cmd", "alive", "clock", "events", "telemetry",
+__all__ = ["PREFIX", "READS", "COMMANDS", "QUERYABLES", "fleet_root", "pose", "cmd", "alive",
+           "clock", "events", "telemetry",
            "stats", "coordinator", "coordinator_alive", "all_poses", "all_cmds", "all_alive",
            "everything", "robot_of"]
 
 PREFIX = "formation"
-QUERYABLES = ("graph", "robots", "shape", "split", "rejoin", "add", "remove", "leader", "sim")
+#: The coordinator's queryables that only read (open to every user under access control).
+READS = ("graph", "robots", "sim")
+#: Those that command the fleet (an operator's, under access control): a read and a
+#: command never share a key, so that the router's ACL can tell them apart by key alone.
+COMMANDS = ("shape", "split", "rejoin", "add", "remove", "leader", "graph/set", "sim/control")
+QUERYABLES = READS + COMMANDS
 
 
 def fleet_root(fleet: str) -> str:
@@ -69,7 +75,7 @@ def coordinator_alive(fleet: str) -> str:
 
 
 def coordinator(fleet: str, name: str) -> str:
-    """A REST-like queryable of the coordinator."""
+    """A REST-like queryable of the coordinator (one of :data:`QUERYABLES`)."""
     if name not in QUERYABLES:
         raise ValueError(f"unknown coordinator queryable {name!r}; known: {QUERYABLES}")
     return f"{fleet_root(fleet)}/coordinator/{name}"

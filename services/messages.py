@@ -21,7 +21,8 @@ from formation_lib.ids import id_problem
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
            "decode_cmd", "encode_clock", "decode_clock", "encode_event", "encode_telemetry",
-           "decode_payload", "encode_reply", "to_json", "wants_json", "recent_poses",
+           "decode_payload", "check_depth", "MAX_DEPTH", "encode_reply", "to_json",
+           "wants_json", "recent_poses",
            "recent_poses_by_key"]
 
 
@@ -56,6 +57,9 @@ def to_json(obj: Any) -> bytes:
 def unpack(data: bytes) -> Any:
     try:
         return msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except msgpack.StackError:
+        raise MessageError(f"not msgpack: nested too deep (at most {MAX_DEPTH} levels "
+                           "are taken)") from None
     except Exception as exc:  # msgpack raises several types; all mean "not a message"
         raise MessageError(f"not msgpack: {type(exc).__name__}: {exc}") from None
 
@@ -294,9 +298,35 @@ def decode_payload(data: bytes | None, encoding: str | None = None) -> dict[str,
             obj = json.loads(data.decode("utf-8"), parse_int=_json_int)
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise MessageError(f"payload is not valid JSON: {exc}") from None
+        except RecursionError:
+            raise MessageError(f"payload is nested too deep: at most {MAX_DEPTH} "
+                               "levels") from None
     else:
         obj = unpack(data)
+    check_depth(obj, "payload")
     return _map(obj, "payload")
+
+
+#: Deepest nesting of maps and lists a payload or a state file may have (a graph is 3).
+MAX_DEPTH = 32
+
+
+def check_depth(obj: Any, what: str, limit: int = MAX_DEPTH) -> None:
+    """Raise :class:`MessageError` when ``obj`` nests maps and lists deeper than
+    ``limit`` (walked without recursion: a hostile value must not exhaust the stack)."""
+    level = [obj] if type(obj) in _CONTAINERS else []
+    depth = 0
+    while level:  # breadth first, containers only: a matrix row of numbers costs one pass
+        depth += 1
+        if depth > limit:
+            raise MessageError(f"{what} is nested too deep: at most {limit} levels")
+        nxt: list[Any] = []
+        for o in level:
+            nxt += [c for c in (o.values() if type(o) is dict else o) if type(c) in _CONTAINERS]
+        level = nxt
+
+
+_CONTAINERS = frozenset({dict, list, tuple})
 
 
 def wants_json(payload: bytes | None, encoding: str | None, parameters: str) -> bool:

@@ -59,6 +59,7 @@ from .messages import (
     pack,
     recent_poses,
     recent_poses_by_key,
+    unpack,
 )
 
 __all__ = ["Host", "RobotIdInUse", "RobotNode", "main", "running_elsewhere"]
@@ -402,6 +403,20 @@ class Host:
                 self._handle("lpose", tr.id, data)
         except (MessageError, zenoh.ZError) as exc:
             self._drop(self._followers(tr), "history", exc)
+
+    def _coordinator_at(self, k: int) -> bool:
+        """The fleet's coordinator says its clock is at step ``k`` or past it (asked on
+        its ``sim`` queryable, which under access control only the coordinator serves)."""
+        try:
+            for r in self.session.get(keys.coordinator(self.fleet, "sim"), timeout=2.0):
+                if r.ok is not None:
+                    st = unpack(r.ok.payload.to_bytes())
+                    step = st.get("step") if isinstance(st, dict) else None
+                    return type(step) is int and step >= k
+        except (MessageError, zenoh.ZError) as exc:
+            log.warning("host %s could not ask the coordinator's clock: %s",
+                        self.members[0].id, exc)
+        return False
 
     def _followers(self, tr: Leader) -> list[Member]:
         return [self.members[k] for k in sorted(tr.followers)]
@@ -757,6 +772,13 @@ class Host:
             if tick.get("stop"):
                 break
             k = tick["step"]
+            if k > self.seq + 1 and not self._coordinator_at(k):
+                # A jump ahead (a robot joining a run under way, or back from a hang)
+                # only when the coordinator says it is there: one forged tick must not
+                # carry the fleet off its clock for good.
+                self._drop(None, "clock_unverified", f"at seq {self.seq} got tick {k}, "
+                           "and the coordinator does not say it is at that step")
+                continue
             if self.seq == 0 and k > 1 and not self.started_lockstep:
                 # Joined a run in progress: our pose now is our pose of step k-1.
                 self.seq = k - 1

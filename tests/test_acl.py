@@ -161,3 +161,58 @@ def test_only_the_coordinator_holds_the_coordinator_token(router: str) -> None:
     finally:
         for s in (op, r1, coord):
             s.close()
+
+
+def _answered(session: zenoh.Session, key_list: list[str], timeout: float = 2.0) -> set[str]:
+    """Which of the keys answered one query each (sent together, collected together)."""
+    pending = [(k, session.get(k, timeout=timeout)) for k in key_list]
+    return {k for k, replies in pending if any(r.ok is not None for r in replies)}
+
+
+def test_reading_is_for_everyone_and_commanding_for_operators(router: str) -> None:
+    """A robot or the logger could run ``formation remove`` and ``sim pause``: every user
+    could query under formation/**, and commands are queries. Now only an operator's
+    command queries reach the coordinator; everyone's reads do."""
+    coord = _login(router, "coordinator")
+    readers = {u: _login(router, u) for u in ("r2", "logger", "operator", "coordinator")}
+    reads = [keys.coordinator(FLEET, q) for q in keys.READS]
+    commands = [keys.coordinator(FLEET, q) for q in keys.COMMANDS]
+    decls = [coord.declare_queryable(k, lambda q: q.reply(q.key_expr, b"done"))
+             for k in reads + commands]
+    try:
+        op = readers["operator"]
+        deadline = time.monotonic() + 15  # until every route is known, by the operator's
+        while _answered(op, reads + commands) != set(reads + commands):
+            assert time.monotonic() < deadline, "the coordinator's queryables never came up"
+        for user, s in readers.items():
+            while _answered(s, reads) != set(reads):
+                assert time.monotonic() < deadline, f"{user} could not read"
+            got = _answered(s, commands)
+            if user == "operator":
+                assert got == set(commands)
+            else:
+                assert got == set(), f"{user} commanded {sorted(got)}"
+    finally:
+        for d in decls:
+            d.undeclare()
+        for s in [coord, *readers.values()]:
+            s.close()
+
+
+def test_acl_creates_and_checks_the_credentials_file(tmp_path: Path) -> None:
+    creds = tmp_path / "creds.txt"
+    run = [sys.executable, "-m", "services.cli", "acl", "--robots", "r1,r2",
+           "--credentials", str(creds)]
+    made = subprocess.run([*run, "--new-credentials"], capture_output=True, text=True)
+    assert made.returncode == 0, made.stderr
+    assert f"wrote {creds}" in made.stderr and "operator (operator)" in made.stderr
+    have = dict(line.split(":", 1) for line in creds.read_text().split())
+    assert set(have) == {"r1", "r2", "coordinator", "logger", "operator", "router"}
+    assert len(set(have.values())) == 6 and all(len(p) >= 20 for p in have.values())
+    cfg = json.loads(made.stdout[made.stdout.index("{"):])
+    assert cfg["transport"]["auth"]["usrpwd"]["password"] == have["router"]
+    again = subprocess.run([*run, "--new-credentials"], capture_output=True, text=True)
+    assert again.returncode == 2 and "not overwritten" in again.stderr
+    creds.write_text("".join(f"{u}:{p}\n" for u, p in have.items() if u != "r2"))
+    short = subprocess.run(run, capture_output=True, text=True)
+    assert short.returncode == 2 and "no password for user 'r2'" in short.stderr

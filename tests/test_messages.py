@@ -310,3 +310,20 @@ def test_a_robots_body_is_read_from_its_stats_or_refused_by_name() -> None:
                      ([0.3, 1.0], "stats must be a map, got list")]:
         with pytest.raises(MessageError, match=re.escape(said)):
             robot_body(stats)
+
+
+def test_payloads_and_state_nested_too_deep_are_refused_not_raised() -> None:
+    """A JSON payload nested 10 000 deep raised RecursionError (answered "internal", with a
+    traceback per query); one that decodes must still be at most MAX_DEPTH deep."""
+    from services.messages import MAX_DEPTH, check_depth, decode_payload
+
+    deep_json = b'{"a": ' + b"[" * 10_000 + b"]" * 10_000 + b"}"
+    deep_mp = b"\x81\xa1a" + b"\x91" * 10_000 + b"\x90"
+    shallow_enough = b'{"a": ' + b"[" * (MAX_DEPTH - 1) + b"]" * (MAX_DEPTH - 1) + b"}"
+    for raw in (deep_json, deep_mp, b'{"a": ' + b"[" * MAX_DEPTH + b"]" * MAX_DEPTH + b"}"):
+        with pytest.raises(MessageError, match="nested too deep"):
+            decode_payload(raw)
+    assert decode_payload(shallow_enough) is not None
+    check_depth({"A": [[0.0] * 50] * 50}, "graph")  # (a matrix: 3 levels)
+    with pytest.raises(MessageError, match="the state file is nested too deep"):
+        check_depth({"a": {"b": [[1]]}}, "the state file", limit=3)

@@ -31,7 +31,8 @@ from services.messages import MessageError, decode_payload, pack, unpack
 ROOT = Path(__file__).resolve().parents[2]
 FLEET = "fuzz"
 ROBOTS = ["r1", "r2", "r3", "r4"]
-FIELDS = {"graph": ["ids", "A", "D", "Gamma", "G"], "robots": [],
+FIELDS = {"graph": ["ids", "A", "D", "Gamma", "G"], "graph/set": ["ids", "A", "D", "Gamma", "G"],
+          "robots": [], "sim/control": ["action", "steps"],
           "shape": ["shape", "spacing", "architecture", "order", "angle", "sides", "cols"],
           "split": ["at", "motion"], "rejoin": ["sub_leader", "leader", "range", "angle"],
           "add": ["id", "leader", "range", "angle"], "remove": ["id"],
@@ -202,7 +203,8 @@ def test_bad_ids_ranges_and_angles(live: Any, data: st.DataObject) -> None:
 def test_broken_graphs_and_shapes(live: Any) -> None:
     _, g0, _ = live
     for g in _graph_corruptions(g0):
-        _check(live, "graph", pack(g))
+        _check(live, "graph/set", pack(g))
+        _check(live, "graph", pack(g))  # (reads only: refused whatever it holds)
     for bad in ({"shape": "line", "spacing": math.nan}, {"shape": "line", "spacing": -2.0},
                 {"shape": "line", "architecture": "ring"}, {"shape": "line", "order": ["*"]},
                 {"shape": "polygon", "sides": 1}, {"shape": "line", "typo": 1},
@@ -217,7 +219,8 @@ def test_huge_payloads(live: Any) -> None:
     _check(live, "remove", msgpack.packb({"id": "x" * 1_000_000}))
 
 
-@pytest.mark.parametrize("name", ["shape", "rejoin", "graph", "sim", "add"])
+@pytest.mark.parametrize("name", ["shape", "rejoin", "graph", "graph/set", "sim",
+                                  "sim/control", "add"])
 def test_json_integers_past_64_bits_are_refused_as_msgpack_would_be(live: Any,
                                                                    name: str) -> None:
     # Complete requests, so that only the number is wrong: it used to reach float()
@@ -229,6 +232,9 @@ def test_json_integers_past_64_bits_are_refused_as_msgpack_would_be(live: Any,
                "graph": {k: g0[k] for k in ("ids", "A", "Gamma")}
                | {"D": [[big if x else x for x in row] for row in g0["D"]]},
                "sim": {"action": "step", "steps": big},
+               "sim/control": {"action": "step", "steps": big},
+               "graph/set": {k: g0[k] for k in ("ids", "A", "Gamma")}
+               | {"D": [[big if x else x for x in row] for row in g0["D"]]},
                "add": {"id": "r1", "leader": "r2", "range": 1.0, "angle": big}}[name]
     for digits in ("1" + "0" * 400, "9" * 5000):
         raw = json.dumps(payload).replace(f'"{big}"', digits).encode()
@@ -236,6 +242,103 @@ def test_json_integers_past_64_bits_are_refused_as_msgpack_would_be(live: Any,
         ok, body = _ask(live[0], name, raw)
         assert not ok and body["error"] == "bad_payload", body
         assert "out of range: at most 64 bits" in body["message"], body
+
+
+def _clock_moves(session: Any, coord: Any, steps: int = 10, timeout: float = 30.0) -> None:
+    """The run goes on: ``steps`` more ticks, and every robot took each one (the seqs the
+    coordinator holds follow its clock)."""
+    k0 = _ask(session, "sim", b"")[1]["step"]
+    ticks: list[int] = []
+    cond = threading.Condition()
+
+    def on(s: Any) -> None:
+        with cond:
+            ticks.append(unpack(s.payload.to_bytes())["step"])
+            cond.notify_all()
+    sub = session.declare_subscriber(keys.clock(FLEET), on)
+    try:
+        with cond:
+            assert cond.wait_for(lambda: len([t for t in ticks if t > k0]) >= steps, timeout), \
+                f"the clock stopped at {k0} (ticks {ticks[-5:]})"
+    finally:
+        sub.undeclare()
+    ok, robots = _ask(session, "robots", b"")
+    step = _ask(session, "sim", b"")[1]["step"]
+    assert ok and all(step - 2 <= r["seq"] <= step for r in robots.values()
+                      if r["in_graph"]), (step, robots)
+
+
+@settings(max_examples=12, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(seq=st.sampled_from([2**64 - 1, 2**62, 10**9]) | st.integers(50, 2**64 - 1),
+       ahead=st.sampled_from([2, 1000, 10**6]) | st.integers(2, 2**40))
+def test_a_forged_pose_or_tick_far_ahead_does_not_take_the_run(live: Any, seq: int,
+                                                               ahead: int) -> None:
+    """Findings 2 and 3: one pose with a huge seq froze the coordinator's view of its
+    robot; one tick far ahead made every robot jump and drop every real tick after it."""
+    from services.messages import encode_clock, encode_pose
+
+    session, g0, coord = live
+    step = _ask(session, "sim", b"")[1]["step"]
+    session.put(keys.pose(FLEET, "r1"), encode_pose("r1", seq, 0.0, (99.0, 99.0, 0.0), 0.0,
+                                                    0.0, "keep"))
+    session.put(keys.clock(FLEET), encode_clock(step + ahead, 0.0, 0.05, {}, g0["version"]))
+    _clock_moves(session, coord, steps=5)
+    ok, robots = _ask(session, "robots", b"")
+    assert robots["r1"]["pose"][:2] != [99.0, 99.0]
+    ok, g = _ask(session, "graph", b"")
+    assert g == g0
+
+
+def test_tokens_without_poses_attach_no_one(live: Any) -> None:
+    """Finding 4: 200 liveliness tokens and no poses were all attached in one change; the
+    barrier then waited for their poses, and their removals reshaped the formation."""
+    session, g0, coord = live
+    tokens = [session.liveliness().declare_token(keys.alive(FLEET, f"fake{k}"))
+              for k in range(200)]
+    try:
+        deadline = threading.Event()
+        while len(_ask(session, "robots", b"")[1]) < 204:  # every token heard
+            assert not deadline.wait(0.05) and coord.step < 10**7
+        _clock_moves(session, coord, steps=20)
+        assert _ask(session, "graph", b"")[1] == g0
+    finally:
+        for t in tokens:
+            t.undeclare()
+    _clock_moves(session, coord, steps=5)
+    assert _ask(session, "graph", b"")[1] == g0
+
+
+@pytest.mark.parametrize("name,payload,says", [
+    ("leader", {"follower": "r4", "leader": "r1", "range": 1e300, "angle": 0.0},
+     "at most 10000 m"),
+    ("shape", {"shape": "line", "spacing": 1e6}, "at most 10000 m"),
+    ("shape", {"shape": "line", "spacing": 1e300}, "at most 10000 m"),
+    ("sim/control", {"action": "step", "steps": 2**63}, "at most 100000000"),
+    ("split", {"at": "r2", "motion": {"motion": "straight", "speed": 0.1, "sped": 2}},
+     "unknown fields ['sped']"),
+])
+def test_absurd_numbers_and_unknown_keys_are_refused_by_name(live: Any, name: str,
+                                                            payload: dict[str, Any],
+                                                            says: str) -> None:
+    """Finding 6: each was accepted (or refused with a misleading reason)."""
+    _check(live, name, pack(payload))
+    ok, body = _ask(live[0], name, pack(payload))
+    assert not ok and says in " ".join([body["message"], *body["problems"]]), body
+
+
+@pytest.mark.parametrize("name", ["shape", "graph/set", "sim"])
+def test_deep_nesting_is_a_bad_payload_in_the_format_asked(live: Any, name: str) -> None:
+    """Finding 6: a JSON payload nested 10 000 deep was answered "internal", in msgpack,
+    with a traceback in the log for each query."""
+    deep = b'{"shape": ' + b"[" * 10_000 + b"]" * 10_000 + b"}"
+    for raw in (deep, b"\x81\xa5shape" + b"\x91" * 10_000 + b"\x90"):
+        _check(live, name, raw)
+        ok, body = _ask(live[0], name, raw)
+        assert not ok and body["error"] == "bad_payload" and "deep" in body["message"], body
+    session, _, _ = live
+    reply = list(session.get(keys.coordinator(FLEET, name), payload=deep, timeout=10.0))[0]
+    assert reply.err is not None and reply.err.payload.to_bytes()[:1] == b"{"  # JSON back
 
 
 def test_still_answers_and_runs_afterwards(live: Any) -> None:

@@ -238,9 +238,10 @@ def test_a_logger_that_cannot_write_stops_and_says_why(
 
 
 def test_telemetry_with_a_root_attached_before_its_first_pose() -> None:
-    """A robot's token can come before its first pose: the root of an open formation is
-    then attached with no pose yet. Telemetry leaves its tree out; it used to raise (a
-    root pose of NaN) and end the coordinator's loop, so no one else was attached."""
+    """A robot's token can come before its first pose: it is attached only once it has
+    published one (a token alone, which anyone can hold, must not reshape the formation).
+    Telemetry meanwhile has no tree to report; it used to raise (a root pose of NaN) and
+    end the coordinator's loop, so no one else was attached."""
     from services.coordinator import Coordinator, open_formation
     from services.messages import encode_pose
 
@@ -248,9 +249,9 @@ def test_telemetry_with_a_root_attached_before_its_first_pose() -> None:
         c = Coordinator(h.open(), "tn", open_formation("column", 2.0), clock="realtime")
         try:
             c.started = True
-            joins(c, "a")
+            joins(c, "a", pose=None)
             c.drain(0.0)
-            assert c.director.graph.ids == ("a",) and "a" not in c.poses
+            assert c.director.graph.ids == () and "a" not in c.poses
             c.telemetry()  # (raised FormationError: bad root pose)
             c.handle("pose", (keys.pose("tn", "a"),
                               encode_pose("a", 0, 0.0, (1.0, 2.0, 0.0), 0.0, 0.0, "hold"),

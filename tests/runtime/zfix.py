@@ -15,16 +15,23 @@ from formation_lib.scenario import Scenario
 from formation_lib.spec import RobotSpec
 from services import keys
 from services.coordinator import Coordinator
-from services.messages import pack
+from services.messages import encode_pose, pack
 from services.procs import free_port
 from services.robot import Host, RobotNode
 from services.zconf import zenoh_config
 
 
-def joins(coord: Coordinator, rid: str, **stats: Any) -> None:
-    """Robot ``rid``'s token comes to ``coord`` (its inbox), then its stats' answer: one
-    with ``stats`` (``radius=0.6, v_max=1.0``, say), none without (no robot answered)."""
+def joins(coord: Coordinator, rid: str, pose: tuple[float, float, float] | None = (0.0, 0.0, 0.0),
+          **stats: Any) -> None:
+    """Robot ``rid``'s token comes to ``coord`` (its inbox), then its first pose (none with
+    ``pose=None``: the coordinator attaches no robot it has not heard from), then its
+    stats' answer: one with ``stats`` (``radius=0.6, v_max=1.0``, say), none without (no
+    robot answered)."""
     coord.inbox.put(("alive", (keys.alive(coord.fleet, rid), True)))
+    if pose is not None:
+        coord.inbox.put(("pose", (keys.pose(coord.fleet, rid),
+                                  encode_pose(rid, 0, 0.0, pose, 0.0, 0.0, "hold"),
+                                  time.monotonic())))
     coord.inbox.put(("clock_of", (rid, [pack({"id": rid, **stats})] if stats else [])))
 
 
