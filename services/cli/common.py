@@ -1,0 +1,189 @@
+"""What every command group shares: argument types, the parser class, stop signals."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from formation_lib.ids import id_problem
+
+
+def _floats(text: str, n: int) -> list[float]:
+    try:
+        vals = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected {n} comma-separated numbers, got {text!r}") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(
+            f"expected {n} finite comma-separated numbers, got {text!r}")
+    return vals
+
+
+_UNITS = {"deg": math.pi / 180, "rad": 1.0}
+
+
+def _angle_in(text: str, unit: str) -> float:
+    """An angle in radians from ``text``: a number in ``unit`` (``deg`` or ``rad``), or one
+    that names its own unit (``90deg``, ``1.57rad``)."""
+    t = text.strip()
+    for suffix in _UNITS:
+        if t.endswith(suffix):
+            t, unit = t[:-len(suffix)].strip(), suffix
+            break
+    try:
+        v = float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an angle ({unit} unless it ends in deg or rad), got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite angle, got {text!r}")
+    return v * _UNITS[unit]
+
+
+def _degrees(text: str) -> float:
+    """An argparse type: an angle in degrees (or ending in ``rad``), as radians."""
+    return _angle_in(text, "deg")
+
+
+def _pose(text: str) -> list[float]:
+    """An argparse type: ``X,Y,THETA`` (m, m, and THETA in radians unless it ends in
+    ``deg``), THETA as radians."""
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(
+            f"expected X,Y,THETA (m, m, rad; or THETA ending in deg), got {text!r}")
+    xy = _floats(",".join(parts[:2]), 2)
+    return [*xy, _angle_in(parts[2], "rad")]
+
+
+def _number(text: str, *, zero: bool) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and (v >= 0 if zero else v > 0)):
+        raise argparse.ArgumentTypeError(
+            f"expected a finite number {'>=' if zero else '>'} 0, got {text!r}")
+    return v
+
+
+def _positive(text: str) -> float:
+    """An argparse type: a finite number > 0 (a rate, a period, a size)."""
+    return _number(text, zero=False)
+
+
+def _non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0 (a time into a run)."""
+    return _number(text, zero=True)
+
+
+def _count(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return v
+
+
+def _robot_id(text: str) -> str:
+    """An argparse type: a valid robot id."""
+    problem = id_problem(text)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return text
+
+
+
+def _progress(k: int, total: int) -> None:
+    if k == total or k % max(1, total // 200) == 0:
+        width = 40
+        done = int(width * k / total)
+        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{total} steps")
+        if k == total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+
+def _say_outliers(cmd: str, n: int) -> None:
+    if n:
+        print(f"formation {cmd}: left out {n} poses of steps far from the run's others "
+              f"(stray seqs)", file=sys.stderr)
+
+
+
+def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The flags among ``names`` that were given: the rest keep the service's defaults."""
+    return {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+
+
+STOP_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+
+
+@contextmanager
+def _stop_signals() -> Iterator[threading.Event]:
+    """An event set by SIGINT/SIGTERM while the block runs: services close their sessions
+    and exit cleanly.
+
+    The signals are taken by a thread of their own (``sigwait``) and blocked in the main
+    thread, instead of by a handler that runs wherever the main thread is: a
+    ``queue.SimpleQueue.get(timeout)`` such a handler interrupts can block for good
+    (CPython 3.11 recomputes the time left after the handler and, when that has gone
+    negative, waits with no timeout: a robot whose inbox stayed empty never exited,
+    about one SIGTERM in 500), and ``Event.set()`` in a handler deadlocks if the main
+    thread holds that event's lock. Threads started in the block inherit the mask;
+    one started before it (numpy's) that takes a signal has the handler forward it to
+    the signal thread. Enter it before the session opens. On the way out the mask and
+    the handlers are put back.
+    """
+    stop = threading.Event()
+    done = threading.Event()
+
+    def take() -> None:
+        while not done.is_set():
+            signal.sigwait(STOP_SIGNALS)
+            if not done.is_set():
+                stop.set()
+    th = threading.Thread(target=take, name="stop-signals", daemon=True)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    th.start()
+    ident = th.ident
+    assert ident is not None
+
+    def forward(sig: int, _frame: Any) -> None:
+        signal.pthread_kill(ident, sig)  # (no lock taken here, unlike stop.set())
+    handlers = {sig: signal.signal(sig, forward) for sig in STOP_SIGNALS}
+    try:
+        yield stop
+    finally:
+        done.set()
+        signal.pthread_kill(ident, signal.SIGTERM)  # its sigwait takes it and it ends
+        th.join(timeout=5)
+        for sig, h in handlers.items():
+            signal.signal(sig, h)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that takes a value starting with a minus sign and a digit as a value,
+    not an option: ``--pose -3,1,0``, ``--heading -45deg``, ``--target -1,1``. argparse
+    alone takes only plain negative numbers (``-45``) as values, and refused the rest
+    with "expected one argument". No option of ours looks like that."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        # (what argparse matches such values with; subparsers are made of this class)
+        self._negative_number_matcher = re.compile(r"^-\.?\d")
+

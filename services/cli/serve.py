@@ -1,0 +1,222 @@
+"""The services: router, robot, coordinator, logger, and the demo that runs them all."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Any
+
+from formation_lib.shapes import SHAPES
+
+from .common import (
+    _count,
+    _given,
+    _non_negative,
+    _pose,
+    _positive,
+    _stop_signals,
+)
+
+
+def _cmd_router(args: argparse.Namespace) -> int:
+    from services import router
+    from services.zconf import zenoh_config
+
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    cfg = zenoh_config("router", args.connect, listen, args.config, args.multicast)
+    with _stop_signals() as stop:
+        return router.main(cfg, stop=stop)
+
+
+def _robot_spec(args: argparse.Namespace, rid: str, part: Any) -> Any:
+    """Robot ``rid``: from the scenario's part (``part``, or None), else from the flags."""
+    from formation_lib.spec import RobotSpec
+    from formation_lib.tracking import TrackerParams
+
+    spec = None if part is None else part.spec(rid)
+    if spec is None:
+        if args.pose is None:
+            raise ValueError(f"robot {rid!r}: give --pose (or a --scenario that lists it)")
+        return RobotSpec(id=rid, pose=tuple(args.pose), radius=args.radius,
+                         tracker=TrackerParams(v_max=args.v_max, omega_max=args.omega_max))
+    if args.pose is not None:
+        return RobotSpec(id=spec.id, pose=tuple(args.pose), radius=spec.radius,
+                         mass=spec.mass, tracker=spec.tracker)
+    return spec
+
+
+def _cmd_robot(args: argparse.Namespace) -> int:
+    from formation_lib.ids import validate_id
+    from formation_lib.scenario import load_robot
+    from services import robot
+    from services.zconf import from_args
+
+    ids = [r for r in str(args.id).split(",") if r]
+    if args.clock == "lockstep" and (args.rate, args.timeout) != (None, None):
+        # Lockstep robots step on the coordinator's ticks and wait for their leaders'
+        # poses of the step before, however long: neither value would do anything.
+        print("formation robot: --rate and --timeout go with --clock realtime (in lockstep "
+              "the coordinator's ticks pace the run: see its --rtf)", file=sys.stderr)
+        return 2
+    try:
+        if not ids:
+            raise ValueError("give --id")
+        if len(ids) > 1 and args.pose is not None:
+            raise ValueError("--pose goes with one --id; several robots take theirs from "
+                             "--scenario")
+        for rid in ids:
+            validate_id(rid)
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"--id names a robot twice: {args.id}")
+        # The robots' part of the scenario only (read once): no graph, no planner.
+        part = load_robot(args.scenario) if args.scenario else None
+        specs = [_robot_spec(args, rid, part) for rid in ids]
+    except ValueError as exc:
+        print(f"formation robot: {exc}", file=sys.stderr)
+        return 2
+    world: dict[str, Any] = {} if part is None else {
+        "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
+    dt = args.dt if args.dt is not None else 0.05 if part is None else part.dt
+    with _stop_signals() as stop:
+        return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt,
+                          clock=args.clock, **_given(args, "rate", "timeout"),
+                          mode="kinematic" if part is None else part.mode,
+                          substeps=4 if part is None else part.substeps, stop=stop, **world)
+
+
+def _cmd_coordinator(args: argparse.Namespace) -> int:
+    from formation_lib.scenario import load_scenario
+    from services import coordinator
+    from services.zconf import from_args
+
+    rtf = args.rtf
+    if args.clock == "realtime" and (args.relay or rtf is not None or args.paused):
+        # Each paces, holds or feeds lockstep ticks, which a real-time run does not send.
+        print("formation coordinator: --relay, --rtf and --paused go with --clock lockstep",
+              file=sys.stderr)
+        return 2
+    if args.clock == "lockstep" and args.rate is not None:
+        print("formation coordinator: --rate goes with --clock realtime (a lockstep run "
+              "goes as fast as its robots answer, or at --rtf times real time)",
+              file=sys.stderr)
+        return 2
+    try:
+        if args.scenario:
+            sc = load_scenario(args.scenario)
+        else:
+            # No scenario: an open formation that robots join; paced to real time.
+            sc = coordinator.open_formation(args.shape, args.spacing,
+                                            architecture=args.architecture)
+            rtf = 1.0 if rtf is None else rtf
+    except ValueError as exc:
+        print(f"formation coordinator: {exc}", file=sys.stderr)
+        return 2
+    with _stop_signals() as stop:
+        return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc,
+                                clock=args.clock, **_given(args, "rate"), steps=args.steps,
+                                join_timeout=args.join_timeout, rtf=rtf,
+                                deadline=args.deadline, state=args.state, relay=args.relay,
+                                paused=args.paused, stop=stop)
+
+
+def _cmd_logger(args: argparse.Namespace) -> int:
+    from services import logger
+    from services.zconf import from_args
+
+    with _stop_signals() as stop:
+        return logger.main(from_args(args), fleet=args.fleet, out=args.out, stop=stop)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from services.demo import run_demo
+
+    try:
+        return run_demo(robots=args.robots, duration=args.duration, realtime=args.realtime,
+                        out=args.out, kill_at=args.kill_at)
+    except ValueError as exc:
+        print(f"formation demo: {exc}", file=sys.stderr)
+        return 2
+
+
+
+def add_parsers(sub: Any) -> None:
+    from services.zconf import add_zenoh_args
+
+    p = sub.add_parser("router", help="a Zenoh router (session in router mode)")
+    add_zenoh_args(p)
+    p.set_defaults(func=_cmd_router)
+
+    p = sub.add_parser("robot", help="one robot process (or several robots sharing one)")
+    add_zenoh_args(p)
+    p.add_argument("--id", default=os.environ.get("FORMATION_ID"), required=
+                   "FORMATION_ID" not in os.environ,
+                   help="robot id; a comma-separated list hosts those robots in this process "
+                   "on one session (each still its own component on the wire)")
+    # A string default goes through the type as a flag would: a bad FORMATION_POSE is an
+    # error of this command, not a traceback of every command.
+    p.add_argument("--pose", type=_pose, default=os.environ.get("FORMATION_POSE"),
+                   help="X,Y,THETA (m, m, rad; THETA may end in deg: 0,0,90deg); "
+                        "default: FORMATION_POSE")
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   help="take pose and limits from this scenario's entry for --id")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--rate", type=_positive,
+                   help="step rate, Hz (--clock realtime; default 20)")
+    p.add_argument("--timeout", type=_positive,
+                   help="a leader's pose older than this is not used, s (--clock realtime; "
+                        "default 0.5)")
+    p.add_argument("--dt", type=_positive, help="step, s (default: the scenario's or 0.05)")
+    p.add_argument("--radius", type=_positive, default=0.25, help="m")
+    p.add_argument("--v-max", type=_positive, default=1.0, help="m/s")
+    p.add_argument("--omega-max", type=_positive, default=2.0, help="rad/s")
+    p.set_defaults(func=_cmd_robot)
+
+    p = sub.add_parser("coordinator", help="the coordinator service")
+    add_zenoh_args(p)
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   help="scenario file; without one, robots that join form --shape")
+    p.add_argument("--shape", default="column", choices=sorted(SHAPES),
+                   help="shape of an open formation")
+    p.add_argument("--spacing", type=_positive, default=2.0, help="m, open formation")
+    p.add_argument("--architecture", choices=["local", "global"], default="local",
+                   help="open formation: follow a neighbour (local) or the first robot")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--rate", type=_positive,
+                   help="ticks of the real-time clock, Hz (--clock realtime; default 20)")
+    p.add_argument("--steps", type=_count, help="default: the scenario's duration / dt")
+    p.add_argument("--join-timeout", type=_positive, default=30.0, help="s")
+    p.add_argument("--rtf", type=_positive, help="lockstep: pace to this real-time factor "
+                   "(1 = real time; default: as fast as the machine allows)")
+    p.add_argument("--deadline", type=_positive, default=2.0,
+                   help="real time: a robot whose newest pose is older is hung and removed, s "
+                   "(a stall of the coordinator itself past half of it is not counted)")
+    p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
+                   help="snapshot file: written on every change; a coordinator started "
+                   "again with it carries on")
+    p.add_argument("--relay", action="store_true",
+                   help="lockstep: each tick carries the leaders' poses of the step before, "
+                   "so a robot takes one message a step instead of two (it drops its "
+                   "subscription to its leader's key while the ticks carry that pose)")
+    p.add_argument("--paused", action="store_true",
+                   help="lockstep: once every robot has joined, wait at step 0 for "
+                   "'formation sim start' or 'formation sim step'")
+    p.set_defaults(func=_cmd_coordinator)
+
+    p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")
+    add_zenoh_args(p)
+    p.add_argument("--out", default="run.mcap")
+    p.set_defaults(func=_cmd_logger)
+
+    p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
+    p.add_argument("--robots", type=int, default=6,
+                   help="robot processes, 4 to 200 (past 6 the story is told slower, in "
+                   "proportion: a longer formation takes longer to form)")
+    p.add_argument("--duration", type=_positive,
+                   help="simulated seconds, over which the whole story is told (default: "
+                   "215, times robots/6 past 6 robots)")
+    p.add_argument("--realtime", action="store_true")
+    p.add_argument("--kill-at", type=_non_negative, help="simulated s at which a robot is killed "
+                   "(default: 56 %% of the duration, in the line abreast)")
+    p.add_argument("--out", default="runs/demo")
+    p.set_defaults(func=_cmd_demo)
