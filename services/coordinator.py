@@ -19,6 +19,7 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -115,7 +116,8 @@ class Coordinator:
                  join_timeout: float = 30.0, barrier_timeout: float = 10.0,
                  autostart: bool = True, rtf: float | None = None,
                  deadline: float = 2.0, state: str | Path | None = None,
-                 relay: bool = False) -> None:
+                 relay: bool = False,
+                 on_status: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.session = session
         self.fleet = fleet
         self.scenario = scenario
@@ -195,6 +197,10 @@ class Coordinator:
         # newest but go on from each other (see SEQ_STREAK)
         self.streak: dict[str, tuple[int, float, int]] = {}
         self.pacer = Pacer(self.dt, rtf)
+        # Where the run is, handed to the caller now and then (a status line); no-op
+        # when None.
+        self.on_status = on_status
+        self._reported = -math.inf
         # robot -> (slot kind, why): alive, but no slot of the formation fitted it when it
         # joined. Tried again after each change of the graph (a new spacing or shape, a
         # robot gone may make room); the error is announced again only when why changes.
@@ -325,11 +331,26 @@ class Coordinator:
 
     def event(self, kind: str, **detail: Any) -> None:
         self.pub_events.put(encode_event(self.t, kind, self.director.graph.version, detail))
+        _say(kind, self.t, self.director.graph.version, detail)
 
     def _flush_log(self) -> None:
         for e in self.director.log[self._logged:]:
             self.pub_events.put(encode_event(e["t"], e["kind"], e["version"], e["detail"]))
+            _say(e["kind"], e["t"], e["version"], e["detail"])
         self._logged = len(self.director.log)
+
+    def _report(self, force: bool = False) -> None:
+        """Hand ``on_status`` where the run is, at most twice a second."""
+        if self.on_status is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._reported < 0.5:
+            return
+        self._reported = now
+        self.on_status({"step": self.step, "t": self.t, "clock": self.clock_mode,
+                        "running": self.running, "alive": len(self.live()),
+                        "members": len(self.director.graph),
+                        "version": self.director.graph.version})
 
     def push(self, ch: Changes) -> None:
         self._stirred = True
@@ -827,6 +848,9 @@ class Coordinator:
     # ----------------------------------------------------------------- loops
     def join(self, stop: threading.Event) -> bool:
         """Wait for every scenario robot to be alive and to have published a pose."""
+        log.info("coordinator of fleet %r: %s clock, waiting up to %g s for %d robots: %s",
+                 self.fleet, self.clock_mode, self.join_timeout, len(self.expected),
+                 ", ".join(self.expected) or "none (an open formation: whoever joins)")
         end = time.monotonic() + self.join_timeout
         ask_at = time.monotonic() + 0.5
         while not stop.is_set() and time.monotonic() < end:
@@ -848,6 +872,8 @@ class Coordinator:
                     why = "; ".join([f"robot {r!r} says {self.body_said(r)}" for r in
                                      sorted(self.expected) if self._body_differs(r)] + problems)
                 else:
+                    log.info("coordinator: every robot joined; the run starts (%d steps of "
+                             "%g s)", self.setup.steps, self.dt)
                     return True
                 log.error("coordinator: the run cannot start: %s", why)
                 self.event("error", message=f"the run cannot start: {why}")
@@ -937,6 +963,7 @@ class Coordinator:
         self.pub_clock.put(encode_clock(self.step + 1, self.t, self.dt, {},
                                         self.director.graph.version, stop=True))
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
+        self._report(force=True)
         return ok
 
     def _advance(self, t: float) -> None:
@@ -1043,6 +1070,7 @@ class Coordinator:
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
                 self._save_every(1.0)
+                self._report()
         ok = self._barrier(self.step, stop)
         self.boundary = True
         self._release()
@@ -1065,6 +1093,7 @@ class Coordinator:
             self.step += 1
             if self.step % self.telemetry_every == 0:
                 self.telemetry()
+                self._report()
             self._save_every(1.0)
         return True
 
@@ -1143,6 +1172,14 @@ class Coordinator:
         self.routes.close()
 
 
+def _say(kind: str, t: float, version: int, detail: dict[str, Any]) -> None:
+    """An event as a log line for the person watching the coordinator's stderr."""
+    shown = {k: v for k, v in detail.items() if k != "graph"}
+    text = " ".join(f"{k}={v}" for k, v in shown.items())
+    level = logging.WARNING if kind == "error" else logging.INFO
+    log.log(level, "t=%.2f v%d %s %s", t, version, kind, text[:300])
+
+
 def _state_problem(state: str | Path | None) -> str | None:
     """Why the state file could never be written (tried before the run starts)."""
     if state is None:
@@ -1154,8 +1191,8 @@ def _state_problem(state: str | Path | None) -> str | None:
 def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
          rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
          rtf: float | None = None, deadline: float = 2.0, state: str | Path | None = None,
-         relay: bool = False, paused: bool = False, stop: threading.Event | None = None
-         ) -> int:
+         relay: bool = False, paused: bool = False, stop: threading.Event | None = None,
+         on_status: Callable[[dict[str, Any]], None] | None = None) -> int:
     """Run the coordinator for the scenario's duration (or ``steps``).
 
     With ``state``, the graph is snapshotted to that file on every change and a
@@ -1185,7 +1222,8 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
         try:
             c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
                             join_timeout=join_timeout, rtf=rtf, deadline=deadline,
-                            state=state, relay=relay, autostart=not paused)
+                            state=state, relay=relay, autostart=not paused,
+                            on_status=on_status)
         except FormationError as exc:  # a state file it cannot take back
             print(f"formation coordinator: {exc}", file=sys.stderr)
             return 2

@@ -38,6 +38,7 @@ from formation_lib.scenario import load_scenario
 from . import keys
 from .messages import MessageError, decode_clock
 from .procs import free_port, stop
+from .progress import ProgressLine
 from .replay import read_recording
 from .zconf import zenoh_config
 
@@ -270,7 +271,8 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
             say(f"demo: {len(sc.setup.robots)} robots, {clock}, {sc.setup.duration:g} s of "
                 f"simulated time; logs in {out}/")
             killed = False
-            last = -1.0
+            phases = story_phases(sc.setup, victim, kill_at)
+            line = None if quiet else ProgressLine(sys.stdout, sc.setup.duration, "sim s")
             while procs["coordinator"].poll() is None:
                 got.wait(0.5)
                 got.clear()
@@ -280,10 +282,17 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
                 if not killed and t >= kill_at:
                     procs[victim].kill()
                     killed = True
+                    if line is not None:
+                        line.close()
                     say(f"  t = {t:6.1f} s: killed robot {victim} (pid {procs[victim].pid})")
-                if t - last >= 10.0:
-                    last = t
-                    say(f"  t = {t:6.1f} s")
+                if line is not None:
+                    nxt = next(((at, why) for at, why, _ in phases if at > t), None)
+                    step = ticks[-1]["step"] if ticks else 0
+                    line.update(round(t, 1), f"step {step}" + (
+                        "" if nxt is None or nxt[1] == "end" else f" | next: {nxt[1]} at "
+                                                                   f"{nxt[0]:g} s"))
+            if line is not None:
+                line.close()
             sub.undeclare()
         coord_rc = procs["coordinator"].returncode
         stop(p for name, p in procs.items() if name != "router")  # the logger finishes its file

@@ -223,10 +223,12 @@ def main(config: zenoh.Config, *, fleet: str, out: str | Path,
     try:
         with zenoh.open(config) as session:
             node = LoggerNode(session, fleet, log_file)
+            log.info("logger of fleet %r: recording every message to %s", fleet, out)
             try:
                 node.run(stop)
             finally:
                 node.close()
+                log.info("logger: %s finished", out)
     finally:
         log_file.close()  # (already closed unless the session never opened)
     if node.failed is not None:

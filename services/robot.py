@@ -59,6 +59,7 @@ from .messages import (
     pack,
     recent_poses,
     recent_poses_by_key,
+    to_json,
     unpack,
 )
 
@@ -145,6 +146,14 @@ class Leader:
 
 class RobotIdInUse(FormationError):
     """A robot of this process is already running in the fleet, in another process."""
+
+
+def _what(cmd: Command) -> str:
+    """A command in a few words, for the log."""
+    if cmd.law == "follow":
+        return (f"follow {cmd.leader} at {cmd.range:g} m, "
+                f"{math.degrees(cmd.angle):.1f} deg")
+    return cmd.law + ("" if not cmd.params.get("motion") else f" ({cmd.params['motion']})")
 
 
 def running_elsewhere(session: zenoh.Session, fleet: str, ids: Sequence[str], *,
@@ -362,6 +371,11 @@ class Host:
         self._answer(query, keys.pose(self.fleet, m.id), list(m.history))
 
     def _answer_stats(self, m: Member, query: zenoh.Query) -> None:
+        if "format=json" in str(query.parameters):  # (as the coordinator's replies)
+            with query:
+                query.reply(keys.stats(self.fleet, m.id), to_json(self.stats(m)),
+                            encoding="application/json")
+            return
         self._answer(query, keys.stats(self.fleet, m.id), self.stats(m))
 
     def counters_of(self, m: Member) -> Counters:
@@ -548,6 +562,7 @@ class Host:
             m.cmd = cmd
             m.applied += 1
             self._follow(m, cmd.leader if cmd.law == "follow" else None)
+            log.info("robot %s: command v%d: %s", m.id, cmd.version, _what(cmd))
         if self.trace is not None and m.k == 0:
             self.trace.append(("take", v, time.monotonic_ns()))
 
@@ -711,6 +726,9 @@ class Host:
     # ----------------------------------------------------------------- loops
     def run(self, stop: threading.Event | None = None) -> None:
         stop = stop or self.stopped
+        log.info("robot %s of fleet %r: %s clock, %s", ",".join(m.id for m in self.members),
+                 self.fleet, self.clock, "stepping on the coordinator's ticks"
+                 if self.clock == "lockstep" else f"stepping at {self.rate:g} Hz")
         try:
             self.publish()
             if self.clock == "lockstep":

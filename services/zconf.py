@@ -16,25 +16,30 @@ __all__ = ["add_zenoh_args", "from_args", "isolated", "zenoh_config"]
 log = logging.getLogger(__name__)
 
 
-def add_zenoh_args(p: argparse.ArgumentParser) -> None:
+def add_zenoh_args(p: argparse.ArgumentParser, fleet: bool = True) -> None:
     """The shared Zenoh flags (defaults from ZENOH_MODE, ZENOH_CONNECT, ZENOH_LISTEN,
     ZENOH_CONFIG, FORMATION_FLEET); ZENOH_USER and ZENOH_PASSWORD log in to a router
-    with access control."""
+    with access control. ``fleet``: the command belongs to one fleet (a router does not)."""
     p.add_argument("--mode", choices=["peer", "client", "router"],
-                   default=os.environ.get("ZENOH_MODE", "peer"))
+                   default=os.environ.get("ZENOH_MODE", "peer"),
+                   help="client: connect to a router (as every service of a fleet should); "
+                        "peer: connect to the endpoints given; router: be one (ZENOH_MODE)")
     p.add_argument("--connect", action="append",
                    default=_split(os.environ.get("ZENOH_CONNECT")),
-                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable; "
+                        "ZENOH_CONNECT, comma-separated)")
     p.add_argument("--listen", action="append", default=_split(os.environ.get("ZENOH_LISTEN")),
-                   help="endpoint to listen on (repeatable)")
+                   help="endpoint to listen on (repeatable; ZENOH_LISTEN)")
     p.add_argument("--config", default=os.environ.get("ZENOH_CONFIG"),
-                   help="a zenoh JSON5 config file (flags override it)")
+                   help="a zenoh JSON5 config file (flags override it; ZENOH_CONFIG)")
     p.add_argument("--multicast", action="store_true",
                    default=os.environ.get("ZENOH_MULTICAST") == "1",
                    help="enable multicast scouting (off by default)")
-    p.add_argument("--fleet", type=_fleet, default=os.environ.get("FORMATION_FLEET", "demo"),
-                   help="the fleet's name: its keys are formation/FLEET/... "
-                        "(letters, digits, _ and -)")
+    if fleet:
+        p.add_argument("--fleet", type=_fleet,
+                       default=os.environ.get("FORMATION_FLEET", "demo"),
+                       help="the fleet's name: its keys are formation/FLEET/... "
+                            "(letters, digits, _ and -; FORMATION_FLEET)")
 
 
 def _fleet(text: str) -> str:

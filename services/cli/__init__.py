@@ -38,9 +38,24 @@ def build_parser() -> _Parser:
 def main(argv: Sequence[str] | None = None) -> int:
     import logging
 
-    logging.basicConfig(level=os.environ.get("FORMATION_LOG", "WARNING").upper(),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if args.command != "bench":
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+        args.rest = [*extra, *args.rest]  # (the suite's own flags: argparse left them)
+    # A service says what it is doing (INFO); a command for one answer, only what goes
+    # wrong. -q / -v, or FORMATION_LOG, say otherwise.
+    service = hasattr(args, "log_level")
+    level = (getattr(args, "log_level", None) or os.environ.get("FORMATION_LOG")
+             or ("INFO" if service else "WARNING"))
+    # (On a terminal each line first clears a status line being drawn there.)
+    clear = "\r\x1b[K" if service and sys.stderr.isatty() else ""
+    logging.basicConfig(level=level.upper(), datefmt="%H:%M:%S",
+                        format=clear + "%(asctime)s %(name)s %(levelname)s: %(message)s")
+    if service:
+        logging.getLogger("formation.cli").info(
+            "formation %s: %s", args.command, _endpoints(args))
     try:
         return int(args.func(args))
     except Exception as exc:
@@ -49,8 +64,34 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         # A config it cannot take (--config, --connect, ZENOH_MODE) or an endpoint it
         # cannot listen on: said plainly, as a bad flag is.
-        print(f"formation {args.command}: zenoh: {exc}", file=sys.stderr)
+        hint = ""
+        if "Unable to connect" in str(exc):
+            # (Zenoh says a refused login no differently from no router at all.)
+            login = (f"as user {os.environ['ZENOH_USER']!r}" if os.environ.get("ZENOH_USER")
+                     else "without a login (ZENOH_USER is not set)")
+            hint = (f"\n  is a router listening there? This session tried {login}: a "
+                    "router with access control refuses a wrong or missing login this "
+                    "way (check ZENOH_USER and ZENOH_PASSWORD against its credentials "
+                    "file)")
+        print(f"formation {args.command}: zenoh: {exc}{hint}", file=sys.stderr)
         return 2
+
+
+def _endpoints(args: object) -> str:
+    """Where a service's session goes, in a line: fleet, mode, endpoints."""
+    if getattr(args, "command", None) == "router":
+        listen = getattr(args, "listen", None) or ["tcp/127.0.0.1:7447"]
+        return f"a router listening on {','.join(listen)}"
+    parts = []
+    for name in ("fleet", "mode"):
+        if getattr(args, name, None):
+            parts.append(f"{name} {getattr(args, name)}")
+    for name in ("connect", "listen"):
+        if getattr(args, name, None):
+            parts.append(f"{name} {','.join(getattr(args, name))}")
+    if getattr(args, "config", None):
+        parts.append(f"config {args.config}")  # type: ignore[attr-defined]
+    return ", ".join(parts) or "defaults"
 
 
 # (tests and scripts import these from services.cli)

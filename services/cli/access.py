@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .common import examples
+
 
 def _cmd_acl(args: argparse.Namespace) -> int:
     from services.acl import (
@@ -83,8 +85,18 @@ def _cmd_acl(args: argparse.Namespace) -> int:
 
 def add_parsers(sub: Any) -> None:
 
-    p = sub.add_parser("acl", help="write a router config with access control by role "
-                       "(robots, coordinator, observers, operators)")
+    p = sub.add_parser(
+        "acl", help="write a router config with access control by role (robots, "
+                    "coordinator, observers, operators)",
+        description="Write a Zenoh router config where every service logs in: a robot may "
+                    "publish only under its own keys, only the coordinator serves the "
+                    "coordinator's queryables and ticks the clock, everyone may read, and "
+                    "only an operator may command the fleet. It says which users it "
+                    "expects, checks the credentials file, or creates one.",
+        epilog=examples("formation acl --robots r1,r2,r3,r4 --credentials "
+                        "site/credentials.txt --new-credentials -o site/router.json5",
+                        "formation acl --robots r1,r2 --credentials "
+                        "/app/zenoh/credentials.txt --router-password s3cret"))
     p.add_argument("--robots", required=True, help="robot ids, comma-separated: each may "
                    "publish only under its own keys")
     p.add_argument("--credentials", required=True,

@@ -48,6 +48,29 @@ def _angle_in(text: str, unit: str) -> float:
     return v * _UNITS[unit]
 
 
+def _turn_rate(text: str) -> float:
+    """An argparse type: a turn rate > 0 in degrees per second (or ending in ``rad``:
+    rad/s), as rad/s."""
+    try:
+        v = _angle_in(text, "deg")
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number > 0 (deg/s, or rad/s ending in rad: 2rad), got {text!r}"
+        ) from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0 (a turn rate), got {text!r}")
+    return v
+
+
+def add_log_args(p: argparse.ArgumentParser) -> None:
+    """``-q/--quiet`` and ``-v/--verbose`` for a service: what it says on stderr."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-q", "--quiet", action="store_const", dest="log_level", const="WARNING",
+                   help="say only what goes wrong")
+    g.add_argument("-v", "--verbose", action="store_const", dest="log_level", const="DEBUG",
+                   help="say everything, down to each message dropped")
+
+
 def _degrees(text: str) -> float:
     """An argparse type: an angle in degrees (or ending in ``rad``), as radians."""
     return _angle_in(text, "deg")
@@ -105,14 +128,20 @@ def _robot_id(text: str) -> str:
 
 
 
-def _progress(k: int, total: int) -> None:
-    if k == total or k % max(1, total // 200) == 0:
-        width = 40
-        done = int(width * k / total)
-        sys.stderr.write(f"\r[{'#' * done}{'.' * (width - done)}] {k}/{total} steps")
+def _progress(total_hint: int | None = None) -> Any:
+    """A ``progress(k, total)`` callback for a run: a line with the steps, the rate and
+    the time left, on stderr (rewritten in place on a terminal)."""
+    from services.progress import ProgressLine
+
+    line: list[ProgressLine] = []
+
+    def progress(k: int, total: int) -> None:
+        if not line:
+            line.append(ProgressLine(sys.stderr, total, "steps"))
+        line[0].update(k, force=k == total)
         if k == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+            line[0].close()
+    return progress
 
 
 
@@ -176,13 +205,35 @@ def _stop_signals() -> Iterator[threading.Event]:
 
 
 
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help that shows each option's default (unless its help already says what it is)
+    and keeps the examples of a command's epilog as they are written."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if ("default" not in text and action.default not in (None, False, argparse.SUPPRESS)
+                and action.option_strings and action.nargs != 0):
+            shown = (",".join(map(str, action.default)) if isinstance(action.default, list)
+                     else action.default)
+            if shown != "":
+                text += f" (default: {shown})".replace("%", "%%")
+        return text
+
+
+def examples(*lines: str) -> str:
+    """A command's help epilog: its examples, one command a line."""
+    return "examples:\n" + "".join(f"  {line}\n" for line in lines)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that takes a value starting with a minus sign and a digit as a value,
     not an option: ``--pose -3,1,0``, ``--heading -45deg``, ``--target -1,1``. argparse
     alone takes only plain negative numbers (``-45``) as values, and refused the rest
-    with "expected one argument". No option of ours looks like that."""
+    with "expected one argument". No option of ours looks like that. Its help shows
+    defaults (:class:`HelpFormatter`)."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
         # (what argparse matches such values with; subparsers are made of this class)
         self._negative_number_matcher = re.compile(r"^-\.?\d")

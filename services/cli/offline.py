@@ -16,6 +16,8 @@ from .common import (
     _pose,
     _progress,
     _say_outliers,
+    _turn_rate,
+    examples,
 )
 
 
@@ -59,7 +61,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 2
     engine = args.engine or sc.engine
     show = not args.quiet and sys.stderr.isatty()
-    result = sc.run(engine, progress=_progress if show else None)
+    result = sc.run(engine, progress=_progress() if show else None)
     summ = sc.summary(result)
     failures = sc.check(summ)
     summ["engine"] = engine
@@ -199,50 +201,75 @@ def _cmd_recover(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub: Any) -> None:
-
-    p = sub.add_parser("plan", help="plan a static LNF initialization (eqs. 10-12) and print it")
+    p = sub.add_parser(
+        "plan", help="plan a static LNF initialization (eqs. 10-12) and print it",
+        description="Plan one robot's static initialization by linear navigation functions "
+                    "(eqs. 10-12): the legs, the excursion and the time it takes, as JSON.",
+        epilog=examples("formation plan --pose 5,-4,143deg --target 1,1 --heading -45 "
+                        "--v-max 1"))
     p.add_argument("--pose", type=_pose, required=True,
-                   help="X,Y,THETA (m, m, rad; THETA may end in deg: 5,-4,143deg)")
-    p.add_argument("--target", type=lambda s: _floats(s, 2), required=True, help="X,Y (m)")
-    p.add_argument("--heading", type=_degrees, default=0.0, help="final heading, degrees")
+                   help="start X,Y,THETA (m, m, rad; THETA may end in deg: 5,-4,143deg)")
+    p.add_argument("--target", type=lambda s: _floats(s, 2), required=True,
+                   help="the slot X,Y, m")
+    p.add_argument("--heading", type=_degrees, default=0.0,
+                   help="final heading, degrees (or ending in rad)")
     p.add_argument("--v-max", type=float, default=1.0, help="speed limit, m/s")
-    p.add_argument("--omega-max", type=float, default=2.0, help="turn-rate limit, rad/s")
-    p.add_argument("--bound", type=float, default=3.0, help="excursion bound s_max/s0")
+    p.add_argument("--omega-max", type=_turn_rate, default="2rad",
+                   help="turn-rate limit, deg/s, or rad/s ending in rad")
+    p.add_argument("--bound", type=float, default=3.0,
+                   help="excursion bound s_max/s0 (the Proposition's)")
     p.set_defaults(func=_cmd_plan)
 
-    r = sub.add_parser("run", help="run a scenario file in-process and write its outputs")
+    r = sub.add_parser(
+        "run", help="run a scenario file in-process and write its outputs",
+        description="Run a scenario in-process (no Zenoh) and write its poses (npz, CSV), "
+                    "a summary and a figure; exits 1 if the scenario's [expect] fails.",
+        epilog=examples("formation run examples/ex1_line_init.toml --out runs",
+                        "formation run examples/ex3_mobile_line_dp.toml --engine vector "
+                        "--no-figure"))
     r.add_argument("scenario", help="TOML scenario (see docs/scenarios.md)")
-    r.add_argument("--engine", choices=["pymunk", "vector"], help="default: the file's")
-    r.add_argument("--out", default="runs", help="output directory (default: runs)")
+    r.add_argument("--engine", choices=["pymunk", "vector"],
+                   help="pymunk (bodies, contacts) or vector (kinematics only); default: "
+                        "the file's")
+    r.add_argument("--out", default="runs", help="output directory")
     r.add_argument("--no-figure", action="store_true", help="skip the PNG")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_cmd_run)
 
-    p = sub.add_parser("plot", help="replay a logger MCAP into a trajectory figure")
-    p.add_argument("mcap")
-    p.add_argument("-o", "--output", default="run.png")
+    p = sub.add_parser(
+        "plot", help="replay a logger MCAP into a trajectory figure",
+        epilog=examples("formation plot runs/demo/demo.mcap -o runs/demo/replay.png"))
+    p.add_argument("mcap", help="a recording of formation logger")
+    p.add_argument("-o", "--output", default="run.png", help="the PNG to write")
     p.set_defaults(func=_cmd_plot)
 
-    p = sub.add_parser("compare", help="compare a logger MCAP with the in-process engine "
-                       "run of its scenario, step by step (a lockstep run equals it)")
-    p.add_argument("mcap")
+    p = sub.add_parser(
+        "compare", help="compare a logger MCAP with the in-process engine run of its "
+                        "scenario, step by step (a lockstep run equals it)",
+        epilog=examples("formation compare runs/demo/demo.mcap runs/demo/scenario.toml"))
+    p.add_argument("mcap", help="a recording of formation logger")
     p.add_argument("scenario", help="the scenario the run ran (TOML)")
     p.add_argument("--engine", choices=["pymunk", "vector"], help="default: the file's")
     p.add_argument("--tol", type=_non_negative, default=1e-6,
-                   help="largest difference allowed, m and rad (default 1e-6)")
+                   help="largest difference allowed, m and rad")
     p.add_argument("--no-changes", action="store_true",
                    help="run the scenario as written, without the formation changes asked "
                    "of the coordinator during the run (by default they are made at the "
                    "same steps)")
     p.set_defaults(func=_cmd_compare)
 
-    p = sub.add_parser("bench", help="the benchmark suite (python -m bench; run it from "
-                       "the repository: it writes docs/performance.md)")
-    p.add_argument("rest", nargs=argparse.REMAINDER, help="--quick, --repeats N, --only ...")
+    p = sub.add_parser(
+        "bench", help="the benchmark suite (python -m bench; run it from the repository: "
+                      "it writes docs/performance.md)",
+        epilog=examples("formation bench --quick --no-write", "formation bench --only engines"))
+    p.add_argument("rest", nargs=argparse.REMAINDER,
+                   help="the suite's own flags: --quick, --repeats N, --only PART, --no-write")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("recover", help="rewrite an MCAP whose logger was killed as a "
-                       "finished, indexed file (up to its last complete chunk)")
-    p.add_argument("mcap")
-    p.add_argument("-o", "--output", required=True)
+    p = sub.add_parser(
+        "recover", help="rewrite an MCAP whose logger was killed as a finished, indexed file "
+                        "(up to its last complete chunk)",
+        epilog=examples("formation recover cut.mcap -o whole.mcap"))
+    p.add_argument("mcap", help="the recording cut short")
+    p.add_argument("-o", "--output", required=True, help="the MCAP to write")
     p.set_defaults(func=_cmd_recover)

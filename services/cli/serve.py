@@ -16,6 +16,9 @@ from .common import (
     _pose,
     _positive,
     _stop_signals,
+    _turn_rate,
+    add_log_args,
+    examples,
 )
 
 
@@ -112,12 +115,28 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
-    with _stop_signals() as stop:
-        return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc,
-                                clock=args.clock, **_given(args, "rate"), steps=args.steps,
-                                join_timeout=args.join_timeout, rtf=rtf,
-                                deadline=args.deadline, state=args.state, relay=args.relay,
-                                paused=args.paused, stop=stop)
+    on_status, line = None, None
+    if args.log_level != "WARNING":  # (-q: no status line either)
+        from services.progress import ProgressLine
+
+        total = args.steps or sc.setup.steps
+        line = ProgressLine(sys.stderr, None if sc.name == "open" else total, "steps")
+
+        def on_status(st: dict[str, Any]) -> None:
+            assert line is not None
+            line.update(st["step"], f"t {st['t']:.1f} s | {st['alive']}/{st['members']} "
+                        f"robots | graph v{st['version']}"
+                        + ("" if st["running"] else " | paused"))
+    try:
+        with _stop_signals() as stop:
+            return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc,
+                                    clock=args.clock, **_given(args, "rate"), steps=args.steps,
+                                    join_timeout=args.join_timeout, rtf=rtf,
+                                    deadline=args.deadline, state=args.state, relay=args.relay,
+                                    paused=args.paused, stop=stop, on_status=on_status)
+    finally:
+        if line is not None:
+            line.close()
 
 
 def _cmd_logger(args: argparse.Namespace) -> int:
@@ -143,57 +162,100 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def add_parsers(sub: Any) -> None:
     from services.zconf import add_zenoh_args
 
-    p = sub.add_parser("router", help="a Zenoh router (session in router mode)")
-    add_zenoh_args(p)
+    p = sub.add_parser(
+        "router", help="a Zenoh router the fleet's services connect to",
+        description="A Zenoh router: every service of a fleet connects to it as a client "
+                    "(--mode client --connect ...). It belongs to no fleet: one router "
+                    "carries any number of them.",
+        epilog=examples("formation router --listen tcp/127.0.0.1:7447",
+                        "formation router --config zenoh/router.json5"))
+    add_zenoh_args(p, fleet=False)
+    add_log_args(p)
     p.set_defaults(func=_cmd_router)
 
-    p = sub.add_parser("robot", help="one robot process (or several robots sharing one)")
+    p = sub.add_parser(
+        "robot", help="one robot process (or several robots sharing one)",
+        description="A robot process: its body, its law, its pose on the wire; it follows "
+                    "its leader's pose and the commands the coordinator sends it.",
+        epilog=examples(
+            "formation robot --id R1 --scenario examples/ex3_mobile_line_dp.toml "
+            "--mode client --connect tcp/127.0.0.1:7447",
+            "formation robot --id R1,R2,R3 --scenario examples/ex3_mobile_line_dp.toml "
+            "--mode client --connect tcp/127.0.0.1:7447",
+            "formation robot --id r5 --pose 0,0,90deg --clock realtime --mode client "
+            "--connect tcp/127.0.0.1:7447"))
     add_zenoh_args(p)
+    add_log_args(p)
     p.add_argument("--id", default=os.environ.get("FORMATION_ID"), required=
                    "FORMATION_ID" not in os.environ,
                    help="robot id; a comma-separated list hosts those robots in this process "
-                   "on one session (each still its own component on the wire)")
+                   "on one session, each still its own component on the wire (FORMATION_ID)")
     # A string default goes through the type as a flag would: a bad FORMATION_POSE is an
     # error of this command, not a traceback of every command.
     p.add_argument("--pose", type=_pose, default=os.environ.get("FORMATION_POSE"),
-                   help="X,Y,THETA (m, m, rad; THETA may end in deg: 0,0,90deg); "
-                        "default: FORMATION_POSE")
+                   help="start pose X,Y,THETA (m, m, rad; THETA may end in deg: 0,0,90deg); "
+                        "default: FORMATION_POSE, else the scenario's")
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
-                   help="take pose and limits from this scenario's entry for --id")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+                   help="take pose and limits from this scenario's entry for --id "
+                        "(FORMATION_SCENARIO)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep: step on the coordinator's ticks; realtime: on its own "
+                        "timer (the coordinator must run the same clock)")
     p.add_argument("--rate", type=_positive,
                    help="step rate, Hz (--clock realtime; default 20)")
     p.add_argument("--timeout", type=_positive,
                    help="a leader's pose older than this is not used, s (--clock realtime; "
                         "default 0.5)")
-    p.add_argument("--dt", type=_positive, help="step, s (default: the scenario's or 0.05)")
-    p.add_argument("--radius", type=_positive, default=0.25, help="m")
-    p.add_argument("--v-max", type=_positive, default=1.0, help="m/s")
-    p.add_argument("--omega-max", type=_positive, default=2.0, help="rad/s")
+    p.add_argument("--dt", type=_positive, help="step, s (default: the scenario's, else 0.05)")
+    p.add_argument("--radius", type=_positive, default=0.25,
+                   help="body radius, m (without --scenario)")
+    p.add_argument("--v-max", type=_positive, default=1.0,
+                   help="speed limit, m/s (without --scenario)")
+    p.add_argument("--omega-max", type=_turn_rate, default="2rad",
+                   help="turn-rate limit, deg/s, or rad/s ending in rad (without --scenario)")
     p.set_defaults(func=_cmd_robot)
 
-    p = sub.add_parser("coordinator", help="the coordinator service")
+    p = sub.add_parser(
+        "coordinator", help="the coordinator: holds the graph, drives the clock",
+        description="The coordinator: holds the formation graph behind queries, sends each "
+                    "robot its command, watches who is alive, and in lockstep ticks the "
+                    "clock once every robot's pose of the step is in.",
+        epilog=examples(
+            "formation coordinator --scenario examples/ex3_mobile_line_dp.toml --mode client "
+            "--connect tcp/127.0.0.1:7447",
+            "formation coordinator --shape wedge --spacing 2 --clock realtime --mode client "
+            "--connect tcp/127.0.0.1:7447",
+            "formation coordinator --scenario examples/ex3_mobile_line_dp.toml --rtf 1 "
+            "--state runs/coord.json --mode client --connect tcp/127.0.0.1:7447"))
     add_zenoh_args(p)
+    add_log_args(p)
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
-                   help="scenario file; without one, robots that join form --shape")
+                   help="scenario file; without one, robots that join form --shape "
+                        "(FORMATION_SCENARIO)")
     p.add_argument("--shape", default="column", choices=sorted(SHAPES),
-                   help="shape of an open formation")
-    p.add_argument("--spacing", type=_positive, default=2.0, help="m, open formation")
+                   help="shape of an open formation (without --scenario)")
+    p.add_argument("--spacing", type=_positive, default=2.0,
+                   help="spacing of an open formation, m")
     p.add_argument("--architecture", choices=["local", "global"], default="local",
-                   help="open formation: follow a neighbour (local) or the first robot")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+                   help="open formation: each follows a neighbour (local) or the first "
+                        "robot (global)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep: tick the robots step by step (a run equals the "
+                        "in-process engine); realtime: robots step on their own timers")
     p.add_argument("--rate", type=_positive,
                    help="ticks of the real-time clock, Hz (--clock realtime; default 20)")
-    p.add_argument("--steps", type=_count, help="default: the scenario's duration / dt")
-    p.add_argument("--join-timeout", type=_positive, default=30.0, help="s")
+    p.add_argument("--steps", type=_count,
+                   help="steps to run (default: the scenario's duration / dt)")
+    p.add_argument("--join-timeout", type=_positive, default=30.0,
+                   help="how long to wait for the scenario's robots, s")
     p.add_argument("--rtf", type=_positive, help="lockstep: pace to this real-time factor "
-                   "(1 = real time; default: as fast as the machine allows)")
+                   "(1 = real time; default: as fast as the robots answer)")
     p.add_argument("--deadline", type=_positive, default=2.0,
-                   help="real time: a robot whose newest pose is older is hung and removed, s "
-                   "(a stall of the coordinator itself past half of it is not counted)")
+                   help="real time: a robot whose newest pose is older is hung and removed, "
+                        "s (a stall of the coordinator itself past half of it is not counted)")
     p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
                    help="snapshot file: written on every change; a coordinator started "
-                   "again with it carries on")
+                   "again with it carries on (FORMATION_STATE)")
     p.add_argument("--relay", action="store_true",
                    help="lockstep: each tick carries the leaders' poses of the step before, "
                    "so a robot takes one message a step instead of two (it drops its "
@@ -203,20 +265,38 @@ def add_parsers(sub: Any) -> None:
                    "'formation sim start' or 'formation sim step'")
     p.set_defaults(func=_cmd_coordinator)
 
-    p = sub.add_parser("logger", help="record a fleet's traffic to MCAP")
+    p = sub.add_parser(
+        "logger", help="record a fleet's traffic to MCAP",
+        description="The logger: records every message of the fleet to an MCAP file "
+                    "(open it in Foxglove; formation plot and compare read it).",
+        epilog=examples("formation logger --mode client --connect tcp/127.0.0.1:7447 "
+                        "--out run.mcap"))
     add_zenoh_args(p)
-    p.add_argument("--out", default="run.mcap")
+    add_log_args(p)
+    p.add_argument("--out", default="run.mcap", help="the MCAP file to write")
     p.set_defaults(func=_cmd_logger)
 
-    p = sub.add_parser("demo", help="router, coordinator, logger and N robots as processes")
+    p = sub.add_parser(
+        "demo", help="router, coordinator, logger and N robots as processes",
+        description="The demo: a router, the coordinator, the logger and N robot processes "
+                    "on this machine tell a story (a diamond formed, a column moving off "
+                    "and turning, a line abreast, a robot killed and its follower "
+                    "re-attached, a split and a rejoin) and check every phase holds.",
+        epilog=examples("formation demo --out runs/demo",
+                        "formation demo --robots 10 --out runs/demo10",
+                        "formation demo --realtime --out runs/demo-rt"))
     p.add_argument("--robots", type=int, default=6,
                    help="robot processes, 4 to 200 (past 6 the story is told slower, in "
                    "proportion: a longer formation takes longer to form)")
     p.add_argument("--duration", type=_positive,
                    help="simulated seconds, over which the whole story is told (default: "
                    "215, times robots/6 past 6 robots)")
-    p.add_argument("--realtime", action="store_true")
+    p.add_argument("--realtime", action="store_true",
+                   help="robots on their own real-time clocks (20 Hz) instead of lockstep "
+                        "ticks")
     p.add_argument("--kill-at", type=_non_negative, help="simulated s at which a robot is killed "
                    "(default: 56 %% of the duration, in the line abreast)")
-    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--out", default="runs/demo",
+                   help="directory for the recording, the figure, the summary and each "
+                        "process's log")
     p.set_defaults(func=_cmd_demo)

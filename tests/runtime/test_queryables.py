@@ -198,12 +198,12 @@ def test_angles_stay_radians_on_the_wire(live: Any) -> None:
 
 def test_client_commands_on_the_command_line(live: Any) -> None:
     client, coord, nodes = live
-    out = _cli("graph")
+    out = _cli("graph", "--json")
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout)["ids"] == ["R1", "R2", "R3", "R4"]
     bad = _cli("split", "R1")
     assert bad.returncode == 1 and "already a root" in bad.stderr
-    clock = _cli("sim")
+    clock = _cli("sim", "--json")
     assert clock.returncode == 0, clock.stderr
     assert json.loads(clock.stdout)["clock"] == "lockstep"
     zero = _cli("sim", "step", "--steps", "0")
@@ -235,7 +235,7 @@ def test_split_on_waypoints_and_rejoin_from_the_command_line(live: Any) -> None:
 
     client, coord, nodes = live
     res = _cli("split", "R3", "--motion", "waypoints", "--waypoints", "4,1 6,-2", "--loop",
-               "--speed", "0.4")
+               "--speed", "0.4", "--json")
     assert res.returncode == 0, res.stderr
     s = json.loads(res.stdout)
     assert "R3" in s["roots"]
@@ -252,7 +252,7 @@ def test_split_on_waypoints_and_rejoin_from_the_command_line(live: Any) -> None:
     # 6 m back on the top's right, away from the rest: a slot too close to another
     # robot's for their bodies is refused.
     res = _cli("rejoin", "R3", top, "--range", "6", "--angle", "60",
-               "--expect-version", str(s["version"]))
+               "--expect-version", str(s["version"]), "--json")
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["roots"] == [top]
 
@@ -263,7 +263,7 @@ def test_graph_read_edited_and_set_from_the_command_line(live: Any, tmp_path: Pa
     nothing."""
 
     client, coord, nodes = live
-    read = _cli("graph")
+    read = _cli("graph", "--json")
     assert read.returncode == 0, read.stderr
     g = json.loads(read.stdout)
     D = np.array(g["D"])
@@ -362,7 +362,7 @@ def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
     client, coord, nodes = live
     # As a client of the router: it answers for every liveliness token at once (a peer
     # that has just opened may not have met every robot yet).
-    res = _cli("stats", mode="client")
+    res = _cli("stats", "--json", mode="client")
     assert res.returncode == 0, res.stderr
     st = json.loads(res.stdout)
     assert sorted(st) == ["R1", "R2", "R3", "R4"]
@@ -370,7 +370,7 @@ def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
                for rid, s in st.items())
     # A robot with no token is named at once: the timeout (past the runner's own 60 s)
     # is not waited out for a queryable that no process serves.
-    res = _cli("stats", "nobody", "R2", "--timeout", "300", mode="client")
+    res = _cli("stats", "nobody", "R2", "--timeout", "300", "--json", mode="client")
     assert res.returncode == 1
     assert "not alive in fleet 'qtest' (no liveliness token): ['nobody']" in res.stderr
     assert "no answer" not in res.stderr
@@ -378,7 +378,7 @@ def test_stats_of_every_robot_alive_or_of_the_ones_named(live: Any) -> None:
     assert list(st) == ["nobody", "R2"]
     assert st["nobody"] is None and st["R2"]["id"] == "R2"
     # A peer may not have met every token yet: it asks, and waits out its timeout.
-    res = _cli("stats", "nobody", "--timeout", "1")
+    res = _cli("stats", "nobody", "--timeout", "1", "--json")
     assert res.returncode == 1 and "no answer from ['nobody'] within 1.0 s" in res.stderr
     assert json.loads(res.stdout) == {"nobody": None}
 
