@@ -262,7 +262,8 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
                     pass
 
             sub = session.declare_subscriber(keys.clock(fleet), on_clock)
-            spawn("logger", ["logger", "--out", str(out / "run.mcap")] + client)
+            spawn("logger", ["logger", "--out", str(out / "run.mcap"), "--scenario",
+                             str(scen_path)] + client)
             for r in sc.setup.robots:
                 spawn(r.id, ["robot", "--id", r.id, "--scenario", str(scen_path), "--clock", clock]
                       + client)

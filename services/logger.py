@@ -30,6 +30,7 @@ from mcap.writer import CompressionType, Writer
 from . import keys
 from .messages import MessageError, to_json, unpack
 from .routes import DeclaredKeys
+from .scene import Scene
 
 __all__ = ["SCHEMAS", "McapLog", "main", "schema_for"]
 
@@ -117,6 +118,7 @@ class McapLog:
             for name, s in SCHEMAS.items()}
         self.channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}
+        self._proto: dict[str, int] = {}  # Foxglove schema name -> its schema record
         self.closed = False
 
     def write(self, topic: str, message: Any, schema: str, t_ns: int | None = None) -> None:
@@ -136,6 +138,23 @@ class McapLog:
         # after a SIGKILL everything but the chunk being filled is readable.
         self._fh.flush()
 
+    def write_proto(self, topic: str, message: Any, t_ns: int) -> None:
+        """A Foxglove message (``foxglove.messages``: its schema and encoding its own),
+        protobuf-encoded (services/scene.py)."""
+        ch = self.channels.get(topic)
+        if ch is None:
+            schema = type(message).get_schema()
+            sid = self._proto.get(schema.name)
+            if sid is None:
+                sid = self._proto[schema.name] = self.writer.register_schema(
+                    name=schema.name, encoding=schema.encoding, data=bytes(schema.data))
+            ch = self.channels[topic] = self.writer.register_channel(
+                topic=topic, message_encoding="protobuf", schema_id=sid)
+        n = self.counts.get(topic, 0)
+        self.writer.add_message(ch, log_time=t_ns, data=message.encode(), publish_time=t_ns,
+                                sequence=n)
+        self.counts[topic] = n + 1
+
     def close(self) -> None:
         if not self.closed:
             self.closed = True
@@ -152,8 +171,13 @@ class McapLog:
 class LoggerNode:
     """Subscriptions feeding one :class:`McapLog` from this process's own loop."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, out: str | Path | McapLog) -> None:
+    def __init__(self, session: zenoh.Session, fleet: str, out: str | Path | McapLog,
+                 scene: Scene | None = None) -> None:
         self.log = out if isinstance(out, McapLog) else McapLog(out)
+        # Foxglove's own schemas beside the raw channels, so that its 3D panel draws
+        # the fleet (None: the raw channels only)
+        self.scene = scene
+        self.scene_failed = 0
         self.inbox: queue.Queue[tuple[str, bytes | None, bool]] = queue.Queue()
         self.undecoded = 0
         self.failed: OSError | None = None
@@ -177,14 +201,43 @@ class LoggerNode:
                 self.routes.robot(self.fleet, rid, alive=up)
             self.log.write(key, {"id": rid or "", "alive": up}, "alive")
             return
+        now = time.time_ns()
         try:
             msg = unpack(data)
             if not isinstance(msg, dict):
                 raise MessageError("not a map")
-            self.log.write(key, msg, schema_for(key))
+            self.log.write(key, msg, schema_for(key), t_ns=now)
         except MessageError as exc:
             self.undecoded += 1
-            self.log.write(key, {"bytes": len(data), "error": str(exc)}, "raw")
+            self.log.write(key, {"bytes": len(data), "error": str(exc)}, "raw", t_ns=now)
+            return
+        if self.scene is not None:
+            self._draw(key, msg, now)
+
+    def _draw(self, key: str, msg: dict[str, Any], now: int) -> None:
+        """The scene's messages for one of the fleet's (a bad one must not cost the
+        recording: counted, said once)."""
+        assert self.scene is not None
+        kind = schema_for(key)
+        try:
+            if kind == "pose":
+                out = self.scene.pose(msg, now)
+            elif kind == "cmd":
+                rid = keys.robot_of(key)
+                out = []
+                if rid is not None:
+                    self.scene.command(rid, msg)
+            elif kind == "events":
+                out = self.scene.event(msg, now)
+            else:
+                return
+        except Exception:
+            self.scene_failed += 1
+            if self.scene_failed == 1:
+                log.exception("logger: the scene could not be drawn from %s", key)
+            return
+        for topic, m in out:
+            self.log.write_proto(topic, m, now)
 
     def run(self, stop: threading.Event) -> None:
         """Record until ``stop``; a write that fails (a full disk) ends the recording
@@ -212,7 +265,7 @@ class LoggerNode:
 
 
 def main(config: zenoh.Config, *, fleet: str, out: str | Path,
-         stop: threading.Event | None = None) -> int:
+         stop: threading.Event | None = None, scene: Scene | None = None) -> int:
     """Record until ``stop`` (SIGINT/SIGTERM set it in the CLI), then finish the file."""
     stop = stop or threading.Event()
     try:
@@ -222,7 +275,7 @@ def main(config: zenoh.Config, *, fleet: str, out: str | Path,
         return 2
     try:
         with zenoh.open(config) as session:
-            node = LoggerNode(session, fleet, log_file)
+            node = LoggerNode(session, fleet, log_file, scene)
             log.info("logger of fleet %r: recording every message to %s", fleet, out)
             try:
                 node.run(stop)

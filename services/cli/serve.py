@@ -143,8 +143,28 @@ def _cmd_logger(args: argparse.Namespace) -> int:
     from services import logger
     from services.zconf import from_args
 
+    try:
+        scene = None if args.no_scene else scene_of(args.scenario)
+    except ValueError as exc:
+        print(f"formation logger: {exc}", file=sys.stderr)
+        return 2
     with _stop_signals() as stop:
-        return logger.main(from_args(args), fleet=args.fleet, out=args.out, stop=stop)
+        return logger.main(from_args(args), fleet=args.fleet, out=args.out, stop=stop,
+                           scene=scene)
+
+
+def scene_of(scenario: str | None) -> Any:
+    """The scene of a fleet (services/scene.py): its robots' radii and its obstacles from
+    ``scenario`` when one is given."""
+    from formation_lib.scenario import load_robot
+    from services.scene import Scene
+
+    if scenario is None:
+        return Scene()
+    part = load_robot(scenario)
+    return Scene(radii={r.id: r.radius for r in part.robots},
+                 circles=[list(map(float, c)) for c in part.circles],
+                 segments=[list(map(float, w)) for w in part.segments])
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -274,6 +294,12 @@ def add_parsers(sub: Any) -> None:
     add_zenoh_args(p)
     add_log_args(p)
     p.add_argument("--out", default="run.mcap", help="the MCAP file to write")
+    p.add_argument("--no-scene", action="store_true",
+                   help="record the raw channels only, not the Foxglove scene drawn from "
+                        "them (/tf, /scene, /trails/*, /log)")
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   help="draw the robots at this scenario's radii, and its obstacles "
+                        "(FORMATION_SCENARIO)")
     p.set_defaults(func=_cmd_logger)
 
     p = sub.add_parser(
