@@ -153,6 +153,20 @@ def _cmd_logger(args: argparse.Namespace) -> int:
                            scene=scene)
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    from services import view
+    from services.zconf import from_args
+
+    try:
+        scene = scene_of(args.scenario)
+    except ValueError as exc:
+        print(f"formation view: {exc}", file=sys.stderr)
+        return 2
+    with _stop_signals() as stop:
+        return view.main(from_args(args), fleet=args.fleet, scene=scene, host=args.host,
+                         port=args.port, stop=stop)
+
+
 def scene_of(scenario: str | None) -> Any:
     """The scene of a fleet (services/scene.py): its robots' radii and its obstacles from
     ``scenario`` when one is given."""
@@ -301,6 +315,25 @@ def add_parsers(sub: Any) -> None:
                    help="draw the robots at this scenario's radii, and its obstacles "
                         "(FORMATION_SCENARIO)")
     p.set_defaults(func=_cmd_logger)
+
+    p = sub.add_parser(
+        "view", help="watch a running fleet live in Foxglove (WebSocket on 127.0.0.1:8765)",
+        description="A live view: the fleet's scene (robots, edges, slots, trails, events) "
+                    "served over Foxglove's WebSocket protocol. In Foxglove or Lichtblick: "
+                    "Open connection, ws://127.0.0.1:8765; docs/foxglove-layout.json "
+                    "lays the panels out.",
+        epilog=examples("formation view --mode client --connect tcp/127.0.0.1:7447",
+                        "formation view --scenario examples/obstacle_field_20.toml "
+                        "--port 8766 --mode client --connect tcp/127.0.0.1:7447"))
+    add_zenoh_args(p)
+    add_log_args(p)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address the WebSocket server listens on (0.0.0.0: every one)")
+    p.add_argument("--port", type=int, default=8765, help="its port (0: any free one)")
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   help="draw the robots at this scenario's radii, and its obstacles "
+                        "(FORMATION_SCENARIO)")
+    p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser(
         "demo", help="router, coordinator, logger and N robots as processes",

@@ -1,0 +1,144 @@
+"""``formation view``: a live view of a running fleet in Foxglove (or Lichtblick).
+
+A Zenoh subscriber of the fleet (one more, like the logger) that draws the same scene as
+every recording (:mod:`services.scene`) and serves it over Foxglove's WebSocket protocol
+(``foxglove-sdk``'s server, subprotocol ``foxglove.sdk.v1``) on ``127.0.0.1:8765`` by
+default: open Foxglove, "Open connection", ``ws://127.0.0.1:8765``, and watch the
+fleet move. It reads the graph from the coordinator when it starts and whenever the
+graph's version changes, so a view opened mid-run draws the edges at once.
+
+Zenoh callbacks only queue what arrives; the view's own loop decodes and draws.
+Clients that send garbage, subscribe to channels that do not exist or come and go are
+the server's business (it answers them in the protocol's terms); none of them reaches
+the fleet, which never hears of the view beyond one more subscriber.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import sys
+import threading
+import time
+from typing import Any
+
+import foxglove
+import zenoh
+from foxglove import channels as fc
+
+from . import keys
+from .logger import schema_for
+from .messages import MessageError, unpack
+from .scene import LOG, SCENE, TF, TRAILS, Scene
+
+__all__ = ["View", "main"]
+
+log = logging.getLogger("formation.view")
+
+
+class View:
+    """The fleet's scene, served live; :meth:`run` until ``stop``."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, scene: Scene, *,
+                 host: str = "127.0.0.1", port: int = 8765) -> None:
+        self.session, self.fleet, self.scene = session, fleet, scene
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.ctx = foxglove.Context()
+        self.server = foxglove.start_server(host=host, port=port, context=self.ctx,
+                                            name=f"formation {fleet}")
+        self.port = self.server.port
+        self.channels: dict[str, Any] = {
+            TF: fc.FrameTransformsChannel(TF, context=self.ctx),
+            SCENE: fc.SceneUpdateChannel(SCENE, context=self.ctx),
+            LOG: fc.LogChannel(LOG, context=self.ctx)}
+        self.dropped = 0
+        self.version: int | None = None
+        self._sub = session.declare_subscriber(keys.everything(fleet), lambda s: self.inbox.put(
+            ("sample", (str(s.key_expr), s.payload.to_bytes()))))
+        self._ask_graph()
+
+    def _ask_graph(self) -> None:
+        """The graph, from the coordinator (its answer comes back through the inbox)."""
+        def on_reply(r: zenoh.Reply) -> None:
+            if r.ok is not None:
+                self.inbox.put(("graph", r.ok.payload.to_bytes()))
+        self.session.get(keys.coordinator(self.fleet, "graph"),
+                         zenoh.handlers.Callback(on_reply, lambda: None), timeout=5.0)
+
+    def handle(self, kind: str, item: Any) -> None:
+        now = time.time_ns()
+        if kind == "graph":
+            try:
+                g = unpack(item)
+                ids, A, D, G = g["ids"], g["A"], g["D"], g["Gamma"]
+                self.scene.graph(((ids[i], ids[j]), (D[i][j], G[i][j]))
+                                  for i in range(len(ids)) for j in range(len(ids))
+                                  if A[i][j] == 1)
+                self.version = g.get("version")
+            except (MessageError, KeyError, TypeError, IndexError):
+                self.dropped += 1
+            return
+        key, data = item
+        try:
+            msg = unpack(data)
+            if not isinstance(msg, dict):
+                raise MessageError("not a map")
+        except MessageError:
+            self.dropped += 1
+            return
+        what = schema_for(key)
+        if what == "pose":
+            out = self.scene.pose(msg, now)
+        elif what == "cmd":
+            rid = keys.robot_of(key)
+            if rid is not None:
+                self.scene.command(rid, msg)
+            return
+        elif what == "events":
+            out = self.scene.event(msg, now)
+            if msg.get("version") != self.version:  # (a new graph: read it)
+                self._ask_graph()
+        else:
+            return
+        for topic, m in out:
+            ch = self.channels.get(topic)
+            if ch is None and topic.startswith(TRAILS):
+                ch = self.channels[topic] = fc.PosesInFrameChannel(topic, context=self.ctx)
+            if ch is not None:
+                ch.log(m, log_time=now)
+
+    def run(self, stop: threading.Event) -> None:
+        while not stop.is_set():
+            try:
+                kind, item = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self.handle(kind, item)
+            except Exception:  # a bug in a drawing must not end the view
+                self.dropped += 1
+                if self.dropped & (self.dropped - 1) == 0:
+                    log.exception("view: could not draw a message (%d so far)", self.dropped)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self.server.stop()
+
+
+def main(config: zenoh.Config, *, fleet: str, scene: Scene, host: str = "127.0.0.1",
+         port: int = 8765, stop: threading.Event | None = None) -> int:
+    """Serve the fleet's scene until ``stop``."""
+    stop = stop or threading.Event()
+    with zenoh.open(config) as session:
+        try:
+            view = View(session, fleet, scene, host=host, port=port)
+        except RuntimeError as exc:  # (the port is taken, say)
+            print(f"formation view: cannot serve on {host}:{port}: {exc}", file=sys.stderr)
+            return 2
+        log.info("view of fleet %r: open ws://%s:%d in Foxglove (Open connection)",
+                 fleet, host, view.port)
+        try:
+            view.run(stop)
+        finally:
+            view.close()
+    return 0
