@@ -134,7 +134,13 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                   [(x["n"], x["relay_pattern"], x["relay_pattern/skeleton"], x["relayed"],
                     x["relayed/skeleton"], x["relayed/relay_pattern"], x["relayed/runtime"],
                     x["hosted_relayed"], x["hosted_relayed/skeleton"])
-                   for x in r["lockstep"]])]
+                   for x in r["lockstep"]]),
+           "", "**Lockstep with a live view attached** (`formation view` serving the fleet "
+           "to a Foxglove WebSocket client subscribed to every channel), against the same "
+           "run without one:", "",
+           *table(["N", "runtime steps/s", "viewed steps/s", "× runtime"],
+                  [(x["n"], x["runtime"], x["viewed"], x["viewed/runtime"])
+                   for x in r["lockstep"] if "viewed" in x])]
     rt, rh = r["realtime"], r["realtime_hosted"]
     out += ["", f"**Real time at scale**: {rt['n']} robots at 20 Hz, measured window after a "
             "5 s settle (misses: steps taken more than one period after they were due):", "",

@@ -215,12 +215,14 @@ def skeleton_rate(site: Site, n: int, steps: int, follow: bool = False,
     return rate
 
 
-def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0, relay: bool = False
-                  ) -> float:
+def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0, relay: bool = False,
+                  view: bool = False) -> float:
     """Steps/s of the coordinator and N robot processes on the bench scenario (with
     ``hosts``: the N robots shared out over that many processes, one session each;
-    ``relay``: the coordinator's ticks carry the poses)."""
-    fleet = f"lock{n}h{hosts}{'r' if relay else ''}"
+    ``relay``: the coordinator's ticks carry the poses; ``view``: a ``formation view``
+    process serves the fleet live to a WebSocket client subscribed to every channel)."""
+    fleet = f"lock{n}h{hosts}{'r' if relay else ''}{'v' if view else ''}"
+    watcher = _Watcher(site, fleet) if view else None
     sc = scenario(n, 1e6, site.tmp / f"lock{n}.toml")
     times: dict[int, float] = {}
 
@@ -236,8 +238,63 @@ def lockstep_rate(site: Site, n: int, steps: int, hosts: int = 0, relay: bool = 
     for r in rs:
         r.wait(30)
     sub.undeclare()
+    if watcher is not None:
+        watcher.close()
     a, b = 20, max(times)
     return (b - a) / (times[b] - times[a])
+
+
+class _Watcher:
+    """A live view of a fleet and a Foxglove client of it, taking every message."""
+
+    def __init__(self, site: Site, fleet: str) -> None:
+        from websockets.sync.client import connect
+        from websockets.typing import Subprotocol
+
+        port = free_port()
+        self.proc = site.spawn(f"{fleet}-view", "-m", "services.cli", "view", "-q",
+                               *site.zargs(fleet), "--port", str(port))
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                self.ws = connect(f"ws://127.0.0.1:{port}",
+                                  subprotocols=[Subprotocol("foxglove.sdk.v1")])
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)  # (the view's server is not up yet)
+        self.received = 0
+        self.done = threading.Event()
+        self.th = threading.Thread(target=self._read, daemon=True)
+        self.th.start()
+
+    def _read(self) -> None:
+        import json
+
+        subscribed: set[int] = set()
+        while not self.done.is_set():
+            try:
+                msg = self.ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except Exception:  # (closed)
+                return
+            if isinstance(msg, str):
+                d = json.loads(msg)
+                if d.get("op") == "advertise":
+                    new = [c["id"] for c in d["channels"] if c["id"] not in subscribed]
+                    subscribed.update(new)
+                    self.ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": c, "channelId": c} for c in new]}))
+            else:
+                self.received += 1
+
+    def close(self) -> None:
+        self.done.set()
+        self.th.join(5)
+        self.ws.close()
+        stop([self.proc])
 
 
 # ----------------------------------------------------------------------------- real time
@@ -400,7 +457,9 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                          # the leaders' poses relayed in the ticks (coordinator --relay)
                          "relay_pattern": skeleton_rate(site, n, steps, relay=True),
                          "relayed": lockstep_rate(site, n, steps, relay=True),
-                         "hosted_relayed": lockstep_rate(site, n, steps, hosts=2, relay=True)}
+                         "hosted_relayed": lockstep_rate(site, n, steps, hosts=2, relay=True),
+                         # a live view attached (formation view and a Foxglove client)
+                         "viewed": lockstep_rate(site, n, steps, view=True)}
                         for _ in range(repeats)]
                 row: dict[str, float] = {"n": n}
                 for key in reps[0]:
@@ -409,7 +468,7 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
                                    ("hosted", "skeleton"), ("runtime", "pattern"),
                                    ("relay_pattern", "skeleton"), ("relayed", "skeleton"),
                                    ("relayed", "relay_pattern"), ("relayed", "runtime"),
-                                   ("hosted_relayed", "skeleton")):
+                                   ("hosted_relayed", "skeleton"), ("viewed", "runtime")):
                     row[f"{key}/{floor}"] = statistics.median(r[key] / r[floor] for r in reps)
                 res["lockstep"].append(row)
                 _progress(f"lockstep N={n}: " + ", ".join(f"{k} {v:.3g}" for k, v in row.items()))

@@ -244,6 +244,8 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             break
         topic = channel.topic
         counts[topic] = counts.get(topic, 0) + 1
+        if channel.message_encoding != "json":
+            continue  # (the scene drawn from the raw channels: services/scene.py)
         try:
             msg = json.loads(message.data)
         except (ValueError, UnicodeDecodeError):

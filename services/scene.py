@@ -74,9 +74,12 @@ class Scene:
     every : float
         The formation's edges and slots are drawn again after this much simulated
         time, s (they move with the robots).
-    trail_every, trail_len : float, int
-        A robot's trail is published after this much simulated time, s, with at most
-        this many of its poses.
+    body_every : float
+        A robot's body is drawn in its own frame (the transforms move it) when its mode
+        changes, and again after this much simulated time, s (for a view opened late).
+    trail_every, trail_len, trail_step : float, int, float
+        The trails are published after this much simulated time, s, each with at most
+        ``trail_len`` of its robot's poses, one every ``trail_step`` s.
 
     Examples
     --------
@@ -89,16 +92,20 @@ class Scene:
 
     def __init__(self, *, radius: float = 0.25, radii: Mapping[str, float] | None = None,
                  circles: Sequence[Sequence[float]] = (),
-                 segments: Sequence[Sequence[float]] = (), every: float = 0.1,
-                 trail_every: float = 0.5, trail_len: int = 400) -> None:
+                 segments: Sequence[Sequence[float]] = (), every: float = 0.2,
+                 body_every: float = 2.0, trail_every: float = 1.0, trail_len: int = 60,
+                 trail_step: float = 0.5) -> None:
         self.radius, self.radii = radius, dict(radii or {})
         self.circles, self.segments = [list(c) for c in circles], [list(s) for s in segments]
-        self.every, self.trail_every, self.trail_len = every, trail_every, trail_len
+        self.every, self.body_every = every, body_every
+        self.trail_every, self.trail_len, self.trail_step = trail_every, trail_len, trail_step
         #: Newest pose of each robot: (x, y, theta, mode).
         self.poses: dict[str, tuple[float, float, float, str]] = {}
         #: Follower -> (leader, range m, angle rad in the leader's frame).
         self.leaders: dict[str, tuple[str, float, float]] = {}
         self._trails: dict[str, deque[tuple[float, float, float]]] = {}
+        self._trail_t: dict[str, float] = {}
+        self._body: dict[str, tuple[str, float]] = {}  # robot -> (mode, t) drawn
         self._drawn = -math.inf
         self._trailed = -math.inf
         self._changed = False
@@ -115,14 +122,18 @@ class Scene:
         x, y, th, t = (float(msg[k]) for k in ("x", "y", "theta", "t"))
         mode = msg["mode"] if isinstance(msg.get("mode"), str) else "idle"
         self.poses[rid] = (x, y, th, mode)
-        trail = self._trails.setdefault(rid, deque(maxlen=self.trail_len))
-        trail.append((x, y, th))
+        if t >= self._trail_t.get(rid, -math.inf) + self.trail_step:
+            self._trail_t[rid] = t
+            self._trails.setdefault(rid, deque(maxlen=self.trail_len)).append((x, y, th))
         stamp = _stamp(t_ns)
         out: list[tuple[str, Message]] = [
             (TF, fm.FrameTransforms(transforms=[fm.FrameTransform(
                 timestamp=stamp, parent_frame_id="world", child_frame_id=rid,
-                translation=fm.Vector3(x=x, y=y, z=0.0), rotation=_yaw(th))])),
-            (SCENE, fm.SceneUpdate(entities=[self._robot(rid, stamp)]))]
+                translation=fm.Vector3(x=x, y=y, z=0.0), rotation=_yaw(th))]))]
+        drawn = self._body.get(rid)
+        if drawn is None or drawn[0] != mode or t >= drawn[1] + self.body_every:
+            self._body[rid] = (mode, t)
+            out.append((SCENE, fm.SceneUpdate(entities=[self._robot(rid, stamp)])))
         if self._changed or t >= self._drawn + self.every:
             self._drawn, self._changed = t, False
             out.append((SCENE, self.formation(t_ns)))
@@ -162,19 +173,21 @@ class Scene:
 
     # ------------------------------------------------------------------ drawing
     def _robot(self, rid: str, stamp: fm.Timestamp) -> fm.SceneEntity:
-        x, y, th, mode = self.poses[rid]
+        # In the robot's own frame, locked to it: its transforms (/tf) move it, and the
+        # body is sent again only when its colour changes.
+        mode = self.poses[rid][3]
         r = self.radii.get(rid, self.radius)
         cr, cg, cb = MODE_COLORS.get(mode, MODE_COLORS["idle"])
         body, arrow = fm.Color(r=cr, g=cg, b=cb, a=0.9), fm.Color(r=1.0, g=1.0, b=1.0, a=1.0)
         return fm.SceneEntity(
-            timestamp=stamp, frame_id="world", id=f"robot/{rid}",
+            timestamp=stamp, frame_id=rid, id=f"robot/{rid}", frame_locked=True,
             metadata=[fm.KeyValuePair(key="mode", value=mode)],
-            cylinders=[fm.CylinderPrimitive(pose=_at(x, y, 0.05), size=fm.Vector3(
+            cylinders=[fm.CylinderPrimitive(pose=_at(0.0, 0.0, 0.05), size=fm.Vector3(
                 x=2 * r, y=2 * r, z=0.1), bottom_scale=1.0, top_scale=1.0, color=body)],
-            arrows=[fm.ArrowPrimitive(pose=_at(x, y, 0.12, th), shaft_length=1.1 * r,
+            arrows=[fm.ArrowPrimitive(pose=_at(0.0, 0.0, 0.12), shaft_length=1.1 * r,
                                       shaft_diameter=0.15 * r, head_length=0.5 * r,
                                       head_diameter=0.4 * r, color=arrow)],
-            texts=[fm.TextPrimitive(pose=_at(x, y, 0.4), billboard=True, font_size=14.0,
+            texts=[fm.TextPrimitive(pose=_at(0.0, 0.0, 0.4), billboard=True, font_size=14.0,
                                     scale_invariant=True, color=arrow, text=rid)])
 
     def slot_of(self, follower: str) -> tuple[float, float] | None:
@@ -235,7 +248,7 @@ class Scene:
         """Each robot's recent path, one topic a robot."""
         stamp = _stamp(t_ns)
         return [(TRAILS + rid, fm.PosesInFrame(timestamp=stamp, frame_id="world", poses=[
-            _at(x, y, 0.0, th) for x, y, th in list(trail)[::2]]))
+            _at(x, y, 0.0, th) for x, y, th in trail]))
             for rid, trail in sorted(self._trails.items())]
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 import formation_lib as fl
@@ -70,6 +71,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     paths = write_run(result, summ, args.out, sc.name, figure=not args.no_figure,
                       title=f"{sc.name} ({engine})")
     print(f"{sc.name}: {describe(summ)}")
+    if args.mcap:
+        from services.record import write_mcap
+
+        paths["mcap"] = write_mcap(result, sc.setup, Path(args.out) / f"{sc.name}.mcap")
     for kind, p in paths.items():
         print(f"  {kind}: {p}")
     for f in failures:
@@ -173,6 +178,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         print(f"formation plot: left out {rec.skipped} messages that are not the logger's",
               file=sys.stderr)
     _say_outliers("plot", rec.outliers)
+    if args.animate is not None:
+        from services.animate import animate
+
+        print(animate(args.mcap, args.animate, count=args.frames))
+        return 0
     edges = list(rec.graph.edges) if rec.graph is not None else None
     p = plot_trajectories(rec.t, rec.ids, rec.poses, args.output, title=str(args.mcap),
                           edges=edges)
@@ -234,13 +244,21 @@ def add_parsers(sub: Any) -> None:
     r.add_argument("--out", default="runs", help="output directory")
     r.add_argument("--no-figure", action="store_true", help="skip the PNG")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--mcap", action="store_true",
+                   help="also write NAME.mcap: the poses and the Foxglove scene (open it in "
+                        "Foxglove, or animate it with formation plot --animate)")
     r.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
         "plot", help="replay a logger MCAP into a trajectory figure",
-        epilog=examples("formation plot runs/demo/demo.mcap -o runs/demo/replay.png"))
+        epilog=examples("formation plot runs/demo/run.mcap -o runs/demo/replay.png",
+                        "formation plot runs/demo/run.mcap --animate runs/demo/demo.gif"))
     p.add_argument("mcap", help="a recording of formation logger")
     p.add_argument("-o", "--output", default="run.png", help="the PNG to write")
+    p.add_argument("--animate", metavar="GIF",
+                   help="write an animated GIF instead: the robots, the edges and what "
+                        "happens, over time")
+    p.add_argument("--frames", type=int, default=120, help="frames of the GIF (12 a second)")
     p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser(

@@ -173,3 +173,51 @@ def test_slots_and_the_log() -> None:
     assert topic == "/log" and isinstance(log, fm.Log)
     decoded = _decoded(log)
     assert decoded.level == 4 and "no pose" in decoded.message  # (4: ERROR)
+
+
+def test_the_recording_animates(recording: Any, tmp_path: Path) -> None:
+    """formation plot --animate: frames evenly spaced in simulated time, each with the
+    edges of its moment, written as a GIF."""
+    from PIL import Image
+
+    from services.animate import animate, frames_of
+
+    path, graph = recording
+    frames = frames_of(path, 12)
+    assert 10 <= len(frames) <= 13
+    assert [f.t for f in frames] == sorted(f.t for f in frames)
+    assert next(f.edges for f in frames if len(f.poses) == 4) == [
+        ("R1", "R2"), ("R2", "R3"), ("R3", "R4")]
+    assert frames[-1].caption.startswith("reshape") and len(frames[-1].edges) == 3
+    gif = animate(path, tmp_path / "run.gif", count=4)
+    with Image.open(gif) as im:
+        assert im.format == "GIF" and im.n_frames >= 4
+
+
+def test_a_run_in_process_writes_the_same_scene(tmp_path: Path) -> None:
+    """formation run --mcap: every pose of the npz as a transform at its simulated time,
+    and the edges of the scenario's graph."""
+    import numpy as np
+
+    from services.cli import main
+
+    assert main(["run", str(EX / "ex3_mobile_line_dp.toml"), "--out", str(tmp_path),
+                 "--mcap", "--no-figure", "--quiet"]) == 0
+    npz = np.load(tmp_path / "ex3_mobile_line_dp.npz")
+    ids, t, P = list(npz["ids"]), npz["t"], npz["poses"]
+    msgs = _read(tmp_path / "ex3_mobile_line_dp.mcap")
+    tfs = [(tr, lt) for topic, _, lt, m in msgs if topic == "/tf" for tr in m.transforms]
+    assert len(tfs) == P.shape[0] * P.shape[1]
+    k_of = {int(round(v * 1e9)): k for k, v in enumerate(t)}
+    for tr, lt in tfs:
+        x, y, _ = P[k_of[lt], ids.index(tr.child_frame_id)]
+        assert (tr.translation.x, tr.translation.y) == (x, y)
+    at = {}
+    edges = set()
+    for topic, _, _, m in msgs:
+        if topic.endswith("/pose"):
+            at[m.id] = (m.x, m.y)
+        elif topic == "/scene":
+            edges |= {e for ent in m.entities if ent.id == "formation/edges" and ent.lines
+                      for e in _drawn_edges(ent, at)}
+    assert edges == {("R1", "R2"), ("R2", "R3"), ("R3", "R4")}
