@@ -7,7 +7,10 @@ default: open Foxglove, "Open connection", ``ws://127.0.0.1:8765``, and watch th
 fleet move. It reads the graph from the coordinator when it starts and whenever the
 graph's version changes, so a view opened mid-run draws the edges at once.
 
-Zenoh callbacks only queue what arrives; the view's own loop decodes and draws.
+Zenoh callbacks only file what arrives; the view's own loop decodes and draws, at most
+``rate`` times a second and then only each robot's newest pose: a lockstep run steps far
+faster than anyone watches, and the view must not take the fleet's CPU to draw poses no
+screen shows.
 Clients that send garbage, subscribe to channels that do not exist or come and go are
 the server's business (it answers them in the protocol's terms); none of them reaches
 the fleet, which never hears of the view beyond one more subscriber.
@@ -40,9 +43,11 @@ class View:
     """The fleet's scene, served live; :meth:`run` until ``stop``."""
 
     def __init__(self, session: zenoh.Session, fleet: str, scene: Scene, *,
-                 host: str = "127.0.0.1", port: int = 8765) -> None:
+                 host: str = "127.0.0.1", port: int = 8765, rate: float = 30.0) -> None:
         self.session, self.fleet, self.scene = session, fleet, scene
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.period = 1.0 / rate
+        self.latest: dict[str, bytes] = {}  # pose key -> its newest pose, not yet drawn
         self.ctx = foxglove.Context()
         self.server = foxglove.start_server(host=host, port=port, context=self.ctx,
                                             name=f"formation {fleet}")
@@ -53,8 +58,14 @@ class View:
             LOG: fc.LogChannel(LOG, context=self.ctx)}
         self.dropped = 0
         self.version: int | None = None
-        self._sub = session.declare_subscriber(keys.everything(fleet), lambda s: self.inbox.put(
-            ("sample", (str(s.key_expr), s.payload.to_bytes()))))
+        def post(s: zenoh.Sample) -> None:
+            self.inbox.put(("sample", (str(s.key_expr), s.payload.to_bytes())))
+        self._subs = [
+            # (a dict store under the GIL: the newest pose of each robot wins)
+            session.declare_subscriber(keys.all_poses(fleet), lambda s: self.latest.__setitem__(
+                str(s.key_expr), s.payload.to_bytes())),
+            session.declare_subscriber(keys.all_cmds(fleet), post),
+            session.declare_subscriber(keys.events(fleet), post)]
         self._ask_graph()
 
     def _ask_graph(self) -> None:
@@ -108,20 +119,30 @@ class View:
                 ch.log(m, log_time=now)
 
     def run(self, stop: threading.Event) -> None:
+        nxt = time.monotonic()
         while not stop.is_set():
             try:
-                kind, item = self.inbox.get(timeout=0.1)
-            except queue.Empty:
+                kind, item = self.inbox.get(timeout=max(0.0, nxt - time.monotonic()))
+                self._safely(kind, item)
                 continue
-            try:
-                self.handle(kind, item)
-            except Exception:  # a bug in a drawing must not end the view
-                self.dropped += 1
-                if self.dropped & (self.dropped - 1) == 0:
-                    log.exception("view: could not draw a message (%d so far)", self.dropped)
+            except queue.Empty:
+                pass
+            nxt = time.monotonic() + self.period
+            poses, self.latest = self.latest, {}
+            for key in sorted(poses):
+                self._safely("sample", (key, poses[key]))
+
+    def _safely(self, kind: str, item: Any) -> None:
+        try:
+            self.handle(kind, item)
+        except Exception:  # a bug in a drawing must not end the view
+            self.dropped += 1
+            if self.dropped & (self.dropped - 1) == 0:
+                log.exception("view: could not draw a message (%d so far)", self.dropped)
 
     def close(self) -> None:
-        self._sub.undeclare()
+        for sub in self._subs:
+            sub.undeclare()
         self.server.stop()
 
 
