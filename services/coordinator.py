@@ -83,6 +83,12 @@ MAX_PAYLOAD = 2 * 1024 * 1024
 #: the steps the time between them allows at the fleet's rate. A pose further ahead is
 #: dropped (one forged or corrupt seq must not become the robot's newest for good).
 SEQ_SLACK = 50
+#: After a link comes back (the coordinator's own, or the router a robot came through), s:
+#: the robots whose tokens went with it have this long for their tokens to come back and
+#: keep their slots; then they are lost as any robot whose token goes.
+LINK_GRACE = 3.0
+#: Longest a robot is held for a router that does not come back, s (then it is lost).
+HELD_MAX = 30.0
 #: Poses in a row, each going on from the one before, that make a stream the robot's
 #: own when they disagree with the seq it had (a stray far-ahead pose taken before them,
 #: or a process that counts anew): the coordinator re-bases on them.
@@ -197,6 +203,23 @@ class Coordinator:
         # newest but go on from each other (see SEQ_STREAK)
         self.streak: dict[str, tuple[int, float, int]] = {}
         self.pacer = Pacer(self.dt, rtf)
+        # The network: a token that goes with a link is not a robot lost. Robots whose
+        # tokens went while our own link was down, or with the token of the router they
+        # came through, are held (in the graph, alive) until the link is back and then
+        # LINK_GRACE s for their tokens to come back too.
+        self.connected = True
+        self.disconnected_at: float | None = None
+        self.relinked_at = -math.inf
+        self.link_lost_at = -math.inf
+        self.held: dict[str, tuple[float, str | None]] = {}  # robot -> (since, router)
+        self.routers_gone: dict[str, float] = {}  # router zid -> when its token went
+        self.routers_back: dict[str, float] = {}
+        self._downs: list[tuple[str, float]] = []  # tokens that went in this drain
+        self._last_tick: bytes | None = None
+        # After a link came back: until then, the barrier sends its tick again when it
+        # asks for missing poses (a robot that was still away missed it)
+        self._resync_until = -math.inf
+        self._announce: list[tuple[float, str, dict[str, Any]]] = []  # (due, kind, detail)
         # Where the run is, handed to the caller now and then (a status line); no-op
         # when None.
         self.on_status = on_status
@@ -223,6 +246,12 @@ class Coordinator:
                 keys.all_alive(fleet), lambda s: self.inbox.put(
                     ("alive", (str(s.key_expr), s.kind == zenoh.SampleKind.PUT))), history=True),
         ]
+        self._decls.append(session.liveliness().declare_subscriber(
+            keys.all_routers(), lambda s: self.inbox.put(
+                ("router", (str(s.key_expr).rsplit("/", 1)[-1],
+                            s.kind == zenoh.SampleKind.PUT))), history=True))
+        self._decls.append(session.info.declare_transport_events_listener(
+            lambda e: self.inbox.put(("link", e.kind == zenoh.SampleKind.DELETE))))
         for name in keys.QUERYABLES:
             self._decls.append(session.declare_queryable(
                 keys.coordinator(fleet, name), partial(self._post_query, name)))
@@ -435,27 +464,44 @@ class Coordinator:
             rid = keys.robot_of(key)
             if rid is None:
                 return
-            if up:
+            if up and rid in self.held:
+                # Back with the link it went with: it keeps its slot and its command.
+                since, _ = self.held.pop(rid)
+                self.event("back", robot=rid, seconds=round(time.monotonic() - since, 3))
+                self._resync_until = time.monotonic() + 60.0
+                self._ask_clock(rid)
+                cmd = self.director.commands.get(rid)
+                if cmd is not None:
+                    self.push(Changes(commands={rid: cmd}))
+            elif up:
+                self._downs = [d for d in self._downs if d[0] != rid]  # (went and came back)
                 self.routes.robot(self.fleet, rid, alive=True)
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
                 self._ask_clock(rid)
                 if self.started and rid not in self.director.graph:
                     self.attach(rid)
-            elif rid in self.alive:
-                self.routes.robot(self.fleet, rid, alive=False)
-                self.alive.discard(rid)
+            elif rid in self.alive and rid not in self.held:
+                # Decided when this drain has handled what came with it (a router's own
+                # token, our link's loss): _settle_downs.
                 self.ended.add(rid)
-                self.hung.discard(rid)
-                self.clocks.pop(rid, None)
-                self.unheard.pop(rid, None)
-                self.posed.discard(rid)
-                self.unposed.pop(rid, None)
-                self.streak.pop(rid, None)
-                self.left_out.pop(rid, None)
-                self.event("lost", robot=rid)
-                self.lose(rid)
-                self.director.unlearn(rid)
+                self._downs.append((rid, time.monotonic()))
+        elif kind == "router":
+            zid, up = item
+            if up:
+                if self.routers_gone.pop(zid, None) is not None:
+                    self.routers_back[zid] = time.monotonic()
+            else:
+                self.routers_gone[zid] = time.monotonic()
+        elif kind == "link":
+            # One of our own links went (or came): the tokens that went with it are held,
+            # even when another link took over at once (a client failing over to a
+            # second router is never seen without one).
+            if item:
+                self.link_lost_at = time.monotonic()
+            else:
+                self.relinked_at = time.monotonic()
+            self._check_link()
         elif kind == "clock_of":
             rid, replies = item
             if not replies and rid in self.clocks:
@@ -649,6 +695,7 @@ class Coordinator:
             except queue.Empty:
                 break
             self.handle(kind, item)
+        self._settle_downs()
         self.attach_joining()
 
     # ----------------------------------------------------------------- queries
@@ -1009,7 +1056,11 @@ class Coordinator:
                 return True
             if time.monotonic() > ask_at:
                 self._recover([r for r in need if r not in have])
+                if self._last_tick is not None and time.monotonic() < self._resync_until:
+                    self.pub_clock.put(self._last_tick)  # (one still away missed it)
                 ask_at = time.monotonic() + 1.0
+            if self.held or not self.connected:
+                end = time.monotonic() + self.barrier_timeout  # (a cut is not a hang)
             if time.monotonic() > end:
                 missing = [r for r in need if r not in have]
                 self.event("error", message=f"step {seq}: no pose from {missing}")
@@ -1058,8 +1109,9 @@ class Coordinator:
                 leaders = {c.leader for c in self.director.commands.values()
                            if c.leader is not None}
                 poses = {r: have[r] for r in leaders if r in live and r in have}
-            self.pub_clock.put(encode_clock(k, t, self.dt, changed, self.director.graph.version,
-                                            poses=poses))
+            self._last_tick = encode_clock(k, t, self.dt, changed,
+                                           self.director.graph.version, poses=poses)
+            self.pub_clock.put(self._last_tick)
             self.by_seq.pop(self.step - 1, None)
             self.step = k
             self.boundary = False
@@ -1122,11 +1174,100 @@ class Coordinator:
                 log.warning("coordinator did not run for %.2f s: the deadline does not "
                             "count %.2f s of it", gap, excess)
         self.checked = clock
+        if not self.connected:
+            return  # (no pose can come: nobody is judged by its silence)
         now = clock if self.inbox.empty() else self.heard
         for rid in self.live():
+            if rid in self.held:
+                continue
             seen = self.seen.get(rid)
             if seen is not None and now - seen > self.deadline:
                 self._hang(rid, age=round(now - seen, 3))
+
+    def _token_lost(self, rid: str) -> None:
+        """A robot whose token went, and not with a link: lost."""
+        self.held.pop(rid, None)
+        self.routes.robot(self.fleet, rid, alive=False)
+        self.alive.discard(rid)
+        self.ended.add(rid)
+        self.hung.discard(rid)
+        self.clocks.pop(rid, None)
+        self.unheard.pop(rid, None)
+        self.posed.discard(rid)
+        self.unposed.pop(rid, None)
+        self.streak.pop(rid, None)
+        self.left_out.pop(rid, None)
+        self.event("lost", robot=rid)
+        self.lose(rid)
+        self.director.unlearn(rid)
+
+    def _settle_downs(self) -> None:
+        """Tokens that went: held when they went with a link (ours down, or a router's
+        token gone with them), else lost; and held robots whose link is back and whose
+        token did not come back within LINK_GRACE s (or whose router stayed away
+        HELD_MAX s), lost."""
+        now = time.monotonic()
+        while self._announce and self._announce[0][0] <= now:
+            _, kind, detail = self._announce.pop(0)
+            self.event(kind, **detail)
+        if self._downs:
+            downs, self._downs = self._downs, []
+            self._check_link()
+            for rid, at in downs:
+                if rid not in self.alive or rid in self.held:
+                    continue
+                router = next((z for z, t in self.routers_gone.items() if abs(t - at) < 1.0),
+                              None)
+                ours = not self.connected or abs(self.link_lost_at - at) < 1.0
+                if ours or router is not None:
+                    self.held[rid] = (at, None if ours else router)
+                    self.event("held", robot=rid, reason="a link of ours went" if ours
+                               else f"router {router} went")
+                else:
+                    self._token_lost(rid)
+        if not self.held or not self.connected:
+            return
+        for rid, (since, router) in list(self.held.items()):
+            if router is not None and router in self.routers_gone and now - since < HELD_MAX:
+                continue  # (its router is still away)
+            back = max(since, self.relinked_at,
+                       self.routers_back.get(router, -math.inf) if router else -math.inf)
+            if now - back > LINK_GRACE or now - since > HELD_MAX:
+                self._token_lost(rid)
+
+    def _check_link(self) -> None:
+        """Our own link to the network: down when the session has no router and no peer.
+        Back: the gap is announced, and what may have been lost meanwhile is sent again
+        (the last tick, every live robot's command)."""
+        info = self.session.info
+        up = bool(info.routers_zid() or info.peers_zid())
+        now = time.monotonic()
+        if up == self.connected:
+            return
+        self.connected = up
+        if not up:
+            self.disconnected_at = now
+            log.warning("coordinator: its link to the network is down; robots' tokens that "
+                        "go meanwhile are held, not lost")
+            return
+        gap = now - (self.disconnected_at or now)
+        self.relinked_at = now
+        self._resync_until = now + 60.0
+        log.warning("coordinator: its link is back after %.2f s", gap)
+        # Announced a second later: the logger and the rest reconnect on their own
+        # schedule, and what is published before they are back reaches no one.
+        self._announce += [(now + 1.0, "disconnected", {"seconds": round(gap, 3)}),
+                           (now + 1.0, "reconnected", {"gap": round(gap, 3)})]
+        # Ages do not count the gap (no pose could come), as after a stall of ours.
+        for rid in self.seen:
+            self.seen[rid] += gap
+        if self.checked is not None:
+            self.checked = now
+        if self._last_tick is not None:
+            self.pub_clock.put(self._last_tick)  # (a robot that has it ignores it)
+        live = self.live()
+        self.push(Changes(commands={r: self.director.commands[r] for r in live
+                                    if r in self.director.commands}))
 
     def _too_far_ahead(self, rid: str, last: int, seq: int, heard: float) -> bool:
         """Real time: ``seq`` runs further ahead of ``last`` (heard at ``seen[rid]``) than

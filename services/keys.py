@@ -15,7 +15,7 @@ from formation_lib.ids import id_problem, validate_id
 __all__ = ["PREFIX", "READS", "COMMANDS", "QUERYABLES", "fleet_root", "pose", "cmd", "alive",
            "clock", "events", "telemetry",
            "stats", "coordinator", "coordinator_alive", "all_poses", "all_cmds", "all_alive",
-           "everything", "robot_of"]
+           "everything", "robot_of", "router_alive", "all_routers"]
 
 PREFIX = "formation"
 #: The coordinator's queryables that only read (open to every user under access control).
@@ -94,6 +94,20 @@ def all_cmds(fleet: str) -> str:
 def all_alive(fleet: str) -> str:
     """Every robot's liveliness token."""
     return f"{fleet_root(fleet)}/robots/*/alive"
+
+
+def router_alive(zid: str) -> str:
+    """The liveliness token a ``formation router`` holds (by its Zenoh id; a router
+    carries every fleet): who sees it go knows the tokens that went with it went with a
+    link, not with their robots."""
+    if not zid.isalnum():
+        raise ValueError(f"a Zenoh id is hexadecimal, got {zid!r:.40}")
+    return f"{PREFIX}/routers/{zid}"
+
+
+def all_routers() -> str:
+    """Every ``formation router``'s token."""
+    return f"{PREFIX}/routers/*"
 
 
 def everything(fleet: str) -> str:

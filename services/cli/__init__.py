@@ -80,8 +80,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _endpoints(args: object) -> str:
     """Where a service's session goes, in a line: fleet, mode, endpoints."""
     if getattr(args, "command", None) == "router":
-        listen = getattr(args, "listen", None) or ["tcp/127.0.0.1:7447"]
-        return f"a router listening on {','.join(listen)}"
+        listen = getattr(args, "listen", None) or (
+            [] if getattr(args, "config", None) else ["tcp/127.0.0.1:7447"])
+        where = ",".join(listen) or f"the endpoints of {args.config}"  # type: ignore[attr-defined]
+        return f"a router listening on {where}"
     parts = []
     for name in ("fleet", "mode"):
         if getattr(args, name, None):

@@ -26,7 +26,8 @@ def _cmd_router(args: argparse.Namespace) -> int:
     from services import router
     from services.zconf import zenoh_config
 
-    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    # (a --config says where to listen; without one, the README's endpoint)
+    listen = args.listen or ([] if args.config else ["tcp/127.0.0.1:7447"])
     cfg = zenoh_config("router", args.connect, listen, args.config, args.multicast)
     with _stop_signals() as stop:
         return router.main(cfg, stop=stop)
