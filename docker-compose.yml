@@ -17,7 +17,7 @@ x-formation: &formation
 x-env: &env
   FORMATION_FLEET: demo
   ZENOH_MODE: client
-  ZENOH_CONNECT: tcp/router:7447
+  ZENOH_CONNECT: tcp/router:7447,tcp/router2:7447
   FORMATION_SCENARIO: /app/examples/compose.toml
 
 services:
@@ -27,6 +27,16 @@ services:
     command: ["router", "--listen", "tcp/0.0.0.0:7447", "--config", "/app/zenoh/router.json5"]
     ports:
       - "7447:7447"
+
+  # A second router linked to the first: every service is given both, and goes on
+  # through this one if the first goes (docs/reliability.md).
+  router2:
+    image: formation:latest
+    build: .
+    command: ["router", "--listen", "tcp/0.0.0.0:7447", "--connect", "tcp/router:7447",
+              "--config", "/app/zenoh/router.json5"]
+    depends_on:
+      - router
 
   coordinator:
     <<: *formation

@@ -44,12 +44,15 @@ _ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_querya
 
 def users(robots: Sequence[str], *, coordinator: str = "coordinator",
           observers: Sequence[str] = ("logger",),
-          operators: Sequence[str] = ("operator",)) -> dict[str, str]:
+          operators: Sequence[str] = ("operator",),
+          routers: Sequence[str] = ("router",)) -> dict[str, str]:
     """Every user name the router expects, and its role (``robot``, ``coordinator``,
-    ``observer``, ``operator``); a name given two roles is refused."""
+    ``observer``, ``operator``, ``router``: another router linked to this one); a name
+    given two roles is refused."""
     out: dict[str, str] = {}
     for role, names in (("robot", robots), ("coordinator", [coordinator]),
-                        ("observer", observers), ("operator", operators)):
+                        ("observer", observers), ("operator", operators),
+                        ("router", routers)):
         for name in names:
             validate_id(name)
             if name in out:
@@ -60,9 +63,13 @@ def users(robots: Sequence[str], *, coordinator: str = "coordinator",
 
 def access_control(robots: Sequence[str], *, coordinator: str = "coordinator",
                    observers: Sequence[str] = ("logger",),
-                   operators: Sequence[str] = ("operator",)) -> dict[str, Any]:
-    """The ``access_control`` block for these robot ids and user names."""
-    roles = users(robots, coordinator=coordinator, observers=observers, operators=operators)
+                   operators: Sequence[str] = ("operator",),
+                   routers: Sequence[str] = ("router",)) -> dict[str, Any]:
+    """The ``access_control`` block for these robot ids and user names. A linked router
+    carries its own clients' messages, which its own access control has checked: it may
+    pass anything under ``formation/**``."""
+    roles = users(robots, coordinator=coordinator, observers=observers, operators=operators,
+                  routers=routers)
     robots = list(robots)
     root = f"{keys.PREFIX}/*"
     reads = [f"{root}/robots/**", *(f"{root}/coordinator/{q}" for q in keys.READS)]
@@ -90,6 +97,11 @@ def access_control(robots: Sequence[str], *, coordinator: str = "coordinator",
     if not operators:  # (Zenoh refuses a subject with no user names)
         subjects.pop()
         policies.pop()
+    if routers:
+        rules.append({"id": "router-link", "permission": "allow", "flows": ["ingress"],
+                      "messages": _ALL, "key_exprs": [f"{keys.PREFIX}/**"]})
+        subjects.append({"id": "routers", "usernames": list(routers)})
+        policies.append({"rules": ["router-link"], "subjects": ["routers"]})
     for r in robots:
         rules.append({"id": f"robot-{r}", "permission": "allow", "flows": ["ingress"],
                       "messages": ["put", "delete", "declare_queryable", "reply",
@@ -107,6 +119,7 @@ def router_config(robots: Sequence[str], credentials: str, *,
     """A whole router config: listen, no multicast, user/password logins checked against
     the ``credentials`` file (``user:password`` lines), and :func:`access_control`.
     ``user``/``password``: the router's own login, for a link to another router."""
+    kw.setdefault("routers", (user,))
     return {"mode": "router", "listen": {"endpoints": [listen]},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"auth": {"usrpwd": {"user": user, "password": password,

@@ -87,8 +87,18 @@ SEQ_SLACK = 50
 #: the robots whose tokens went with it have this long for their tokens to come back and
 #: keep their slots; then they are lost as any robot whose token goes.
 LINK_GRACE = 3.0
+#: A member's token that goes is decided this long after, s: Zenoh drops the tokens it
+#: learnt through a link before it drops the link, so the link's loss (which holds them)
+#: is seen only after them. A robot outside the graph has no slot to keep: at once.
+DOWN_SETTLE = 0.3
 #: Longest a robot is held for a router that does not come back, s (then it is lost).
 HELD_MAX = 30.0
+#: Held for falling silent with others (a cut link too short for Zenoh to drop it: its
+#: lease is 10 s), not for a token: released by its next pose.
+SILENT = "(silent)"
+#: Robots past the deadline whose last poses came within this of each other fell silent
+#: together (a cut), s.
+TOGETHER = 0.5
 #: Poses in a row, each going on from the one before, that make a stream the robot's
 #: own when they disagree with the seq it had (a stray far-ahead pose taken before them,
 #: or a process that counts anew): the coordinator re-bases on them.
@@ -450,6 +460,9 @@ class Coordinator:
             if roll_call:
                 self.by_seq.setdefault(msg["seq"], {})[rid] = data
             self.posed.add(rid)
+            if self.held.get(rid, (0.0, None))[1] == SILENT:
+                since, _ = self.held.pop(rid)
+                self.event("back", robot=rid, seconds=round(time.monotonic() - since, 3))
             if rid in self.unposed and rid in self.alive:
                 self._stirred = True
                 self.attach(rid, self.unposed.pop(rid))
@@ -686,6 +699,9 @@ class Coordinator:
         try:
             kind, item = self.inbox.get(timeout=timeout)
         except queue.Empty:
+            if self._downs or self.held or self._announce:
+                self._settle_downs()  # (they ripen with time, messages or not)
+                self.attach_joining()
             return
         self.handle(kind, item)
         end = time.monotonic() + budget
@@ -919,8 +935,8 @@ class Coordinator:
                     why = "; ".join([f"robot {r!r} says {self.body_said(r)}" for r in
                                      sorted(self.expected) if self._body_differs(r)] + problems)
                 else:
-                    log.info("coordinator: every robot joined; the run starts (%d steps of "
-                             "%g s)", self.setup.steps, self.dt)
+                    log.info("coordinator: every robot joined; the run starts (steps of "
+                             "%g s)", self.dt)
                     return True
                 log.error("coordinator: the run cannot start: %s", why)
                 self.event("error", message=f"the run cannot start: {why}")
@@ -1177,12 +1193,20 @@ class Coordinator:
         if not self.connected:
             return  # (no pose can come: nobody is judged by its silence)
         now = clock if self.inbox.empty() else self.heard
-        for rid in self.live():
-            if rid in self.held:
-                continue
-            seen = self.seen.get(rid)
-            if seen is not None and now - seen > self.deadline:
-                self._hang(rid, age=round(now - seen, 3))
+        live = [r for r in self.live() if r not in self.held]
+        late = {r: self.seen[r] for r in live
+                if r in self.seen and now - self.seen[r] > self.deadline}
+        if (len(late) >= 2 and len(late) < len(live)
+                and max(late.values()) - min(late.values()) <= TOGETHER):
+            # Several fell silent at once while the rest speak: a link to them was cut
+            # (a partitioned site). Held, in their slots, until they speak again.
+            for rid in sorted(late):
+                self.held[rid] = (clock, SILENT)
+                self.event("held", robot=rid, reason=f"fell silent with {len(late) - 1} "
+                           "others: a cut link")
+            return
+        for rid, seen in late.items():
+            self._hang(rid, age=round(now - seen, 3))
 
     def _token_lost(self, rid: str) -> None:
         """A robot whose token went, and not with a link: lost."""
@@ -1216,6 +1240,9 @@ class Coordinator:
             for rid, at in downs:
                 if rid not in self.alive or rid in self.held:
                     continue
+                if rid in self.director.graph and now - at < DOWN_SETTLE and self.connected:
+                    self._downs.append((rid, at))  # (not yet: what came with it may follow)
+                    continue
                 router = next((z for z, t in self.routers_gone.items() if abs(t - at) < 1.0),
                               None)
                 ours = not self.connected or abs(self.link_lost_at - at) < 1.0
@@ -1228,6 +1255,11 @@ class Coordinator:
         if not self.held or not self.connected:
             return
         for rid, (since, router) in list(self.held.items()):
+            if router == SILENT:
+                if now - since > HELD_MAX:  # (silent that long: hung, as one alone is)
+                    self.held.pop(rid)
+                    self._hang(rid, age=round(now - since, 3))
+                continue
             if router is not None and router in self.routers_gone and now - since < HELD_MAX:
                 continue  # (its router is still away)
             back = max(since, self.relinked_at,

@@ -31,15 +31,19 @@ def _compose() -> dict:  # type: ignore[type-arg]
 
 def test_compose_file_declares_the_services() -> None:
     svc = _compose()["services"]
-    assert set(svc) == {"router", "coordinator", "logger", *ROBOTS}
-    assert svc["router"]["command"][:3] == ["router", "--listen", "tcp/0.0.0.0:7447"]
-    assert "/app/zenoh/router.json5" in svc["router"]["command"]
+    assert set(svc) == {"router", "router2", "coordinator", "logger", *ROBOTS}
+    for r in ("router", "router2"):
+        assert svc[r]["command"][:3] == ["router", "--listen", "tcp/0.0.0.0:7447"]
+        assert "/app/zenoh/router.json5" in svc[r]["command"]
+    # The second router links to the first (redundant routers, docs/reliability.md).
+    assert "tcp/router:7447" in svc["router2"]["command"]
     for name in ("coordinator", "logger", *ROBOTS):
         s = svc[name]
         assert s["image"] == "formation:latest" and s["build"] == "."
         assert s["depends_on"] == ["router"]
         env = s["environment"]
-        assert env["ZENOH_MODE"] == "client" and env["ZENOH_CONNECT"] == "tcp/router:7447"
+        assert env["ZENOH_MODE"] == "client"
+        assert env["ZENOH_CONNECT"] == "tcp/router:7447,tcp/router2:7447"  # (either will do)
         assert env["FORMATION_FLEET"] == "demo"
         # Each logs in as itself to the router's access control (zenoh/credentials.txt).
         creds = dict(x.split(":", 1) for x in (ROOT / "zenoh" / "credentials.txt").read_text()
@@ -56,32 +60,36 @@ def test_compose_file_declares_the_services() -> None:
     assert [r.id for r in sc.setup.robots] == ROBOTS
 
 
-def _local(args: list[str], data: Path, port: int) -> list[str]:
+def _local(args: list[str], data: Path, port: int, port2: int | None = None) -> list[str]:
+    """A service's command for this machine: its own port (``port2`` for the second
+    router), the routers' host names as loopback endpoints."""
     out = []
     for a in args:
         a = a.replace("/app/", f"{ROOT}/").replace("/data/", f"{data}/")
-        a = a.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port}")
+        a = a.replace("tcp/0.0.0.0:7447", f"tcp/127.0.0.1:{port2 or port}")
+        a = a.replace("tcp/router:7447", f"tcp/127.0.0.1:{port}")
         out.append(a)
     return [sys.executable, "-m", "services.cli", *out]
 
 
 def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
     svc = _compose()["services"]
-    port = free_port()
+    port, port2 = free_port(), free_port()
     data = tmp_path / "data"
     data.mkdir()
     procs: dict[str, subprocess.Popen[bytes]] = {}
     logs = {}
-    order = ["router", "logger", *ROBOTS, "coordinator"]  # depends_on: the router first
+    order = ["router", "router2", "logger", *ROBOTS, "coordinator"]  # the routers first
     try:
         for name in order:
             env = {**os.environ, "PYTHONUNBUFFERED": "1"}
             for k, v in (svc[name].get("environment") or {}).items():
-                v = str(v).replace("tcp/router:7447", f"tcp/127.0.0.1:{port}")
+                v = str(v).replace("tcp/router:7447", f"tcp/127.0.0.1:{port}").replace(
+                    "tcp/router2:7447", f"tcp/127.0.0.1:{port2}")
                 env[k] = v.replace("/app/", f"{ROOT}/")
             logs[name] = (tmp_path / f"{name}.log").open("wb")
-            cmd = _local(svc[name]["command"], data, port)
-            if name == "router":  # its config names the credentials file at /app/
+            cmd = _local(svc[name]["command"], data, port, port2 if name == "router2" else None)
+            if name.startswith("router"):  # its config names the credentials file at /app/
                 cfg = tmp_path / "router.json5"
                 cfg.write_text((ROOT / "zenoh" / "router.json5").read_text().replace(
                     "/app/", f"{ROOT}/"))

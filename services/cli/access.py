@@ -23,13 +23,13 @@ def _cmd_acl(args: argparse.Namespace) -> int:
     robots = [r for r in args.robots.split(",") if r]
     names = lambda text: [u for u in text.split(",") if u]  # noqa: E731
     roles_kw = {"coordinator": args.coordinator, "observers": names(args.observers),
-                "operators": names(args.operators)}
+                "operators": names(args.operators), "routers": [args.router_user]}
     try:
         roles = users(robots, **roles_kw)
     except ValueError as exc:
         print(f"formation acl: {exc}", file=sys.stderr)
         return 2
-    expected = [*roles, args.router_user]
+    expected = list(roles)
     creds = Path(args.credentials)
     if args.new_credentials:
         if creds.exists():
