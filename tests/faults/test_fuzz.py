@@ -12,6 +12,7 @@ import json
 import logging
 import math
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -339,6 +340,31 @@ def test_deep_nesting_is_a_bad_payload_in_the_format_asked(live: Any, name: str)
     session, _, _ = live
     reply = list(session.get(keys.coordinator(FLEET, name), payload=deep, timeout=10.0))[0]
     assert reply.err is not None and reply.err.payload.to_bytes()[:1] == b"{"  # JSON back
+
+
+def test_a_paused_paced_run_resumes_at_its_pace(live: Any) -> None:
+    """Finding 5: a paused --rtf run burst to about ten times its rate when started
+    again (it caught up on the pause). The fuzz fleet runs at rtf 1 (20 steps a second):
+    after a 1.5 s pause, the first second holds about 20 ticks, not 50."""
+    session, g0, coord = live
+    ticks: list[float] = []
+    sub = session.declare_subscriber(keys.clock(FLEET), lambda _s: ticks.append(
+        time.monotonic()))
+    try:
+        assert _ask(session, "sim/control", pack({"action": "pause"}))[0]
+        paused = time.monotonic()
+        while time.monotonic() - paused < 1.5:  # (the pause itself is the fault)
+            _ask(session, "sim", b"")
+        n0 = len(ticks)
+        assert _ask(session, "sim/control", pack({"action": "start"}))[0]
+        resumed = time.monotonic()
+        while time.monotonic() - resumed < 1.0:
+            _ask(session, "sim", b"")
+        burst = len([t for t in ticks[n0:] if t - resumed <= 1.0])
+        assert burst <= 1.5 * 20, f"{burst} ticks in the second after the resume"
+    finally:
+        sub.undeclare()
+    assert _ask(session, "graph", b"")[1] == g0
 
 
 def test_still_answers_and_runs_afterwards(live: Any) -> None:
