@@ -800,7 +800,9 @@ class Coordinator:
             # Bad input that got past every check: refused all the same, but the message
             # is Python's, not ours. Logged so that it gets a check of its own (the fuzz
             # test fails on this warning).
-            log.warning("%s: unchecked bad input: %s: %s", name, type(exc).__name__, exc)
+            if self._drop("unchecked_input"):  # (counted; a line for the 1st, 2nd, 4th...)
+                log.warning("%s: unchecked bad input: %s: %s (%d so far)", name,
+                            type(exc).__name__, exc, self.dropped["unchecked_input"])
             self._err(query, "invalid", f"{name}: {exc}", [], as_json)
             return
         body = self._graph_body(as_json) if reply is None else encode_reply(reply, as_json)

@@ -368,6 +368,12 @@ class Host:
             query.reply(key, pack(body))
 
     def _answer_history(self, m: Member, query: zenoh.Query) -> None:
+        if "format=json" in str(query.parameters):  # (the poses themselves, as JSON)
+            with query:
+                query.reply(keys.pose(self.fleet, m.id),
+                            to_json([unpack(p) for p in list(m.history)]),
+                            encoding="application/json")
+            return
         self._answer(query, keys.pose(self.fleet, m.id), list(m.history))
 
     def _answer_stats(self, m: Member, query: zenoh.Query) -> None:

@@ -3,6 +3,7 @@ name at start (the process exits with that message), never a traceback."""
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -49,9 +50,11 @@ def _good(tmp_path: Path) -> dict[str, object]:
     {"removed": ["R1", "a/*"]}, {"asked_out": "R1"}, {"asked_out": ["**"]},
     {"director": {"graph": {"ids": [], "A": [], "D": [], "Gamma": []}}},
     {"director": "motions", "value": 7}, {"director": "t", "value": float("nan")},
+    '{"fleet": "sf", "step": ' + "[" * 10_000 + "]" * 10_000 + "}",
+    {"director": "motions", "value": {"r1": functools.reduce(lambda v, _: [v], range(35), 1)}},
 ], ids=["list", "string", "cut", "empty", "director", "step", "wall0", "removed",
         "removed-ids", "asked-out", "asked-out-ids",
-        "director-partial", "motions", "t"])
+        "director-partial", "motions", "t", "nested-10000", "nested-35"])
 def test_a_broken_state_file_is_refused_by_name(tmp_path: Path, edit: object) -> None:
     path = tmp_path / "coordinator.json"
     if isinstance(edit, str):
