@@ -36,6 +36,7 @@ from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario
 
 from . import keys
+from .links import LinkHold
 from .messages import (
     MessageError,
     check_depth,
@@ -83,22 +84,6 @@ MAX_PAYLOAD = 2 * 1024 * 1024
 #: the steps the time between them allows at the fleet's rate. A pose further ahead is
 #: dropped (one forged or corrupt seq must not become the robot's newest for good).
 SEQ_SLACK = 50
-#: After a link comes back (the coordinator's own, or the router a robot came through), s:
-#: the robots whose tokens went with it have this long for their tokens to come back and
-#: keep their slots; then they are lost as any robot whose token goes.
-LINK_GRACE = 3.0
-#: A member's token that goes is decided this long after, s: Zenoh drops the tokens it
-#: learnt through a link before it drops the link, so the link's loss (which holds them)
-#: is seen only after them. A robot outside the graph has no slot to keep: at once.
-DOWN_SETTLE = 0.3
-#: Longest a robot is held for a router that does not come back, s (then it is lost).
-HELD_MAX = 30.0
-#: Held for falling silent with others (a cut link too short for Zenoh to drop it: its
-#: lease is 10 s), not for a token: released by its next pose.
-SILENT = "(silent)"
-#: Robots past the deadline whose last poses came within this of each other fell silent
-#: together (a cut), s.
-TOGETHER = 0.5
 #: Poses in a row, each going on from the one before, that make a stream the robot's
 #: own when they disagree with the seq it had (a stray far-ahead pose taken before them,
 #: or a process that counts anew): the coordinator re-bases on them.
@@ -213,18 +198,8 @@ class Coordinator:
         # newest but go on from each other (see SEQ_STREAK)
         self.streak: dict[str, tuple[int, float, int]] = {}
         self.pacer = Pacer(self.dt, rtf)
-        # The network: a token that goes with a link is not a robot lost. Robots whose
-        # tokens went while our own link was down, or with the token of the router they
-        # came through, are held (in the graph, alive) until the link is back and then
-        # LINK_GRACE s for their tokens to come back too.
-        self.connected = True
-        self.disconnected_at: float | None = None
-        self.relinked_at = -math.inf
-        self.link_lost_at = -math.inf
-        self.held: dict[str, tuple[float, str | None]] = {}  # robot -> (since, router)
-        self.routers_gone: dict[str, float] = {}  # router zid -> when its token went
-        self.routers_back: dict[str, float] = {}
-        self._downs: list[tuple[str, float]] = []  # tokens that went in this drain
+        # The network: a token that goes with a link is not a robot lost (services/links)
+        self.links = LinkHold()
         self._last_tick: bytes | None = None
         # After a link came back: until then, the barrier sends its tick again when it
         # asks for missing poses (a robot that was still away missed it)
@@ -460,9 +435,8 @@ class Coordinator:
             if roll_call:
                 self.by_seq.setdefault(msg["seq"], {})[rid] = data
             self.posed.add(rid)
-            if self.held.get(rid, (0.0, None))[1] == SILENT:
-                since, _ = self.held.pop(rid)
-                self.event("back", robot=rid, seconds=round(time.monotonic() - since, 3))
+            if rid in self.links.held and self.links.spoke(rid):
+                self.event("back", robot=rid)
             if rid in self.unposed and rid in self.alive:
                 self._stirred = True
                 self.attach(rid, self.unposed.pop(rid))
@@ -477,43 +451,34 @@ class Coordinator:
             rid = keys.robot_of(key)
             if rid is None:
                 return
-            if up and rid in self.held:
+            if up and self.links.token_up(rid, time.monotonic()):
                 # Back with the link it went with: it keeps its slot and its command.
-                since, _ = self.held.pop(rid)
-                self.event("back", robot=rid, seconds=round(time.monotonic() - since, 3))
+                self.event("back", robot=rid)
                 self._resync_until = time.monotonic() + 60.0
                 self._ask_clock(rid)
                 cmd = self.director.commands.get(rid)
                 if cmd is not None:
                     self.push(Changes(commands={rid: cmd}))
             elif up:
-                self._downs = [d for d in self._downs if d[0] != rid]  # (went and came back)
                 self.routes.robot(self.fleet, rid, alive=True)
                 self.alive.add(rid)
                 self.event("joined", robot=rid)
                 self._ask_clock(rid)
                 if self.started and rid not in self.director.graph:
                     self.attach(rid)
-            elif rid in self.alive and rid not in self.held:
-                # Decided when this drain has handled what came with it (a router's own
-                # token, our link's loss): _settle_downs.
+            elif rid in self.alive and rid not in self.links.held:
+                # Decided when what came with it (a router's own token, our link's loss)
+                # has been handled: _settle_downs.
                 self.ended.add(rid)
-                self._downs.append((rid, time.monotonic()))
+                self.links.token_down(rid, time.monotonic())
         elif kind == "router":
             zid, up = item
-            if up:
-                if self.routers_gone.pop(zid, None) is not None:
-                    self.routers_back[zid] = time.monotonic()
-            else:
-                self.routers_gone[zid] = time.monotonic()
+            self.links.router(zid, up=up, at=time.monotonic())
         elif kind == "link":
             # One of our own links went (or came): the tokens that went with it are held,
             # even when another link took over at once (a client failing over to a
             # second router is never seen without one).
-            if item:
-                self.link_lost_at = time.monotonic()
-            else:
-                self.relinked_at = time.monotonic()
+            self.links.link_event(went=item, at=time.monotonic())
             self._check_link()
         elif kind == "clock_of":
             rid, replies = item
@@ -699,7 +664,7 @@ class Coordinator:
         try:
             kind, item = self.inbox.get(timeout=timeout)
         except queue.Empty:
-            if self._downs or self.held or self._announce:
+            if self.links.pending() or self._announce:
                 self._settle_downs()  # (they ripen with time, messages or not)
                 self.attach_joining()
             return
@@ -1077,7 +1042,7 @@ class Coordinator:
                 if self._last_tick is not None and time.monotonic() < self._resync_until:
                     self.pub_clock.put(self._last_tick)  # (one still away missed it)
                 ask_at = time.monotonic() + 1.0
-            if self.held or not self.connected:
+            if self.links.held or not self.links.connected:
                 end = time.monotonic() + self.barrier_timeout  # (a cut is not a hang)
             if time.monotonic() > end:
                 missing = [r for r in need if r not in have]
@@ -1192,27 +1157,25 @@ class Coordinator:
                 log.warning("coordinator did not run for %.2f s: the deadline does not "
                             "count %.2f s of it", gap, excess)
         self.checked = clock
-        if not self.connected:
+        if not self.links.connected:
             return  # (no pose can come: nobody is judged by its silence)
         now = clock if self.inbox.empty() else self.heard
-        live = [r for r in self.live() if r not in self.held]
+        live = [r for r in self.live() if r not in self.links.held]
         late = {r: self.seen[r] for r in live
                 if r in self.seen and now - self.seen[r] > self.deadline}
-        if (len(late) >= 2 and len(late) < len(live)
-                and max(late.values()) - min(late.values()) <= TOGETHER):
-            # Several fell silent at once while the rest speak: a link to them was cut
-            # (a partitioned site). Held, in their slots, until they speak again.
-            for rid in sorted(late):
-                self.held[rid] = (clock, SILENT)
-                self.event("held", robot=rid, reason=f"fell silent with {len(late) - 1} "
-                           "others: a cut link")
+        # Several fell silent at once while the rest speak: a link to them was cut (a
+        # partitioned site). Held, in their slots, until they speak again.
+        cut = self.links.silent(late, len(live) - len(late), clock)
+        for rid in cut:
+            self.event("held", robot=rid, reason=f"fell silent with {len(cut) - 1} "
+                       "others: a cut link")
+        if cut:
             return
         for rid, seen in late.items():
             self._hang(rid, age=round(now - seen, 3))
 
     def _token_lost(self, rid: str) -> None:
         """A robot whose token went, and not with a link: lost."""
-        self.held.pop(rid, None)
         self.routes.robot(self.fleet, rid, alive=False)
         self.alive.discard(rid)
         self.ended.add(rid)
@@ -1228,64 +1191,36 @@ class Coordinator:
         self.director.unlearn(rid)
 
     def _settle_downs(self) -> None:
-        """Tokens that went: held when they went with a link (ours down, or a router's
-        token gone with them), else lost; and held robots whose link is back and whose
-        token did not come back within LINK_GRACE s (or whose router stayed away
-        HELD_MAX s), lost."""
+        """What the tokens gone and the robots held come to (services/links.py), and the
+        link events due to be announced."""
         now = time.monotonic()
         while self._announce and self._announce[0][0] <= now:
             _, kind, detail = self._announce.pop(0)
             self.event(kind, **detail)
-        if self._downs:
-            downs, self._downs = self._downs, []
+        if self.links.downs:
             self._check_link()
-            for rid, at in downs:
-                if rid not in self.alive or rid in self.held:
-                    continue
-                if rid in self.director.graph and now - at < DOWN_SETTLE and self.connected:
-                    self._downs.append((rid, at))  # (not yet: what came with it may follow)
-                    continue
-                router = next((z for z, t in self.routers_gone.items() if abs(t - at) < 1.0),
-                              None)
-                ours = not self.connected or abs(self.link_lost_at - at) < 1.0
-                if ours or router is not None:
-                    self.held[rid] = (at, None if ours else router)
-                    self.event("held", robot=rid, reason="a link of ours went" if ours
-                               else f"router {router} went")
-                else:
-                    self._token_lost(rid)
-        if not self.held or not self.connected:
-            return
-        for rid, (since, router) in list(self.held.items()):
-            if router == SILENT:
-                if now - since > HELD_MAX:  # (silent that long: hung, as one alone is)
-                    self.held.pop(rid)
-                    self._hang(rid, age=round(now - since, 3))
-                continue
-            if router is not None and router in self.routers_gone and now - since < HELD_MAX:
-                continue  # (its router is still away)
-            back = max(since, self.relinked_at,
-                       self.routers_back.get(router, -math.inf) if router else -math.inf)
-            if now - back > LINK_GRACE or now - since > HELD_MAX:
+        for what, rid, why in self.links.settle(now, lambda r: r in self.director.graph,
+                                                self.alive):
+            if what == "held":
+                self.event("held", robot=rid, reason=why)
+            elif what == "lost":
                 self._token_lost(rid)
+            else:
+                self._hang(rid, age=why)
 
     def _check_link(self) -> None:
         """Our own link to the network: down when the session has no router and no peer.
         Back: the gap is announced, and what may have been lost meanwhile is sent again
         (the last tick, every live robot's command)."""
         info = self.session.info
-        up = bool(info.routers_zid() or info.peers_zid())
         now = time.monotonic()
-        if up == self.connected:
-            return
-        self.connected = up
-        if not up:
-            self.disconnected_at = now
+        was = self.links.connected
+        gap = self.links.set_connected(bool(info.routers_zid() or info.peers_zid()), now)
+        if was and not self.links.connected:
             log.warning("coordinator: its link to the network is down; robots' tokens that "
                         "go meanwhile are held, not lost")
+        if gap is None:
             return
-        gap = now - (self.disconnected_at or now)
-        self.relinked_at = now
         self._resync_until = now + 60.0
         log.warning("coordinator: its link is back after %.2f s", gap)
         # Announced a second later: the logger and the rest reconnect on their own
