@@ -35,7 +35,7 @@ from formation_lib.ids import validate_id
 from . import keys
 
 __all__ = ["access_control", "router_config", "render", "users", "credentials_problems",
-           "new_credentials"]
+           "new_credentials", "read_credentials"]
 
 _WATCH = ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"]
 _ALL = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",

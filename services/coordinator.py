@@ -414,7 +414,8 @@ class Coordinator:
             old = self.poses.get(rid)
             back = old is not None and msg["seq"] < old["seq"]
             if not lockstep and old is not None and rid not in self.ended and (
-                    back or self._too_far_ahead(rid, old["seq"], msg["seq"], heard)):
+                    back or self._too_far_ahead(old["seq"], self.seen.get(rid, heard),
+                                                msg["seq"], heard)):
                 if not self._rebases(rid, msg["seq"], heard):
                     self._drop("out_of_order" if back else "seq_ahead")
                     return
@@ -435,7 +436,7 @@ class Coordinator:
             if roll_call:
                 self.by_seq.setdefault(msg["seq"], {})[rid] = data
             self.posed.add(rid)
-            if rid in self.links.held and self.links.spoke(rid):
+            if self.links.spoke(rid):
                 self.event("back", robot=rid)
             if rid in self.unposed and rid in self.alive:
                 self._stirred = True
@@ -664,8 +665,7 @@ class Coordinator:
         try:
             kind, item = self.inbox.get(timeout=timeout)
         except queue.Empty:
-            if self.links.pending() or self._announce:
-                self._settle_downs()  # (they ripen with time, messages or not)
+            if self._settle_downs():  # (they ripen with time, messages or not)
                 self.attach_joining()
             return
         self.handle(kind, item)
@@ -963,8 +963,7 @@ class Coordinator:
                 for k in [k for k in self.by_seq if k > self.step + 1]:
                     del self.by_seq[k]
         # Robots keep their last command; send it again in case one was lost with us.
-        self.push(Changes(commands={r: self.director.commands[r] for r in live
-                                    if r in self.director.commands}))
+        self._resend_commands(live)
         for rid in sorted(self.alive - set(self.director.graph.ids) - self.asked_out):
             self.attach(rid)
         self.attach_joining()
@@ -1151,8 +1150,7 @@ class Coordinator:
             if gap > self.deadline / 2:
                 self.stalls += 1
                 excess = gap - self.deadline / 2
-                for rid in self.seen:
-                    self.seen[rid] += excess
+                self._forgive(excess)
                 self.event("stalled", seconds=round(gap, 3))
                 log.warning("coordinator did not run for %.2f s: the deadline does not "
                             "count %.2f s of it", gap, excess)
@@ -1174,6 +1172,11 @@ class Coordinator:
         for rid, seen in late.items():
             self._hang(rid, age=round(now - seen, 3))
 
+    def _forgive(self, seconds: float) -> None:
+        """Robots' silence does not count ``seconds`` of it against the deadline."""
+        for rid in self.seen:
+            self.seen[rid] += seconds
+
     def _token_lost(self, rid: str) -> None:
         """A robot whose token went, and not with a link: lost."""
         self.routes.robot(self.fleet, rid, alive=False)
@@ -1190,9 +1193,11 @@ class Coordinator:
         self.lose(rid)
         self.director.unlearn(rid)
 
-    def _settle_downs(self) -> None:
+    def _settle_downs(self) -> bool:
         """What the tokens gone and the robots held come to (services/links.py), and the
-        link events due to be announced."""
+        link events due to be announced; False when there was nothing to settle."""
+        if not (self.links.pending() or self._announce):
+            return False  # (every drain asks: nothing to do, nothing built)
         now = time.monotonic()
         while self._announce and self._announce[0][0] <= now:
             _, kind, detail = self._announce.pop(0)
@@ -1207,6 +1212,7 @@ class Coordinator:
                 self._token_lost(rid)
             else:
                 self._hang(rid, age=why)
+        return True
 
     def _check_link(self) -> None:
         """Our own link to the network: down when the session has no router and no peer.
@@ -1228,20 +1234,22 @@ class Coordinator:
         self._announce += [(now + 1.0, "disconnected", {"seconds": round(gap, 3)}),
                            (now + 1.0, "reconnected", {"gap": round(gap, 3)})]
         # Ages do not count the gap (no pose could come), as after a stall of ours.
-        for rid in self.seen:
-            self.seen[rid] += gap
+        self._forgive(gap)
         if self.checked is not None:
             self.checked = now
         if self._last_tick is not None:
             self.pub_clock.put(self._last_tick)  # (a robot that has it ignores it)
-        live = self.live()
-        self.push(Changes(commands={r: self.director.commands[r] for r in live
+        self._resend_commands(self.live())
+
+    def _resend_commands(self, rids: list[str]) -> None:
+        """Send ``rids`` their current commands again (one may have been lost; a robot
+        that has it keeps running it)."""
+        self.push(Changes(commands={r: self.director.commands[r] for r in rids
                                     if r in self.director.commands}))
 
-    def _too_far_ahead(self, rid: str, last: int, seq: int, heard: float) -> bool:
-        """Real time: ``seq`` runs further ahead of ``last`` (heard at ``seen[rid]``) than
-        twice the fleet's rate allows, plus :data:`SEQ_SLACK`."""
-        then = self.seen.get(rid, heard)
+    def _too_far_ahead(self, last: int, then: float, seq: int, heard: float) -> bool:
+        """Real time: ``seq`` (heard at ``heard``) runs further ahead of ``last`` (heard at
+        ``then``) than twice the fleet's rate allows, plus :data:`SEQ_SLACK`."""
         return seq - last > SEQ_SLACK + 2.0 * self.rate * max(0.0, heard - then)
 
     def _rebases(self, rid: str, seq: int, heard: float) -> bool:
@@ -1250,8 +1258,8 @@ class Coordinator:
         :data:`SEQ_STREAK` of them came: that stream is the robot's own (one stray pose
         cannot make one, and is then what is left behind)."""
         last = self.streak.get(rid)
-        if last is not None and last[0] < seq and not (
-                seq - last[0] > SEQ_SLACK + 2.0 * self.rate * max(0.0, heard - last[1])):
+        if last is not None and last[0] < seq and not self._too_far_ahead(
+                last[0], last[1], seq, heard):
             n = last[2] + 1
         else:
             n = 1

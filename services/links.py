@@ -97,7 +97,8 @@ class LinkHold:
 
     def spoke(self, rid: str) -> bool:
         """A pose of ``rid`` came; True when that releases a hold for its silence."""
-        if self.held.get(rid, (0.0, None))[1] == SILENT:
+        held = self.held.get(rid)  # (every pose asks: one lookup)
+        if held is not None and held[1] == SILENT:
             del self.held[rid]
             return True
         return False

@@ -218,19 +218,8 @@ class LoggerNode:
         """The scene's messages for one of the fleet's (a bad one must not cost the
         recording: counted, said once)."""
         assert self.scene is not None
-        kind = schema_for(key)
         try:
-            if kind == "pose":
-                out = self.scene.pose(msg, now)
-            elif kind == "cmd":
-                rid = keys.robot_of(key)
-                out = []
-                if rid is not None:
-                    self.scene.command(rid, msg)
-            elif kind == "events":
-                out = self.scene.event(msg, now)
-            else:
-                return
+            out = self.scene.take(schema_for(key), keys.robot_of(key), msg, now)
         except Exception:
             self.scene_failed += 1
             if self.scene_failed == 1:

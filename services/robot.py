@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from typing import Any
@@ -361,27 +361,25 @@ class Host:
             m.pub.put(data)
 
     @staticmethod
-    def _answer(query: zenoh.Query, key: str, body: Any) -> None:
+    def _answer(query: zenoh.Query, key: str, body: Any,
+                as_json: Callable[[], Any] | None = None) -> None:
+        """Reply ``body`` in msgpack, or in JSON when the query asks ``format=json``
+        (``as_json()``: what JSON says of it, when not ``body`` itself)."""
         # On our own key, not the query's: a get on a wildcard (the fleet's pose keys)
         # must say whose answer each is.
         with query:
-            query.reply(key, pack(body))
+            if "format=json" in str(query.parameters):  # (as the coordinator's replies)
+                query.reply(key, to_json(body if as_json is None else as_json()),
+                            encoding="application/json")
+            else:
+                query.reply(key, pack(body))
 
     def _answer_history(self, m: Member, query: zenoh.Query) -> None:
-        if "format=json" in str(query.parameters):  # (the poses themselves, as JSON)
-            with query:
-                query.reply(keys.pose(self.fleet, m.id),
-                            to_json([unpack(p) for p in list(m.history)]),
-                            encoding="application/json")
-            return
-        self._answer(query, keys.pose(self.fleet, m.id), list(m.history))
+        history = list(m.history)  # (in JSON, the poses themselves)
+        self._answer(query, keys.pose(self.fleet, m.id), history,
+                     lambda: [unpack(p) for p in history])
 
     def _answer_stats(self, m: Member, query: zenoh.Query) -> None:
-        if "format=json" in str(query.parameters):  # (as the coordinator's replies)
-            with query:
-                query.reply(keys.stats(self.fleet, m.id), to_json(self.stats(m)),
-                            encoding="application/json")
-            return
         self._answer(query, keys.stats(self.fleet, m.id), self.stats(m))
 
     def counters_of(self, m: Member) -> Counters:

@@ -25,12 +25,10 @@ from typing import Any
 
 from foxglove import messages as fm
 
-__all__ = ["SCHEMA_NAMES", "Scene", "MODE_COLORS"]
+__all__ = ["Scene", "MODE_COLORS"]
 
+#: The scene's topics (``TRAILS`` a prefix: one topic a robot).
 TF, SCENE, LOG, TRAILS = "/tf", "/scene", "/log", "/trails/"
-#: Topic (or topic prefix) -> the Foxglove schema of its messages.
-SCHEMA_NAMES = {TF: "foxglove.FrameTransforms", SCENE: "foxglove.SceneUpdate",
-                LOG: "foxglove.Log", TRAILS: "foxglove.PosesInFrame"}
 #: A robot's colour by the mode its pose says (RGB).
 MODE_COLORS = {"idle": (0.55, 0.55, 0.55), "init": (0.95, 0.62, 0.1),
                "keep": (0.16, 0.66, 0.32), "hold": (0.2, 0.45, 0.9), "lost": (0.86, 0.18, 0.18)}
@@ -111,6 +109,18 @@ class Scene:
         self._changed = False
 
     # ------------------------------------------------------------------ inputs
+    def take(self, kind: str, rid: str | None, msg: Mapping[str, Any], t_ns: int
+             ) -> list[tuple[str, Message]]:
+        """One of the fleet's messages, by the kind of its key (``pose``, ``cmd`` of
+        robot ``rid``, ``events``; others draw nothing): what to publish for it."""
+        if kind == "pose":
+            return self.pose(msg, t_ns)
+        if kind == "events":
+            return self.event(msg, t_ns)
+        if kind == "cmd" and rid is not None:
+            self.command(rid, msg)
+        return []
+
     def pose(self, msg: Mapping[str, Any], t_ns: int) -> list[tuple[str, Message]]:
         """A pose message: its robot's transform and body; now and then the formation
         and the trails. A pose with a coordinate that is not a finite number draws
@@ -251,7 +261,3 @@ class Scene:
             _at(x, y, 0.0, th) for x, y, th in trail]))
             for rid, trail in sorted(self._trails.items())]
 
-
-def schema_name(topic: str) -> str:
-    """The Foxglove schema of a scene topic."""
-    return SCHEMA_NAMES[TRAILS] if topic.startswith(TRAILS) else SCHEMA_NAMES[topic]

@@ -29,6 +29,8 @@ import foxglove
 import zenoh
 from foxglove import channels as fc
 
+from formation_lib.graph import FormationGraph
+
 from . import keys
 from .logger import schema_for
 from .messages import MessageError, unpack
@@ -80,14 +82,12 @@ class View:
         now = time.time_ns()
         if kind == "graph":
             try:
-                g = unpack(item)
-                ids, A, D, G = g["ids"], g["A"], g["D"], g["Gamma"]
-                self.scene.graph(((ids[i], ids[j]), (D[i][j], G[i][j]))
-                                  for i in range(len(ids)) for j in range(len(ids))
-                                  if A[i][j] == 1)
-                self.version = g.get("version")
-            except (MessageError, KeyError, TypeError, IndexError):
+                g = FormationGraph.from_dict(unpack(item))
+            except (MessageError, ValueError, KeyError, TypeError):
                 self.dropped += 1
+                return
+            self.scene.graph(g.edges.items())
+            self.version = g.version
             return
         key, data = item
         try:
@@ -98,19 +98,9 @@ class View:
             self.dropped += 1
             return
         what = schema_for(key)
-        if what == "pose":
-            out = self.scene.pose(msg, now)
-        elif what == "cmd":
-            rid = keys.robot_of(key)
-            if rid is not None:
-                self.scene.command(rid, msg)
-            return
-        elif what == "events":
-            out = self.scene.event(msg, now)
-            if msg.get("version") != self.version:  # (a new graph: read it)
-                self._ask_graph()
-        else:
-            return
+        out = self.scene.take(what, keys.robot_of(key), msg, now)
+        if what == "events" and msg.get("version") != self.version:
+            self._ask_graph()  # (a new graph: read it)
         for topic, m in out:
             ch = self.channels.get(topic)
             if ch is None and topic.startswith(TRAILS):

@@ -16,7 +16,7 @@ import pytest
 import zenoh
 
 from services import keys
-from services.acl import render, router_config
+from services.acl import read_credentials, render, router_config
 from services.client import ask
 from services.procs import free_port, stop
 from services.zconf import zenoh_config
@@ -27,8 +27,7 @@ FLEET = "demo"
 
 
 def _passwords() -> dict[str, str]:
-    lines = (ROOT / "zenoh" / "credentials.txt").read_text().split()
-    return dict(line.split(":", 1) for line in lines)
+    return read_credentials(ROOT / "zenoh" / "credentials.txt")
 
 
 def test_checked_in_config_is_the_generated_one() -> None:

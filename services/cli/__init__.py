@@ -16,7 +16,8 @@ from collections.abc import Sequence
 import formation_lib as fl
 
 from . import access, fleet, offline, serve
-from .common import STOP_SIGNALS, _Parser, _stop_signals
+from .common import STOP_SIGNALS, _Parser
+from .common import _stop_signals as _stop_signals  # (tests and scripts import it here)
 from .fleet import query_payload
 
 __all__ = ["STOP_SIGNALS", "build_parser", "main", "query_payload"]
@@ -95,6 +96,3 @@ def _endpoints(args: object) -> str:
         parts.append(f"config {args.config}")  # type: ignore[attr-defined]
     return ", ".join(parts) or "defaults"
 
-
-# (tests and scripts import these from services.cli)
-_ = _stop_signals

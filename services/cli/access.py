@@ -82,7 +82,6 @@ def _cmd_acl(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def add_parsers(sub: Any) -> None:
 
     p = sub.add_parser(

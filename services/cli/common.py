@@ -127,8 +127,7 @@ def _robot_id(text: str) -> str:
     return text
 
 
-
-def _progress(total_hint: int | None = None) -> Any:
+def _progress() -> Any:
     """A ``progress(k, total)`` callback for a run: a line with the steps, the rate and
     the time left, on stderr (rewritten in place on a terminal)."""
     from services.progress import ProgressLine
@@ -144,12 +143,10 @@ def _progress(total_hint: int | None = None) -> Any:
     return progress
 
 
-
 def _say_outliers(cmd: str, n: int) -> None:
     if n:
         print(f"formation {cmd}: left out {n} poses of steps far from the run's others "
               f"(stray seqs)", file=sys.stderr)
-
 
 
 def _given(args: argparse.Namespace, *names: str) -> dict[str, Any]:
@@ -202,7 +199,6 @@ def _stop_signals() -> Iterator[threading.Event]:
         for sig, h in handlers.items():
             signal.signal(sig, h)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):

@@ -44,7 +44,6 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def _cmd_run(args: argparse.Namespace) -> int:
     from formation_lib.output import write_run
     from formation_lib.plot import describe
@@ -80,7 +79,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for f in failures:
         print(f"  FAILED {f}", file=sys.stderr)
     return 1 if failures else 0
-
 
 
 MAX_COMPARE_FROM = 1_000_000  # steps the engine runs to reach a late recording's first
@@ -154,7 +152,6 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def _cmd_plot(args: argparse.Namespace) -> int:
     from formation_lib.plot import plot_trajectories
     from services.paths import write_problem
@@ -196,7 +193,6 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return bench_main(args.rest)
 
 
-
 def _cmd_recover(args: argparse.Namespace) -> int:
     from services.replay import recover_mcap
 
@@ -207,7 +203,6 @@ def _cmd_recover(args: argparse.Namespace) -> int:
         return 2
     print(f"{args.output}: {n} messages")
     return 0
-
 
 
 def add_parsers(sub: Any) -> None:
@@ -264,7 +259,7 @@ def add_parsers(sub: Any) -> None:
     p = sub.add_parser(
         "compare", help="compare a logger MCAP with the in-process engine run of its "
                         "scenario, step by step (a lockstep run equals it)",
-        epilog=examples("formation compare runs/demo/demo.mcap runs/demo/scenario.toml"))
+        epilog=examples("formation compare runs/demo/run.mcap runs/demo/demo.toml"))
     p.add_argument("mcap", help="a recording of formation logger")
     p.add_argument("scenario", help="the scenario the run ran (TOML)")
     p.add_argument("--engine", choices=["pymunk", "vector"], help="default: the file's")

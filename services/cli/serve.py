@@ -168,6 +168,13 @@ def _cmd_view(args: argparse.Namespace) -> int:
                          port=args.port, stop=stop)
 
 
+def _add_scene_scenario(p: argparse.ArgumentParser) -> None:
+    """``--scenario``, for the commands that draw the scene (logger, view)."""
+    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
+                   help="draw the robots at this scenario's radii, and its obstacles "
+                        "(FORMATION_SCENARIO)")
+
+
 def scene_of(scenario: str | None) -> Any:
     """The scene of a fleet (services/scene.py): its robots' radii and its obstacles from
     ``scenario`` when one is given."""
@@ -191,7 +198,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"formation demo: {exc}", file=sys.stderr)
         return 2
-
 
 
 def add_parsers(sub: Any) -> None:
@@ -312,9 +318,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--no-scene", action="store_true",
                    help="record the raw channels only, not the Foxglove scene drawn from "
                         "them (/tf, /scene, /trails/*, /log)")
-    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
-                   help="draw the robots at this scenario's radii, and its obstacles "
-                        "(FORMATION_SCENARIO)")
+    _add_scene_scenario(p)
     p.set_defaults(func=_cmd_logger)
 
     p = sub.add_parser(
@@ -331,9 +335,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--host", default="127.0.0.1",
                    help="address the WebSocket server listens on (0.0.0.0: every one)")
     p.add_argument("--port", type=int, default=8765, help="its port (0: any free one)")
-    p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
-                   help="draw the robots at this scenario's radii, and its obstacles "
-                        "(FORMATION_SCENARIO)")
+    _add_scene_scenario(p)
     p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser(

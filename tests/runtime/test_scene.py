@@ -21,13 +21,12 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from formation_lib.scenario import load_scenario
-from services import keys
 from services.client import ask
 from services.logger import LoggerNode
 from services.messages import encode_event
 from services.scene import Scene
 
-from .zfix import fleet, hub
+from .zfix import finish_logging, fleet, hub
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 #: The schemas Foxglove's panels know (docs.foxglove.dev, "Foxglove schemas").
@@ -92,13 +91,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, 
             assert done.wait(60)
             graph = coord.director.graph.to_dict()
             published = {n.id: n.seq for n in nodes}
-        while not all(logger.log.counts.get(keys.pose(name, r), 0) >= s + 1
-                      for r, s in published.items()):
-            assert time.monotonic() < deadline, "the logger missed poses"
-            lstop.wait(0.01)
-        lstop.set()
-        lt.join(timeout=10)
-        logger.close()
+        finish_logging(logger, lstop, lt, name, published, deadline)
     yield out, graph
 
 

@@ -13,12 +13,11 @@ from typing import Any
 import pytest
 
 from formation_lib.scenario import load_scenario
-from services import keys
 from services.client import ask
 from services.logger import LoggerNode
 from services.replay import read_recording
 
-from .zfix import fleet, hub
+from .zfix import finish_logging, fleet, hub
 
 EX = Path(__file__).resolve().parents[2] / "examples"
 
@@ -66,13 +65,7 @@ def test_a_run_steered_by_hand_equals_the_engine_given_the_same_changes(
             assert result == [True]
             published = {n.id: n.seq for n in nodes}
         # (every pose in before the logger stops)
-        while not all(logger.log.counts.get(keys.pose(name, r), 0) >= s + 1
-                      for r, s in published.items()):
-            assert time.monotonic() < deadline, "the logger missed poses"
-            lstop.wait(0.01)
-        lstop.set()
-        lt.join(timeout=10)
-        logger.close()
+        finish_logging(logger, lstop, lt, name, published, deadline)
     assert versions == list(range(1, len(STEERING) + 1))
     assert main(["compare", str(out), str(EX / "ex3_mobile_line_dp.toml")]) == 0
     got = json.loads(capsys.readouterr().out)

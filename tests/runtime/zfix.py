@@ -44,6 +44,19 @@ def until(what: Callable[[], Any], why: str, timeout: float = 30.0) -> None:
         time.sleep(0.01)
 
 
+def finish_logging(logger: Any, lstop: threading.Event, thread: threading.Thread,
+                   fleet_name: str, published: dict[str, int], deadline: float) -> None:
+    """Stop a test's logger thread once it has every pose the robots published (robot
+    -> its last seq), and close its file."""
+    while not all(logger.log.counts.get(keys.pose(fleet_name, r), 0) >= s + 1
+                  for r, s in published.items()):
+        assert time.monotonic() < deadline, "the logger missed poses"
+        lstop.wait(0.01)
+    lstop.set()
+    thread.join(timeout=10)
+    logger.close()
+
+
 class Hub:
     """A router session every other session connects to as a client: the star the
     runtime uses (the demo, compose and the bench run every service as a client of a
