@@ -45,7 +45,8 @@ if TYPE_CHECKING:
     from .engine import Result, Setup
     from .graph import FormationGraph
 
-__all__ = ["Scenario", "RobotSetup", "load_scenario", "load_robot", "parse_scenario", "EXPECT_KEYS"]
+__all__ = ["Scenario", "RobotSetup", "load_scenario", "load_robot", "open_formation",
+           "parse_scenario", "EXPECT_KEYS"]
 
 #: Success criteria an ``[expect]`` table may set (angles in the file's unit).
 EXPECT_KEYS = {
@@ -282,6 +283,30 @@ class _Reader:
             for k in sorted(set(v) - allowed):
                 self.bad((key, k), f"unknown key (known: {sorted(allowed)})")
         return v
+
+def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05,
+                   architecture: str = "local") -> Scenario:
+    """A scenario with no robots yet: robots that join are attached to the next free slot
+    of ``shape`` (``spacing`` m apart, steps of ``dt`` s), the first one leading and
+    holding still. ``architecture``: ``local`` (each follows a neighbour) or ``global``
+    (all follow the first).
+
+    >>> sc = open_formation("wedge", 1.5)
+    >>> len(sc.setup.robots), sc.setup.shape["shape"]
+    (0, 'wedge')
+    """
+    from .engine import Setup
+    from .graph import FormationGraph
+    from .shapes import make_shape
+
+    make_shape(shape, 2, spacing=spacing, architecture=architecture)  # a bad one: refused now
+    setup = Setup(robots=(), graph=FormationGraph([], {}),
+                  laws=LawConfig(motion={"motion": "stationary"}, init="relative",
+                                 keep="direct"),
+                  dt=dt, duration=1e9, name="open",
+                  shape={"shape": shape, "spacing": spacing, "architecture": architecture})
+    return Scenario(name="open", setup=setup, engine="pymunk")
+
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -11,10 +11,8 @@ are answered from the coordinator's own loop, so the graph has one writer.
 
 from __future__ import annotations
 
-import json
 import logging
 import math
-import os
 import queue
 import sys
 import threading
@@ -33,13 +31,14 @@ from formation_lib.errors import FormationError, ParameterError, finite_number
 from formation_lib.ids import id_problem
 from formation_lib.limits import MAX_SIM_STEPS
 from formation_lib.metrics import edge_errors, slot_errors
-from formation_lib.scenario import Scenario
+from formation_lib.scenario import Scenario, open_formation
 
 from . import keys
+from .barrier import HOLD_MAX, LockstepBarrier
+from .intake import SEQ_SLACK, SEQ_STREAK, Deadline, PoseIntake, Verdict
 from .links import LinkHold
 from .messages import (
     MessageError,
-    check_depth,
     decode_payload,
     decode_pose,
     encode_clock,
@@ -54,9 +53,11 @@ from .messages import (
 )
 from .pacing import Pacer
 from .paths import write_problem
+from .roster import Roster, Slot, Wait
 from .routes import DeclaredKeys
+from .snapshot import Snapshot, StateStore
 
-__all__ = ["Coordinator", "main", "open_formation"]
+__all__ = ["HOLD_MAX", "SEQ_SLACK", "SEQ_STREAK", "Coordinator", "main", "open_formation"]
 
 log = logging.getLogger("formation.coordinator")
 
@@ -74,39 +75,8 @@ _ALLOWED = {"split": {"at", "motion"}, "rejoin": {"sub_leader", "leader", "range
             "graph/set": {"ids", "A", "D", "Gamma", "G"}, "sim": {"action", "steps"},
             "sim/control": {"action", "steps"}}
 _ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
-#: Longest a change waits for its lockstep step's end, s: a step stuck on a robot that
-#: does not answer must not hold the change past the querier's timeout (then it is made
-#: at once, on poses of two steps).
-HOLD_MAX = 1.0
 #: Largest query payload accepted, bytes (a 500-robot graph in matrix form is ~1 MB).
 MAX_PAYLOAD = 2 * 1024 * 1024
-#: Real time: how far a robot's pose seq may run ahead of its last one, beyond twice
-#: the steps the time between them allows at the fleet's rate. A pose further ahead is
-#: dropped (one forged or corrupt seq must not become the robot's newest for good).
-SEQ_SLACK = 50
-#: Poses in a row, each going on from the one before, that make a stream the robot's
-#: own when they disagree with the seq it had (a stray far-ahead pose taken before them,
-#: or a process that counts anew): the coordinator re-bases on them.
-SEQ_STREAK = 3
-
-
-def open_formation(shape: str = "column", spacing: float = 2.0, dt: float = 0.05,
-                   architecture: str = "local") -> Scenario:
-    """A scenario with no robots yet: robots that join are attached to the next free slot
-    of ``shape``, the first one leading and holding still. ``architecture``: ``local``
-    (each follows a neighbour) or ``global`` (all follow the first)."""
-    from formation_lib.commands import LawConfig
-    from formation_lib.engine import Setup
-    from formation_lib.graph import FormationGraph
-    from formation_lib.shapes import make_shape
-
-    make_shape(shape, 2, spacing=spacing, architecture=architecture)  # a bad one: refused now
-    setup = Setup(robots=(), graph=FormationGraph([], {}),
-                  laws=LawConfig(motion={"motion": "stationary"}, init="relative",
-                                 keep="direct"),
-                  dt=dt, duration=1e9, name="open",
-                  shape={"shape": shape, "spacing": spacing, "architecture": architecture})
-    return Scenario(name="open", setup=setup, engine="pymunk")
 
 
 class Coordinator:
@@ -132,21 +102,11 @@ class Coordinator:
         self.barrier_timeout = barrier_timeout
         self.director = Director(self.setup)
         self.expected = [r.id for r in self.setup.robots]
-        self.alive: set[str] = set()
-        self.poses: dict[str, dict[str, Any]] = {}
-        # Robots whose token went, until a pose of theirs goes back: a process started
-        # again under the id counts its steps from 0 (real time), so its first pose
-        # must not be judged against the last life's seq (every pose until it passed
-        # that would have been dropped as out of order, and the robot called hung).
-        # Neither the token nor the first pose marks the new life: Zenoh can deliver
-        # the old life's last poses after the token's delete, and the new life's first
-        # pose ahead of its token (both seen). A pose going on from the last is taken
-        # as always; the first going back is the new life's. (A robot cut off by its
-        # lease and back goes on counting: at worst one stale pose is taken later.)
-        self.ended: set[str] = set()
-        # Lockstep: seq -> robot -> its pose of that step, as it came (the barrier's roll
-        # call, and what a relaying tick carries), from step - 1 on
-        self.by_seq: dict[int, dict[str, bytes]] = {}
+        self.roster = Roster(clock)  # who is in the fleet, and on their way in
+        self.intake = PoseIntake(lockstep=clock == "lockstep", rate=rate)  # which poses count
+        self.barrier: LockstepBarrier[tuple[str, zenoh.Query]] = LockstepBarrier(
+            barrier_timeout)
+        self.deadline = Deadline(deadline)  # real time: who is hung
         # Lockstep: each tick carries the leaders' poses of the step before, so a robot
         # takes one message a step (the tick) instead of two (the tick and its leader's
         # pose).
@@ -154,49 +114,15 @@ class Coordinator:
         if relay and clock != "lockstep":
             log.warning("coordinator: relay applies to lockstep ticks; in real time there "
                         "are none, and robots listen to their leaders' keys")
-        self.removed: set[str] = set()
-        # Removed on request (not lost): they stay out, at the start and after a restart
-        # of ours too, until they are added.
-        self.asked_out: set[str] = set()
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.step = 0
-        self.joined_at: dict[str, int] = {}  # robots attached mid-run: step they joined at
         self.started = False
         self.running = autostart
         self.budget: int | None = None  # steps allowed while paused ("step" action)
-        # Lockstep: between a tick and the last pose of its step the robots' poses are of
-        # two steps. A change asked for then waits for the step's end (``deferred``), so
-        # that it sees one step's poses, as a timed event does, and a run steered by hand
-        # can be replayed in-process (``formation compare``).
-        self.boundary = True
-        self.deferred: list[tuple[str, zenoh.Query, float]] = []
-        self.deadline = deadline  # real time: a pose older than this means hung, s
-        # robot -> monotonic time its newest pose arrived (in the callback, not when the
-        # loop got to it: a loop behind its inbox must not see robots as silent)
-        self.seen: dict[str, float] = {}
-        self.heard = 0.0  # arrival time of the newest pose handled
-        self.hung: set[str] = set()  # alive but silent past the deadline: removed
-        self.checked: float | None = None  # monotonic time of the last deadline check
-        self.stalls = 0  # checks that found the coordinator itself had not run
-        # Each live robot's clock as its stats report it (None: it did not say). A robot
-        # on the other clock never steps with this coordinator: a lockstep barrier
-        # would wait for it forever, a real-time run would go on with it standing still.
-        self.clocks: dict[str, str | None] = {}
         self.dropped: dict[str, int] = {}
-        self.state = None if state is None else Path(state)
+        self.store = None if state is None else StateStore(state, fleet)
         self.restored = False
-        self.joining: dict[str, str] = {}  # robot -> slot kind: attached after this drain
-        # robot -> slot kind: attached once its stats have said its clock and its size
-        # (or it did not answer them): a slot its body does not fit is refused, not given
-        self.unheard: dict[str, str] = {}
-        # Robots heard from (a valid pose) since their token came: only they are attached.
-        # A token alone says nothing of where a robot is, and anyone can hold one.
-        self.posed: set[str] = set()
-        self.unposed: dict[str, str] = {}  # robot -> slot kind: attached on its first pose
-        # Real time, robot -> (last seq, arrival, count) of poses that disagree with its
-        # newest but go on from each other (see SEQ_STREAK)
-        self.streak: dict[str, tuple[int, float, int]] = {}
         self.pacer = Pacer(self.dt, rtf)
         # The network: a token that goes with a link is not a robot lost (services/links)
         self.links = LinkHold()
@@ -209,11 +135,6 @@ class Coordinator:
         # when None.
         self.on_status = on_status
         self._reported = -math.inf
-        # robot -> (slot kind, why): alive, but no slot of the formation fitted it when it
-        # joined. Tried again after each change of the graph (a new spacing or shape, a
-        # robot gone may make room); the error is announced again only when why changes.
-        self.left_out: dict[str, tuple[str, str]] = {}
-        self._left_tried = -1  # graph version the left-out robots were last tried at
         self._graph_cache: tuple[tuple[int, bool] | None, bytes] = (None, b"")
         self._stirred = True  # something other than a pose came in since the barrier looked
         self._saved_at = 0.0
@@ -242,67 +163,44 @@ class Coordinator:
                 keys.coordinator(fleet, name), partial(self._post_query, name)))
         # Live robots' poses are routed from a cache (services/routes.py).
         self.routes = DeclaredKeys(session)
-        if self.state is not None and self.state.exists():
-            self._restore()
+        if self.store is not None and self.store.exists():
+            self._restore(self.store)
 
     # ----------------------------------------------------------------- state file
     def _post_query(self, name: str, query: zenoh.Query) -> None:
         self.inbox.put(("query", (name, query)))
 
-    def _restore(self) -> None:
-        assert self.state is not None
+    def _restore(self, store: StateStore) -> None:
+        snap = store.load()
         try:
-            snap = json.loads(self.state.read_text())
-            check_depth(snap, "the state file")
-            if snap.get("fleet") != self.fleet:
-                raise FormationError("snapshot of another fleet", [
-                    f"{self.state} holds fleet {snap.get('fleet')!r}, not {self.fleet!r}"])
-            self.director.restore(snap["director"])
-            self.step = int(snap["step"])
-            removed = snap.get("removed", [])
-            if not isinstance(removed, list) or any(id_problem(r) for r in removed):
-                raise ValueError(f"removed must list robot ids, got {removed!r:.100}")
-            self.removed = set(removed)
-            asked_out = snap.get("asked_out", [])
-            if not isinstance(asked_out, list) or any(id_problem(r) for r in asked_out):
-                raise ValueError(f"asked_out must list robot ids, got {asked_out!r:.100}")
-            self.asked_out = set(asked_out)
-            self.t0 = time.monotonic() - (time.time() - float(snap["wall0"]))
-        except RecursionError:
-            raise FormationError("cannot restore the coordinator", [
-                f"{self.state}: nested too deep to be a state file"]) from None
-        except (OSError, ValueError, KeyError, TypeError, AttributeError,
-                OverflowError) as exc:
-            raise FormationError("cannot restore the coordinator", [
-                f"{self.state}: {exc}"]) from None
+            self.director.restore(snap.director)
+        except FormationError as exc:
+            raise store.refused(exc) from None
+        self.step = snap.step
+        self.roster.restore(snap.removed, snap.asked_out)
+        self.t0 = time.monotonic() - (time.time() - snap.wall0)
         self._logged = len(self.director.log)
         self.restored = True
         log.info("coordinator restored version %d at step %d from %s",
-                 self.director.graph.version, self.step, self.state)
+                 self.director.graph.version, self.step, store.path)
 
     def save(self) -> None:
-        """Write the state file atomically (temp file, fsync, rename): a crash leaves the
-        previous snapshot or the new one, never half of one."""
-        if self.state is None:
+        """Snapshot the run to the state file (atomically: a crash leaves the previous
+        snapshot or the new one, never half of one)."""
+        if self.store is None:
             return
-        snap = {"fleet": self.fleet, "clock": self.clock_mode, "step": self.step,
-                "wall0": time.time() - (time.monotonic() - self.t0),
-                "removed": sorted(self.removed), "asked_out": sorted(self.asked_out),
-                "director": self.director.snapshot(self.t)}
-        tmp = self.state.with_name(self.state.name + ".tmp")
         try:
-            tmp.parent.mkdir(parents=True, exist_ok=True)
-            with open(tmp, "w") as fh:
-                json.dump(snap, fh)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, self.state)
+            self.store.save(Snapshot(
+                fleet=self.fleet, clock=self.clock_mode, step=self.step,
+                wall0=time.time() - (time.monotonic() - self.t0),
+                removed=self.roster.removed(), asked_out=self.roster.asked_out(),
+                director=self.director.snapshot(self.t)))
         except OSError as exc:
             # A full disk must not take the formation down: it runs on, and the last
             # snapshot that was written stays the one a restart takes back.
             if self._drop("state_not_saved"):
                 log.warning("coordinator could not write its state file %s (%d so far): %s",
-                            self.state, self.dropped["state_not_saved"], exc)
+                            self.store.path, self.dropped["state_not_saved"], exc)
             return
         self._saved_at = time.monotonic()
 
@@ -324,8 +222,13 @@ class Coordinator:
             return self.step * self.dt
         return time.monotonic() - self.t0
 
+    @property
+    def poses(self) -> dict[str, dict[str, Any]]:
+        """Each robot's newest pose taken (decoded)."""
+        return self.intake.poses
+
     def pose_of(self, rid: str) -> tuple[float, float, float]:
-        p = self.poses.get(rid)
+        p = self.intake.poses.get(rid)
         if p is None:
             spec = next((r for r in self.setup.robots if r.id == rid), None)
             if spec is None:
@@ -341,7 +244,8 @@ class Coordinator:
 
     def live(self) -> list[str]:
         """Robots of the graph that are alive."""
-        return [r for r in self.director.graph.ids if r in self.alive and r not in self.removed]
+        ro = self.roster
+        return [r for r in self.director.graph.ids if ro.is_alive(r) and not ro.is_removed(r)]
 
     def event(self, kind: str, **detail: Any) -> None:
         self.pub_events.put(encode_event(self.t, kind, self.director.graph.version, detail))
@@ -369,7 +273,7 @@ class Coordinator:
     def push(self, ch: Changes) -> None:
         self._stirred = True
         for rid in ch.removed:
-            self.removed.add(rid)
+            self.roster.mark_removed(rid)
         # Batched, not express: a change sends a command to each robot it moves, and
         # express puts each its own write (and the router's read). 100 robots reshaped
         # through a router: 25 -> 10 ms a change. A batch leaves at once when the link
@@ -384,94 +288,15 @@ class Coordinator:
 
     # ----------------------------------------------------------------- inbox
     def handle(self, kind: str, item: Any) -> None:
-        if kind != "pose":
-            self._stirred = True  # membership may have changed: the barrier looks again
         if kind == "pose":
-            key, data, heard = item
-            rid = keys.robot_of(key)
-            try:
-                msg = decode_pose(data, expect_id=rid)
-            except MessageError as exc:
-                if self._drop("pose"):
-                    log.warning("coordinator dropped a pose on %s (%d so far): %s", key,
-                                self.dropped["pose"], exc)
-                return
-            rid = msg["id"]
-            lockstep = self.clock_mode == "lockstep"
-            if lockstep and msg["seq"] > self.step + 1 and (self.started or not self.restored):
-                # A robot steps only on our ticks: no pose of it can be of a step we have
-                # not sent (after a restart of ours, until we relearn, robots may be ahead
-                # by what the snapshot missed).
-                if self._drop("seq_ahead"):
-                    log.warning("coordinator dropped a pose of %s at seq %d, ahead of the "
-                                "clock at step %d (%d so far)", rid, msg["seq"], self.step,
-                                self.dropped["seq_ahead"])
-                return
-            # The barrier's roll call, emptied step by step. Only lockstep has one: in real
-            # time every pose kept there was kept for good (≈ 370 bytes a pose, 2.6 GB an
-            # hour at 100 robots and 20 Hz); nor is a step already past kept.
-            roll_call = lockstep and msg["seq"] >= self.step - 1
-            old = self.poses.get(rid)
-            back = old is not None and msg["seq"] < old["seq"]
-            if not lockstep and old is not None and rid not in self.ended and (
-                    back or self._too_far_ahead(old["seq"], self.seen.get(rid, heard),
-                                                msg["seq"], heard)):
-                if not self._rebases(rid, msg["seq"], heard):
-                    self._drop("out_of_order" if back else "seq_ahead")
-                    return
-                back = False  # (its own stream: taken as the robot's newest)
-            elif back and rid not in self.ended:
-                # History we asked for fills the barrier; anything else going back is stale.
-                if not roll_call:
-                    self._drop("out_of_order")
-                    return
-                self.by_seq.setdefault(msg["seq"], {})[rid] = data
-                return
-            self.streak.pop(rid, None)
-            self.poses[rid] = msg
-            if back:
-                self.ended.discard(rid)  # the new life's first pose
-            self.seen[rid] = heard
-            self.heard = max(self.heard, heard)
-            if roll_call:
-                self.by_seq.setdefault(msg["seq"], {})[rid] = data
-            self.posed.add(rid)
-            if self.links.spoke(rid):
-                self.event("back", robot=rid)
-            if rid in self.unposed and rid in self.alive:
-                self._stirred = True
-                self.attach(rid, self.unposed.pop(rid))
-            if rid in self.hung and rid in self.alive:
-                # It hung and was removed; it speaks again: a new member.
-                self.hung.discard(rid)
-                self._stirred = True
-                self.event("rejoined", robot=rid)
-                self.attach(rid, slot="nearest")
-        elif kind == "alive":
+            self._take_pose(*item)
+            return
+        self._stirred = True  # membership may have changed: the barrier looks again
+        if kind == "alive":
             key, up = item
             rid = keys.robot_of(key)
-            if rid is None:
-                return
-            if up and self.links.token_up(rid, time.monotonic()):
-                # Back with the link it went with: it keeps its slot and its command.
-                self.event("back", robot=rid)
-                self._resync_until = time.monotonic() + 60.0
-                self._ask_clock(rid)
-                cmd = self.director.commands.get(rid)
-                if cmd is not None:
-                    self.push(Changes(commands={rid: cmd}))
-            elif up:
-                self.routes.robot(self.fleet, rid, alive=True)
-                self.alive.add(rid)
-                self.event("joined", robot=rid)
-                self._ask_clock(rid)
-                if self.started and rid not in self.director.graph:
-                    self.attach(rid)
-            elif rid in self.alive and rid not in self.links.held:
-                # Decided when what came with it (a router's own token, our link's loss)
-                # has been handled: _settle_downs.
-                self.ended.add(rid)
-                self.links.token_down(rid, time.monotonic())
+            if rid is not None:
+                self._token(rid, up)
         elif kind == "router":
             zid, up = item
             self.links.router(zid, up=up, at=time.monotonic())
@@ -482,47 +307,107 @@ class Coordinator:
             self.links.link_event(went=item, at=time.monotonic())
             self._check_link()
         elif kind == "clock_of":
-            rid, replies = item
-            if not replies and rid in self.clocks:
-                return  # (no answer says nothing new: a second ask of one life)
-            clock, body = None, None
-            for data in replies:
-                try:
-                    st = unpack(data)
-                    if isinstance(st, dict) and st.get("clock") in ("lockstep", "realtime"):
-                        clock = st["clock"]  # (kept when its body is said wrong)
-                    body = robot_body(st) or body
-                except MessageError as exc:
-                    if self._drop("malformed"):
-                        log.warning("coordinator: robot %r's stats: %s", rid, exc)
-            if rid not in self.alive:
-                return  # (gone meanwhile)
-            self.clocks[rid] = clock
-            if body is not None:
-                self.director.learn(rid, radius=body[0], v_max=body[1])
-            slot = self.unheard.pop(rid, None)
-            if self._on_other_clock(rid) and self.started:
-                # (Before the start, join() refuses the run instead.)
-                why = self.clock_problem(rid) + "; it is left out of the formation"
-                log.error("coordinator: %s", why)
-                self.event("error", message=why)
-                self.joining.pop(rid, None)
-                self.lose(rid)
-            elif slot is not None:
-                self.attach(rid, slot)
-            elif (self.started and body is not None and rid in self.director.graph
-                  and (problems := self.director.problems())):
-                # (A robot of the formation when we restarted, say: it keeps its slot.)
-                why = (f"robot {rid!r} says {self.body_said(rid)} and cannot hold the "
-                       f"formation: " + "; ".join(problems))
-                log.error("coordinator: %s", why)
-                self.event("error", message=why)
+            self._stats_in(*item)
         elif kind == "query":
             name, query = item
-            if not self.boundary and name in _CHANGE:
-                self.deferred.append((name, query, time.monotonic()))
+            if not self.barrier.boundary and name in _CHANGE:
+                self.barrier.hold((name, query), time.monotonic())
                 return
             self._answer_query(name, query)
+
+    def _take_pose(self, key: str, data: bytes, heard: float) -> None:
+        rid = keys.robot_of(key)
+        try:
+            msg = decode_pose(data, expect_id=rid)
+        except MessageError as exc:
+            if self._drop("pose"):
+                log.warning("coordinator dropped a pose on %s (%d so far): %s", key,
+                            self.dropped["pose"], exc)
+            return
+        rid = msg["id"]
+        took = self.intake.take(msg, heard, step=self.step,
+                                strict=self.started or not self.restored)
+        if took.verdict is Verdict.DROPPED:
+            assert took.reason is not None
+            if self._drop(took.reason) and took.reason == "seq_ahead" and self.intake.lockstep:
+                log.warning("coordinator dropped a pose of %s at seq %d, ahead of step %d "
+                            "(%d so far)", rid, msg["seq"], self.step,
+                            self.dropped["seq_ahead"])
+            return
+        if took.roll_call:
+            self.barrier.add(msg["seq"], rid, data)
+        if took.verdict is Verdict.HISTORY:
+            return
+        if took.reason == "seq_rebased" and self._drop("seq_rebased"):
+            log.warning("coordinator: %s's poses go on from seq %d, not from the seq it had "
+                        "(%d re-based so far)", rid, msg["seq"], self.dropped["seq_rebased"])
+        if self.links.spoke(rid):
+            self.event("back", robot=rid)
+        was_hung = rid in self.roster.hung()
+        slot = self.roster.posed(rid)
+        if slot is not None:
+            self._stirred = True
+            if was_hung:  # it hung and was removed; it speaks again: a new member
+                self.event("rejoined", robot=rid)
+            self.attach(rid, slot)
+
+    def _token(self, rid: str, up: bool) -> None:
+        if up and self.links.token_up(rid, time.monotonic()):
+            # Back with the link it went with: it keeps its slot and its command.
+            self.event("back", robot=rid)
+            self._resync_until = time.monotonic() + 60.0
+            self._ask_clock(rid)
+            cmd = self.director.commands.get(rid)
+            if cmd is not None:
+                self.push(Changes(commands={rid: cmd}))
+        elif up:
+            self.routes.robot(self.fleet, rid, alive=True)
+            self.roster.token_up(rid)
+            self.event("joined", robot=rid)
+            self._ask_clock(rid)
+            if self.started and rid not in self.director.graph:
+                self.attach(rid)
+        elif self.roster.is_alive(rid) and rid not in self.links.held:
+            # Decided when what came with it (a router's own token, our link's loss)
+            # has been handled: _settle_downs.
+            self.intake.went(rid)
+            self.links.token_down(rid, time.monotonic())
+
+    def _stats_in(self, rid: str, replies: list[bytes]) -> None:
+        """A robot's stats came back (or none within their timeout): its clock and its
+        body."""
+        if not replies and self.roster.said(rid):
+            return  # (no answer says nothing new: a second ask of one life)
+        clock, body = None, None
+        for data in replies:
+            try:
+                st = unpack(data)
+                if isinstance(st, dict) and st.get("clock") in ("lockstep", "realtime"):
+                    clock = st["clock"]  # (kept when its body is said wrong)
+                body = robot_body(st) or body
+            except MessageError as exc:
+                if self._drop("malformed"):
+                    log.warning("coordinator: robot %r's stats: %s", rid, exc)
+        if not self.roster.is_alive(rid):
+            return  # (gone meanwhile)
+        if body is not None:
+            self.director.learn(rid, radius=body[0], v_max=body[1])
+        slot = self.roster.stats(rid, clock)
+        if self.roster.on_other_clock(rid) and self.started:
+            # (Before the start, join() refuses the run instead.)
+            why = self.clock_problem(rid) + "; it is left out of the formation"
+            log.error("coordinator: %s", why)
+            self.event("error", message=why)
+            self.lose(rid)
+        elif slot is not None:
+            self.attach(rid, slot)
+        elif (self.started and body is not None and rid in self.director.graph
+              and (problems := self.director.problems())):
+            # (A robot of the formation when we restarted, say: it keeps its slot.)
+            why = (f"robot {rid!r} says {self.body_said(rid)} and cannot hold the "
+                   f"formation: " + "; ".join(problems))
+            log.error("coordinator: %s", why)
+            self.event("error", message=why)
 
     def _answer_query(self, name: str, query: zenoh.Query) -> None:
         self.attach_joining()  # a reader sees every robot that joined before it asked
@@ -541,14 +426,9 @@ class Coordinator:
                 query.reply_err(encode_reply({"error": "internal", "message": repr(exc)[:200],
                                               "problems": []}, as_json))
 
-    def _release(self, older_than: float = 0.0) -> None:
-        """Answer the changes held for the step's end (all of them; or, mid-step, only
-        if the oldest has waited ``older_than`` s: a stuck step must not hold a change
-        past its querier's timeout)."""
-        if not self.deferred or time.monotonic() - self.deferred[0][2] < older_than:
-            return
-        held, self.deferred = self.deferred, []
-        for name, query, _ in held:
+    def _release(self, held: list[tuple[str, zenoh.Query]]) -> None:
+        """Answer the changes the barrier held for the step's end."""
+        for name, query in held:
             self._answer_query(name, query)
 
     def _body(self, rid: str) -> tuple[float, float] | None:
@@ -574,83 +454,69 @@ class Coordinator:
         self.session.get(keys.stats(self.fleet, rid), zenoh.handlers.Callback(
             on_reply, lambda: self.inbox.put(("clock_of", (rid, got)))), timeout=2.0)
 
-    def _on_other_clock(self, rid: str) -> bool:
-        """Robot ``rid`` said it runs on the other clock (one that did not say, or has not
-        yet, is taken to run on ours)."""
-        return self.clocks.get(rid) not in (None, self.clock_mode)
-
     def body_said(self, rid: str) -> str:
         radius, v_max = self._body(rid) or (math.nan, math.nan)
         return f"it has radius {radius:g} m and v_max {v_max:g} m/s"
 
     def clock_problem(self, rid: str) -> str:
-        other = self.clocks.get(rid)
+        other = self.roster.clock_of(rid)
         return (f"robot {rid!r} runs on the {other} clock and this coordinator on "
                 f"{self.clock_mode}: start both with the same --clock")
 
-    def attach(self, rid: str, slot: str = "tail") -> None:
+    def attach(self, rid: str, slot: Slot = Slot.TAIL) -> None:
         """A robot outside the graph joined: it gets the next free slot of the shape
-        (``slot="nearest"``: the slot nearest to where it is, for a robot coming back)
-        once what came in with it is handled (:meth:`attach_joining`), so that robots
-        that join together take one change between them, not one each (an attach
-        costs O(n): joined one by one, 1 000 robots cost O(n^2))."""
-        if self._on_other_clock(rid):
-            return  # (refused when its clock came in)
-        if rid not in self.posed:
-            if rid not in self.unposed:
-                self.event("waiting", robot=rid, reason="no pose heard from it yet: it is "
-                           "attached once it publishes one")
-            self.unposed[rid] = slot  # (attached on its first pose: handle)
-            return
-        if rid not in self.clocks:
-            self.unheard[rid] = slot  # (attached when its stats come in: clock_of)
-            return
-        self.removed.discard(rid)
-        self.asked_out.discard(rid)
-        # It steps from the next tick on: its first pose due is the next step's.
-        self.joined_at[rid] = self.step
-        self.seen[rid] = time.monotonic()
-        self.joining[rid] = slot
+        (``Slot.NEAREST``: the slot nearest to where it is, for a robot coming back)
+        once it has spoken, its stats are in and what came in with it is handled
+        (:meth:`attach_joining`), so that robots that join together take one change
+        between them, not one each (an attach costs O(n): joined one by one, 1 000
+        robots cost O(n^2))."""
+        before = self.roster[rid].wait
+        wait = self.roster.want(rid, slot, self.step)
+        if wait is Wait.POSE and before is not Wait.POSE:
+            self.event("waiting", robot=rid, reason="no pose heard from it yet: it is "
+                       "attached once it publishes one")
+        elif wait is Wait.DRAIN:
+            # It steps from the next tick on: its silence counts from now.
+            self.intake.touch(rid, time.monotonic())
 
     def attach_joining(self) -> None:
         """Attach the robots :meth:`attach` queued: one change per kind of slot. A batch
         that cannot be made is tried robot by robot, so that one robot that cannot be
-        attached does not keep the others out."""
-        version = self.director.graph.version
-        if self.left_out and version != self._left_tried:
-            self._left_tried = version
-            for rid, (slot, _) in self.left_out.items():
-                self.attach(rid, slot)
-        if not self.joining:
-            return  # (every drain asks)
-        joining, self.joining = self.joining, {}
-        for slot in ("nearest", "tail"):
-            rids = [r for r, s in joining.items() if s == slot and r not in self.director.graph]
+        attached does not keep the others out. Robots left out are tried again after
+        each change of the graph (a new spacing or shape, a robot gone may make room)."""
+        roster = self.roster
+        if roster.any_left_out():
+            roster.retry(self.director.graph.version, self.step)
+        for slot, queued in roster.due().items():
+            rids = []
+            for rid in queued:
+                if rid in self.director.graph:
+                    roster.placed(rid)
+                else:
+                    rids.append(rid)
             if len(rids) > 1 and self._attach_now(rids, slot) is None:
                 for rid in rids:
-                    self.left_out.pop(rid, None)
+                    roster.placed(rid)
                 continue
             for rid in rids:  # one, or a batch that could not be made: one by one
                 why = self._attach_now([rid], slot)
                 if why is None:
-                    self.left_out.pop(rid, None)
-                    continue
-                if self.left_out.get(rid, ("", ""))[1] != why:
+                    roster.placed(rid)
+                elif roster.unplaced(rid, why):
                     self.event("error", message=f"could not attach {rid!r}: {why}")
-                self.left_out[rid] = (slot, why)
 
-    def _attach_now(self, rids: list[str], slot: str) -> str | None:
+    def _attach_now(self, rids: list[str], slot: Slot) -> str | None:
         """One attach change for ``rids``; None, or why it could not be made."""
         try:
-            self.push(self.director.change("attach", {"ids": rids, "slot": slot}, self.t,
-                                           self.pose_of))
+            self.push(self.director.change("attach", {"ids": rids, "slot": slot.value},
+                                           self.t, self.pose_of))
         except (FormationError, ParameterError) as exc:
             return str(exc)
         return None
 
     def lose(self, rid: str) -> None:
-        self.joining.pop(rid, None)
-        if rid not in self.director.graph or rid in self.removed:
+        self.roster.drop_wait(rid)
+        if rid not in self.director.graph or self.roster.is_removed(rid):
             return
         try:
             self.push(self.director.change("remove", {"id": rid}, self.t, self.pose_of))
@@ -686,16 +552,17 @@ class Coordinator:
     def robots_reply(self) -> dict[str, Any]:
         g = self.director.graph
         out = {}
-        for rid in sorted(set(g.ids) | self.alive | set(self.poses)):
+        alive = self.roster.alive()
+        for rid in sorted(set(g.ids) | alive | set(self.poses)):
             p, body = self.poses.get(rid), self._body(rid)
-            out[rid] = {"alive": rid in self.alive, "in_graph": rid in g,
+            out[rid] = {"alive": rid in alive, "in_graph": rid in g,
                         "leader": g.leader_of(rid) if rid in g else None,
                         "pose": None if p is None else [p["x"], p["y"], p["theta"]],
                         "seq": None if p is None else p["seq"],
                         "mode": None if p is None else p["mode"],
-                        "clock": self.clocks.get(rid),
+                        "clock": self.roster.clock_of(rid),
                         # (alive, outside the graph: why no slot fitted it when last tried)
-                        "left_out": self.left_out[rid][1] if rid in self.left_out else None,
+                        "left_out": self.roster.left_out_why(rid),
                         # (what the formation is checked with: said, or the scenario's)
                         "radius": None if body is None else body[0],
                         "v_max": None if body is None else body[1]}
@@ -826,24 +693,22 @@ class Coordinator:
                 raise FormationError("graph keeps the robots", [
                     f"ids must be the formation's robots {sorted(self.director.graph.ids)}; "
                     "use add and remove to change who is in it"])
-        if name == "add" and args["id"] not in self.alive:
+        if name == "add" and not self.roster.is_alive(args["id"]):
             raise FormationError("cannot add", [f"robot {args['id']!r} is not alive: start its "
                                                 "process first"])
-        if (name == "remove" and args["id"] in self.left_out
+        if (name == "remove" and self.roster.left_out_why(args["id"]) is not None
                 and args["id"] not in self.director.graph):
             # Outside the graph already: asked to stay out, it is no longer tried.
-            self.left_out.pop(args["id"])
-            self.asked_out.add(args["id"])
+            self.roster.ask_out(args["id"])
             return  # (no change event: the graph did not change, and a replay has no such robot)
         ch = self.director.change(_CHANGE[name], args, self.t, self.pose_of, expect)
         self.push(ch)
         if "id" in args:  # (out on request, or given a slot: no longer tried)
-            self.left_out.pop(args["id"], None)
+            self.roster.placed(args["id"])
         if name == "remove":
-            self.asked_out.add(args["id"])
+            self.roster.ask_out(args["id"])
         elif name == "add":
-            self.asked_out.discard(args["id"])
-            self.removed.discard(args["id"])
+            self.roster.readmit(args["id"])
         # What was asked, as the timed event that would make the same change at this
         # step: a recording holds what it takes to replay the run.
         self.event("change", change=_CHANGE[name], args=args, step=self.step)
@@ -888,12 +753,12 @@ class Coordinator:
                 # A lockstep robot that started before us said where it was before we
                 # listened (and says it again less and less often): ask. (In real time
                 # robots speak every step.)
-                self._recover([r for r in self.expected if r in self.alive
+                self._recover([r for r in self.expected if self.roster.is_alive(r)
                                and r not in self.poses])
                 ask_at = time.monotonic() + 1.0
-            if all(r in self.alive and r in self.poses and r in self.clocks
+            if all(self.roster.is_alive(r) and r in self.poses and self.roster.said(r)
                    for r in self.expected):
-                wrong = [r for r in self.expected if self._on_other_clock(r)]
+                wrong = [r for r in self.expected if self.roster.on_other_clock(r)]
                 if wrong:
                     why = "; ".join(self.clock_problem(r) for r in sorted(wrong))
                 elif problems := self.director.problems():
@@ -909,7 +774,8 @@ class Coordinator:
                 self.event("error", message=f"the run cannot start: {why}")
                 return False
             self.drain(0.05)
-        missing = [r for r in self.expected if r not in self.alive or r not in self.poses]
+        missing = [r for r in self.expected
+                   if not self.roster.is_alive(r) or r not in self.poses]
         self.event("error", message=f"robots never joined: {missing}")
         return False
 
@@ -941,11 +807,11 @@ class Coordinator:
         end = time.monotonic() + settle
         ids = self.director.graph.ids
         while not stop.is_set() and time.monotonic() < end:
-            if all(r in self.alive and r in self.poses for r in ids):
+            if all(self.roster.is_alive(r) and r in self.poses for r in ids):
                 break
             self.drain(0.05)
         self.started = True
-        for rid in [r for r in ids if r not in self.alive]:
+        for rid in [r for r in ids if not self.roster.is_alive(r)]:
             self.event("lost", robot=rid, reason="absent after restart")
             self.lose(rid)
         live = self.live()
@@ -958,17 +824,21 @@ class Coordinator:
                 self.step = min(seqs)
                 # No robot can be two steps past the slowest: a pose that is came from
                 # no robot's clock (forged, or corrupt) and is forgotten.
-                for r in [r for r, p in self.poses.items() if p["seq"] > self.step + 1]:
-                    del self.poses[r]
-                for k in [k for k in self.by_seq if k > self.step + 1]:
-                    del self.by_seq[k]
+                self.intake.forget_ahead(self.step)
+                self.barrier.forget_after(self.step)
         # Robots keep their last command; send it again in case one was lost with us.
         self._resend_commands(live)
-        for rid in sorted(self.alive - set(self.director.graph.ids) - self.asked_out):
-            self.attach(rid)
+        self._attach_outsiders()
         self.attach_joining()
         self.event("restored", step=self.step, live=live)
         self.save()
+
+    def _attach_outsiders(self) -> None:
+        """Robots alive outside the graph join it, but for those removed on request:
+        they stay out until they are added."""
+        out = set(self.roster.asked_out()) | set(self.director.graph.ids)
+        for rid in sorted(self.roster.alive() - out):
+            self.attach(rid)
 
     def run(self, stop: threading.Event, steps: int | None = None) -> bool:
         if self.restored:
@@ -978,10 +848,7 @@ class Coordinator:
                 return False
             self.push(self.director.start(0.0, self.pose_of))
             self.started = True
-            # Robots outside the graph join it, but for those removed before the start:
-            # they stay out until they are added.
-            for rid in sorted(self.alive - set(self.director.graph.ids) - self.asked_out):
-                self.attach(rid)
+            self._attach_outsiders()
             self.attach_joining()
             self.save()
         total = self.setup.steps if steps is None else steps
@@ -1023,34 +890,30 @@ class Coordinator:
                 log.warning("coordinator could not recover %s's poses: %s", rid, exc)
 
     def _barrier(self, seq: int, stop: threading.Event) -> bool:
-        end = time.monotonic() + self.barrier_timeout
-        ask_at = time.monotonic() + 1.0
+        """Wait until every robot that owes a pose of step ``seq`` has sent it."""
+        self.barrier.begin(time.monotonic())
         need: list[str] = []
         self._stirred = True
         while not stop.is_set():
-            have = self.by_seq.get(seq, {})
             # Who must answer changes only with membership (a join, a loss, a query):
             # with N robots, working it out again on every pose would cost O(N^2) a step.
             if self._stirred:
-                need = [r for r in self.live() if self.joined_at.get(r, -1) < seq]
+                need = [r for r in self.live() if self.roster.joined_before(r, seq)]
                 self._stirred = False
-            if len(have) >= len(need) and all(r in have for r in need):
+            poll = self.barrier.poll(seq, need, time.monotonic(), excused=bool(
+                self.links.held or not self.links.connected))  # (a cut is not a hang)
+            if poll.done:
                 return True
-            if time.monotonic() > ask_at:
-                self._recover([r for r in need if r not in have])
+            if poll.ask:
+                self._recover(poll.ask)
                 if self._last_tick is not None and time.monotonic() < self._resync_until:
                     self.pub_clock.put(self._last_tick)  # (one still away missed it)
-                ask_at = time.monotonic() + 1.0
-            if self.links.held or not self.links.connected:
-                end = time.monotonic() + self.barrier_timeout  # (a cut is not a hang)
-            if time.monotonic() > end:
-                missing = [r for r in need if r not in have]
-                self.event("error", message=f"step {seq}: no pose from {missing}")
-                for r in missing:
+            if poll.hung:
+                self.event("error", message=f"step {seq}: no pose from {poll.hung}")
+                for r in poll.hung:
                     self._hang(r)
-                end = time.monotonic() + self.barrier_timeout
             self.drain(0.05)
-            self._release(older_than=HOLD_MAX)
+            self._release(self.barrier.overdue(time.monotonic()))
         return False
 
     def _lockstep(self, stop: threading.Event, total: int) -> bool:
@@ -1060,8 +923,8 @@ class Coordinator:
             if not self._barrier(self.step, stop):
                 return False
             # The step's end: every pose of it is in, and the next tick not yet sent.
-            self.boundary = True
-            self._release()
+            self.barrier.boundary = True
+            self._release(self.barrier.release(time.monotonic()))
             if not self.running:
                 while not self.running and not stop.is_set():
                     self.drain(0.05)
@@ -1081,22 +944,21 @@ class Coordinator:
             k = self.step + 1
             live = set(self.live())
             # A robot taken out of the formation still steps: it takes its idle here.
-            changed = {r: v for r, v in self.changed.items() if r in self.alive}
+            changed = {r: v for r, v in self.changed.items() if self.roster.is_alive(r)}
             self.changed.clear()
             poses = None
             if self.relay:
                 # The poses some robot follows (in the global architecture: the root's
                 # alone). A robot whose leader is not in the tick listens to it instead.
-                have = self.by_seq.get(self.step, {})
+                have = self.barrier.have(self.step)
                 leaders = {c.leader for c in self.director.commands.values()
                            if c.leader is not None}
                 poses = {r: have[r] for r in leaders if r in live and r in have}
             self._last_tick = encode_clock(k, t, self.dt, changed,
                                            self.director.graph.version, poses=poses)
             self.pub_clock.put(self._last_tick)
-            self.by_seq.pop(self.step - 1, None)
+            self.barrier.ticked(self.step)
             self.step = k
-            self.boundary = False
             if self.budget is not None:
                 self.budget -= 1
                 if self.budget == 0:  # stepped as asked: paused, and the clock says so
@@ -1106,8 +968,8 @@ class Coordinator:
                 self._save_every(1.0)
                 self._report()
         ok = self._barrier(self.step, stop)
-        self.boundary = True
-        self._release()
+        self.barrier.boundary = True
+        self._release(self.barrier.release(time.monotonic()))
         return ok
 
     def _realtime(self, stop: threading.Event, duration: float) -> bool:
@@ -1115,7 +977,7 @@ class Coordinator:
         if not self.restored:  # a restored run keeps its clock (t0 from the snapshot)
             self.t0 = time.monotonic()
         nxt = time.monotonic()
-        self.checked = nxt
+        self.deadline.check(nxt)
         while not stop.is_set() and self.t < duration:
             self.drain(max(0.0, nxt - time.monotonic()))
             if time.monotonic() < nxt:
@@ -1133,34 +995,22 @@ class Coordinator:
 
     def _check_deadline(self) -> None:
         """Real time: a live robot whose newest pose is older than the deadline has hung
-        (its liveliness token stays up while the process is stopped): remove it.
-
-        Ages count to now when the inbox is empty, else to the arrival of the newest
-        pose handled: a starved coordinator (100 real-time robot processes on 2 cores)
-        runs seconds behind its inbox, and judged by its own clock it removed and
-        re-attached robots that had never stopped (1 213 times in 100 s).
-
-        A coordinator that did not run for more than half the deadline between two
-        checks (the machine stalled, or its process was stopped) does not count the
-        excess against anyone: on a shared machine a stall of a few seconds stops the
-        robots too, and judged by the gap it removed every one of them."""
+        (its liveliness token stays up while the process is stopped): remove it. Judged
+        by arrival times, a stall of the coordinator's own forgiven
+        (:class:`~services.intake.Deadline`)."""
         clock = time.monotonic()
-        if self.checked is not None:
-            gap = clock - self.checked
-            if gap > self.deadline / 2:
-                self.stalls += 1
-                excess = gap - self.deadline / 2
-                self._forgive(excess)
-                self.event("stalled", seconds=round(gap, 3))
-                log.warning("coordinator did not run for %.2f s: the deadline does not "
-                            "count %.2f s of it", gap, excess)
-        self.checked = clock
+        gap = self.deadline.check(clock)
+        if gap is not None:
+            excess = self.deadline.excess(gap)
+            self.intake.forgive(excess)
+            self.event("stalled", seconds=round(gap, 3))
+            log.warning("coordinator did not run for %.2f s: the deadline does not "
+                        "count %.2f s of it", gap, excess)
         if not self.links.connected:
             return  # (no pose can come: nobody is judged by its silence)
-        now = clock if self.inbox.empty() else self.heard
+        now = self.deadline.reference(clock, self.inbox.empty(), self.intake.heard)
         live = [r for r in self.live() if r not in self.links.held]
-        late = {r: self.seen[r] for r in live
-                if r in self.seen and now - self.seen[r] > self.deadline}
+        late = self.intake.late(live, now, self.deadline.deadline)
         # Several fell silent at once while the rest speak: a link to them was cut (a
         # partitioned site). Held, in their slots, until they speak again.
         cut = self.links.silent(late, len(live) - len(late), clock)
@@ -1172,23 +1022,11 @@ class Coordinator:
         for rid, seen in late.items():
             self._hang(rid, age=round(now - seen, 3))
 
-    def _forgive(self, seconds: float) -> None:
-        """Robots' silence does not count ``seconds`` of it against the deadline."""
-        for rid in self.seen:
-            self.seen[rid] += seconds
-
     def _token_lost(self, rid: str) -> None:
         """A robot whose token went, and not with a link: lost."""
         self.routes.robot(self.fleet, rid, alive=False)
-        self.alive.discard(rid)
-        self.ended.add(rid)
-        self.hung.discard(rid)
-        self.clocks.pop(rid, None)
-        self.unheard.pop(rid, None)
-        self.posed.discard(rid)
-        self.unposed.pop(rid, None)
-        self.streak.pop(rid, None)
-        self.left_out.pop(rid, None)
+        self.roster.token_lost(rid)
+        self.intake.lost(rid)
         self.event("lost", robot=rid)
         self.lose(rid)
         self.director.unlearn(rid)
@@ -1205,7 +1043,7 @@ class Coordinator:
         if self.links.downs:
             self._check_link()
         for what, rid, why in self.links.settle(now, lambda r: r in self.director.graph,
-                                                self.alive):
+                                                self.roster.alive()):
             if what == "held":
                 self.event("held", robot=rid, reason=why)
             elif what == "lost":
@@ -1234,9 +1072,9 @@ class Coordinator:
         self._announce += [(now + 1.0, "disconnected", {"seconds": round(gap, 3)}),
                            (now + 1.0, "reconnected", {"gap": round(gap, 3)})]
         # Ages do not count the gap (no pose could come), as after a stall of ours.
-        self._forgive(gap)
-        if self.checked is not None:
-            self.checked = now
+        self.intake.forgive(gap)
+        if self.deadline.checked is not None:
+            self.deadline.checked = now
         if self._last_tick is not None:
             self.pub_clock.put(self._last_tick)  # (a robot that has it ignores it)
         self._resend_commands(self.live())
@@ -1247,40 +1085,15 @@ class Coordinator:
         self.push(Changes(commands={r: self.director.commands[r] for r in rids
                                     if r in self.director.commands}))
 
-    def _too_far_ahead(self, last: int, then: float, seq: int, heard: float) -> bool:
-        """Real time: ``seq`` (heard at ``heard``) runs further ahead of ``last`` (heard at
-        ``then``) than twice the fleet's rate allows, plus :data:`SEQ_SLACK`."""
-        return seq - last > SEQ_SLACK + 2.0 * self.rate * max(0.0, heard - then)
-
-    def _rebases(self, rid: str, seq: int, heard: float) -> bool:
-        """Real time: a pose that disagrees with the robot's newest seq (behind it, or too
-        far ahead) counts towards a streak of poses going on from each other; True once
-        :data:`SEQ_STREAK` of them came: that stream is the robot's own (one stray pose
-        cannot make one, and is then what is left behind)."""
-        last = self.streak.get(rid)
-        if last is not None and last[0] < seq and not self._too_far_ahead(
-                last[0], last[1], seq, heard):
-            n = last[2] + 1
-        else:
-            n = 1
-        if n < SEQ_STREAK:
-            self.streak[rid] = (seq, heard, n)
-            return False
-        self.streak.pop(rid, None)
-        if self._drop("seq_rebased"):
-            log.warning("coordinator: %s's poses go on from seq %d, not from the seq it had "
-                        "(%d re-based so far)", rid, seq, self.dropped["seq_rebased"])
-        return True
-
     def _hang(self, rid: str, **detail: Any) -> None:
         """Alive but silent: lost (removed) until it speaks again, then a new member."""
-        self.hung.add(rid)
+        self.roster.hang(rid)
         self.event("lost", robot=rid, reason="deadline", **detail)
         self.lose(rid)
 
     def close(self) -> None:
-        held, self.deferred = self.deferred, []
-        for name, query, _ in held:  # (a stop mid-step: refused, not left to time out)
+        for name, query in self.barrier.release(time.monotonic()):
+            # (A stop mid-step: refused, not left to time out.)
             with query:
                 self._err(query, "stopped", f"{name}: the coordinator stopped before the "
                           "step ended; nothing changed", [], self._read_query(query)[2])

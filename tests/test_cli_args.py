@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from formation_lib.errors import FormationError
+from formation_lib.scenario import open_formation
 from services import keys
 from services.cli import main
-from services.coordinator import open_formation
 
 BAD = [
     (["robot", "--id", "r1", "--pose", "0,0,0", "--dt", "0"], "--dt: expected a finite number > 0"),

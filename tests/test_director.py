@@ -101,7 +101,7 @@ def test_a_snapshot_with_anything_in_one_field_restores_or_changes_nothing(
 def test_a_robot_back_from_a_hang_takes_the_slot_nearest_to_it(architecture: str) -> None:
     """Removed (hung), then back where it was: the nearest slot, not the column's tail;
     a robot that joins anew still goes to the tail."""
-    from services.coordinator import open_formation
+    from formation_lib.scenario import open_formation
 
     setup = open_formation("column", 1.0, architecture=architecture).setup
     pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(6)}
@@ -133,7 +133,7 @@ def test_a_robot_back_from_a_hang_takes_the_slot_nearest_to_it(architecture: str
 
 
 def test_a_robot_joins_after_a_reshape_that_named_its_order() -> None:
-    from services.coordinator import open_formation
+    from formation_lib.scenario import open_formation
 
     setup = open_formation("column", 1.0).setup
     pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(4)}
@@ -152,7 +152,7 @@ def test_a_robot_joins_after_a_reshape_that_named_its_order() -> None:
 
 
 def test_attach_nearest_without_poses_goes_to_the_tail_and_works_on_a_split() -> None:
-    from services.coordinator import open_formation
+    from formation_lib.scenario import open_formation
 
     setup = open_formation("column", 1.0, architecture="local").setup
     pose = {f"r{k}": (-1.0 * k, 0.0, 0.0) for k in range(5)}
@@ -177,7 +177,7 @@ def test_attach_nearest_without_poses_goes_to_the_tail_and_works_on_a_split() ->
 
 
 def _open(architecture: str, shape: str = "column") -> Director:
-    from services.coordinator import open_formation
+    from formation_lib.scenario import open_formation
 
     return Director(open_formation(shape, 1.0, architecture=architecture).setup)
 
@@ -380,7 +380,7 @@ def test_a_removed_robot_is_told_to_stop_and_its_followers_are_re_attached() -> 
 def test_an_open_formation_reshaped_before_anyone_joined_gives_them_that_shape() -> None:
     """``formation shape polygon`` before any robot joined: kept, in the architecture the
     formation was to have, and the robots that join take its slots."""
-    from services.coordinator import open_formation
+    from formation_lib.scenario import open_formation
 
     d = Director(open_formation("column", 1.5, architecture="local").setup)
     d.start(0.0, lambda r: (0.0, 0.0, 0.0))
@@ -475,7 +475,7 @@ def test_a_static_change_that_puts_a_slot_on_an_obstacle_is_refused_changing_not
 def test_what_a_robot_says_of_its_body_checks_what_it_is_given() -> None:
     """A robot simulated elsewhere (its own process) says its radius and top speed: the
     open formation it joins holds it to slots its body fits and it can keep."""
-    from services.coordinator import open_formation
+    from formation_lib.scenario import open_formation
 
     d = Director(open_formation("column", 1.0, architecture="global").setup)
     d.start(0.0, lambda r: (0.0, 0.0, 0.0))

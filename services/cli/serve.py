@@ -90,7 +90,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
 
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
-    from formation_lib.scenario import load_scenario
+    from formation_lib.scenario import load_scenario, open_formation
     from services import coordinator
     from services.zconf import from_args
 
@@ -110,7 +110,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
             sc = load_scenario(args.scenario)
         else:
             # No scenario: an open formation that robots join; paced to real time.
-            sc = coordinator.open_formation(args.shape, args.spacing,
+            sc = open_formation(args.shape, args.spacing,
                                             architecture=args.architecture)
             rtf = 1.0 if rtf is None else rtf
     except ValueError as exc:

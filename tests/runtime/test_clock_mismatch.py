@@ -62,6 +62,6 @@ def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run(
                            and "left out of the formation" in r.getMessage()
                            for r in list(caplog.records))
             while not (sorted(coord.director.graph.ids) == ["a", "c"] and refused()):
-                assert time.monotonic() < deadline, (coord.director.graph.ids, coord.clocks)
+                assert time.monotonic() < deadline, (coord.director.graph.ids, coord.roster.entries)
                 stop.wait(0.05)
         assert "b" not in coord.director.graph

@@ -30,7 +30,7 @@ def test_a_real_time_coordinator_keeps_nothing_per_pose() -> None:
             grew = tracemalloc.get_traced_memory()[0] - before
         finally:
             tracemalloc.stop()
-        assert coord.poses["r1"]["seq"] == 21_999 and not coord.by_seq
+        assert coord.poses["r1"]["seq"] == 21_999 and not coord.barrier.by_seq
         assert grew < 200_000, f"{grew} bytes kept for 40 000 poses"
 
 
@@ -38,12 +38,13 @@ def test_a_lockstep_coordinator_keeps_poses_from_the_step_before_on() -> None:
     with hub() as h:
         coord = Coordinator(h.open(), "mem", _column(2), clock="lockstep")
         try:
-            coord.alive |= {"r0", "r1"}
+            for rid in ("r0", "r1"):
+                coord.roster.token_up(rid)
             coord.step = 40  # the barrier waits for step 40's poses
             _feed(coord, range(0, 39))  # (a robot's first life, or one joining late)
-            assert not coord.by_seq and coord.poses["r0"]["seq"] == 38
+            assert not coord.barrier.by_seq and coord.poses["r0"]["seq"] == 38
             _feed(coord, range(39, 42))
-            assert sorted(coord.by_seq) == [39, 40, 41]
-            assert sorted(coord.by_seq[40]) == ["r0", "r1"]
+            assert sorted(coord.barrier.by_seq) == [39, 40, 41]
+            assert sorted(coord.barrier.by_seq[40]) == ["r0", "r1"]
         finally:
             coord.close()

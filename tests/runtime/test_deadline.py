@@ -21,7 +21,8 @@ def _coordinator() -> Iterator[Coordinator]:
     with hub() as h:
         coord = Coordinator(h.open(), "dl", _column(2), clock="realtime", deadline=2.0)
         try:
-            coord.alive |= {"r0", "r1"}
+            for rid in ("r0", "r1"):
+                coord.roster.token_up(rid)
             yield coord
         finally:
             coord.close()
@@ -41,12 +42,12 @@ def test_a_coordinator_behind_its_inbox_does_not_call_robots_hung() -> None:
         coord.handle("pose", _pose("r1", 1, now - 3.0))
         coord.inbox.put(("pose", _pose("r0", 2, now)))
         coord._check_deadline()
-        assert coord.hung == set()
+        assert coord.roster.hung() == set()
         # Caught up: r0 spoke just now, r1 has been silent for 3 s - hung.
         coord.drain(0.0)
         assert coord.inbox.empty()
         coord._check_deadline()
-        assert coord.hung == {"r1"}
+        assert coord.roster.hung() == {"r1"}
 
 
 def test_a_coordinator_that_did_not_run_does_not_count_its_stall() -> None:
@@ -56,20 +57,20 @@ def test_a_coordinator_that_did_not_run_does_not_count_its_stall() -> None:
         # stalled the coordinator with the robots. 2.6 - 1.0 s are not counted.
         coord.handle("pose", _pose("r0", 1, now - 2.5))
         coord.handle("pose", _pose("r1", 1, now - 2.5))
-        coord.checked = now - 2.6
+        coord.deadline.checked = now - 2.6
         coord._check_deadline()
-        assert coord.hung == set()
-        assert coord.stalls == 1
+        assert coord.roster.hung() == set()
+        assert coord.deadline.stalls == 1
         for rid in ("r0", "r1"):
             # Charged for the second of the stall the deadline allows, no more.
-            assert 0.9 - 0.01 <= time.monotonic() - coord.seen[rid] <= 0.9 + 0.5
+            assert 0.9 - 0.01 <= time.monotonic() - coord.intake.seen[rid] <= 0.9 + 0.5
         # Back on schedule, r0 speaks and r1 stays silent: r1 is hung once its
         # counted silence passes the deadline (here, 1.2 s more of it).
         coord.handle("pose", _pose("r0", 2, time.monotonic()))
-        coord.seen["r1"] -= 1.2
+        coord.intake.seen["r1"] -= 1.2
         coord._check_deadline()
-        assert coord.stalls == 1
-        assert coord.hung == {"r1"}
+        assert coord.deadline.stalls == 1
+        assert coord.roster.hung() == {"r1"}
 
 
 def test_a_stopped_robot_under_a_running_coordinator_is_hung() -> None:
@@ -77,7 +78,7 @@ def test_a_stopped_robot_under_a_running_coordinator_is_hung() -> None:
         now = time.monotonic()
         coord.handle("pose", _pose("r0", 1, now))
         coord.handle("pose", _pose("r1", 1, now - 2.5))
-        coord.checked = now - 0.05  # the coordinator ran its checks on time
+        coord.deadline.checked = now - 0.05  # the coordinator ran its checks on time
         coord._check_deadline()
-        assert coord.stalls == 0
-        assert coord.hung == {"r1"}
+        assert coord.deadline.stalls == 0
+        assert coord.roster.hung() == {"r1"}

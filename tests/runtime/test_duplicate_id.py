@@ -79,8 +79,8 @@ def test_a_second_process_with_a_running_id_is_refused(
 
 
 def test_one_coordinator_per_fleet(capsys: pytest.CaptureFixture[str]) -> None:
+    from formation_lib.scenario import open_formation
     from services import coordinator
-    from services.coordinator import open_formation
 
     with hub() as h:
         cfg = lambda: zenoh_config("client", connect=[h.endpoint])  # noqa: E731

@@ -75,6 +75,6 @@ def test_a_token_alone_is_not_attached_until_its_robot_speaks() -> None:
             assert c.director.graph.ids == ("a",)
             c.inbox.put(("alive", (keys.alive(FLEET, "b"), False)))  # b never spoke: gone
             c.drain(0.0)
-            assert c.director.graph.ids == ("a",) and "b" not in c.unposed
+            assert c.director.graph.ids == ("a",) and c.roster["b"].wait is None
         finally:
             c.close()

@@ -153,7 +153,7 @@ def test_a_robot_too_big_for_the_next_slot_is_refused_by_what_it_says() -> None:
                 until(lambda: any(refusal in m for m in messages()), "no refusal")
                 start(spec("c", -2.0, 0.25), clock="realtime")
                 until(lambda: "c" in coord.director.graph, "c attached")
-                assert "big" not in coord.director.graph and "big" in coord.alive
+                assert "big" not in coord.director.graph and coord.roster.is_alive("big")
                 assert coord.director.graph.edge("a", "c") is not None
                 msg = next(m for m in messages() if refusal in m)
                 assert msg.endswith("'b' and 'big' would overlap in their slots: 1 m apart, "
@@ -205,7 +205,8 @@ def test_a_body_said_wrong_is_counted_and_the_robot_joins_with_its_clock() -> No
             joins(coord, "a", clock="realtime", radius="big", v_max=1.0)
             joins(coord, "b", clock="lockstep", radius=float("nan"), v_max=1.0)
             coord.drain(0.0)
-            assert coord.clocks == {"a": "realtime", "b": "lockstep"}
+            assert {r: e.clock for r, e in coord.roster.entries.items() if e.said} == {
+                "a": "realtime", "b": "lockstep"}
             assert coord.dropped["malformed"] == 2
             assert "a" not in coord.director.specs and "b" not in coord.director.specs
             assert coord.director.graph.ids == ("a",)
@@ -226,20 +227,20 @@ def test_a_robot_left_out_is_tried_after_each_change_until_asked_to_stay_out() -
             joins(coord, "huge", clock="realtime", radius=0.9, v_max=1.0)
             coord.drain(0.0)
             assert coord.director.graph.ids == ("a",)
-            assert sorted(coord.left_out) == ["big", "huge"]
+            assert coord.roster.left_out() == ["big", "huge"]
             assert "radii 0.25 + 0.8 m" in coord.robots_reply()["big"]["left_out"]
             coord.change("remove", {"id": "huge"})  # stay out: no longer tried
-            assert sorted(coord.left_out) == ["big"] and "huge" in coord.asked_out
+            assert coord.roster.left_out() == ["big"] and "huge" in coord.roster.asked_out()
             coord.inbox.put(("alive", (keys.alive("jl", "big"), False)))
             coord.drain(0.0)
-            assert coord.left_out == {}  # (lost: nothing to try)
+            assert coord.roster.left_out() == []  # (lost: nothing to try)
             assert "big" not in coord.director.specs  # (its body went with its process)
             joins(coord, "big", clock="realtime", radius=0.8, v_max=1.0)
             coord.drain(0.0)
-            assert "big" in coord.left_out
+            assert "big" in coord.roster.left_out()
             coord.change("shape", {"shape": "column", "spacing": 2.0})
             coord.attach_joining()  # (as the drain that handled the query would)
-            assert coord.director.graph.ids == ("a", "big") and coord.left_out == {}
+            assert coord.director.graph.ids == ("a", "big") and coord.roster.left_out() == []
             assert "huge" not in coord.director.graph  # (asked out)
         finally:
             coord.close()

@@ -99,7 +99,7 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung(
                 assert r1["in_graph"] and r1["alive"], r1
             r1 = robots()["r1"]
             assert r1["seq"] > first, (first, r1)
-            assert "r1" not in coord.hung
+            assert "r1" not in coord.roster.hung()
             assert coord.dropped.get("out_of_order", 0) == 0, dict(coord.dropped)
         finally:
             stop.set()

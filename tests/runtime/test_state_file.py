@@ -28,12 +28,12 @@ def test_what_it_saved_it_takes_back(tmp_path: Path) -> None:
         a = _coordinator(h, path)
         a.step = 41
         a.save()
-        a.asked_out = {"r7"}  # removed on request: stays out after a restart too
+        a.roster.ask_out("r7")  # removed on request: stays out after a restart too
         a.save()
         b = _coordinator(h, path)
         assert b.restored and b.step == 41
         assert b.director.graph.to_dict() == a.director.graph.to_dict()
-        assert b.asked_out == {"r7"}
+        assert b.roster.asked_out() == ["r7"]
 
 
 def _good(tmp_path: Path) -> dict[str, object]:

@@ -118,7 +118,7 @@ def test_a_change_held_mid_step_is_made_after_hold_max_or_refused_at_a_stop() ->
         coord = Coordinator(h.open(), "held", open_formation("column", 1.5))
         client = h.open()
         try:
-            coord.boundary = False  # as between a tick and the last pose of its step
+            coord.barrier.boundary = False  # as between a tick and the last pose of its step
             for outcome in ("made", "stopped"):
                 v0 = coord.director.graph.version
                 got: list[Any] = []
@@ -127,14 +127,14 @@ def test_a_change_held_mid_step_is_made_after_hold_max_or_refused_at_a_stop() ->
                                 timeout=5.0))))
                 t0 = time.monotonic()
                 asker.start()
-                while not coord.deferred:  # it came in and is held
+                while not coord.barrier.held:  # it came in and is held
                     coord.drain(0.05)
                     assert time.monotonic() - t0 < 5.0, "the change never came in"
                 assert not got and coord.director.graph.version == v0
                 if outcome == "made":
-                    while coord.deferred:  # the barrier's loop, stuck on a step
+                    while coord.barrier.held:  # the barrier's loop, stuck on a step
                         coord.drain(0.05)
-                        coord._release(older_than=HOLD_MAX)
+                        coord._release(coord.barrier.overdue(time.monotonic()))
                     asker.join(timeout=5)
                     assert time.monotonic() - t0 >= HOLD_MAX
                     assert got[0]["version"] == v0 + 1 == coord.director.graph.version
