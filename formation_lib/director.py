@@ -17,6 +17,20 @@ from typing import Any
 
 import numpy as np
 
+from .changes import (
+    UNSET,
+    Add,
+    Attach,
+    Change,
+    Move,
+    Rejoin,
+    Remove,
+    ReplaceGraph,
+    Reshape,
+    SetLeader,
+    Split,
+    decode_change,
+)
 from .commands import (
     MOTION_FIELDS,
     Command,
@@ -226,37 +240,44 @@ class Director:
         while self.pending and self.pending[0].t <= t + EVENT_SLACK:
             ev = self.pending.pop(0)
             try:
-                out.merge(self.change(ev.kind, dict(ev.args), t, pose_of))
-            except (FormationError, ParameterError, KeyError, TypeError) as exc:
+                out.merge(self.apply(ev.change, t, pose_of))
+            except (FormationError, ParameterError) as exc:
                 self._note(t, "error", event=ev.kind, message=str(exc))
         if self.runner is not None and not self.runner.done and arrived is not None:
             out.merge(self._plan_steps(t, self.runner.update(arrived)))
         return out
 
-    def change(self, kind: str, args: dict[str, Any], t: float, pose_of: PoseOf,
+    def change(self, kind: str, args: Mapping[str, Any], t: float, pose_of: PoseOf,
                expect_version: int | None = None) -> Changes:
+        """:meth:`apply` the change of ``kind`` with ``args`` (decoded by
+        :func:`~formation_lib.changes.decode_change`; ``attach`` also takes ``id``)."""
+        if kind == "attach" and "id" in args and "ids" not in args:
+            args = {"ids": [args["id"]], **{k: v for k, v in args.items() if k != "id"}}
+        return self.apply(decode_change(kind, args), t, pose_of, expect_version)
+
+    def apply(self, change: Change, t: float, pose_of: PoseOf,
+              expect_version: int | None = None) -> Changes:
         """Apply one change; raises :class:`FormationError` (nothing changes then)."""
         if expect_version is not None and expect_version != self.graph.version:
             raise FormationError("version conflict", [
                 f"expected version {expect_version}, the graph is at {self.graph.version}"])
         g = self.graph
-        a = dict(args)
+        kind = change.kind
         out = Changes()
         shape = self.shape
-        if kind == "attach":
-            rids = a["ids"] if "ids" in a else [a["id"]]
-            if not isinstance(rids, (list, tuple)):
+        if isinstance(change, Attach):
+            if not isinstance(change.ids, (list, tuple)):
                 raise FormationError("cannot attach", [
-                    f"ids must be a list of robot ids, got {type(rids).__name__}"])
-            new, shape = self._attach(g, list(rids), a.get("slot", "tail") == "nearest",
-                                      pose_of)
+                    f"ids must be a list of robot ids, got {type(change.ids).__name__}"])
+            new, shape = self._attach(g, list(change.ids), change.slot == "nearest", pose_of)
             laws, motions = self.laws, self.motions
         else:
-            new, laws, motions = apply_change(g, self.laws, self.motions, kind, a,
+            new, laws, motions = apply_change(g, self.laws, self.motions, change,
                                               heading_of=lambda r: pose_of(r)[2])
-        if kind == "reshape":
+        if isinstance(change, Reshape):
             # Kept for robots that join later, without the order: that was who went where
             # this once; a newcomer takes the shape's next slot.
+            args = change.args()
             shape = ({k: v for k, v in args.items() if k != "order"} if "shape" in args
                      else None)
             if shape is not None and "architecture" not in shape:
@@ -264,14 +285,15 @@ class Director:
                 # one newcomers were to take.
                 shape["architecture"] = (new.architecture if len(new) else
                                          (self.shape or {}).get("architecture", "local"))
-        elif kind == "add" and "pose" in a:
-            out.added.append(a)
-        elif kind == "remove":
-            out.removed.append(a["id"])
+        elif isinstance(change, Add) and "pose" in change.args():
+            out.added.append(change.args())
+        elif isinstance(change, Remove):
+            out.removed.append(change.id)
             if self.runner is not None:
-                self.runner.forget(a["id"])
+                self.runner.forget(change.id)
         specs = self.specs
-        if kind == "add" and (spec := added_spec(a, self.setup.robots)) is not None:
+        if isinstance(change, Add) and (spec := added_spec(change.args(),
+                                                           self.setup.robots)) is not None:
             specs = {**specs, spec.id: spec}
         # Check the commands before anything is kept: a rejected change changes nothing.
         if problems := feasibility_problems(new, laws, specs, motions):
@@ -398,7 +420,7 @@ class Director:
 
 
 def apply_change(graph: FormationGraph, laws: LawConfig,
-                 motions: Mapping[str, Mapping[str, Any]], kind: str, args: Mapping[str, Any],
+                 motions: Mapping[str, Mapping[str, Any]], change: Change,
                  heading_of: Callable[[str], float] | None = None,
                  ) -> tuple[FormationGraph, LawConfig, dict[str, Mapping[str, Any]]]:
     """The graph, the laws and the roots' own motions after one change (any of
@@ -414,9 +436,8 @@ def apply_change(graph: FormationGraph, laws: LawConfig,
     laws : LawConfig
     motions : mapping of str -> mapping
         Roots that run a motion of their own (after a split), by id; not changed.
-    kind : str
-    args : mapping
-        The change's arguments, as in a timed event.
+    change : Change
+        The change (:mod:`formation_lib.changes`).
     heading_of : callable, optional
         Robot id -> its heading now (rad): a new root split off without a motion of its
         own goes on as the formation did, on that heading. Without it, on the formation's
@@ -429,42 +450,44 @@ def apply_change(graph: FormationGraph, laws: LawConfig,
 
     Examples
     --------
+    >>> from formation_lib.changes import Split
     >>> from formation_lib.commands import LawConfig
     >>> g = FormationGraph(["a", "b", "c"], {("a", "b"): (2.0, 0.0), ("b", "c"): (2.0, 0.0)})
-    >>> new, _, motions = apply_change(g, LawConfig(), {}, "split", {"at": "b"})
+    >>> new, _, motions = apply_change(g, LawConfig(), {}, Split(at="b"))
     >>> new.roots, sorted(motions)
     (('a', 'b'), ['b'])
     """
-    a = dict(args)
     out = dict(motions)
-    if kind == "reshape":
+    c = change
+    if isinstance(c, Reshape):
+        a = c.args()
         new = (graph.reshape_to(a.pop("shape"), **a) if "shape" in a
                else graph.reshape(D=a.get("D"), Gamma=a.get("Gamma")))
-    elif kind == "move":
+    elif isinstance(c, Move):
         # A static formation moves off: roots run the motion, followers follow.
         new = graph
-        laws = replace(laws, static=False, anchor=None, motion=_motion_arg("move", a["motion"]),
-                       init=a.get("init", "relative"), keep=a.get("keep", laws.keep))
-    elif kind == "split":
-        new = graph.split(a["at"])
-        out[a["at"]] = (_motion_arg("split", a["motion"]) if a.get("motion") is not None
-                        else _going_on(laws.motion, None if heading_of is None
-                                       else float(heading_of(a["at"]))))
-    elif kind == "rejoin":
-        new = graph.rejoin(a["sub_leader"], a["leader"], float(a["range"]), float(a["angle"]))
-        out.pop(a["sub_leader"], None)
-    elif kind == "set_leader":
-        new = graph.set_leader(a["follower"], a["leader"], float(a["range"]),
-                               float(a["angle"]))
-    elif kind == "add":
-        new = graph.add_robot(a["id"], a.get("leader"), float(a.get("range", 0.0)),
-                              float(a.get("angle", 0.0)))
-    elif kind == "remove":
-        new = graph.remove_robot(a["id"])
-    elif kind == "graph":
-        new = FormationGraph.from_dict({**a, "version": graph.version + 1})
+        laws = replace(laws, static=False, anchor=None, motion=_motion_arg("move", c.motion),
+                       init=c.init, keep=laws.keep if c.keep is UNSET else c.keep)
+    elif isinstance(c, Split):
+        new = graph.split(c.at)
+        out[c.at] = (_motion_arg("split", c.motion) if c.motion not in (UNSET, None)
+                     else _going_on(laws.motion, None if heading_of is None
+                                    else float(heading_of(c.at))))
+    elif isinstance(c, Rejoin):
+        new = graph.rejoin(c.sub_leader, c.leader, c.range, c.angle)
+        out.pop(c.sub_leader, None)
+    elif isinstance(c, SetLeader):
+        new = graph.set_leader(c.follower, c.leader, c.range, c.angle)
+    elif isinstance(c, Add):
+        new = graph.add_robot(c.id, None if c.leader is UNSET else c.leader,
+                              0.0 if c.range is UNSET else c.range,
+                              0.0 if c.angle is UNSET else c.angle)
+    elif isinstance(c, Remove):
+        new = graph.remove_robot(c.id)
+    elif isinstance(c, ReplaceGraph):
+        new = FormationGraph.from_dict({**c.args(), "version": graph.version + 1})
     else:
-        raise FormationError("unknown change", [f"kind {kind!r}; known: {CHANGE_KINDS}"])
+        raise FormationError("unknown change", [f"kind {c.kind!r}; known: {CHANGE_KINDS}"])
     return new, laws, out
 
 

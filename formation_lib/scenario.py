@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .avoidance import AvoidanceParams
+from .changes import BY_KIND
 from .commands import (
     INIT_LAWS,
     KEEP_LAWS,
@@ -650,17 +651,6 @@ def _obstacles(rd: _Reader, doc: Mapping[str, Any]) -> tuple[np.ndarray, np.ndar
             np.array(segments, dtype=float).reshape(-1, 5))
 
 
-_EVENT_ARGS: dict[str, dict[str, str]] = {
-    "reshape": {},
-    "split": {"at": "id"},
-    "rejoin": {"sub_leader": "id", "leader": "id", "range": "num", "angle": "angle"},
-    "add": {"id": "id", "pose": "pose"},
-    "remove": {"id": "id"},
-    "set_leader": {"follower": "id", "leader": "id", "range": "num", "angle": "angle"},
-    "move": {},
-}
-
-
 def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
     raw = doc.get("events", [])
     out: list[Event] = []
@@ -678,19 +668,26 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
             rd.bad((*path, "kind"), f"must be one of {list(EVENT_KINDS)}, got {kind!r}")
             continue
         args = {kk: v for kk, v in e.items() if kk not in ("t", "kind")}
-        for name, typ in _EVENT_ARGS[kind].items():
+        # The fields as the change's record names them (formation_lib.changes); angles
+        # in the file's unit. A simulated run creates the robot an add brings: at a pose.
+        schema = BY_KIND[kind]
+        required = (*schema.required, "pose") if kind == "add" else schema.required
+        for name in required:
             if name not in args:
                 rd.bad((*path, name), f"is required for a {kind!r} event")
-            elif typ == "id" and (p := id_problem(args[name])) is not None:
+        for name in schema.id_fields:
+            if (name in args and (p := id_problem(args[name])) is not None
+                    and not (kind == "add" and args[name] is None)):
                 rd.bad((*path, name), p)
-            elif typ in ("num", "angle"):
-                v = rd.num(args, name, path, None, angle=typ == "angle")
+        for name in schema.number_fields:
+            if name in args and not (kind == "add" or kind == "reshape"):
+                v = rd.num(args, name, path, None, angle=name == "angle")
                 if v is not None:
                     args[name] = v
-            elif typ == "pose":
-                pv = rd.pose(args, name, path)
-                if pv is not None:
-                    args[name] = list(pv)
+        if kind == "add" and "pose" in args:
+            pv = rd.pose(args, "pose", path)
+            if pv is not None:
+                args["pose"] = list(pv)
         if kind == "add":
             for name in ("range", "angle"):
                 if name in args:
@@ -717,8 +714,15 @@ def _events(rd: _Reader, doc: Mapping[str, Any]) -> list[Event]:
                 except (TypeError, ValueError, OverflowError):
                     rd.bad((*path, "Gamma"), "must be a square matrix of angles, got "
                                              f"{args['Gamma']!r:.64}")
-        if t is not None:
-            out.append(Event(t=t, kind=kind, args=args))
+        if t is not None and not rd.problems:
+            ev = Event(t=t, kind=kind, args=args)
+            try:
+                ev.change  # noqa: B018 (decoded now: a bad one is named with its path)
+            except FormationError as exc:
+                for p in exc.problems or [exc.summary]:
+                    rd.bad(path, p)
+                continue
+            out.append(ev)
     return out
 
 
@@ -736,7 +740,7 @@ def _replay_events(rd: _Reader, graph: FormationGraph, events: list[Event],
     # run will make of each event.
     for ev in sorted(events, key=lambda e: e.t):
         try:
-            g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+            g, laws, motions = apply_change(g, laws, motions, ev.change)
             if ev.kind == "add" and (spec := added_spec(ev.args, robots)) is not None:
                 specs[spec.id] = spec
             if problems := feasibility_problems(g, laws, specs, motions):

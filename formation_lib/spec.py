@@ -8,11 +8,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 from .errors import ParameterError, finite_number
 from .ids import id_problem
 from .tracking import TrackerParams
+
+if TYPE_CHECKING:
+    from .changes import Change
 
 __all__ = ["EVENT_KINDS", "Event", "RobotSpec", "added_spec"]
 
@@ -66,6 +70,14 @@ class Event:
     t: float
     kind: str
     args: Mapping[str, Any] = field(default_factory=dict)
+
+    @cached_property
+    def change(self) -> Change:
+        """The change as its typed record (:func:`~formation_lib.changes.decode_change`;
+        raises :class:`~formation_lib.errors.FormationError` when the args are not one)."""
+        from .changes import decode_change
+
+        return decode_change(self.kind, self.args)
 
 
 def added_spec(args: Mapping[str, Any], robots: Sequence[RobotSpec]) -> RobotSpec | None:

@@ -25,11 +25,10 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from formation_lib.changes import Add, Change, Remove, ReplaceGraph
 from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
-from formation_lib.errors import FormationError, ParameterError, finite_number
-from formation_lib.ids import id_problem
-from formation_lib.limits import MAX_SIM_STEPS
+from formation_lib.errors import FormationError, ParameterError
 from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario, open_formation
 
@@ -39,7 +38,6 @@ from .intake import SEQ_SLACK, SEQ_STREAK, Deadline, PoseIntake, Verdict
 from .links import LinkHold
 from .messages import (
     MessageError,
-    decode_payload,
     decode_pose,
     encode_clock,
     encode_cmd,
@@ -49,10 +47,10 @@ from .messages import (
     recent_poses,
     robot_body,
     unpack,
-    wants_json,
 )
 from .pacing import Pacer
 from .paths import write_problem
+from .queries import CHANGES, QueryAPI, Request, SimAction
 from .roster import Roster, Slot, Wait
 from .routes import DeclaredKeys
 from .snapshot import Snapshot, StateStore
@@ -60,24 +58,6 @@ from .snapshot import Snapshot, StateStore
 __all__ = ["HOLD_MAX", "SEQ_SLACK", "SEQ_STREAK", "Coordinator", "main", "open_formation"]
 
 log = logging.getLogger("formation.coordinator")
-
-#: Query name -> the director's change: every change it may be asked for, and only those
-#: (a ``change`` event names one, and ``formation compare`` replays it as a timed event).
-_CHANGE = {"shape": "reshape", "split": "split", "rejoin": "rejoin", "add": "add",
-           "remove": "remove", "leader": "set_leader", "graph/set": "graph"}
-_REQUIRED = {"split": ("at",), "rejoin": ("sub_leader", "leader", "range", "angle"),
-             "add": ("id",), "remove": ("id",), "leader": ("follower", "leader", "range", "angle"),
-             "shape": ("shape",), "graph/set": ("ids", "A", "D", "Gamma")}
-#: Fields each query may carry (``shape`` also takes its shape's own options).
-_ALLOWED = {"split": {"at", "motion"}, "rejoin": {"sub_leader", "leader", "range", "angle"},
-            "add": {"id", "leader", "range", "angle"}, "remove": {"id"},
-            "leader": {"follower", "leader", "range", "angle"},
-            "graph/set": {"ids", "A", "D", "Gamma", "G"}, "sim": {"action", "steps"},
-            "sim/control": {"action", "steps"}}
-_ID_FIELDS = ("id", "at", "sub_leader", "leader", "follower")
-#: Largest query payload accepted, bytes (a 500-robot graph in matrix form is ~1 MB).
-MAX_PAYLOAD = 2 * 1024 * 1024
-
 
 class Coordinator:
     """The coordinator's state and loop (``main`` wraps it in a session)."""
@@ -122,6 +102,7 @@ class Coordinator:
         self.budget: int | None = None  # steps allowed while paused ("step" action)
         self.dropped: dict[str, int] = {}
         self.store = None if state is None else StateStore(state, fleet)
+        self.api = QueryAPI(self)
         self.restored = False
         self.pacer = Pacer(self.dt, rtf)
         # The network: a token that goes with a link is not a robot lost (services/links)
@@ -310,7 +291,7 @@ class Coordinator:
             self._stats_in(*item)
         elif kind == "query":
             name, query = item
-            if not self.barrier.boundary and name in _CHANGE:
+            if not self.barrier.boundary and name in CHANGES:
                 self.barrier.hold((name, query), time.monotonic())
                 return
             self._answer_query(name, query)
@@ -412,19 +393,11 @@ class Coordinator:
     def _answer_query(self, name: str, query: zenoh.Query) -> None:
         self.attach_joining()  # a reader sees every robot that joined before it asked
         with query:
-            try:
-                self.answer(name, query)
-            except Exception as exc:  # a bug must not take the formation down
-                # (A line per reason, counted: a querier repeating it must not fill the log.)
-                if self._drop("query_failed"):
-                    log.exception("coordinator failed to answer %s (%d so far)", name,
-                                  self.dropped["query_failed"])
-                try:
-                    as_json = self._read_query(query)[2]
-                except Exception:
-                    as_json = False
-                query.reply_err(encode_reply({"error": "internal", "message": repr(exc)[:200],
-                                              "problems": []}, as_json))
+            rep = self.api.answer(_request(name, query))
+            if rep.ok:
+                query.reply(query.key_expr, rep.body, encoding=rep.encoding)
+            else:
+                query.reply_err(rep.body, encoding=rep.encoding)
 
     def _release(self, held: list[tuple[str, zenoh.Query]]) -> None:
         """Answer the changes the barrier held for the step's end."""
@@ -568,80 +541,7 @@ class Coordinator:
                         "v_max": None if body is None else body[1]}
         return out
 
-    @staticmethod
-    def _read_query(query: zenoh.Query) -> tuple[bytes | None, str | None, bool]:
-        """A query's payload, its encoding, and whether the querier wants JSON back."""
-        raw = query.payload.to_bytes() if query.payload is not None else None
-        enc = str(query.encoding) if query.encoding is not None else None
-        return raw, enc, wants_json(raw, enc, str(query.parameters))
-
-    def answer(self, name: str, query: zenoh.Query) -> None:
-        raw, enc, as_json = self._read_query(query)
-        if raw is not None and len(raw) > MAX_PAYLOAD:
-            self._err(query, "too_large", f"payload of {len(raw)} bytes; at most {MAX_PAYLOAD}",
-                      [], as_json)
-            return
-        try:
-            payload = decode_payload(raw, enc)
-            if payload is not None:
-                self._check_fields(name, payload)
-        except MessageError as exc:
-            self._err(query, "bad_payload", str(exc), [], as_json)
-            return
-        except FormationError as exc:
-            self._err(query, "invalid", exc.summary, exc.problems, as_json)
-            return
-        try:
-            if name == "robots":
-                if payload is not None:
-                    raise FormationError("robots is read-only", ["send no payload"])
-                reply = self.robots_reply()
-            elif name == "graph" and payload is None:
-                reply = None  # the graph, answered from the cache below
-            elif name == "graph":
-                raise FormationError("graph only reads", [
-                    "replace the graph on coordinator/graph/set (formation graph --set): "
-                    "reads and commands have keys of their own, so that access control "
-                    "can tell them apart"])
-            elif name == "sim":
-                if payload is not None and payload.get("action") is not None:
-                    raise FormationError("sim only reads", [
-                        "start, pause or step the clock on coordinator/sim/control "
-                        "(formation sim ACTION): reads and commands have keys of their "
-                        "own, so that access control can tell them apart"])
-                reply = self.sim(payload or {})
-            elif name == "sim/control":
-                if payload is None or payload.get("action") is None:
-                    raise FormationError("sim/control needs an action", [
-                        "send {action: start | pause | step}; read the clock on "
-                        "coordinator/sim"])
-                reply = self.sim(payload)
-            else:
-                if payload is None:
-                    raise FormationError(f"{name} changes the formation", ["send a payload"])
-                self.change(name, payload)
-                reply = None  # the new graph: encoded once, for this and the reads after
-        except FormationError as exc:
-            code = "conflict" if exc.summary == "version conflict" else "invalid"
-            self._err(query, code, exc.summary, exc.problems, as_json)
-            return
-        except ParameterError as exc:
-            self._err(query, "invalid", str(exc), [], as_json)
-            return
-        except (ValueError, TypeError, KeyError) as exc:
-            # Bad input that got past every check: refused all the same, but the message
-            # is Python's, not ours. Logged so that it gets a check of its own (the fuzz
-            # test fails on this warning).
-            if self._drop("unchecked_input"):  # (counted; a line for the 1st, 2nd, 4th...)
-                log.warning("%s: unchecked bad input: %s: %s (%d so far)", name,
-                            type(exc).__name__, exc, self.dropped["unchecked_input"])
-            self._err(query, "invalid", f"{name}: {exc}", [], as_json)
-            return
-        body = self._graph_body(as_json) if reply is None else encode_reply(reply, as_json)
-        query.reply(query.key_expr, body,
-                    encoding="application/json" if as_json else "application/msgpack")
-
-    def _graph_body(self, as_json: bool) -> bytes:
+    def graph_body(self, as_json: bool) -> bytes:
         """The encoded graph: reads dominate and a graph is immutable per version, so it is
         encoded once per version and format."""
         ck = (self.director.graph.version, as_json)
@@ -649,94 +549,51 @@ class Coordinator:
             self._graph_cache = (ck, encode_reply(self.graph_reply(), as_json))
         return self._graph_cache[1]
 
-    def _check_fields(self, name: str, payload: dict[str, Any]) -> None:
-        """Refuse unknown fields and bad ids before anything else looks at them."""
-        probs = []
-        allowed = _ALLOWED.get(name)
-        if allowed is not None:
-            known = allowed if name.startswith("sim") else allowed | {"expect_version"}
-            extra = sorted(str(k)[:64] for k in payload if k not in known)
-            if extra:
-                probs.append(f"unknown fields {extra}; {name} takes {sorted(allowed)}")
-        for k in _ID_FIELDS:
-            if k in payload and not (name == "add" and k == "leader" and payload[k] is None):
-                why = id_problem(payload[k])
-                if why is not None:
-                    probs.append(f"{k}: {why}")
-        if probs:
-            raise FormationError(f"bad {name} request", probs)
+    def count_drop(self, why: str) -> bool:
+        return self._drop(why)
 
-    def _err(self, query: zenoh.Query, code: str, message: str, problems: list[str],
-             as_json: bool) -> None:
-        query.reply_err(encode_reply({"error": code, "message": message, "problems": problems},
-                                     as_json))
-
-    def change(self, name: str, payload: dict[str, Any]) -> None:
-        args = dict(payload)
-        expect = args.pop("expect_version", None)
-        if expect is not None and (isinstance(expect, bool) or not isinstance(expect, int)):
-            raise FormationError("bad expect_version", [f"must be an integer, got {expect!r}"])
-        missing = [k for k in _REQUIRED.get(name, ()) if k not in args]
-        if missing:
-            raise FormationError(f"{name} needs {list(_REQUIRED[name])}",
-                                 [f"missing field {k!r}" for k in missing])
-        for k in ("range", "angle", "spacing"):
-            if k in args:
-                v = args[k]
-                if not finite_number(v):
-                    raise FormationError(f"bad {k}",
-                                         [f"{k} must be a finite number, got {v!r:.64}"])
-        if name == "graph/set":
-            ids = args["ids"]
+    def change(self, name: str, change: Change, expect_version: int | None = None) -> None:
+        """Make a change a query asked for (``name``: the query), and announce it as the
+        timed event that would make the same change at this step."""
+        if isinstance(change, ReplaceGraph):
+            ids = change.ids
             if not isinstance(ids, list) or sorted(map(str, ids)) != sorted(
                     self.director.graph.ids):
                 raise FormationError("graph keeps the robots", [
                     f"ids must be the formation's robots {sorted(self.director.graph.ids)}; "
                     "use add and remove to change who is in it"])
-        if name == "add" and not self.roster.is_alive(args["id"]):
-            raise FormationError("cannot add", [f"robot {args['id']!r} is not alive: start its "
-                                                "process first"])
-        if (name == "remove" and self.roster.left_out_why(args["id"]) is not None
-                and args["id"] not in self.director.graph):
+        if isinstance(change, Add) and not self.roster.is_alive(change.id):
+            raise FormationError("cannot add", [f"robot {change.id!r} is not alive: start "
+                                                "its process first"])
+        if (isinstance(change, Remove) and self.roster.left_out_why(change.id) is not None
+                and change.id not in self.director.graph):
             # Outside the graph already: asked to stay out, it is no longer tried.
-            self.roster.ask_out(args["id"])
+            self.roster.ask_out(change.id)
             return  # (no change event: the graph did not change, and a replay has no such robot)
-        ch = self.director.change(_CHANGE[name], args, self.t, self.pose_of, expect)
-        self.push(ch)
-        if "id" in args:  # (out on request, or given a slot: no longer tried)
-            self.roster.placed(args["id"])
-        if name == "remove":
-            self.roster.ask_out(args["id"])
-        elif name == "add":
-            self.roster.readmit(args["id"])
+        self.push(self.director.apply(change, self.t, self.pose_of, expect_version))
+        if isinstance(change, Remove):
+            self.roster.ask_out(change.id)  # (out on request: no longer tried)
+        elif isinstance(change, Add):
+            self.roster.placed(change.id)  # (given a slot: no longer tried)
+            self.roster.readmit(change.id)
         # What was asked, as the timed event that would make the same change at this
         # step: a recording holds what it takes to replay the run.
-        self.event("change", change=_CHANGE[name], args=args, step=self.step)
+        self.event("change", change=change.kind, args=change.args(), step=self.step)
 
-    def sim(self, payload: dict[str, Any]) -> dict[str, Any]:
-        """Read the clock, or (lockstep) ``start``, ``pause``, ``step`` (``steps``, default
-        1: then paused again; ``running`` is true until they are taken)."""
-        action = payload.get("action")
-        if action not in (None, "start", "pause", "step"):
-            raise FormationError("bad action", [f"action must be start, pause or step, "
-                                                f"got {str(action)[:64]!r}"])
-        n = payload.get("steps", 1)
-        if "steps" in payload and action != "step":
-            raise FormationError("bad steps", ["steps goes with action 'step'"])
-        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_SIM_STEPS:
-            raise FormationError("bad steps", [f"steps must be an integer >= 1 and at "
-                                               f"most {MAX_SIM_STEPS}, got {n!r:.64}"])
+    def sim(self, action: SimAction | None = None, steps: int = 1) -> dict[str, Any]:
+        """Read the clock, or (lockstep) ``START``, ``PAUSE``, ``STEP`` (``steps`` of them:
+        then paused again; ``running`` is true until they are taken)."""
         if action is not None and self.clock_mode != "lockstep":
             # Real-time robots keep their own time: nothing here could stop them.
             raise FormationError("not a lockstep run", [
-                f"{action} needs a lockstep clock; this run is {self.clock_mode} (each robot "
-                "steps on its own timer)"])
-        if action == "start":
+                f"{action.value} needs a lockstep clock; this run is {self.clock_mode} "
+                "(each robot steps on its own timer)"])
+        if action is SimAction.START:
             self.running, self.budget = True, None
-        elif action == "pause":
+        elif action is SimAction.PAUSE:
             self.running = False
-        elif action == "step":
-            self.running, self.budget = True, n
+        elif action is SimAction.STEP:
+            self.running, self.budget = True, steps
         return {"step": self.step, "t": self.t, "running": self.running, "clock": self.clock_mode,
                 "version": self.director.graph.version, "dropped": dict(self.dropped)}
 
@@ -1095,12 +952,21 @@ class Coordinator:
         for name, query in self.barrier.release(time.monotonic()):
             # (A stop mid-step: refused, not left to time out.)
             with query:
-                self._err(query, "stopped", f"{name}: the coordinator stopped before the "
-                          "step ended; nothing changed", [], self._read_query(query)[2])
+                rep = QueryAPI.error("stopped", f"{name}: the coordinator stopped before the "
+                                     "step ended; nothing changed", [],
+                                     _request(name, query).as_json)
+                query.reply_err(rep.body, encoding=rep.encoding)
         decls, self._decls = self._decls, []  # (closing twice is closing once)
         for d in decls:
             d.undeclare()
         self.routes.close()
+
+
+def _request(name: str, query: zenoh.Query) -> Request:
+    """A Zenoh query as the query API takes it."""
+    return Request(name, query.payload.to_bytes() if query.payload is not None else None,
+                   str(query.encoding) if query.encoding is not None else None,
+                   str(query.parameters))
 
 
 def _say(kind: str, t: float, version: int, detail: dict[str, Any]) -> None:

@@ -137,7 +137,7 @@ def story_phases(setup: Setup, victim: str | None, kill_at: float | None
         phases.append((t, " + ".join(f"kill {victim}" if kill and ev is kill[0] else ev.kind
                                      for ev in group), g))
         for ev in group:
-            g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+            g, laws, motions = apply_change(g, laws, motions, ev.change)
     return [p for p in phases if p[0] > 0] + [(setup.duration, "end", g)]
 
 

@@ -20,6 +20,8 @@ from formation_lib.errors import finite_number
 from formation_lib.graph import FormationGraph
 from formation_lib.spec import Event
 
+from .intake import new_life
+
 if TYPE_CHECKING:
     from formation_lib.engine import Setup
 
@@ -258,7 +260,7 @@ def read_recording(path: str | Path, validate_crcs: bool = True) -> Recording:
             vals = [msg.get(k) for k in ("t", "x", "y", "theta")]
             if (isinstance(rid, str) and isinstance(seq, int) and not isinstance(seq, bool)
                     and seq >= 0 and all(finite_number(v) for v in vals)):
-                if rid in gone and seq < top[rid]:
+                if new_life(rid in gone, top.get(rid), seq):
                     gone.discard(rid)
                     life[rid] += 1
                     top[rid] = seq

@@ -50,6 +50,7 @@ from formation_lib.kinematics import unicycle_step1
 from formation_lib.spec import RobotSpec
 
 from . import keys
+from .intake import new_life
 from .messages import (
     MessageError,
     decode_clock,
@@ -63,7 +64,7 @@ from .messages import (
     unpack,
 )
 
-__all__ = ["Host", "RobotIdInUse", "RobotNode", "main", "running_elsewhere"]
+__all__ = ["Host", "RobotIdInUse", "main", "running_elsewhere"]
 
 log = logging.getLogger("formation.robot")
 
@@ -79,6 +80,9 @@ NEW_LIFE_GAP = 0.25
 #: Lockstep, before the first tick: a robot says where it is again after the first of
 #: these (s), then twice as long each time, up to the second.
 REPUBLISH = (0.2, 5.0)
+
+#: Traces an event of the first hosted robot: ``(event, seq or version, monotonic ns)``.
+Tracer = Callable[[str, int, int], None]
 
 #: A remote leader's state as a step takes it: ``(x, y, theta, v, omega)``, m, rad, m/s
 #: and rad/s.
@@ -198,13 +202,18 @@ class Host:
         each other, as in the in-process engine).
     substeps : int
         pymunk substeps per step.
+    tracer : callable, optional
+        Called with ``(event, seq or command version, monotonic ns)`` for the first
+        robot's publishes (``pub``), leader-pose arrivals and uses (``recv``, ``use``),
+        commands received and taken (``cmd``, ``take``): what the benchmarks time. None
+        (the default): nothing is traced.
     """
 
     def __init__(self, session: zenoh.Session, fleet: str, specs: Sequence[RobotSpec], *,
                  dt: float = 0.05, clock: str = "lockstep", rate: float = 20.0,
                  timeout: float = 0.5, mode: str = "kinematic", substeps: int = 4,
                  avoidance: AvoidanceParams | None = None, circles: Any = None,
-                 segments: Any = None) -> None:
+                 segments: Any = None, tracer: Tracer | None = None) -> None:
         ids = [s.id for s in specs]
         if not ids or len(set(ids)) != len(ids):
             raise ParameterError(f"a host needs distinct robot ids, got {ids}")
@@ -258,9 +267,7 @@ class Host:
         self.wake_on_mail = False
         self.late = 0  # real time: steps taken more than one period after they were due
         self.failed = False  # the last control step raised: the robots held still
-        # (event, seq or command version, monotonic ns) of the first robot's publishes,
-        # leader-pose uses, commands received and commands taken, for the benchmarks.
-        self.trace: list[tuple[str, int, int]] | None = None
+        self.trace = tracer  # (None: the hot paths test it and skip the call)
         self.stopped = threading.Event()
         self.started_lockstep = False
         # Poses are never express. An express message is sent as a batch of its own,
@@ -353,7 +360,7 @@ class Host:
         V = self.vel.tolist()
         modes = self.modes()
         if self.trace is not None:
-            self.trace.append(("pub", self.seq, time.monotonic_ns()))
+            self.trace("pub", self.seq, time.monotonic_ns())
         for m in self.members:
             k = m.k
             data = encode_pose(m.id, self.seq, self.t, P[k], V[k][0], V[k][1], modes[k])
@@ -484,7 +491,8 @@ class Host:
                 return None
             latest = tr.latest
             back = latest is not None and msg["seq"] < latest[0]["seq"]
-            if back and latest is not None and self._new_life(latest[1], seen):
+            if latest is not None and new_life(self._gone(latest[1], seen),
+                                               latest[0]["seq"], msg["seq"]):
                 tr.poses.clear()  # the steps of the life before are not this one's
             elif msg["seq"] in tr.poses:
                 return None  # a duplicate (history we also got live): nothing new
@@ -500,7 +508,7 @@ class Host:
             tr.poses[seq] = msg
             tr.latest = (msg, time.monotonic() if seen is None else seen)
             if self.trace is not None and seen is not None:
-                self.trace.append(("recv", seq, int(seen * 1e9)))
+                self.trace("recv", seq, int(seen * 1e9))
             if len(tr.poses) > 64:  # the last 50 steps are kept (once in a while: a scan)
                 for s in [s for s in tr.poses if s < seq - 50]:
                     del tr.poses[s]
@@ -510,7 +518,7 @@ class Host:
                 cmd = decode_cmd(data)
                 self.members[ref].cmds[cmd.version] = cmd
                 if self.trace is not None and ref == 0:
-                    self.trace.append(("cmd", cmd.version, time.monotonic_ns()))
+                    self.trace("cmd", cmd.version, time.monotonic_ns())
             elif kind == "clock":
                 return decode_clock(data)
             elif kind == "other":
@@ -528,18 +536,21 @@ class Host:
                     return None
                 old = self.others.get(rid)
                 if (old is None or msg["seq"] >= old["seq"]
-                        or self._new_life(self.others_seen[rid], seen)):
+                        or new_life(self._gone(self.others_seen[rid], seen), old["seq"],
+                                    msg["seq"])):
                     self.others[rid] = msg
                     self.others_seen[rid] = time.monotonic() if seen is None else seen
         except MessageError as exc:
             self._drop([self.members[ref]] if kind == "cmd" else None, kind, exc)
         return None
 
-    def _new_life(self, newest: float, seen: float | None) -> bool:
-        """A pose going back, arrived at ``seen``, is of a new life of its robot (see
-        :data:`NEW_LIFE_GAP`; ``newest``: when the robot's newest pose came). Only in real
-        time: in lockstep a robot started again takes the fleet's step, and history we
-        asked for (``seen`` None) is never one."""
+    def _gone(self, newest: float, seen: float | None) -> bool:
+        """Whether a robot we listen to was gone before a pose of it that arrived at
+        ``seen`` (``newest``: when its newest pose came), as this process can tell
+        without watching tokens: silent for longer than :data:`NEW_LIFE_GAP`
+        (:func:`services.intake.new_life` is the rule). Only in real time: in lockstep a
+        robot started again takes the fleet's step, and history we asked for (``seen``
+        None) is never one."""
         return (self.clock == "realtime" and seen is not None
                 and seen - newest > NEW_LIFE_GAP)
 
@@ -568,7 +579,7 @@ class Host:
             self._follow(m, cmd.leader if cmd.law == "follow" else None)
             log.info("robot %s: command v%d: %s", m.id, cmd.version, _what(cmd))
         if self.trace is not None and m.k == 0:
-            self.trace.append(("take", v, time.monotonic_ns()))
+            self.trace("take", v, time.monotonic_ns())
 
     @staticmethod
     def _blank_inputs(P: np.ndarray) -> LeaderInputs:
@@ -595,7 +606,7 @@ class Host:
         if age > self.timeout:
             return None
         if self.trace is not None and m.k == 0:
-            self.trace.append(("use", msg["seq"], time.monotonic_ns()))
+            self.trace("use", msg["seq"], time.monotonic_ns())
         return (*unicycle_step1(msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"],
                                 age), msg["v"], msg["omega"])
 
@@ -1002,28 +1013,6 @@ class Host:
             m.pub.undeclare()
 
 
-class RobotNode(Host):
-    """A host of one robot (the process is the component): the one-robot view."""
-
-    def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec,
-                 **kwargs: Any) -> None:
-        super().__init__(session, fleet, [spec], **kwargs)
-        self.spec = spec
-        self.id = spec.id
-
-    @property
-    def cmd(self) -> Command | None:
-        return self.members[0].cmd
-
-    @property
-    def counters(self) -> Counters:
-        """Everything this robot dropped, by reason."""
-        return self.counters_of(self.members[0])
-
-    def pose(self) -> np.ndarray:
-        return self.world.poses()[0]
-
-
 def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec], dt: float = 0.05,
          clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
          mode: str = "kinematic", substeps: int = 4, avoidance: AvoidanceParams | None = None,
@@ -1036,22 +1025,22 @@ def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec], dt: fl
     """
     stop = stop or threading.Event()
     trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
+    events: list[tuple[str, int, int]] = []
     with zenoh.open(config) as session:
         try:
             host = Host(session, fleet, specs, dt=dt, clock=clock, rate=rate, timeout=timeout,
                         mode=mode, substeps=substeps, avoidance=avoidance, circles=circles,
-                        segments=segments)
+                        segments=segments,
+                        tracer=(lambda *e: events.append(e)) if trace else None)
         except RobotIdInUse as exc:
             print(f"formation robot: {exc}", file=sys.stderr)
             return 2
-        if trace:
-            host.trace = []
         try:
             host.run(stop)
         finally:
             stop.set()
             host.close()
-            if trace and host.trace is not None:
+            if trace:
                 with open(trace, "w") as fh:
-                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in host.trace)
+                    fh.writelines(f"{k} {q} {ns}\n" for k, q, ns in events)
     return 0

@@ -97,7 +97,7 @@ def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left
             if ev.kind == "split":
                 root = g.roots[0]
                 before = g.slots({root: (0.0, 0.0, 0.0)})["R3"]
-            g, laws, motions = apply_change(g, laws, motions, ev.kind, ev.args)
+            g, laws, motions = apply_change(g, laws, motions, ev.change)
             if ev.kind == "rejoin":
                 assert before is not None
                 after = g.slots({g.roots[0]: (0.0, 0.0, 0.0)})["R3"]

@@ -538,13 +538,14 @@ def test_what_a_robot_said_goes_with_its_process() -> None:
 def test_a_split_motion_with_an_unknown_field_is_refused_by_name() -> None:
     """Unknown keys inside ``split.motion`` were taken silently (a typo of ``speed`` ran
     the default speed); unknown top-level keys were already refused."""
+    from formation_lib.changes import Split
     from formation_lib.commands import LawConfig
     from formation_lib.director import apply_change
 
     g = FormationGraph.from_shape(["a", "b", "c"], "column", spacing=1.0, architecture="local")
     with pytest.raises(FormationError, match=r"unknown fields \['sped'\]"):
-        apply_change(g, LawConfig(), {}, "split",
-                     {"at": "b", "motion": {"motion": "straight", "sped": 0.3}})
-    new, _, motions = apply_change(g, LawConfig(), {}, "split",
-                                   {"at": "b", "motion": {"motion": "straight", "speed": 0.3}})
+        apply_change(g, LawConfig(), {},
+                     Split(at="b", motion={"motion": "straight", "sped": 0.3}))
+    new, _, motions = apply_change(g, LawConfig(), {},
+                                   Split(at="b", motion={"motion": "straight", "speed": 0.3}))
     assert motions["b"] == {"motion": "straight", "speed": 0.3}

@@ -407,7 +407,7 @@ def test_every_change_a_coordinator_is_asked_for_is_one_compare_replays() -> Non
     # The coordinator names its changes in `change` events by the director's kinds; one it
     # could make but `asked_changes` did not know would be dropped as malformed.
     from formation_lib.director import ASKABLE, CHANGE_KINDS
-    from services.coordinator import _CHANGE
+    from services.queries import CHANGES
 
-    assert sorted(_CHANGE.values()) == sorted(ASKABLE)
+    assert sorted(CHANGES.values()) == sorted(ASKABLE)
     assert set(ASKABLE) <= set(CHANGE_KINDS)

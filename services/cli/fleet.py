@@ -89,10 +89,20 @@ def _cmd_stats(args: argparse.Namespace) -> int:
 
 
 def query_payload(args: argparse.Namespace) -> dict[str, Any] | None:
-    """What a client command sends: ``None`` reads, a map changes."""
+    """What a client command sends: ``None`` reads, a map changes. A change is decoded
+    into its typed record here (:func:`services.queries.decode_request`), so that a bad
+    id or number is refused before any session opens, as the coordinator would."""
+    from services.queries import CHANGES, decode_request
+
     payload = args.build(args) if args.build is not None else None
     if payload is not None and getattr(args, "expect_version", None) is not None:
         payload["expect_version"] = args.expect_version
+    name = "graph/set" if args.queryable == "graph" else args.queryable
+    if payload is not None and name in CHANGES:
+        change, expect = decode_request(name, payload)
+        payload = change.args()
+        if expect is not None:
+            payload["expect_version"] = expect
     return payload
 
 

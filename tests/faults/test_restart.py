@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from formation_lib.graph import FormationGraph
+from formation_lib.scenario import load_scenario
 from services.client import robot_stats
 from services.replay import read_recording
 
@@ -73,7 +74,10 @@ def test_coordinator_restart_from_snapshot(tmp_path: Path, clock: str, report: d
         restored = c.wait_for(lambda: c.event("restored", after=started), 20, "restored")
         g1 = c.ask("graph")
         # The run's clock carries on from the snapshot; it does not start again at 0.
-        assert c.ask("sim")["t"] >= t_before
+        # (Lockstep: it goes on from the slowest robot, which may not have had the last
+        # tick the killed coordinator sent: one step before the clock it was read at.)
+        slack = load_scenario(SCENARIO).setup.dt if clock == "lockstep" else 0.0
+        assert c.ask("sim")["t"] >= t_before - slack - 1e-9
         assert g1 == g0, "graph and version restored from the snapshot"
         c.wait_for(lambda: all(c.seq[r] > seq_at_kill[r] + 5 for r in ROBOTS), 20,
                    "robots stepping again")

@@ -13,10 +13,10 @@ import zenoh
 
 from formation_lib.tracking import TrackerParams
 from services import keys, robot
-from services.robot import RobotIdInUse, RobotNode, RobotSpec, running_elsewhere
+from services.robot import RobotIdInUse, RobotSpec, running_elsewhere
 from services.zconf import zenoh_config
 
-from .zfix import hub
+from .zfix import RobotNode, hub
 
 FLEET = "dup"
 

@@ -18,6 +18,7 @@ from services import keys
 from services.client import ask, robot_stats
 from services.coordinator import Coordinator, open_formation
 from services.messages import decode_cmd, unpack
+from services.queries import decode_request
 
 from .zfix import fleet, hub, joins, open_run, until
 
@@ -229,7 +230,8 @@ def test_a_robot_left_out_is_tried_after_each_change_until_asked_to_stay_out() -
             assert coord.director.graph.ids == ("a",)
             assert coord.roster.left_out() == ["big", "huge"]
             assert "radii 0.25 + 0.8 m" in coord.robots_reply()["big"]["left_out"]
-            coord.change("remove", {"id": "huge"})  # stay out: no longer tried
+            # Stay out: no longer tried.
+            coord.change("remove", *decode_request("remove", {"id": "huge"}))
             assert coord.roster.left_out() == ["big"] and "huge" in coord.roster.asked_out()
             coord.inbox.put(("alive", (keys.alive("jl", "big"), False)))
             coord.drain(0.0)
@@ -238,7 +240,8 @@ def test_a_robot_left_out_is_tried_after_each_change_until_asked_to_stay_out() -
             joins(coord, "big", clock="realtime", radius=0.8, v_max=1.0)
             coord.drain(0.0)
             assert "big" in coord.roster.left_out()
-            coord.change("shape", {"shape": "column", "spacing": 2.0})
+            coord.change("shape", *decode_request("shape", {"shape": "column",
+                                                            "spacing": 2.0}))
             coord.attach_joining()  # (as the drain that handled the query would)
             assert coord.director.graph.ids == ("a", "big") and coord.roster.left_out() == []
             assert "huge" not in coord.director.graph  # (asked out)

@@ -122,7 +122,8 @@ def test_logger_mcap_holds_every_pose(tmp_path: Path,
 
 def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
     from formation_lib.engine import RobotSpec
-    from services.robot import RobotNode
+
+    from .zfix import RobotNode
 
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "attach"
@@ -160,7 +161,8 @@ def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
 
 def test_a_robot_joining_mid_run_is_attached_and_keeps_step() -> None:
     from formation_lib.engine import RobotSpec
-    from services.robot import RobotNode
+
+    from .zfix import RobotNode
 
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "midrun"

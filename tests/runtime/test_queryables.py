@@ -124,14 +124,15 @@ def test_step_takes_its_steps_then_reads_paused(live: Any) -> None:
 
 def test_pause_and_step_are_refused_in_real_time() -> None:
     from services.coordinator import Coordinator, open_formation
+    from services.queries import SimAction
 
     with hub() as h:
         coord = Coordinator(h.open(), "rtsim", open_formation("column", 1.5), clock="realtime")
         try:
             for action in ("pause", "step", "start"):
                 with pytest.raises(ValueError, match=f"{action} needs a lockstep clock"):
-                    coord.sim({"action": action})
-            assert coord.sim({})["clock"] == "realtime"  # reading the clock is fine
+                    coord.sim(SimAction(action))
+            assert coord.sim()["clock"] == "realtime"  # reading the clock is fine
             assert coord.running
         finally:
             coord.close()
@@ -387,8 +388,9 @@ def test_a_coordinator_started_paused_waits_at_step_0_for_start_or_step() -> Non
     """``formation coordinator --paused``: every robot joins, then nothing moves until a
     ``sim step`` (one step, paused again) or ``sim start``."""
     from services import coordinator
-    from services.robot import RobotNode
     from services.zconf import zenoh_config
+
+    from .zfix import RobotNode
 
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "paused"
@@ -441,7 +443,8 @@ def test_robots_waiting_for_the_first_tick_say_so_less_and_less_often(
     stopped repeating themselves asks for their poses."""
     from services import robot as robot_mod
     from services.coordinator import Coordinator
-    from services.robot import RobotNode
+
+    from .zfix import RobotNode
 
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "quiet"

@@ -17,10 +17,9 @@ from formation_lib.tracking import TrackerParams
 from services import keys
 from services.client import ask, robot_stats
 from services.messages import encode_cmd, encode_pose, unpack
-from services.robot import RobotNode
 
 from .test_hosted import _column
-from .zfix import fleet, hub
+from .zfix import RobotNode, fleet, hub
 
 
 @contextmanager
@@ -85,8 +84,9 @@ def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
     fleet_name = "rtrace"
     with hub() as h:
         spec = RobotSpec(id="R", pose=(0.0, 0.0, 0.0))
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0)
-        node.trace = []
+        trace: list[tuple[str, int, int]] = []
+        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
+                         tracer=lambda *e: trace.append(e))
         with _running(node):
             test = h.open()
             stepped = threading.Condition()
@@ -112,7 +112,6 @@ def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
                 assert node.members[0].applied == 2  # version 3 kept version 2's task running
             finally:
                 sub.undeclare()
-    trace = node.trace
     for cmd in cmds:
         got = next(i for i, (k, v, _) in enumerate(trace) if (k, v) == ("cmd", cmd.version))
         took = next(i for i, (k, v, _) in enumerate(trace) if (k, v) == ("take", cmd.version))

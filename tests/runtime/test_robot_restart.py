@@ -15,11 +15,10 @@ from services import keys
 from services.client import ask
 from services.logger import LoggerNode
 from services.replay import read_recording
-from services.robot import RobotNode
 
 from .test_deadline import _coordinator, _pose
 from .test_hosted import _column, _until
-from .zfix import hub
+from .zfix import RobotNode, hub
 
 
 @pytest.mark.parametrize("token_first", [True, False])

@@ -128,7 +128,7 @@ def test_a_save_that_fails_mid_run_is_counted_and_the_run_goes_on(tmp_path: Path
         c.save()
         c.save()
         assert c.dropped["state_not_saved"] == 2
-        assert c.sim({})["dropped"]["state_not_saved"] == 2
+        assert c.sim()["dropped"]["state_not_saved"] == 2
         path.parent.unlink()
         path.parent.mkdir()
         path.write_text(kept)

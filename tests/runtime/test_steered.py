@@ -86,9 +86,12 @@ def test_a_run_steered_by_hand_equals_the_engine_given_the_same_changes(
 
 
 def test_a_robot_removed_before_the_start_stays_out_until_it_is_added() -> None:
+    from services.queries import decode_request
+
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     with hub() as h, fleet(h, sc, "early-out") as (coord, nodes, stop):
-        coord.change("remove", {"id": "R4"})  # asked before the run starts
+        # (Asked before the run starts.)
+        coord.change("remove", *decode_request("remove", {"id": "R4"}))
         result: list[bool] = []
         th = threading.Thread(target=lambda: result.append(coord.run(stop, 60)), daemon=True)
         th.start()

@@ -9,16 +9,41 @@ from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
 import zenoh
 
+from formation_lib.commands import Command
 from formation_lib.scenario import Scenario
 from formation_lib.spec import RobotSpec
 from services import keys
 from services.coordinator import Coordinator
 from services.messages import encode_pose, pack
 from services.procs import free_port
-from services.robot import Host, RobotNode
+from services.robot import Counters, Host
 from services.zconf import zenoh_config
+
+
+class RobotNode(Host):
+    """A host of one robot (the process is the component): the one-robot view the
+    runtime tests read (a product process hosts any number: :class:`Host`)."""
+
+    def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec,
+                 **kwargs: Any) -> None:
+        super().__init__(session, fleet, [spec], **kwargs)
+        self.spec = spec
+        self.id = spec.id
+
+    @property
+    def cmd(self) -> Command | None:
+        return self.members[0].cmd
+
+    @property
+    def counters(self) -> Counters:
+        """Everything this robot dropped, by reason."""
+        return self.counters_of(self.members[0])
+
+    def pose(self) -> np.ndarray:
+        return self.world.poses()[0]
 
 
 def joins(coord: Coordinator, rid: str, pose: tuple[float, float, float] | None = (0.0, 0.0, 0.0),
