@@ -184,6 +184,9 @@ def decode_request(name: str, payload: dict[str, Any]) -> tuple[Change, int | No
     expect = args.pop("expect_version", None)
     if expect is not None and (isinstance(expect, bool) or not isinstance(expect, int)):
         raise FormationError("bad expect_version", [f"must be an integer, got {expect!r:.64}"])
+    if name == "shape" and "shape" not in args:
+        # (A timed reshape may give only D or Gamma; a query names the shape.)
+        raise FormationError("shape needs ['shape']", ["missing field 'shape'"])
     # (A request names robots that exist elsewhere: it cannot bring a body.)
     without = ("pose", "radius") if name == "add" else ()
     return decode_change(CHANGES[name], args, what=name, without=without), expect

@@ -89,6 +89,7 @@ def test_a_change_is_decoded_once_and_handed_over_typed() -> None:
     ("split", {"at": "b", "expect_version": "3"}, "invalid", "must be an integer"),
     ("remove", {"id": "ghost"}, "invalid", "'ghost' is not in the formation"),
     ("shape", None, "invalid", "send a payload"),
+    ("shape", {}, "invalid", "missing field 'shape'"),  # (not a new version of the same)
     ("robots", {"x": 1}, "invalid", "send no payload"),
     ("graph", {"ids": []}, "invalid", "graph/set"),
     ("sim", {"action": "pause"}, "invalid", "sim/control"),
