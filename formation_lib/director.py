@@ -285,8 +285,8 @@ class Director:
                 # one newcomers were to take.
                 shape["architecture"] = (new.architecture if len(new) else
                                          (self.shape or {}).get("architecture", "local"))
-        elif isinstance(change, Add) and "pose" in change.args():
-            out.added.append(change.args())
+        elif isinstance(change, Add) and "pose" in (added := change.args()):
+            out.added.append(added)
         elif isinstance(change, Remove):
             out.removed.append(change.id)
             if self.runner is not None:

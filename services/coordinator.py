@@ -324,7 +324,8 @@ class Coordinator:
                         "(%d re-based so far)", rid, msg["seq"], self.dropped["seq_rebased"])
         if self.links.spoke(rid):
             self.event("back", robot=rid)
-        was_hung = rid in self.roster.hung()
+        entry = self.roster.get(rid)  # (not hung(): a scan of every robot, on every pose)
+        was_hung = entry is not None and entry.hung
         slot = self.roster.posed(rid)
         if slot is not None:
             self._stirred = True
