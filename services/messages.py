@@ -8,7 +8,9 @@ Query payloads may also be JSON (recognised by the encoding or a leading ``{``).
 from __future__ import annotations
 
 import json
+import re
 import sys
+from collections.abc import Callable, Sequence
 from typing import Annotated, Any, Literal
 
 import msgpack
@@ -130,53 +132,53 @@ def encode_pose(rid: str, seq: int, t: float, pose: Any, v: float, omega: float,
                                  float(pose[2]), float(v), float(omega), mode))
 
 
-_POSE_NUMS = ("t", "x", "y", "theta", "v", "omega")
-_MODES = frozenset(MODES)
+def _finite(v: Any) -> str:
+    return f" must be a finite number, got {v!r:.64}"
+
+
+#: What each pose field must be, as a refusal says it (given the value it got).
+_POSE_RULES: dict[str, Callable[[Any], str]] = {
+    "id": lambda v: f": {id_problem(v)}",
+    "seq": lambda v: f" must be an integer >= 0, got {v!r:.64}",
+    **{k: _finite for k in ("t", "x", "y", "theta", "v", "omega")},
+    "mode": lambda v: f" must be one of {MODES}, got {v!r:.64}",
+}
 
 
 def decode_pose(data: bytes, expect_id: str | None = None) -> dict[str, Any]:
     """A pose message; ``expect_id``: the id of the key it came on (must match).
 
     Fields not in the message schema are left out."""
-    p = _schema(_POSE_DECODER, data)
+    try:
+        p = _POSE_DECODER.decode(data)
+    except msgspec.MsgspecError as exc:
+        raise _refusal("pose", data, exc, POSE_FIELDS, _POSE_RULES) from None
     # (An id equal to the key's robot is valid: keys are only built from valid ids.)
-    if p is None or (p.id != expect_id
-                     and (expect_id is not None or id_problem(p.id) is not None)):
-        return _decode_pose_named(data, expect_id)  # says what is wrong, in our words
+    if p.id != expect_id:
+        problem = id_problem(p.id)
+        if problem is not None:
+            raise MessageError(f"pose.id: {problem}")
+        if expect_id is not None:
+            raise MessageError(f"pose.id {p.id!r} does not match its key's robot "
+                               f"{expect_id!r}")
     return msgspec.structs.asdict(p)
 
 
-def _schema(decoder: msgspec.msgpack.Decoder[Any], data: bytes) -> Any:
-    """The message as its schema decodes it (checked, in one C call), or None when the
-    schema refuses it: the field-by-field decoder then says what is wrong (or, for the
-    little the schema is stricter about, takes it)."""
-    try:
-        return decoder.decode(data)
-    except msgspec.MsgspecError:
-        return None
+_AT = re.compile(r"at `\$\.(\w+)")
 
 
-def _decode_pose_named(data: bytes, expect_id: str | None) -> dict[str, Any]:
-    """:func:`decode_pose` field by field: the error names the field at fault."""
-    d = _map(unpack(data), "pose")
-    missing = [k for k in POSE_FIELDS if k not in d]
+def _refusal(what: str, data: bytes, exc: msgspec.MsgspecError, required: Sequence[str],
+             rules: dict[str, Callable[[Any], str]]) -> MessageError:
+    """Why the schema's decoder refused ``data``, in our words: not msgpack, not a map,
+    the fields it misses, or the field its own error names, with the rule it broke."""
+    d = _map(unpack(data), what)
+    missing = [k for k in required if k not in d]
     if missing:
-        raise MessageError(f"pose misses {missing}")
-    rid, seq, mode = d["id"], d["seq"], d["mode"]
-    if expect_id is not None and rid != expect_id:
-        if id_problem(rid) is not None:
-            raise MessageError(f"pose.id: {id_problem(rid)}")
-        raise MessageError(f"pose.id {rid!r} does not match its key's robot {expect_id!r}")
-    if expect_id is None and id_problem(rid) is not None:
-        # (An id equal to the key's robot is valid: keys are only built from valid ids.)
-        raise MessageError(f"pose.id: {id_problem(rid)}")
-    if type(seq) is not int or seq < 0:  # (bool is an int subclass: refused too)
-        raise MessageError(f"pose.seq must be an integer >= 0, got {seq!r}")
-    for k in _POSE_NUMS:
-        d[k] = _num(d, k, "pose")
-    if type(mode) is not str or mode not in _MODES:
-        raise MessageError(f"pose.mode must be one of {MODES}, got {mode!r}")
-    return {k: d[k] for k in POSE_FIELDS}
+        return MessageError(f"{what} misses {missing}")
+    at = _AT.search(str(exc))
+    if at is None or at.group(1) not in rules:
+        return MessageError(f"{what}: {exc}")
+    return MessageError(what + "." + at.group(1) + rules[at.group(1)](d.get(at.group(1))))
 
 
 def encode_cmd(cmd: Command) -> bytes:
@@ -224,37 +226,30 @@ class _Clock(msgspec.Struct, frozen=True):
 _CLOCK_DECODER = msgspec.msgpack.Decoder(_Clock)
 
 
+_CLOCK_RULES: dict[str, Callable[[Any], str]] = {
+    "step": lambda v: f" must be an integer >= 1, got {v!r:.64}",
+    "t": _finite,
+    "dt": lambda v: " must be > 0" if finite_number(v) else _finite(v),
+    "changed": lambda v: " must map robot ids to command versions",
+    "version": lambda v: f" must be an integer, got {v!r:.64}",
+    "stop": lambda v: f" must be true or false, got {v!r:.64}",
+    "poses": lambda v: " must map robot ids to pose messages",
+}
+
+
 def decode_clock(data: bytes) -> dict[str, Any]:
     """A lockstep tick (see :func:`encode_clock`); its ``poses`` map robot ids to encoded
     pose messages (bytes-like, not yet decoded: each is checked by :func:`decode_pose`
     where it is used, and most are not used by a given robot). Its keys are not checked
     as ids: a robot only looks its leaders up, so an entry no robot follows is never
-    read (checking 100 of them took 43 us, longer than decoding the tick)."""
-    c = _schema(_CLOCK_DECODER, data)
-    if c is None or any(id_problem(x) is not None for x in c.changed):
-        return _decode_clock_named(data)
-    return msgspec.structs.asdict(c)
-
-
-def _decode_clock_named(data: bytes) -> dict[str, Any]:
-    """:func:`decode_clock` field by field: the error names the field at fault."""
-    d = _map(unpack(data), "clock")
-    if isinstance(d.get("step"), bool) or not isinstance(d.get("step"), int) or d["step"] < 1:
-        raise MessageError(f"clock.step must be an integer >= 1, got {d.get('step')!r}")
-    d["t"] = _num(d, "t", "clock")
-    d["dt"] = _num(d, "dt", "clock")
-    if not d["dt"] > 0:
-        raise MessageError("clock.dt must be > 0")
-    ch = d.get("changed", {})
-    if (not isinstance(ch, dict) or any(id_problem(x) is not None for x in ch)
-            or any(isinstance(v, bool) or not isinstance(v, int) for v in ch.values())):
+    read (checking 100 of them took longer than decoding the tick)."""
+    try:
+        c = _CLOCK_DECODER.decode(data)
+    except msgspec.MsgspecError as exc:
+        raise _refusal("clock", data, exc, ("step", "t", "dt"), _CLOCK_RULES) from None
+    if any(id_problem(x) is not None for x in c.changed):
         raise MessageError("clock.changed must map robot ids to command versions")
-    poses = d.get("poses", {})
-    if not isinstance(poses, dict) or not all(isinstance(k, str) for k in poses):
-        raise MessageError("clock.poses must map robot ids to pose messages")
-    # Left encoded, as on the fast path: each entry is checked where it is used.
-    d["poses"] = {k: pack(v) for k, v in poses.items()}
-    return d
+    return msgspec.structs.asdict(c)
 
 
 def encode_telemetry(t: float, step: int, version: int,

@@ -1,7 +1,8 @@
 """The pose codec: what it accepts round-trips, what it refuses names the bad field.
 
-``decode_pose`` has a fast path (msgspec against the schema, in C); these tests hold it to
-the field-by-field rules over random maps.
+``decode_pose`` and ``decode_clock`` check a message against its schema (msgspec, in C)
+and word a refusal from the decoder's own error; these tests hold them to the rules,
+spelled out field by field, over random maps.
 """
 
 from __future__ import annotations
@@ -148,9 +149,7 @@ def test_decode_agrees_with_the_rules(d: dict[str, Any], expect_id: str | None,
         assert all(type(out[k]) is float and math.isfinite(out[k]) for k in NUMS)
         assert out["id"] == d["id"] and out["seq"] == d["seq"]
         assert list(out) == list(messages.POSE_FIELDS)  # what is not in the schema is left out
-        # What the rules accept takes the fast path, and both paths give the same.
-        assert fast is not None
-        assert out == messages._decode_pose_named(data, expect_id)
+        assert fast is not None  # (what the rules accept, the schema takes)
     else:
         # The schema refuses all the rules refuse, but for the id (checked after it).
         assert fast is None or fault == "id"
@@ -166,7 +165,7 @@ def _tick() -> dict[str, Any]:
 def test_a_tick_round_trips_and_takes_the_schema() -> None:
     data = encode_clock(3, 0.15, 0.05, {"r1": 4}, 2)
     assert decode_clock(data) == _tick() | {"stop": False, "poses": {}}
-    assert messages._schema(messages._CLOCK_DECODER, data) is not None
+    assert messages._CLOCK_DECODER.decode(data) is not None
     stop = encode_clock(3, 0.15, 0.05, {}, 2, stop=True)
     assert stop == pack(_tick() | {"changed": {}, "stop": True})
     assert decode_clock(stop)["stop"] is True
@@ -191,17 +190,14 @@ def test_a_bad_tick_field_is_named(field: str, value: Any, said: str) -> None:
 
 def test_a_relaying_tick_carries_each_pose_as_its_own_map() -> None:
     """The poses a tick relays are the pose messages themselves, embedded (a log reader
-    sees maps, not bytes); decoded, each entry is the pose's own bytes again, on the
-    fast path and the field-by-field one alike."""
+    sees maps, not bytes); decoded, each entry is the pose's own bytes again."""
     poses = {r: encode_pose(r, 2, 0.1, (k, -k, 0.5), 0.4, 0.0, "keep")
              for k, r in enumerate(["r0", "r1", "r7"])}
     data = encode_clock(3, 0.15, 0.05, {"r1": 4}, 2, poses=poses)
     assert data == pack(_tick() | {"poses": {r: msgpack.unpackb(p) for r, p in poses.items()}})
-    fast = decode_clock(data)
-    named = messages._decode_clock_named(data)
-    for out in (fast, named):
-        assert {r: bytes(p) for r, p in out["poses"].items()} == poses
-        assert decode_pose(out["poses"]["r7"], expect_id="r7")["x"] == 2.0
+    out = decode_clock(data)
+    assert {r: bytes(p) for r, p in out["poses"].items()} == poses
+    assert decode_pose(out["poses"]["r7"], expect_id="r7")["x"] == 2.0
     assert decode_clock(encode_clock(3, 0.15, 0.05, {}, 2))["poses"] == {}
 
 
@@ -225,23 +221,41 @@ def test_a_relayed_entry_is_checked_where_it_is_used() -> None:
                                                  {"r2": True}]),
                        max_size=2))
 def test_the_tick_schema_agrees_with_the_rules(d: dict[str, Any]) -> None:
-    """What the schema takes, the field-by-field decoder takes too, and the same; what
-    the rules refuse, decode_clock refuses."""
+    """What the rules take, decode_clock takes, as it was; what they refuse, it refuses,
+    naming the field."""
     d = _tick() | d
     data = msgpack.packb(d, use_bin_type=True)
-    fast = messages._schema(messages._CLOCK_DECODER, data)
-    try:
-        named: Any = messages._decode_clock_named(data)
-    except MessageError:
-        named = None
-    if named is None:
-        with pytest.raises(MessageError):
-            decode_clock(data)
-        assert fast is None or any(id_problem(x) is not None for x in fast.changed)
-    else:
+    faults = _tick_faults(d)
+    if not faults:
         out = decode_clock(data)
-        assert {k: out[k] for k in ("step", "t", "dt", "changed")} == {
-            k: named.get(k, {}) for k in ("step", "t", "dt", "changed")}
+        assert (out["step"], out["changed"]) == (d["step"], d.get("changed", {}))
+        assert (out["t"], out["dt"]) == (float(d["t"]), float(d["dt"]))
+        assert out["stop"] is d.get("stop", False)
+    else:
+        with pytest.raises(MessageError, match=r"clock\.(\w+)") as err:
+            decode_clock(data)
+        named = re.match(r"clock\.(\w+)", str(err.value))
+        assert named is not None and named.group(1) in faults, (str(err.value), faults)
+
+
+def _tick_faults(d: dict[str, Any]) -> list[str]:
+    """The tick's rules one field at a time: the fields at fault."""
+    def integer(v: Any) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def finite(v: Any) -> bool:
+        return (isinstance(v, (int, float)) and not isinstance(v, bool)
+                and math.isfinite(v))
+
+    ch = d.get("changed", {})
+    ok = {"step": integer(d["step"]) and d["step"] >= 1, "t": finite(d["t"]),
+          "dt": finite(d["dt"]) and d["dt"] > 0,
+          "changed": isinstance(ch, dict) and all(id_problem(k) is None and integer(v)
+                                                  for k, v in ch.items()),
+          "version": integer(d.get("version", 0)),
+          "stop": isinstance(d.get("stop", False), bool),
+          "poses": isinstance(d.get("poses", {}), dict)}
+    return [k for k, good in ok.items() if not good]
 
 
 @pytest.mark.parametrize("text", [str(2**64), str(-2**63 - 1), "1" + "0" * 400, "9" * 5000],
