@@ -15,11 +15,11 @@ import fcntl
 import json
 import math
 import os
-import re
 import subprocess
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Mapping
 from importlib import resources
 from itertools import groupby
@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import tomli_w
 import zenoh
 
 from formation_lib.engine import Setup
@@ -69,10 +70,6 @@ KILL_AT = 0.56
 #: proportion: at 10 robots the column's tail takes 41 s to settle against 23 s at 6.
 STORY_ROBOTS = 6
 
-_REJOIN = re.compile(r'(?m)^\[\[events\]\]\n(?P<t>t = .*\n)kind = "rejoin"\n'
-                     r'sub_leader = "(?P<sub>[^"]+)"\nleader = .*\nrange = .*\nangle = .*\n')
-
-
 def demo_scenario(robots: int, duration: float | None, path: Path,
                   kill_at: float | None = None) -> Path:
     """The packaged story with ``robots`` robots (4 to :data:`MAX_ROBOTS`), written to
@@ -83,37 +80,31 @@ def demo_scenario(robots: int, duration: float | None, path: Path,
     run and the leader's path is stretched with it (its speed is kept). By default the
     packaged duration, stretched by ``robots`` / :data:`STORY_ROBOTS` past that many."""
     _check_robots(robots)
-    text = resources.files("services").joinpath("demo.toml").read_text()
-    base = float(re.findall(r"(?m)^duration = (.*)$", text)[0])
-    stretch = (float(duration) / base if duration is not None
-               else max(1.0, robots / STORY_ROBOTS))
-    head, _, rest = text.partition("[[robots]]")
-    tail = rest[rest.index("[formation]"):]
-    lines = []
-    for k in range(robots):
-        if k == 0:
-            x, y, th = 0.0, 0.0, 0.0
-        else:
-            x = -1.6 * k
-            y = (-1) ** k * (1.2 + 0.4 * (k % 3))
-            th = (-1) ** k * 15.0
-        lines.append(f'[[robots]]\nid = "R{k + 1}"\npose = [{x:.2f}, {y:.2f}, {th:.1f}]\n')
-    out = _stretch(head + "\n".join(lines) + "\n" + tail, stretch)
-    path.write_text(_rejoin_where_it_left(out, kill_at))
+    doc = story_document(robots, duration)
+    _rejoin_where_it_left(doc, kill_at)
+    path.write_text(f"# `formation demo --robots {robots}`: services/demo.toml (the story, "
+                    "told there) for this run\n" + tomli_w.dumps(doc))
     return path
 
 
-def _stretch(text: str, f: float) -> str:
-    """The story ``f`` times as long: its duration, its events' times and its waypoints
-    (a leader at the same speed reaches each at the same fraction of the run)."""
-    def times(m: re.Match[str]) -> str:
-        return f"{m[1]}{float(m[2]) * f!r}"
-
-    def path(m: re.Match[str]) -> str:
-        return f"waypoints = {json.dumps([[x * f for x in p] for p in json.loads(m[1])])}"
-
-    text = re.sub(r"(?m)^(duration = |t = )([0-9.eE+-]+)", times, text)
-    return re.sub(r"(?m)^waypoints = (\[.*?\]\])", path, text)
+def story_document(robots: int, duration: float | None) -> dict[str, Any]:
+    """The packaged story as a TOML document, with ``robots`` robots and told over
+    ``duration`` s (see :func:`demo_scenario`)."""
+    doc = tomllib.loads(resources.files("services").joinpath("demo.toml").read_text())
+    f = (float(duration) / doc["duration"] if duration is not None
+         else max(1.0, robots / STORY_ROBOTS))
+    poses = [(0.0, 0.0, 0.0)] + [(-1.6 * k, (-1) ** k * (1.2 + 0.4 * (k % 3)),
+                                  (-1) ** k * 15.0) for k in range(1, robots)]
+    doc["robots"] = [{"id": f"R{k + 1}", "pose": [round(x, 2), round(y, 2), th]}
+                     for k, (x, y, th) in enumerate(poses)]
+    # Stretched f times: its duration, its events' times and its waypoints (a leader at
+    # the same speed reaches each at the same fraction of the run).
+    doc["duration"] *= f
+    for ev in doc.get("events", []):
+        ev["t"] *= f
+        if "waypoints" in ev:
+            ev["waypoints"] = [[x * f for x in p] for p in ev["waypoints"]]
+    return doc
 
 
 def story_phases(setup: Setup, victim: str | None, kill_at: float | None
@@ -174,19 +165,22 @@ def phase_errors(phases: list[tuple[float, str, FormationGraph]], ids: list[str]
     return out
 
 
-def _rejoin_where_it_left(text: str, kill_at: float | None) -> str:
-    """The story with its rejoin putting the robot split off back where it left: under
-    the leader it had at the split, at the same range and angle. Who that is depends on
-    the number of robots (the diamond's slots are assigned, and the reshapes deal the
-    robots out from there) and on whether the robot killed at ``kill_at`` (s; see
-    :func:`story_victim`) was that leader; a fixed leader and offset stacked two robots
-    in one slot for 16 of the counts from 4 to 40, and the scenario was refused."""
+def _rejoin_where_it_left(doc: dict[str, Any], kill_at: float | None) -> None:
+    """The story (``doc``, changed in place) with its rejoin putting the robot split off
+    back where it left: under the leader it had at the split, at the same range and
+    angle. Who that is depends on the number of robots (the diamond's slots are
+    assigned, and the reshapes deal the robots out from there) and on whether the robot
+    killed at ``kill_at`` (s; see :func:`story_victim`) was that leader; a fixed leader
+    and offset stacked two robots in one slot for 16 of the counts from 4 to 40, and
+    the scenario was refused."""
     from formation_lib.scenario import parse_scenario
 
-    m = _REJOIN.search(text)
-    assert m is not None, "the packaged story has a rejoin"
-    sub = m["sub"]
-    su = parse_scenario(text[:m.start()] + text[m.end():]).setup  # (without the rejoin)
+    events = doc["events"]
+    rejoin = next((ev for ev in events if ev["kind"] == "rejoin"), None)
+    assert rejoin is not None, "the packaged story has a rejoin"
+    sub = rejoin["sub_leader"]
+    without = {**doc, "events": [ev for ev in events if ev is not rejoin]}
+    su = parse_scenario(tomli_w.dumps(without)).setup
     kill = KILL_AT * su.duration if kill_at is None else kill_at
     victim = story_victim(su, kill)
     split = [g for _, why, g in story_phases(su, victim, kill) if "split" in why.split(" + ")]
@@ -195,9 +189,8 @@ def _rejoin_where_it_left(text: str, kill_at: float | None) -> str:
     leader = g.leader_of(sub)
     assert leader is not None, f"{sub} leads the formation when it splits"
     rng, ang = g.edge(leader, sub)
-    return (text[:m.start()] + f'[[events]]\n{m["t"]}kind = "rejoin"\nsub_leader = "{sub}"\n'
-            f'leader = "{leader}"\nrange = {rng!r}\nangle = {math.degrees(ang)!r}\n'
-            + text[m.end():])
+    angles = math.degrees if doc.get("angles") == "degrees" else float
+    rejoin.update(leader=leader, range=rng, angle=angles(ang))
 
 
 def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = False,
