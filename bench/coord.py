@@ -85,7 +85,7 @@ def change_to_robots(site: Site, n: int, repeats: int) -> dict[str, float]:
     medians over ``repeats`` changes of ``reply`` (the querier has the coordinator's
     reply), ``received`` (the last of those robots' loops has its command) and
     ``running`` (the last of them has taken it at a step: a robot takes a command at its
-    next step, up to a period later). From the robots' ``FORMATION_TRACE``; one
+    next step, up to a period later). From the robots' ``--trace``; one
     monotonic clock on one machine."""
     fleet = f"chg{n}"
     sc = scenario(n, 1e6, site.tmp / f"chg{n}.toml")

@@ -1,10 +1,11 @@
 """Inside one robot: the cost of a step (codec + law + physics) against its raw parts.
 
 A follower keeping its slot by deviated pursuit, as a robot process steps it: decode
-the leader's pose (msgspec, checked against the schema), run the law and the tracker
-and step its pymunk body in Python floats (``FleetController.step1``,
-``World.step1``), encode its own pose. Beside it the same law and body on one-row
-arrays (the general path, ``FleetController.step``, ``World.step``). The raw parts: ``msgpack``
+the leader's pose (msgspec, checked against the schema) into its leader feed, take
+one :class:`FleetStepper` step (law, tracker and pymunk body, on the stepper's float
+lane: ``FleetController.step1``, ``World.step1``), encode its own pose. Beside it the
+same law and body on one-row arrays (the general path, ``FleetController.step``,
+``World.step``). The raw parts: ``msgpack``
 pack/unpack of the same map (the codec without the checks; msgspec with them is
 faster), one pymunk ``Space.step`` of one body, the law alone. And the law and body step
 of 50 robots in one host (one call for all), per robot.
@@ -24,7 +25,9 @@ import pymunk
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command
 from formation_lib.controller import FleetController
+from formation_lib.stepper import FleetStepper, IndexedLeaders, LeaderInputs, LeaderState
 from formation_lib.tracking import TrackerParams
+from services.feed import LeaderFeed
 from services.messages import decode_pose, encode_pose
 
 from .common import median_of
@@ -36,6 +39,22 @@ def _per_call(fn: Callable[[], Any], n: int) -> float:
     for _ in range(n):
         fn()
     return (time.perf_counter() - t0) / n * 1e6
+
+
+class _Feed:
+    """The robot's leader as its host hands it to the stepper: from its feed's newest."""
+
+    def __init__(self, feed: LeaderFeed) -> None:
+        self.feed = feed
+
+    def one(self) -> LeaderState | None:
+        assert self.feed.latest is not None
+        return self.feed.at(self.feed.latest[0]["seq"])
+
+    def arrays(self, P: np.ndarray, vel: np.ndarray) -> LeaderInputs:
+        lead = self.one()
+        assert lead is not None
+        return np.array([lead[:3]]), np.array([lead[3:]]), np.array([True])
 
 
 def run(quick: bool, repeats: int) -> dict[str, float]:
@@ -59,17 +78,28 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
 
     decoded = decode_pose(leader, expect_id="r0")
 
-    def lane(m: dict[str, Any]) -> tuple[float, float]:
-        # As a robot process steps: its float lane (Host._advance1).
-        out = ctrl.step1(state["t"], world.pose1(), 0.5, (m["x"], m["y"], m["theta"], m["v"]))
-        assert out is not None
-        world.step1(out[0], out[1], 0.05)
-        return out
+    # The robot process's own path: its feed and its stepper (on the float lane).
+    sctrl = FleetController(1, TrackerParams(v_max=2.0), 0.05)
+    sctrl.set_command(0, Command(version=1, law="follow", leader="r0", range=1.0,
+                                 angle=0.3, params={"init": "none", "keep": "pursuit"}),
+                      np.array([0.0, 0.0, 0.0]), 0.0)
+    stepper = FleetStepper(sctrl, World([(0.0, 0.0, 0.0)], BodyParams(radius=0.25, mass=10.0)))
+    assert stepper.lone
+    feed = LeaderFeed("r0", realtime=False)
+    feed.take(decoded, 0.0, 0.0, 10)
+    leaders = _Feed(feed)
+
+    def lane() -> None:
+        stepper.step(state["t"], leaders)
 
     def full() -> None:
-        v, w = lane(decode_pose(leader, expect_id="r0"))
+        msg = decode_pose(leader, expect_id="r0")
+        feed.poses.clear()  # (the same pose each time: not a duplicate)
+        feed.take(msg, 0.0, 0.0, 10)
+        stepper.step(state["t"], leaders)
         state["t"] += 0.05
-        encode_pose("r1", 11, state["t"], world.pose1(), v, w, "keep")
+        v, w = stepper.vel[0].tolist()
+        encode_pose("r1", 11, state["t"], stepper.physics.pose1(), v, w, "keep")
 
     # A host of 50 followers (each behind the one ahead): the same law and body step, one
     # call for all - per robot.
@@ -80,16 +110,11 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
                                      angle=0.3, params={"init": "none", "keep": "pursuit"}),
                           np.array([-1.0 * i, 0.0, 0.0]), 0.0)
     hworld = World([(-1.0 * i, 0.0, 0.0) for i in range(H)], BodyParams(radius=0.25, mass=10.0))
-    hvel = np.zeros((H, 2))
-    hok = np.ones(H, dtype=bool)
+    hstepper = FleetStepper(hctrl, hworld)
+    ahead = IndexedLeaders(np.arange(-1, H - 1))
 
     def host() -> None:
-        P = hworld.poses()
-        LP = np.roll(P, 1, axis=0)
-        LV = np.roll(hvel, 1, axis=0)
-        v, w = hctrl.step(state["t"], P, hvel, LP, LV, hok)
-        hworld.step(v, w, 0.05)
-        hvel[:, 0], hvel[:, 1] = v, w
+        hstepper.step(state["t"], ahead)
 
     space = pymunk.Space()
     body = pymunk.Body(10.0, 1.0)
@@ -100,8 +125,7 @@ def run(quick: bool, repeats: int) -> dict[str, float]:
                                                                          expect_id="r0"),
         "encode_pose (msgspec)": lambda: encode_pose("r1", 11, 0.5, (1.0, 0.0, 0.0), 0.5,
                                                      0.0, "keep"),
-        "law + body step, floats (FleetController.step1, World.step1: a robot process)":
-            lambda: lane(decoded),
+        "law + body step, floats (FleetStepper.step's float lane: a robot process)": lane,
         "law + tracker on arrays (FleetController.step, 1 robot)": law,
         "body step on arrays (World.step, one body alone)": lambda: world.step(
             np.array([0.5]), np.array([0.0]), 0.05),

@@ -69,13 +69,13 @@ class Site:
                trace: bool = False) -> list[Any]:
         """Robots r0..r{n-1} of scenario ``sc``: a process each, or shared out over
         ``hosts`` processes (one session each). ``trace``: each process writes its
-        ``FORMATION_TRACE`` to :meth:`trace_of` its first robot when it ends."""
+        ``--trace`` to :meth:`trace_of` its first robot when it ends."""
         groups = ([[f"r{k}"] for k in range(n)] if not hosts else
                   [[f"r{k}" for k in range(n) if k % hosts == h] for h in range(hosts)])
         return [self.spawn(f"{fleet}-{g[0]}", "-m", "services.cli", "robot",
                            *self.zargs(fleet), "--id", ",".join(g), "--scenario", str(sc),
-                           *extra, env={"FORMATION_TRACE": str(self.trace_of(fleet, g[0]))}
-                           if trace else None) for g in groups]
+                           *extra, *(("--trace", str(self.trace_of(fleet, g[0])))
+                                     if trace else ())) for g in groups]
 
     def trace_of(self, fleet: str, robot: str) -> Path:
         return self.tmp / f"trace-{fleet}-{robot}.txt"
@@ -105,7 +105,7 @@ def _alive(site: Site, fleet: str, n: int, timeout: float) -> None:
 
 # ----------------------------------------------------------------------------- latency
 def read_trace(path: Path, kind: str) -> dict[int, int]:
-    """A robot's ``FORMATION_TRACE`` events of one kind: seq (or command version) ->
+    """A robot's ``--trace`` events of one kind: seq (or command version) ->
     monotonic ns of its first occurrence (e.g. the first step that used pose seq)."""
     out: dict[int, int] = {}
     for ln in path.read_text().splitlines():
@@ -136,7 +136,7 @@ def latency_floor(site: Site, count: int, second: bool = False) -> list[float]:
 
 def latency_runtime(site: Site, seconds: float) -> dict[str, list[float]]:
     """Leader publishes pose k -> follower's control step uses it, µs (two robot processes,
-    real time, traced by FORMATION_TRACE): ``total``, and its two parts: ``wire`` (publish
+    real time, traced by --trace): ``total``, and its two parts: ``wire`` (publish
     -> the follower's callback has it) and ``robot`` (callback -> the step uses it)."""
     sc = scenario(2, 1e6, site.tmp / "pair.toml")
     fleet = "pair"

@@ -33,8 +33,9 @@ from numpy.typing import ArrayLike, NDArray
 from .angles import wrap, wrap1
 from .errors import ParameterError
 from .kinematics import chord_velocity, chord_velocity1
+from .spec import BodyMode
 
-__all__ = ["BodyParams", "World"]
+__all__ = ["BodyMode", "BodyParams", "World"]
 
 _ROBOT = 1
 _OBSTACLE = 2
@@ -106,7 +107,7 @@ class World:
     poses : array_like, shape (N, 3)
         Initial robot poses.
     body : BodyParams or sequence of BodyParams
-    mode : {"kinematic", "dynamic"}
+    mode : BodyMode
     substeps : int
         Fixed substeps per :meth:`step`.
     circles : array_like, shape (K, 3), optional
@@ -123,13 +124,13 @@ class World:
     """
 
     def __init__(self, poses: ArrayLike, body: BodyParams | Sequence[BodyParams] | None = None,
-                 *, mode: str = "kinematic", substeps: int = 4,
+                 *, mode: BodyMode | str = BodyMode.KINEMATIC, substeps: int = 4,
                  circles: ArrayLike | None = None, segments: ArrayLike | None = None) -> None:
-        if mode not in ("kinematic", "dynamic"):
+        if mode not in tuple(BodyMode):
             raise ParameterError(f"mode must be 'kinematic' or 'dynamic', got {mode!r}")
         if not (isinstance(substeps, int) and substeps >= 1):
             raise ParameterError(f"substeps must be an integer >= 1, got {substeps!r}")
-        self.mode = mode
+        self.mode = BodyMode(mode)
         self.substeps = substeps
         self.space = pymunk.Space()
         self.space.gravity = (0.0, 0.0)

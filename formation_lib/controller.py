@@ -14,6 +14,7 @@ braking), ``lost`` (its leader's pose is missing: brake and wait for a repair).
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -65,13 +66,65 @@ ARRIVE = (0.02, math.radians(2.0))
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 
-MODES = ("idle", "init", "keep", "hold", "lost")
-IDLE, INIT, KEEP, HOLD, LOST = range(5)
-_LAW = {"idle": 0, "hold": 1, "goto": 2, "path": 3, "follow": 4}
-L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = range(5)
-_MOTION = {"stationary": 0, "straight": 1, "circle": 2, "waypoints": 3}
-_INIT = {"direct": 0, "relative": 0, "relative_printed": 1, "none": 2}
-_KEEP = {"pursuit": 0, "proportional": 1, "direct": 2}
+class Mode(enum.IntEnum):
+    """What a robot is doing (the ``mode`` of its pose messages, by name in
+    :data:`MODES`)."""
+
+    IDLE = 0  # no command, or told to stand
+    INIT = 1  # on its way to its slot or target
+    KEEP = 2  # keeping its slot, or driving its path
+    HOLD = 3  # holding still where it is
+    LOST = 4  # its leader's pose is missing: braking, waiting for a repair
+
+
+MODES = tuple(m.name.lower() for m in Mode)
+IDLE, INIT, KEEP, HOLD, LOST = Mode
+
+
+class Law(enum.IntEnum):
+    """A command's law, as the arrays hold it."""
+
+    IDLE = 0
+    HOLD = 1
+    GOTO = 2
+    PATH = 3
+    FOLLOW = 4
+
+
+L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = Law
+
+
+class Motion(enum.IntEnum):
+    """A ``path`` command's motion."""
+
+    STATIONARY = 0
+    STRAIGHT = 1
+    CIRCLE = 2
+    WAYPOINTS = 3
+
+
+class Init(enum.IntEnum):
+    """How a follower reaches its slot: an approach law (``direct`` and ``relative`` run
+    the same one), the paper's printed gains, or none (it keeps from where it is)."""
+
+    APPROACH = 0
+    PRINTED = 1
+    NONE = 2
+
+
+class Keep(enum.IntEnum):
+    """How a follower keeps its slot once there."""
+
+    PURSUIT = 0
+    PROPORTIONAL = 1
+    DIRECT = 2  # the approach law itself, all the way
+
+
+_LAW = {law.name.lower(): law for law in Law}
+_MOTION = {m.name.lower(): m for m in Motion}
+_INIT = {"direct": Init.APPROACH, "relative": Init.APPROACH,
+         "relative_printed": Init.PRINTED, "none": Init.NONE}
+_KEEP = {k.name.lower(): k for k in Keep}
 
 
 def goto_arrived(pose: ArrayLike, cmd: Command | None,
@@ -160,7 +213,8 @@ class FleetController:
     tx: Array
     ty: Array
     tth: Array
-    stop: Array
+    stop: Array  # a goto leg's arrival range, m (inf: held where it is)
+    switch: Array  # range at which a waypoint's leg hands over, m (0: a last leg)
     speed: Array
     heading: Array
     turn: Array
@@ -184,7 +238,7 @@ class FleetController:
     stopped: NDArray[np.bool_]
 
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
-               "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "speed", "heading",
+               "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch", "speed", "heading",
                "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
@@ -240,7 +294,10 @@ class FleetController:
     def _set_leg(self, i: int, leg: LNFLeg, t: float) -> None:
         self.tx[i], self.ty[i], self.tth[i] = leg.target[0], leg.target[1], leg.theta_f
         self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
-        self.stop[i] = leg.stop_range if leg.switch_range == 0 else -leg.switch_range
+        # A waypoint's leg hands over at its switch range and never stops; a last leg
+        # (switch 0) stops at its arrival range.
+        self.stop[i] = leg.stop_range if leg.switch_range == 0 else 0.0
+        self.switch[i] = leg.switch_range
         self.s0[i] = leg.s0
         self.t0[i] = t
 
@@ -283,7 +340,7 @@ class FleetController:
             else:
                 assert cmd.target is not None
                 self.tx[i], self.ty[i], self.tth[i] = cmd.target
-                self.stop[i] = np.inf
+                self.stop[i], self.switch[i] = np.inf, 0.0
                 self.mode[i] = HOLD
         elif law == L_PATH:
             self.motion[i] = _MOTION[prm.get("motion", "stationary")]
@@ -294,7 +351,7 @@ class FleetController:
             self._waypoints[i] = np.asarray(prm.get("waypoints", []), dtype=float).reshape(-1, 2)
             self._loop[i] = bool(prm.get("loop", False))
             self.wp[i] = 0
-            self.mode[i] = HOLD if self.motion[i] == 0 else KEEP
+            self.mode[i] = HOLD if self.motion[i] == Motion.STATIONARY else KEEP
         elif law == L_FOLLOW:
             self.rng[i], self.ang[i] = cmd.range, cmd.angle
             self.cos_c0[i] = math.cos(-cmd.angle)  # deviated pursuit's c0 = -angle (eq. 23)
@@ -307,7 +364,7 @@ class FleetController:
             self.pa[i] = float(prm.get("printed_a", 1.0))
             self.planned[i] = False
             self.t0[i] = t
-            self.mode[i] = KEEP if self.init[i] == 2 else INIT
+            self.mode[i] = KEEP if self.init[i] == Init.NONE else INIT
         else:
             self.mode[i] = IDLE if law == L_IDLE else HOLD
 
@@ -481,11 +538,11 @@ class FleetController:
                 self.moving[0] = self.stopped[0] = False
             else:
                 lx, ly, lth, lv = leader
-                if (mode != KEEP or keep not in (0, 1) or not abs(lv) > REST_SPEED
+                if (mode != KEEP or keep == Keep.DIRECT or not abs(lv) > REST_SPEED
                         or self.stopped[0]):
                     return None  # (a leader stopping, or stopped: the general path)
                 self.moving[0] = True
-                if keep == 0:
+                if keep == Keep.PURSUIT:
                     if not abs(c0) < math.pi / 2:
                         deviated_pursuit(pose, leader[:3], lv, c0=c0)  # raises, says why
                     v_cmd, th_cmd = pursuit_law(SCALAR, lx, ly, lth, x, y, lv, c0, k_s, s_des,
@@ -496,13 +553,13 @@ class FleetController:
                     v_cmd, th_cmd = proportional_law(SCALAR, lx, ly, lth, x, y, lv, K, k_s,
                                                      s_des)
         elif law == L_PATH:
-            if motion == 3:
+            if motion == Motion.WAYPOINTS:
                 return None
-            if motion in (1, 2):
+            if motion in (Motion.STRAIGHT, Motion.CIRCLE):
                 v_cmd = speed
-            if motion == 1:
+            if motion == Motion.STRAIGHT:
                 th_cmd = heading
-            elif motion == 2:
+            elif motion == Motion.CIRCLE:
                 w_ff = turn
         elif law == L_GOTO:
             return None
@@ -530,8 +587,8 @@ class FleetController:
 
     def _goto(self, t: float, P: Array, g: Index, v_cmd: Array, th_cmd: Array) -> None:
         s = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
-        # stop < 0 encodes a waypoint leg that switches at range -stop.
-        for j in np.flatnonzero((self.stop[g] < 0) & (s <= -self.stop[g])):
+        last = self.switch[g] == 0
+        for j in np.flatnonzero(~last & (s <= self.switch[g])):
             i = int(g[j])
             self._leg_i[i] += 1
             nxt = self._legs[i][self._leg_i[i]]
@@ -541,7 +598,7 @@ class FleetController:
             self._set_leg(i, leg, t)
         if self.replan > 0:
             # Only a last leg, and not inside the arrival zone.
-            again = ((self.stop[g] >= 0) & np.isfinite(self.stop[g]) & (s > 100 * self.stop[g])
+            again = (last & np.isfinite(self.stop[g]) & (s > 100 * self.stop[g])
                      & (s <= self.replan * self.s0[g]))
             for j in np.flatnonzero(again):
                 i = int(g[j])
@@ -552,24 +609,24 @@ class FleetController:
                 # The arrival radius stays the first plan's: re-planning ends where
                 # the line of sight would become noise.
                 self.stop[i] = stop_first
-        stop = np.maximum(self.stop[g], 0.0)
+        stop = self.stop[g]
         v, th = lnf_command(P[g], np.column_stack([self.tx[g], self.ty[g]]), t - self.t0[g],
                             m=self.m[g], a=self.a[g], c0=self.c0[g], c1=self.c1[g], s_stop=stop)
         held = np.isinf(self.stop[g])
         v_cmd[g] = np.where(held, 0.0, v)
         th_cmd[g] = np.where(held, self.tth[g], th)
         s2 = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
-        self.mode[g] = np.where(held | ((self.stop[g] >= 0) & (s2 <= stop)), HOLD, INIT)
+        self.mode[g] = np.where(held | ((self.switch[g] == 0) & (s2 <= stop)), HOLD, INIT)
 
     def _path(self, P: Array, pth: Index, v_cmd: Array, th_cmd: Array, w_ff: Array) -> None:
         mo = self.motion[pth]
-        straight = pth[mo == 1]
+        straight = pth[mo == Motion.STRAIGHT]
         v_cmd[straight] = self.speed[straight]
         th_cmd[straight] = self.heading[straight]
-        circ = pth[mo == 2]
+        circ = pth[mo == Motion.CIRCLE]
         v_cmd[circ] = self.speed[circ]
         w_ff[circ] = self.turn[circ]
-        for i in pth[mo == 3]:
+        for i in pth[mo == Motion.WAYPOINTS]:
             wps = self._waypoints[i]
             reach = max(0.5, float(self.speed[i]) * 2 * self.dt)
             while self.wp[i] < len(wps) and math.hypot(*(wps[self.wp[i]] - P[i, :2])) <= reach:
@@ -601,7 +658,7 @@ class FleetController:
         back = live[self.mode[sl] == LOST]
         if len(back):
             # The leader is back: start over from init (its pose may have jumped).
-            self.mode[back] = np.where(self.init[back] == 2, KEEP, INIT)
+            self.mode[back] = np.where(self.init[back] == Init.NONE, KEEP, INIT)
             self.planned[back] = False
             self.t0[back] = t
         live = self._stop_with_leader(P, V, LP, LV, live, v_cmd, th_cmd)
@@ -610,12 +667,12 @@ class FleetController:
         sl = _sel(live)
         mode, keep = self.mode[sl], self.keep[sl]
         # "direct" keeps the slot with the approach law itself: it stays on that path.
-        ini = live[(mode == INIT) | (keep == 2)]
+        ini = live[(mode == INIT) | (keep == Keep.DIRECT)]
         if len(ini):
             self._follow_init(t, P, V, LP, LV, ini, v_cmd, th_cmd)
             mode = self.mode[sl]  # some were handed over to keeping
-        kp = (mode == KEEP) & (keep != 2)
-        for code, law in ((0, "pursuit"), (1, "proportional")):
+        kp = (mode == KEEP) & (keep != Keep.DIRECT)
+        for code, law in ((Keep.PURSUIT, "pursuit"), (Keep.PROPORTIONAL, "proportional")):
             grp = _sel(live[kp & (keep == code)])
             if isinstance(grp, np.ndarray) and not len(grp):
                 continue
@@ -678,7 +735,7 @@ class FleetController:
         Ps, Vs = slot_point(LP[ini], LV[ini, 0], LV[ini, 1], range_=self.rng[ini],
                             angle=self.ang[ini])
         err = np.hypot(Ps[:, 0] - P[ini, 0], Ps[:, 1] - P[ini, 1])
-        direct_keep = self.keep[ini] == 2
+        direct_keep = self.keep[ini] == Keep.DIRECT
         self.mode[ini[direct_keep]] = np.where(err[direct_keep] < self.hand[ini[direct_keep]],
                                                KEEP, INIT)
         ready = (err < self.hand[ini]) & ~direct_keep
@@ -689,7 +746,7 @@ class FleetController:
                          th_cmd)
             keep = ~ready
             ini, Ps, Vs, err = ini[keep], Ps[keep], Vs[keep], err[keep]
-        direct = (self.init[ini] == 0) | (self.keep[ini] == 2)  # runs the direct approach
+        direct = (self.init[ini] == Init.APPROACH) | (self.keep[ini] == Keep.DIRECT)
         if self.replan > 0:
             due = err <= self.replan * self.s0[ini]
             if self.replan_after > 0:
@@ -732,7 +789,7 @@ class FleetController:
             # Into or out of a hold the commanded heading jumps: not a rate to feed forward.
             self.ff_ok[d[held != self.held[d]]] = False
             self.held[d] = held
-        pr = ini[(self.init[ini] == 1) & ~direct]
+        pr = ini[(self.init[ini] == Init.PRINTED) & ~direct]
         if len(pr):
             v, th = relative_command_printed(P[pr], LP[pr], t - self.t0[pr], s_des=self.rng[pr],
                                              m=self.m[pr], a=self.a[pr], c0=self.c0[pr],

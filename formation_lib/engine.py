@@ -16,14 +16,16 @@ given the chord velocity of the exact arc, so both land on the same point).
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from .avoidance import AvoidanceParams, NeighbourTable, heading_velocities, obstacle_discs
+from .avoidance import AvoidanceParams
+from .body import BodyParams, World
 from .commands import LawConfig
 from .controller import FleetController
 from .director import Changes, Director
@@ -32,11 +34,21 @@ from .graph import FormationGraph
 from .kinematics import unicycle_step
 from .plans import InitPlan
 from .proximity import obstacle_overlaps, overlapping_pairs
-from .spec import EVENT_KINDS, Event, RobotSpec
+from .spec import DT, EVENT_KINDS, SUBSTEPS, BodyMode, Event, RobotSpec
+from .stepper import FleetStepper, IndexedLeaders
 
-__all__ = ["RobotSpec", "Event", "Setup", "Result", "Simulation", "EVENT_KINDS", "simulate"]
+__all__ = ["RobotSpec", "Event", "Engine", "Setup", "Result", "Simulation", "EVENT_KINDS",
+           "simulate"]
 
 Array = NDArray[np.float64]
+
+
+class Engine(enum.StrEnum):
+    """Which physics an in-process run steps (see the module's notes)."""
+
+    VECTOR = "vector"
+    PYMUNK = "pymunk"
+
 @dataclass(frozen=True, kw_only=True)
 class Setup:
     """Everything a simulation needs (a parsed scenario).
@@ -59,7 +71,7 @@ class Setup:
         Static segments ``(x1, y1, x2, y2, r)``.
     avoidance : AvoidanceParams or None
     events : tuple of Event
-    mode : {"kinematic", "dynamic"}
+    mode : BodyMode
         pymunk body mode.
     substeps : int
         pymunk substeps per step.
@@ -71,15 +83,15 @@ class Setup:
     robots: tuple[RobotSpec, ...]
     graph: FormationGraph
     laws: LawConfig
-    dt: float = 0.05
+    dt: float = DT
     duration: float = 60.0
     plan: InitPlan | None = None
     circles: Array = field(default_factory=lambda: np.zeros((0, 3)))
     segments: Array = field(default_factory=lambda: np.zeros((0, 5)))
     avoidance: AvoidanceParams | None = None
     events: tuple[Event, ...] = ()
-    mode: str = "kinematic"
-    substeps: int = 4
+    mode: BodyMode = BodyMode.KINEMATIC
+    substeps: int = SUBSTEPS
     name: str = "scenario"
     shape: Mapping[str, Any] | None = None  # {"shape": name, **options} it was made from
 
@@ -90,7 +102,9 @@ class Setup:
         if not (finite_number(self.duration) and self.duration >= 0):
             problems.append(f"duration must be a finite number >= 0 (s), got "
                             f"{self.duration!r:.40}")
-        if self.mode not in ("kinematic", "dynamic"):
+        if self.mode in tuple(BodyMode):
+            object.__setattr__(self, "mode", BodyMode(self.mode))
+        else:
             problems.append(f"mode must be 'kinematic' or 'dynamic', got {self.mode!r:.40}")
         if isinstance(self.substeps, bool) or not (isinstance(self.substeps, int)
                                                    and self.substeps >= 1):
@@ -150,6 +164,10 @@ class Result:
 
 
 class _VectorPhysics:
+    """Plain unicycles (exact arcs), with contacts counted by overlap if asked."""
+
+    lone = False  # (the float lane is pymunk's: World.step1)
+
     def __init__(self, poses: Array, radii: Array, circles: Array, segments: Array,
                  track_contacts: bool) -> None:
         self.P = poses.copy()
@@ -159,19 +177,29 @@ class _VectorPhysics:
         self.track = track_contacts
         self.touching: set[tuple[str, str]] = set()
         self.contacts = 0
-        self.pairs: dict[tuple[str, str], int] = {}
+        self.contact_pairs: dict[tuple[str, str], int] = {}
 
-    def add(self, pose: Array, radius: float, mass: float) -> None:
-        self.P = np.vstack([self.P, pose[None]])
+    def add_robot(self, pose: ArrayLike, params: BodyParams | None = None) -> int:
+        radius = BodyParams().radius if params is None else params.radius
+        self.P = np.vstack([self.P, np.asarray(pose, dtype=float)[None]])
         self.r = np.append(self.r, radius)
+        return len(self.P) - 1
 
     def poses(self) -> Array:
         return self.P
 
-    def step(self, v: Array, w: Array, dt: float) -> None:
-        self.P = unicycle_step(self.P, v, w, dt)
+    def pose1(self) -> tuple[float, float, float]:
+        x, y, th = self.P[0].tolist()
+        return x, y, th
+
+    def step(self, v: ArrayLike, omega: ArrayLike, dt: float) -> None:
+        self.P = unicycle_step(self.P, np.asarray(v, dtype=float),
+                               np.asarray(omega, dtype=float), dt)
         if self.track:
             self._contacts()
+
+    def step1(self, v: float, omega: float, dt: float) -> None:
+        self.step(np.array([v]), np.array([omega]), dt)
 
     def _contacts(self) -> None:
         P, r = self.P[:, :2], self.r
@@ -183,7 +211,7 @@ class _VectorPhysics:
         for pair in now - self.touching:
             lo, hi = sorted(pair)
             self.contacts += 1
-            self.pairs[lo, hi] = self.pairs.get((lo, hi), 0) + 1
+            self.contact_pairs[lo, hi] = self.contact_pairs.get((lo, hi), 0) + 1
         self.touching = now
 
 
@@ -205,53 +233,25 @@ def _by_id(pairs: Mapping[tuple[str, str], int], ids: Sequence[str]
     return out
 
 
-class _PymunkPhysics:
-    def __init__(self, poses: Array, radii: Array, masses: Array, circles: Array,
-                 segments: Array, mode: str, substeps: int) -> None:
-        from .body import BodyParams, World
-
-        self._BodyParams = BodyParams
-        self.world = World(poses, [BodyParams(radius=float(r), mass=float(m))
-                                   for r, m in zip(radii, masses, strict=True)],
-                           mode=mode, substeps=substeps, circles=circles, segments=segments)
-
-    def add(self, pose: Array, radius: float, mass: float) -> None:
-        self.world.add_robot(pose, self._BodyParams(radius=radius, mass=mass))
-
-    def poses(self) -> Array:
-        return self.world.poses()
-
-    def step(self, v: Array, w: Array, dt: float) -> None:
-        self.world.step(v, w, dt)
-
-    @property
-    def contacts(self) -> int:
-        return self.world.contacts
-
-    @property
-    def pairs(self) -> dict[tuple[str, str], int]:
-        return self.world.contact_pairs
-
-
 class Simulation:
     """One run of a :class:`Setup` on an engine.
 
     Parameters
     ----------
     setup : Setup
-    engine : {"vector", "pymunk"}
+    engine : Engine
     record : bool
         Keep every step (else only the final state).
     track_contacts : bool
         Count contacts in the vector engine (pymunk always does).
     """
 
-    def __init__(self, setup: Setup, engine: str = "vector", *, record: bool = True,
+    def __init__(self, setup: Setup, engine: Engine | str = Engine.VECTOR, *, record: bool = True,
                  track_contacts: bool = True) -> None:
-        if engine not in ("vector", "pymunk"):
+        if engine not in tuple(Engine):
             raise ParameterError(f"engine must be 'vector' or 'pymunk', got {engine!r}")
         self.setup = setup
-        self.engine = engine
+        self.engine = Engine(engine)
         self.record = record
         self.dt = setup.dt
         robots = list(setup.robots)
@@ -264,21 +264,21 @@ class Simulation:
         P = np.array([r.pose for r in robots], dtype=float).reshape(-1, 3)
         radii = np.array([r.radius for r in robots], dtype=float)
         self.radii = radii
-        if engine == "vector":
-            self.physics: _VectorPhysics | _PymunkPhysics = _VectorPhysics(
+        if self.engine is Engine.VECTOR:
+            self.physics: _VectorPhysics | World = _VectorPhysics(
                 P, radii, setup.circles, setup.segments, track_contacts)
         else:
-            self.physics = _PymunkPhysics(P, radii, np.array([r.mass for r in robots]),
-                                          setup.circles, setup.segments, setup.mode,
-                                          setup.substeps)
+            self.physics = World(P, [BodyParams(radius=r.radius, mass=r.mass) for r in robots],
+                                 mode=setup.mode, substeps=setup.substeps,
+                                 circles=setup.circles, segments=setup.segments)
         self.ctrl = FleetController(len(robots), [r.tracker for r in robots], setup.dt,
                                     radius=[r.radius for r in robots],
                                     avoidance=setup.avoidance)
-        self.vel = np.zeros((len(robots), 2))
+        self.stepper = FleetStepper(self.ctrl, self.physics, avoidance=setup.avoidance,
+                                    circles=setup.circles, segments=setup.segments)
         self.k = 0
-        self._discs = obstacle_discs(setup.circles, setup.segments)
         self._lead_rev = -1
-        self._lead = np.zeros(0, dtype=np.int64)
+        self._lead = IndexedLeaders(np.zeros(0, dtype=np.int64))
         self._t_rec: list[float] = []
         self._rec: list[tuple[Array, Array, Array, NDArray[np.int64]]] = []
         self.director = Director(setup)
@@ -323,41 +323,24 @@ class Simulation:
     def _add_robot(self, spec: RobotSpec) -> None:
         self.ids.append(spec.id)
         self.index[spec.id] = len(self.ids) - 1
-        self.physics.add(np.asarray(spec.pose, dtype=float), spec.radius, spec.mass)
+        self.physics.add_robot(spec.pose, BodyParams(radius=spec.radius, mass=spec.mass))
         self.ctrl.add(spec.tracker, spec.radius)
-        self.vel = np.vstack([self.vel, np.zeros((1, 2))])
+        self.stepper.grew()
         self.radii = np.append(self.radii, spec.radius)
 
-    def _neighbours(self, P: Array) -> NeighbourTable:
-        from scipy.spatial import cKDTree
+    @property
+    def vel(self) -> Array:
+        """``(N, 2)``: the ``(v, omega)`` applied over the last step, m/s and rad/s."""
+        return self.stepper.vel
 
-        reach = float(self.ctrl.v_max.max()) * 2 * self.setup.avoidance.horizon + 2  # type: ignore[union-attr]
-        n, d = len(P), self._discs
-        # One query for every robot (a query each cost more than the cone tests)
-        mates = cKDTree(P[:, :2]).query_ball_point(P[:, :2], reach) if n else []
-        discs = (cKDTree(d[:, :2]).query_ball_point(P[:, :2], reach)
-                 if len(d) and n else [[]] * n)
-        v = self.vel[:, 0]
-
-        def table() -> tuple[Array, Array, Array]:
-            # The robots (moving along their headings), the discs (static).
-            return (np.concatenate((P[:, :2], d[:, :2])),
-                    np.concatenate((heading_velocities(P, v), np.zeros((len(d), 2)))),
-                    np.concatenate((self.radii, d[:, 2])))
-
-        def rows(i: int) -> list[int]:
-            return [int(j) for j in mates[i] if j != i] + [n + int(j) for j in discs[i]]
-
-        return NeighbourTable(n, table, rows)
-
-    def _leaders(self) -> NDArray[np.int64]:
+    def _leaders(self) -> IndexedLeaders:
         # Leader index of every robot (-1: none), rebuilt only when commands change.
         if self._lead_rev != self.ctrl.revision:
             lead = np.full(len(self.ids), -1)
             for i, cmd in enumerate(self.ctrl.commands):
                 if cmd is not None and cmd.leader is not None and cmd.leader in self.index:
                     lead[i] = self.index[cmd.leader]
-            self._lead, self._lead_rev = lead, self.ctrl.revision
+            self._lead, self._lead_rev = IndexedLeaders(lead), self.ctrl.revision
         return self._lead
 
     def _record(self, final: bool = False) -> None:
@@ -378,18 +361,7 @@ class Simulation:
             hit = self.ctrl.arrived(self.poses())
             arrived = {self.ids[i] for i in np.flatnonzero(hit)}
         self._apply(self.director.step(self.t, self._pose_of, arrived))
-        P = self.poses()
-        lead = self._leaders()
-        # Where there is no leader these rows are unused (ok is False there). np.take:
-        # the same rows as P[idx], four times faster on (100 000, 3) here.
-        src = np.maximum(lead, 0)
-        ok = lead >= 0
-        LP = np.take(P, src, axis=0)
-        LV = np.take(self.vel, src, axis=0)
-        nb = self._neighbours(P) if self.setup.avoidance is not None else None
-        v, w = self.ctrl.step(self.t, P, self.vel, LP, LV, ok, nb)
-        self.physics.step(v, w, self.dt)
-        self.vel = np.column_stack([v, w])
+        self.stepper.step(self.t, self._leaders())
         self.k += 1
         self._record()
 
@@ -420,11 +392,11 @@ class Simulation:
                       v=col(1, None, 0.0), omega=col(2, None, 0.0),
                       modes=col(3, None, -1).astype(np.int64), graph=self.graph,
                       events=list(self.events), contacts=int(self.physics.contacts),
-                      contact_pairs=_by_id(self.physics.pairs, self.ids),
+                      contact_pairs=_by_id(self.physics.contact_pairs, self.ids),
                       radii=self.radii.copy(),
                       circles=self.setup.circles, segments=self.setup.segments)
 
 
-def simulate(setup: Setup, engine: str = "vector", **kw: Any) -> Result:
+def simulate(setup: Setup, engine: Engine | str = Engine.VECTOR, **kw: Any) -> Result:
     """Run ``setup`` to the end on ``engine`` and return the record."""
     return Simulation(setup, engine, **kw).run()

@@ -39,7 +39,7 @@ from .commands import (
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
 from .shapes import SHAPES, is_shape
-from .spec import EVENT_KINDS, Event, RobotSpec, added_spec
+from .spec import DT, EVENT_KINDS, SUBSTEPS, BodyMode, Event, RobotSpec, added_spec
 from .tracking import TrackerParams
 
 if TYPE_CHECKING:
@@ -326,13 +326,13 @@ def load_scenario(path: str | Path) -> Scenario:
     return parse_scenario(text, source=str(p))
 
 
-def _physics(rd: _Reader, doc: Mapping[str, Any]) -> tuple[float, str, int]:
-    dt = rd.num(doc, "dt", (), 0.05, positive=True) or 0.05
-    mode = rd.choice(doc, "mode", (), ("kinematic", "dynamic"), "kinematic")
-    substeps = doc.get("substeps", 4)
+def _physics(rd: _Reader, doc: Mapping[str, Any]) -> tuple[float, BodyMode, int]:
+    dt = rd.num(doc, "dt", (), DT, positive=True) or DT
+    mode = BodyMode(rd.choice(doc, "mode", (), tuple(m.value for m in BodyMode), "kinematic"))
+    substeps = doc.get("substeps", SUBSTEPS)
     if not isinstance(substeps, int) or isinstance(substeps, bool) or substeps < 1:
         rd.bad(("substeps",), f"must be an integer >= 1, got {substeps!r}")
-        substeps = 4
+        substeps = SUBSTEPS
     return dt, mode, substeps
 
 
@@ -343,7 +343,7 @@ class RobotSetup:
 
     robots: tuple[RobotSpec, ...]
     dt: float
-    mode: str
+    mode: BodyMode
     substeps: int
     avoidance: AvoidanceParams | None
     circles: np.ndarray

@@ -6,6 +6,7 @@ A robot process needs :class:`RobotSpec` and nothing of the graph or the planner
 
 from __future__ import annotations
 
+import enum
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -18,7 +19,20 @@ from .tracking import TrackerParams
 if TYPE_CHECKING:
     from .changes import Change
 
-__all__ = ["EVENT_KINDS", "Event", "RobotSpec", "added_spec"]
+__all__ = ["DT", "EVENT_KINDS", "SUBSTEPS", "BodyMode", "Event", "RobotSpec", "added_spec"]
+
+#: A run's step when nothing says otherwise, s.
+DT = 0.05
+#: pymunk substeps per step when nothing says otherwise.
+SUBSTEPS = 4
+
+
+class BodyMode(enum.StrEnum):
+    """How bodies move (:mod:`formation_lib.body`)."""
+
+    KINEMATIC = "kinematic"  # where the unicycle takes them; overlaps only counted
+    DYNAMIC = "dynamic"  # driven by forces: contacts push
+
 
 EVENT_KINDS = ("reshape", "split", "rejoin", "add", "remove", "set_leader", "move")
 

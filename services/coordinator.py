@@ -34,6 +34,7 @@ from formation_lib.scenario import Scenario, open_formation
 
 from . import keys
 from .barrier import HOLD_MAX, LockstepBarrier
+from .config import Clock, CoordinatorConfig
 from .intake import SEQ_SLACK, SEQ_STREAK, Deadline, PoseIntake, Verdict
 from .links import LinkHold
 from .messages import (
@@ -62,28 +63,27 @@ log = logging.getLogger("formation.coordinator")
 class Coordinator:
     """The coordinator's state and loop (``main`` wraps it in a session)."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, scenario: Scenario, *,
-                 clock: str = "lockstep", rate: float = 20.0, telemetry_every: int = 10,
-                 join_timeout: float = 30.0, barrier_timeout: float = 10.0,
-                 autostart: bool = True, rtf: float | None = None,
-                 deadline: float = 2.0, state: str | Path | None = None,
-                 relay: bool = False,
+    def __init__(self, session: zenoh.Session, fleet: str, scenario: Scenario,
+                 config: CoordinatorConfig | None = None, *,
                  on_status: Callable[[dict[str, Any]], None] | None = None) -> None:
+        config = CoordinatorConfig() if config is None else config
         self.session = session
         self.fleet = fleet
         self.scenario = scenario
         self.setup = scenario.setup
-        self.clock_mode = clock
-        self.rate = rate
-        self.rtf = rtf  # lockstep paced to this real-time factor (None: as fast as it goes)
+        self.config = config
+        self.clock_mode = clock = config.clock
+        self.rate = rate = config.rate
+        self.rtf = rtf = config.rtf  # lockstep paced to this real-time factor
         self.dt = self.setup.dt
-        self.telemetry_every = telemetry_every
-        self.join_timeout = join_timeout
-        self.barrier_timeout = barrier_timeout
+        self.telemetry_every = config.telemetry_every
+        self.join_timeout = config.join_timeout
+        self.barrier_timeout = barrier_timeout = config.barrier_timeout
+        relay, state, deadline = config.relay, config.state, config.deadline
         self.director = Director(self.setup)
         self.expected = [r.id for r in self.setup.robots]
         self.roster = Roster(clock)  # who is in the fleet, and on their way in
-        self.intake = PoseIntake(lockstep=clock == "lockstep", rate=rate)  # which poses count
+        self.intake = PoseIntake(lockstep=clock is Clock.LOCKSTEP, rate=rate)  # which poses count
         self.barrier: LockstepBarrier[tuple[str, zenoh.Query]] = LockstepBarrier(
             barrier_timeout)
         self.deadline = Deadline(deadline)  # real time: who is hung
@@ -91,14 +91,14 @@ class Coordinator:
         # takes one message a step (the tick) instead of two (the tick and its leader's
         # pose).
         self.relay = relay
-        if relay and clock != "lockstep":
+        if relay and clock is not Clock.LOCKSTEP:
             log.warning("coordinator: relay applies to lockstep ticks; in real time there "
                         "are none, and robots listen to their leaders' keys")
         self.changed: dict[str, int] = {}  # robot -> version of its newest command
         self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
         self.step = 0
         self.started = False
-        self.running = autostart
+        self.running = not config.paused
         self.budget: int | None = None  # steps allowed while paused ("step" action)
         self.dropped: dict[str, int] = {}
         self.store = None if state is None else StateStore(state, fleet)
@@ -172,7 +172,7 @@ class Coordinator:
             return
         try:
             self.store.save(Snapshot(
-                fleet=self.fleet, clock=self.clock_mode, step=self.step,
+                fleet=self.fleet, clock=self.clock_mode.value, step=self.step,
                 wall0=time.time() - (time.monotonic() - self.t0),
                 removed=self.roster.removed(), asked_out=self.roster.asked_out(),
                 director=self.director.snapshot(self.t)))
@@ -199,7 +199,7 @@ class Coordinator:
     # ----------------------------------------------------------------- helpers
     @property
     def t(self) -> float:
-        if self.clock_mode == "lockstep":
+        if self.clock_mode is Clock.LOCKSTEP:
             return self.step * self.dt
         return time.monotonic() - self.t0
 
@@ -246,7 +246,7 @@ class Coordinator:
         if not force and now - self._reported < 0.5:
             return
         self._reported = now
-        self.on_status({"step": self.step, "t": self.t, "clock": self.clock_mode,
+        self.on_status({"step": self.step, "t": self.t, "clock": self.clock_mode.value,
                         "running": self.running, "alive": len(self.live()),
                         "members": len(self.director.graph),
                         "version": self.director.graph.version})
@@ -584,7 +584,7 @@ class Coordinator:
     def sim(self, action: SimAction | None = None, steps: int = 1) -> dict[str, Any]:
         """Read the clock, or (lockstep) ``START``, ``PAUSE``, ``STEP`` (``steps`` of them:
         then paused again; ``running`` is true until they are taken)."""
-        if action is not None and self.clock_mode != "lockstep":
+        if action is not None and self.clock_mode is not Clock.LOCKSTEP:
             # Real-time robots keep their own time: nothing here could stop them.
             raise FormationError("not a lockstep run", [
                 f"{action.value} needs a lockstep clock; this run is {self.clock_mode} "
@@ -595,7 +595,8 @@ class Coordinator:
             self.running = False
         elif action is SimAction.STEP:
             self.running, self.budget = True, steps
-        return {"step": self.step, "t": self.t, "running": self.running, "clock": self.clock_mode,
+        return {"step": self.step, "t": self.t, "running": self.running,
+                "clock": self.clock_mode.value,
                 "version": self.director.graph.version, "dropped": dict(self.dropped)}
 
     # ----------------------------------------------------------------- loops
@@ -607,7 +608,7 @@ class Coordinator:
         end = time.monotonic() + self.join_timeout
         ask_at = time.monotonic() + 0.5
         while not stop.is_set() and time.monotonic() < end:
-            if self.clock_mode == "lockstep" and time.monotonic() > ask_at:
+            if self.clock_mode is Clock.LOCKSTEP and time.monotonic() > ask_at:
                 # A lockstep robot that started before us said where it was before we
                 # listened (and says it again less and less often): ask. (In real time
                 # robots speak every step.)
@@ -673,7 +674,7 @@ class Coordinator:
             self.event("lost", robot=rid, reason="absent after restart")
             self.lose(rid)
         live = self.live()
-        if self.clock_mode == "lockstep":
+        if self.clock_mode is Clock.LOCKSTEP:
             self._recover([r for r in live if r not in self.poses])
             seqs = [self.poses[r]["seq"] for r in live if r in self.poses]
             if seqs:
@@ -710,7 +711,7 @@ class Coordinator:
             self.attach_joining()
             self.save()
         total = self.setup.steps if steps is None else steps
-        if self.clock_mode == "lockstep":
+        if self.clock_mode is Clock.LOCKSTEP:
             ok = self._lockstep(stop, total)
         else:
             ok = self._realtime(stop, total * self.dt)
@@ -986,29 +987,24 @@ def _state_problem(state: str | Path | None) -> str | None:
     return None if problem is None else f"--state {state}: {problem}"
 
 
-def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "lockstep",
-         rate: float = 20.0, steps: int | None = None, join_timeout: float = 30.0,
-         rtf: float | None = None, deadline: float = 2.0, state: str | Path | None = None,
-         relay: bool = False, paused: bool = False, stop: threading.Event | None = None,
+def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
+         config: CoordinatorConfig | None = None, steps: int | None = None,
+         stop: threading.Event | None = None,
          on_status: Callable[[dict[str, Any]], None] | None = None) -> int:
-    """Run the coordinator for the scenario's duration (or ``steps``).
-
-    With ``state``, the graph is snapshotted to that file on every change and a
-    coordinator started again with the same file carries on from it. With ``relay``
-    (lockstep), each tick carries the poses of the step before of the live robots that
-    others follow, and the robots drop their subscriptions to their leaders' keys while
-    it does. With ``paused`` (lockstep), the run waits at step 0, every robot joined,
-    for a ``sim`` ``start`` or ``step``.
+    """Run the coordinator for the scenario's duration (or ``steps``), as ``config``
+    says (:class:`services.config.CoordinatorConfig`: the clock, the state file, relay,
+    pacing, deadlines).
     """
     stop = stop or threading.Event()
-    problem = _state_problem(state)
+    config = CoordinatorConfig() if config is None else config
+    problem = _state_problem(config.state)
     if problem is not None:
         print(f"formation coordinator: {problem}", file=sys.stderr)
         return 2
     # Attaching a robot assigns slots with scipy (formation_lib.plans): imported on
     # first use, that is 0.7 s here - a real-time loop stalled that long mid-run.
     import scipy.optimize  # noqa: F401
-    with zenoh.open(config) as session:
+    with zenoh.open(zconfig) as session:
         # One coordinator per fleet: a second would tick and command the same robots.
         # (A check at start, exact through a router, as the robots' id check.)
         token_key = keys.coordinator_alive(fleet)
@@ -1018,10 +1014,7 @@ def main(config: zenoh.Config, *, fleet: str, scenario: Scenario, clock: str = "
             return 2
         token = session.liveliness().declare_token(token_key)
         try:
-            c = Coordinator(session, fleet, scenario, clock=clock, rate=rate,
-                            join_timeout=join_timeout, rtf=rtf, deadline=deadline,
-                            state=state, relay=relay, autostart=not paused,
-                            on_status=on_status)
+            c = Coordinator(session, fleet, scenario, config, on_status=on_status)
         except FormationError as exc:  # a state file it cannot take back
             print(f"formation coordinator: {exc}", file=sys.stderr)
             return 2

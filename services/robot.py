@@ -19,7 +19,6 @@ host's own loop.
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 import os
@@ -36,21 +35,17 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from formation_lib.avoidance import (
-    AvoidanceParams,
-    NeighbourTable,
-    heading_velocities,
-    obstacle_discs,
-)
+from formation_lib.avoidance import AvoidanceParams, NeighbourTable
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
 from formation_lib.errors import FormationError, ParameterError
-from formation_lib.kinematics import unicycle_step1
 from formation_lib.spec import RobotSpec
+from formation_lib.stepper import FleetStepper, LeaderInputs, LeaderState, Outside
 
 from . import keys
-from .intake import new_life
+from .config import Clock, RobotConfig
+from .feed import Heard, LeaderFeed, NeighbourFeed
 from .messages import (
     MessageError,
     decode_clock,
@@ -70,35 +65,12 @@ log = logging.getLogger("formation.robot")
 
 #: Poses a robot keeps for a follower that starts following it late.
 HISTORY = 16
-#: Real time: a pose whose seq goes back starts a new life of its robot (a process
-#: started again under the id counts its steps from 0) when the robot's newest pose
-#: came more than this long before it, s. Within one life a publisher's poses come in
-#: order; a process takes longer than this to start (0.3 s spawn -> first pose, bare).
-#: A robot does not watch the fleet's tokens, which would tell it (that costs every
-#: sample its wildcard subscription takes: docs/performance.md).
-NEW_LIFE_GAP = 0.25
 #: Lockstep, before the first tick: a robot says where it is again after the first of
 #: these (s), then twice as long each time, up to the second.
 REPUBLISH = (0.2, 5.0)
 
 #: Traces an event of the first hosted robot: ``(event, seq or version, monotonic ns)``.
 Tracer = Callable[[str, int, int], None]
-
-#: A remote leader's state as a step takes it: ``(x, y, theta, v, omega)``, m, rad, m/s
-#: and rad/s.
-LeaderState = tuple[float, float, float, float, float]
-
-#: Each hosted robot's leader pose ``(N, 3)``, velocity ``(N, 2)`` and presence ``(N,)``,
-#: as a step takes them (:meth:`Host._inputs`).
-LeaderInputs = tuple[np.ndarray, np.ndarray, np.ndarray]
-
-
-class _Unasked(enum.Enum):
-    """What :meth:`Host._inputs` gets when the first robot's leader state is not at
-    hand yet (None is an answer: no leader state to use)."""
-
-    UNASKED = enum.auto()
-
 
 @dataclass
 class Counters:
@@ -131,15 +103,13 @@ class Member:
 
 
 class Leader:
-    """A leader outside the host: its poses as they arrive, shared by every hosted
-    robot that follows it (decoded once)."""
+    """A leader outside the host: its subscription and its :class:`LeaderFeed`, shared
+    by every hosted robot that follows it (its poses decoded once)."""
 
-    def __init__(self, rid: str, sub: Any) -> None:
+    def __init__(self, rid: str, sub: Any, *, realtime: bool) -> None:
         self.id = rid
         self.sub = sub  # None while lockstep ticks relay its poses
-        self.followers: set[int] = set()
-        self.poses: dict[int, dict[str, Any]] = {}
-        self.latest: tuple[dict[str, Any], float] | None = None  # (pose, monotonic seen)
+        self.feed = LeaderFeed(rid, realtime=realtime)
 
     def unlisten(self) -> None:
         """Stop listening to its key (its poses come relayed, or it is no one's leader)."""
@@ -180,6 +150,35 @@ def running_elsewhere(session: zenoh.Session, fleet: str, ids: Sequence[str], *,
     return [r for r, replies in pending if any(rep.ok is not None for rep in replies)]
 
 
+class _HostLeaders:
+    """A host's leaders for one step (a :class:`formation_lib.stepper.Leaders`): a
+    hosted leader's state of step k-1 (what it publishes), a remote one's from its
+    feed (:meth:`Host._leader_state`)."""
+
+    def __init__(self, host: Host, want: int | None, now: float | None,
+                 blank: LeaderInputs | None) -> None:
+        self.host, self.want, self.now, self.blank = host, want, now, blank
+
+    def one(self) -> LeaderState | None:
+        h = self.host
+        return h._leader_state(h.members[0], self.want, self.now)
+
+    def arrays(self, P: np.ndarray, vel: np.ndarray) -> LeaderInputs:
+        h = self.host
+        LP, LV, ok = h._blank_inputs(P) if self.blank is None else self.blank
+        for m in h.members:
+            if m.leader is None:
+                continue
+            j = h.index.get(m.leader)
+            if j is not None:
+                LP[m.k], LV[m.k], ok[m.k] = P[j], vel[j], True
+                continue
+            lead = h._leader_state(m, self.want, self.now)
+            if lead is not None:
+                LP[m.k], LV[m.k], ok[m.k] = lead[:3], lead[3:], True
+        return LP, LV, ok
+
+
 class Host:
     """The robots of one process, their state and their loop (``main`` wraps it in a
     session).
@@ -190,18 +189,12 @@ class Host:
     fleet : str
     specs : sequence of RobotSpec
         The hosted robots (distinct ids).
-    dt : float
-        Step, s (lockstep ticks carry their own and must agree).
-    clock : {"lockstep", "realtime"}
-    rate : float
-        Real-time step rate, Hz.
-    timeout : float
-        Real time: a leader pose older than this is lost, s.
-    mode : {"kinematic", "dynamic"}
-        pymunk body mode (in dynamic mode the robots of one host also collide with
-        each other, as in the in-process engine).
-    substeps : int
-        pymunk substeps per step.
+    config : RobotConfig
+        Clock, step, rate, timeout and body mode (:class:`services.config.RobotConfig`).
+    avoidance : AvoidanceParams, optional
+        Collision-cone avoidance (None: off).
+    circles, segments : array_like, optional
+        The scenario's static obstacles.
     tracer : callable, optional
         Called with ``(event, seq or command version, monotonic ns)`` for the first
         robot's publishes (``pub``), leader-pose arrivals and uses (``recv``, ``use``),
@@ -209,11 +202,11 @@ class Host:
         (the default): nothing is traced.
     """
 
-    def __init__(self, session: zenoh.Session, fleet: str, specs: Sequence[RobotSpec], *,
-                 dt: float = 0.05, clock: str = "lockstep", rate: float = 20.0,
-                 timeout: float = 0.5, mode: str = "kinematic", substeps: int = 4,
+    def __init__(self, session: zenoh.Session, fleet: str, specs: Sequence[RobotSpec],
+                 config: RobotConfig | None = None, *,
                  avoidance: AvoidanceParams | None = None, circles: Any = None,
                  segments: Any = None, tracer: Tracer | None = None) -> None:
+        config = RobotConfig() if config is None else config
         ids = [s.id for s in specs]
         if not ids or len(set(ids)) != len(ids):
             raise ParameterError(f"a host needs distinct robot ids, got {ids}")
@@ -226,34 +219,27 @@ class Host:
                 "its liveliness token)" for r in taken])
         self.session = session
         self.fleet = fleet
-        self.dt = dt
-        self.clock = clock
-        self.rate = rate
-        self.timeout = timeout
+        self.config = config
+        self.dt = config.dt  # (a lockstep tick or the real-time rate may change it)
+        self.clock = clock = config.clock
+        self.rate = config.rate
+        self.timeout = config.timeout
+        dt = config.dt
         self.world = World([s.pose for s in specs],
                            [BodyParams(radius=s.radius, mass=s.mass) for s in specs],
-                           mode=mode, substeps=substeps, circles=circles, segments=segments)
+                           mode=config.mode, substeps=config.substeps, circles=circles,
+                           segments=segments)
         self.ctrl = FleetController(len(specs), [s.tracker for s in specs], dt,
                                     radius=[s.radius for s in specs], avoidance=avoidance)
+        self.stepper = FleetStepper(self.ctrl, self.world, avoidance=avoidance,
+                                    circles=circles, segments=segments,
+                                    on_failure=self._step_failed)
         self.avoidance = avoidance
-        self.discs = obstacle_discs(np.zeros((0, 3)) if circles is None else circles,
-                                    np.zeros((0, 5)) if segments is None else segments)
         self.index = {rid: k for k, rid in enumerate(ids)}
-        # Robots outside the host: their latest poses (real time), or each as of the step
-        # before (lockstep, from others_steps)
-        self.others: dict[str, dict[str, Any]] = {}
-        self.others_seen: dict[str, float] = {}  # when each came (monotonic s)
-        # Lockstep: each outside robot's last poses by seq. Its pose of step k-1, not its
-        # newest, is its place in step k (as in the engine): a neighbour's pose of k-1
-        # can come after tick k, and one of step k before we take it (both seen).
-        self.others_steps: dict[str, dict[int, dict[str, Any]]] = {}
+        self.near = NeighbourFeed(realtime=clock is Clock.REALTIME)  # robots outside the host
         self.wake_on_others = False
         self.others_fetched = False
         self.leaders: dict[str, Leader] = {}
-        self.vel = np.zeros((len(specs), 2))
-        # One robot, no collision cone, its body alone in a kinematic space: a robot
-        # process's usual case, stepped in Python floats (_advance1).
-        self.lone = len(specs) == 1 and avoidance is None and self.world.lone
         self.seq = 0
         self.t = 0.0
         self.shared = Counters()  # drops of what every hosted robot receives (the clock)
@@ -266,7 +252,6 @@ class Host:
         self.mail: deque[tuple[str, Any, Any, float | None]] = deque()
         self.wake_on_mail = False
         self.late = 0  # real time: steps taken more than one period after they were due
-        self.failed = False  # the last control step raised: the robots held still
         self.trace = tracer  # (None: the hot paths test it and skip the call)
         self.stopped = threading.Event()
         self.started_lockstep = False
@@ -282,7 +267,7 @@ class Host:
         # at N = 2/10/30). A host's poses leave batched too. In lockstep a lost pose stalls
         # everyone, so block rather than drop under congestion; in real time a late pose
         # is worth less than the next one, so drop.
-        cc = (zenoh.CongestionControl.BLOCK if clock == "lockstep"
+        cc = (zenoh.CongestionControl.BLOCK if clock is Clock.LOCKSTEP
               else zenoh.CongestionControl.DROP)
         self.members = [Member(k, s, session.declare_publisher(
             keys.pose(fleet, s.id), express=False, congestion_control=cc))
@@ -314,8 +299,8 @@ class Host:
             return
         old = self.leaders.get(m.leader) if m.leader is not None else None
         if old is not None:
-            old.followers.discard(m.k)
-            if not old.followers:
+            old.feed.followers.discard(m.k)
+            if not old.feed.followers:
                 old.unlisten()
                 del self.leaders[old.id]
         m.leader = leader
@@ -324,8 +309,9 @@ class Host:
         tr = self.leaders.get(leader)
         new = tr is None
         if tr is None:
-            tr = self.leaders[leader] = Leader(leader, self._subscribe(leader))
-        tr.followers.add(m.k)  # before the history: what it drops counts against m
+            tr = self.leaders[leader] = Leader(leader, self._subscribe(leader),
+                                               realtime=self.clock is Clock.REALTIME)
+        tr.feed.followers.add(m.k)  # before the history: what it drops counts against m
         if new:
             self._fetch_history(tr)
 
@@ -349,6 +335,33 @@ class Host:
 
     def poses(self) -> np.ndarray:
         return self.world.poses()
+
+    @property
+    def vel(self) -> np.ndarray:
+        """``(N, 2)``: each hosted robot's ``(v, omega)`` over its last step."""
+        return self.stepper.vel
+
+    @property
+    def lone(self) -> bool:
+        """One robot, no collision cone, its body alone in a kinematic space: a robot
+        process's usual case, which the stepper runs in Python floats."""
+        return self.stepper.lone
+
+    @property
+    def failed(self) -> bool:
+        """The last control step raised: the robots held still."""
+        return self.stepper.failed
+
+    @property
+    def others(self) -> dict[str, dict[str, Any]]:
+        """Robots outside the host as a step sees them: their latest poses (real time),
+        or each as of the step before (lockstep)."""
+        return self.near.latest
+
+    @property
+    def others_steps(self) -> dict[str, dict[int, dict[str, Any]]]:
+        """Lockstep: each outside robot's last poses by seq."""
+        return self.near.steps
 
     def modes(self) -> list[str]:
         """Each hosted robot's mode as it tells it: ``hold`` after a failed step."""
@@ -404,7 +417,7 @@ class Host:
         tr = self.leaders.get(m.leader) if m.leader is not None else None
         via = (None if m.leader is None else "host" if tr is None
                else "key" if tr.sub is not None else "tick")
-        return {"id": m.id, "clock": self.clock, "seq": self.seq, "t": self.t,
+        return {"id": m.id, "clock": self.clock.value, "seq": self.seq, "t": self.t,
                 "mode": self.modes()[m.k],
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
@@ -444,7 +457,7 @@ class Host:
         return False
 
     def _followers(self, tr: Leader) -> list[Member]:
-        return [self.members[k] for k in sorted(tr.followers)]
+        return [self.members[k] for k in sorted(tr.feed.followers)]
 
     # ----------------------------------------------------------------- inbox
     def _post_cmd(self, k: int, sample: zenoh.Sample) -> None:
@@ -489,29 +502,11 @@ class Host:
             except MessageError as exc:
                 self._drop(self._followers(tr), "lpose", exc)
                 return None
-            latest = tr.latest
-            back = latest is not None and msg["seq"] < latest[0]["seq"]
-            if latest is not None and new_life(self._gone(latest[1], seen),
-                                               latest[0]["seq"], msg["seq"]):
-                tr.poses.clear()  # the steps of the life before are not this one's
-            elif msg["seq"] in tr.poses:
-                return None  # a duplicate (history we also got live): nothing new
-            elif back:
-                # Older than the newest: history that fills a gap is kept, a pose that
-                # is too old to be needed (seq going back) is dropped and counted.
-                if msg["seq"] >= self.seq - 1:
-                    tr.poses[msg["seq"]] = msg
-                else:
-                    self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
-                return None
-            seq = msg["seq"]
-            tr.poses[seq] = msg
-            tr.latest = (msg, time.monotonic() if seen is None else seen)
-            if self.trace is not None and seen is not None:
-                self.trace("recv", seq, int(seen * 1e9))
-            if len(tr.poses) > 64:  # the last 50 steps are kept (once in a while: a scan)
-                for s in [s for s in tr.poses if s < seq - 50]:
-                    del tr.poses[s]
+            heard = tr.feed.take(msg, seen, time.monotonic(), self.seq)
+            if heard is Heard.OUT_OF_ORDER:
+                self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
+            elif heard is Heard.NEWEST and self.trace is not None and seen is not None:
+                self.trace("recv", msg["seq"], int(seen * 1e9))
             return None
         try:
             if kind == "cmd":
@@ -525,34 +520,10 @@ class Host:
                 rid = keys.robot_of(ref)
                 if rid is None or rid in self.index:
                     return None
-                msg = decode_pose(data, expect_id=rid)
-                if self.clock == "lockstep":
-                    steps = self.others_steps.setdefault(rid, {})
-                    steps[msg["seq"]] = msg
-                    if len(steps) > 8:
-                        top = max(steps)
-                        for q in [q for q in steps if q < top - 4]:
-                            del steps[q]
-                    return None
-                old = self.others.get(rid)
-                if (old is None or msg["seq"] >= old["seq"]
-                        or new_life(self._gone(self.others_seen[rid], seen), old["seq"],
-                                    msg["seq"])):
-                    self.others[rid] = msg
-                    self.others_seen[rid] = time.monotonic() if seen is None else seen
+                self.near.take(rid, decode_pose(data, expect_id=rid), seen, time.monotonic())
         except MessageError as exc:
             self._drop([self.members[ref]] if kind == "cmd" else None, kind, exc)
         return None
-
-    def _gone(self, newest: float, seen: float | None) -> bool:
-        """Whether a robot we listen to was gone before a pose of it that arrived at
-        ``seen`` (``newest``: when its newest pose came), as this process can tell
-        without watching tokens: silent for longer than :data:`NEW_LIFE_GAP`
-        (:func:`services.intake.new_life` is the rule). Only in real time: in lockstep a
-        robot started again takes the fleet's step, and history we asked for (``seen``
-        None) is never one."""
-        return (self.clock == "realtime" and seen is not None
-                and seen - newest > NEW_LIFE_GAP)
 
     def _take_cmd(self, m: Member, version: int | None) -> None:
         """Apply robot ``m``'s newest received command (at least ``version`` if given),
@@ -583,7 +554,7 @@ class Host:
 
     @staticmethod
     def _blank_inputs(P: np.ndarray) -> LeaderInputs:
-        """:meth:`_inputs` before any leader is filled in: no leader anywhere."""
+        """A step's leader inputs before any leader is filled in: no leader anywhere."""
         return P.copy(), np.zeros((len(P), 2)), np.zeros(len(P), dtype=bool)
 
     def _leader_state(self, m: Member, want: int | None, now: float | None
@@ -595,131 +566,37 @@ class Host:
         if tr is None:
             return None
         if now is None:
-            msg = tr.poses.get(want) if want is not None else None
-            if msg is None:
-                return None
-            return msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"]
-        if tr.latest is None:
-            return None
-        msg, seen = tr.latest
-        age = now - seen
-        if age > self.timeout:
+            return None if want is None else tr.feed.at(want)
+        got = tr.feed.now(now, self.timeout)
+        if got is None:
             return None
         if self.trace is not None and m.k == 0:
-            self.trace("use", msg["seq"], time.monotonic_ns())
-        return (*unicycle_step1(msg["x"], msg["y"], msg["theta"], msg["v"], msg["omega"],
-                                age), msg["v"], msg["omega"])
+            self.trace("use", got[1], time.monotonic_ns())
+        return got[0]
 
-    def _inputs(self, P: np.ndarray, want: int | None, now: float | None,
-                blank: LeaderInputs | None = None,
-                first: LeaderState | None | _Unasked = _Unasked.UNASKED
-                ) -> LeaderInputs:
-        """Each robot's leader pose, velocity and presence: a hosted leader's state of
-        step k-1 (what it publishes), a remote one's from :meth:`_leader_state`.
-        ``blank``: :meth:`_blank_inputs` of ``P``, made beforehand (filled in here);
-        ``first``: the first robot's leader state, if asked for already."""
-        LP, LV, ok = self._blank_inputs(P) if blank is None else blank
-        for m in self.members:
-            if m.leader is None:
-                continue
-            j = self.index.get(m.leader)
-            if j is not None:
-                LP[m.k], LV[m.k], ok[m.k] = P[j], self.vel[j], True
-                continue
-            lead = (first if m.k == 0 and first is not _Unasked.UNASKED
-                    else self._leader_state(m, want, now))
-            if lead is not None:
-                LP[m.k], LV[m.k], ok[m.k] = lead[:3], lead[3:], True
-        return LP, LV, ok
-
-    def _neighbours(self, P: np.ndarray) -> NeighbourTable:
-        """What each hosted robot's collision cone considers: the robots outside (their
-        latest poses, also ghosts in our space so that contacts count; taken to be of
-        the robot's own radius) and the other hosted robots, within reach, and the
-        static discs; as rows of one table (:class:`NeighbourTable`). In real time a
-        robot not heard from within the timeout is not known to be anywhere (its process
-        ended, or hung), as a leader is not: it is forgotten until it speaks again."""
-        if self.clock == "realtime":
-            now = time.monotonic()
-            for rid in [r for r, t in self.others_seen.items() if now - t > self.timeout]:
-                del self.others[rid], self.others_seen[rid]
-        others = [m for m in self.others.values() if m["mode"] != "lost"]
+    def _outside(self) -> Outside:
+        """The robots outside the host a step's collision cones see, also put in our
+        space as ghosts (of the first robot's radius) so that contacts count."""
+        if self.clock is Clock.REALTIME:
+            self.near.forget_stale(time.monotonic(), self.timeout)
+        seen = self.near.visible()
         self.world.set_ghosts({f"ghost-{m['id']}": (m["x"], m["y"], m["theta"],
                                                     self.members[0].spec.radius)
-                               for m in others})
-        assert self.avoidance is not None
-        horizon, discs = self.avoidance.horizon, self.discs
-        modes = self.ctrl.modes
-        radius, v_max, v = self.ctrl.radius, self.ctrl.v_max, self.vel[:, 0]
-        Q = np.array([[m["x"], m["y"], m["theta"]] for m in others]).reshape(-1, 3)
-        qv = np.array([m["v"] for m in others], dtype=float)
-        n, nq = len(P), len(Q)
-        # The outside robots once for each radius among ours (usually one).
-        sizes = sorted(set(radius.tolist()))
-        block = {r: b * nq for b, r in enumerate(sizes)}
-        at_p, at_d = len(sizes) * nq, len(sizes) * nq + n
-        dq = np.hypot(Q[None, :, 0] - P[:, None, 0], Q[None, :, 1] - P[:, None, 1])
-        dp = np.hypot(P[None, :, 0] - P[:, None, 0], P[None, :, 1] - P[:, None, 1])
-        dd = np.hypot(discs[None, :, 0] - P[:, None, 0], discs[None, :, 1] - P[:, None, 1])
+                               for m in seen})
+        return self.near.outside(seen)
 
-        def table() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
-            return (np.concatenate([Q[:, :2]] * len(sizes) + [P[:, :2], discs[:, :2]]),
-                    np.concatenate([vq] * len(sizes) + [vp, np.zeros((len(discs), 2))]),
-                    np.concatenate([np.full(nq, r) for r in sizes] + [radius, discs[:, 2]]))
-
-        def rows(k: int) -> list[int]:
-            reach = float(v_max[k]) * 2 * horizon + 2
-            b = block[float(radius[k])]
-            return ([b + int(q) for q in np.flatnonzero(dq[k] <= reach)]
-                    + [at_p + j for j in range(n)
-                       if j != k and modes[j] != "lost" and dp[k, j] <= reach]
-                    + [at_d + int(d) for d in np.flatnonzero(dd[k] <= reach)])
-
-        return NeighbourTable(n, table, rows)
-
-    def _advance(self, t: float, P: np.ndarray, LP: np.ndarray, LV: np.ndarray,
-                 ok: np.ndarray) -> None:
-        nb = self._neighbours(P) if self.avoidance is not None else None
-        try:
-            v, w = self.ctrl.step(t, P, self.vel, LP, LV, ok, nb)
-            self.failed = False
-        except Exception as exc:  # noqa: BLE001 - a law that fails must not end the process
-            self._step_failed(exc)
-            v = w = np.zeros(len(self.members))
-        self.world.step(v, w, self.dt)
-        vel = np.empty((len(v), 2))
-        vel[:, 0], vel[:, 1] = v, w  # (np.column_stack: a dispatcher and copies, per step)
-        self.vel = vel
+    def _neighbours(self, P: np.ndarray) -> NeighbourTable:
+        """What each hosted robot's collision cone considers (see
+        :func:`formation_lib.stepper.neighbour_table`)."""
+        return self.stepper.neighbours(P, self._outside())
 
     def _step_failed(self, exc: Exception) -> None:
         # Commands are checked before they are taken, so this is a bug, not bad input:
-        # hold still (the pose says "hold"), say so loudly and count it in the stats,
-        # and try again next step - the coordinator and the followers still hear us.
-        self.failed = True
+        # the stepper holds the robots still (the pose says "hold"); say so loudly and
+        # count it in the stats - the coordinator and the followers still hear us.
         if self.shared.drop("step_failed"):
             log.error("host %s: its control step failed (%d so far); holding still",
                       self.members[0].id, self.shared.dropped["step_failed"], exc_info=exc)
-
-    def _advance1(self, lead: LeaderState | None) -> bool:
-        """:meth:`_advance` of a :attr:`lone` host in Python floats (the law's and the
-        body's one-robot paths, ``FleetController.step1`` and ``World.step1``): the same
-        numbers without numpy, whose calls a robot process pays for with cold caches
-        every step (30 processes on 2 cores), more than for the maths. ``lead``: the
-        robot's :meth:`_leader_state`. False, with nothing changed, where the general
-        path is needed (``step1`` says when)."""
-        try:
-            out = self.ctrl.step1(self.t, self.world.pose1(), self.vel.item(0),
-                                  None if lead is None else lead[:4])
-            if out is None:
-                return False
-            self.failed = False
-        except Exception as exc:  # noqa: BLE001 - as in _advance
-            self._step_failed(exc)
-            out = (0.0, 0.0)
-        self.world.step1(out[0], out[1], self.dt)
-        self.vel[0] = out
-        return True
 
     def _step(self, P: np.ndarray | None, want: int | None, now: float | None,
               blank: LeaderInputs | None = None) -> bool:
@@ -727,26 +604,19 @@ class Host:
         poses of step ``want`` (lockstep) or of ``now`` (real time). ``P``: the poses
         now, if made already (with ``blank``, its :meth:`_blank_inputs`). True if the
         first robot's leader state was there to use."""
-        lead: LeaderState | None | _Unasked = _Unasked.UNASKED
-        if self.lone:
-            lead = self._leader_state(self.members[0], want, now)
-            if self._advance1(lead):
-                return lead is not None
-        if P is None:
-            P, blank = self.world.poses(), None
-        LP, LV, ok = self._inputs(P, want, now, blank, lead)
-        self._advance(self.t, P, LP, LV, ok)
-        return bool(ok[0])
+        outside = self._outside() if self.avoidance is not None else None
+        return self.stepper.step(self.t, _HostLeaders(self, want, now, blank), P=P,
+                                 outside=outside)
 
     # ----------------------------------------------------------------- loops
     def run(self, stop: threading.Event | None = None) -> None:
         stop = stop or self.stopped
         log.info("robot %s of fleet %r: %s clock, %s", ",".join(m.id for m in self.members),
                  self.fleet, self.clock, "stepping on the coordinator's ticks"
-                 if self.clock == "lockstep" else f"stepping at {self.rate:g} Hz")
+                 if self.clock is Clock.LOCKSTEP else f"stepping at {self.rate:g} Hz")
         try:
             self.publish()
-            if self.clock == "lockstep":
+            if self.clock is Clock.LOCKSTEP:
                 self._run_lockstep(stop)
             else:
                 self._run_realtime(stop)
@@ -840,10 +710,10 @@ class Host:
             want = k - 1
             for tr in list(self.leaders.values()):
                 for _ in range(20):  # ask again now and then: a pose may predate our subscription
-                    nxt = self._wait(lambda tr=tr, w=want: w in tr.poses, stop, 0.5)
+                    nxt = self._wait(lambda tr=tr, w=want: w in tr.feed.poses, stop, 0.5)
                     if nxt is not None:
                         backlog.append(nxt)
-                    if want in tr.poses or stop.is_set():
+                    if want in tr.feed.poses or stop.is_set():
                         break
                     self._fetch_history(tr)
             self._read_mail()
@@ -873,24 +743,19 @@ class Host:
             self.others_fetched = True
             self._fetch_others()
         self._read_mail()
-        due = [r for r, st in self.others_steps.items() if want - 1 in st and want not in st]
+        near = self.near
+        due = near.due(want)
         nxt = None
         if due:
             self.wake_on_others = True
             try:
-                nxt = self._wait(lambda: all(want in self.others_steps[r] for r in due),
-                                 stop, 1.0)
+                nxt = self._wait(lambda: all(near.has(r, want) for r in due), stop, 1.0)
             finally:
                 self.wake_on_others = False
             if nxt is None and not stop.is_set():  # (a tick ends the wait early: not gone)
-                for rid in [r for r in due if want not in self.others_steps[r]]:
-                    del self.others_steps[rid]
-        frame = {}
-        for rid, st in self.others_steps.items():
-            at = [q for q in st if q <= want]
-            if at:
-                frame[rid] = st[max(at)]
-        self.others = frame
+                for rid in [r for r in due if not near.has(r, want)]:
+                    near.leave(rid)
+        near.frame(want)
         return nxt
 
     def _fetch_others(self) -> None:
@@ -928,7 +793,8 @@ class Host:
             return None if lone is None or lone.leader is None else self.leaders.get(lone.leader)
 
         def fresh(tr: Leader | None) -> bool:
-            return tr is not None and tr.latest is not None and tr.latest[0]["seq"] != used
+            latest = None if tr is None else tr.feed.latest
+            return latest is not None and latest[0]["seq"] != used
         get, get_nowait = self.inbox.get, self.inbox.get_nowait
         warned_ticks = False
 
@@ -948,7 +814,7 @@ class Host:
             self.wake_on_mail = tr is not None
             if self.mail:
                 self._read_mail()  # (what came while we stepped: no wake-up was asked for it)
-            before = None if tr is None else tr.latest
+            before = None if tr is None else tr.feed.latest
             ready = fresh(tr) and time.monotonic() - last_step >= 0.5 * period
             timeout = 0.0 if ready else max(0.0, nxt - time.monotonic())
             while True:
@@ -969,7 +835,7 @@ class Host:
                               self.members[0].id)
                 if time.monotonic() >= nxt:
                     break  # a step is due: what keeps coming (a storm) waits for after it
-                if item[0] == "mail" and tr is not None and tr.latest is not before:
+                if item[0] == "mail" and tr is not None and tr.feed.latest is not before:
                     break  # the pose we waited for: step on it now, the rest waits
             if self.mail:
                 self._read_mail()
@@ -977,7 +843,7 @@ class Host:
             # A pose that came too soon after the last step does not trigger one (its
             # leader's next, or the timer, does): under load poses bunch, and stepping
             # on each would step followers faster than their leader.
-            trigger = tr is not None and fresh(tr) and (ready or tr.latest is not before)
+            trigger = tr is not None and fresh(tr) and (ready or tr.feed.latest is not before)
             if not (now >= nxt or (trigger and now - last_step >= 0.5 * period)):
                 continue
             if now - nxt > period:
@@ -986,8 +852,8 @@ class Host:
                 self._take_cmd(m, None)
             self.t = now - t0
             tr = lone_leader()
-            if self._step(P, None, now, blank) and tr is not None and tr.latest is not None:
-                used = tr.latest[0]["seq"]
+            if self._step(P, None, now, blank) and tr is not None and tr.feed.latest is not None:
+                used = tr.feed.latest[0]["seq"]
             self.seq += 1
             self.publish()
             P, blank = prepare()
@@ -1013,23 +879,23 @@ class Host:
             m.pub.undeclare()
 
 
-def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec], dt: float = 0.05,
-         clock: str = "lockstep", rate: float = 20.0, timeout: float = 0.5,
-         mode: str = "kinematic", substeps: int = 4, avoidance: AvoidanceParams | None = None,
+def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec],
+         robot: RobotConfig | None = None, avoidance: AvoidanceParams | None = None,
          circles: Any = None, segments: Any = None,
+         trace: str | os.PathLike[str] | None = None,
          stop: threading.Event | None = None) -> int:
     """Run robots until the coordinator says stop (or ``stop`` is set).
 
     One spec: one robot, the process is the component. Several: one :class:`Host`
     steps them together on one session, each still its own component on the wire.
+    ``trace``: a file to write the first robot's timeline to when it ends (one
+    ``event seq monotonic_ns`` line each, see :class:`Host`'s ``tracer``).
     """
     stop = stop or threading.Event()
-    trace = os.environ.get("FORMATION_TRACE")  # benchmarks: publish/use times to a file
     events: list[tuple[str, int, int]] = []
     with zenoh.open(config) as session:
         try:
-            host = Host(session, fleet, specs, dt=dt, clock=clock, rate=rate, timeout=timeout,
-                        mode=mode, substeps=substeps, avoidance=avoidance, circles=circles,
+            host = Host(session, fleet, specs, robot, avoidance=avoidance, circles=circles,
                         segments=segments,
                         tracer=(lambda *e: events.append(e)) if trace else None)
         except RobotIdInUse as exc:

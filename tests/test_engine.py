@@ -221,7 +221,7 @@ def test_neighbours_are_every_robot_and_disc_within_reach_and_pack_as_they_are()
         sim.step()
     P = sim.poses() + [30.0, 0.0, 0.0]  # into the field: discs within reach too
     P[3] = (1e4, 1e4, 0.0)  # far off: it sees nothing and no one sees it
-    nb = sim._neighbours(P)
+    nb = sim.stepper.neighbours(P)
     assert len(nb) == len(P) and nb.rows(3) == []
     reach = float(sim.ctrl.v_max.max()) * 2 * sc.setup.avoidance.horizon + 2
     for i in range(len(P)):
@@ -229,20 +229,21 @@ def test_neighbours_are_every_robot_and_disc_within_reach_and_pack_as_they_are()
             continue
         mates = [j for j in range(len(P)) if j not in (i, 3)
                  and math.dist(P[i, :2], P[j, :2]) <= reach]
-        discs = [k for k, d in enumerate(sim._discs) if math.dist(P[i, :2], d[:2]) <= reach]
+        discs = [k for k, d in enumerate(sim.stepper.discs) if math.dist(P[i, :2], d[:2]) <= reach]
         assert discs, "a robot with no disc near tests nothing here"
         got = nb[i]
         assert got is not None
         # What one robot's neighbours are made of, to the bit.
-        like = make_neighbours(P[mates], sim.vel[mates, 0], sim.radii[mates], sim._discs[discs])
+        like = make_neighbours(P[mates], sim.vel[mates, 0], sim.radii[mates],
+                               sim.stepper.discs[discs])
         o = np.lexsort(like.centres.T)
         np.testing.assert_array_equal(like.velocities[o],
                                       got.velocities[np.lexsort(got.centres.T)])
-        want_c = np.concatenate([P[mates, :2], sim._discs[discs, :2]])
+        want_c = np.concatenate([P[mates, :2], sim.stepper.discs[discs, :2]])
         order = np.lexsort(got.centres.T), np.lexsort(want_c.T)
         assert_allclose(got.centres[order[0]], want_c[order[1]])
         assert_allclose(got.radii[order[0]],
-                        np.concatenate([sim.radii[mates], sim._discs[discs, 2]])[order[1]])
+                        np.concatenate([sim.radii[mates], sim.stepper.discs[discs, 2]])[order[1]])
     last, some = nb[-1], nb[1:3]
     assert last is not None and np.array_equal(last.centres, nb[len(P) - 1].centres)
     assert len(some) == 2 and np.array_equal(some[1].radii, nb[2].radii)

@@ -8,6 +8,8 @@ import sys
 from typing import Any
 
 from formation_lib.shapes import SHAPES
+from formation_lib.spec import DT
+from services.config import Clock, CoordinatorConfig, RobotConfig
 
 from .common import (
     _count,
@@ -81,12 +83,13 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         return 2
     world: dict[str, Any] = {} if part is None else {
         "avoidance": part.avoidance, "circles": part.circles, "segments": part.segments}
-    dt = args.dt if args.dt is not None else 0.05 if part is None else part.dt
+    dt = args.dt if args.dt is not None else DT if part is None else part.dt
+    body: dict[str, Any] = {} if part is None else {"mode": part.mode,
+                                                    "substeps": part.substeps}
+    cfg = RobotConfig(clock=Clock(args.clock), dt=dt, **_given(args, "rate", "timeout"), **body)
     with _stop_signals() as stop:
-        return robot.main(from_args(args), fleet=args.fleet, specs=specs, dt=dt,
-                          clock=args.clock, **_given(args, "rate", "timeout"),
-                          mode="kinematic" if part is None else part.mode,
-                          substeps=4 if part is None else part.substeps, stop=stop, **world)
+        return robot.main(from_args(args), fleet=args.fleet, specs=specs, robot=cfg,
+                          trace=args.trace, stop=stop, **world)
 
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
@@ -130,11 +133,12 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
                         + ("" if st["running"] else " | paused"))
     try:
         with _stop_signals() as stop:
-            return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc,
-                                    clock=args.clock, **_given(args, "rate"), steps=args.steps,
+            cfg = CoordinatorConfig(clock=Clock(args.clock), **_given(args, "rate"),
                                     join_timeout=args.join_timeout, rtf=rtf,
-                                    deadline=args.deadline, state=args.state, relay=args.relay,
-                                    paused=args.paused, stop=stop, on_status=on_status)
+                                    deadline=args.deadline, state=args.state,
+                                    relay=args.relay, paused=args.paused)
+            return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, config=cfg,
+                                    steps=args.steps, stop=stop, on_status=on_status)
     finally:
         if line is not None:
             line.close()
@@ -239,15 +243,20 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--scenario", default=os.environ.get("FORMATION_SCENARIO"),
                    help="take pose and limits from this scenario's entry for --id "
                         "(FORMATION_SCENARIO)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+    p.add_argument("--clock", choices=[c.value for c in Clock], default=RobotConfig.clock.value,
                    help="lockstep: step on the coordinator's ticks; realtime: on its own "
                         "timer (the coordinator must run the same clock)")
     p.add_argument("--rate", type=_positive,
-                   help="step rate, Hz (--clock realtime; default 20)")
+                   help=f"step rate, Hz (--clock realtime; default {RobotConfig.rate:g})")
     p.add_argument("--timeout", type=_positive,
                    help="a leader's pose older than this is not used, s (--clock realtime; "
-                        "default 0.5)")
-    p.add_argument("--dt", type=_positive, help="step, s (default: the scenario's, else 0.05)")
+                        f"default {RobotConfig.timeout:g})")
+    p.add_argument("--dt", type=_positive,
+                   help=f"step, s (default: the scenario's, else {DT:g})")
+    p.add_argument("--trace", metavar="FILE",
+                   help="when it ends, write the first robot's timeline to FILE: one "
+                        "'event seq monotonic_ns' line per publish (pub), leader pose heard "
+                        "(recv) and used (use), command received (cmd) and taken (take)")
     p.add_argument("--radius", type=_positive, default=0.25,
                    help="body radius, m (without --scenario)")
     p.add_argument("--v-max", type=_positive, default=1.0,
@@ -280,20 +289,23 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--architecture", choices=["local", "global"], default="local",
                    help="open formation: each follows a neighbour (local) or the first "
                         "robot (global)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+    p.add_argument("--clock", choices=[c.value for c in Clock],
+                   default=CoordinatorConfig.clock.value,
                    help="lockstep: tick the robots step by step (a run equals the "
                         "in-process engine); realtime: robots step on their own timers")
     p.add_argument("--rate", type=_positive,
-                   help="ticks of the real-time clock, Hz (--clock realtime; default 20)")
+                   help="the robots' real-time step rate, Hz (--clock realtime; default "
+                        f"{CoordinatorConfig.rate:g})")
     p.add_argument("--steps", type=_count,
                    help="steps to run (default: the scenario's duration / dt)")
-    p.add_argument("--join-timeout", type=_positive, default=30.0,
-                   help="how long to wait for the scenario's robots, s")
+    p.add_argument("--join-timeout", type=_positive, default=CoordinatorConfig.join_timeout,
+                   help="how long to wait for the scenario's robots, s (default %(default)g)")
     p.add_argument("--rtf", type=_positive, help="lockstep: pace to this real-time factor "
                    "(1 = real time; default: as fast as the robots answer)")
-    p.add_argument("--deadline", type=_positive, default=2.0,
+    p.add_argument("--deadline", type=_positive, default=CoordinatorConfig.deadline,
                    help="real time: a robot whose newest pose is older is hung and removed, "
-                        "s (a stall of the coordinator itself past half of it is not counted)")
+                        "s (a stall of the coordinator itself past half of it is not counted; "
+                        "default %(default)g)")
     p.add_argument("--state", default=os.environ.get("FORMATION_STATE"),
                    help="snapshot file: written on every change; a coordinator started "
                    "again with it carries on (FORMATION_STATE)")

@@ -102,53 +102,6 @@ def test_twenty_robots_in_two_hosts_avoid_as_the_engine() -> None:
         assert np.abs(final[rid][:2] - P[k, :2]).max() <= 1e-9, rid
 
 
-def test_a_hosts_neighbours_are_what_each_robot_sees_alone() -> None:
-    # Robots of two radii in one host, others outside (taken to be of the robot's own
-    # radius), one of its robots lost, discs: each robot's neighbours, from the host's
-    # one table, are those it was given one by one, to the bit.
-    from formation_lib.avoidance import make_neighbours
-
-    rng = np.random.default_rng(3)
-    specs = [RobotSpec(id=f"h{k}", pose=(float(rng.uniform(-8, 8)), float(rng.uniform(-8, 8)),
-                                        float(rng.uniform(-3, 3))), radius=0.25 + 0.1 * (k % 2))
-             for k in range(6)]
-    circles = np.c_[rng.uniform(-10, 10, (5, 2)), rng.uniform(0.2, 1.0, 5)]
-    with hub() as h:
-        host = Host(h.open(), "nb", specs, avoidance=AvoidanceParams(), circles=circles)
-        try:
-            for j in range(7):
-                host.others[f"o{j}"] = {"id": f"o{j}", "x": float(rng.uniform(-12, 12)),
-                                        "y": float(rng.uniform(-12, 12)),
-                                        "theta": float(rng.uniform(-3, 3)),
-                                        "v": float(rng.uniform(0, 1.5)),
-                                        "mode": "lost" if j == 6 else "keep"}
-            host.vel[:, 0] = rng.uniform(0, 1.5, len(specs))
-            host.ctrl.mode[2] = 4  # LOST
-            P = host.poses()
-            table = host._neighbours(P)
-            modes = host.ctrl.modes
-            others = [m for m in host.others.values() if m["mode"] != "lost"]
-            Q = np.array([[m["x"], m["y"], m["theta"]] for m in others])
-            qv = np.array([m["v"] for m in others])
-            for k in range(len(specs)):
-                mates = [j for j in range(len(P)) if j != k and modes[j] != "lost"]
-                Qi = np.concatenate((Q, P[mates]))
-                vi = np.concatenate((qv, host.vel[mates, 0]))
-                ri = np.concatenate((np.full(len(Q), host.ctrl.radius[k]),
-                                     host.ctrl.radius[mates]))
-                reach = float(host.ctrl.v_max[k]) * 2 * host.avoidance.horizon + 2
-                near = np.hypot(*(Qi[:, :2] - P[k, :2]).T) <= reach
-                dnear = np.hypot(*(host.discs[:, :2] - P[k, :2]).T) <= reach
-                want = make_neighbours(Qi[near], vi[near], ri[near], host.discs[dnear])
-                got = table[k]
-                assert got is not None and len(got.radii) > len(host.discs[dnear])
-                np.testing.assert_array_equal(got.centres, want.centres)
-                np.testing.assert_array_equal(got.velocities, want.velocities)
-                np.testing.assert_array_equal(got.radii, want.radii)
-        finally:
-            host.close()
-
-
 @dataclass
 class _Avoider:
     """A lone lockstep robot ``A`` with avoidance (its steps run by the test) and a

@@ -14,6 +14,7 @@ from formation_lib.engine import RobotSpec
 from formation_lib.scenario import load_scenario
 from formation_lib.tracking import TrackerParams
 from services.client import robot_stats
+from services.config import Clock, CoordinatorConfig
 from services.coordinator import Coordinator, open_formation
 
 from .zfix import fleet, hub, open_run
@@ -48,7 +49,7 @@ def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run(
         caplog: pytest.LogCaptureFixture) -> None:
     with hub() as h:
         coord = Coordinator(h.open(), "clkopen", open_formation("column", 2.0),
-                            clock="realtime")
+                            config=CoordinatorConfig(clock=Clock.REALTIME))
         spec = lambda rid, x: RobotSpec(id=rid, pose=(x, 0.0, 0.0),  # noqa: E731
                                         tracker=TrackerParams(v_max=1.0))
         with open_run(h, coord) as (start, stop, _):

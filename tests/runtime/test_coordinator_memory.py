@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 import tracemalloc
 
+from services.config import Clock, CoordinatorConfig
 from services.coordinator import Coordinator
 
 from .test_deadline import _coordinator, _pose
@@ -36,7 +37,8 @@ def test_a_real_time_coordinator_keeps_nothing_per_pose() -> None:
 
 def test_a_lockstep_coordinator_keeps_poses_from_the_step_before_on() -> None:
     with hub() as h:
-        coord = Coordinator(h.open(), "mem", _column(2), clock="lockstep")
+        coord = Coordinator(h.open(), "mem", _column(2),
+                            config=CoordinatorConfig(clock=Clock.LOCKSTEP))
         try:
             for rid in ("r0", "r1"):
                 coord.roster.token_up(rid)

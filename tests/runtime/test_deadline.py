@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 
 from services import keys
+from services.config import Clock, CoordinatorConfig
 from services.coordinator import Coordinator
 from services.messages import encode_pose
 
@@ -19,7 +20,8 @@ from .zfix import hub
 def _coordinator() -> Iterator[Coordinator]:
     """A real-time coordinator (2 s deadline) of a column of two, both robots alive."""
     with hub() as h:
-        coord = Coordinator(h.open(), "dl", _column(2), clock="realtime", deadline=2.0)
+        coord = Coordinator(h.open(), "dl", _column(2),
+                            config=CoordinatorConfig(clock=Clock.REALTIME, deadline=2.0))
         try:
             for rid in ("r0", "r1"):
                 coord.roster.token_up(rid)

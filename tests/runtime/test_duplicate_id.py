@@ -13,6 +13,7 @@ import zenoh
 
 from formation_lib.tracking import TrackerParams
 from services import keys, robot
+from services.config import Clock, CoordinatorConfig
 from services.robot import RobotIdInUse, RobotSpec, running_elsewhere
 from services.zconf import zenoh_config
 
@@ -87,7 +88,8 @@ def test_one_coordinator_per_fleet(capsys: pytest.CaptureFixture[str]) -> None:
         stop = threading.Event()
         rc: list[int] = []
         first = threading.Thread(target=lambda: rc.append(coordinator.main(
-            cfg(), fleet=FLEET, scenario=open_formation("column", 1.5), clock="realtime",
+            cfg(), fleet=FLEET, scenario=open_formation("column", 1.5),
+                                                                           config=CoordinatorConfig(clock=Clock.REALTIME),
             stop=stop)))
         first.start()
         try:
@@ -97,7 +99,8 @@ def test_one_coordinator_per_fleet(capsys: pytest.CaptureFixture[str]) -> None:
                     keys.coordinator_alive(FLEET), timeout=1.0)):
                 assert time.monotonic() < deadline, "the first coordinator never came up"
             assert coordinator.main(cfg(), fleet=FLEET, scenario=open_formation("line", 1.0),
-                                    clock="realtime", stop=threading.Event()) == 2
+                                    config=CoordinatorConfig(clock=Clock.REALTIME),
+                                    stop=threading.Event()) == 2
             assert "a coordinator is already running for fleet 'dup'" in capsys.readouterr().err
             # The first one still answers, with its own formation.
             from services.client import ask
@@ -110,5 +113,5 @@ def test_one_coordinator_per_fleet(capsys: pytest.CaptureFixture[str]) -> None:
         stop2 = threading.Event()
         stop2.set()
         assert coordinator.main(cfg(), fleet="other", scenario=open_formation("line", 1.0),
-                                clock="realtime", stop=stop2) != 2
+                                config=CoordinatorConfig(clock=Clock.REALTIME), stop=stop2) != 2
         assert "already running" not in capsys.readouterr().err

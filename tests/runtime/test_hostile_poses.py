@@ -7,6 +7,7 @@ from __future__ import annotations
 import time
 
 from services import keys
+from services.config import Clock, CoordinatorConfig
 from services.coordinator import SEQ_STREAK, Coordinator, open_formation
 from services.messages import encode_pose
 
@@ -22,7 +23,8 @@ def _pose(c: Coordinator, seq: int, x: float = 0.0) -> None:
 
 def test_a_seq_far_ahead_is_dropped_and_the_real_poses_go_on() -> None:
     with hub() as h:
-        c = Coordinator(h.open(), FLEET, open_formation("column", 2.0), clock="realtime")
+        c = Coordinator(h.open(), FLEET, open_formation("column", 2.0),
+                        config=CoordinatorConfig(clock=Clock.REALTIME))
         try:
             c.started = True
             joins(c, "a")
@@ -44,7 +46,8 @@ def test_a_stray_pose_taken_before_the_real_ones_is_left_behind() -> None:
     """A robot's first pose heard is a forged one far ahead (nothing to judge it by): its
     own poses then all go back from it; SEQ_STREAK of them in a row re-base on them."""
     with hub() as h:
-        c = Coordinator(h.open(), FLEET, open_formation("column", 2.0), clock="realtime")
+        c = Coordinator(h.open(), FLEET, open_formation("column", 2.0),
+                        config=CoordinatorConfig(clock=Clock.REALTIME))
         try:
             c.started = True
             joins(c, "a", pose=None)
@@ -62,7 +65,8 @@ def test_a_stray_pose_taken_before_the_real_ones_is_left_behind() -> None:
 
 def test_a_token_alone_is_not_attached_until_its_robot_speaks() -> None:
     with hub() as h:
-        c = Coordinator(h.open(), FLEET, open_formation("column", 2.0), clock="realtime")
+        c = Coordinator(h.open(), FLEET, open_formation("column", 2.0),
+                        config=CoordinatorConfig(clock=Clock.REALTIME))
         try:
             c.started = True
             joins(c, "a", pose=None)

@@ -16,6 +16,7 @@ from formation_lib.scenario import load_scenario
 from formation_lib.spec import RobotSpec
 from services import keys
 from services.client import ask, robot_stats
+from services.config import Clock, CoordinatorConfig
 from services.coordinator import Coordinator, open_formation
 from services.messages import decode_cmd, unpack
 from services.queries import decode_request
@@ -27,7 +28,7 @@ EX = Path(__file__).resolve().parents[2] / "examples"
 
 def _coordinator(h: Any, fleet: str) -> Coordinator:
     coord = Coordinator(h.open(), fleet, open_formation("column", 1.0, architecture="global"),
-                        clock="realtime")
+                        config=CoordinatorConfig(clock=Clock.REALTIME))
     coord.started = True
     return coord
 
@@ -134,7 +135,7 @@ def test_a_robot_too_big_for_the_next_slot_is_refused_by_what_it_says() -> None:
     with hub() as h:
         coord = Coordinator(h.open(), "jz", open_formation("column", 1.0,
                                                            architecture="global"),
-                            clock="realtime")
+                            config=CoordinatorConfig(clock=Clock.REALTIME))
         watcher, seen, sub = _events(h, coord)
         spec = lambda rid, x, r: RobotSpec(id=rid, pose=(x, 0.0, 0.0), radius=r)  # noqa: E731
 

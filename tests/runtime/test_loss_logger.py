@@ -13,6 +13,7 @@ from mcap.reader import make_reader
 
 from formation_lib.scenario import load_scenario
 from services import keys
+from services.config import Clock, CoordinatorConfig, RobotConfig
 from services.logger import LoggerNode
 from services.messages import unpack
 from services.replay import read_recording
@@ -134,7 +135,7 @@ def test_a_robot_outside_the_graph_is_attached_to_the_next_free_slot() -> None:
             unpack(s.payload.to_bytes())))
         extra = RobotNode(h.open(), name, RobotSpec(id="R5", pose=(-10.0, 8.0, 0.0),
                                                     tracker=sc.setup.robots[0].tracker),
-                          dt=sc.setup.dt)
+                          config=RobotConfig(dt=sc.setup.dt))
         th = threading.Thread(target=extra.run, args=(stop,), daemon=True)
         th.start()
         try:
@@ -176,7 +177,7 @@ def test_a_robot_joining_mid_run_is_attached_and_keeps_step() -> None:
             stop.wait(0.02)
         extra = RobotNode(h.open(), name, RobotSpec(id="R5", pose=(-12.0, 9.0, 0.0),
                                                     tracker=sc.setup.robots[0].tracker),
-                          dt=sc.setup.dt)
+                          config=RobotConfig(dt=sc.setup.dt))
         et = threading.Thread(target=extra.run, args=(stop,), daemon=True)
         et.start()
         ct.join(timeout=120)
@@ -196,7 +197,8 @@ def test_a_coordinator_without_scenario_forms_whoever_joins() -> None:
     from services.coordinator import Coordinator, open_formation
 
     with hub() as h:
-        coord = Coordinator(h.open(), "open", open_formation("column", 2.0), rtf=20.0)
+        coord = Coordinator(h.open(), "open", open_formation("column", 2.0),
+                            config=CoordinatorConfig(rtf=20.0))
         with open_run(h, coord, steps=1000) as (start, _, ct):
             for rid, pose in (("a", (0.0, 0.0, 0.0)), ("b", (-1.0, 1.5, 0.5))):
                 start(RobotSpec(id=rid, pose=pose, tracker=TrackerParams(v_max=1.0)))
@@ -248,7 +250,8 @@ def test_telemetry_with_a_root_attached_before_its_first_pose() -> None:
     from services.messages import encode_pose
 
     with hub() as h:
-        c = Coordinator(h.open(), "tn", open_formation("column", 2.0), clock="realtime")
+        c = Coordinator(h.open(), "tn", open_formation("column", 2.0),
+                        config=CoordinatorConfig(clock=Clock.REALTIME))
         try:
             c.started = True
             joins(c, "a", pose=None)

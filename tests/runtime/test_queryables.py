@@ -20,6 +20,7 @@ from formation_lib.graph import FormationGraph
 from formation_lib.scenario import load_scenario
 from services import keys
 from services.client import QueryError, ask
+from services.config import Clock, CoordinatorConfig, RobotConfig
 
 from .zfix import fleet, hub
 
@@ -32,7 +33,7 @@ _HUB_PORT: list[int] = []
 def live() -> Iterator[tuple[Any, Any, list[Any]]]:
     """A paused lockstep fleet (ex3: R1 leads a local echelon R2, R3, R4)."""
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
-    with hub() as h, fleet(h, sc, FLEET, autostart=False) as (coord, nodes, stop):
+    with hub() as h, fleet(h, sc, FLEET, paused=True) as (coord, nodes, stop):
         _HUB_PORT[:] = [h.port]
         th = threading.Thread(target=coord.run, args=(stop, 100000), daemon=True)
         th.start()
@@ -127,7 +128,8 @@ def test_pause_and_step_are_refused_in_real_time() -> None:
     from services.queries import SimAction
 
     with hub() as h:
-        coord = Coordinator(h.open(), "rtsim", open_formation("column", 1.5), clock="realtime")
+        coord = Coordinator(h.open(), "rtsim", open_formation("column", 1.5),
+                            config=CoordinatorConfig(clock=Clock.REALTIME))
         try:
             for action in ("pause", "step", "start"):
                 with pytest.raises(ValueError, match=f"{action} needs a lockstep clock"):
@@ -395,13 +397,14 @@ def test_a_coordinator_started_paused_waits_at_step_0_for_start_or_step() -> Non
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "paused"
     with hub() as h:
-        nodes = [RobotNode(h.open(), name, spec, dt=sc.setup.dt) for spec in sc.setup.robots]
+        nodes = [RobotNode(h.open(), name, spec,
+                           config=RobotConfig(dt=sc.setup.dt)) for spec in sc.setup.robots]
         stop = threading.Event()
         threads = [threading.Thread(target=n.run, args=(stop,), daemon=True) for n in nodes]
         rc: list[int] = []
         coord = threading.Thread(target=lambda: rc.append(coordinator.main(
             zenoh_config("client", connect=[h.endpoint]), fleet=name, scenario=sc,
-            steps=50, paused=True, stop=stop)), daemon=True)
+            steps=50, config=CoordinatorConfig(paused=True), stop=stop)), daemon=True)
         try:
             for th in (*threads, coord):
                 th.start()
@@ -449,7 +452,8 @@ def test_robots_waiting_for_the_first_tick_say_so_less_and_less_often(
     sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
     name = "quiet"
     with hub() as h:
-        nodes = [RobotNode(h.open(), name, spec, dt=sc.setup.dt) for spec in sc.setup.robots]
+        nodes = [RobotNode(h.open(), name, spec,
+                           config=RobotConfig(dt=sc.setup.dt)) for spec in sc.setup.robots]
         heard: list[float] = []  # R1's poses
         said: set[str] = set()  # who has spoken since
         watch = h.open()
@@ -489,7 +493,7 @@ def test_robots_waiting_for_the_first_tick_say_so_less_and_less_often(
             while len(said) < len(nodes):  # each has said where it is, once, to no one
                 assert time.monotonic() < deadline, f"only {sorted(said)} spoke"
                 stop.wait(0.01)
-            coord = Coordinator(h.open(), name, sc, join_timeout=10.0)
+            coord = Coordinator(h.open(), name, sc, config=CoordinatorConfig(join_timeout=10.0))
             try:
                 assert coord.run(stop, steps=5)
             finally:

@@ -16,6 +16,7 @@ from formation_lib.engine import RobotSpec
 from formation_lib.tracking import TrackerParams
 from services import keys
 from services.client import ask, robot_stats
+from services.config import Clock, RobotConfig
 from services.messages import encode_cmd, encode_pose, unpack
 
 from .test_hosted import _column
@@ -40,7 +41,8 @@ def test_realtime_follower_keeps_then_marks_leader_lost() -> None:
     fleet_name = "rt"
     with hub() as h:
         spec = RobotSpec(id="F", pose=(-2.0, 0.3, 0.0), tracker=TrackerParams(v_max=1.5))
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0, timeout=0.3)
+        node = RobotNode(h.open(), fleet_name, spec,
+                         config=RobotConfig(clock=Clock.REALTIME, rate=20.0, timeout=0.3))
         with _running(node):
             test = h.open()
             seen: list[dict[str, Any]] = []
@@ -78,14 +80,16 @@ def test_realtime_follower_keeps_then_marks_leader_lost() -> None:
 
 
 def test_a_traced_robot_takes_each_command_at_its_next_step() -> None:
-    """FORMATION_TRACE (the benchmarks' change -> command figure): a command's arrival in
-    the loop and its taking are traced, in that order, with no step between them; a
-    command sent again with the same task is taken (and traced) without a restart."""
+    """A robot's trace (``--trace``: the benchmarks' change -> command figure): a
+    command's arrival in the loop and its taking are traced, in that order, with no step
+    between them; a command sent again with the same task is taken (and traced) without
+    a restart."""
     fleet_name = "rtrace"
     with hub() as h:
         spec = RobotSpec(id="R", pose=(0.0, 0.0, 0.0))
         trace: list[tuple[str, int, int]] = []
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
+        node = RobotNode(h.open(), fleet_name, spec,
+                         config=RobotConfig(clock=Clock.REALTIME, rate=20.0),
                          tracer=lambda *e: trace.append(e))
         with _running(node):
             test = h.open()
@@ -127,7 +131,8 @@ def test_a_control_step_that_raises_holds_still_and_the_process_goes_on(
     fleet_name = "fail"
     with hub() as h:
         spec = RobotSpec(id="G", pose=(0.0, 0.0, 0.0), tracker=TrackerParams(v_max=1.0))
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=50.0)
+        node = RobotNode(h.open(), fleet_name, spec,
+                         config=RobotConfig(clock=Clock.REALTIME, rate=50.0))
         real, armed, failures = node.ctrl.step, threading.Event(), [0]
 
         def flaky(*a: Any, **kw: Any) -> Any:
@@ -192,7 +197,8 @@ def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
     fleet_name = "reborn"
     with hub() as h:
         spec = RobotSpec(id="F", pose=(-2.0, 0.0, 0.0), tracker=TrackerParams(v_max=1.5))
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0, timeout=0.3)
+        node = RobotNode(h.open(), fleet_name, spec,
+                         config=RobotConfig(clock=Clock.REALTIME, rate=20.0, timeout=0.3))
         with _running(node):
             test = h.open()
             modes: list[str] = []
@@ -216,7 +222,7 @@ def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
             try:
                 _until(lambda: life["k"] >= 50 and modes[-1:] == ["keep"], 10, pace,
                        "F keeping behind L's first life", publish)
-                held = set(node.leaders["L"].poses)  # (F keeps the last ones by seq)
+                held = set(node.leaders["L"].feed.poses)  # (F keeps the last ones by seq)
                 s0 = min(held) + 1
                 assert s0 in held
                 pace.wait(0.5)  # the leader's process is down and started again
@@ -228,7 +234,7 @@ def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
                 # by seq), F keeps behind it again.
                 _until(lambda: modes[-1:] == ["keep"], 2, pace, "F keeping behind L's new life",
                        publish)
-                latest = node.leaders["L"].latest
+                latest = node.leaders["L"].feed.latest
                 assert latest is not None and latest[0]["seq"] < s0 + 40
                 assert latest[0]["y"] == 1.0
                 assert node.counters.dropped.get("out_of_order", 0) == 0, node.counters.dropped
@@ -245,7 +251,8 @@ def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
     fleet_name = "ghost"
     with hub() as h:
         spec = RobotSpec(id="A", pose=(0.0, 0.0, 0.0))
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
+        node = RobotNode(h.open(), fleet_name, spec,
+                         config=RobotConfig(clock=Clock.REALTIME, rate=20.0),
                          avoidance=AvoidanceParams())
         with _running(node):
             test = h.open()
@@ -308,8 +315,9 @@ def test_a_neighbour_not_heard_from_within_the_timeout_is_forgotten() -> None:
     fleet_name = "gone"
     with hub() as h:
         spec = RobotSpec(id="A", pose=(0.0, 0.0, 0.0))
-        node = RobotNode(h.open(), fleet_name, spec, clock="realtime", rate=20.0,
-                         timeout=0.3, avoidance=AvoidanceParams())
+        node = RobotNode(h.open(), fleet_name, spec,
+                         config=RobotConfig(clock=Clock.REALTIME, rate=20.0, timeout=0.3),
+                         avoidance=AvoidanceParams())
         with _running(node):
             test = h.open()
             pub = test.declare_publisher(keys.pose(fleet_name, "B"))

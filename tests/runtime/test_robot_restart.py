@@ -13,6 +13,7 @@ import pytest
 
 from services import keys
 from services.client import ask
+from services.config import Clock, CoordinatorConfig, RobotConfig
 from services.logger import LoggerNode
 from services.replay import read_recording
 
@@ -54,7 +55,8 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung(
     specs = {r.id: r for r in sc.setup.robots}
 
     def start(rid: str) -> tuple[RobotNode, threading.Event, threading.Thread]:
-        node = RobotNode(h.open(), fleet, specs[rid], clock="realtime", rate=rate)
+        node = RobotNode(h.open(), fleet, specs[rid],
+                         config=RobotConfig(clock=Clock.REALTIME, rate=rate))
         ev = threading.Event()
         th = threading.Thread(target=node.run, args=(ev,), daemon=True)
         th.start()
@@ -65,8 +67,9 @@ def test_a_robot_started_again_under_its_id_rejoins_and_is_not_called_hung(
 
     with hub() as h:
         from services.coordinator import Coordinator
-        coord = Coordinator(h.open(), fleet, sc, clock="realtime", rate=rate,
-                            deadline=deadline)
+        coord = Coordinator(h.open(), fleet, sc,
+                            config=CoordinatorConfig(clock=Clock.REALTIME, rate=rate,
+                                                     deadline=deadline))
         stop = threading.Event()
         ct = threading.Thread(target=coord.run, args=(stop, 10**6), daemon=True)
         logger = LoggerNode(h.open(), fleet, tmp_path / "run.mcap")

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from formation_lib.errors import FormationError
+from services.config import Clock, CoordinatorConfig
 from services.coordinator import Coordinator, open_formation
 
 from .zfix import hub
@@ -19,7 +20,7 @@ FLEET = "sf"
 
 def _coordinator(h: object, path: Path) -> Coordinator:
     return Coordinator(h.open(), FLEET, open_formation("column", 1.5),  # type: ignore[attr-defined]
-                       clock="realtime", state=path)
+                       config=CoordinatorConfig(clock=Clock.REALTIME, state=path))
 
 
 def test_what_it_saved_it_takes_back(tmp_path: Path) -> None:
@@ -81,8 +82,8 @@ def _service(state: Path) -> int:
 
     with hub() as h:
         return coordinator.main(zenoh_config("peer", connect=[h.endpoint]), fleet=FLEET,
-                                scenario=open_formation("column", 1.5), clock="realtime",
-                                state=state)
+                                scenario=open_formation("column", 1.5),
+                                config=CoordinatorConfig(clock=Clock.REALTIME, state=state))
 
 
 def test_the_service_exits_2_with_the_message(tmp_path: Path,

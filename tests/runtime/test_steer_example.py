@@ -38,7 +38,7 @@ def test_steer_reshapes_splits_and_rejoins_a_live_fleet() -> None:
     sc = load_scenario(ROOT / "examples" / "ex3_mobile_line_dp.toml")
     lines: list[str] = []
     # Paused at the start: the example has to start the clock itself.
-    with hub() as h, fleet(h, sc, FLEET, autostart=False) as (coord, nodes, stop):
+    with hub() as h, fleet(h, sc, FLEET, paused=True) as (coord, nodes, stop):
         th = threading.Thread(target=coord.run, args=(stop, 1_000_000), daemon=True)
         th.start()
         try:

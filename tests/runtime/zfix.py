@@ -3,6 +3,7 @@ free port per test."""
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -16,6 +17,7 @@ from formation_lib.commands import Command
 from formation_lib.scenario import Scenario
 from formation_lib.spec import RobotSpec
 from services import keys
+from services.config import CoordinatorConfig, RobotConfig
 from services.coordinator import Coordinator
 from services.messages import encode_pose, pack
 from services.procs import free_port
@@ -23,13 +25,23 @@ from services.robot import Counters, Host
 from services.zconf import zenoh_config
 
 
+def robot_config(kw: dict[str, Any]) -> tuple[RobotConfig, dict[str, Any]]:
+    """``kw`` split into a :class:`RobotConfig` of its fields and the rest."""
+    fields = {f.name for f in dataclasses.fields(RobotConfig)}
+    return (RobotConfig(**{k: v for k, v in kw.items() if k in fields}),
+            {k: v for k, v in kw.items() if k not in fields})
+
+
 class RobotNode(Host):
     """A host of one robot (the process is the component): the one-robot view the
     runtime tests read (a product process hosts any number: :class:`Host`)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, spec: RobotSpec,
-                 **kwargs: Any) -> None:
-        super().__init__(session, fleet, [spec], **kwargs)
+                 config: RobotConfig | None = None, **kwargs: Any) -> None:
+        # (A test's RobotConfig fields may come among the Host options.)
+        if config is None:
+            config, kwargs = robot_config(kwargs)
+        super().__init__(session, fleet, [spec], config, **kwargs)
         self.spec = spec
         self.id = spec.id
 
@@ -143,13 +155,16 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
     """A coordinator (caller runs it) and one thread per robot, each with its own session;
     with ``hosts``: the robots dealt out round-robin over that many hosts (a thread and a
     session each), so that leaders and followers sit in different hosts. ``robots``: the
-    robots' processes started with these specs instead of the scenario's."""
+    robots' processes started with these specs instead of the scenario's. ``robot_kw``
+    and ``coord_kw``: :class:`RobotConfig` and :class:`CoordinatorConfig` fields (and,
+    for the robots, :class:`Host` options)."""
     stop = threading.Event()
     su = scenario.setup
     specs = su.robots if robots is None else tuple(robots)
-    kw: dict[str, Any] = {"dt": su.dt, "mode": su.mode, "substeps": su.substeps,
-                          "avoidance": su.avoidance, "circles": su.circles,
-                          "segments": su.segments, **(robot_kw or {})}
+    config, rest = robot_config({"dt": su.dt, "mode": su.mode, "substeps": su.substeps,
+                                 **(robot_kw or {})})
+    kw: dict[str, Any] = {"config": config, "avoidance": su.avoidance,
+                          "circles": su.circles, "segments": su.segments, **rest}
     runners: list[Any] = []
     nodes: list[Any] = []
     if hosts:
@@ -166,7 +181,7 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
             runners.append(node)
             nodes.append(node)
     threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in runners]
-    coord = Coordinator(h.open(), fleet_name, scenario, **coord_kw)
+    coord = Coordinator(h.open(), fleet_name, scenario, CoordinatorConfig(**coord_kw))
     for th in threads:
         th.start()
     try:

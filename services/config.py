@@ -1,0 +1,153 @@
+"""How the processes run: their settings and defaults, once.
+
+The command line builds these from its flags (its help quotes these defaults) and
+hands them to :func:`services.robot.main` and :func:`services.coordinator.main`;
+tests and embedders build them directly.
+
+>>> RobotConfig(clock=Clock.REALTIME, rate=50.0).rate
+50.0
+>>> RobotConfig(rate=-1.0)  # doctest: +ELLIPSIS
+Traceback (most recent call last):
+...
+formation_lib.errors.ParameterError: bad robot config: rate must be a finite number > 0 ...
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from pathlib import Path
+
+from formation_lib.errors import ParameterError, finite_number
+from formation_lib.spec import DT, SUBSTEPS, BodyMode
+
+__all__ = ["Clock", "CoordinatorConfig", "RobotConfig"]
+
+
+class Clock(enum.StrEnum):
+    """What paces a run."""
+
+    LOCKSTEP = "lockstep"  # the coordinator's ticks: a run equals the in-process engine
+    REALTIME = "realtime"  # each process's own timer
+
+
+def _clock(value: object, problems: list[str]) -> Clock:
+    try:
+        return Clock(value)  # type: ignore[arg-type]
+    except ValueError:
+        problems.append(f"clock must be one of {[c.value for c in Clock]}, got {value!r:.40}")
+        return Clock.LOCKSTEP
+
+
+def _positive(problems: list[str], what: str, unit: str, value: object) -> None:
+    if not (finite_number(value) and value > 0):  # type: ignore[operator]
+        problems.append(f"{what} must be a finite number > 0 ({unit}), got {value!r:.40}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotConfig:
+    """How a robot process runs its robots.
+
+    Attributes
+    ----------
+    clock : Clock
+        Lockstep: step on the coordinator's ticks, on the leader's pose of the step
+        before; real time: on a timer, on the leader's latest pose.
+    dt : float
+        Step, s (lockstep ticks carry their own, which must agree).
+    rate : float
+        Real time: step rate, Hz.
+    timeout : float
+        Real time: a leader pose older than this is lost, s.
+    mode : BodyMode
+        pymunk body mode (in dynamic mode the robots of one host collide with each
+        other, as in the in-process engine).
+    substeps : int
+        pymunk substeps per step.
+    """
+
+    clock: Clock = Clock.LOCKSTEP
+    dt: float = DT
+    rate: float = 20.0
+    timeout: float = 0.5
+    mode: BodyMode = BodyMode.KINEMATIC
+    substeps: int = SUBSTEPS
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        object.__setattr__(self, "clock", _clock(self.clock, problems))
+        try:
+            object.__setattr__(self, "mode", BodyMode(self.mode))
+        except ValueError:
+            problems.append(f"mode must be one of {[m.value for m in BodyMode]}, got "
+                            f"{self.mode!r:.40}")
+        _positive(problems, "dt", "s", self.dt)
+        _positive(problems, "rate", "Hz", self.rate)
+        _positive(problems, "timeout", "s", self.timeout)
+        if isinstance(self.substeps, bool) or not (isinstance(self.substeps, int)
+                                                   and self.substeps >= 1):
+            problems.append(f"substeps must be an integer >= 1, got {self.substeps!r:.40}")
+        if problems:
+            raise ParameterError("bad robot config: " + "; ".join(problems))
+
+
+@dataclass(frozen=True, kw_only=True)
+class CoordinatorConfig:
+    """How the coordinator runs a fleet.
+
+    Attributes
+    ----------
+    clock : Clock
+        Lockstep: it ticks each step once every robot's pose of the step before is in;
+        real time: the robots step on their own and it watches.
+    rate : float
+        Real time: the fleet's step rate, Hz (what it expects of the robots).
+    telemetry_every : int
+        Steps between telemetry messages.
+    join_timeout : float
+        How long a run waits at its start for the scenario's robots to join, s.
+    barrier_timeout : float
+        Lockstep: how long a step waits for a robot's pose before it counts the robot
+        as hung and goes on without it, s.
+    deadline : float
+        Real time: a robot silent for longer than this has hung, s.
+    rtf : float or None
+        Lockstep: pace the run to this real-time factor (None: as fast as the robots
+        answer).
+    relay : bool
+        Lockstep: each tick carries the poses of the step before of the robots others
+        follow, and robots drop their subscriptions to their leaders' keys.
+    paused : bool
+        Lockstep: wait at step 0, every robot joined, for a ``sim`` ``start`` or ``step``.
+    state : Path or None
+        Snapshot the graph to this file on every change, and carry on from it when
+        started again (None: no snapshot).
+    """
+
+    clock: Clock = Clock.LOCKSTEP
+    rate: float = 20.0
+    telemetry_every: int = 10
+    join_timeout: float = 30.0
+    barrier_timeout: float = 10.0
+    deadline: float = 2.0
+    rtf: float | None = None
+    relay: bool = False
+    paused: bool = False
+    state: Path | None = None
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        object.__setattr__(self, "clock", _clock(self.clock, problems))
+        for name, unit in (("rate", "Hz"), ("join_timeout", "s"), ("barrier_timeout", "s"),
+                           ("deadline", "s")):
+            _positive(problems, name, unit, getattr(self, name))
+        if self.rtf is not None:
+            _positive(problems, "rtf", "a factor", self.rtf)
+        if isinstance(self.telemetry_every, bool) or not (
+                isinstance(self.telemetry_every, int) and self.telemetry_every >= 1):
+            problems.append(f"telemetry_every must be an integer >= 1, got "
+                            f"{self.telemetry_every!r:.40}")
+        if self.state is not None:
+            object.__setattr__(self, "state", Path(self.state))
+        if problems:
+            raise ParameterError("bad coordinator config: " + "; ".join(problems))
