@@ -1,8 +1,10 @@
 """Engine throughput: steps per second against N, for the vector and pymunk engines.
 
 A real scenario: N robots in a column (global leader: every robot follows the
-leader directly, so the per-step work is the keeping law for N - 1 followers)
-kept by deviated pursuit behind a leader driving straight, no avoidance,
+leader directly, so the per-step work is the keeping law for N - 1 followers; past
+1 000 robots, columns of 1 000 side by side, so that every range stays within the
+graph's 10 km limit) kept by deviated pursuit behind a leader driving straight, no
+avoidance,
 contact tracking off in the vector engine (pymunk always detects contacts).
 Prints a table and writes docs/performance.md (section "Engines").
 
@@ -29,13 +31,27 @@ from formation_lib.engine import RobotSpec, Setup, Simulation
 from .common import DOC, machine, table, write_section
 
 
+#: The longest column of :func:`setup`: longer fleets stand in columns side by side.
+ROWS = 1000
+
+
+def slot(k: int) -> tuple[float, float]:
+    """Robot k's place behind the leader (robot 0), 1 m apart: the leader's column,
+    then columns of :data:`ROWS` to its left, each starting 1 m behind it."""
+    c, r = divmod(k, ROWS)
+    return (-float(r), 0.0) if c == 0 else (-float(r + 1), float(c))
+
+
 def setup(n: int) -> Setup:
     ids = [f"r{k}" for k in range(n)]
-    g = FormationGraph.from_shape(ids, "column", spacing=1.0, architecture="global")
+    at = [slot(k) for k in range(n)]
+    g = FormationGraph(ids, {(ids[0], r): (float(np.hypot(x, y)), float(np.arctan2(-y, -x)))
+                             for r, (x, y) in zip(ids[1:], at[1:], strict=True)})
     rng = np.random.default_rng(0)
-    robots = tuple(RobotSpec(id=r, pose=(-1.0 * k + rng.uniform(-0.1, 0.1),
-                                         rng.uniform(-0.1, 0.1), 0.0),
-                             tracker=TrackerParams(v_max=2.0)) for k, r in enumerate(ids))
+    robots = tuple(RobotSpec(id=r, pose=(x + rng.uniform(-0.1, 0.1),
+                                         y + rng.uniform(-0.1, 0.1), 0.0),
+                             tracker=TrackerParams(v_max=2.0))
+                   for r, (x, y) in zip(ids, at, strict=True))
     laws = LawConfig(motion={"motion": "straight", "speed": 0.5, "heading": 0.0}, init="none")
     return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=1e9)
 

@@ -14,7 +14,6 @@ braking), ``lost`` (its leader's pose is missing: brake and wait for a repair).
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -66,9 +65,11 @@ ARRIVE = (0.02, math.radians(2.0))
 Array = NDArray[np.float64]
 Index = NDArray[np.intp]
 
-class Mode(enum.IntEnum):
-    """What a robot is doing (the ``mode`` of its pose messages, by name in
-    :data:`MODES`)."""
+# The codes the arrays hold, named. Plain int class attributes, not IntEnums: numpy takes
+# an IntEnum member as an object, and every array operation with one cost four times as
+# much (an engine step of 10 robots 30 % slower).
+class Mode:
+    """What a robot is doing (the ``mode`` of its pose messages: :data:`MODES` by code)."""
 
     IDLE = 0  # no command, or told to stand
     INIT = 1  # on its way to its slot or target
@@ -77,12 +78,12 @@ class Mode(enum.IntEnum):
     LOST = 4  # its leader's pose is missing: braking, waiting for a repair
 
 
-MODES = tuple(m.name.lower() for m in Mode)
-IDLE, INIT, KEEP, HOLD, LOST = Mode
+MODES = ("idle", "init", "keep", "hold", "lost")
+IDLE, INIT, KEEP, HOLD, LOST = Mode.IDLE, Mode.INIT, Mode.KEEP, Mode.HOLD, Mode.LOST
 
 
-class Law(enum.IntEnum):
-    """A command's law, as the arrays hold it."""
+class Law:
+    """A command's law."""
 
     IDLE = 0
     HOLD = 1
@@ -91,10 +92,10 @@ class Law(enum.IntEnum):
     FOLLOW = 4
 
 
-L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = Law
+L_IDLE, L_HOLD, L_GOTO, L_PATH, L_FOLLOW = Law.IDLE, Law.HOLD, Law.GOTO, Law.PATH, Law.FOLLOW
 
 
-class Motion(enum.IntEnum):
+class Motion:
     """A ``path`` command's motion."""
 
     STATIONARY = 0
@@ -103,7 +104,7 @@ class Motion(enum.IntEnum):
     WAYPOINTS = 3
 
 
-class Init(enum.IntEnum):
+class Init:
     """How a follower reaches its slot: an approach law (``direct`` and ``relative`` run
     the same one), the paper's printed gains, or none (it keeps from where it is)."""
 
@@ -112,7 +113,7 @@ class Init(enum.IntEnum):
     NONE = 2
 
 
-class Keep(enum.IntEnum):
+class Keep:
     """How a follower keeps its slot once there."""
 
     PURSUIT = 0
@@ -120,11 +121,13 @@ class Keep(enum.IntEnum):
     DIRECT = 2  # the approach law itself, all the way
 
 
-_LAW = {law.name.lower(): law for law in Law}
-_MOTION = {m.name.lower(): m for m in Motion}
+_LAW = {"idle": Law.IDLE, "hold": Law.HOLD, "goto": Law.GOTO, "path": Law.PATH,
+        "follow": Law.FOLLOW}
+_MOTION = {"stationary": Motion.STATIONARY, "straight": Motion.STRAIGHT,
+           "circle": Motion.CIRCLE, "waypoints": Motion.WAYPOINTS}
 _INIT = {"direct": Init.APPROACH, "relative": Init.APPROACH,
          "relative_printed": Init.PRINTED, "none": Init.NONE}
-_KEEP = {k.name.lower(): k for k in Keep}
+_KEEP = {"pursuit": Keep.PURSUIT, "proportional": Keep.PROPORTIONAL, "direct": Keep.DIRECT}
 
 
 def goto_arrived(pose: ArrayLike, cmd: Command | None,

@@ -38,7 +38,7 @@ LeaderInputs = tuple[Array, Array, NDArray[np.bool_]]
 
 #: Above this many distance pairs a step finds its neighbours with a KD-tree; below,
 #: with one dense pass (no tree to build, and no scipy to import in a robot process).
-DENSE_PAIRS = 200_000
+DENSE_PAIRS = 2_000
 
 
 class Physics(Protocol):
@@ -147,11 +147,11 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
     at_p = len(sizes) * nq
     at_d = at_p + n
     far = reach(v_max, avoidance.horizon)
-    lost = modes == LOST
+    lost = np.flatnonzero(modes == LOST)
     if n * (n + nq + nd) <= DENSE_PAIRS:
-        near_q, near_p, near_d = _near_dense(P, Q, discs, far)
+        near_q, near_p, near_d = _near_dense(P, Q, discs, far, lost)
     else:
-        near_q, near_p, near_d = _near_tree(P, Q, discs, far)
+        near_q, near_p, near_d = _near_tree(P, Q, discs, far, lost)
 
     def table() -> tuple[Array, Array, Array]:
         vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
@@ -161,8 +161,7 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
 
     def rows(k: int) -> list[int]:
         b = block.get(float(radius[k]), 0)
-        return ([b + q for q in near_q(k)]
-                + [at_p + j for j in near_p(k) if j != k and not lost[j]]
+        return ([b + q for q in near_q(k)] + [at_p + j for j in near_p(k)]
                 + [at_d + d for d in near_d(k)])
 
     return NeighbourTable(n, table, rows)
@@ -171,10 +170,14 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
 _Near = Callable[[int], list[int]]
 
 
-def _near_dense(P: Array, Q: Array, discs: Array, far: float) -> tuple[_Near, _Near, _Near]:
-    # One distance pass for every pair: a host's few robots, a small engine.
+def _near_dense(P: Array, Q: Array, discs: Array, far: float, lost: NDArray[np.intp]
+                ) -> tuple[_Near, _Near, _Near]:
+    # One distance pass for every pair: a host's few robots, a small engine. A robot
+    # itself and the lost ones are out of reach of everyone.
     dq = np.hypot(Q[None, :, 0] - P[:, None, 0], Q[None, :, 1] - P[:, None, 1])
     dp = np.hypot(P[None, :, 0] - P[:, None, 0], P[None, :, 1] - P[:, None, 1])
+    np.fill_diagonal(dp, np.inf)
+    dp[:, lost] = np.inf
     dd = np.hypot(discs[None, :, 0] - P[:, None, 0], discs[None, :, 1] - P[:, None, 1])
 
     def of(d: Array) -> _Near:
@@ -183,20 +186,26 @@ def _near_dense(P: Array, Q: Array, discs: Array, far: float) -> tuple[_Near, _N
     return of(dq), of(dp), of(dd)
 
 
-def _near_tree(P: Array, Q: Array, discs: Array, far: float) -> tuple[_Near, _Near, _Near]:
+def _near_tree(P: Array, Q: Array, discs: Array, far: float, lost: NDArray[np.intp]
+               ) -> tuple[_Near, _Near, _Near]:
     # Many robots: O(N log N), one query for all of them (a query each costs more than
     # the cone tests). Each row sorted, as the dense pass gives it.
     from scipy.spatial import cKDTree
 
     xy = P[:, :2]
 
-    def of(pts: Array) -> _Near:
-        if not len(pts):
-            return lambda k: []
-        hits = cKDTree(pts[:, :2]).query_ball_point(xy, far, return_sorted=True)
-        return lambda k: list(hits[k])
+    def hits(pts: Array) -> list[list[int]]:
+        if not len(pts) or not len(xy):
+            return [[] for _ in range(len(xy))]
+        return list(cKDTree(pts[:, :2]).query_ball_point(xy, far, return_sorted=True))
 
-    return of(Q), of(P), of(discs)
+    hq, hp, hd = hits(Q), hits(P), hits(discs)
+    gone = set(lost.tolist())
+
+    def mates(k: int) -> list[int]:
+        return [j for j in hp[k] if j != k and j not in gone]
+
+    return hq.__getitem__, mates, hd.__getitem__
 
 
 class FleetStepper:
@@ -235,6 +244,7 @@ class FleetStepper:
         self.on_failure = on_failure
         self.vel = np.zeros((ctrl.n, 2))
         self.failed = False
+        self._lone = self._is_lone()
 
     @property
     def dt(self) -> float:
@@ -248,11 +258,16 @@ class FleetStepper:
     @property
     def lone(self) -> bool:
         """One robot, alone in a kinematic world, without a collision cone."""
+        return self._lone
+
+    def _is_lone(self) -> bool:
+        # (Read once a step: kept until the fleet grows. Without a cone no ghosts come.)
         return self.ctrl.n == 1 and self.avoidance is None and self.physics.lone
 
     def grew(self) -> None:
         """A robot was added to the controller and the physics: it starts at rest."""
         self.vel = np.concatenate((self.vel, np.zeros((self.ctrl.n - len(self.vel), 2))))
+        self._lone = self._is_lone()
 
     def neighbours(self, P: Array, outside: Outside | None = None) -> NeighbourTable:
         """:func:`neighbour_table` of the fleet at poses ``P``."""
@@ -269,7 +284,7 @@ class FleetStepper:
         for the collision cones. Returns whether the first robot had a leader state
         to use.
         """
-        if self.lone:
+        if self._lone:
             lead = leaders.one()
             if self._step1(t, lead):
                 return lead is not None

@@ -178,7 +178,8 @@ def test_the_tree_search_finds_what_the_dense_pass_finds(n: int, nq: int, nd: in
     # Large fleets search with a KD-tree, small ones with one dense pass: the same rows.
     rng = np.random.default_rng(seed)
     P, Q, D = (np.c_[rng.uniform(-30, 30, (m, 2)), rng.uniform(0, 1, m)] for m in (n, nq, nd))
-    dense, tree = _near_dense(P, Q, D, far), _near_tree(P, Q, D, far)
+    lost = np.flatnonzero(rng.uniform(size=n) < 0.2)
+    dense, tree = _near_dense(P, Q, D, far, lost), _near_tree(P, Q, D, far, lost)
     for k in range(n):
         for a, b in zip(dense, tree, strict=True):
             assert a(k) == b(k), k
