@@ -131,7 +131,7 @@ def plan_initialization(robot_poses: Mapping[str, ArrayLike], shape: str, *,
                         anchor: Sequence[float], spacing: float = 1.0,
                         architecture: str = "global", sequential: bool = True,
                         via_line: bool | None = None, version: int = 0,
-                        **options: Any) -> InitPlan:
+                        order: Sequence[str] | None = None, **options: Any) -> InitPlan:
     """Plan a static initialization into a named shape.
 
     Parameters
@@ -150,6 +150,9 @@ def plan_initialization(robot_poses: Mapping[str, ArrayLike], shape: str, *,
     via_line : bool, optional
         Build a line abreast first (default: for circle, arc, half circle,
         polygon and diamond, as the paper does).
+    order : sequence of str, optional
+        The robot of each slot, leader first (default: slots assigned to minimise the
+        distance driven). The line abreast, if built, is assigned freely.
 
     Examples
     --------
@@ -171,14 +174,23 @@ def plan_initialization(robot_poses: Mapping[str, ArrayLike], shape: str, *,
     spec = make_shape(shape, len(ids), spacing=spacing, architecture=architecture, **options)
     goal = _world(anc, spec.offsets)
     use_line = (shape in VIA_LINE) if via_line is None else via_line
+    fixed = None
+    if order is not None:
+        if sorted(order) != sorted(ids):
+            raise FormationError("bad order", [f"order must name each robot once: {ids}, "
+                                               f"got {list(order)}"])
+        slot_of = {rid: k for k, rid in enumerate(order)}
+        fixed = np.array([slot_of[r] for r in ids], dtype=np.intp)
     steps: list[PlanStep] = []
     start = pos
     if use_line and shape != "line":
         line = _world(anc, make_shape("line", len(ids), spacing=spacing).offsets)
-        to_line = assign_slots(pos, line)
+        # Each robot to the line slot nearest its own slot when the order fixes those
+        # (the second leg short and uncrossed); else nearest where it stands.
+        to_line = assign_slots(pos if fixed is None else goal[fixed], line)
         steps += _sequence(ids, pos, line[to_line], anc[2], "line", sequential, None)
         start = line[to_line]
-    to_goal = assign_slots(start, goal)
+    to_goal = assign_slots(start, goal) if fixed is None else fixed
     steps += _sequence(ids, start, goal[to_goal], anc[2], "shape", sequential,
                        steps[-1].robot if steps and sequential else None)
     # Robot in slot k plays shape role k: slot 0's robot leads.

@@ -438,7 +438,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 
     plan = None
     sequential = bool(init.get("sequential", False))
-    if static and anchor is not None and (not order_given or sequential):
+    via_line = init.get("via_line")
+    if order_given and via_line is None:
+        via_line = False  # the order fixes each robot's slot: straight there by default
+    if static and anchor is not None and (not order_given or sequential or via_line):
         poses = {r.id: r.pose for r in robots if r.id in graph.ids}
         shape = form.get("shape")
         if shape is None:
@@ -448,8 +451,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                 plan = plan_initialization(
                     poses, shape, anchor=anchor, spacing=float(form.get("spacing", 1.0)),
                     architecture=form.get("architecture", "global"), sequential=sequential,
-                    via_line=init.get("via_line"), orientation=float(form.get("orientation", 0))
-                    * rd.k, **options)
+                    via_line=via_line, orientation=float(form.get("orientation", 0)) * rd.k,
+                    order=list(graph.ids) if order_given else None, **options)
                 graph = plan.graph
             except FormationError as exc:
                 rd.bad(("formation",), str(exc))

@@ -358,3 +358,21 @@ def test_the_loader_refuses_exactly_the_events_a_run_would_refuse(
     else:
         probs = _problems(text)
         assert len(probs) == 1 and probs[0].startswith(f"events[{first_bad}]"), probs
+
+
+def test_an_order_is_kept_through_a_line_first_and_one_after_another() -> None:
+    # Example 2 names each robot's slot ([formation].order): by default each drives
+    # straight to it (no line abreast first, though the diamond's default has one). Asked
+    # for, the line first and the sequential strategy keep the order; they used to drop
+    # it silently (the planner assigned the slots anew).
+    ex2 = (EX / "ex2_diamond_init.toml").read_text()
+    base = parse_scenario(ex2).setup
+    assert base.plan is None
+    for extra in ("via_line = true", "sequential = true", "sequential = true\nvia_line = true"):
+        su = parse_scenario(ex2.replace('law = "lnf"', f'law = "lnf"\n{extra}')).setup
+        assert su.plan is not None, extra
+        assert su.graph.ids == base.graph.ids and su.graph.edges == base.graph.edges, extra
+        assert ("line" in {s.phase for s in su.plan.steps}) == ("via_line" in extra), extra
+        last = {s.robot: s.target for s in su.plan.steps}  # (each robot's final target)
+        slots = base.graph.slots({"R1": (4.0, 0.0, 0.0)})  # (the scenario's anchor)
+        assert all(math.dist(last[r][:2], slots[r][:2]) < 1e-9 for r in slots), extra
