@@ -554,7 +554,7 @@ class FleetController:
                     if not 1.0 <= K <= 2.0:
                         proportional_angle(pose, leader[:3], lv, K=K)  # raises, says why
                     v_cmd, th_cmd = proportional_law(SCALAR, lx, ly, lth, x, y, lv, K, k_s,
-                                                     s_des)
+                                                     s_des, leader_frame=True)
         elif law == L_PATH:
             if motion == Motion.WAYPOINTS:
                 return None

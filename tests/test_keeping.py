@@ -152,13 +152,62 @@ def test_proportional_angle_line_of_sight_behind_a_straight_leader(K: float,
     """Proportional angle holds the range, not the angle Gamma: with the range held, the
     follower must end with its leader's velocity, so theta_j = K gamma_ij = theta_i and
     gamma_ij -> theta_i / K - a bearing (gamma - theta_i) in the leader's frame set by the
-    leader's heading alone, whatever the start (docs/laws.md)."""
-    _, out = integrate_pair(lambda f, li, vi: proportional_angle(f, li, vi, K=K),
+    leader's heading alone, whatever the start (docs/laws.md). That is eq. 24 in the
+    fixed frame; in the leader's frame the follower ends straight behind."""
+    _, out = integrate_pair(lambda f, li, vi: proportional_angle(f, li, vi, K=K, frame="world"),
                             np.array([0.0, 0.0, theta_i]), np.array([-2.5, 0.8]),
                             lambda t: 1.0, lambda t: 0.0, 120.0, dt=0.05)
     s, g = _geom(out)
     assert_allclose(s, s[0], rtol=1e-7)  # (RK4 at 0.05 s; the range's own test: 1e-9)
     assert_allclose(wrap(g[-1] - theta_i / K), 0.0, atol=1e-4)
+    _, out = integrate_pair(lambda f, li, vi: proportional_angle(f, li, vi, K=K),
+                            np.array([0.0, 0.0, theta_i]), np.array([-2.5, 0.8]),
+                            lambda t: 1.0, lambda t: 0.0, 120.0, dt=0.05)
+    s, g = _geom(out)
+    assert_allclose(s, s[0], rtol=1e-7)
+    assert_allclose(wrap(g[-1] - theta_i), 0.0, atol=1e-4)  # straight behind
+
+
+@settings(max_examples=60, deadline=None)
+@given(K=st.floats(1.0, 2.0), alpha=st.floats(-math.pi, math.pi),
+       follower=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-3.1, 3.1)),
+       leader=st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-3.1, 3.1)),
+       v=st.floats(0.0, 2.0))
+def test_proportional_angle_in_the_leaders_frame_turns_with_the_scene(
+        K: float, alpha: float, follower: tuple[float, float, float],
+        leader: tuple[float, float, float], v: float) -> None:
+    """Turn the whole scene by alpha: the commanded speed is the same and the heading
+    turns by alpha (eq. 24 in the fixed frame does neither for K != 1)."""
+    assume(math.dist(follower[:2], leader[:2]) > 0.1)
+    gamma = math.atan2(leader[1] - follower[1], leader[0] - follower[0])
+    # (Its one jump: where the follower is straight ahead of its leader.)
+    assume(abs(float(wrap(gamma - leader[2]))) < math.pi - 0.01)
+    c, s_ = math.cos(alpha), math.sin(alpha)
+
+    def turned(p: tuple[float, float, float]) -> list[float]:
+        return [c * p[0] - s_ * p[1], s_ * p[0] + c * p[1], p[2] + alpha]
+    v0, th0 = proportional_angle(list(follower), list(leader), v, K=K, k_s=0.5, s_des=1.0)
+    v1, th1 = proportional_angle(turned(follower), turned(leader), v, K=K, k_s=0.5,
+                                 s_des=1.0)
+    assert_allclose(float(v1), float(v0), rtol=1e-9, atol=1e-9)
+    assert abs(float(wrap(float(th1) - float(th0) - alpha))) < 1e-9
+
+
+def test_proportional_angle_behind_a_leader_heading_west_is_continuous() -> None:
+    """A leader heading west with its follower straight behind: the line of sight is at
+    +-pi. In the fixed frame eq. 24 commands K pi on one side and -K pi on the other, a
+    jump of 2 pi (K - 1); in the leader's frame the command is the leader's heading on
+    both sides."""
+    K = 1.5
+    for side in (1e-6, -1e-6):
+        follower = [2.0, side, math.pi]  # behind a leader at the origin heading -x
+        _, th = proportional_angle(follower, [0.0, 0.0, math.pi], 1.0, K=K)
+        assert abs(float(wrap(float(th) - math.pi))) < 1e-5
+    _, a = proportional_angle([2.0, 1e-6, math.pi], [0.0, 0.0, math.pi], 1.0, K=K,
+                              frame="world")
+    _, b = proportional_angle([2.0, -1e-6, math.pi], [0.0, 0.0, math.pi], 1.0, K=K,
+                              frame="world")
+    assert abs(abs(float(wrap(float(a) - float(b)))) - 2 * math.pi * (K - 1)) < 1e-4
 
 
 def _three(d2: float, d3: float, keep: str = "proportional"):  # type: ignore[no-untyped-def]
