@@ -30,7 +30,6 @@ from formation_lib.engine import RobotSpec, Setup, Simulation
 
 from .common import DOC, machine, table, write_section
 
-
 #: The longest column of :func:`setup`: longer fleets stand in columns side by side.
 ROWS = 1000
 

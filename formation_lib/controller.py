@@ -42,9 +42,9 @@ from .commands import Command
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
 from .proportional import proportional_angle, proportional_law
-from .pursuit import deviated_pursuit, pursuit_law
+from .pursuit import deviated_pursuit, pursuit_law, turn_offset
 from .tracking import TrackerParams, track_arrays, track_law
-from .xp import SCALAR
+from .xp import SCALAR, VECTOR
 
 __all__ = ["MODES", "FleetController", "Neighbours", "goto_arrived", "ARRIVE", "HOLD_FRACTION",
            "REST_SPEED"]
@@ -58,6 +58,13 @@ HOLD_FRACTION = 0.1
 #: to the leader's heading (see ``FleetController``). A leader braking to a stop passes it
 #: within a step; one creeping into a target by an LNF (v = m s) passes it a few mm out.
 REST_SPEED = 1e-3
+#: Deviated pursuit's deviation, fed a turning leader's slot heading, is held within this
+#: (rad) of a right angle's, where its speed law's cos c0 would vanish; a c0 given wider
+#: than that is kept as given.
+C0_LIMIT = math.pi / 2 - 0.05
+#: A leader's turn rate is fed forward smoothed over this many times the time the leader
+#: takes to cover the range (see FleetController._lead_turn).
+TURN_SMOOTHING = 0.5
 
 #: Default arrival tolerance of a ``goto``: (range m, heading rad).
 ARRIVE = (0.02, math.radians(2.0))
@@ -225,6 +232,7 @@ class FleetController:
     pm: Array
     pa: Array
     cos_c0: Array
+    lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
     stop_r: Array
     law: NDArray[np.int64]
     mode: NDArray[np.int64]
@@ -242,7 +250,7 @@ class FleetController:
 
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch", "speed", "heading",
-               "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r")
+               "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
 
@@ -335,6 +343,7 @@ class FleetController:
         self.avoided[i] = False
         self.held[i] = False
         self.moving[i] = self.stopped[i] = False
+        self.lead_w[i] = 0.0
         if law == L_GOTO:
             self._legs[i], self._leg_i[i] = legs, 0
             if legs:
@@ -488,7 +497,7 @@ class FleetController:
         lead = None
         if bool(np.asarray(leader_ok).ravel()[0]):
             lead = (*np.asarray(leader_pose, dtype=float).ravel().tolist(),
-                    float(np.asarray(leader_vel, dtype=float).ravel()[0]))
+                    *np.asarray(leader_vel, dtype=float).ravel()[:2].tolist())
         one = self.step1(t, pose, float(np.asarray(vel, dtype=float).ravel()[0]), lead)
         return None if one is None else (np.array([one[0]]), np.array([one[1]]))
 
@@ -506,7 +515,8 @@ class FleetController:
         return self._lone_cache[1]
 
     def step1(self, t: float, pose: tuple[float, float, float], v_prev: float,
-              leader: tuple[float, float, float, float] | None) -> tuple[float, float] | None:
+              leader: tuple[float, float, float, float, float] | None
+              ) -> tuple[float, float] | None:
         """:meth:`step` of a lone robot (a robot process) in Python floats, for what it
         runs nearly every step: idle, hold, a root's straight or circular path, a
         follower keeping its slot by pursuit or proportional angle, or braking for a
@@ -520,8 +530,9 @@ class FleetController:
             The robot's pose at step k-1, m and rad.
         v_prev : float
             Its speed over step k-1, m/s.
-        leader : (x, y, theta, v) or None
-            Its leader's pose and speed at step k-1; None when absent or stale.
+        leader : (x, y, theta, v, omega) or None
+            Its leader's pose, speed and turn rate at step k-1; None when absent or
+            stale.
 
         Returns
         -------
@@ -540,7 +551,7 @@ class FleetController:
                 self.mode[0] = LOST
                 self.moving[0] = self.stopped[0] = False
             else:
-                lx, ly, lth, lv = leader
+                lx, ly, lth, lv, lw = leader
                 if (mode != KEEP or keep == Keep.DIRECT or not abs(lv) > REST_SPEED
                         or self.stopped[0]):
                     return None  # (a leader stopping, or stopped: the general path)
@@ -548,13 +559,21 @@ class FleetController:
                 if keep == Keep.PURSUIT:
                     if not abs(c0) < math.pi / 2:
                         deviated_pursuit(pose, leader[:3], lv, c0=c0)  # raises, says why
+                    lw = self._lead_turn1(lv, lw, s_des)
+                    if lw != 0.0:  # a turning leader: the slot's own heading (turn_offset)
+                        lim = max(abs(c0), C0_LIMIT)
+                        c0 = min(lim, max(-lim, c0 + turn_offset(SCALAR, lv, lw, s_des,
+                                                                 -c0)))
+                        cos_c0 = math.cos(c0)
                     v_cmd, th_cmd = pursuit_law(SCALAR, lx, ly, lth, x, y, lv, c0, k_s, s_des,
                                                 cos_c0)
                 else:
                     if not 1.0 <= K <= 2.0:
                         proportional_angle(pose, leader[:3], lv, K=K)  # raises, says why
+                    lw = self._lead_turn1(lv, lw, s_des)
+                    turn = turn_offset(SCALAR, lv, lw, s_des, 0.0) if lw != 0.0 else 0.0
                     v_cmd, th_cmd = proportional_law(SCALAR, lx, ly, lth, x, y, lv, K, k_s,
-                                                     s_des, leader_frame=True)
+                                                     s_des, leader_frame=True, turn=turn)
         elif law == L_PATH:
             if motion == Motion.WAYPOINTS:
                 return None
@@ -679,14 +698,47 @@ class FleetController:
             grp = _sel(live[kp & (keep == code)])
             if isinstance(grp, np.ndarray) and not len(grp):
                 continue
+            lv = LV[grp, 0]
+            lw = self._lead_turn(grp, lv, LV[grp, 1], self.rng[grp])
+            turning = bool(np.any(lw != 0.0))
             if law == "pursuit":
-                v, th = deviated_pursuit(P[grp], LP[grp], LV[grp, 0], c0=-self.ang[grp],
-                                         k_s=self.k_s[grp], s_des=self.rng[grp],
-                                         cos_c0=self.cos_c0[grp])
+                c0, cc = -self.ang[grp], self.cos_c0[grp]
+                if turning:  # a turning leader: each slot's own heading (turn_offset)
+                    lim = np.maximum(np.abs(c0), C0_LIMIT)
+                    c0 = np.clip(c0 + turn_offset(VECTOR, lv, lw, self.rng[grp], -c0),
+                                 -lim, lim)
+                    cc = np.where(lw != 0.0, np.cos(c0), cc)
+                v, th = deviated_pursuit(P[grp], LP[grp], lv, c0=c0, k_s=self.k_s[grp],
+                                         s_des=self.rng[grp], cos_c0=cc)
             else:
-                v, th = proportional_angle(P[grp], LP[grp], LV[grp, 0], K=self.K[grp],
-                                           k_s=self.k_s[grp], s_des=self.rng[grp])
+                turn = (turn_offset(VECTOR, lv, lw, self.rng[grp], 0.0) if turning
+                        else 0.0)
+                v, th = proportional_angle(P[grp], LP[grp], lv, K=self.K[grp],
+                                           k_s=self.k_s[grp], s_des=self.rng[grp], turn=turn)
             v_cmd[grp], th_cmd[grp] = v, th
+
+    def _lead_turn(self, grp: Index | slice, v: Array, w: Array, s_des: Array) -> Array:
+        """The leader's turn rate as the keeping laws feed it forward: smoothed over
+        ``TURN_SMOOTHING`` times the time the leader takes to cover the range. Fed raw,
+        a follower's heading would follow its leader's every correction, scaled by range
+        over speed: down a local chain each link amplified the one before."""
+        tau = TURN_SMOOTHING * s_des / np.maximum(np.abs(v), REST_SPEED)
+        a = np.minimum(1.0, self.dt / tau)
+        out = self.lead_w[grp] + a * (w - self.lead_w[grp])
+        out = np.where(w == 0.0, np.where(np.abs(out) < 1e-9, 0.0, out), out)
+        self.lead_w[grp] = out
+        return out
+
+    def _lead_turn1(self, v: float, w: float, s_des: float) -> float:
+        """:meth:`_lead_turn` of robot 0, in floats (the same operations)."""
+        tau = TURN_SMOOTHING * s_des / max(abs(v), REST_SPEED)
+        a = min(1.0, self.dt / tau)
+        prev = self.lead_w.item(0)
+        out = prev + a * (w - prev)
+        if w == 0.0 and abs(out) < 1e-9:
+            out = 0.0
+        self.lead_w[0] = out
+        return out
 
     def _stop_with_leader(self, P: Array, V: Array, LP: Array, LV: Array, live: Index,
                           v_cmd: Array, th_cmd: Array) -> Index:

@@ -51,7 +51,8 @@ def _check_k(K: Array) -> None:
 
 def proportional_angle(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike, *,
                        K: ArrayLike, k_s: ArrayLike = 0.0, s_des: ArrayLike = 0.0,
-                       cos_min: float = 0.05, frame: str = "leader") -> tuple[Array, Array]:
+                       cos_min: float = 0.05, frame: str = "leader",
+                       turn: ArrayLike = 0.0) -> tuple[Array, Array]:
     """Commands ``(v_j, theta_j)`` of the proportional-angle law (24), derived speed law,
     in the leader's frame (``frame="leader"``, see the module's notes) or the fixed one
     (``"world"``, eq. 24 as printed).
@@ -75,20 +76,26 @@ def proportional_angle(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLi
     return proportional_law(VECTOR, li[..., 0], li[..., 1], li[..., 2], fo[..., 0],
                             fo[..., 1], np.asarray(leader_v, dtype=float), Ka,
                             np.asarray(k_s, dtype=float), np.asarray(s_des, dtype=float),
-                            cos_min, leader_frame=frame == "leader")
+                            cos_min, leader_frame=frame == "leader",
+                            turn=np.asarray(turn, dtype=float))
 
 
 def proportional_law(xp: Any, x_i: Any, y_i: Any, theta_i: Any, x_j: Any, y_j: Any, v_i: Any,
                      K: Any, k_s: Any, s_des: Any, cos_min: float = 0.05, *,
-                     leader_frame: bool = False) -> tuple[Any, Any]:
+                     leader_frame: bool = False, turn: Any = 0.0) -> tuple[Any, Any]:
     """Eq. 24 and the derived speed law in namespace ``xp`` (:mod:`formation_lib.xp`),
     unchecked: :func:`proportional_angle` validates and calls it on arrays, a robot
-    process on floats. ``leader_frame``: in the leader's frame (the module's notes)."""
+    process on floats. ``leader_frame``: in the leader's frame (the module's notes);
+    ``turn``: there, the slot's heading off the leader's
+    (:func:`formation_lib.pursuit.turn_offset`, 0 for a leader driving straight)."""
     s, g = line_of_sight(xp, x_i - x_j, y_i - y_j)
-    d = xp.wrap(g - theta_i) if leader_frame else g  # the line of sight from the reference
-    den = xp.maximum(xp.cos((K - 1.0) * d), cos_min)
-    v = (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / den
-    return v, (theta_i + K * d if leader_frame else K * g)
+    if not leader_frame:
+        den = xp.maximum(xp.cos((K - 1.0) * g), cos_min)
+        return (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / den, K * g
+    d = xp.wrap(g - theta_i)  # the line of sight in the leader's frame
+    # theta_j - gamma = turn + (K - 1) d: the speed law divides by its cosine.
+    den = xp.maximum(xp.cos(turn + (K - 1.0) * d), cos_min)
+    return (v_i * xp.cos(theta_i - g) + k_s * (s - s_des)) / den, theta_i + turn + K * d
 
 
 def proportional_angle_printed(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike, *,

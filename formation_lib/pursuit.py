@@ -25,7 +25,7 @@ from .errors import ParameterError
 from .kinematics import line_of_sight
 from .xp import VECTOR
 
-__all__ = ["PursuitParams", "deviated_pursuit", "pursuit_law"]
+__all__ = ["PursuitParams", "deviated_pursuit", "pursuit_law", "turn_offset"]
 
 Array = NDArray[np.float64]
 
@@ -98,6 +98,25 @@ def deviated_pursuit(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike
                        np.asarray(leader_v, dtype=float), c0a, np.asarray(k_s, dtype=float),
                        np.asarray(s_des, dtype=float),
                        None if cos_c0 is None else np.asarray(cos_c0, dtype=float))
+
+
+def turn_offset(xp: Any, v_i: Any, w_i: Any, s_des: Any, beta: Any) -> Any:
+    """How far a slot's own heading turns from its leader's, rad.
+
+    The slot at range ``s_des`` and bearing ``beta`` (the leader seen from it, in the
+    leader's frame) moves with the leader's frame: at ``v_i + w_i x (slot - leader)``,
+    which in that frame is ``(v_i + w_i s_des sin beta, -w_i s_des cos beta)``. A
+    follower that holds the slot heads that way; deviated pursuit with ``c0 = -beta``
+    heads along the leader's heading instead, and on a circle of radius ``R`` ends at
+    the bearing ``beta - asin(s_des cos beta / R)``. Adding this offset to ``c0`` (and
+    to proportional angle's heading) feeds the leader's turn rate forward: 0 for a
+    leader driving straight, so the paper's laws are unchanged there.
+
+    >>> from formation_lib.xp import SCALAR
+    >>> round(math.degrees(turn_offset(SCALAR, 0.4, 0.4 / 12, 2.0, 0.0)), 3)
+    -9.462
+    """
+    return xp.arctan2(-w_i * s_des * xp.cos(beta), v_i + w_i * s_des * xp.sin(beta))
 
 
 def pursuit_law(xp: Any, x_i: Any, y_i: Any, theta_i: Any, x_j: Any, y_j: Any, v_i: Any,

@@ -315,8 +315,7 @@ class FleetStepper:
         # The float lane; False, with nothing changed, where the general path is needed
         # (FleetController.step1 says when).
         try:
-            out = self.ctrl.step1(t, self.physics.pose1(), self.vel.item(0),
-                                  None if lead is None else lead[:4])
+            out = self.ctrl.step1(t, self.physics.pose1(), self.vel.item(0), lead)
             if out is None:
                 return False
             self.failed = False

@@ -1,0 +1,91 @@
+"""Turning formations hold their slots: behind a leader on a circle the keeping laws hold
+the bearing they were given (with the leader's turn rate fed forward), not the bearing
+``Gamma - asin(D cos Gamma / R)`` deviated pursuit alone settles at."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from formation_lib.engine import simulate
+from formation_lib.metrics import edge_errors
+from formation_lib.pursuit import turn_offset
+from formation_lib.scenario import parse_scenario
+from formation_lib.xp import SCALAR, VECTOR
+
+
+def _circle(keep: str, n: int, radius: float, speed: float, shape: str = "column",
+            angle: float | None = None, duration: float = 240.0) -> tuple[float, float]:
+    """Worst angle error (deg) and range error (m) over the last 40 s of a local
+    formation of ``n`` robots, 2 m apart, behind a leader on a circle."""
+    options = "" if angle is None else f"options = {{ angle = {angle} }}\n"
+    robots = "".join(f'[[robots]]\nid = "R{k + 1}"\npose = [{-2.0 * k}, 0.0, 0.0]\n'
+                     for k in range(n))
+    text = f'''name = "turn"
+angles = "degrees"
+dt = 0.05
+duration = {duration}
+[defaults]
+radius = 0.25
+v_max = 1.5
+omega_max = 2.0
+{robots}
+[formation]
+shape = "{shape}"
+spacing = 2.0
+architecture = "local"
+{options}
+[leader]
+motion = "circle"
+speed = {speed}
+radius = {radius}
+[init]
+law = "relative"
+[keep]
+law = "{keep}"
+'''
+    res = simulate(parse_scenario(text).setup, "vector", track_contacts=False)
+    worst_a = worst_r = 0.0
+    for k in np.flatnonzero(res.t >= duration - 40.0):
+        for r, a in edge_errors(res.graph, res.ids, res.poses[k]).values():
+            worst_a, worst_r = max(worst_a, abs(a)), max(worst_r, abs(r))
+    return math.degrees(worst_a), worst_r
+
+
+@pytest.mark.parametrize("keep", ["pursuit", "proportional", "direct"])
+@pytest.mark.parametrize("radius", [6.0, 12.0])
+def test_a_follower_behind_a_circling_leader_holds_its_slot(keep: str, radius: float) -> None:
+    # R >= 3 D. Without the turn fed forward deviated pursuit settled 19.5 and 9.6 deg
+    # off (asin(D / R)), proportional angle 12.9 and 6.4 deg.
+    angle, rng = _circle(keep, 2, radius, 0.4)
+    assert angle <= 1.0 and rng <= 0.01, (angle, rng)
+
+
+def test_an_echelon_slot_on_a_circle_is_held_by_pursuit() -> None:
+    angle, rng = _circle("pursuit", 2, 12.0, 0.4, shape="echelon", angle=30.0)
+    assert angle <= 1.0 and rng <= 0.01, (angle, rng)
+
+
+@pytest.mark.parametrize("keep", ["pursuit", "proportional"])
+def test_a_long_local_column_on_a_circle_holds_its_slots(keep: str) -> None:
+    # 20 robots, each behind the one before, on a 36 m circle: 3.3 and 2.1 deg off
+    # before. Each follower feeds its own leader's turn rate forward, smoothed: fed raw,
+    # every link amplified the corrections of the one before and the column broke up.
+    angle, rng = _circle(keep, 20, 36.0, 0.3, duration=300.0)
+    assert angle <= 1.0 and rng <= 0.01, (angle, rng)
+
+
+def test_the_turn_offset_is_the_slots_own_heading() -> None:
+    # The slot of a leader turning at w, at range D and bearing beta, moves at
+    # v + w x (slot - leader): its heading, by finite differences of the slot itself.
+    v, w, D, beta, h = 0.7, 0.2, 2.5, 0.4, 1e-6
+    def slot(t: float) -> np.ndarray:
+        th = w * t  # the leader on its circle, heading th
+        L = np.array([math.sin(th), 1.0 - math.cos(th)]) * (v / w)
+        return L - D * np.array([math.cos(th + beta), math.sin(th + beta)])
+    d = (slot(h) - slot(-h)) / (2 * h)
+    assert math.atan2(d[1], d[0]) == pytest.approx(turn_offset(SCALAR, v, w, D, beta),
+                                                   abs=1e-8)
+    assert float(turn_offset(VECTOR, np.array([v]), np.array([0.0]), D, beta)[0]) == 0.0
