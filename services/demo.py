@@ -314,6 +314,12 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
         ok = np.flatnonzero(np.isfinite(rec.poses[:, j, 0]))
         if len(ok):
             last[j] = rec.poses[ok[-1], j]
+    if phases is None:
+        # Real time: each robot steps on its own clock, so its last pose is of its own
+        # instant (up to a period from the others'): the formation at one instant is
+        # each robot interpolated to the last moment all were heard from.
+        at = rec.frame_interpolated(among=[r for r in g.ids if r in rec.ids])
+        last = np.where(np.isfinite(at), at, last)
     errs = edge_errors(g, rec.ids, last)
     poses = sum(v for k, v in rec.counts.items() if k.endswith("/pose"))
     last_row = int(np.nanmax([np.flatnonzero(np.isfinite(rec.poses[:, j, 0])).max()

@@ -15,6 +15,7 @@ from mcap.records import Channel, Footer, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from formation_lib.angles import wrap
 from formation_lib.director import ASKABLE, due_step
 from formation_lib.errors import finite_number
 from formation_lib.graph import FormationGraph
@@ -96,6 +97,45 @@ class Recording:
         newest, each = np.argmax(heard, axis=0), np.arange(len(self.ids))
         out = self.poses[newest, each]  # (fancy indexing: a copy)
         out[~np.isfinite(heard[newest, each]) | (until <= t)] = np.nan
+        return out
+
+    def frame_interpolated(self, t: float | None = None,
+                           among: list[str] | None = None) -> np.ndarray:
+        """Every robot's pose at the instant ``t`` (s, the logger's clock), interpolated
+        between its poses received just before and just after it (headings the short
+        way round), as an ``(N, 3)`` array in the order of :attr:`ids`; NaN for a robot
+        not heard from on both sides of ``t`` (a robot's pose at exactly ``t`` counts).
+
+        ``t`` defaults to the last instant at which every robot of ``among`` (default:
+        all, each in its newest life) had been heard from: :meth:`frame_at` takes each
+        robot's newest pose by then, which in real time is up to a period old (2.5 cm at
+        0.5 m/s and 20 Hz); this is the formation at that one instant.
+        """
+        if self.received is None:
+            raise ValueError("this recording has no receive times")
+        unknown = sorted(set(among or ()) - set(self.ids))
+        if unknown:
+            raise ValueError(f"no poses of {unknown} in this recording (it has {self.ids})")
+        if t is None:
+            live = among if among is not None else [
+                c for c in self.ids if all(c not in names[:-1] for names in self.lives.values())]
+            at = [self.ids.index(r) for r in live]
+            t = min((float(np.nanmax(c)) for c in self.received[:, at].T
+                     if np.isfinite(c).any()), default=-np.inf)
+        out = np.full((len(self.ids), 3), np.nan)
+        for j in range(len(self.ids)):
+            rows = np.flatnonzero(np.isfinite(self.received[:, j]))
+            if not len(rows):
+                continue
+            when = self.received[rows, j]
+            order = np.argsort(when, kind="stable")
+            rows, when = rows[order], when[order]
+            if not when[0] <= t <= when[-1]:
+                continue
+            P = self.poses[rows, j]
+            out[j, 0] = np.interp(t, when, P[:, 0])
+            out[j, 1] = np.interp(t, when, P[:, 1])
+            out[j, 2] = float(wrap(np.interp(t, when, np.unwrap(P[:, 2]))))
         return out
 
 

@@ -411,3 +411,26 @@ def test_every_change_a_coordinator_is_asked_for_is_one_compare_replays() -> Non
 
     assert sorted(CHANGES.values()) == sorted(ASKABLE)
     assert set(ASKABLE) <= set(CHANGE_KINDS)
+
+
+def test_the_interpolated_frame_is_every_robot_at_one_instant(tmp_path: Path) -> None:
+    # a publishes on the period, b 0.01 s off it: by frame_at each robot's newest pose is
+    # up to a period old; interpolated, both stand where they were at that instant.
+    _write(tmp_path / "r.mcap", {"a": (0.0, 40), "b": (0.51, 10)})
+    rec = read_recording(tmp_path / "r.mcap")
+    at = rec.frame_interpolated(T0 + 0.53)
+    assert_allclose(at[:, 0], 0.5 * 0.53, atol=1e-9)
+    assert_allclose(at[:, 1:], 0.0, atol=1e-12)
+    assert np.isnan(rec.frame_interpolated(T0 + 0.2)[1]).all()  # b not heard from yet
+    # By default: the last instant every robot had been heard from (b's last pose).
+    assert_allclose(rec.frame_interpolated()[:, 0], 0.5 * (0.51 + 9 * PERIOD), atol=1e-9)
+
+
+def test_an_interpolated_heading_goes_the_short_way_round() -> None:
+    from services.replay import Recording
+
+    poses = np.array([[[0.0, 0.0, 3.1]], [[1.0, 0.0, -3.1]]])
+    rec = Recording(ids=["a"], t=np.zeros(2), poses=poses, events=[], graph=None, counts={},
+                    received=np.array([[0.0], [1.0]]), lives={"a": ["a"]})
+    x, _, th = rec.frame_interpolated(0.5)[0]
+    assert x == pytest.approx(0.5) and abs(abs(th) - np.pi) < 1e-9
