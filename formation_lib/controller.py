@@ -722,19 +722,22 @@ class FleetController:
         ``TURN_SMOOTHING`` times the time the leader takes to cover the range. Fed raw,
         a follower's heading would follow its leader's every correction, scaled by range
         over speed: down a local chain each link amplified the one before."""
+        prev = self.lead_w[grp]
+        if not (w.any() or prev.any()):
+            return w  # (straight leaders, nothing left of a turn: the usual case)
         tau = TURN_SMOOTHING * s_des / np.maximum(np.abs(v), REST_SPEED)
-        a = np.minimum(1.0, self.dt / tau)
-        out = self.lead_w[grp] + a * (w - self.lead_w[grp])
-        out = np.where(w == 0.0, np.where(np.abs(out) < 1e-9, 0.0, out), out)
+        out = prev + np.minimum(1.0, self.dt / tau) * (w - prev)
+        out[(w == 0.0) & (np.abs(out) < 1e-9)] = 0.0  # a turn over ends at 0
         self.lead_w[grp] = out
         return out
 
     def _lead_turn1(self, v: float, w: float, s_des: float) -> float:
         """:meth:`_lead_turn` of robot 0, in floats (the same operations)."""
-        tau = TURN_SMOOTHING * s_des / max(abs(v), REST_SPEED)
-        a = min(1.0, self.dt / tau)
         prev = self.lead_w.item(0)
-        out = prev + a * (w - prev)
+        if w == 0.0 and prev == 0.0:
+            return 0.0
+        tau = TURN_SMOOTHING * s_des / max(abs(v), REST_SPEED)
+        out = prev + min(1.0, self.dt / tau) * (w - prev)
         if w == 0.0 and abs(out) < 1e-9:
             out = 0.0
         self.lead_w[0] = out

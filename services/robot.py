@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from formation_lib.avoidance import AvoidanceParams, NeighbourTable
+from formation_lib.avoidance import AvoidanceParams
 from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
@@ -158,10 +158,14 @@ class _HostLeaders:
     def __init__(self, host: Host, want: int | None, now: float | None,
                  blank: LeaderInputs | None) -> None:
         self.host, self.want, self.now, self.blank = host, want, now, blank
+        # The first robot's state once the float lane asked for it: a step the lane
+        # hands over takes it again, not extrapolated (and traced) a second time.
+        self.first: tuple[LeaderState | None] | None = None
 
     def one(self) -> LeaderState | None:
         h = self.host
-        return h._leader_state(h.members[0], self.want, self.now)
+        self.first = (h._leader_state(h.members[0], self.want, self.now),)
+        return self.first[0]
 
     def arrays(self, P: np.ndarray, vel: np.ndarray) -> LeaderInputs:
         h = self.host
@@ -173,7 +177,8 @@ class _HostLeaders:
             if j is not None:
                 LP[m.k], LV[m.k], ok[m.k] = P[j], vel[j], True
                 continue
-            lead = h._leader_state(m, self.want, self.now)
+            lead = (self.first[0] if m.k == 0 and self.first is not None
+                    else h._leader_state(m, self.want, self.now))
             if lead is not None:
                 LP[m.k], LV[m.k], ok[m.k] = lead[:3], lead[3:], True
         return LP, LV, ok
@@ -502,7 +507,9 @@ class Host:
             except MessageError as exc:
                 self._drop(self._followers(tr), "lpose", exc)
                 return None
-            heard = tr.feed.take(msg, seen, time.monotonic(), self.seq)
+            # (The clock is read only for history, which has no arrival time.)
+            heard = tr.feed.take(msg, seen, time.monotonic() if seen is None else seen,
+                                 self.seq)
             if heard is Heard.OUT_OF_ORDER:
                 self._drop(self._followers(tr), "out_of_order", f"seq {msg['seq']}")
             elif heard is Heard.NEWEST and self.trace is not None and seen is not None:
@@ -520,7 +527,8 @@ class Host:
                 rid = keys.robot_of(ref)
                 if rid is None or rid in self.index:
                     return None
-                self.near.take(rid, decode_pose(data, expect_id=rid), seen, time.monotonic())
+                self.near.take(rid, decode_pose(data, expect_id=rid), seen,
+                               time.monotonic() if seen is None else seen)
         except MessageError as exc:
             self._drop([self.members[ref]] if kind == "cmd" else None, kind, exc)
         return None
@@ -584,11 +592,6 @@ class Host:
                                                     self.members[0].spec.radius)
                                for m in seen})
         return self.near.outside(seen)
-
-    def _neighbours(self, P: np.ndarray) -> NeighbourTable:
-        """What each hosted robot's collision cone considers (see
-        :func:`formation_lib.stepper.neighbour_table`)."""
-        return self.stepper.neighbours(P, self._outside())
 
     def _step_failed(self, exc: Exception) -> None:
         # Commands are checked before they are taken, so this is a bug, not bad input:
