@@ -12,10 +12,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from . import coord, engines, robotstep, runtime
+from . import coord, engines, quality, robotstep, runtime
 from .common import DOC, machine, table, write_section
 
-ONLY = ("runtime", "robot", "coordinator", "engines")
+ONLY = ("runtime", "robot", "coordinator", "engines", "quality")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +77,14 @@ def main(argv: list[str] | None = None) -> int:
         arows = engines.run_avoidance(a.quick, a.repeats)
         if write:
             engines.write(rows, a.repeats, arows)
+    if "quality" in only:
+        cases = quality.matrix(*((6, 1, (4,)) if a.quick else (quality.FULL, quality.SEED)))
+        outs = list(quality.run(cases))
+        lines = [f"Measured {machine()}; one run of each case (the engines are "
+                 "deterministic).", "", quality.ABOUT, "", *quality.report(outs)]
+        print("\n".join(lines), flush=True)
+        if write:
+            write_section("Formation quality (`python -m bench --only quality`)", lines)
     if write:
         print(f"wrote {DOC}")
     return 0
