@@ -39,14 +39,29 @@ class FormationError(ValueError):
     message
         A one-line summary.
     problems
-        Every problem found, each naming what and where.
+        Every problem found, each naming what and where (all of them in ``problems``;
+        the message lists the first :data:`SHOWN` and counts the rest).
+
+    Examples
+    --------
+    >>> err = FormationError("bad", [f"edge {k}" for k in range(30)])
+    >>> len(err.problems), str(err).splitlines()[-1]
+    (30, '  ... and 10 more')
     """
+
+    #: Problems the message lists: a fleet of 10 000 with one mistake repeated reads
+    #: better as its first few and a count.
+    SHOWN = 20
 
     def __init__(self, message: str, problems: list[str] | None = None) -> None:
         self.problems: list[str] = list(problems or [])
         full = message
         if self.problems:
-            full = message + ":\n" + "\n".join(f"  - {p}" for p in self.problems)
+            shown = self.problems[:self.SHOWN]
+            more = len(self.problems) - len(shown)
+            full = message + ":\n" + "\n".join(f"  - {p}" for p in shown)
+            if more:
+                full += f"\n  ... and {more} more"
         super().__init__(full)
         self.summary = message
 

@@ -10,6 +10,7 @@ removal that would stack two slots is caught before the first step.
 
 from __future__ import annotations
 
+import copy
 import math
 import re
 import tomllib
@@ -56,7 +57,7 @@ EXPECT_KEYS = {
 }
 _TOP = {"name", "description", "dt", "duration", "angles", "engine", "mode", "substeps",
         "defaults", "robots", "formation", "leader", "init", "keep", "avoidance", "obstacles",
-        "events", "expect"}
+        "events", "expect", "fleet"}
 _ROBOT_KEYS = {"radius", "mass", "v_max", "omega_max", "k_theta", "a_max"}
 
 
@@ -492,13 +493,22 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                     description=str(doc.get("description", "")), source=source)
 
 
+#: Robots a ``[fleet]`` rule may declare.
+MAX_FLEET = 1_000_000
+_FLEET_KEYS = {"count", "prefix", "layout", "area", "spacing", "seed", "heading"}
+_LAYOUTS = ("scatter", "grid")
+
+
 def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
     defaults = rd.table(doc, "defaults", _ROBOT_KEYS)
-    raw = doc.get("robots")
-    if not isinstance(raw, list) or not raw:
-        rd.bad(("robots",), "needs at least one [[robots]] entry")
+    fleet = rd.table(doc, "fleet", _FLEET_KEYS)
+    raw = doc.get("robots", [] if fleet else None)
+    if not isinstance(raw, list) or not (raw or fleet):
+        rd.bad(("robots",), "needs at least one [[robots]] entry (or a [fleet] rule)")
         return []
-    out = []
+    ruled = _fleet(rd, fleet, defaults) if fleet else {}
+    out = list(ruled.values())
+    where = {sp.id: k for k, sp in enumerate(out)}
     seen: set[str] = set()
     for k, r in enumerate(raw):
         path = ("robots", k)
@@ -514,18 +524,94 @@ def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
         if rid in seen:
             rd.bad((*path, "id"), f"duplicate id {rid!r}")
         seen.add(str(rid))
-        pose = rd.pose(r, "pose", path)
+        base = ruled.get(str(rid))  # an entry naming a robot of the rule overrides it
+        pose = rd.pose(r, "pose", path, required=base is None)
+        if base is not None and pose is None:
+            pose = base.pose
         vals = {**defaults, **{kk: r[kk] for kk in _ROBOT_KEYS if kk in r}}
-        num = {kk: rd.num(vals, kk, path, None, positive=True) for kk in _ROBOT_KEYS}
-        try:
-            trk = TrackerParams(v_max=num["v_max"] or 1.0, omega_max=num["omega_max"] or 2.0,
-                                k_theta=num["k_theta"] or 4.0, a_max=num["a_max"])
-        except ParameterError as exc:
-            rd.bad(path, str(exc))
+        spec = _spec(rd, path, str(rid), pose, vals)
+        if spec is None:
             continue
-        if pose is not None:
-            out.append(RobotSpec(id=rid, pose=pose, radius=num["radius"] or 0.25,  # type: ignore[arg-type]
-                                 mass=num["mass"] or 10.0, tracker=trk))
+        if base is not None:
+            out[where[spec.id]] = spec
+        else:
+            out.append(spec)
+    return out
+
+
+def _spec(rd: _Reader, path: tuple[Any, ...], rid: str,
+          pose: tuple[float, float, float] | None, vals: Mapping[str, Any]) -> RobotSpec | None:
+    num = {kk: rd.num(vals, kk, path, None, positive=True) for kk in _ROBOT_KEYS}
+    try:
+        trk = TrackerParams(v_max=num["v_max"] or 1.0, omega_max=num["omega_max"] or 2.0,
+                            k_theta=num["k_theta"] or 4.0, a_max=num["a_max"])
+    except ParameterError as exc:
+        rd.bad(path, str(exc))
+        return None
+    if pose is None:
+        return None
+    return RobotSpec(id=rid, pose=pose, radius=num["radius"] or 0.25, mass=num["mass"] or 10.0,
+                     tracker=trk)
+
+
+def _fleet(rd: _Reader, fleet: Mapping[str, Any], defaults: Mapping[str, Any]
+           ) -> dict[str, RobotSpec]:
+    """The robots a ``[fleet]`` rule declares: ``count`` robots ``<prefix>1`` ...,
+    laid out in ``area`` (``[x0, y0, x1, y1]``, m) on a grid of ``spacing`` (m), or
+    scattered over its cells at random (``seed``), facing ``heading`` (default: at
+    random in a scatter, along +x on a grid)."""
+    path = ("fleet",)
+    count = fleet.get("count")
+    if not (isinstance(count, int) and not isinstance(count, bool) and 1 <= count <= MAX_FLEET):
+        rd.bad((*path, "count"), f"must be a whole number in [1, {MAX_FLEET}], got {count!r}")
+        return {}
+    prefix = fleet.get("prefix", "R")
+    if not isinstance(prefix, str) or (p := id_problem(f"{prefix}{count}")) is not None:
+        rd.bad((*path, "prefix"), f"{prefix!r} does not make valid ids "
+                                  f"({p or 'must be a string'})")
+        return {}
+    layout = rd.choice(fleet, "layout", path, _LAYOUTS, "scatter")
+    spacing = rd.num(fleet, "spacing", path, 2.0, positive=True) or 2.0
+    seed = fleet.get("seed", 0)
+    if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+        rd.bad((*path, "seed"), f"must be a whole number >= 0, got {seed!r}")
+        seed = 0
+    side = spacing * math.ceil(math.sqrt(count))
+    area = rd.vec(fleet, "area", path, 4, required=False) or (0.0, 0.0, side, side)
+    x0, y0, x1, y1 = area
+    cols, rows = math.floor((x1 - x0) / spacing) + 1, math.floor((y1 - y0) / spacing) + 1
+    if not (x1 >= x0 and y1 >= y0) or cols * rows < count:
+        rd.bad((*path, "area"), f"{list(area)} holds {max(0, cols) * max(0, rows)} robots "
+                                f"{spacing:g} m apart, not {count}: make it larger or the "
+                                "spacing smaller")
+        return {}
+    heading = rd.num(fleet, "heading", path, None, angle=True)
+    rng = np.random.default_rng(seed)
+    if layout == "grid":
+        cells = np.arange(count)
+        jitter = np.zeros((count, 2))
+    else:
+        cells = rng.choice(cols * rows, size=count, replace=False)
+        # Within a third of the spacing of its cell's centre: neighbours stay a third
+        # of the spacing apart.
+        jitter = rng.uniform(-spacing / 3, spacing / 3, (count, 2))
+    xy = np.column_stack([x0 + (cells % cols) * spacing, y0 + (cells // cols) * spacing])
+    xy = np.clip(xy + jitter, [x0, y0], [x1, y1])
+    th = (np.full(count, heading if heading is not None else 0.0)
+          if heading is not None or layout == "grid" else rng.uniform(-math.pi, math.pi, count))
+    probe = _spec(rd, path, f"{prefix}1", (0.0, 0.0, 0.0), defaults)
+    if probe is None:
+        return {}
+    out = {}
+    for k, (x, y, h) in enumerate(zip(xy[:, 0].tolist(), xy[:, 1].tolist(), th.tolist(),
+                                      strict=True)):
+        rid = f"{prefix}{k + 1}"
+        # The probe's checks hold for each (finite poses made here, ids no longer than
+        # the one checked): copies, not a dataclass replace re-checking 100 000 times.
+        spec = copy.copy(probe)
+        object.__setattr__(spec, "id", rid)
+        object.__setattr__(spec, "pose", (x, y, h))
+        out[rid] = spec
     return out
 
 

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -376,3 +378,77 @@ def test_an_order_is_kept_through_a_line_first_and_one_after_another() -> None:
         last = {s.robot: s.target for s in su.plan.steps}  # (each robot's final target)
         slots = base.graph.slots({"R1": (4.0, 0.0, 0.0)})  # (the scenario's anchor)
         assert all(math.dist(last[r][:2], slots[r][:2]) < 1e-9 for r in slots), extra
+
+
+# --- robots declared by a rule ([fleet]) ---------------------------------------------
+
+_FLEET_TAIL = '''
+[formation]
+shape = "column"
+spacing = 2.0
+architecture = "global"
+[leader]
+motion = "straight"
+speed = 0.3
+[init]
+law = "relative"
+[keep]
+law = "pursuit"
+'''
+
+
+def _fleet_doc(fleet: str, robots: str = "") -> str:
+    return f'duration = 1.0\nengine = "vector"\n[fleet]\n{fleet}\n{robots}{_FLEET_TAIL}'
+
+
+@settings(max_examples=25, deadline=None)
+@given(count=st.integers(1, 300), spacing=st.floats(0.5, 5.0), seed=st.integers(0, 1000),
+       layout=st.sampled_from(["scatter", "grid"]))
+def test_a_fleet_rule_lays_its_robots_out_apart_inside_its_area(
+        count: int, spacing: float, seed: int, layout: str) -> None:
+    side = spacing * (int(count ** 0.5) + 2)
+    sc = parse_scenario(_fleet_doc(f'count = {count}\nspacing = {spacing}\nseed = {seed}\n'
+                                   f'layout = "{layout}"\narea = [-1.0, 2.0, {side - 1}, '
+                                   f'{side + 2}]'))
+    P = np.array([r.pose for r in sc.setup.robots])
+    assert [r.id for r in sc.setup.robots] == [f"R{k + 1}" for k in range(count)]
+    assert (P[:, 0] >= -1.0).all() and (P[:, 0] <= side - 1).all()
+    assert (P[:, 1] >= 2.0).all() and (P[:, 1] <= side + 2).all()
+    if count > 1:
+        d = np.hypot(*(P[:, None, :2] - P[None, :, :2]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        # Each robot within a third of the spacing of its own cell's centre.
+        assert d.min() >= spacing / 3 - 1e-9
+    again = parse_scenario(_fleet_doc(f'count = {count}\nspacing = {spacing}\nseed = {seed}\n'
+                                      f'layout = "{layout}"\narea = [-1.0, 2.0, {side - 1}, '
+                                      f'{side + 2}]'))
+    assert [r.pose for r in again.setup.robots] == [r.pose for r in sc.setup.robots]
+
+
+def test_robots_entries_override_and_extend_a_fleet_rule() -> None:
+    sc = parse_scenario(_fleet_doc(
+        'count = 5\nprefix = "bot"\nlayout = "grid"\nheading = 0.5\n[defaults]\nv_max = 1.2\n',
+        '[[robots]]\nid = "bot2"\nv_max = 2.5\n'
+        '[[robots]]\nid = "bot4"\npose = [9.0, 9.0, 1.0]\n'
+        '[[robots]]\nid = "extra"\npose = [-9.0, 0.0, 0.0]\n'))
+    by = {r.id: r for r in sc.setup.robots}
+    assert list(by) == ["bot1", "bot2", "bot3", "bot4", "bot5", "extra"]
+    assert by["bot2"].tracker.v_max == 2.5 and by["bot1"].tracker.v_max == 1.2
+    assert by["bot2"].pose == (2.0, 0.0, 0.5)  # its place on the grid kept
+    assert by["bot4"].pose == (9.0, 9.0, 1.0)
+    assert by["extra"].tracker.v_max == 1.2
+
+
+@pytest.mark.parametrize(("fleet", "says"), [
+    ("count = 0", "fleet.count"),
+    ("count = true", "fleet.count"),
+    ("count = 2000000", "fleet.count"),
+    ('count = 3\nprefix = "a/b"', "fleet.prefix"),
+    ('count = 100\narea = [0.0, 0.0, 4.0, 4.0]', "holds 9 robots 2 m apart, not 100"),
+    ('count = 3\nlayout = "spiral"', "fleet.layout"),
+    ("count = 3\nseed = -1", "fleet.seed"),
+    ("count = 3\ncolour = 1", "fleet.colour"),
+])
+def test_a_bad_fleet_rule_is_refused_saying_why(fleet: str, says: str) -> None:
+    with pytest.raises(ScenarioError, match=re.escape(says)):
+        parse_scenario(_fleet_doc(fleet))
