@@ -26,14 +26,12 @@ is small the follower hands over to formation keeping.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap
 from .errors import ParameterError
-from .lnf import LNFLeg, PlannerParams, lnf_heading, plan_leg
+from .lnf import LNFLeg, PlannerParams, lnf_heading, plan_legs
 
 #: Closer than this (m) to the point, a robot is on it (:func:`plan_direct`): the
 #: direction of the line of sight is rounding noise, or none.
@@ -42,6 +40,7 @@ AT_POINT = 1e-6
 __all__ = [
     "direct_command",
     "plan_direct",
+    "plan_direct_many",
     "slot_point",
     "slot_error",
     "relative_command",
@@ -128,29 +127,71 @@ def plan_direct(pose: ArrayLike, point: ArrayLike, point_vel: ArrayLike, *, v_ma
             and np.isfinite(p).all() and np.isfinite(q).all() and np.isfinite(vp).all()):
         raise ParameterError(f"direct approach: pose (x, y, theta), point (x, y) and "
                              f"point_vel (vx, vy) must be finite, got {p}, {q}, {vp}")
-    speed_p = float(np.hypot(*vp)) if point_speed_max is None else float(point_speed_max)
-    budget = v_max - speed_p
-    if not budget > 0:
+    return plan_direct_many(p[None], q[None], vp[None], v_max=[v_max], omega_max=[omega_max],
+                            v0=[v0], point_speed_max=None if point_speed_max is None
+                            else [point_speed_max],
+                            theta_f=None if theta_f is None else [theta_f])[0]
+
+
+def plan_direct_many(poses: ArrayLike, points: ArrayLike, point_vels: ArrayLike, *,
+                     v_max: ArrayLike, omega_max: ArrayLike, v0: ArrayLike,
+                     point_speed_max: ArrayLike | None = None,
+                     theta_f: ArrayLike | None = None) -> list[LNFLeg]:
+    """:func:`plan_direct` for K robots at once (rows of ``poses (K, 3)``, ``points``
+    and ``point_vels (K, 2)``, and of each other argument): one vectorised prediction,
+    each leg as :func:`plan_direct` plans it alone.
+
+    Examples
+    --------
+    >>> legs = plan_direct_many([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]], [[-3.0, 4.0], [5.0, 5.0]],
+    ...                         [[0.5, 0.0], [0.0, 0.2]], v_max=[1.0, 1.5],
+    ...                         omega_max=[2.0, 2.0], v0=[0.0, 0.3])
+    >>> legs[1] == plan_direct([1.0, 2.0, 3.0], [5.0, 5.0], [0.0, 0.2], v_max=1.5,
+    ...                        omega_max=2.0, v0=0.3)
+    True
+    """
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)
+    k = len(p)
+    q = np.asarray(points, dtype=float).reshape(k, 2)
+    vp = np.asarray(point_vels, dtype=float).reshape(k, 2)
+    vm = np.broadcast_to(np.asarray(v_max, dtype=float), (k,))
+    wm = np.broadcast_to(np.asarray(omega_max, dtype=float), (k,))
+    v0a = np.broadcast_to(np.asarray(v0, dtype=float), (k,))
+    speed = np.hypot(vp[:, 0], vp[:, 1])
+    speed_p = speed if point_speed_max is None else np.broadcast_to(
+        np.asarray(point_speed_max, dtype=float), (k,))
+    budget = vm - speed_p
+    slow = ~(budget > 0)
+    if slow.any():
+        i = int(np.flatnonzero(slow)[0])
         raise ParameterError(
-            f"direct approach: the robot (v_max={v_max} m/s) must be faster than the point "
-            f"({speed_p} m/s)")
-    rel_v = v0 * np.array([math.cos(p[2]), math.sin(p[2])]) - vp
-    rel_heading = math.atan2(rel_v[1], rel_v[0]) if np.hypot(*rel_v) > 1e-12 else float(p[2])
+            f"direct approach: the robot (v_max={vm[i]} m/s) must be faster than the point "
+            f"({speed_p[i]} m/s)")
+    rel_v = v0a[:, None] * np.column_stack([np.cos(p[:, 2]), np.sin(p[:, 2])]) - vp
+    moving = np.hypot(rel_v[:, 0], rel_v[:, 1]) > 1e-12
+    rel_heading = np.where(moving, np.arctan2(rel_v[:, 1], rel_v[:, 0]), p[:, 2])
+    dist = np.hypot(q[:, 0] - p[:, 0], q[:, 1] - p[:, 1])
     if theta_f is None:
         # A point at rest has no direction of its own: arrive along the line of sight,
         # the shortest way in (arriving as the robot now heads loops round a point
         # behind or beside it: 84 s to one 0.1 m off, the robot facing away).
-        away = math.hypot(q[0] - p[0], q[1] - p[1]) >= AT_POINT
-        theta_f = (math.atan2(vp[1], vp[0]) if speed_p > 1e-12 else
-                   math.atan2(q[1] - p[1], q[0] - p[0]) if away else float(p[2]))
-    rel_pose = np.array([p[0], p[1], rel_heading])
-    if math.hypot(q[0] - p[0], q[1] - p[1]) < AT_POINT:
+        away = dist >= AT_POINT
+        th_f = np.where(speed > 1e-12, np.arctan2(vp[:, 1], vp[:, 0]),
+                        np.where(away, np.arctan2(q[:, 1] - p[:, 1], q[:, 0] - p[:, 0]),
+                                 p[:, 2]))
+    else:
+        th_f = np.broadcast_to(np.asarray(theta_f, dtype=float), (k,))
+    rel_pose = np.column_stack([p[:, 0], p[:, 1], rel_heading])
+    on = dist < AT_POINT
+    if on.any():
         # On the point the line of sight has no direction (the planner refused s_0 = 0)
         # and the command is V_P whatever the gains: plan them from just behind it,
         # along the relative heading (the gains do not depend on the scale of s_0).
-        rel_pose[:2] = q - AT_POINT * np.array([math.cos(rel_heading), math.sin(rel_heading)])
-    return plan_leg(rel_pose, q, float(theta_f), PlannerParams(v_max=budget,
-                                                               omega_max=omega_max))
+        rel_pose[on, :2] = q[on] - AT_POINT * np.column_stack(
+            [np.cos(rel_heading[on]), np.sin(rel_heading[on])])
+    params = [PlannerParams(v_max=float(b), omega_max=float(w))
+              for b, w in zip(budget.tolist(), wm.tolist(), strict=True)]
+    return plan_legs(rel_pose, q, th_f, params)
 
 
 def slot_point(leader_pose: ArrayLike, leader_v: ArrayLike, leader_omega: ArrayLike, *,

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from .angles import wrap, wrap1
 from .approach import (
     direct_command,
-    plan_direct,
+    plan_direct_many,
     relative_command_printed,
     slot_error,
     slot_point,
@@ -65,6 +65,10 @@ C0_LIMIT = math.pi / 2 - 0.05
 #: A leader's turn rate is fed forward smoothed over this many times the time the leader
 #: takes to cover the range (see FleetController._lead_turn).
 TURN_SMOOTHING = 0.5
+#: A follower plans its approach for a slot moving at most this fraction of its own
+#: ``v_max``: a leader driving faster is itself approaching and slows down; planned for
+#: its speed now, the follower was left a crawl (see docs/laws.md).
+POINT_SPEED_CAP = 0.95
 
 #: Default arrival tolerance of a ``goto``: (range m, heading rad).
 ARRIVE = (0.02, math.radians(2.0))
@@ -811,23 +815,30 @@ class FleetController:
                 due |= t - self.t0[ini] >= self.replan_after
             again = direct & self.planned[ini] & due & (err > 2 * self.hand[ini])
             self.planned[ini[again]] = False
-        for j in np.flatnonzero(~self.planned[ini]):
+        todo = np.flatnonzero(~self.planned[ini])
+        dn = todo[direct[todo]]
+        if len(dn):
+            # One vectorised plan for every robot that needs one this step (a fleet
+            # starting its approach plans all of it in the first step).
+            i = ini[dn]
+            speed_p = np.abs(LV[i, 0]) + self.rng[i] * np.abs(LV[i, 1])
+            legs = plan_direct_many(P[i], Ps[dn], Vs[dn], v_max=self.v_max[i],
+                                    omega_max=self.w_max[i], v0=V[i, 0],
+                                    point_speed_max=np.minimum(speed_p,
+                                                               POINT_SPEED_CAP * self.v_max[i]))
+            self.m[i] = [leg.m for leg in legs]
+            self.a[i] = [leg.a for leg in legs]
+            self.c0[i] = [leg.c0 for leg in legs]
+            self.c1[i] = [leg.c1 for leg in legs]
+            self.s0[i] = [leg.s0 for leg in legs]
+        for j in todo[~direct[todo]]:
             i = int(ini[j])
-            if direct[j]:
-                speed_p = abs(LV[i, 0]) + self.rng[i] * abs(LV[i, 1])
-                cap = 0.95 * self.v_max[i]
-                leg = plan_direct(P[i], Ps[j], Vs[j], v_max=float(self.v_max[i]),
-                                  omega_max=float(self.w_max[i]), v0=float(V[i, 0]),
-                                  point_speed_max=min(speed_p, cap))
-                self.m[i], self.a[i], self.c0[i], self.c1[i] = leg.m, leg.a, leg.c0, leg.c1
-                self.s0[i] = leg.s0
-            else:
-                g = math.atan2(LP[i, 1] - P[i, 1], LP[i, 0] - P[i, 0])
-                self.c1[i] = -(LP[i, 2] + self.ang[i])
-                self.c0[i] = float(wrap(P[i, 2] - 2 * g - self.c1[i]))
-                self.m[i], self.a[i] = self.pm[i], self.pa[i]
-            self.t0[i] = t
-            self.planned[i] = True
+            g = math.atan2(LP[i, 1] - P[i, 1], LP[i, 0] - P[i, 0])
+            self.c1[i] = -(LP[i, 2] + self.ang[i])
+            self.c0[i] = float(wrap(P[i, 2] - 2 * g - self.c1[i]))
+            self.m[i], self.a[i] = self.pm[i], self.pa[i]
+        self.t0[ini[todo]] = t
+        self.planned[ini[todo]] = True
         dj = np.flatnonzero(direct)
         if len(dj):
             d = ini[dj]

@@ -40,6 +40,7 @@ __all__ = [
     "lnf_constants",
     "lnf_excursion_c0_zero",
     "predict_unit_path",
+    "plan_legs",
     "LNFLeg",
     "LNFPlan",
     "PlannerParams",
@@ -384,6 +385,18 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
             duration=float(dur[i][j]), switch_range=float(switch_fraction * s0[i]),
             stop_range=0.0 if switch_fraction else float(first.stop_fraction * s0[i])))
     return legs
+
+
+def plan_legs(poses: ArrayLike, targets: ArrayLike, theta_f: ArrayLike,
+              params: PlannerParams | Sequence[PlannerParams]) -> list[LNFLeg]:
+    """:func:`plan_leg` for K robots at once (``params`` one for all or one each,
+    sharing their ``alphas``): one vectorised prediction, each leg as
+    :func:`plan_leg` plans it alone."""
+    pz = np.asarray(poses, dtype=float).reshape(-1, 3)
+    tg = np.asarray(targets, dtype=float).reshape(-1, 2)
+    th = np.broadcast_to(np.asarray(theta_f, dtype=float), (len(pz),)).copy()
+    _check_inputs(pz, tg, th)
+    return _plan_legs(pz, tg, th, params)
 
 
 def plan_leg(pose: ArrayLike, target: ArrayLike, theta_f: float, params: PlannerParams,

@@ -12,6 +12,7 @@ from formation_lib import ParameterError, TrackerParams, lnf_constants, track, u
 from formation_lib.approach import (
     direct_command,
     plan_direct,
+    plan_direct_many,
     relative_command,
     relative_command_printed,
     slot_error,
@@ -187,3 +188,17 @@ def test_direct_approach_refuses_what_is_not_finite(bad: dict[str, object]) -> N
     kw = {"pose": [0.0, 0.0, 0.0], "point": [1.0, 1.0], "point_vel": [0.0, 0.0], **bad}
     with pytest.raises(ParameterError, match="must be finite"):
         plan_direct(kw["pose"], kw["point"], kw["point_vel"], v_max=1.0, omega_max=1.0)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.floats(-3.1, 3.1),
+                          st.floats(-20, 20), st.floats(-20, 20), st.floats(-0.8, 0.8),
+                          st.floats(-0.8, 0.8), st.floats(0.0, 1.5)), min_size=1, max_size=8))
+def test_planning_many_at_once_plans_each_as_alone(rows: list[tuple[float, ...]]) -> None:
+    """The controller plans every robot that starts an approach in one call: each leg is
+    the one planned for that robot alone, to the bit."""
+    R = np.array(rows)
+    legs = plan_direct_many(R[:, :3], R[:, 3:5], R[:, 5:7], v_max=2.0, omega_max=1.5,
+                            v0=R[:, 7])
+    for r, leg in zip(rows, legs, strict=True):
+        assert leg == plan_direct(r[:3], r[3:5], r[5:7], v_max=2.0, omega_max=1.5, v0=r[7])
