@@ -241,15 +241,23 @@ class Simulation:
     setup : Setup
     engine : Engine
     record : bool
-        Keep every step (else only the final state).
+        Keep the steps (else only the final state).
+    record_every : int
+        Keep every this many steps, and the last (a long run of a large fleet: the record
+        costs memory, the steps the same). Metrics read what was kept.
     track_contacts : bool
         Count contacts in the vector engine (pymunk always does).
     """
 
     def __init__(self, setup: Setup, engine: Engine | str = Engine.VECTOR, *, record: bool = True,
-                 track_contacts: bool = True) -> None:
+                 record_every: int = 1, track_contacts: bool = True) -> None:
         if engine not in tuple(Engine):
             raise ParameterError(f"engine must be 'vector' or 'pymunk', got {engine!r}")
+        if not (isinstance(record_every, int) and not isinstance(record_every, bool)
+                and record_every >= 1):
+            raise ParameterError(f"record_every must be a whole number >= 1 (steps), got "
+                                 f"{record_every!r}")
+        self.record_every = record_every
         self.setup = setup
         self.engine = Engine(engine)
         self.record = record
@@ -344,7 +352,7 @@ class Simulation:
         return self._lead
 
     def _record(self, final: bool = False) -> None:
-        if not self.record and not final:
+        if not final and (not self.record or self.k % self.record_every):
             return
         if not self.record:
             self._rec.clear()
@@ -375,8 +383,8 @@ class Simulation:
         return self.result()
 
     def result(self) -> Result:
-        if not self.record:
-            self._record(final=True)
+        if not self.record or (self._t_rec and self._t_rec[-1] != self.t):
+            self._record(final=True)  # (the last step, where decimation skipped it)
         n = len(self.ids)
         K = len(self._rec)
 

@@ -89,16 +89,19 @@ class Scenario:
     source: str = "<string>"
 
     def run(self, engine: str | None = None, *, duration: float | None = None,
-            progress: Callable[[int, int], None] | None = None) -> Result:
+            progress: Callable[[int, int], None] | None = None,
+            record_every: int = 1) -> Result:
         """Run it to the end in-process on ``engine`` (default: the file's ``engine``), or
-        for ``duration`` s instead of the file's.
+        for ``duration`` s instead of the file's, keeping every ``record_every``-th step
+        (and the last).
 
         ``progress(k, total)`` is called after each step.
         """
         from .engine import Simulation
 
         setup = self.setup if duration is None else replace(self.setup, duration=duration)
-        return Simulation(setup, engine or self.engine).run(progress=progress)
+        return Simulation(setup, engine or self.engine,
+                          record_every=record_every).run(progress=progress)
 
     def summary(self, result: Result) -> dict[str, Any]:
         """:func:`~formation_lib.metrics.summary` of a run of it: slot errors of a static

@@ -366,3 +366,22 @@ def test_contact_pairs_name_robots_by_id(engine: str) -> None:
     assert r.contact_pairs == {("a", "b"): 1, ("c", "circle0"): 1}
     assert sorted(summary(r)["contact_pairs"], key=lambda p: p["a"]) == [
         {"a": "a", "b": "b", "count": 1}, {"a": "c", "b": "circle0", "count": 1}]
+
+
+@pytest.mark.parametrize("every", [1, 7, 40])
+def test_a_decimated_record_keeps_every_kth_step_and_the_last(every: int) -> None:
+    sc = load_scenario(Path(__file__).parent.parent / "examples" / "ex3_mobile_line_dp.toml")
+    full = sc.run("vector", duration=10.0)
+    some = sc.run("vector", duration=10.0, record_every=every)
+    keep = sorted(set(range(0, len(full.t), every)) | {len(full.t) - 1})
+    np.testing.assert_array_equal(some.t, full.t[keep])
+    np.testing.assert_array_equal(some.poses, full.poses[keep])
+    np.testing.assert_array_equal(some.modes, full.modes[keep])
+    assert some.contacts == full.contacts
+
+
+@pytest.mark.parametrize("bad", [0, -3, 1.5, True])
+def test_a_bad_record_interval_is_refused(bad: object) -> None:
+    sc = load_scenario(Path(__file__).parent.parent / "examples" / "ex3_mobile_line_dp.toml")
+    with pytest.raises(ParameterError, match="record_every"):
+        Simulation(sc.setup, "vector", record_every=bad)  # type: ignore[arg-type]

@@ -11,6 +11,7 @@ from typing import Any
 import formation_lib as fl
 
 from .common import (
+    _count,
     _degrees,
     _floats,
     _non_negative,
@@ -61,7 +62,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 2
     engine = args.engine or sc.engine
     show = not args.quiet and sys.stderr.isatty()
-    result = sc.run(engine, progress=_progress() if show else None)
+    result = sc.run(engine, progress=_progress() if show else None,
+                    record_every=args.record_every)
     summ = sc.summary(result)
     failures = sc.check(summ)
     summ["engine"] = engine
@@ -239,6 +241,9 @@ def add_parsers(sub: Any) -> None:
     r.add_argument("--out", default="runs", help="output directory")
     r.add_argument("--no-figure", action="store_true", help="skip the PNG")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--record-every", type=_count, default=1, metavar="K",
+                   help="keep every K-th step in the outputs (and the last): a large fleet's "
+                        "long run; the summary reads what was kept (default: 1, every step)")
     r.add_argument("--mcap", action="store_true",
                    help="also write NAME.mcap: the poses and the Foxglove scene (open it in "
                         "Foxglove, or animate it with formation plot --animate)")
