@@ -633,9 +633,21 @@ class Coordinator:
                 self.event("error", message=f"the run cannot start: {why}")
                 return False
             self.drain(0.05)
-        missing = [r for r in self.expected
-                   if not self.roster.is_alive(r) or r not in self.poses]
-        self.event("error", message=f"robots never joined: {missing}")
+        if stop.is_set():
+            return False
+        absent = [r for r in self.expected if not self.roster.is_alive(r)]
+        silent = [r for r in self.expected if self.roster.is_alive(r) and r not in self.poses]
+        unsaid = [r for r in self.expected if self.roster.is_alive(r) and r in self.poses
+                  and not self.roster.said(r)]
+        parts = [f"{len(group)} {what}: {_some(group)}" for group, what in (
+            (absent, "never came alive (no liveliness token: not started, another fleet or "
+                     "router, or refused at start)"),
+            (silent, "alive but no pose yet"),
+            (unsaid, "alive with a pose but never said what they are")) if group]
+        why = (f"{len(absent) + len(silent) + len(unsaid)} of {len(self.expected)} robots did "
+               f"not join within {self.join_timeout:g} s (--join-timeout): " + "; ".join(parts))
+        log.error("coordinator: %s", why)
+        self.event("error", message=why, missing=absent + silent + unsaid)
         return False
 
     def telemetry(self) -> None:
@@ -1024,3 +1036,9 @@ def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
             c.close()
             token.undeclare()
     return 0 if ok else 1
+
+
+def _some(ids: list[str], shown: int = 10) -> str:
+    """The first ``shown`` ids and a count of the rest (a 10 000-robot fleet's log line)."""
+    head = ", ".join(ids[:shown])
+    return head + (f" and {len(ids) - shown} more" if len(ids) > shown else "")

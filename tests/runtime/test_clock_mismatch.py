@@ -5,6 +5,7 @@ the run, or leaves a robot that joins later out, by name."""
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -66,3 +67,23 @@ def test_a_robot_joining_on_the_other_clock_is_left_out_and_the_rest_run(
                 assert time.monotonic() < deadline, (coord.director.graph.ids, coord.roster.entries)
                 stop.wait(0.05)
         assert "b" not in coord.director.graph
+
+
+def test_robots_that_never_join_are_counted_and_named(caplog: pytest.LogCaptureFixture
+                                                      ) -> None:
+    """A coordinator whose robots never come says how many, which, and what to look at
+    (it exited 1 saying only a list cut at 300 characters)."""
+    sc = load_scenario(EX / "ex3_mobile_line_dp.toml")
+    with hub() as h:
+        coord = Coordinator(h.open(), "nojoin", sc, config=CoordinatorConfig(join_timeout=1.0))
+        try:
+            stop = threading.Event()
+            assert coord.run(stop, steps=5) is False
+        finally:
+            coord.close()
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"
+              and r.name == "formation.coordinator"]
+    assert errors and errors[-1] == (
+        "coordinator: 4 of 4 robots did not join within 1 s (--join-timeout): 4 never came "
+        "alive (no liveliness token: not started, another fleet or router, or refused at "
+        "start): R1, R2, R3, R4")
