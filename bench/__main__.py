@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from . import coord, engines, quality, robotstep, runtime
+from . import coord, dubins, engines, quality, robotstep, runtime
 from .common import DOC, machine, table, write_section
 
 ONLY = ("runtime", "robot", "coordinator", "engines", "quality")
@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
         cases = quality.matrix(*((6, 1, (4,)) if a.quick else (quality.FULL, quality.SEED)))
         outs = list(quality.run(cases))
         lines = [f"Measured {machine()}; one run of each case (the engines are "
-                 "deterministic).", "", quality.ABOUT, "", *quality.report(outs)]
+                 "deterministic).", "", quality.ABOUT, "", *quality.report(outs), "",
+                 dubins.report(dubins.lnf_against_dubins(100 if a.quick else 1000))]
         print("\n".join(lines), flush=True)
         if write:
             write_section("Formation quality (`python -m bench --only quality`)", lines)
