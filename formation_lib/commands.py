@@ -189,8 +189,6 @@ def params_problems(law: str, params: Mapping[str, Any]) -> list[str]:
             out.append(f"params.init must be one of {INIT_LAWS}, got {init!r}")
         if keep not in KEEP_LAWS:
             out.append(f"params.keep must be one of {KEEP_LAWS}, got {keep!r}")
-        if not isinstance(params.get("chained", False), bool):
-            out.append(f"params.chained must be true or false, got {params['chained']!r:.64}")
     if law == "path":
         motion = params.get("motion", "stationary")
         if motion not in MOTIONS:
@@ -305,12 +303,8 @@ def commands_for(graph: FormationGraph, config: LawConfig,
             motion = (motions or {}).get(rid, config.motion)
             made[rid] = Command(version=graph.version, law="path", params=dict(motion))
         else:
-            # A leader that follows in turn (a local chain) corrects its heading as it
-            # goes: its follower frames the slot by that heading smoothed (docs/laws.md).
-            chained = graph.leader_of(lead) is not None
             made[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
-                                angle=ang, params=dict(follow, chained=True) if chained
-                                else dict(follow))
+                                angle=ang, params=dict(follow))
     for rid in graph.ids:  # in id order, as they always came
         c = made[rid]
         out[rid] = c.check(follow_problems if c.law == "follow" else None)

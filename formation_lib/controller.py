@@ -66,14 +66,9 @@ C0_LIMIT = math.pi / 2 - 0.05
 #: takes to cover the range (see FleetController._lead_turn).
 TURN_SMOOTHING = 0.5
 #: A follower plans its approach for a slot moving at most this fraction of its own
-#: ``v_max`` (the approach needs a speed budget above the slot's). Halving it sped up
-#: local chains' approaches but settled no more of the quality bench's cases.
+#: ``v_max``: a leader driving faster is itself approaching and slows down; planned for
+#: its speed now, the follower was left a crawl (see docs/laws.md).
 POINT_SPEED_CAP = 0.95
-#: A direct keeper frames its slot by its leader's heading smoothed over this many times
-#: the time the leader takes to cover the range (see FleetController._framed_slot).
-FRAME_SMOOTHING = 1.0
-#: (m/s) Below about this leader speed the frame follows the heading ever closer.
-FRAME_SPEED = 0.1
 
 #: Default arrival tolerance of a ``goto``: (range m, heading rad).
 ARRIVE = (0.02, math.radians(2.0))
@@ -242,8 +237,6 @@ class FleetController:
     pa: Array
     cos_c0: Array
     lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
-    lead_th: Array  # the leader's heading as a direct keeper frames its slot (NaN: unset)
-    lead_r: Array  # and its rate, rad/s
     stop_r: Array
     law: NDArray[np.int64]
     mode: NDArray[np.int64]
@@ -258,13 +251,12 @@ class FleetController:
     held: NDArray[np.bool_]
     moving: NDArray[np.bool_]
     stopped: NDArray[np.bool_]
-    chained: NDArray[np.bool_]  # its leader follows in turn (_framed_slot)
 
     _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
                "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch", "speed", "heading",
-               "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w", "lead_th", "lead_r")
+               "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
-    _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped", "chained")
+    _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
 
     def _alloc(self, n: int) -> None:
         for k in self._FLOATS:
@@ -356,8 +348,6 @@ class FleetController:
         self.held[i] = False
         self.moving[i] = self.stopped[i] = False
         self.lead_w[i] = 0.0
-        self.lead_th[i] = math.nan
-        self.chained[i] = bool(prm.get("chained", False))
         if law == L_GOTO:
             self._legs[i], self._leg_i[i] = legs, 0
             if legs:
@@ -697,7 +687,6 @@ class FleetController:
             self.mode[back] = np.where(self.init[back] == Init.NONE, KEEP, INIT)
             self.planned[back] = False
             self.t0[back] = t
-            self.lead_th[back] = math.nan
         live = self._stop_with_leader(P, V, LP, LV, live, v_cmd, th_cmd)
         if not len(live):
             return
@@ -745,35 +734,6 @@ class FleetController:
         out[(w == 0.0) & (np.abs(out) < 1e-9)] = 0.0  # a turn over ends at 0
         self.lead_w[grp] = out
         return out
-
-    def _framed_slot(self, grp: Index, LP: Array, LV: Array) -> tuple[Array, Array]:
-        """The slot a direct keeper holds, and its velocity, framed by its leader's heading
-        as a critically damped alpha-beta tracker follows it (no lag on a steady turn)
-        rather than by the heading itself: a slot framed by the raw heading swings by
-        range x every heading correction of the leader, and down a local chain each link
-        amplified the one before until the chain broke up."""
-        v = LV[:, 0]
-        prev, rate = self.lead_th[grp], self.lead_r[grp]
-        fresh = ~np.isfinite(prev)
-        if fresh.any():
-            prev, rate = prev.copy(), rate.copy()
-            prev[fresh], rate[fresh] = LP[fresh, 2], LV[fresh, 1]
-        pred = prev + rate * self.dt
-        innov = wrap(LP[:, 2] - pred)
-        # Time constant ~ range / speed under way; none at rest, where a heading swings
-        # no slot fast.
-        tau = FRAME_SMOOTHING * self.rng[grp] * np.abs(v) / (v * v + FRAME_SPEED ** 2)
-        alpha = np.minimum(1.0, 2.0 * self.dt / np.maximum(tau, 1e-300))
-        th = wrap(pred + alpha * innov)
-        rate = rate + (0.25 * alpha * alpha / self.dt) * innov
-        self.lead_th[grp], self.lead_r[grp] = th, rate
-        ang = th + self.ang[grp]
-        d = self.rng[grp]
-        c, s = np.cos(ang), np.sin(ang)
-        Ps = np.stack([LP[:, 0] - d * c, LP[:, 1] - d * s], axis=-1)
-        Vs = np.stack([v * np.cos(LP[:, 2]) + d * rate * s, v * np.sin(LP[:, 2]) - d * rate * c],
-                      axis=-1)
-        return Ps, Vs
 
     def _lead_turn1(self, v: float, w: float, s_des: float) -> float:
         """:meth:`_lead_turn` of robot 0, in floats (the same operations)."""
@@ -836,14 +796,8 @@ class FleetController:
                      v_cmd: Array, th_cmd: Array) -> None:
         Ps, Vs = slot_point(LP[ini], LV[ini, 0], LV[ini, 1], range_=self.rng[ini],
                             angle=self.ang[ini])
-        direct_keep = self.keep[ini] == Keep.DIRECT
-        # (Only where the slot is kept by this law too: framed slots handed over to
-        # pursuit or proportional angle came out worse in the quality bench.)
-        ch = self.chained[ini] & direct_keep
-        if ch.any():
-            c = ini[ch]
-            Ps[ch], Vs[ch] = self._framed_slot(c, LP[c], LV[c])
         err = np.hypot(Ps[:, 0] - P[ini, 0], Ps[:, 1] - P[ini, 1])
+        direct_keep = self.keep[ini] == Keep.DIRECT
         self.mode[ini[direct_keep]] = np.where(err[direct_keep] < self.hand[ini[direct_keep]],
                                                KEEP, INIT)
         ready = (err < self.hand[ini]) & ~direct_keep

@@ -122,12 +122,7 @@ def test_a_formation_stops_in_shape_when_its_root_stops(architecture: str, keep:
         assert off <= before[(a, b)] + step + 1e-9, (a, b, off, before[(a, b)])
         assert_allclose(math.remainder(P[-1, ids.index(b), 2] - P[-1, ids.index(a), 2],
                                        2 * math.pi), 0.0, atol=1e-6)
-    # Nobody drives through anybody once the root stops (the loops this guards against
-    # did). The approach before it runs without avoidance: its paths may graze.
-    Q = P[k_stop:, :, :2]
-    gap = np.hypot(*(Q[:, :, None] - Q[:, None]).transpose(3, 0, 1, 2)) - 2 * res.radii[0]
-    gap[:, np.arange(len(ids)), np.arange(len(ids))] = np.inf
-    assert gap.min() >= 0.0, float(gap.min())
+    assert res.contacts == 0
 
 
 def _keep_behind(drive: list[bool], keep: str, speed: float = 0.5
