@@ -47,18 +47,47 @@ __all__ = ["MAX_ROBOTS", "run_demo", "demo_scenario"]
 
 #: Most robot processes the demo starts.
 MAX_ROBOTS = 200
+#: Most robots the demo runs in host processes (``--hosts``).
+MAX_HOSTED = 10_000
+#: Most host processes.
+MAX_HOSTS = 64
 
 
-def _check_robots(robots: int) -> None:
+def _check_robots(robots: int, hosts: int = 0) -> None:
     if robots < 4:
         raise ValueError("the demo needs at least 4 robots (its split and rejoin use R3, "
                          "and one robot is killed)")
-    if robots > MAX_ROBOTS:
+    if not 0 <= hosts <= MAX_HOSTS:
+        raise ValueError(f"--hosts must be 0 (a process per robot) to {MAX_HOSTS}, got {hosts}")
+    if hosts and robots > MAX_HOSTED:
+        raise ValueError(f"the demo runs at most {MAX_HOSTED} robots in host processes, got "
+                         f"{robots}")
+    if not hosts and robots > MAX_ROBOTS:
         # Each robot is an OS process: a slip of the keyboard should not start a
         # million of them on a laptop.
         raise ValueError(f"the demo starts a process per robot: at most {MAX_ROBOTS}, "
-                         f"got {robots} (for more robots on one machine, host several in "
-                         "one process: formation robot --id r1,r2,...)")
+                         f"got {robots} (for more robots on one machine, host them in a few "
+                         "processes: formation demo --hosts 4, or formation robot --id "
+                         "r1,r2,...)")
+
+
+def host_groups(ids: list[str], victim: str, hosts: int) -> list[list[str]]:
+    """The robots of each process: with ``hosts``, every robot but the one the demo
+    kills shared out over that many host processes (dealt in turn, so each holds a share
+    of every part of the formation), the victim alone in its own (so killing it kills
+    one robot); without, a process per robot.
+
+    Examples
+    --------
+    >>> host_groups(["R1", "R2", "R3", "R4", "R5"], "R5", 2)
+    [['R1', 'R3'], ['R2', 'R4'], ['R5']]
+    >>> host_groups(["R1", "R2"], "R2", 0)
+    [['R1'], ['R2']]
+    """
+    if not hosts:
+        return [[r] for r in ids]
+    rest = [r for r in ids if r != victim]
+    return [g for g in (rest[k::hosts] for k in range(hosts)) if g] + [[victim]]
 
 
 #: When the demo kills a robot's process (:func:`story_victim`), as a fraction of the
@@ -195,11 +224,12 @@ def _rejoin_where_it_left(doc: dict[str, Any], kill_at: float | None) -> None:
 
 def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = False,
              out: str | Path = "runs/demo", kill_at: float | None = None, fleet: str = "demo",
-             quiet: bool = False) -> int:
+             quiet: bool = False, hosts: int = 0) -> int:
     """Run the demo; returns the exit code. The last robot's process is killed at
-    ``kill_at`` simulated seconds (default: :data:`KILL_AT` of the duration)."""
+    ``kill_at`` simulated seconds (default: :data:`KILL_AT` of the duration). With
+    ``hosts``, the robots run in that many host processes (:func:`host_groups`)."""
     out = Path(out)
-    _check_robots(robots)  # before anything is made
+    _check_robots(robots, hosts)  # before anything is made
     out.mkdir(parents=True, exist_ok=True)
     # One demo at a time in a directory: a second one would write over the first's
     # scenario and logs while it runs (its logger is refused the MCAP, see McapLog).
@@ -210,13 +240,13 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
         lock.close()
         raise ValueError(f"another demo is running in {out}: give it another --out") from None
     try:
-        return _run_demo(robots, duration, realtime, out, kill_at, fleet, quiet)
+        return _run_demo(robots, duration, realtime, out, kill_at, fleet, quiet, hosts)
     finally:
         lock.close()
 
 
 def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
-              kill_at: float | None, fleet: str, quiet: bool) -> int:
+              kill_at: float | None, fleet: str, quiet: bool, hosts: int) -> int:
     # Kept with the outputs (not in a temporary directory, which was left behind): the
     # run's own scenario, which `formation run` takes again in-process.
     scen_path = demo_scenario(robots, duration, out / "demo.toml", kill_at)
@@ -257,13 +287,15 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
             sub = session.declare_subscriber(keys.clock(fleet), on_clock)
             spawn("logger", ["logger", "--out", str(out / "run.mcap"), "--scenario",
                              str(scen_path)] + client)
-            for r in sc.setup.robots:
-                spawn(r.id, ["robot", "--id", r.id, "--scenario", str(scen_path), "--clock", clock]
-                      + client)
+            for group in host_groups([r.id for r in sc.setup.robots], victim, hosts):
+                name = group[0] if len(group) == 1 else f"host{group[0]}"
+                spawn(name, ["robot", "--id", ",".join(group), "--scenario", str(scen_path),
+                             "--clock", clock] + client)
             spawn("coordinator", ["coordinator", "--scenario", str(scen_path), "--clock", clock]
                   + client)
-            say(f"demo: {len(sc.setup.robots)} robots, {clock}, {sc.setup.duration:g} s of "
-                f"simulated time; logs in {out}/")
+            say(f"demo: {len(sc.setup.robots)} robots"
+                + (f" in {hosts} host processes (and {victim} alone)" if hosts else "")
+                + f", {clock}, {sc.setup.duration:g} s of simulated time; logs in {out}/")
             killed = False
             phases = story_phases(sc.setup, victim, kill_at)
             line = None if quiet else ProgressLine(sys.stdout, sc.setup.duration, "sim s")

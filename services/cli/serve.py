@@ -198,7 +198,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
     try:
         return run_demo(robots=args.robots, duration=args.duration, realtime=args.realtime,
-                        out=args.out, kill_at=args.kill_at)
+                        out=args.out, kill_at=args.kill_at, hosts=args.hosts)
     except ValueError as exc:
         print(f"formation demo: {exc}", file=sys.stderr)
         return 2
@@ -358,10 +358,16 @@ def add_parsers(sub: Any) -> None:
                     "re-attached, a split and a rejoin) and check every phase holds.",
         epilog=examples("formation demo --out runs/demo",
                         "formation demo --robots 10 --out runs/demo10",
+                        "formation demo --robots 40 --hosts 2 --out runs/demo40",
                         "formation demo --realtime --out runs/demo-rt"))
     p.add_argument("--robots", type=int, default=6,
-                   help="robot processes, 4 to 200 (past 6 the story is told slower, in "
-                   "proportion: a longer formation takes longer to form)")
+                   help="robots, 4 to 200 (a process each), or to 10 000 with --hosts (past "
+                   "6 the story is told slower, in proportion: a longer formation takes "
+                   "longer to form)")
+    p.add_argument("--hosts", type=int, default=0, metavar="H",
+                   help="run the robots in H host processes (each robot still its own "
+                        "component on the wire: keys, token, stats), the one the story "
+                        "kills alone in its own; 0: a process per robot")
     p.add_argument("--duration", type=_positive,
                    help="simulated seconds, over which the whole story is told (default: "
                    "215, times robots/6 past 6 robots)")
