@@ -46,13 +46,35 @@ def test_demo_with_four_robots(tmp_path: Path) -> None:
     assert str(out) not in ps
 
 
-@pytest.mark.parametrize(("robots", "why"), [("2", "at least 4 robots"),
-                                              ("201", "at most 200, got 201")])
-def test_demo_refuses_a_robot_count_it_cannot_run(tmp_path: Path, robots: str,
+@pytest.mark.slow  # about 25 s
+def test_demo_with_its_robots_in_two_host_processes(tmp_path: Path) -> None:
+    """--hosts: the same story, its robots shared out over two processes and the robot it
+    kills alone in a third (killing it kills one robot)."""
+    out = tmp_path / "demo"
+    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", "8",
+                          "--hosts", "2", "--out", str(out)], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "8 robots in 2 host processes (and R8 alone)" in res.stdout
+    assert "killed robot R8" in res.stdout
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["failures"] == [] and summ["lost"] == ["R8"]
+    assert all(p["held"] for p in summ["phases"]), summ["phases"]
+    assert sorted(f.name for f in out.glob("*.log")) == [
+        "R8.log", "coordinator.log", "hostR1.log", "hostR2.log", "logger.log", "router.log"]
+
+
+@pytest.mark.parametrize(("args", "why"), [
+    (["--robots", "2"], "at least 4 robots"),
+    (["--robots", "201"], "at most 200, got 201 (for more robots on one machine, host them"),
+    (["--robots", "10001", "--hosts", "4"], "at most 10000 robots in host processes"),
+    (["--robots", "8", "--hosts", "65"], "--hosts must be 0 (a process per robot) to 64"),
+])
+def test_demo_refuses_a_robot_count_it_cannot_run(tmp_path: Path, args: list[str],
                                                    why: str) -> None:
     """Refused before anything starts or is made: no process, no output directory."""
     out = tmp_path / "demo"
-    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", "--robots", robots,
+    res = subprocess.run([sys.executable, "-m", "services.cli", "demo", *args,
                           "--out", str(out)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and why in res.stderr
     assert not out.exists()
