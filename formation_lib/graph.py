@@ -19,12 +19,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .angles import wrap1
-from .errors import FormationError
+from .errors import FormationError, finite_number
 from .ids import id_problem, validate_id
 from .limits import MAX_RANGE
 from .proximity import overlapping_pairs
 
-__all__ = ["MAX_RANGE", "SLOT_TOL", "FormationGraph", "validate_edges", "validate_matrices"]
+__all__ = ["DENSE_IDS", "MAX_RANGE", "SLOT_TOL", "FormationGraph", "validate_edges", "validate_matrices"]
 
 #: Slots closer than this (m) are one slot, which two robots of one formation cannot
 #: both hold; bodies may overlap by as much before they are said to.
@@ -208,6 +208,11 @@ def validate_edges(ids: object, edges: Mapping[tuple[str, str], object]) -> list
     return problems
 
 
+#: Up to this many robots :meth:`FormationGraph.to_dict` gives the matrices, past it an
+#: edge list.
+DENSE_IDS = 200
+
+
 class FormationGraph:
     """An immutable leader-follower formation: robots, edges with (range, angle), version.
 
@@ -291,6 +296,8 @@ class FormationGraph:
         if not isinstance(data, Mapping):
             raise FormationError("invalid formation dict",
                                  [f"expected a map, got {type(data).__name__}"])
+        if "edges" in data and "A" not in data:
+            return cls._from_edges(data)
         missing = [k for k in ("ids", "A", "D") if k not in data]
         if "Gamma" not in data and "G" not in data:
             missing.append("Gamma")
@@ -300,6 +307,30 @@ class FormationGraph:
         version = data.get("version", 0)
         return cls.from_matrices(data["ids"], data["A"], data["D"],
                                  data["Gamma"] if "Gamma" in data else data["G"], version)
+
+    @classmethod
+    def _from_edges(cls, data: Mapping[str, Any]) -> FormationGraph:
+        ids, edges, version = data.get("ids"), data.get("edges"), data.get("version", 0)
+        if not (isinstance(ids, list) and all(isinstance(r, str) for r in ids)):
+            raise FormationError("invalid formation dict", ["ids must be a list of robot ids"])
+        if not isinstance(edges, list):
+            raise FormationError("invalid formation dict",
+                                 ["edges must be a list of [leader, follower, range, angle]"])
+        out: dict[tuple[str, str], tuple[float, float]] = {}
+        problems = []
+        for k, e in enumerate(edges):
+            if not (isinstance(e, (list, tuple)) and len(e) == 4 and isinstance(e[0], str)
+                    and isinstance(e[1], str) and finite_number(e[2])
+                    and finite_number(e[3])):
+                problems.append(f"edges[{k}] must be [leader, follower, range m, angle rad], "
+                                f"got {e!r:.80}")
+            elif (e[0], e[1]) in out:
+                problems.append(f"edges[{k}]: {e[0]!r} -> {e[1]!r} given twice")
+            else:
+                out[(e[0], e[1])] = (float(e[2]), float(e[3]))
+        if problems:
+            raise FormationError("invalid formation dict", problems)
+        return cls(ids, out, version)
 
     @classmethod
     def from_shape(cls, ids: Sequence[str], shape: str, /, *, spacing: float = 1.0,
@@ -483,14 +514,28 @@ class FormationGraph:
     def to_dict(self) -> dict[str, Any]:
         """Plain types only (str, int, float, nested lists): safe for msgpack and JSON.
 
+        The matrices ``A``, ``D``, ``Gamma`` up to :data:`DENSE_IDS` robots; past that an
+        edge list, ``edges = [[leader, follower, range, angle], ...]`` (the matrices grow
+        as the square of the fleet). :meth:`from_dict` takes either.
+
         Examples
         --------
         >>> FormationGraph(["L", "f"], {("L", "f"): (2.0, 0.5)}).to_dict()["D"]
         [[0.0, 2.0], [0.0, 0.0]]
+        >>> ids = [f"r{k}" for k in range(DENSE_IDS + 1)]
+        >>> big = FormationGraph.from_shape(ids, "column", spacing=1.0)
+        >>> d = big.to_dict()
+        >>> "A" in d, d["edges"][0], FormationGraph.from_dict(d).edges == big.edges
+        (False, ['r0', 'r1', 1.0, 0.0], True)
         """
+        n, index = len(self._ids), self._pos
+        if n > DENSE_IDS:
+            # n^2 numbers: 19 MB at 1 000 robots, in every graph reply and event.
+            return {"version": self._version, "ids": list(self._ids),
+                    "edges": [[u, v, rng, ang] for (u, v), (rng, ang) in self._edges.items()],
+                    "roots": list(self.roots)}
         # The lists built directly: n^2 numbers through numpy's tolist cost 5x as much,
         # and the coordinator answers every change with this.
-        n, index = len(self._ids), self._pos
         A = [[0] * n for _ in range(n)]
         D = [[0.0] * n for _ in range(n)]
         G = [[0.0] * n for _ in range(n)]

@@ -484,3 +484,28 @@ def test_ranges_and_spacings_past_the_limit_are_refused_with_the_limit() -> None
                                          [[0, 0], [0, 0]])
         with pytest.raises(FormationError, match=re.escape(f"spacing is {bad:g} m: at most")):
             make_shape("line", 3, spacing=bad)
+
+
+def test_a_large_graph_goes_as_an_edge_list_and_comes_back_whole() -> None:
+    from formation_lib.graph import DENSE_IDS
+
+    ids = [f"r{k}" for k in range(DENSE_IDS + 50)]
+    g = FormationGraph.from_shape(ids, "wedge", spacing=2.0, architecture="local")
+    d = g.to_dict()
+    assert set(d) == {"version", "ids", "edges", "roots"} and len(d["edges"]) == len(ids) - 1
+    back = FormationGraph.from_dict(d)
+    assert back.edges == g.edges and back.ids == g.ids and back.version == g.version
+    small = FormationGraph.from_shape(ids[:DENSE_IDS], "wedge", spacing=2.0).to_dict()
+    assert "A" in small and "edges" not in small  # unchanged on the wire
+
+
+@pytest.mark.parametrize(("edges", "says"), [
+    ("x", "edges must be a list"),
+    ([["a", "b", 1.0]], "edges[0] must be [leader, follower, range m, angle rad]"),
+    ([["a", "b", float("nan"), 0.0]], "edges[0] must be"),
+    ([["a", "b", 1.0, 0.0], ["a", "b", 2.0, 0.0]], "edges[1]: 'a' -> 'b' given twice"),
+    ([["a", "zz", 1.0, 0.0]], "zz"),
+])
+def test_a_bad_edge_list_is_refused_saying_why(edges: object, says: str) -> None:
+    with pytest.raises(FormationError, match=re.escape(says)):
+        FormationGraph.from_dict({"ids": ["a", "b"], "edges": edges})
