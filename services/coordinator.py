@@ -124,7 +124,9 @@ class Coordinator:
         block = zenoh.CongestionControl.BLOCK  # a lost tick or command stalls the run
         self.pub_clock = session.declare_publisher(keys.clock(fleet), express=True,
                                                    congestion_control=block)
-        self.pub_events = session.declare_publisher(keys.events(fleet))
+        # Events are few and each matters (a graph, a loss, the end): dropped, a recorder
+        # behind a busy link lost the final graph of a 1 000-robot run.
+        self.pub_events = session.declare_publisher(keys.events(fleet), congestion_control=block)
         self.pub_tel = session.declare_publisher(keys.telemetry(fleet))
         self._decls: list[Any] = [
             session.declare_subscriber(keys.all_poses(fleet), lambda s: self.inbox.put(
@@ -731,7 +733,19 @@ class Coordinator:
                                         self.director.graph.version, stop=True))
         self.event("done", step=self.step, graph=self.director.graph.to_dict(), ok=ok)
         self._report(force=True)
+        self._flush()
         return ok
+
+    def _flush(self) -> None:
+        """Before the session closes: ask a robot for its stats and wait for the answer
+        (or FLUSH_WAIT s). One link is first in, first out, so the router has our last
+        messages once the answer is back; closed at once behind a busy link, the run's
+        end was lost (a 1 000-robot run's final event never reached its recorder)."""
+        alive = [r for r in self.expected if self.roster.is_alive(r)] or self.live()
+        if not alive:
+            return
+        for _ in self.session.get(keys.stats(self.fleet, alive[0]), timeout=FLUSH_WAIT):
+            break
 
     def _advance(self, t: float) -> None:
         """Timed events and the plan at ``t``; a change that cannot be made now (a robot
@@ -1036,6 +1050,10 @@ def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
             c.close()
             token.undeclare()
     return 0 if ok else 1
+
+
+#: Longest the coordinator waits for its last messages to be through (s).
+FLUSH_WAIT = 10.0
 
 
 def _some(ids: list[str], shown: int = 10) -> str:

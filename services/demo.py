@@ -90,6 +90,13 @@ def host_groups(ids: list[str], victim: str, hosts: int) -> list[list[str]]:
     return [g for g in (rest[k::hosts] for k in range(hosts)) if g] + [[victim]]
 
 
+#: After the run, the demo waits for the coordinator's last event and for poses to go
+#: quiet this long (s), at most DRAIN_MAX s, before it stops the logger.
+DRAIN_QUIET = 1.0
+DRAIN_MAX = 60.0
+#: Longest the logger is given to write its queue and close its file (s).
+LOGGER_FINISH = 300.0
+
 #: When the demo kills a robot's process (:func:`story_victim`), as a fraction of the
 #: run: in the line abreast, before the split.
 KILL_AT = 0.56
@@ -101,14 +108,14 @@ STORY_ROBOTS = 6
 
 def demo_scenario(robots: int, duration: float | None, path: Path,
                   kill_at: float | None = None) -> Path:
-    """The packaged story with ``robots`` robots (4 to :data:`MAX_ROBOTS`), written to
+    """The packaged story with ``robots`` robots (4 to :data:`MAX_HOSTED`), written to
     ``path``; a robot (:func:`story_victim`) to be killed at ``kill_at`` simulated
     seconds (default: :data:`KILL_AT` of the duration).
 
     The story is told over ``duration`` s: every event comes at the same fraction of the
     run and the leader's path is stretched with it (its speed is kept). By default the
     packaged duration, stretched by ``robots`` / :data:`STORY_ROBOTS` past that many."""
-    _check_robots(robots)
+    _check_robots(robots, hosts=1)  # (how many processes run it is run_demo's to check)
     doc = story_document(robots, duration)
     _rejoin_where_it_left(doc, kill_at)
     path.write_text(f"# `formation demo --robots {robots}`: services/demo.toml (the story, "
@@ -285,6 +292,16 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
                     pass
 
             sub = session.declare_subscriber(keys.clock(fleet), on_clock)
+            heard = {"pose": time.monotonic(), "done": 0.0}
+
+            def on_pose(sample: zenoh.Sample) -> None:
+                heard["pose"] = time.monotonic()
+
+            def on_event(sample: zenoh.Sample) -> None:
+                if b"done" in sample.payload.to_bytes():
+                    heard["done"] = time.monotonic()
+
+            drain = [session.declare_subscriber(keys.events(fleet), on_event)]
             spawn("logger", ["logger", "--out", str(out / "run.mcap"), "--scenario",
                              str(scen_path)] + client)
             for group in host_groups([r.id for r in sc.setup.robots], victim, hosts):
@@ -319,9 +336,25 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
                                                                    f"{nxt[0]:g} s"))
             if line is not None:
                 line.close()
+            # A large fleet's poses queue up on the way to the logger: stop it only once the
+            # coordinator's last event is through and the poses have gone quiet here (the
+            # same router feeds both), or it would close its file with the end still in
+            # flight (at 1 000 robots the final graph was lost).
+            drain.append(session.declare_subscriber(keys.all_poses(fleet), on_pose))
+            heard["pose"] = time.monotonic()
+            quiet_until = time.monotonic() + DRAIN_MAX
+            while time.monotonic() < quiet_until and not (
+                    heard["done"] and (realtime  # (real-time robots go on stepping)
+                                       or time.monotonic() - heard["pose"] > DRAIN_QUIET)):
+                time.sleep(0.05)
+            for d in drain:
+                d.undeclare()
             sub.undeclare()
         coord_rc = procs["coordinator"].returncode
-        stop(p for name, p in procs.items() if name != "router")  # the logger finishes its file
+        stop(p for name, p in procs.items() if name not in ("router", "logger"))
+        # The logger writes what it has queued before it closes its file: a large fleet's
+        # backlog takes longer than a process is given to end.
+        stop([procs["logger"]], timeout=LOGGER_FINISH)
         code = summarise(out, sc, victim, coord_rc, time.monotonic() - t_start, say,
                          phases=None if realtime else story_phases(sc.setup, victim, kill_at))
     finally:
