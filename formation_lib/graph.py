@@ -24,7 +24,8 @@ from .ids import id_problem, validate_id
 from .limits import MAX_RANGE
 from .proximity import overlapping_pairs
 
-__all__ = ["DENSE_IDS", "MAX_RANGE", "SLOT_TOL", "FormationGraph", "validate_edges", "validate_matrices"]
+__all__ = ["DENSE_IDS", "MAX_RANGE", "SLOT_TOL", "FormationGraph", "validate_edges",
+           "validate_matrices"]
 
 #: Slots closer than this (m) are one slot, which two robots of one formation cannot
 #: both hold; bodies may overlap by as much before they are said to.
