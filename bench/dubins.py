@@ -16,6 +16,8 @@ import numpy as np
 
 from formation_lib.lnf import PlannerParams, plan_lnf_many
 
+from .common import pct
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -139,7 +141,7 @@ def report(ratios: Sequence[float]) -> str:
     return (f"LNF planner against the shortest Dubins path ({len(r)} random starts, v_max "
             "0.2-3 m/s, omega_max 0.3-4 rad/s, 1-20 m away; the planner's predicted arrival "
             "within 1e-3 s0 and 0.25 deg over the Dubins time at v_max): median "
-            f"{statistics.median(r):.2f}, 90th percentile {r[int(0.9 * (len(r) - 1))]:.2f}, "
+            f"{statistics.median(r):.2f}, 90th percentile {pct(r, 90):.2f}, "
             f"worst {r[-1]:.1f}.")
 
 

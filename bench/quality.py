@@ -22,7 +22,7 @@ import re
 import statistics
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -102,8 +102,8 @@ def scatter(n: int, rng: np.random.Generator) -> list[list[float]]:
     side = max(8.0, 2.2 * SPACING * math.sqrt(n))
     pts = [np.zeros(2)]
     while len(pts) < n:
-        p = rng.uniform(-side, side * 0.3, 2) * np.array([1.0, 1.0])
-        p[1] = rng.uniform(-side / 2, side / 2)
+        # (x from a pair drawn for it, as the bench's seeded cases were made)
+        p = np.array([rng.uniform(-side, side * 0.3, 2)[0], rng.uniform(-side / 2, side / 2)])
         if min(float(np.hypot(*(p - q))) for q in pts) >= 1.0:
             pts.append(p)
     return [[0.0, 0.0, 0.0]] + [[round(float(p[0]), 3), round(float(p[1]), 3),
@@ -171,19 +171,16 @@ def _chain(res: Result) -> list[tuple[str, str]] | None:
     """The edges (leader, follower) along the deepest
     root-to-leaf path, if it has at least three edges (a chain worth the name)."""
     g = res.graph
-    depth = {r: 0 for r in g.roots}
-    order = list(g.roots)
-    parent: dict[str, str] = {}
-    for r in order:
-        for f in g.followers_of(r):
-            depth[f], parent[f] = depth[r] + 1, r
-            order.append(f)
+    depth: dict[str, int] = {}
+    for r in g.order():  # leaders first
+        lead = g.leader_of(r)
+        depth[r] = 0 if lead is None else depth[lead] + 1
     leaf = max(depth, key=lambda r: depth[r])
     if depth[leaf] < 3:
         return None
     path = [leaf]
-    while path[-1] in parent:
-        path.append(parent[path[-1]])
+    while (lead := g.leader_of(path[-1])) is not None:
+        path.append(lead)
     path.reverse()
     return list(zip(path[:-1], path[1:], strict=True))
 
@@ -205,9 +202,9 @@ def run_case(case: Case, duration: float | None = None) -> Outcome:
         duration = max(60.0, 12.0 * straight + 40.0)
         if math.isfinite(corner):
             duration = corner + LEG / SPEED
-    sc = parse_or_reason({**doc, "duration": duration})
-    assert isinstance(sc, Scenario)
-    res = simulate(sc.setup, sc.engine, track_contacts=case.avoidance)
+    # The scenario read once: only its duration changes, as Scenario.run changes it.
+    res = simulate(replace(setup, duration=duration), probe.engine,
+                   track_contacts=case.avoidance)
     keys, rerr, aerr = edge_error_series(res)
     angles = case.keep != "proportional"
     rerr, aerr = np.abs(rerr), np.abs(aerr)

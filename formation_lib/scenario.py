@@ -600,8 +600,10 @@ def _fleet(rd: _Reader, fleet: Mapping[str, Any], defaults: Mapping[str, Any]
         jitter = rng.uniform(-spacing / 3, spacing / 3, (count, 2))
     xy = np.column_stack([x0 + (cells % cols) * spacing, y0 + (cells // cols) * spacing])
     xy = np.clip(xy + jitter, [x0, y0], [x1, y1])
-    th = (np.full(count, heading if heading is not None else 0.0)
-          if heading is not None or layout == "grid" else rng.uniform(-math.pi, math.pi, count))
+    if heading is not None or layout == "grid":
+        th = np.full(count, 0.0 if heading is None else heading)
+    else:
+        th = rng.uniform(-math.pi, math.pi, count)
     probe = _spec(rd, path, f"{prefix}1", (0.0, 0.0, 0.0), defaults)
     if probe is None:
         return {}
