@@ -17,11 +17,15 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from formation_lib.errors import ParameterError, finite_number
 from formation_lib.spec import DT, SUBSTEPS, BodyMode
 
-__all__ = ["Clock", "CoordinatorConfig", "RobotConfig"]
+if TYPE_CHECKING:
+    from services.ros2.names import KeyStyle
+
+__all__ = ["Clock", "CoordinatorConfig", "Ros2Config", "RobotConfig"]
 
 
 class Clock(enum.StrEnum):
@@ -151,3 +155,81 @@ class CoordinatorConfig:
             object.__setattr__(self, "state", Path(self.state))
         if problems:
             raise ParameterError("bad coordinator config: " + "; ".join(problems))
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ros2Config:
+    """How robots and the coordinator speak ROS 2 on Zenoh (``docs/ros2.md``).
+
+    Attributes
+    ----------
+    domain : int
+        ROS domain id, 0..232 (the first chunk of every rmw_zenoh key).
+    namespace : str
+        ROS namespace the robots' topics go under (``""`` or ``/a/b``): robot ``r1``
+        publishes ``<namespace>/r1/pose`` and ``<namespace>/r1/odom``.
+    distro : str
+        ROS distribution of the other side: ``humble`` has no type hashes in its
+        keys; ``jazzy``, ``kilted`` and ``rolling`` do (the same ones).
+    keys : str
+        ``rmw`` (rmw_zenoh: typed keys, attachments, liveliness tokens) or
+        ``bridge`` (zenoh-bridge-ros2dds: the plain topic name, raw CDR).
+    frame : str
+        ``frame_id`` of the poses and odometry published (the world's frame).
+    odom : str or None
+        An external robot's odometry topic (fully qualified; None:
+        ``<namespace>/<robot>/odom``).
+    cmd_vel : str or None
+        An external robot's velocity command topic (None: ``<namespace>/<robot>/cmd_vel``).
+    pose_input : bool
+        An external robot reports ``geometry_msgs/msg/PoseStamped`` on ``odom``
+        instead of ``nav_msgs/msg/Odometry``.
+    origin : tuple of float
+        Where the external robot's odometry frame lies in the world, ``(x, y, theta)``
+        (m, m, rad): odometry starts where the robot booted, not where the scenario is.
+    """
+
+    domain: int = 0
+    namespace: str = ""
+    distro: str = "jazzy"
+    keys: KeyStyle | str = "rmw"
+    frame: str = "world"
+    odom: str | None = None
+    cmd_vel: str | None = None
+    pose_input: bool = False
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        from services.ros2.names import DISTROS, KeyStyle, validate_namespace
+
+        problems: list[str] = []
+        if (isinstance(self.domain, bool) or not isinstance(self.domain, int)
+                or not 0 <= self.domain <= 232):
+            problems.append(f"domain must be an integer 0..232, got {self.domain!r:.40}")
+        try:
+            object.__setattr__(self, "namespace", validate_namespace(self.namespace))
+        except ValueError as exc:
+            problems.append(str(exc))
+        if self.distro not in DISTROS:
+            problems.append(f"distro must be one of {list(DISTROS)}, got {self.distro!r:.40}")
+        try:
+            object.__setattr__(self, "keys", KeyStyle(self.keys))
+        except ValueError:
+            problems.append(f"keys must be one of {[k.value for k in KeyStyle]}, got "
+                            f"{self.keys!r:.40}")
+        for name in ("odom", "cmd_vel"):
+            topic = getattr(self, name)
+            if topic is not None:
+                try:
+                    validate_namespace(topic)
+                except ValueError:
+                    problems.append(f"{name} must be a topic such as /r1/{name}, got "
+                                    f"{topic!r:.60}")
+        if (not isinstance(self.frame, str) or not self.frame
+                or any(c.isspace() for c in self.frame)):
+            problems.append(f"frame must be a frame id, got {self.frame!r:.40}")
+        if len(self.origin) != 3 or not all(finite_number(v) for v in self.origin):
+            problems.append(f"origin must be three finite numbers (m, m, rad), got "
+                            f"{self.origin!r:.60}")
+        if problems:
+            raise ParameterError("bad ROS 2 config: " + "; ".join(problems))

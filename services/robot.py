@@ -30,7 +30,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
@@ -44,7 +44,7 @@ from formation_lib.spec import RobotSpec
 from formation_lib.stepper import FleetStepper, LeaderInputs, LeaderState, Outside
 
 from . import keys
-from .config import Clock, RobotConfig
+from .config import Clock, RobotConfig, Ros2Config
 from .feed import Heard, LeaderFeed, NeighbourFeed
 from .messages import (
     MessageError,
@@ -59,6 +59,10 @@ from .messages import (
     unpack,
 )
 
+if TYPE_CHECKING:
+    from .ros2.external import ExternalBody
+    from .ros2.topics import RobotTopics
+
 __all__ = ["Host", "RobotIdInUse", "main", "running_elsewhere"]
 
 log = logging.getLogger("formation.robot")
@@ -68,6 +72,11 @@ HISTORY = 16
 #: Lockstep, before the first tick: a robot says where it is again after the first of
 #: these (s), then twice as long each time, up to the second.
 REPUBLISH = (0.2, 5.0)
+
+#: Why an external robot refuses a lockstep clock.
+EXTERNAL_REALTIME = (
+    "an external robot cannot run on a lockstep clock: its body moves on its own time, "
+    "so it cannot be stepped to the coordinator's ticks (run the fleet with --clock realtime)")
 
 #: Traces an event of the first hosted robot: ``(event, seq or version, monotonic ns)``.
 Tracer = Callable[[str, int, int], None]
@@ -200,6 +209,13 @@ class Host:
         Collision-cone avoidance (None: off).
     circles, segments : array_like, optional
         The scenario's static obstacles.
+    ros2 : Ros2Config, optional
+        Also publish every hosted robot's pose and odometry as ROS 2 topics
+        (:mod:`services.ros2.topics`; None: nothing ROS on the wire).
+    external : bool
+        The one hosted robot's body is elsewhere (:mod:`services.ros2.external`): its
+        pose is its ROS 2 odometry and its steps go out as ``cmd_vel`` twists, on the
+        ``ros2`` settings (the defaults if None). Real time only.
     tracer : callable, optional
         Called with ``(event, seq or command version, monotonic ns)`` for the first
         robot's publishes (``pub``), leader-pose arrivals and uses (``recv``, ``use``),
@@ -210,11 +226,15 @@ class Host:
     def __init__(self, session: zenoh.Session, fleet: str, specs: Sequence[RobotSpec],
                  config: RobotConfig | None = None, *,
                  avoidance: AvoidanceParams | None = None, circles: Any = None,
-                 segments: Any = None, tracer: Tracer | None = None) -> None:
+                 segments: Any = None, ros2: Ros2Config | None = None,
+                 external: bool = False, tracer: Tracer | None = None) -> None:
         config = RobotConfig() if config is None else config
         ids = [s.id for s in specs]
         if not ids or len(set(ids)) != len(ids):
             raise ParameterError(f"a host needs distinct robot ids, got {ids}")
+        if external and (len(specs) != 1 or config.clock is not Clock.REALTIME):
+            raise ParameterError(EXTERNAL_REALTIME if config.clock is not Clock.REALTIME
+                                 else "an external robot runs alone in its process")
         taken = running_elsewhere(session, fleet, ids)
         if taken:
             # Two processes with one id would publish on one key: followers and the
@@ -230,10 +250,19 @@ class Host:
         self.rate = config.rate
         self.timeout = config.timeout
         dt = config.dt
-        self.world = World([s.pose for s in specs],
-                           [BodyParams(radius=s.radius, mass=s.mass) for s in specs],
-                           mode=config.mode, substeps=config.substeps, circles=circles,
-                           segments=segments)
+        self.external: ExternalBody | None = None
+        self.world: World | ExternalBody
+        if external:
+            from .ros2.external import ExternalBody  # (only then: no ROS code otherwise)
+
+            self.world = self.external = ExternalBody(
+                session, specs[0], ros2 or Ros2Config(), timeout=config.timeout,
+                drop=lambda why, detail: self._drop(self.members[:1], why, detail))
+        else:
+            self.world = World([s.pose for s in specs],
+                               [BodyParams(radius=s.radius, mass=s.mass) for s in specs],
+                               mode=config.mode, substeps=config.substeps, circles=circles,
+                               segments=segments)
         self.ctrl = FleetController(len(specs), [s.tracker for s in specs], dt,
                                     radius=[s.radius for s in specs], avoidance=avoidance)
         self.stepper = FleetStepper(self.ctrl, self.world, avoidance=avoidance,
@@ -277,6 +306,11 @@ class Host:
         self.members = [Member(k, s, session.declare_publisher(
             keys.pose(fleet, s.id), express=False, congestion_control=cc))
             for k, s in enumerate(specs)]
+        self.ros: RobotTopics | None = None
+        if ros2 is not None and not external:  # (an external robot is on ROS already)
+            from .ros2.topics import RobotTopics
+
+            self.ros = RobotTopics(session, ids, ros2)
         self._decls: list[Any] = []
         put = self.inbox.put
         for m in self.members:
@@ -369,7 +403,10 @@ class Host:
         return self.near.steps
 
     def modes(self) -> list[str]:
-        """Each hosted robot's mode as it tells it: ``hold`` after a failed step."""
+        """Each hosted robot's mode as it tells it: ``hold`` after a failed step,
+        ``lost`` for an external robot without fresh odometry."""
+        if self.external is not None and self.external.lost:
+            return ["lost"]
         return ["hold"] * len(self.members) if self.failed else self.ctrl.modes
 
     def publish(self) -> None:
@@ -384,6 +421,8 @@ class Host:
             data = encode_pose(m.id, self.seq, self.t, P[k], V[k][0], V[k][1], modes[k])
             m.history.append(data)
             m.pub.put(data)
+        if self.ros is not None:
+            self.ros.publish(P, V)
 
     @staticmethod
     def _answer(query: zenoh.Query, key: str, body: Any,
@@ -427,7 +466,8 @@ class Host:
                 "version": None if m.cmd is None else m.cmd.version,
                 "applied": m.applied, "late": self.late, "leader": m.leader,
                 "leader_via": via, "dropped": self.counters_of(m).dropped,
-                "radius": m.spec.radius, "v_max": m.spec.tracker.v_max}
+                "radius": m.spec.radius, "v_max": m.spec.tracker.v_max,
+                "external": self.external is not None}
 
     def _drop(self, who: Sequence[Member] | None, why: str, detail: object) -> None:
         """Count a dropped message against ``who`` (None: every hosted robot got it)."""
@@ -880,17 +920,23 @@ class Host:
             tok.undeclare()
         for m in self.members:
             m.pub.undeclare()
+        if self.external is not None:
+            self.external.stop()
+            self.external.close()
+        if self.ros is not None:
+            self.ros.close()
 
 
 def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec],
          robot: RobotConfig | None = None, avoidance: AvoidanceParams | None = None,
-         circles: Any = None, segments: Any = None,
-         trace: str | os.PathLike[str] | None = None,
+         circles: Any = None, segments: Any = None, ros2: Ros2Config | None = None,
+         external: bool = False, trace: str | os.PathLike[str] | None = None,
          stop: threading.Event | None = None) -> int:
     """Run robots until the coordinator says stop (or ``stop`` is set).
 
     One spec: one robot, the process is the component. Several: one :class:`Host`
     steps them together on one session, each still its own component on the wire.
+    ``ros2``, ``external``: ROS 2 topics, and a body elsewhere (:class:`Host`).
     ``trace``: a file to write the first robot's timeline to when it ends (one
     ``event seq monotonic_ns`` line each, see :class:`Host`'s ``tracer``).
     """
@@ -899,9 +945,9 @@ def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec],
     with zenoh.open(config) as session:
         try:
             host = Host(session, fleet, specs, robot, avoidance=avoidance, circles=circles,
-                        segments=segments,
+                        segments=segments, ros2=ros2, external=external,
                         tracer=(lambda *e: events.append(e)) if trace else None)
-        except RobotIdInUse as exc:
+        except (RobotIdInUse, ParameterError) as exc:
             print(f"formation robot: {exc}", file=sys.stderr)
             return 2
         try:

@@ -234,3 +234,52 @@ class _Parser(argparse.ArgumentParser):
         # (what argparse matches such values with; subparsers are made of this class)
         self._negative_number_matcher = re.compile(r"^-\.?\d")
 
+
+
+def add_ros2_args(p: argparse.ArgumentParser, *, external: bool) -> None:
+    """The ROS 2 flags (docs/ros2.md) of a robot process or the coordinator."""
+    import os
+
+    g = p.add_argument_group("ROS 2 (rmw_zenoh or zenoh-bridge-ros2dds on the same Zenoh)")
+    g.add_argument("--ros2", action="store_true",
+                   help="also publish ROS 2 topics: each robot's pose and odometry "
+                   "(robots), the graph, the events and RViz markers (coordinator)")
+    g.add_argument("--ros2-domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
+                   help="ROS domain id (default: ROS_DOMAIN_ID, else 0)")
+    g.add_argument("--ros2-namespace", default="",
+                   help="namespace of the robots' topics: /NS/<robot>/pose (default: none)")
+    g.add_argument("--ros2-distro", default="jazzy",
+                   choices=["humble", "jazzy", "kilted", "rolling"],
+                   help="the ROS side's distribution: humble keys carry no type hash "
+                   "(default %(default)s)")
+    g.add_argument("--ros2-keys", default="rmw", choices=["rmw", "bridge"],
+                   help="rmw: rmw_zenoh's keys, attachments and graph tokens; bridge: "
+                   "zenoh-bridge-ros2dds's plain topic keys (default %(default)s)")
+    if not external:
+        return
+    g.add_argument("--external", action="store_true",
+                   help="the robot's body is elsewhere (a real robot, Gazebo): read its "
+                   "pose from ROS 2 odometry, send the law's commands as cmd_vel twists; "
+                   "real time only, one robot, its --timeout is the odometry watchdog")
+    g.add_argument("--odom-topic", help="its odometry topic (default /NS/<robot>/odom)")
+    g.add_argument("--odom-type", choices=["odometry", "pose"], default="odometry",
+                   help="nav_msgs/Odometry or geometry_msgs/PoseStamped (default %(default)s)")
+    g.add_argument("--cmd-vel-topic", help="its velocity topic (default /NS/<robot>/cmd_vel)")
+    g.add_argument("--origin", type=_pose, default=[0.0, 0.0, 0.0],
+                   help="where its odometry frame lies in the world, X,Y,THETA (m, m, rad "
+                   "or deg; default 0,0,0)")
+
+
+def ros2_config(args: argparse.Namespace) -> Any:
+    """The :class:`services.config.Ros2Config` of the ROS 2 flags, or None when the
+    process speaks no ROS (neither ``--ros2`` nor ``--external``)."""
+    if not (args.ros2 or getattr(args, "external", False)):
+        return None
+    from services.config import Ros2Config
+
+    extra: dict[str, Any] = {}
+    if getattr(args, "external", False):
+        extra = {"odom": args.odom_topic, "cmd_vel": args.cmd_vel_topic,
+                 "pose_input": args.odom_type == "pose", "origin": tuple(args.origin)}
+    return Ros2Config(domain=args.ros2_domain, namespace=args.ros2_namespace,
+                      distro=args.ros2_distro, keys=args.ros2_keys, **extra)

@@ -20,7 +20,9 @@ from .common import (
     _stop_signals,
     _turn_rate,
     add_log_args,
+    add_ros2_args,
     examples,
+    ros2_config,
 )
 
 
@@ -59,6 +61,9 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     from services.zconf import from_args
 
     ids = [r for r in str(args.id).split(",") if r]
+    if args.external and args.clock != "realtime":
+        print(f"formation robot: {robot.EXTERNAL_REALTIME}", file=sys.stderr)
+        return 2
     if args.clock == "lockstep" and (args.rate, args.timeout) != (None, None):
         # Lockstep robots step on the coordinator's ticks and wait for their leaders'
         # poses of the step before, however long: neither value would do anything.
@@ -78,6 +83,9 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         # The robots' part of the scenario only (read once): no graph, no planner.
         part = load_robot(args.scenario) if args.scenario else None
         specs = [_robot_spec(args, rid, part) for rid in ids]
+        if args.external and len(ids) != 1:
+            raise ValueError("--external goes with one --id (a process per external robot)")
+        ros2 = ros2_config(args)
     except ValueError as exc:
         print(f"formation robot: {exc}", file=sys.stderr)
         return 2
@@ -89,7 +97,8 @@ def _cmd_robot(args: argparse.Namespace) -> int:
     cfg = RobotConfig(clock=Clock(args.clock), dt=dt, **_given(args, "rate", "timeout"), **body)
     with _stop_signals() as stop:
         return robot.main(from_args(args), fleet=args.fleet, specs=specs, robot=cfg,
-                          trace=args.trace, stop=stop, **world)
+                          trace=args.trace, stop=stop, ros2=ros2, external=args.external,
+                          **world)
 
 
 def _cmd_coordinator(args: argparse.Namespace) -> int:
@@ -228,7 +237,9 @@ def add_parsers(sub: Any) -> None:
             "formation robot --id R1,R2,R3 --scenario examples/ex3_mobile_line_dp.toml "
             "--mode client --connect tcp/127.0.0.1:7447",
             "formation robot --id r5 --pose 0,0,90deg --clock realtime --mode client "
-            "--connect tcp/127.0.0.1:7447"))
+            "--connect tcp/127.0.0.1:7447",
+            "formation robot --id tb3 --pose 0,0,0 --external --odom-topic /odom "
+            "--cmd-vel-topic /cmd_vel --clock realtime --v-max 0.22 --omega-max 2.8rad"))
     add_zenoh_args(p)
     add_log_args(p)
     p.add_argument("--id", default=os.environ.get("FORMATION_ID"), required=
@@ -263,6 +274,7 @@ def add_parsers(sub: Any) -> None:
                    help="speed limit, m/s (without --scenario)")
     p.add_argument("--omega-max", type=_turn_rate, default="2rad",
                    help="turn-rate limit, deg/s, or rad/s ending in rad (without --scenario)")
+    add_ros2_args(p, external=True)
     p.set_defaults(func=_cmd_robot)
 
     p = sub.add_parser(

@@ -1,0 +1,186 @@
+"""ROS 2 on real Zenoh sessions: robots seen as ROS nodes and topics, nothing ROS on
+the wire without the option, and an external member - a robot that speaks only ROS
+(tests/runtime/ros_robot.py) - driven into formation and stopped by its watchdog."""
+
+from __future__ import annotations
+
+import threading
+import time
+from functools import partial
+from typing import Any
+
+import pytest
+
+from formation_lib.scenario import parse_scenario
+from formation_lib.spec import RobotSpec
+from services import keys
+from services.config import Clock, RobotConfig, Ros2Config
+from services.messages import unpack
+from services.ros2 import names
+
+from .zfix import RobotNode, fleet, hub, until
+
+pytest.importorskip("rosbags")
+from .ros_robot import TS, RosRobot  # noqa: E402 - only with rosbags
+
+
+def _run(node: RobotNode, stop: threading.Event) -> threading.Thread:
+    th = threading.Thread(target=node.run, args=(stop,), daemon=True)
+    th.start()
+    return th
+
+
+def test_robots_are_ros_nodes_with_pose_and_odometry() -> None:
+    with hub() as h:
+        spec = RobotSpec(id="r1-a", pose=(1.0, -2.0, 0.5))
+        node = RobotNode(h.open(), "ros", spec, ros2=Ros2Config(domain=7, namespace="/fl"))
+        obs = h.open()
+        got: dict[str, list[Any]] = {"pose": [], "odom": []}
+
+        def on(kind: str, s: Any) -> None:
+            got[kind].append((str(s.key_expr), s.payload.to_bytes(),
+                              s.attachment.to_bytes() if s.attachment else None))
+        subs = [obs.declare_subscriber(f"7/fl/r1_a/{k}/*/*", partial(on, k)) for k in got]
+        stop = threading.Event()
+        th = _run(node, stop)
+        try:
+            until(lambda: len(got["pose"]) >= 2 and len(got["odom"]) >= 2, "ROS poses", 10)
+            tokens = sorted(str(r.ok.key_expr) for r in obs.liveliness().get("@ros2_lv/7/**")
+                            if r.ok is not None)
+        finally:
+            stop.set()
+            th.join(5)
+            for s in subs:
+                s.undeclare()
+            node.close()
+        zid = str(node.session.info.zid())
+        kinds = [t.split("/")[5] for t in tokens]
+        assert sorted(kinds) == ["MP", "MP", "NN"], tokens
+        assert f"@ros2_lv/7/{zid}/" in tokens[0] and "/NN/%/%fl/r1_a" in " ".join(tokens)
+        assert any(t.endswith(f"/MP/%/%fl/r1_a/%fl%r1_a%pose/geometry_msgs::msg::dds_::"
+                              f"PoseStamped_/{names.POSE_STAMPED.rihs01}/::,10:,:,:,,")
+                   for t in tokens)
+        key, data, att = got["pose"][-1]
+        assert key == f"7/fl/r1_a/pose/geometry_msgs::msg::dds_::PoseStamped_/" \
+                      f"{names.POSE_STAMPED.rihs01}"
+        msg: Any = TS.deserialize_cdr(data, "geometry_msgs/msg/PoseStamped")
+        assert (msg.header.frame_id, msg.pose.position.x, msg.pose.position.y) == \
+            ("world", 1.0, -2.0)
+        odo: Any = TS.deserialize_cdr(got["odom"][-1][1], "nav_msgs/msg/Odometry")
+        assert odo.child_frame_id == "r1_a/base_link" and odo.pose.pose.position.x == 1.0
+        seqs = [names.read_attachment(a)[0] for _, _, a in got["pose"]]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+        gids = {names.read_attachment(a)[2] for _, _, a in got["pose"] + got["odom"]}
+        assert len(gids) == 2  # one per publisher
+
+
+def test_without_the_option_nothing_ros_goes_on_the_wire() -> None:
+    with hub() as h:
+        obs = h.open()
+        heard: list[str] = []
+        sub = obs.declare_subscriber("**", lambda s: heard.append(str(s.key_expr)))
+        node = RobotNode(h.open(), "plain", RobotSpec(id="r1", pose=(0.0, 0.0, 0.0)))
+        stop = threading.Event()
+        th = _run(node, stop)
+        try:
+            until(lambda: len(heard) >= 2, "the robot's poses", 10)
+            tokens = [r.ok for r in obs.liveliness().get("@ros2_lv/**") if r.ok is not None]
+        finally:
+            stop.set()
+            th.join(5)
+            sub.undeclare()
+            node.close()
+        assert tokens == []
+        assert all(k.startswith("formation/") for k in heard), heard
+
+
+SCENARIO = """
+name = "external"
+dt = 0.05
+duration = 600.0
+[defaults]
+radius = 0.2
+v_max = 0.5
+omega_max = 2.0
+[[robots]]
+id = "L"
+pose = [0.0, 0.0, 0.0]
+[[robots]]
+id = "tb3-0"
+pose = [-1.8, 0.2, 0.0]
+[formation]
+shape = "column"
+spacing = 1.5
+[leader]
+motion = "straight"
+speed = 0.3
+heading = 0.0
+[init]
+law = "none"
+[keep]
+law = "pursuit"
+k_s = 1.0
+"""
+
+
+@pytest.mark.parametrize("style", ["rmw", pytest.param("bridge", marks=pytest.mark.slow)])
+def test_external_robot_keeps_its_slot_and_stops_when_its_odometry_does(style: str) -> None:
+    """The follower's body is a ROS robot of its own (odometry from its boot pose, at
+    the scenario's start pose in the world): the external member drives it into the
+    slot; when its odometry stops, the member is lost within the watchdog's timeout
+    and the robot gets zero twists."""
+    sc = parse_scenario(SCENARIO)
+    ros = Ros2Config(keys=style, origin=(-1.8, 0.2, 0.0))
+    stop = threading.Event()
+    with hub() as h:
+        bot = RosRobot(h.open(), "tb3_0", keys=style)
+        bt = threading.Thread(target=bot.run, args=(stop,), daemon=True)
+        bt.start()
+        obs = h.open()
+        tel: list[dict[str, Any]] = []
+        modes: list[tuple[float, str]] = []
+        subs = [obs.declare_subscriber(keys.telemetry("ext"),
+                                       lambda s: tel.append(unpack(s.payload.to_bytes()))),
+                obs.declare_subscriber(keys.pose("ext", "tb3-0"), lambda s: modes.append(
+                    (time.monotonic(), unpack(s.payload.to_bytes())["mode"])))]
+        leader = [r for r in sc.setup.robots if r.id == "L"]
+        rt = RobotConfig(clock=Clock.REALTIME, rate=20.0, timeout=0.3)
+        try:
+            ext = RobotNode(h.open(), "ext", next(r for r in sc.setup.robots if r.id != "L"),
+                            config=rt, ros2=ros, external=True)
+            et = _run(ext, stop)
+            with fleet(h, sc, "ext", robots=leader, robot_kw={"clock": Clock.REALTIME},
+                       clock=Clock.REALTIME) as (coord, _nodes, fstop):
+                ct = threading.Thread(target=coord.run, args=(fstop,), daemon=True)
+                ct.start()
+
+                def held() -> bool:
+                    # 2 s of telemetry (every edge within 5 cm and 3 deg).
+                    recent = [m for m in tel[-20:] if m["edges"]]
+                    return len(recent) == 20 and all(
+                        abs(e["range_error"]) < 0.05 and abs(e["angle_error"]) < 0.052
+                        for m in recent for e in m["edges"])
+                t0 = time.monotonic()
+                until(held, "the external robot in its slot", 90)
+                print(f"held after {time.monotonic() - t0:.1f} s")
+                assert bot.bad == 0 and len(bot.twists) > 50
+                assert all(abs(v) <= 0.5 and abs(w) <= 2.0 for _, v, w in bot.twists)
+                t_silent = time.monotonic()
+                bot.silent.set()
+                until(lambda: modes and modes[-1][1] == "lost", "lost", 5)
+                t_lost = next(t for t, m in modes if t >= t_silent and m == "lost")
+                assert t_lost - t_silent < 0.3 + 0.5  # the timeout, a step, a delivery
+                n = len(bot.twists)
+                until(lambda: len(bot.twists) >= n + 5, "twists after the loss", 5)
+                assert all((v, w) == (0.0, 0.0) for _, v, w in bot.twists[n:])
+                fstop.set()
+                ct.join(10)
+        finally:
+            stop.set()
+            for s in subs:
+                s.undeclare()
+            bt.join(5)
+            bot.close()
+            if "et" in locals():
+                et.join(5)
+                ext.close()
