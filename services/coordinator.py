@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
@@ -34,7 +34,7 @@ from formation_lib.scenario import Scenario, open_formation
 
 from . import keys
 from .barrier import HOLD_MAX, LockstepBarrier
-from .config import Clock, CoordinatorConfig
+from .config import Clock, CoordinatorConfig, Ros2Config
 from .intake import SEQ_SLACK, SEQ_STREAK, Deadline, PoseIntake, Verdict
 from .links import LinkHold
 from .messages import (
@@ -47,6 +47,7 @@ from .messages import (
     encode_telemetry,
     recent_poses,
     robot_body,
+    to_json,
     unpack,
 )
 from .pacing import Pacer
@@ -58,6 +59,9 @@ from .snapshot import Snapshot, StateStore
 
 __all__ = ["HOLD_MAX", "SEQ_SLACK", "SEQ_STREAK", "Coordinator", "main", "open_formation"]
 
+if TYPE_CHECKING:
+    from .ros2.formation import FormationTopics
+
 log = logging.getLogger("formation.coordinator")
 
 class Coordinator:
@@ -65,7 +69,8 @@ class Coordinator:
 
     def __init__(self, session: zenoh.Session, fleet: str, scenario: Scenario,
                  config: CoordinatorConfig | None = None, *,
-                 on_status: Callable[[dict[str, Any]], None] | None = None) -> None:
+                 on_status: Callable[[dict[str, Any]], None] | None = None,
+                 ros2: Ros2Config | None = None) -> None:
         config = CoordinatorConfig() if config is None else config
         self.session = session
         self.fleet = fleet
@@ -101,6 +106,7 @@ class Coordinator:
         self.running = not config.paused
         self.budget: int | None = None  # steps allowed while paused ("step" action)
         self.dropped: dict[str, int] = {}
+        self.externals: set[str] = set()  # robots that said their body is elsewhere (ROS 2)
         self.store = None if state is None else StateStore(state, fleet)
         self.api = QueryAPI(self)
         self.restored = False
@@ -128,6 +134,11 @@ class Coordinator:
         # behind a busy link lost the final graph of a 1 000-robot run.
         self.pub_events = session.declare_publisher(keys.events(fleet), congestion_control=block)
         self.pub_tel = session.declare_publisher(keys.telemetry(fleet))
+        self.ros: FormationTopics | None = None
+        if ros2 is not None:
+            from .ros2.formation import FormationTopics  # (only then: no ROS code otherwise)
+
+            self.ros = FormationTopics(session, ros2)
         self._decls: list[Any] = [
             session.declare_subscriber(keys.all_poses(fleet), lambda s: self.inbox.put(
                 ("pose", (str(s.key_expr), s.payload.to_bytes(), time.monotonic())))),
@@ -231,13 +242,18 @@ class Coordinator:
         return [r for r in self.director.graph.ids if ro.is_alive(r) and not ro.is_removed(r)]
 
     def event(self, kind: str, **detail: Any) -> None:
-        self.pub_events.put(encode_event(self.t, kind, self.director.graph.version, detail))
-        _say(kind, self.t, self.director.graph.version, detail)
+        self._publish_event(self.t, kind, self.director.graph.version, detail)
+
+    def _publish_event(self, t: float, kind: str, version: int, detail: dict[str, Any]) -> None:
+        self.pub_events.put(encode_event(t, kind, version, detail))
+        _say(kind, t, version, detail)
+        if self.ros is not None:
+            self.ros.event(to_json({"t": t, "kind": kind, "version": version,
+                                    "detail": detail}))
 
     def _flush_log(self) -> None:
         for e in self.director.log[self._logged:]:
-            self.pub_events.put(encode_event(e["t"], e["kind"], e["version"], e["detail"]))
-            _say(e["kind"], e["t"], e["version"], e["detail"])
+            self._publish_event(e["t"], e["kind"], e["version"], e["detail"])
         self._logged = len(self.director.log)
 
     def _report(self, force: bool = False) -> None:
@@ -368,6 +384,8 @@ class Coordinator:
                 st = unpack(data)
                 if isinstance(st, dict) and st.get("clock") in ("lockstep", "realtime"):
                     clock = st["clock"]  # (kept when its body is said wrong)
+                if isinstance(st, dict) and st.get("external") is True:
+                    self.externals.add(rid)
                 body = robot_body(st) or body
             except MessageError as exc:
                 if self._drop("malformed"):
@@ -436,6 +454,10 @@ class Coordinator:
 
     def clock_problem(self, rid: str) -> str:
         other = self.roster.clock_of(rid)
+        if rid in self.externals and self.clock_mode is Clock.LOCKSTEP:
+            return (f"robot {rid!r} is external (its body is a robot elsewhere, on ROS 2, "
+                    "moving on its own time): it cannot be stepped on this coordinator's "
+                    "lockstep ticks; run the fleet with --clock realtime")
         return (f"robot {rid!r} runs on the {other} clock and this coordinator on "
                 f"{self.clock_mode}: start both with the same --clock")
 
@@ -673,6 +695,17 @@ class Coordinator:
         slots = {k: e for k, e in slot_errors(g, list(g.ids), P, anchor).items()
                  if math.isfinite(e[0]) and math.isfinite(e[1])}
         self.pub_tel.put(encode_telemetry(self.t, self.step, g.version, errs, slots))
+        if self.ros is not None:
+            self._ros_state(g)
+
+    def _ros_state(self, g: Any) -> None:
+        """The graph (when new, and now and then) and the markers, on ROS 2."""
+        assert self.ros is not None
+        self.ros.graph(g.version, self.graph_body(True))
+        poses = {r: (p["x"], p["y"], p["theta"], str(p.get("mode")))
+                 for r in g.ids if (p := self.poses.get(r)) is not None}
+        radii = {r: b[0] for r in poses if (b := self._body(r)) is not None}
+        self.ros.markers(poses, [(u, v, d, a) for (u, v), (d, a) in g.edges.items()], radii)
 
     def relearn(self, stop: threading.Event, settle: float = 1.0) -> None:
         """After a restart: who is alive (liveliness history), where they are, and
@@ -988,6 +1021,9 @@ class Coordinator:
         for d in decls:
             d.undeclare()
         self.routes.close()
+        if self.ros is not None:
+            self.ros.close()
+            self.ros = None
 
 
 def _request(name: str, query: zenoh.Query) -> Request:
@@ -1016,10 +1052,12 @@ def _state_problem(state: str | Path | None) -> str | None:
 def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
          config: CoordinatorConfig | None = None, steps: int | None = None,
          stop: threading.Event | None = None,
-         on_status: Callable[[dict[str, Any]], None] | None = None) -> int:
+         on_status: Callable[[dict[str, Any]], None] | None = None,
+         ros2: Ros2Config | None = None) -> int:
     """Run the coordinator for the scenario's duration (or ``steps``), as ``config``
     says (:class:`services.config.CoordinatorConfig`: the clock, the state file, relay,
-    pacing, deadlines).
+    pacing, deadlines); ``ros2``: also publish the formation on ROS 2 topics
+    (:mod:`services.ros2.formation`).
     """
     stop = stop or threading.Event()
     config = CoordinatorConfig() if config is None else config
@@ -1040,7 +1078,7 @@ def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
             return 2
         token = session.liveliness().declare_token(token_key)
         try:
-            c = Coordinator(session, fleet, scenario, config, on_status=on_status)
+            c = Coordinator(session, fleet, scenario, config, on_status=on_status, ros2=ros2)
         except FormationError as exc:  # a state file it cannot take back
             print(f"formation coordinator: {exc}", file=sys.stderr)
             return 2

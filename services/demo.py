@@ -231,10 +231,11 @@ def _rejoin_where_it_left(doc: dict[str, Any], kill_at: float | None) -> None:
 
 def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = False,
              out: str | Path = "runs/demo", kill_at: float | None = None, fleet: str = "demo",
-             quiet: bool = False, hosts: int = 0) -> int:
+             quiet: bool = False, hosts: int = 0, ros2: bool = False) -> int:
     """Run the demo; returns the exit code. The last robot's process is killed at
     ``kill_at`` simulated seconds (default: :data:`KILL_AT` of the duration). With
-    ``hosts``, the robots run in that many host processes (:func:`host_groups`)."""
+    ``hosts``, the robots run in that many host processes (:func:`host_groups`); with
+    ``ros2``, the robots and the coordinator also publish ROS 2 topics (docs/ros2.md)."""
     out = Path(out)
     _check_robots(robots, hosts)  # before anything is made
     out.mkdir(parents=True, exist_ok=True)
@@ -247,13 +248,15 @@ def run_demo(robots: int = 6, duration: float | None = None, realtime: bool = Fa
         lock.close()
         raise ValueError(f"another demo is running in {out}: give it another --out") from None
     try:
-        return _run_demo(robots, duration, realtime, out, kill_at, fleet, quiet, hosts)
+        return _run_demo(robots, duration, realtime, out, kill_at, fleet, quiet, hosts,
+                         ["--ros2"] if ros2 else [])
     finally:
         lock.close()
 
 
 def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
-              kill_at: float | None, fleet: str, quiet: bool, hosts: int) -> int:
+              kill_at: float | None, fleet: str, quiet: bool, hosts: int, ros: list[str]
+              ) -> int:
     # Kept with the outputs (not in a temporary directory, which was left behind): the
     # run's own scenario, which `formation run` takes again in-process.
     scen_path = demo_scenario(robots, duration, out / "demo.toml", kill_at)
@@ -307,9 +310,9 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
             for group in host_groups([r.id for r in sc.setup.robots], victim, hosts):
                 name = group[0] if len(group) == 1 else f"host{group[0]}"
                 spawn(name, ["robot", "--id", ",".join(group), "--scenario", str(scen_path),
-                             "--clock", clock] + client)
+                             "--clock", clock] + client + ros)
             spawn("coordinator", ["coordinator", "--scenario", str(scen_path), "--clock", clock]
-                  + client)
+                  + client + ros)
             say(f"demo: {len(sc.setup.robots)} robots"
                 + (f" in {hosts} host processes (and {victim} alone)" if hosts else "")
                 + f", {clock}, {sc.setup.duration:g} s of simulated time; logs in {out}/")

@@ -125,6 +125,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
             sc = open_formation(args.shape, args.spacing,
                                             architecture=args.architecture)
             rtf = 1.0 if rtf is None else rtf
+        ros2 = ros2_config(args)
     except ValueError as exc:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
@@ -147,7 +148,8 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
                                     deadline=args.deadline, state=args.state,
                                     relay=args.relay, paused=args.paused)
             return coordinator.main(from_args(args), fleet=args.fleet, scenario=sc, config=cfg,
-                                    steps=args.steps, stop=stop, on_status=on_status)
+                                    steps=args.steps, stop=stop, on_status=on_status,
+                                    ros2=ros2)
     finally:
         if line is not None:
             line.close()
@@ -328,6 +330,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--paused", action="store_true",
                    help="lockstep: once every robot has joined, wait at step 0 for "
                    "'formation sim start' or 'formation sim step'")
+    add_ros2_args(p, external=False)
     p.set_defaults(func=_cmd_coordinator)
 
     p = sub.add_parser(
@@ -391,4 +394,7 @@ def add_parsers(sub: Any) -> None:
     p.add_argument("--out", default="runs/demo",
                    help="directory for the recording, the figure, the summary and each "
                         "process's log")
+    p.add_argument("--ros2", action="store_true",
+                   help="the robots and the coordinator also publish ROS 2 topics on the "
+                   "demo's Zenoh (rmw_zenoh keys, domain 0: docs/ros2.md)")
     p.set_defaults(func=_cmd_demo)

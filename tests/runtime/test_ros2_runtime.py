@@ -4,6 +4,8 @@ the wire without the option, and an external member - a robot that speaks only R
 
 from __future__ import annotations
 
+import json
+import math
 import threading
 import time
 from functools import partial
@@ -18,6 +20,7 @@ from services.config import Clock, RobotConfig, Ros2Config
 from services.messages import unpack
 from services.ros2 import names
 
+from .test_hosted import _column
 from .zfix import RobotNode, fleet, hub, until
 
 pytest.importorskip("rosbags")
@@ -92,6 +95,48 @@ def test_without_the_option_nothing_ros_goes_on_the_wire() -> None:
             node.close()
         assert tokens == []
         assert all(k.startswith("formation/") for k in heard), heard
+
+
+def _text(data: bytes) -> str:
+    msg: Any = TS.deserialize_cdr(data, "std_msgs/msg/String")
+    return str(msg.data)
+
+
+def test_the_formation_on_ros_graph_events_and_markers() -> None:
+    sc = _column(3)
+    with hub() as h:
+        obs = h.open()
+        got: dict[str, list[bytes]] = {"graph": [], "events": [], "markers": []}
+        def on(kind: str, sample: Any) -> None:
+            got[kind].append(sample.payload.to_bytes())
+        subs = [obs.declare_subscriber(f"3/formation/{k}/*/*", partial(on, k)) for k in got]
+        try:
+            with fleet(h, sc, "rosf", ros2=Ros2Config(domain=3)) as (coord, _n, fstop):
+                coord.run(fstop, 60)
+                tokens = [str(r.ok.key_expr) for r in obs.liveliness().get("@ros2_lv/3/**")
+                          if r.ok is not None]
+        finally:
+            for sub in subs:
+                sub.undeclare()
+    assert len(tokens) == 4 and any(t.endswith("/NN/%/%/formation") for t in tokens), tokens
+    assert any("/MP/%/%/formation/%formation%markers/visualization_msgs::msg::dds_::"
+               "MarkerArray_/" in t for t in tokens)
+    graph = json.loads(_text(got["graph"][-1]))
+    assert sorted(graph["ids"]) == ["r0", "r1", "r2"]
+    kinds = [json.loads(_text(e))["kind"] for e in got["events"]]
+    assert "joined" in kinds and "done" in kinds, kinds
+    msg: Any = TS.deserialize_cdr(got["markers"][-1], "visualization_msgs/msg/MarkerArray")
+    by_ns: dict[str, list[Any]] = {}
+    for m in msg.markers:
+        by_ns.setdefault(m.ns, []).append(m)
+    assert len(by_ns["robots"]) == 3 and len(by_ns["slots"]) == 2
+    assert sorted(m.text for m in by_ns["labels"]) == ["r0", "r1", "r2"]
+    assert len(by_ns["edges"][0].points) == 4
+    # Each slot lies where its follower is, within the formation's error.
+    robots = sorted((m.pose.position.x, m.pose.position.y) for m in by_ns["robots"])
+    for slot in by_ns["slots"]:
+        sx, sy = slot.pose.position.x, slot.pose.position.y
+        assert min(math.hypot(sx - x, sy - y) for x, y in robots) < 0.1
 
 
 SCENARIO = """

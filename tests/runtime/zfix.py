@@ -157,7 +157,7 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
     session each), so that leaders and followers sit in different hosts. ``robots``: the
     robots' processes started with these specs instead of the scenario's. ``robot_kw``
     and ``coord_kw``: :class:`RobotConfig` and :class:`CoordinatorConfig` fields (and,
-    for the robots, :class:`Host` options)."""
+    for the robots, :class:`Host` options; for the coordinator, ``ros2``)."""
     stop = threading.Event()
     su = scenario.setup
     specs = su.robots if robots is None else tuple(robots)
@@ -181,7 +181,9 @@ def fleet(h: Hub, scenario: Scenario, fleet_name: str, hosts: int = 0,
             runners.append(node)
             nodes.append(node)
     threads = [threading.Thread(target=r.run, args=(stop,), daemon=True) for r in runners]
-    coord = Coordinator(h.open(), fleet_name, scenario, CoordinatorConfig(**coord_kw))
+    ros2 = coord_kw.pop("ros2", None)  # (a Coordinator option, not a config field)
+    coord = Coordinator(h.open(), fleet_name, scenario, CoordinatorConfig(**coord_kw),
+                        ros2=ros2)
     for th in threads:
         th.start()
     try:
