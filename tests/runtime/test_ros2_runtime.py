@@ -16,9 +16,10 @@ import pytest
 from formation_lib.scenario import parse_scenario
 from formation_lib.spec import RobotSpec
 from services import keys
+from services.client import robot_stats
 from services.config import Clock, RobotConfig, Ros2Config
 from services.messages import unpack
-from services.ros2 import names
+from services.ros2 import cdr, names
 
 from .test_hosted import _column
 from .zfix import RobotNode, fleet, hub, until
@@ -209,6 +210,17 @@ def test_external_robot_keeps_its_slot_and_stops_when_its_odometry_does(style: s
                 until(held, "the external robot in its slot", 90)
                 print(f"held after {time.monotonic() - t0:.1f} s")
                 assert bot.bad == 0 and len(bot.twists) > 50
+                # Bad CDR on its odometry key is dropped and counted; the slot holds.
+                odom_key = names.data_key(0, "/tb3_0/odom", names.ODOMETRY,
+                                          style=names.KeyStyle(style))
+                good = bot.odometry()
+                bad = [good[:-40], good[:40], cdr.twist(1.0, 0.0), b"",
+                       cdr.odometry(0, "odom", "b", math.nan, 0.0, 0.0, 0.0, 0.0)]
+                for data in bad:
+                    obs.put(odom_key, data)
+                until(lambda: (robot_stats(obs, "ext", "tb3-0") or {}).get("dropped", {})
+                      .get("odom", 0) >= len(bad), "the bad odometry counted", 10)
+                assert held()
                 assert all(abs(v) <= 0.5 and abs(w) <= 2.0 for _, v, w in bot.twists)
                 t_silent = time.monotonic()
                 bot.silent.set()
