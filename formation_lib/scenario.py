@@ -57,7 +57,11 @@ EXPECT_KEYS = {
 }
 _TOP = {"name", "description", "dt", "duration", "angles", "engine", "mode", "substeps",
         "defaults", "robots", "formation", "leader", "init", "keep", "avoidance", "obstacles",
-        "events", "expect", "fleet"}
+        "events", "expect", "fleet", "ros2"}
+#: A ``[ros2]`` table's keys and the types they take (checked by the services on use:
+#: services.config.Ros2Config holds the defaults and the ranges).
+_ROS2_KEYS = {"enabled": bool, "domain": int, "namespace": str, "distro": str, "keys": str,
+              "frame": str}
 _ROBOT_KEYS = {"radius", "mass", "v_max", "omega_max", "k_theta", "a_max"}
 
 
@@ -87,6 +91,7 @@ class Scenario:
     anchor: tuple[float, float, float] | None = None
     description: str = ""
     source: str = "<string>"
+    ros2: Mapping[str, Any] = field(default_factory=dict)
 
     def run(self, engine: str | None = None, *, duration: float | None = None,
             progress: Callable[[int, int], None] | None = None,
@@ -352,6 +357,7 @@ class RobotSetup:
     avoidance: AvoidanceParams | None
     circles: np.ndarray
     segments: np.ndarray
+    ros2: Mapping[str, Any] = field(default_factory=dict)
 
     def spec(self, rid: str) -> RobotSpec | None:
         """The robot ``rid`` as the file lists it (None if it does not)."""
@@ -376,10 +382,11 @@ def load_robot(path: str | Path) -> RobotSetup:
     robots = _robots(rd, doc)
     avoidance = _avoidance(rd, doc)
     circles, segments = _obstacles(rd, doc)
+    ros2 = _ros2(rd, doc)
     if rd.problems:
         raise ScenarioError(f"{p}: invalid scenario", rd.problems)
     return RobotSetup(robots=tuple(robots), dt=dt, mode=mode, substeps=substeps,
-                      avoidance=avoidance, circles=circles, segments=segments)
+                      avoidance=avoidance, circles=circles, segments=segments, ros2=ros2)
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
@@ -436,6 +443,7 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     circles, segments = _obstacles(rd, doc)
     events = _events(rd, doc)
     expect = _expect(rd, doc)
+    ros2 = _ros2(rd, doc)
     if rd.problems:
         raise ScenarioError(f"{source}: invalid scenario", rd.problems)
     assert graph is not None
@@ -493,7 +501,22 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
                   circles=circles, segments=segments, avoidance=avoidance,
                   events=tuple(events), mode=mode, substeps=substeps, name=name)
     return Scenario(name=name, setup=setup, engine=engine, expect=expect, anchor=anchor,
-                    description=str(doc.get("description", "")), source=source)
+                    description=str(doc.get("description", "")), source=source, ros2=ros2)
+
+
+def _ros2(rd: _Reader, doc: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``[ros2]`` table: the fleet's ROS 2 settings (docs/ros2.md), as given."""
+    tbl = rd.table(doc, "ros2", set(_ROS2_KEYS))
+    out: dict[str, Any] = {}
+    for k, v in tbl.items():
+        want = _ROS2_KEYS.get(k)
+        if want is None:
+            continue  # (reported by table())
+        if type(v) is not want:
+            rd.bad(("ros2", k), f"must be a {want.__name__}, got {v!r:.40}")
+        else:
+            out[k] = v
+    return out
 
 
 #: Robots a ``[fleet]`` rule may declare.

@@ -273,3 +273,67 @@ def test_watch_puts_odometry_in_the_world(x: float, y: float, th: float,
     assert math.isclose(bx, x, abs_tol=1e-6 * (1 + abs(x) + abs(ox)))
     assert math.isclose(by, y, abs_tol=1e-6 * (1 + abs(y) + abs(oy)))
     assert math.isclose(math.cos(wth - oth - th), 1.0, abs_tol=1e-9)
+
+
+# ----------------------------------------------------------------- fleet-wide settings
+ROS2_SCENARIO = """
+name = "r"
+duration = 1.0
+[[robots]]
+id = "a"
+pose = [0.0, 0.0, 0.0]
+[[robots]]
+id = "b"
+pose = [-2.0, 0.0, 0.0]
+[formation]
+shape = "column"
+spacing = 2.0
+[leader]
+motion = "straight"
+speed = 0.2
+[init]
+law = "none"
+{ros2}
+"""
+
+
+def _flags(*argv: str) -> Any:
+    import argparse
+
+    from services.cli.common import add_ros2_args
+
+    p = argparse.ArgumentParser()
+    add_ros2_args(p, external=True)
+    return p.parse_args(list(argv))
+
+
+def test_a_scenario_turns_ros_on_for_the_fleet_and_flags_win(tmp_path: Any) -> None:
+    from formation_lib.scenario import load_robot, parse_scenario
+    from services.cli.common import ros2_config
+
+    text = ROS2_SCENARIO.format(ros2='[ros2]\nenabled = true\ndomain = 4\nnamespace = "/f"')
+    assert parse_scenario(text).ros2 == {"enabled": True, "domain": 4, "namespace": "/f"}
+    path = tmp_path / "r.toml"
+    path.write_text(text)
+    table = load_robot(path).ros2
+    cfg = ros2_config(_flags(), table)
+    assert (cfg.domain, cfg.namespace, cfg.distro) == (4, "/f", "jazzy")
+    assert ros2_config(_flags("--ros2-domain", "9", "--ros2-distro", "humble"), table).domain == 9
+    assert ros2_config(_flags(), {}) is None  # nothing asked: nothing ROS
+    assert ros2_config(_flags(), {"enabled": False, "domain": 3}) is None
+    assert ros2_config(_flags("--ros2"), {}).domain == 0
+    ext = ros2_config(_flags("--external", "--odom-topic", "/odom", "--origin", "1,2,90deg"))
+    assert ext.odom == "/odom" and ext.origin[:2] == (1.0, 2.0)
+    assert math.isclose(ext.origin[2], math.pi / 2)
+
+
+def test_a_bad_ros2_table_is_refused_with_every_problem() -> None:
+    from formation_lib.errors import ScenarioError
+    from formation_lib.scenario import parse_scenario
+
+    bad = '[ros2]\nenabled = "yes"\ndomain = 1.5\nnamespace = 3\nbridge = true'
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(ROS2_SCENARIO.format(ros2=bad))
+    text = str(err.value)
+    for what in ("ros2.enabled", "ros2.domain", "ros2.namespace", "ros2.bridge"):
+        assert what in text, text

@@ -237,24 +237,29 @@ class _Parser(argparse.ArgumentParser):
 
 
 def add_ros2_args(p: argparse.ArgumentParser, *, external: bool) -> None:
-    """The ROS 2 flags (docs/ros2.md) of a robot process or the coordinator."""
+    """The ROS 2 flags (docs/ros2.md) of a robot process or the coordinator; those not
+    given come from the scenario's ``[ros2]`` table, else the defaults."""
     import os
 
+    from services.config import Ros2Config
+
+    env_domain = os.environ.get("ROS_DOMAIN_ID")
     g = p.add_argument_group("ROS 2 (rmw_zenoh or zenoh-bridge-ros2dds on the same Zenoh)")
     g.add_argument("--ros2", action="store_true",
                    help="also publish ROS 2 topics: each robot's pose and odometry "
-                   "(robots), the graph, the events and RViz markers (coordinator)")
-    g.add_argument("--ros2-domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", 0)),
-                   help="ROS domain id (default: ROS_DOMAIN_ID, else 0)")
-    g.add_argument("--ros2-namespace", default="",
+                   "(robots), the graph, the events and RViz markers (coordinator); also "
+                   "on when the scenario's [ros2] says enabled = true")
+    g.add_argument("--ros2-domain", type=int, default=None if env_domain is None
+                   else int(env_domain),
+                   help=f"ROS domain id (default: ROS_DOMAIN_ID, else {Ros2Config.domain})")
+    g.add_argument("--ros2-namespace",
                    help="namespace of the robots' topics: /NS/<robot>/pose (default: none)")
-    g.add_argument("--ros2-distro", default="jazzy",
-                   choices=["humble", "jazzy", "kilted", "rolling"],
+    g.add_argument("--ros2-distro", choices=["humble", "jazzy", "kilted", "rolling"],
                    help="the ROS side's distribution: humble keys carry no type hash "
-                   "(default %(default)s)")
-    g.add_argument("--ros2-keys", default="rmw", choices=["rmw", "bridge"],
+                   f"(default {Ros2Config.distro})")
+    g.add_argument("--ros2-keys", choices=["rmw", "bridge"],
                    help="rmw: rmw_zenoh's keys, attachments and graph tokens; bridge: "
-                   "zenoh-bridge-ros2dds's plain topic keys (default %(default)s)")
+                   f"zenoh-bridge-ros2dds's plain topic keys (default {Ros2Config.keys})")
     if not external:
         return
     g.add_argument("--external", action="store_true",
@@ -270,16 +275,21 @@ def add_ros2_args(p: argparse.ArgumentParser, *, external: bool) -> None:
                    "or deg; default 0,0,0)")
 
 
-def ros2_config(args: argparse.Namespace) -> Any:
-    """The :class:`services.config.Ros2Config` of the ROS 2 flags, or None when the
-    process speaks no ROS (neither ``--ros2`` nor ``--external``)."""
-    if not (args.ros2 or getattr(args, "external", False)):
+def ros2_config(args: argparse.Namespace, table: Any = None) -> Any:
+    """The :class:`services.config.Ros2Config` of the ROS 2 flags over the scenario's
+    ``[ros2]`` table (``table``), or None when the process speaks no ROS (no
+    ``--ros2``, no ``--external``, no ``enabled = true``)."""
+    table = dict(table or {})
+    external = getattr(args, "external", False)
+    if not (args.ros2 or external or table.pop("enabled", False)):
         return None
+    table.pop("enabled", None)
     from services.config import Ros2Config
 
-    extra: dict[str, Any] = {}
-    if getattr(args, "external", False):
-        extra = {"odom": args.odom_topic, "cmd_vel": args.cmd_vel_topic,
-                 "pose_input": args.odom_type == "pose", "origin": tuple(args.origin)}
-    return Ros2Config(domain=args.ros2_domain, namespace=args.ros2_namespace,
-                      distro=args.ros2_distro, keys=args.ros2_keys, **extra)
+    given = {k: v for k, v in (("domain", args.ros2_domain), ("namespace", args.ros2_namespace),
+                               ("distro", args.ros2_distro), ("keys", args.ros2_keys))
+             if v is not None}
+    if external:
+        given.update(odom=args.odom_topic, cmd_vel=args.cmd_vel_topic,
+                     pose_input=args.odom_type == "pose", origin=tuple(args.origin))
+    return Ros2Config(**{**table, **given})

@@ -85,7 +85,7 @@ def _cmd_robot(args: argparse.Namespace) -> int:
         specs = [_robot_spec(args, rid, part) for rid in ids]
         if args.external and len(ids) != 1:
             raise ValueError("--external goes with one --id (a process per external robot)")
-        ros2 = ros2_config(args)
+        ros2 = ros2_config(args, None if part is None else part.ros2)
     except ValueError as exc:
         print(f"formation robot: {exc}", file=sys.stderr)
         return 2
@@ -125,7 +125,7 @@ def _cmd_coordinator(args: argparse.Namespace) -> int:
             sc = open_formation(args.shape, args.spacing,
                                             architecture=args.architecture)
             rtf = 1.0 if rtf is None else rtf
-        ros2 = ros2_config(args)
+        ros2 = ros2_config(args, sc.ros2)
     except ValueError as exc:
         print(f"formation coordinator: {exc}", file=sys.stderr)
         return 2
