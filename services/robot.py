@@ -947,7 +947,7 @@ def main(config: zenoh.Config, *, fleet: str, specs: Sequence[RobotSpec],
             host = Host(session, fleet, specs, robot, avoidance=avoidance, circles=circles,
                         segments=segments, ros2=ros2, external=external,
                         tracer=(lambda *e: events.append(e)) if trace else None)
-        except (RobotIdInUse, ParameterError) as exc:
+        except (FormationError, ParameterError) as exc:  # (RobotIdInUse among them)
             print(f"formation robot: {exc}", file=sys.stderr)
             return 2
         try:
