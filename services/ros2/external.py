@@ -38,13 +38,15 @@ from . import cdr
 from .names import ODOMETRY, POSE_STAMPED, TWIST, ros_name, topic_name
 from .topics import RosNode, RosPublisher, RosSubscription
 
-__all__ = ["ExternalBody", "OdometryWatch", "FIRST_WAIT"]
+__all__ = ["ExternalBody", "OdometryWatch", "FIRST_WAIT", "INBOX"]
 
 log = logging.getLogger("formation.external")
 
 #: How long an external robot's process waits at its start for the robot's first
 #: odometry, s, before it joins at its scenario pose as ``lost``.
 FIRST_WAIT = 30.0
+#: Odometry samples kept between two steps (the newest; older ones are counted).
+INBOX = 64
 
 
 class OdometryWatch:
@@ -124,7 +126,8 @@ class ExternalBody:
                                    omega_max=spec.tracker.omega_max, origin=cfg.origin)
         self.odom_topic = cfg.odom or topic_name(cfg.namespace, name, "odom")
         self.cmd_topic = cfg.cmd_vel or topic_name(cfg.namespace, name, "cmd_vel")
-        self.inbox: deque[tuple[bytes, float]] = deque(maxlen=64)
+        self.inbox: deque[tuple[bytes, float]] = deque(maxlen=INBOX)
+        self.overflow = 0  # samples the inbox pushed out before the loop read them
         self.arrived = threading.Event()
         self.node = RosNode(session, cfg, name, cfg.namespace)
         self.cmd = RosPublisher(self.node, self.cmd_topic, TWIST,
@@ -139,11 +142,17 @@ class ExternalBody:
                         first_wait)
 
     def _post(self, sample: zenoh.Sample) -> None:
-        # A callback: queue the bytes (a burst keeps the newest 64).
+        # A callback: queue the bytes (a burst keeps the newest INBOX, counting the rest).
+        if len(self.inbox) == INBOX:
+            self.overflow += 1
         self.inbox.append((sample.payload.to_bytes(), time.monotonic()))
         self.arrived.set()
 
     def _drain(self) -> None:
+        if self.overflow:
+            n, self.overflow = self.overflow, 0
+            for _ in range(n):
+                self.drop("odom_overflow", "odometry came faster than the robot stepped")
         for _ in range(len(self.inbox)):
             data, seen = self.inbox.popleft()
             try:

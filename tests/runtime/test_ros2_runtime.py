@@ -241,3 +241,61 @@ def test_external_robot_keeps_its_slot_and_stops_when_its_odometry_does(style: s
             if "et" in locals():
                 et.join(5)
                 ext.close()
+
+
+def test_external_body_reads_pose_stamped_and_drives_within_its_limits() -> None:
+    """The body alone: PoseStamped input placed by its origin, bad samples counted, the
+    law's twist clipped, zero when stale."""
+    from formation_lib.tracking import TrackerParams
+    from services.ros2.external import ExternalBody
+
+    P, Q = TS.types["geometry_msgs/msg/Point"], TS.types["geometry_msgs/msg/Quaternion"]
+    pose_msg = TS.types["geometry_msgs/msg/PoseStamped"](
+        header=TS.types["std_msgs/msg/Header"](stamp=TS.types["builtin_interfaces/msg/Time"](
+            0, 0), frame_id="odom"),
+        pose=TS.types["geometry_msgs/msg/Pose"](position=P(1.0, 0.0, 0.0),
+                                                orientation=Q(0.0, 0.0, 0.0, 1.0)))
+    data = bytes(TS.serialize_cdr(pose_msg, "geometry_msgs/msg/PoseStamped"))
+    drops: list[str] = []
+    twists: list[tuple[float, float]] = []
+    spec = RobotSpec(id="e1", pose=(0.0, 0.0, 0.0),
+                     tracker=TrackerParams(v_max=0.3, omega_max=1.0))
+    cfg = Ros2Config(pose_input=True, origin=(5.0, 5.0, math.pi / 2), odom="/e1/pose_in")
+    with hub() as h:
+        obs = h.open()
+
+        def on_twist(s: Any) -> None:
+            msg: Any = TS.deserialize_cdr(s.payload.to_bytes(), "geometry_msgs/msg/Twist")
+            twists.append((msg.linear.x, msg.angular.z))
+        sub = obs.declare_subscriber("0/e1/cmd_vel/*/*", on_twist)
+        key = f"0/e1/pose_in/geometry_msgs::msg::dds_::PoseStamped_/{names.POSE_STAMPED.rihs01}"
+        first = threading.Event()
+
+        def robot() -> None:  # its odometry, until the body has heard it
+            while not first.wait(0.05):
+                obs.put(key, data)
+        pub_thread = threading.Thread(target=robot, daemon=True)
+        pub_thread.start()  # (the body waits for its first sample)
+        body = ExternalBody(h.open(), spec, cfg, timeout=0.3, first_wait=10.0,
+                            drop=lambda why, detail: drops.append(why))
+        try:
+            first.set()
+            pub_thread.join(5)
+            x, y, th = body.pose1()
+            assert (round(x, 9), round(y, 9), round(th, 9)) == (5.0, 6.0, round(math.pi / 2, 9))
+            obs.put(key, data[:-8])
+            obs.put(key, cdr.twist(0.1, 0.1))
+            until(lambda: body.pose1() and len(drops) >= 2, "the bad samples counted", 5)
+            assert drops == ["odom", "odom"]
+            obs.put(key, data)
+            until(lambda: body.pose1() and not body.lost, "fresh again", 5)
+            body.step1(2.0, -5.0, 0.05)
+            until(lambda: twists, "a twist", 5)
+            assert twists[-1] == (0.3, -1.0)
+            until(lambda: body.lost, "stale", 5)
+            body.step1(2.0, -5.0, 0.05)
+            until(lambda: len(twists) >= 2, "a second twist", 5)
+            assert twists[-1] == (0.0, 0.0)
+        finally:
+            sub.undeclare()
+            body.close()
