@@ -55,7 +55,7 @@ _F64X3 = struct.Struct("<3d")
 _I32X3 = struct.Struct("<3i")
 
 #: A covariance nobody measured: ROS's convention is zeros (REP 105 has no "unknown").
-_ZERO_COV = (0.0,) * 36
+_ZERO_COV = bytes(_COV.size)
 
 
 class CdrError(MessageError):
@@ -127,6 +127,11 @@ class _Reader:
         self.at = end
         return out
 
+    def skip(self, st: struct.Struct, align: int = 8) -> None:
+        self.at += -(self.at - 4) % align + st.size
+        if self.at > len(self.data):
+            raise CdrError(f"truncated: {len(self.data)} bytes, needs {self.at}")
+
     def floats(self, st: struct.Struct, what: str) -> tuple[float, ...]:
         out = self.take(st)
         if not all(math.isfinite(v) for v in out):
@@ -183,10 +188,8 @@ def odometry(stamp_ns: int, frame: str, child: str, x: float, y: float, theta: f
     w = _Writer()
     w.stamp(stamp_ns, frame)
     w.string(child)
-    w.pose(x, y, theta)
-    w.pack(_COV, *_ZERO_COV)
-    w.pack(_VEC3X2, v, 0.0, 0.0, 0.0, 0.0, omega)
-    w.pack(_COV, *_ZERO_COV)
+    w.pose(x, y, theta)  # (aligned to 8 from here on: no padding inside)
+    w.buf += _ZERO_COV + _VEC3X2.pack(v, 0.0, 0.0, 0.0, 0.0, omega) + _ZERO_COV
     return bytes(w.buf)
 
 
@@ -226,9 +229,9 @@ def read_odometry(data: bytes) -> Odometry:
     stamp, frame = r.stamp()
     child = r.string()
     x, y, theta = _pose_of(r.floats(_POSE, "pose"))
-    r.take(_COV)
+    r.skip(_COV)
     tw = r.floats(_VEC3X2, "twist")
-    r.take(_COV)
+    r.skip(_COV)
     r.end("Odometry")
     return Odometry(stamp, frame, child, x, y, theta, tw[0], tw[5])
 
