@@ -137,7 +137,9 @@ class Coordinator:
         self.ros: FormationTopics | None = None
         if ros2 is not None:
             from .ros2.formation import FormationTopics  # (only then: no ROS code otherwise)
+            from .ros2.names import ros_names
 
+            ros_names(r.id for r in self.setup.robots)  # two ids ROS cannot tell apart
             self.ros = FormationTopics(session, ros2)
         self._decls: list[Any] = [
             session.declare_subscriber(keys.all_poses(fleet), lambda s: self.inbox.put(
@@ -1079,7 +1081,7 @@ def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
         token = session.liveliness().declare_token(token_key)
         try:
             c = Coordinator(session, fleet, scenario, config, on_status=on_status, ros2=ros2)
-        except FormationError as exc:  # a state file it cannot take back
+        except FormationError as exc:  # a state file it cannot take back; ids ROS cannot tell apart
             print(f"formation coordinator: {exc}", file=sys.stderr)
             return 2
         try:

@@ -299,3 +299,12 @@ def test_external_body_reads_pose_stamped_and_drives_within_its_limits() -> None
         finally:
             sub.undeclare()
             body.close()
+
+
+def test_a_fleet_whose_ids_meet_in_ros_is_refused() -> None:
+    from formation_lib.errors import FormationError
+    from services.coordinator import Coordinator
+
+    sc = parse_scenario(SCENARIO.replace('"L"', '"tb3_0"'))
+    with hub() as h, pytest.raises(FormationError, match="'tb3_0' and 'tb3-0' are both"):
+        Coordinator(h.open(), "meet", sc, ros2=Ros2Config())
