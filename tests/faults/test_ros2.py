@@ -23,33 +23,7 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 ROS_ROBOT = Path(__file__).resolve().parents[1] / "runtime" / "ros_robot.py"
-SCENARIO = """
-name = "external"
-dt = 0.05
-duration = 600.0
-[defaults]
-radius = 0.2
-v_max = 0.5
-omega_max = 2.0
-[[robots]]
-id = "L"
-pose = [0.0, 0.0, 0.0]
-[[robots]]
-id = "tb3-0"
-pose = [-1.8, 0.3, 0.0]
-[formation]
-shape = "column"
-spacing = 1.5
-[leader]
-motion = "straight"
-speed = 0.3
-heading = 0.0
-[init]
-law = "none"
-[keep]
-law = "pursuit"
-k_s = 1.0
-"""
+SCENARIO = (ROS_ROBOT.parent / "external.toml").read_text()
 
 
 def test_external_member_of_real_processes(tmp_path: Path, report: dict) -> None:
@@ -74,7 +48,7 @@ def test_external_member_of_real_processes(tmp_path: Path, report: dict) -> None
                 "realtime")
         c.spawn("L", "robot", "--id", "L", "--scenario", str(scenario), "--clock", "realtime")
         c.spawn("tb3-0", "robot", "--id", "tb3-0", "--scenario", str(scenario), "--clock",
-                "realtime", "--external", "--origin", "-1.8,0.3,0", "--timeout", "0.5")
+                "realtime", "--external", "--origin", "-1.8,0.2,0", "--timeout", "0.5")
 
         def held() -> bool:
             tel = c.telemetry

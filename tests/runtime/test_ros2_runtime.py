@@ -9,6 +9,7 @@ import math
 import threading
 import time
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -140,33 +141,7 @@ def test_the_formation_on_ros_graph_events_and_markers() -> None:
         assert min(math.hypot(sx - x, sy - y) for x, y in robots) < 0.1
 
 
-SCENARIO = """
-name = "external"
-dt = 0.05
-duration = 600.0
-[defaults]
-radius = 0.2
-v_max = 0.5
-omega_max = 2.0
-[[robots]]
-id = "L"
-pose = [0.0, 0.0, 0.0]
-[[robots]]
-id = "tb3-0"
-pose = [-1.8, 0.2, 0.0]
-[formation]
-shape = "column"
-spacing = 1.5
-[leader]
-motion = "straight"
-speed = 0.3
-heading = 0.0
-[init]
-law = "none"
-[keep]
-law = "pursuit"
-k_s = 1.0
-"""
+SCENARIO = (Path(__file__).parent / "external.toml").read_text()
 
 
 @pytest.mark.parametrize("style", ["rmw", pytest.param("bridge", marks=pytest.mark.slow)])
