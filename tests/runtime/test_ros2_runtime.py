@@ -283,3 +283,31 @@ def test_a_fleet_whose_ids_meet_in_ros_is_refused() -> None:
     sc = parse_scenario(SCENARIO.replace('"L"', '"tb3_0"'))
     with hub() as h, pytest.raises(FormationError, match="'tb3_0' and 'tb3-0' are both"):
         Coordinator(h.open(), "meet", sc, ros2=Ros2Config())
+
+
+def test_a_lockstep_run_with_an_external_member_is_refused_saying_why(
+        caplog: pytest.LogCaptureFixture) -> None:
+    sc = parse_scenario(SCENARIO)
+    stop = threading.Event()
+    with hub() as h:
+        bot = RosRobot(h.open(), "tb3_0")
+        bt = threading.Thread(target=bot.run, args=(stop,), daemon=True)
+        bt.start()
+        ext = RobotNode(h.open(), "extl", next(r for r in sc.setup.robots if r.id != "L"),
+                        config=RobotConfig(clock=Clock.REALTIME), ros2=Ros2Config(
+                            origin=(-1.8, 0.2, 0.0)), external=True)
+        et = _run(ext, stop)
+        try:
+            with fleet(h, sc, "extl", robots=[r for r in sc.setup.robots if r.id == "L"],
+                       join_timeout=30) as (coord, _nodes, fstop):
+                assert coord.run(fstop, steps=50) is False
+        finally:
+            stop.set()
+            et.join(5)
+            ext.close()
+            bt.join(5)
+            bot.close()
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"
+              and r.name == "formation.coordinator"]
+    assert errors and "robot 'tb3-0' is external" in errors[-1], errors
+    assert "run the fleet with --clock realtime" in errors[-1]
