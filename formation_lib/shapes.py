@@ -268,12 +268,23 @@ def shape_offsets(name: str, n: int, /, *, spacing: float = 1.0, orientation: fl
     return (pts @ rot.T) + 0.0
 
 
-def _tree(offsets: Array, architecture: str) -> tuple[int | None, ...]:
+#: Past this many robots a local tree grows over the Delaunay triangulation's edges,
+#: not over every pair: the same tree (see :func:`_tree`), in O(n log n) where the
+#: dense growth is O(n^2) (20 000 robots: about 13 s).
+SPARSE_TREE = 2_000
+
+
+def _tree(offsets: Array, architecture: str, *, sparse_from: int = SPARSE_TREE
+          ) -> tuple[int | None, ...]:
     n = len(offsets)
     if architecture == "global":
         return (None,) + (0,) * (n - 1)
     if architecture != "local":
         raise FormationError("unknown architecture", [f"{architecture!r}; use 'global' or 'local'"])
+    if n > sparse_from:
+        near = _delaunay_neighbours(offsets)
+        if near is not None:
+            return _grow(offsets, near)
     # Grow out from the leader (Prim's algorithm): each robot, nearest the tree
     # first, follows its nearest robot already in the tree. Distances are rounded
     # so that float noise does not break ties (first: lowest index).
@@ -293,6 +304,72 @@ def _tree(offsets: Array, architecture: str) -> tuple[int | None, ...]:
         best[closer] = d[closer]
         par[closer] = j
     return tuple(parents)
+
+
+def _grow(offsets: Array, near: list[NDArray[np.intp]]) -> tuple[int | None, ...]:
+    """The dense growth's tree over candidate edges only (``near[j]``: j's neighbours).
+
+    The edge the dense growth takes next - the shortest from the tree out, to the
+    lowest index among ties - has no other point in its closed diametral disc (such a
+    point would be nearer both ends, so in the tree already, and nearer the robot), so
+    it is an edge of every Delaunay triangulation; the same holds of each tie. Over
+    those edges, a heap of ``(distance, index)`` picks as the dense ``argmin`` does, and
+    a parent changes only on a strictly shorter edge, in the order the tree grew.
+    """
+    import heapq
+
+    n = len(offsets)
+    parents: list[int | None] = [None] * n
+    inside = np.zeros(n, dtype=bool)
+    best = np.full(n, np.inf)
+    par = np.zeros(n, dtype=np.intp)
+    best[0] = 0.0
+    heap: list[tuple[float, int]] = [(0.0, 0)]
+    x, y = offsets[:, 0], offsets[:, 1]
+    while heap:
+        d0, j = heapq.heappop(heap)
+        if inside[j] or d0 != best[j]:
+            continue  # (an entry a shorter edge replaced)
+        inside[j] = True
+        if j:
+            parents[j] = int(par[j])
+        nb = near[j]
+        d = np.round(np.hypot(x[nb] - x[j], y[nb] - y[j]), 9)
+        for k, dk in zip(nb.tolist(), d.tolist(), strict=True):
+            if not inside[k] and dk < best[k]:
+                best[k], par[k] = dk, j
+                heapq.heappush(heap, (dk, k))
+    return tuple(parents)
+
+
+def _delaunay_neighbours(offsets: Array) -> list[NDArray[np.intp]] | None:
+    """Each point's neighbours in a Delaunay triangulation (points on one line: the
+    next along it); None when some point is left out (duplicates), and the dense
+    growth is used."""
+    from scipy.spatial import Delaunay, QhullError
+
+    n = len(offsets)
+    centred = offsets - offsets.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):  # all on one line
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+        order = np.argsort(centred @ axis, kind="stable")
+        if np.any(np.diff(centred[order] @ axis) <= 1e-12):
+            return None
+        near: list[list[int]] = [[] for _ in range(n)]
+        for a, b in zip(order[:-1].tolist(), order[1:].tolist(), strict=True):
+            near[a].append(b)
+            near[b].append(a)
+        return [np.array(v, dtype=np.intp) for v in near]
+    try:
+        # Joggled ("QJ"): the named shapes put many points on one circle or line, where
+        # Qhull's exact handling of such ties takes ~30 s for 20 000; a joggle of ~1e-11
+        # cannot move a point into an edge's diametral disc that the growth takes.
+        indptr, indices = Delaunay(offsets, qhull_options="QJ").vertex_neighbor_vertices
+    except QhullError:
+        return None
+    out = [indices[indptr[k]:indptr[k + 1]] for k in range(n)]
+    return None if any(len(v) == 0 for v in out) else out
 
 
 def make_shape(name: str, n: int, /, *, spacing: float = 1.0, architecture: str = "global",

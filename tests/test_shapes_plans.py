@@ -8,14 +8,14 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
 from formation_lib import FormationError
 from formation_lib.graph import FormationGraph
 from formation_lib.plans import assign_slots, plan_initialization
-from formation_lib.shapes import SHAPES, make_shape, shape_offsets
+from formation_lib.shapes import SHAPES, _tree, make_shape, shape_offsets
 
 
 def _nearest(o: np.ndarray) -> np.ndarray:
@@ -179,3 +179,34 @@ def test_plan_rejects_bad_input() -> None:
         plan_initialization({"a*": (0, 0, 0)}, "line", anchor=(0, 0, 0))
     with pytest.raises(FormationError, match="anchor"):
         plan_initialization({"a": (0, 0, 0)}, "line", anchor=(0, math.nan, 0))
+
+
+# ----------------------------------------------------------------- the local tree's fast path
+@pytest.mark.parametrize("name", sorted(SHAPES))
+@pytest.mark.parametrize("n, orientation", [(40, 0.0), (301, 0.7), (1200, -2.1)])
+def test_the_sparse_local_tree_is_the_dense_one_for_every_shape(name: str, n: int,
+                                                               orientation: float) -> None:
+    off = shape_offsets(name, n, spacing=1.7, orientation=orientation)
+    assert _tree(off, "local", sparse_from=0) == _tree(off, "local", sparse_from=10**9)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.integers(3, 120), st.integers(0, 2**32 - 1), st.sampled_from(["scatter", "lattice",
+                                                                       "line", "rings"]))
+def test_the_sparse_local_tree_is_the_dense_one_for_any_points(n: int, seed: int,
+                                                               kind: str) -> None:
+    rng = np.random.default_rng(seed)
+    if kind == "scatter":
+        pts = rng.uniform(-20, 20, (n, 2))
+    elif kind == "lattice":  # many equal distances: ties everywhere
+        pts = rng.choice(12, (n * 3, 2)).astype(float) * 1.5
+        pts = np.unique(pts, axis=0)[:n]
+    elif kind == "line":
+        pts = np.outer(rng.permutation(n) * 0.8 + rng.uniform(0, 0.3, n), [0.6, -0.8])
+    else:  # points on two circles
+        a = rng.uniform(0, 2 * np.pi, n)
+        r = np.where(rng.random(n) < 0.5, 5.0, 9.0)
+        pts = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    pts = pts - pts[0]
+    assume(len(np.unique(np.round(pts, 6), axis=0)) == len(pts))
+    assert _tree(pts, "local", sparse_from=0) == _tree(pts, "local", sparse_from=10**9)
