@@ -303,8 +303,10 @@ def commands_for(graph: FormationGraph, config: LawConfig,
             motion = (motions or {}).get(rid, config.motion)
             made[rid] = Command(version=graph.version, law="path", params=dict(motion))
         else:
+            # (One map for every follower, read only: checked once here and once by a
+            # controller that takes them all, and one map in memory, not one a robot.)
             made[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
-                                angle=ang, params=dict(follow))
+                                angle=ang, params=follow)
     for rid in graph.ids:  # in id order, as they always came
         c = made[rid]
         out[rid] = c.check(follow_problems if c.law == "follow" else None)

@@ -15,7 +15,7 @@ braking), ``lost`` (its leader's pose is missing: brake and wait for a repair).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -38,7 +38,7 @@ from .avoidance import (
     pack_neighbours,
     safe_speeds,
 )
-from .commands import Command
+from .commands import Command, params_problems
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
 from .proportional import proportional_angle, proportional_law
@@ -150,6 +150,15 @@ def goto_arrived(pose: ArrayLike, cmd: Command | None,
     x, y, th = cmd.target
     return bool(math.hypot(x - p[0], y - p[1]) <= tol[0]
                 and abs(float(wrap(p[2] - th))) <= tol[1])
+
+
+def _follow_params(prm: Mapping[str, Any]) -> tuple[float, ...]:
+    """A ``follow`` command's parameters as the controller's columns hold them: init,
+    keep (codes), k_s, K, handover, printed m and a."""
+    return (_INIT[prm.get("init", "relative")], _KEEP[prm.get("keep", "pursuit")],
+            float(prm.get("k_s", 0.5)), float(prm.get("K", 1.5)),
+            float(prm.get("handover", 0.05)), float(prm.get("printed_m", 0.3)),
+            float(prm.get("printed_a", 1.0)))
 
 
 class FleetController:
@@ -329,6 +338,67 @@ class FleetController:
         p = np.asarray(pose, dtype=float)
         if p.shape != (3,) or not np.isfinite(p).all():
             raise ParameterError(f"pose must be finite (x, y, theta), got {pose!r}")
+        self._apply(i, cmd, p, t)
+
+    def set_commands(self, commands: Sequence[tuple[int, Command]], poses: ArrayLike,
+                     t: float) -> None:
+        """:meth:`set_command` for many robots at once (``commands``: ``(i, command)``;
+        ``poses``: every robot's, ``(n, 3)``), with the same result: what a fleet's
+        setup and a formation change do. Each distinct law parameter map is checked
+        once, and the ``follow`` commands are written as arrays.
+
+        Raises
+        ------
+        ParameterError
+            If a command or a pose is invalid (nothing changes then).
+        """
+        P = np.asarray(poses, dtype=float).reshape(-1, 3)
+        if len({i for i, _ in commands}) != len(commands):
+            raise ParameterError("set_commands takes each robot at most once")
+        known: dict[tuple[str, int], list[str]] = {}
+        for _, cmd in commands:
+            key = (cmd.law, id(cmd.params))
+            if key not in known:
+                known[key] = params_problems(cmd.law, cmd.params)
+            cmd.check(known[key])
+        rows = np.fromiter((i for i, _ in commands), dtype=np.intp, count=len(commands))
+        if len(rows) and not np.isfinite(P[rows]).all():
+            bad = int(rows[~np.isfinite(P[rows]).all(axis=1)][0])
+            raise ParameterError(f"pose must be finite (x, y, theta), got {P[bad].tolist()!r}")
+        follow = [(i, c) for i, c in commands if c.law == "follow"]
+        for i, cmd in commands:
+            if cmd.law != "follow":
+                self._apply(i, cmd, P[i], t)
+        if not follow:
+            return
+        F = np.fromiter((i for i, _ in follow), dtype=np.intp, count=len(follow))
+        for i, cmd in follow:
+            self.commands[i] = cmd
+        self.revision += 1
+        self.law[F] = L_FOLLOW
+        self.version[F] = [c.version for _, c in follow]
+        for flags in (self.ff_ok, self.avoided, self.held, self.moving, self.stopped):
+            flags[F] = False
+        self.lead_w[F] = 0.0
+        ang = np.array([c.angle for _, c in follow], dtype=float)
+        self.rng[F] = [c.range for _, c in follow]
+        self.ang[F] = ang
+        self.cos_c0[F] = np.cos(-ang)  # deviated pursuit's c0 = -angle (eq. 23)
+        per: dict[int, tuple[float, ...]] = {}
+        for _, c in follow:
+            if id(c.params) not in per:
+                per[id(c.params)] = _follow_params(c.params)
+        cols = np.array([per[id(c.params)] for _, c in follow], dtype=float)
+        self.init[F] = cols[:, 0]
+        self.keep[F] = cols[:, 1]
+        self.k_s[F], self.K[F], self.hand[F] = cols[:, 2], cols[:, 3], cols[:, 4]
+        self.pm[F], self.pa[F] = cols[:, 5], cols[:, 6]
+        self.planned[F] = False
+        self.t0[F] = t
+        self.mode[F] = np.where(self.init[F] == Init.NONE, KEEP, INIT)
+
+    def _apply(self, i: int, cmd: Command, p: Array, t: float) -> None:
+        """Robot ``i`` takes ``cmd``, checked, from pose ``p`` at ``t``."""
         prm = cmd.params
         law = _LAW[cmd.law]
         legs: tuple[LNFLeg, ...] = ()
@@ -371,13 +441,8 @@ class FleetController:
         elif law == L_FOLLOW:
             self.rng[i], self.ang[i] = cmd.range, cmd.angle
             self.cos_c0[i] = math.cos(-cmd.angle)  # deviated pursuit's c0 = -angle (eq. 23)
-            self.init[i] = _INIT[prm.get("init", "relative")]
-            self.keep[i] = _KEEP[prm.get("keep", "pursuit")]
-            self.k_s[i] = float(prm.get("k_s", 0.5))
-            self.K[i] = float(prm.get("K", 1.5))
-            self.hand[i] = float(prm.get("handover", 0.05))
-            self.pm[i] = float(prm.get("printed_m", 0.3))
-            self.pa[i] = float(prm.get("printed_a", 1.0))
+            (self.init[i], self.keep[i], self.k_s[i], self.K[i], self.hand[i], self.pm[i],
+             self.pa[i]) = _follow_params(prm)
             self.planned[i] = False
             self.t0[i] = t
             self.mode[i] = KEEP if self.init[i] == Init.NONE else INIT

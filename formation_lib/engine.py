@@ -316,9 +316,8 @@ class Simulation:
         # A removed robot is not taken out: its command, idle, is among these, and it
         # stands where it stopped - still a body that others meet and steer around, as
         # its process is in a distributed run - until an ``add`` gives it a slot again.
-        for rid, cmd in ch.commands.items():
-            i = self.index[rid]
-            self.ctrl.set_command(i, cmd, P[i], self.t)
+        self.ctrl.set_commands([(self.index[rid], cmd) for rid, cmd in ch.commands.items()],
+                               P, self.t)
 
     @property
     def graph(self) -> FormationGraph:

@@ -45,7 +45,9 @@ junk = st.recursive(
 
 
 def test_the_params_listed_here_are_every_one_the_controller_reads() -> None:
-    src = inspect.getsource(FleetController.set_command)
+    from formation_lib.controller import _follow_params
+
+    src = inspect.getsource(FleetController._apply) + inspect.getsource(_follow_params)
     assert set(re.findall(r'prm\.get\("(\w+)"', src)) == set(PARAMS)
     assert set(BASE) == set(LAWS)
 
@@ -138,3 +140,67 @@ def test_a_law_config_out_of_range_is_refused_when_made(kw: dict[str, Any], why:
 
     with pytest.raises(ParameterError, match=f"invalid law config: {re.escape(why)}"):
         LawConfig(**kw)
+
+
+# ----------------------------------------------------------------- many commands at once
+def _state(c: FleetController) -> dict[str, Any]:
+    return {k: (v.copy() if isinstance(v, np.ndarray) else list(v) if isinstance(v, list)
+                else v) for k, v in vars(c).items() if not k.startswith("_lone")
+            and not k.startswith("_group") and k != "revision"}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(sorted(LAWS)), st.sampled_from(INIT_LAWS),
+                          st.sampled_from(KEEP_LAWS), st.floats(0.3, 5.0),
+                          st.floats(-1.4, 1.4)), min_size=1, max_size=12),
+       st.randoms(use_true_random=False))
+def test_set_commands_is_set_command_for_each(rows: list[tuple[str, str, str, float, float]],
+                                              rnd: Any) -> None:
+    n = len(rows) + 1
+    P = np.array([[rnd.uniform(-5, 5), rnd.uniform(-5, 5), rnd.uniform(-3, 3)]
+                  for _ in range(n)])
+    shared = {"init": "relative", "keep": "pursuit", "k_s": 0.7}
+    cmds = []
+    for k, (law, init, keep, rng, ang) in enumerate(rows):
+        params = ({"init": init, "keep": keep, "K": 1.2} if law == "follow" and k % 2
+                  else shared if law == "follow" else
+                  {"motion": "circle", "speed": 0.3, "radius": 4.0} if law == "path" else {})
+        cmds.append((k + 1, Command(version=k, law=law, params=params,
+                                    **{**BASE[law], **({"range": rng, "angle": ang}
+                                                       if law == "follow" else {})})))
+    one, many = FleetController(n, TRK, 0.05), FleetController(n, TRK, 0.05)
+    for i, cmd in cmds:
+        one.set_command(i, cmd, P[i], 1.5)
+    many.set_commands(cmds, P, 1.5)
+    a, b = _state(one), _state(many)
+    assert a.keys() == b.keys()
+    for k in a:
+        _same(a[k], b[k], k)
+
+
+def _same(a: Any, b: Any, what: str) -> None:
+    if isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b, err_msg=what)
+    elif isinstance(a, (list, tuple)):
+        assert type(a) is type(b) and len(a) == len(b), what
+        for x, y in zip(a, b, strict=True):
+            _same(x, y, what)
+    else:
+        assert a == b, what
+
+
+def test_set_commands_changes_nothing_when_one_is_bad() -> None:
+    c = FleetController(3, TRK, 0.05)
+    before = _state(c)
+    good = Command(law="follow", leader="r0", range=2.0, angle=0.0)
+    with pytest.raises(ParameterError, match="range must be finite"):
+        c.set_commands([(1, good), (2, Command(law="follow", leader="r0", range=-1.0))],
+                       np.zeros((3, 3)), 0.0)
+    with pytest.raises(ParameterError, match="pose must be finite"):
+        c.set_commands([(1, good)], np.full((3, 3), np.nan), 0.0)
+    with pytest.raises(ParameterError, match="at most once"):
+        c.set_commands([(1, good), (1, good)], np.zeros((3, 3)), 0.0)
+    after = _state(c)
+    for k in before:
+        if isinstance(before[k], np.ndarray):
+            np.testing.assert_array_equal(before[k], after[k], err_msg=k)
