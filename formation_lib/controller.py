@@ -40,7 +40,7 @@ from .avoidance import (
 )
 from .commands import Command, params_problems
 from .errors import ParameterError
-from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf
+from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf, plan_lnf_many
 from .proportional import proportional_angle, proportional_law
 from .pursuit import deviated_pursuit, pursuit_law, turn_offset
 from .tracking import TrackerParams, track_arrays, track_law
@@ -141,15 +141,15 @@ _INIT = {"direct": Init.APPROACH, "relative": Init.APPROACH,
 _KEEP = {"pursuit": Keep.PURSUIT, "proportional": Keep.PROPORTIONAL, "direct": Keep.DIRECT}
 
 
-def goto_arrived(pose: ArrayLike, cmd: Command | None,
+def goto_arrived(pose: Sequence[float] | Array, cmd: Command | None,
                  tol: tuple[float, float] = ARRIVE) -> bool:
     """Whether a robot running ``goto`` is at its target within ``tol``."""
     if cmd is None or cmd.law != "goto" or cmd.target is None:
         return False
-    p = np.asarray(pose, dtype=float)
+    px, py, pth = (float(pose[0]), float(pose[1]),  # (floats: the coordinator asks it of
+                   float(pose[2]))                  # every robot, every step)
     x, y, th = cmd.target
-    return bool(math.hypot(x - p[0], y - p[1]) <= tol[0]
-                and abs(float(wrap(p[2] - th))) <= tol[1])
+    return math.hypot(x - px, y - py) <= tol[0] and abs(wrap1(pth - th)) <= tol[1]
 
 
 def _follow_params(prm: Mapping[str, Any]) -> tuple[float, ...]:
@@ -366,9 +366,19 @@ class FleetController:
             bad = int(rows[~np.isfinite(P[rows]).all(axis=1)][0])
             raise ParameterError(f"pose must be finite (x, y, theta), got {P[bad].tolist()!r}")
         follow = [(i, c) for i, c in commands if c.law == "follow"]
+        # Every goto's approach planned in one call (plan_lnf is plan_lnf_many of one).
+        goto = [(i, c) for i, c in commands if c.law == "goto" and c.target is not None
+                and math.hypot(c.target[0] - P[i, 0], c.target[1] - P[i, 1]) > 1e-9]
+        legs: dict[int, tuple[LNFLeg, ...]] = {}
+        if goto:
+            plans = plan_lnf_many(P[[i for i, _ in goto]],
+                                  [c.target[:2] for _, c in goto if c.target is not None],
+                                  [c.target[2] for _, c in goto if c.target is not None],
+                                  [self._planner(i) for i, _ in goto])
+            legs = {i: plan.legs for (i, _), plan in zip(goto, plans, strict=True)}
         for i, cmd in commands:
             if cmd.law != "follow":
-                self._apply(i, cmd, P[i], t)
+                self._apply(i, cmd, P[i], t, legs.get(i))
         if not follow:
             return
         F = np.fromiter((i for i, _ in follow), dtype=np.intp, count=len(follow))
@@ -397,12 +407,16 @@ class FleetController:
         self.t0[F] = t
         self.mode[F] = np.where(self.init[F] == Init.NONE, KEEP, INIT)
 
-    def _apply(self, i: int, cmd: Command, p: Array, t: float) -> None:
-        """Robot ``i`` takes ``cmd``, checked, from pose ``p`` at ``t``."""
+    def _apply(self, i: int, cmd: Command, p: Array, t: float,
+               planned: tuple[LNFLeg, ...] | None = None) -> None:
+        """Robot ``i`` takes ``cmd``, checked, from pose ``p`` at ``t`` (``planned``: a
+        goto's legs, planned already)."""
         prm = cmd.params
         law = _LAW[cmd.law]
         legs: tuple[LNFLeg, ...] = ()
-        if law == L_GOTO:
+        if law == L_GOTO and planned is not None:
+            legs = planned
+        elif law == L_GOTO:
             assert cmd.target is not None
             tgt = np.asarray(cmd.target[:2], dtype=float)
             if np.hypot(*(tgt - p[:2])) <= 1e-9:

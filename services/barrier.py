@@ -103,17 +103,20 @@ class LockstepBarrier(Generic[T]):
         ``excused``: the network is cut or some robots are held: silence is no hang, and
         the timeout starts over."""
         have = self.by_seq.get(seq, {})
-        need = list(need)
+        need = need if isinstance(need, list) else list(need)
         if len(have) >= len(need) and all(r in have for r in need):
             return Poll(True)
-        missing = [r for r in need if r not in have]
+        # Who is missing only when it is asked or given up on: a barrier is polled on
+        # every wake-up of its loop (for 1 000 robots some 90 times a step).
+        asking, ending = now > self._ask_at, now > self._end and not excused
+        missing = [r for r in need if r not in have] if asking or ending else []
         ask: list[str] = []
-        if now > self._ask_at:
+        if asking:
             ask = missing
             self._ask_at = now + self.ask_every
         if excused:
             self._end = now + self.timeout
-        if now > self._end:
+        if ending:
             self._end = now + self.timeout
             return Poll(False, ask, missing)
         return Poll(False, ask)

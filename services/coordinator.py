@@ -45,7 +45,7 @@ from .messages import (
     encode_event,
     encode_reply,
     encode_telemetry,
-    recent_poses,
+    history_replies,
     robot_body,
     to_json,
     unpack,
@@ -240,8 +240,9 @@ class Coordinator:
 
     def live(self) -> list[str]:
         """Robots of the graph that are alive."""
-        ro = self.roster
-        return [r for r in self.director.graph.ids if ro.is_alive(r) and not ro.is_removed(r)]
+        entries = self.roster.entries  # (read directly: a step asks this of every robot)
+        return [r for r in self.director.graph.ids
+                if (e := entries.get(r)) is not None and e.alive and not e.removed]
 
     def event(self, kind: str, **detail: Any) -> None:
         self._publish_event(self.t, kind, self.director.graph.version, detail)
@@ -800,14 +801,26 @@ class Coordinator:
                 if goto_arrived(self.pose_of(r), self.director.commands.get(r))}
 
     def _recover(self, rids: list[str]) -> None:
-        """Ask robots for their recent poses (a pose may have been lost on the way)."""
+        """Ask robots for their recent poses (a pose may have been lost on the way): the
+        gets in flight together (one after another, 1 000 robots' took 4 s)."""
+        pending = []
         for rid in rids:
             key = keys.pose(self.fleet, rid)
             try:
-                for data in recent_poses(self.session, key, timeout=1.0):
-                    self.handle("pose", (key, data, time.monotonic()))
-            except (MessageError, zenoh.ZError) as exc:
+                pending.append((rid, key, self.session.get(key, timeout=1.0)))
+            except zenoh.ZError as exc:
                 log.warning("coordinator could not recover %s's poses: %s", rid, exc)
+        for rid, key, replies in pending:
+            try:
+                got, bad = history_replies(replies)
+            except zenoh.ZError as exc:
+                log.warning("coordinator could not recover %s's poses: %s", rid, exc)
+                continue
+            if bad:
+                log.warning("coordinator could not recover %s's poses: %s", rid, bad[0])
+                continue
+            for _, data in got:
+                self.handle("pose", (key, data, time.monotonic()))
 
     def _barrier(self, seq: int, stop: threading.Event) -> bool:
         """Wait until every robot that owes a pose of step ``seq`` has sent it."""

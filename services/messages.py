@@ -24,8 +24,7 @@ from formation_lib.ids import id_problem
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
            "decode_cmd", "encode_clock", "decode_clock", "encode_event", "encode_telemetry",
            "decode_payload", "check_depth", "MAX_DEPTH", "encode_reply", "to_json",
-           "wants_json", "recent_poses",
-           "recent_poses_by_key"]
+           "wants_json", "recent_poses", "recent_poses_by_key", "history_replies"]
 
 
 class MessageError(ValueError):
@@ -352,9 +351,15 @@ def recent_poses_by_key(session: Any, key: str, timeout: float
     """:func:`recent_poses` of every robot whose pose key matches ``key`` (a wildcard:
     the fleet's), each with the key it came on; and what was wrong with each malformed
     answer (left out: one bad answer must not cost the others)."""
+    return history_replies(session.get(key, timeout=timeout))
+
+
+def history_replies(replies: Any) -> tuple[list[tuple[str, bytes]], list[str]]:
+    """:func:`recent_poses_by_key` of the replies of a get already sent (several robots
+    asked at once: their gets in flight together)."""
     out: list[tuple[str, bytes]] = []
     bad: list[str] = []
-    for r in session.get(key, timeout=timeout):
+    for r in replies:
         if r.ok is None:
             continue
         on = str(r.ok.key_expr)

@@ -576,27 +576,52 @@ class Host:
     def _take_cmd(self, m: Member, version: int | None) -> None:
         """Apply robot ``m``'s newest received command (at least ``version`` if given),
         from its pose now (read only then: the world caches its poses until it steps)."""
-        if not m.cmds:
+        self._take_cmds([(m, version)])
+
+    def _take_cmds(self, wants: Sequence[tuple[Member, int | None]]) -> None:
+        """:meth:`_take_cmd` of several robots at once: their commands go into the
+        controller together (a host's 250 approaches planned in one call, not 250)."""
+        todo: list[tuple[Member, Command, int]] = []
+        for m, version in wants:
+            if not m.cmds:
+                continue
+            v = max(m.cmds)
+            if version is not None and v < version:
+                continue
+            cmd = m.cmds.pop(v)
+            m.cmds = {k: c for k, c in m.cmds.items() if k > v}
+            if same_task(m.cmd, cmd):
+                # Sent again (a restarted coordinator) or re-versioned: keep running it,
+                # do not restart it (a restarted path would start over at its first
+                # waypoint).
+                m.cmd = cmd
+                self._traced_take(m, v)
+            else:
+                todo.append((m, cmd, v))
+        if not todo:
             return
-        v = max(m.cmds)
-        if version is not None and v < version:
-            return
-        cmd = m.cmds.pop(v)
-        m.cmds = {k: c for k, c in m.cmds.items() if k > v}
-        if same_task(m.cmd, cmd):
-            # Sent again (a restarted coordinator) or re-versioned: keep running it, do
-            # not restart it (a restarted path would start over at its first waypoint).
-            m.cmd = cmd
-        else:
-            try:
-                self.ctrl.set_command(m.k, cmd, self.world.poses()[m.k], self.t)
-            except ValueError as exc:
-                self._drop([m], "cmd", f"refused: {exc}")
-                return
+        P = self.world.poses()
+        taken = todo
+        try:
+            self.ctrl.set_commands([(m.k, cmd) for m, cmd, _ in todo], P, self.t)
+        except ValueError:
+            # One bad command refuses them all: take them one by one, refusing that one.
+            taken = []
+            for m, cmd, v in todo:
+                try:
+                    self.ctrl.set_command(m.k, cmd, P[m.k], self.t)
+                except ValueError as exc:
+                    self._drop([m], "cmd", f"refused: {exc}")
+                    continue
+                taken.append((m, cmd, v))
+        for m, cmd, v in taken:
             m.cmd = cmd
             m.applied += 1
             self._follow(m, cmd.leader if cmd.law == "follow" else None)
             log.info("robot %s: command v%d: %s", m.id, cmd.version, _what(cmd))
+            self._traced_take(m, v)
+
+    def _traced_take(self, m: Member, v: int) -> None:
         if self.trace is not None and m.k == 0:
             self.trace("take", v, time.monotonic_ns())
 
@@ -741,6 +766,7 @@ class Host:
             self.t = tick["t"]
             changed = tick.get("changed", {})
             P = None if self.lone else self.world.poses()
+            wants: list[tuple[Member, int | None]] = []
             for m in self.members:
                 if m.id in changed:
                     ver = changed[m.id]
@@ -748,7 +774,8 @@ class Host:
                                      stop, 10.0)
                     if nxt is not None:
                         backlog.append(nxt)
-                    self._take_cmd(m, ver)
+                    wants.append((m, ver))
+            self._take_cmds(wants)
             self._take_relayed(tick.get("poses", {}))  # (after the commands: new leaders)
             want = k - 1
             for tr in list(self.leaders.values()):
@@ -891,8 +918,7 @@ class Host:
                 continue
             if now - nxt > period:
                 self.late += 1
-            for m in self.members:
-                self._take_cmd(m, None)
+            self._take_cmds([(m, None) for m in self.members])
             self.t = now - t0
             tr = lone_leader()
             if self._step(P, None, now, blank) and tr is not None and tr.feed.latest is not None:
