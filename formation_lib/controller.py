@@ -218,6 +218,7 @@ class FleetController:
     # One array per column, one row per robot, made by `_alloc` and grown by
     # `_add_many`; declared here so that type checkers see them.
     v_max: Array
+    v_rev: Array
     w_max: Array
     k_th: Array
     a_max: Array
@@ -261,9 +262,9 @@ class FleetController:
     moving: NDArray[np.bool_]
     stopped: NDArray[np.bool_]
 
-    _FLOATS = ("v_max", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K", "hand", "s0",
-               "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch", "speed", "heading",
-               "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w")
+    _FLOATS = ("v_max", "v_rev", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K",
+               "hand", "s0", "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch",
+               "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
 
@@ -295,6 +296,10 @@ class FleetController:
             arr = getattr(self, name)
             setattr(self, name, np.concatenate([arr, np.zeros(m, dtype=arr.dtype)]))
         self.v_max[k:] = [t.v_max for t in trackers]
+        # (With collision cones on, robots stop rather than back up: the cone steers and
+        # brakes forward motion only.)
+        self.v_rev[k:] = [0.0 if self.avoidance is not None else t.v_reverse
+                          for t in trackers]
         self.w_max[k:] = [t.omega_max for t in trackers]
         self.k_th[k:] = [t.k_theta for t in trackers]
         self.a_max[k:] = [np.inf if t.a_max is None else t.a_max for t in trackers]
@@ -526,7 +531,7 @@ class FleetController:
         a_max = None if self._no_a_max else self.a_max
         v, w = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=self.v_max, omega_max=self.w_max,
                             k_theta=self.k_th, a_max=a_max, v_prev=V[:, 0], dt=self.dt,
-                            omega_ff=ff)
+                            omega_ff=ff, v_reverse=self.v_rev)
         if self.avoidance is not None and neighbours is not None:
             # The body moves along its current heading while it turns to the
             # command: that motion must be clear too.
@@ -594,7 +599,7 @@ class FleetController:
                 -float(self.ang[0]), float(self.cos_c0[0]), float(self.K[0]),
                 int(self.motion[0]), float(self.speed[0]), float(self.heading[0]),
                 float(self.turn[0]), float(self.k_th[0]), float(self.w_max[0]),
-                float(self.v_max[0]), float(self.a_max[0])))
+                float(self.v_max[0]), float(self.a_max[0]), float(self.v_rev[0])))
         return self._lone_cache[1]
 
     def step1(self, t: float, pose: tuple[float, float, float], v_prev: float,
@@ -625,7 +630,7 @@ class FleetController:
             general path. Nothing changes then.
         """
         (law, keep, k_s, s_des, c0, cos_c0, K, motion, speed, heading, turn, k_th, w_max,
-         v_max, a_max) = self._lone()
+         v_max, a_max, v_rev) = self._lone()
         mode = int(self.mode[0])
         x, y, th = pose
         v_cmd, th_cmd, w_ff = 0.0, th, 0.0
@@ -672,7 +677,7 @@ class FleetController:
         self.prev_cmd[0] = th_cmd
         self.ff_ok[0] = law != L_IDLE and w_ff == 0.0
         v, w = track_law(SCALAR, th, v_cmd, th_cmd, ff, k_th, w_max, v_max, v_prev,
-                         None if math.isinf(a_max) else a_max * self.dt)
+                         None if math.isinf(a_max) else a_max * self.dt, v_rev=v_rev)
         if law == L_IDLE:
             v = w = 0.0
         return v, w

@@ -62,7 +62,7 @@ _TOP = {"name", "description", "dt", "duration", "angles", "engine", "mode", "su
 #: services.config.Ros2Config holds the defaults and the ranges).
 _ROS2_KEYS = {"enabled": bool, "domain": int, "namespace": str, "distro": str, "keys": str,
               "frame": str}
-_ROBOT_KEYS = {"radius", "mass", "v_max", "omega_max", "k_theta", "a_max"}
+_ROBOT_KEYS = {"radius", "mass", "v_max", "omega_max", "k_theta", "a_max", "v_reverse"}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -570,7 +570,8 @@ def _spec(rd: _Reader, path: tuple[Any, ...], rid: str,
     num = {kk: rd.num(vals, kk, path, None, positive=True) for kk in _ROBOT_KEYS}
     try:
         trk = TrackerParams(v_max=num["v_max"] or 1.0, omega_max=num["omega_max"] or 2.0,
-                            k_theta=num["k_theta"] or 4.0, a_max=num["a_max"])
+                            k_theta=num["k_theta"] or 4.0, a_max=num["a_max"],
+                            v_reverse=num["v_reverse"] or 0.0)
     except ParameterError as exc:
         rd.bad(path, str(exc))
         return None

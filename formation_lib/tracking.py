@@ -3,7 +3,10 @@
 A real robot's heading is a state, not an input: every law in this package
 outputs a commanded speed and heading, and the tracker turns them into the
 unicycle's inputs ``omega = sat(k_theta * wrap(theta_cmd - theta), omega_max)``
-and ``v`` limited to ``[0, v_max]`` (and, optionally, by an acceleration limit).
+and ``v`` limited to ``[-v_reverse, v_max]`` (``v_reverse`` 0 unless the robot can
+back up; optionally also by an acceleration limit). A negative ``v_cmd`` with heading
+``theta_cmd`` asks for the velocity ``v_cmd e(theta_cmd)``: backing up while facing
+``theta_cmd`` gives exactly that, where stopping gives nothing.
 """
 
 from __future__ import annotations
@@ -35,12 +38,16 @@ class TrackerParams:
         Heading gain, 1/s (> 0): the turn rate per radian of heading error.
     a_max : float or None
         Maximum linear acceleration, m/s^2; ``None`` for no limit.
+    v_reverse : float
+        Fastest the robot backs up, m/s (>= 0; 0: it never does, and a negative speed
+        command stops it).
     """
 
     v_max: float = 1.0
     omega_max: float = 2.0
     k_theta: float = 4.0
     a_max: float | None = None
+    v_reverse: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("v_max", "omega_max", "k_theta"):
@@ -49,6 +56,9 @@ class TrackerParams:
                 raise ParameterError(f"TrackerParams.{name} must be finite and > 0, got {val!r}")
         if self.a_max is not None and not (math.isfinite(self.a_max) and self.a_max > 0):
             raise ParameterError(f"TrackerParams.a_max must be None or > 0, got {self.a_max!r}")
+        if not (math.isfinite(self.v_reverse) and self.v_reverse >= 0):
+            raise ParameterError(f"TrackerParams.v_reverse must be finite and >= 0, got "
+                                 f"{self.v_reverse!r}")
 
 
 def track(
@@ -89,7 +99,8 @@ def track(
     """
     return track_arrays(theta, v_cmd, theta_cmd, v_max=params.v_max,
                         omega_max=params.omega_max, k_theta=params.k_theta,
-                        a_max=params.a_max, v_prev=v_prev, dt=dt, omega_ff=omega_ff)
+                        a_max=params.a_max, v_prev=v_prev, dt=dt, omega_ff=omega_ff,
+                        v_reverse=params.v_reverse)
 
 
 def track_arrays(
@@ -104,6 +115,7 @@ def track_arrays(
     v_prev: ArrayLike | None = None,
     dt: float | None = None,
     omega_ff: ArrayLike = 0.0,
+    v_reverse: ArrayLike = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """:func:`track` with per-robot limits given as arrays (``a_max`` may hold ``inf``)."""
     vp = dv = None
@@ -113,23 +125,26 @@ def track_arrays(
     return track_law(VECTOR, np.asarray(theta, dtype=float), np.asarray(v_cmd, dtype=float),
                      np.asarray(theta_cmd, dtype=float), np.asarray(omega_ff, dtype=float),
                      np.asarray(k_theta, dtype=float), np.asarray(omega_max, dtype=float),
-                     np.asarray(v_max, dtype=float), vp, dv)
+                     np.asarray(v_max, dtype=float), vp, dv,
+                     v_rev=np.asarray(v_reverse, dtype=float))
 
 
 def track_law(xp: Any, theta: Any, v_cmd: Any, theta_cmd: Any, omega_ff: Any, k_theta: Any,
-              omega_max: Any, v_max: Any, v_prev: Any = None, dv: Any = None
-              ) -> tuple[Any, Any]:
+              omega_max: Any, v_max: Any, v_prev: Any = None, dv: Any = None, *,
+              v_rev: Any = 0.0) -> tuple[Any, Any]:
     """The tracker in namespace ``xp`` (:mod:`formation_lib.xp`): arrays from
     :func:`track_arrays`, floats from a robot process. ``dv`` is the largest speed
-    change of the step (``a_max * dt``), None for no limit."""
+    change of the step (``a_max * dt``), None for no limit; ``v_rev``: the fastest
+    reverse (>= 0)."""
     ok = xp.isfinite(v_cmd) & xp.isfinite(theta_cmd)
     err = xp.where(ok, xp.wrap(xp.where(ok, theta_cmd, 0.0) - theta), 0.0)
     ff = xp.where(ok, omega_ff, 0.0)
     # minimum/maximum, not np.clip: the same on arrays, without np.clip's Python
     # wrapper (most of the cost for one robot).
     omega = xp.minimum(xp.maximum(ff + k_theta * err, -omega_max), omega_max)
-    v = xp.minimum(xp.maximum(xp.where(ok, v_cmd, 0.0), 0.0), v_max)
+    lo = 0.0 - v_rev  # (+0.0 where a robot does not reverse: the bits of a plain clip at 0)
+    v = xp.minimum(xp.maximum(xp.where(ok, v_cmd, 0.0), lo), v_max)
     if dv is not None:
-        v = xp.minimum(xp.maximum(xp.minimum(xp.maximum(v, v_prev - dv), v_prev + dv), 0.0),
+        v = xp.minimum(xp.maximum(xp.minimum(xp.maximum(v, v_prev - dv), v_prev + dv), lo),
                        v_max)
     return v, omega

@@ -282,3 +282,68 @@ def test_speed_problems_flag_a_slot_faster_than_its_robot(rng: float, ang: float
     if speed > v_max:
         need = float(next(p for p in probs if p.startswith("'f'")).split()[3])
         assert_allclose(need, speed, rtol=5e-3)  # (printed to 3 digits)
+
+
+# ----------------------------------------------------------------- backing up (v_reverse)
+def test_the_tracker_backs_up_only_as_far_as_the_robot_can() -> None:
+    from formation_lib.tracking import TrackerParams, track
+
+    def v_of(v_cmd: float, **kw: float) -> float:
+        return float(track(0.0, v_cmd, 0.0, TrackerParams(**kw))[0])
+    assert v_of(-0.8) == 0.0  # a robot that does not reverse stops
+    assert v_of(-0.8, v_reverse=0.5) == -0.5
+    assert v_of(-0.3, v_reverse=0.5) == -0.3
+    assert v_of(2.0, v_reverse=0.5) == 1.0  # (v_max)
+    v, _ = track(0.0, -0.8, 0.0, TrackerParams(v_reverse=0.5, a_max=1.0), v_prev=0.2, dt=0.1)
+    assert math.isclose(float(v), 0.1)  # the acceleration limit holds through zero
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match="v_reverse"):
+            TrackerParams(v_reverse=bad)
+
+
+UTURN = """
+name = "uturn"
+dt = 0.05
+duration = 60.0
+engine = "vector"
+[defaults]
+radius = 0.25
+v_max = 1.5
+{rev}
+[[robots]]
+id = "L"
+pose = [0.0, 0.0, 0.0]
+[[robots]]
+id = "F"
+pose = [-2.0, 0.0, 0.0]
+[formation]
+shape = "column"
+spacing = 2.0
+[leader]
+motion = "waypoints"
+speed = 0.5
+waypoints = [[20.0, 0.0], [20.0, 1.0], [-20.0, 1.0]]
+[init]
+law = "none"
+[keep]
+law = "pursuit"
+"""
+
+
+def test_a_follower_that_can_back_up_keeps_its_range_when_its_leader_turns_back() -> None:
+    """The root turns back onto a lane 1 m to the side (at 40 s): deviated pursuit
+    commands a negative speed while it comes past. Stopping, the follower is passed at
+    1.46 m of its 2 m and is 0.54 m off after; backing up at up to 1 m/s it holds 1.85 m."""
+    from formation_lib.scenario import parse_scenario
+
+    def run(rev: str) -> tuple[float, float, float]:
+        res = parse_scenario(UTURN.format(rev=rev)).run()
+        P, t, v = np.asarray(res.poses), np.asarray(res.t), np.asarray(res.v)[:, 1]
+        d = np.hypot(*(P[:, 0, :2] - P[:, 1, :2]).T)
+        late = t > 30.0
+        return float(d[late].min()), float(np.abs(d[late] - 2.0).max()), float(v.min())
+    closest, worst, vmin = run("")
+    assert vmin >= 0.0 and closest < 1.5 and worst > 0.5
+    closest, worst, vmin = run("v_reverse = 1.0")
+    assert -1.0 <= vmin < -0.5  # it did back up, within its limit
+    assert closest > 1.8 and worst < 0.2

@@ -245,17 +245,20 @@ def test_garbage_never_gets_through_as_anything_but_cdr_error(data: bytes) -> No
 
 
 # ----------------------------------------------------------------- the watchdog
-@given(finite, finite, st.floats(0.01, 5.0), st.floats(0.01, 5.0), st.floats(0.0, 2.0))
+@given(finite, finite, st.floats(0.01, 5.0), st.floats(0.01, 5.0), st.floats(0.0, 2.0),
+       st.sampled_from([0.0, 0.5]))
 def test_watch_twist_within_limits_and_zero_when_stale(v: float, w: float, vmax: float,
-                                                       wmax: float, age: float) -> None:
-    watch = OdometryWatch((0.0, 0.0, 0.0), timeout=0.5, v_max=vmax, omega_max=wmax)
+                                                       wmax: float, age: float,
+                                                       vrev: float) -> None:
+    watch = OdometryWatch((0.0, 0.0, 0.0), timeout=0.5, v_max=vmax, omega_max=wmax,
+                          v_reverse=vrev)
     watch.take(0.0, 0.0, 0.0, now=10.0)
     sv, sw = watch.twist(v, w, 10.0 + age)
     if age > 0.5:
         assert (sv, sw) == (0.0, 0.0)
     else:
-        assert abs(sv) <= vmax and abs(sw) <= wmax
-        assert sv == min(max(v, -vmax), vmax) and sw == min(max(w, -wmax), wmax)
+        assert -vrev <= sv <= vmax and abs(sw) <= wmax
+        assert sv == min(max(v, -vrev), vmax) and sw == min(max(w, -wmax), wmax)
     assert watch.twist(math.nan, w, 10.0) == (0.0, 0.0)
 
 

@@ -65,11 +65,11 @@ def test_proportional_law_scalar_equals_vector(xi, yi, ti, xj, yj, vi, K, ks, sd
 @given(angle, st.one_of(st.floats(-1.0, 3.0), st.just(math.nan)),
        st.one_of(st.floats(-10.0, 10.0), st.just(math.inf)), st.floats(-3, 3),
        st.floats(0.5, 8.0), st.floats(0.1, 3.0), st.floats(0.1, 2.0), speed,
-       st.one_of(st.none(), st.floats(0.001, 1.0)))
-def test_tracker_scalar_equals_vector(th, vc, tc, ff, k, wmax, vmax, vp, dv) -> None:  # type: ignore[no-untyped-def]
-    s = track_law(SCALAR, th, vc, tc, ff, k, wmax, vmax, vp, dv)
+       st.one_of(st.none(), st.floats(0.001, 1.0)), st.sampled_from([0.0, 0.3, 1.0]))
+def test_tracker_scalar_equals_vector(th, vc, tc, ff, k, wmax, vmax, vp, dv, vr) -> None:  # type: ignore[no-untyped-def]
+    s = track_law(SCALAR, th, vc, tc, ff, k, wmax, vmax, vp, dv, v_rev=vr)
     a = [np.array([x]) for x in (th, vc, tc, ff, k, wmax, vmax, vp)]
-    v = track_law(VECTOR, *a, None if dv is None else np.array([dv]))
+    v = track_law(VECTOR, *a, None if dv is None else np.array([dv]), v_rev=np.array([vr]))
     assert np.isfinite(s).all()  # a non-finite command brakes, it never leaks a NaN
     assert_allclose(s, [float(v[0][0]), float(v[1][0])], **TOL)
 
@@ -110,14 +110,15 @@ def _command(kind: str, rng: float, ang: float, K: float) -> Command:
        coord, coord, angle, st.floats(0.5, 2.0), st.floats(-1.2, 1.2), st.floats(1.0, 2.0),
        st.one_of(st.none(), st.floats(0.2, 3.0)), st.floats(0.5, 4.0),
        st.lists(st.booleans(), min_size=30, max_size=30),
-       st.lists(st.booleans(), min_size=30, max_size=30), st.booleans())
+       st.lists(st.booleans(), min_size=30, max_size=30), st.booleans(),
+       st.sampled_from([0.0, 0.8]))
 def test_lone_controller_equals_fleet(kind, x, y, th, rng, ang, K, a_max, k_th,  # type: ignore[no-untyped-def]
-                                      ok_steps, drives, at_slot) -> None:
+                                      ok_steps, drives, at_slot, v_rev) -> None:
     """The lone robot's controller (fast path) against the same robot in a fleet of two
     (the general path), over 30 steps of a closed loop with its leader sometimes lost,
     sometimes stopped (``drives``), the follower starting anywhere or at its slot (where
     it stops with its leader)."""
-    trk = TrackerParams(v_max=1.5, omega_max=2.0, k_theta=k_th, a_max=a_max)
+    trk = TrackerParams(v_max=1.5, omega_max=2.0, k_theta=k_th, a_max=a_max, v_reverse=v_rev)
     dt = 0.05
     lone = FleetController(1, trk, dt)
     fleet = FleetController(2, trk, dt)

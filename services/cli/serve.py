@@ -47,7 +47,8 @@ def _robot_spec(args: argparse.Namespace, rid: str, part: Any) -> Any:
         if args.pose is None:
             raise ValueError(f"robot {rid!r}: give --pose (or a --scenario that lists it)")
         return RobotSpec(id=rid, pose=tuple(args.pose), radius=args.radius,
-                         tracker=TrackerParams(v_max=args.v_max, omega_max=args.omega_max))
+                         tracker=TrackerParams(v_max=args.v_max, omega_max=args.omega_max,
+                                               v_reverse=args.v_reverse))
     if args.pose is not None:
         return RobotSpec(id=spec.id, pose=tuple(args.pose), radius=spec.radius,
                          mass=spec.mass, tracker=spec.tracker)
@@ -276,6 +277,9 @@ def add_parsers(sub: Any) -> None:
                    help="speed limit, m/s (without --scenario)")
     p.add_argument("--omega-max", type=_turn_rate, default="2rad",
                    help="turn-rate limit, deg/s, or rad/s ending in rad (without --scenario)")
+    p.add_argument("--v-reverse", type=_non_negative, default=0.0,
+                   help="fastest it may back up, m/s (without --scenario; default 0: it "
+                   "stops where its law asks it to back up)")
     add_ros2_args(p, external=True)
     p.set_defaults(func=_cmd_robot)
 

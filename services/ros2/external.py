@@ -60,6 +60,8 @@ class OdometryWatch:
         Odometry older than this (s) is no odometry: the twist is zero, the robot lost.
     v_max, omega_max : float
         Its limits (m/s, rad/s): every twist sent is clipped to them.
+    v_reverse : float
+        The fastest it backs up, m/s (0: a twist never backs it up).
     origin : (x, y, theta)
         Where the odometry frame lies in the world.
 
@@ -76,10 +78,11 @@ class OdometryWatch:
     """
 
     def __init__(self, pose: tuple[float, float, float], *, timeout: float, v_max: float,
-                 omega_max: float, origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
-                 ) -> None:
+                 omega_max: float, origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 v_reverse: float = 0.0) -> None:
         self.pose = (float(pose[0]), float(pose[1]), float(pose[2]))
         self.timeout, self.v_max, self.omega_max = timeout, v_max, omega_max
+        self.v_min = 0.0 - v_reverse
         ox, oy, oth = origin
         self._c, self._s, self._o = math.cos(oth), math.sin(oth), (ox, oy, oth)
         self.heard: float | None = None  # when the last odometry came (monotonic s)
@@ -102,7 +105,7 @@ class OdometryWatch:
         when the robot is lost (or the law's numbers are not finite)."""
         if self.lost(now) or not (math.isfinite(v) and math.isfinite(omega)):
             return 0.0, 0.0
-        return (min(max(v, -self.v_max), self.v_max),
+        return (min(max(v, self.v_min), self.v_max),
                 min(max(omega, -self.omega_max), self.omega_max))
 
 
@@ -123,7 +126,8 @@ class ExternalBody:
         self.cfg = cfg
         self.drop = drop
         self.watch = OdometryWatch(spec.pose, timeout=timeout, v_max=spec.tracker.v_max,
-                                   omega_max=spec.tracker.omega_max, origin=cfg.origin)
+                                   omega_max=spec.tracker.omega_max, origin=cfg.origin,
+                                   v_reverse=spec.tracker.v_reverse)
         self.odom_topic = cfg.odom or topic_name(cfg.namespace, name, "odom")
         self.cmd_topic = cfg.cmd_vel or topic_name(cfg.namespace, name, "cmd_vel")
         self.inbox: deque[tuple[bytes, float]] = deque(maxlen=INBOX)
