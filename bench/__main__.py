@@ -12,10 +12,10 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from . import coord, dubins, engines, quality, robotstep, runtime
+from . import coord, dubins, engines, hosts, quality, robotstep, runtime
 from .common import DOC, machine, table, write_section
 
-ONLY = ("runtime", "robot", "coordinator", "engines", "quality")
+ONLY = ("runtime", "robot", "coordinator", "engines", "quality", "hosts")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,6 +34,17 @@ def main(argv: list[str] | None = None) -> int:
         print("\n".join(lines), flush=True)
         if write:
             write_section("Runtime against bare Zenoh (`python -m bench`)", lines)
+    if "hosts" in only:
+        hres = hosts.run(a.quick, a.repeats)
+        lines = [head, "", "The demo's story with N robots in H host processes (each robot "
+                 "its own component on the wire), lockstep, timed on the clock ticks; the "
+                 "floor: the same processes doing no work (a coordinator that ticks once it "
+                 "holds the step's N poses, hosts putting their poses on each tick).", "",
+                 *hosts.tables(hres)]
+        print("\n".join(lines), flush=True)
+        if write:
+            write_section("Many robots in host processes (`python -m bench --only hosts`)",
+                          lines)
     if "robot" in only:
         res = robotstep.run(a.quick, a.repeats)
         lines = [head, "", *table(["per step", "µs"], list(res.items()))]

@@ -29,3 +29,10 @@ def test_whole_suite_runs_at_tiny_sizes() -> None:
                  "robot step (codec + law + physics)", "graph reads q/s",
                  "n joining together ms"):
         assert what in out.stdout, what
+
+
+def test_hosts_benchmark_runs_quick() -> None:
+    out = subprocess.run([sys.executable, "-m", "bench.hosts", "--quick", "--repeats", "1"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "skeleton steps/s (floor)" in out.stdout and "| 40 | 2 |" in out.stdout
