@@ -269,8 +269,8 @@ def shape_offsets(name: str, n: int, /, *, spacing: float = 1.0, orientation: fl
 
 
 #: Past this many robots a local tree grows over the Delaunay triangulation's edges,
-#: not over every pair: the same tree (see :func:`_tree`), in O(n log n) where the
-#: dense growth is O(n^2) (20 000 robots: about 13 s).
+#: not over every pair: the same tree (see :func:`_grow`), in O(n log n) where the
+#: dense growth is O(n^2).
 SPARSE_TREE = 2_000
 
 
@@ -363,8 +363,9 @@ def _delaunay_neighbours(offsets: Array) -> list[NDArray[np.intp]] | None:
         return [np.array(v, dtype=np.intp) for v in near]
     try:
         # Joggled ("QJ"): the named shapes put many points on one circle or line, where
-        # Qhull's exact handling of such ties takes ~30 s for 20 000; a joggle of ~1e-11
-        # cannot move a point into an edge's diametral disc that the growth takes.
+        # Qhull's exact handling of such ties is slow by orders of magnitude; a joggle
+        # this small cannot move a point into the diametral disc of an edge the growth
+        # takes.
         indptr, indices = Delaunay(offsets, qhull_options="QJ").vertex_neighbor_vertices
     except QhullError:
         return None

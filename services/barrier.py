@@ -107,7 +107,7 @@ class LockstepBarrier(Generic[T]):
         if len(have) >= len(need) and all(r in have for r in need):
             return Poll(True)
         # Who is missing only when it is asked or given up on: a barrier is polled on
-        # every wake-up of its loop (for 1 000 robots some 90 times a step).
+        # every wake-up of its loop, many times a step.
         asking, ending = now > self._ask_at, now > self._end and not excused
         missing = [r for r in need if r not in have] if asking or ending else []
         ask: list[str] = []

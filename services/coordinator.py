@@ -802,7 +802,8 @@ class Coordinator:
 
     def _recover(self, rids: list[str]) -> None:
         """Ask robots for their recent poses (a pose may have been lost on the way): the
-        gets in flight together (one after another, 1 000 robots' took 4 s)."""
+        gets in flight together (asked one after another, a thousand robots' answers took
+        seconds, and the barrier waited for them)."""
         pending = []
         for rid in rids:
             key = keys.pose(self.fleet, rid)

@@ -580,7 +580,7 @@ class Host:
 
     def _take_cmds(self, wants: Sequence[tuple[Member, int | None]]) -> None:
         """:meth:`_take_cmd` of several robots at once: their commands go into the
-        controller together (a host's 250 approaches planned in one call, not 250)."""
+        controller together (a host's approaches planned in one call, not one each)."""
         todo: list[tuple[Member, Command, int]] = []
         for m, version in wants:
             if not m.cmds:
