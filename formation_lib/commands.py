@@ -23,7 +23,7 @@ from .ids import id_problem
 if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed without it
     from .graph import FormationGraph
 
-__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "MOTION_FIELDS", "Command",
+__all__ = ["LAWS", "INIT_LAWS", "KEEP_LAWS", "MOTIONS", "MOTION_FIELDS", "Command", "links_ok",
            "LawConfig", "commands_for",
            "gain_problem", "params_problems"]
 
@@ -171,6 +171,46 @@ class Command:
         return cmd.check()
 
 
+def links_ok(cmds: Sequence[Command]) -> bool:
+    """Whether every one of ``cmds`` passes its own checks (:meth:`Command.problems`
+    less the params'): the verdict for a fleet at once, the ``follow`` commands in a few
+    passes over plain values. False says only that some command fails:
+    :meth:`Command.check` of each says which and why.
+
+    >>> ok = Command(version=1, law="follow", leader="a", range=2.0, angle=0.3)
+    >>> links_ok([ok, ok]), links_ok([ok, Command(law="follow", leader="a", range=-1.0)])
+    (True, False)
+    """
+    follow = []
+    for c in cmds:
+        v = c.version
+        if type(v) is not int or v < 0:
+            return False
+        if c.law == "follow":
+            follow.append(c)
+        elif c._link_problems():
+            return False
+    if not follow:
+        return True
+    leaders = {c.leader for c in follow}
+    if any(r is None or id_problem(r) is not None for r in leaders):
+        return False
+    if not all(_number(c.range) and _number(c.angle) for c in follow):
+        return False
+    rng = np.array([c.range for c in follow], dtype=float)
+    ang = np.array([c.angle for c in follow], dtype=float)
+    if not (np.isfinite(rng).all() and (rng > 0).all() and np.isfinite(ang).all()
+            and (ang > -math.pi).all() and (ang <= math.pi).all()):
+        return False
+    pursuit = np.array([c.params.get("keep", "pursuit") == "pursuit" for c in follow])
+    return not (pursuit & (np.abs(ang) >= math.pi / 2)).any()
+
+
+def _number(x: object) -> bool:
+    # (finite_number's type test, the finiteness left to the arrays)
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def params_problems(law: str, params: Mapping[str, Any]) -> list[str]:
     """Every problem with a command's law parameters (see :meth:`Command.problems`).
 
@@ -307,9 +347,13 @@ def commands_for(graph: FormationGraph, config: LawConfig,
             # controller that takes them all, and one map in memory, not one a robot.)
             made[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
                                 angle=ang, params=follow)
-    for rid in graph.ids:  # in id order, as they always came
-        c = made[rid]
-        out[rid] = c.check(follow_problems if c.law == "follow" else None)
+    out = {rid: made[rid] for rid in graph.ids}  # in id order, as they always came
+    if follow_problems or not links_ok(list(out.values())):
+        for c in out.values():  # (one by one: the first bad one says why)
+            c.check(follow_problems if c.law == "follow" else None)
+    for c in out.values():
+        if c.law != "follow":
+            c.check()  # (a root's motion: its own params)
     return out
 
 

@@ -38,7 +38,7 @@ from .avoidance import (
     pack_neighbours,
     safe_speeds,
 )
-from .commands import Command, params_problems
+from .commands import Command, links_ok, params_problems
 from .errors import ParameterError
 from .lnf import LNFLeg, PlannerParams, lnf_command, plan_leg, plan_lnf, plan_lnf_many
 from .proportional import proportional_angle, proportional_law
@@ -365,7 +365,9 @@ class FleetController:
             key = (cmd.law, id(cmd.params))
             if key not in known:
                 known[key] = params_problems(cmd.law, cmd.params)
-            cmd.check(known[key])
+        if any(known.values()) or not links_ok([c for _, c in commands]):
+            for _, cmd in commands:  # (one by one: the first bad one says why)
+                cmd.check(known[(cmd.law, id(cmd.params))])
         rows = np.fromiter((i for i, _ in commands), dtype=np.intp, count=len(commands))
         if len(rows) and not np.isfinite(P[rows]).all():
             bad = int(rows[~np.isfinite(P[rows]).all(axis=1)][0])

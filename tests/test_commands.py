@@ -204,3 +204,20 @@ def test_set_commands_changes_nothing_when_one_is_bad() -> None:
     for k in before:
         if isinstance(before[k], np.ndarray):
             np.testing.assert_array_equal(before[k], after[k], err_msg=k)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.fixed_dictionaries({
+    "version": st.one_of(st.integers(-1, 3), st.just(True), st.floats(0, 2)),
+    "law": st.sampled_from(sorted(LAWS) + ["fly"]),
+    "leader": st.one_of(st.none(), st.sampled_from(["r0", "a/b", "*", "ok-1"])),
+    "range": st.one_of(st.floats(allow_nan=True), st.integers(-2, 3), st.just("2")),
+    "angle": st.one_of(st.floats(-4, 4), st.just(math.nan), st.just(math.pi)),
+    "keep": st.sampled_from(list(KEEP_LAWS))}), min_size=1, max_size=6))
+def test_links_ok_is_every_command_passing_its_own_checks(rows: list[dict[str, Any]]) -> None:
+    from formation_lib.commands import links_ok
+
+    cmds = [Command(version=r["version"], law=r["law"], leader=r["leader"], range=r["range"],
+                    angle=r["angle"], params={"keep": r["keep"]},
+                    target=(1.0, 2.0, 0.0) if r["law"] == "goto" else None) for r in rows]
+    assert links_ok(cmds) == all(not c._link_problems() for c in cmds)
