@@ -351,9 +351,10 @@ def commands_for(graph: FormationGraph, config: LawConfig,
     if follow_problems or not links_ok(list(out.values())):
         for c in out.values():  # (one by one: the first bad one says why)
             c.check(follow_problems if c.law == "follow" else None)
-    for c in out.values():
-        if c.law != "follow":
-            c.check()  # (a root's motion: its own params)
+    else:
+        for c in out.values():
+            if c.law != "follow":
+                c.check()  # (a root's motion: its own params)
     return out
 
 

@@ -374,14 +374,12 @@ class FleetController:
             raise ParameterError(f"pose must be finite (x, y, theta), got {P[bad].tolist()!r}")
         follow = [(i, c) for i, c in commands if c.law == "follow"]
         # Every goto's approach planned in one call (plan_lnf is plan_lnf_many of one).
-        goto = [(i, c) for i, c in commands if c.law == "goto" and c.target is not None
+        goto = [(i, c.target) for i, c in commands if c.law == "goto" and c.target is not None
                 and math.hypot(c.target[0] - P[i, 0], c.target[1] - P[i, 1]) > 1e-9]
         legs: dict[int, tuple[LNFLeg, ...]] = {}
         if goto:
-            plans = plan_lnf_many(P[[i for i, _ in goto]],
-                                  [c.target[:2] for _, c in goto if c.target is not None],
-                                  [c.target[2] for _, c in goto if c.target is not None],
-                                  [self._planner(i) for i, _ in goto])
+            plans = plan_lnf_many(P[[i for i, _ in goto]], [tg[:2] for _, tg in goto],
+                                  [tg[2] for _, tg in goto], [self._planner(i) for i, _ in goto])
             legs = {i: plan.legs for (i, _), plan in zip(goto, plans, strict=True)}
         for i, cmd in commands:
             if cmd.law != "follow":
@@ -391,28 +389,36 @@ class FleetController:
         F = np.fromiter((i for i, _ in follow), dtype=np.intp, count=len(follow))
         for i, cmd in follow:
             self.commands[i] = cmd
-        self.revision += 1
-        self.law[F] = L_FOLLOW
-        self.version[F] = [c.version for _, c in follow]
-        for flags in (self.ff_ok, self.avoided, self.held, self.moving, self.stopped):
-            flags[F] = False
-        self.lead_w[F] = 0.0
-        ang = np.array([c.angle for _, c in follow], dtype=float)
-        self.rng[F] = [c.range for _, c in follow]
-        self.ang[F] = ang
-        self.cos_c0[F] = np.cos(-ang)  # deviated pursuit's c0 = -angle (eq. 23)
+        self._reset(F, L_FOLLOW, [c.version for _, c in follow])
         per: dict[int, tuple[float, ...]] = {}
         for _, c in follow:
             if id(c.params) not in per:
                 per[id(c.params)] = _follow_params(c.params)
-        cols = np.array([per[id(c.params)] for _, c in follow], dtype=float)
-        self.init[F] = cols[:, 0]
-        self.keep[F] = cols[:, 1]
-        self.k_s[F], self.K[F], self.hand[F] = cols[:, 2], cols[:, 3], cols[:, 4]
-        self.pm[F], self.pa[F] = cols[:, 5], cols[:, 6]
-        self.planned[F] = False
-        self.t0[F] = t
-        self.mode[F] = np.where(self.init[F] == Init.NONE, KEEP, INIT)
+        # (math.cos, as _apply: the same bits one robot at a time or all at once)
+        self._set_follow(F, [c.range for _, c in follow], [c.angle for _, c in follow],
+                         [math.cos(-c.angle) for _, c in follow],
+                         tuple(np.array([per[id(c.params)] for _, c in follow]).T), t)
+
+    def _reset(self, idx: int | NDArray[np.intp], law: int, version: Any) -> None:
+        """What every new command starts from, for robot ``idx`` (or robots)."""
+        self.revision += 1
+        self.law[idx] = law
+        self.version[idx] = version
+        for flags in (self.ff_ok, self.avoided, self.held, self.moving, self.stopped):
+            flags[idx] = False
+        self.lead_w[idx] = 0.0
+
+    def _set_follow(self, idx: int | NDArray[np.intp], rng: Any, ang: Any, cos_c0: Any,
+                    params: Sequence[Any], t: float) -> None:
+        """A ``follow`` command's columns for robot ``idx`` (or robots): range, angle,
+        deviated pursuit's ``cos(c0)`` with ``c0 = -angle`` (eq. 23), the
+        :func:`_follow_params` (one tuple, or one column each)."""
+        self.rng[idx], self.ang[idx], self.cos_c0[idx] = rng, ang, cos_c0
+        (self.init[idx], self.keep[idx], self.k_s[idx], self.K[idx], self.hand[idx],
+         self.pm[idx], self.pa[idx]) = params
+        self.planned[idx] = False
+        self.t0[idx] = t
+        self.mode[idx] = np.where(self.init[idx] == Init.NONE, KEEP, INIT)
 
     def _apply(self, i: int, cmd: Command, p: Array, t: float,
                planned: tuple[LNFLeg, ...] | None = None) -> None:
@@ -431,14 +437,7 @@ class FleetController:
             else:
                 legs = plan_lnf(p, tgt, float(cmd.target[2]), self._planner(i)).legs
         self.commands[i] = cmd
-        self.revision += 1
-        self.law[i] = law
-        self.version[i] = cmd.version
-        self.ff_ok[i] = False
-        self.avoided[i] = False
-        self.held[i] = False
-        self.moving[i] = self.stopped[i] = False
-        self.lead_w[i] = 0.0
+        self._reset(i, law, cmd.version)
         if law == L_GOTO:
             self._legs[i], self._leg_i[i] = legs, 0
             if legs:
@@ -460,13 +459,8 @@ class FleetController:
             self.wp[i] = 0
             self.mode[i] = HOLD if self.motion[i] == Motion.STATIONARY else KEEP
         elif law == L_FOLLOW:
-            self.rng[i], self.ang[i] = cmd.range, cmd.angle
-            self.cos_c0[i] = math.cos(-cmd.angle)  # deviated pursuit's c0 = -angle (eq. 23)
-            (self.init[i], self.keep[i], self.k_s[i], self.K[i], self.hand[i], self.pm[i],
-             self.pa[i]) = _follow_params(prm)
-            self.planned[i] = False
-            self.t0[i] = t
-            self.mode[i] = KEEP if self.init[i] == Init.NONE else INIT
+            self._set_follow(i, cmd.range, cmd.angle, math.cos(-cmd.angle),
+                             _follow_params(prm), t)
         else:
             self.mode[i] = IDLE if law == L_IDLE else HOLD
 

@@ -573,14 +573,11 @@ class Host:
             self._drop([self.members[ref]] if kind == "cmd" else None, kind, exc)
         return None
 
-    def _take_cmd(self, m: Member, version: int | None) -> None:
-        """Apply robot ``m``'s newest received command (at least ``version`` if given),
-        from its pose now (read only then: the world caches its poses until it steps)."""
-        self._take_cmds([(m, version)])
-
     def _take_cmds(self, wants: Sequence[tuple[Member, int | None]]) -> None:
-        """:meth:`_take_cmd` of several robots at once: their commands go into the
-        controller together (a host's approaches planned in one call, not one each)."""
+        """Apply each robot ``m``'s newest received command (at least ``version`` if
+        given) for ``(m, version)`` of ``wants``, from their poses now (read only then:
+        the world caches its poses until it steps). The commands go into the controller
+        together: a host's approaches are planned in one call, not one each."""
         todo: list[tuple[Member, Command, int]] = []
         for m, version in wants:
             if not m.cmds:

@@ -27,6 +27,7 @@ import zenoh
 
 from formation_lib.approach import slot_point
 from services.config import Ros2Config
+from services.scene import MODE_COLORS
 
 from . import cdr
 from .names import MARKER_ARRAY, STRING
@@ -36,10 +37,8 @@ __all__ = ["FormationTopics", "formation_markers", "GRAPH_EVERY", "MODE_RGBA"]
 
 #: The graph is published again after this long without a change, s.
 GRAPH_EVERY = 2.0
-#: A robot's colour by its mode (the Foxglove scene's colours).
-MODE_RGBA = {"idle": (0.55, 0.55, 0.55, 0.9), "init": (0.95, 0.62, 0.1, 0.9),
-             "keep": (0.16, 0.66, 0.32, 0.9), "hold": (0.2, 0.45, 0.9, 0.9),
-             "lost": (0.86, 0.18, 0.18, 0.9)}
+#: A robot's colour by its mode: the Foxglove scene's, as RViz takes them (RGBA).
+MODE_RGBA = {mode: (*rgb, 0.9) for mode, rgb in MODE_COLORS.items()}
 _CYLINDER, _LINE_LIST, _TEXT, _DELETEALL = 3, 5, 9, 3
 
 Pose = tuple[float, float, float, str]  # x, y, theta, mode

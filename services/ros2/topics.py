@@ -57,16 +57,15 @@ class RosNode:
             self.tokens.append(session.liveliness().declare_token(
                 node_token(cfg.domain, self.zid, self.id, namespace, name)))
 
-    def token(self, kind: str, topic: str, rtype: RosType) -> tuple[str, Any]:
+    def token(self, kind: str, topic: str, rtype: RosType) -> str:
         """Declare a publisher's (``MP``) or subscription's (``MS``) token on ``topic``
-        (rmw style; nothing for the bridge): ``(its key expression, the token)``."""
+        (rmw style; nothing for the bridge, which discovers for itself); returns its key
+        expression (a publisher's GID is made from it)."""
         ke = endpoint_token(kind, self.cfg.domain, self.zid, self.id, next(self._ids),
                             self.namespace, self.name, topic, rtype, distro=self.cfg.distro)
-        if self.cfg.keys is not KeyStyle.RMW:
-            return ke, None
-        tok = self.session.liveliness().declare_token(ke)
-        self.tokens.append(tok)
-        return ke, tok
+        if self.cfg.keys is KeyStyle.RMW:
+            self.tokens.append(self.session.liveliness().declare_token(ke))
+        return ke
 
     def close(self) -> None:
         for tok in self.tokens:
@@ -82,9 +81,8 @@ class RosPublisher:
                  congestion: zenoh.CongestionControl = zenoh.CongestionControl.DROP) -> None:
         cfg = node.cfg
         self.key = data_key(cfg.domain, topic, rtype, distro=cfg.distro, style=KeyStyle(cfg.keys))
-        token, _ = node.token("MP", topic, rtype)
         self.rmw = cfg.keys is KeyStyle.RMW
-        self.gid = gid(token)
+        self.gid = gid(node.token("MP", topic, rtype))
         self.seq = 0
         self.pub = node.session.declare_publisher(self.key, express=False,
                                                   congestion_control=congestion)
