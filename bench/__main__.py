@@ -84,10 +84,10 @@ def main(argv: list[str] | None = None) -> int:
         if write:
             write_section("Coordinator (`python -m bench --only coordinator`)", lines)
     if "engines" in only:
-        rows = engines.run(a.quick, a.repeats)
+        erows = engines.run(a.quick, a.repeats)
         arows = engines.run_avoidance(a.quick, a.repeats)
         if write:
-            engines.write(rows, a.repeats, arows)
+            engines.write(erows, a.repeats, arows)
     if "quality" in only:
         cases = quality.matrix(*((6, 1, (4,)) if a.quick else (quality.FULL, quality.SEED)))
         outs = list(quality.run(cases))

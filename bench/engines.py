@@ -18,17 +18,21 @@ Run: ``python -m bench.engines [--quick]``.
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 
 import numpy as np
+from numpy.typing import NDArray
 
-from formation_lib import FormationGraph, TrackerParams
+from formation_lib import FormationGraph, TrackerParams, kernels
 from formation_lib.avoidance import AvoidanceParams
 from formation_lib.commands import LawConfig
 from formation_lib.engine import RobotSpec, Setup, Simulation
 
 from .common import DOC, machine, table, write_section
+
+Array = NDArray[np.float64]
 
 #: The longest column of :func:`setup`: longer fleets stand in columns side by side.
 ROWS = 1000
@@ -66,20 +70,25 @@ def field_setup(n: int, avoid: bool) -> Setup:
                  avoidance=AvoidanceParams() if avoid else None)
 
 
-def measure(n: int, engine: str, steps: int, repeats: int, s: Setup | None = None
-            ) -> tuple[float, float]:
+def measure(n: int, engine: str, steps: int, repeats: int, s: Setup | None = None, *,
+            contacts: bool = False, kernels_on: bool = True) -> tuple[float, float]:
     """Median steps/s over `repeats` runs of `steps` steps (after 3 warm-up steps)."""
     s = setup(n) if s is None else s
     rates = []
     for _ in range(repeats):
-        sim = Simulation(s, engine, record=False, track_contacts=False)
-        for _ in range(3):
-            sim.step()
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            sim.step()
-        rates.append(steps / (time.perf_counter() - t0))
+        with kernels.use(kernels_on):
+            rates.append(_rate(Simulation(s, engine, record=False, track_contacts=contacts),
+                               steps))
     return statistics.median(rates), min(rates)
+
+
+def _rate(sim: Simulation, steps: int) -> float:
+    for _ in range(3):
+        sim.step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    return steps / (time.perf_counter() - t0)
 
 
 def floor_ns(n: int, steps: int, repeats: int) -> float:
@@ -99,21 +108,62 @@ def floor_ns(n: int, steps: int, repeats: int) -> float:
     return statistics.median(vals)
 
 
-def run(quick: bool, repeats: int) -> list[tuple[int, str, float, float, float, float]]:
-    """(N, engine, steps/s median, min, ns per robot-step, floor ns per robot-step)."""
+def compiled_floor_ns(n: int, steps: int, repeats: int) -> float:
+    """The elementary functions a kept robot's step cannot do without, in a compiled
+    loop (numba): the law's atan2 and cos (line of sight, the leader's heading against
+    it) and the exact arc's sin and cos, ns per robot-step; nan without numba."""
+    if not kernels.available():
+        return float("nan")
+    import numba
+
+    @numba.njit(cache=False)  # type: ignore[misc]
+    def libm(x: Array, y: Array, out: Array) -> None:
+        for i in range(x.shape[0]):
+            g = math.atan2(y[i], x[i])
+            out[i] = math.cos(g - x[i]) + math.sin(y[i]) + math.cos(x[i])
+
+    rng = np.random.default_rng(0)
+    x, y, out = rng.normal(size=n), rng.normal(size=n), np.empty(n)
+    libm(x, y, out)
+    vals = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            libm(x, y, out)
+        vals.append((time.perf_counter() - t0) / steps / n * 1e9)
+    return statistics.median(vals)
+
+
+Row = tuple[int, str, float, float, float, float, float, float, float]
+
+
+def run(quick: bool, repeats: int, *, million: bool = True) -> list[Row]:
+    """(N, engine, steps/s median, min, ns per robot-step, numpy floor ns, compiled floor
+    ns, steps/s on the numpy path, steps/s with contact tracking) - the last two for the
+    vector engine where the kernels run (nan elsewhere)."""
     plan = [(10, "vector"), (10, "pymunk"), (100, "vector"), (100, "pymunk"),
             (1000, "vector"), (1000, "pymunk"), (10000, "vector"), (10000, "pymunk"),
-            (100000, "vector")]
+            (100000, "vector")] + ([(1000000, "vector")] if million else [])
     if quick:
         plan = [p for p in plan if p[0] <= 100]
     rows = []
+    nan = float("nan")
     for n, engine in plan:
-        steps = max(20, min(2000, int(2e5 / n)))
-        med, worst = measure(n, engine, steps, repeats)
-        rows.append((n, engine, med, worst, 1e9 / (med * n), floor_ns(n, steps, repeats)))
-        print(f"N={n:>6} {engine:>6}: {med:10.1f} steps/s (min {worst:.1f}), "
-              f"{1e9 / (med * n):8.1f} ns/robot-step (numpy floor {rows[-1][5]:.1f})",
-              flush=True)
+        steps = max(10, min(2000, int(2e5 / n)))
+        reps = 1 if n >= 1000000 else repeats
+        s = setup(n)
+        med, worst = measure(n, engine, steps, reps, s)
+        plain = contacts = nan
+        if engine == "vector" and kernels.enabled(n):
+            plain = measure(n, engine, steps, reps, s, kernels_on=False)[0]
+        if engine == "vector" and n >= 1000:
+            contacts = measure(n, engine, steps, reps, s, contacts=True)[0]
+        rows.append((n, engine, med, worst, 1e9 / (med * n), floor_ns(n, steps, reps),
+                     compiled_floor_ns(n, steps, reps), plain, contacts))
+        print(f"N={n:>7} {engine:>6}: {med:10.1f} steps/s (min {worst:.1f}), "
+              f"{1e9 / (med * n):8.1f} ns/robot-step (numpy floor {rows[-1][5]:.1f}, "
+              f"compiled {rows[-1][6]:.1f}; numpy path {plain:.1f} steps/s, "
+              f"contacts on {contacts:.1f})", flush=True)
     return rows
 
 
@@ -134,16 +184,17 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="small N only, for a smoke run")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-million", action="store_true", help="stop at N = 100 000")
     ap.add_argument("--no-write", action="store_true", help="do not update docs/performance.md")
     args = ap.parse_args(argv)
-    rows = run(args.quick, args.repeats)
+    rows = run(args.quick, args.repeats, million=not args.no_million)
     arows = run_avoidance(args.quick, args.repeats)
     if not args.no_write and not args.quick:
         write(rows, args.repeats, arows)
     return 0
 
 
-def write(rows: list[tuple[int, str, float, float, float, float]], repeats: int,
+def write(rows: list[Row], repeats: int,
           arows: list[tuple[int, str, float, float, float]]) -> None:
     write_section("Engines (`python -m bench.engines`)", section(rows, repeats))
     write_section("Engines with avoidance (`python -m bench.engines`)",
@@ -163,15 +214,21 @@ def avoidance_section(rows: list[tuple[int, str, float, float, float]], repeats:
                    [(n, e, on, off, on / off, us) for n, e, on, off, us in rows])]
 
 
-def section(rows: list[tuple[int, str, float, float, float, float]], repeats: int
-            ) -> list[str]:
-    return [f"Measured {machine()}; median of {repeats} repeats.",
+def section(rows: list[Row], repeats: int) -> list[str]:
+    return [f"Measured {machine()}; median of {repeats} repeats (one at N = 1 000 000).",
             "Scenario: a column kept by deviated pursuit behind a leader driving straight "
-            "(global leader), no avoidance, contact tracking off in the vector engine. Floor: "
-            "a bare numpy unicycle integration (Euler, constant inputs) of the same N.", "",
+            "(global leader), no avoidance, contact tracking off in the vector engine "
+            "except in the last column. Floors: a bare numpy unicycle integration (Euler, "
+            "constant inputs) of the same N, and the elementary functions a kept robot's "
+            "step cannot do without (atan2 and cos of the law, sin and cos of the arc) in "
+            "a compiled loop. From N = 2 048 on the vector engine steps through compiled "
+            "kernels (`formation_lib.kernels`); \"numpy path\" is the same run without "
+            "them.", "",
             *table(["N", "engine", "steps/s (median)", "steps/s (min)", "ns / robot-step",
-                    "floor ns / robot-step", "× floor"],
-                   [(n, e, med, worst, ns, fl, ns / fl) for n, e, med, worst, ns, fl in rows])]
+                    "numpy floor ns", "× numpy floor", "compiled floor ns",
+                    "× compiled floor", "numpy path steps/s", "with contacts steps/s"],
+                   [(n, e, med, worst, ns, fl, ns / fl, cf, ns / cf, pl, ct)
+                    for n, e, med, worst, ns, fl, cf, pl, ct in rows])]
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .angles import wrap, wrap1
 from .approach import (
     direct_command,
@@ -519,7 +520,10 @@ class FleetController:
 
         if self.avoidance is not None and neighbours is not None:
             self._avoid(P, v_cmd, th_cmd, neighbours)
-        ff = np.where(self.ff_ok, wrap(th_cmd - self.prev_cmd) / self.dt, 0.0) + w_ff
+        if kernels.enabled(self.n):
+            ff = kernels.feed_forward(self.ff_ok, th_cmd, self.prev_cmd, self.dt, w_ff)
+        else:
+            ff = np.where(self.ff_ok, wrap(th_cmd - self.prev_cmd) / self.dt, 0.0) + w_ff
         self.prev_cmd = th_cmd.copy()
         # A law that gives its own turn rate (a root on a circle) holds the heading
         # it has: differencing that command would count the turn twice.

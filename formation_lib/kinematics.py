@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .angles import wrap, wrap1
 from .xp import VECTOR
 
@@ -122,6 +123,9 @@ def unicycle_step(pose: ArrayLike, v: ArrayLike, omega: ArrayLike, dt: float) ->
     p = np.asarray(pose, dtype=float)
     v_a = np.asarray(v, dtype=float)
     w_a = np.asarray(omega, dtype=float)
+    if (p.ndim == 2 and kernels.enabled(len(p)) and v_a.shape in ((), p.shape[:1])
+            and w_a.shape in ((), p.shape[:1])):
+        return kernels.unicycle(p, v_a, w_a, dt)
     x, y, th = p[..., 0], p[..., 1], p[..., 2]
     length, half = _chord(v_a, w_a, dt)
     mid = th + half

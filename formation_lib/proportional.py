@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .errors import ParameterError
 from .kinematics import line_of_sight, relative_geometry
 from .xp import VECTOR
@@ -73,6 +74,10 @@ def proportional_angle(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLi
     _check_k(Ka)
     li = np.asarray(leader, dtype=float)
     fo = np.asarray(follower, dtype=float)
+    if frame == "leader" and fo.ndim == 2 and li.shape == fo.shape and kernels.enabled(len(fo)):
+        return kernels.proportional(li[:, 0], li[:, 1], li[:, 2], fo[:, 0], fo[:, 1],
+                                    np.asarray(leader_v, dtype=float), Ka, k_s, s_des,
+                                    cos_min, turn)
     return proportional_law(VECTOR, li[..., 0], li[..., 1], li[..., 2], fo[..., 0],
                             fo[..., 1], np.asarray(leader_v, dtype=float), Ka,
                             np.asarray(k_s, dtype=float), np.asarray(s_des, dtype=float),

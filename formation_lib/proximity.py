@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
+
 __all__ = ["obstacle_overlaps", "overlapping_pairs", "segment_distance"]
 
 #: Above this many discs the search builds a k-d tree instead of the distance matrix.
@@ -61,6 +63,10 @@ def overlapping_pairs(centres: ArrayLike, radii: ArrayLike
         i, j = np.nonzero(near)
         keep = i < j
         return i[keep].astype(np.intp), j[keep].astype(np.intp)
+    if kernels.enabled(n):
+        found = kernels.overlapping_pairs(P, r)
+        if found is not None:
+            return found
     from scipy.spatial import cKDTree
 
     pairs = cKDTree(P).query_pairs(2 * float(r.max()), output_type="ndarray")

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .errors import ParameterError
 from .kinematics import line_of_sight
 from .xp import VECTOR
@@ -94,6 +95,10 @@ def deviated_pursuit(follower: ArrayLike, leader: ArrayLike, leader_v: ArrayLike
         raise ParameterError("deviated pursuit needs |c0| < pi/2 (eq. 23)")
     li = np.asarray(leader, dtype=float)
     fo = np.asarray(follower, dtype=float)
+    if (cos_c0 is not None and fo.ndim == 2 and li.shape == fo.shape
+            and kernels.enabled(len(fo))):
+        return kernels.pursuit(li[:, 0], li[:, 1], li[:, 2], fo[:, 0], fo[:, 1],
+                               np.asarray(leader_v, dtype=float), c0a, k_s, s_des, cos_c0)
     return pursuit_law(VECTOR, li[..., 0], li[..., 1], li[..., 2], fo[..., 0], fo[..., 1],
                        np.asarray(leader_v, dtype=float), c0a, np.asarray(k_s, dtype=float),
                        np.asarray(s_des, dtype=float),

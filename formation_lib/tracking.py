@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from . import kernels
 from .errors import ParameterError
 from .xp import VECTOR
 
@@ -122,6 +123,10 @@ def track_arrays(
     if a_max is not None and v_prev is not None and dt is not None:
         vp = np.asarray(v_prev, dtype=float)
         dv = np.asarray(a_max, dtype=float) * dt
+    th = np.asarray(theta, dtype=float)
+    if th.ndim == 1 and kernels.enabled(len(th)):
+        return kernels.track(th, v_cmd, theta_cmd, omega_ff, k_theta, omega_max, v_max, vp,
+                             dv, v_reverse)
     return track_law(VECTOR, np.asarray(theta, dtype=float), np.asarray(v_cmd, dtype=float),
                      np.asarray(theta_cmd, dtype=float), np.asarray(omega_ff, dtype=float),
                      np.asarray(k_theta, dtype=float), np.asarray(omega_max, dtype=float),

@@ -1,0 +1,171 @@
+"""The compiled kernels (formation_lib.kernels) against the numpy path they replace:
+the same numbers, each kernel alone and in a whole engine run."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from formation_lib import kernels
+from formation_lib.angles import wrap
+from formation_lib.kinematics import unicycle_step
+from formation_lib.proportional import proportional_angle
+from formation_lib.proximity import overlapping_pairs
+from formation_lib.pursuit import deviated_pursuit
+from formation_lib.tracking import track_arrays
+
+pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba does not load here")
+
+TOL = 1e-12
+N = kernels.MIN_ROBOTS + 5  # (past the threshold: the functions take the kernels)
+
+seeds = st.integers(0, 2**32 - 1)
+
+
+def both(fn, *args, **kw):
+    """fn's result with the kernels and without."""
+    with kernels.use(True):
+        fast = fn(*args, **kw)
+    with kernels.use(False):
+        plain = fn(*args, **kw)
+    return fast, plain
+
+
+def close(a, b) -> None:
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    ok = ~np.isnan(a)
+    assert np.max(np.abs(a[ok] - b[ok]), initial=0.0) <= TOL
+
+
+def poses(rng: np.random.Generator, n: int, scale: float = 50.0) -> np.ndarray:
+    P = np.column_stack([rng.uniform(-scale, scale, (n, 2)), rng.uniform(-4, 4, n)])
+    return P
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds)
+def test_unicycle_matches_numpy(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    P = poses(rng, N)
+    v = rng.uniform(-1, 3, N)
+    w = rng.choice([0.0, 1e-4, 0.3, -2.0, 25.0], N) * rng.uniform(0.5, 1.5, N)
+    for dt in (0.01, 0.05, 0.5):
+        fast, plain = both(unicycle_step, P, v, w, dt)
+        close(fast, plain)
+        assert np.all((fast[:, 2] > -math.pi) & (fast[:, 2] <= math.pi))
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds)
+def test_keeping_laws_match_numpy(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    F, L = poses(rng, N), poses(rng, N)
+    lv = rng.uniform(0, 2, N)
+    c0 = rng.uniform(-1.4, 1.4, N)
+    ks, sd = rng.uniform(0, 1, N), rng.uniform(0.5, 5, N)
+    fast, plain = both(deviated_pursuit, F, L, lv, c0=c0, k_s=ks, s_des=sd, cos_c0=np.cos(c0))
+    close(fast, plain)
+    K, turn = rng.uniform(1, 2, N), rng.uniform(-0.5, 0.5, N)
+    fast, plain = both(proportional_angle, F, L, lv, K=K, k_s=ks, s_des=sd, turn=turn)
+    close(fast, plain)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds, st.booleans())
+def test_tracker_matches_numpy(seed: int, limit: bool) -> None:
+    rng = np.random.default_rng(seed)
+    th = rng.uniform(-4, 4, N)
+    v_cmd = rng.uniform(-3, 5, N)
+    th_cmd = rng.uniform(-7, 7, N)
+    v_cmd[rng.random(N) < 0.05] = np.nan  # no command: brake, hold the heading
+    th_cmd[rng.random(N) < 0.05] = np.inf
+    kw = dict(v_max=rng.uniform(0.2, 3, N), omega_max=rng.uniform(0.3, 4, N),
+              k_theta=rng.uniform(0.5, 5, N), omega_ff=rng.uniform(-1, 1, N),
+              v_reverse=rng.choice([0.0, 0.5], N))
+    if limit:
+        kw.update(a_max=rng.choice([np.inf, 1.0], N), v_prev=rng.uniform(0, 2, N), dt=0.05)
+    fast, plain = both(track_arrays, th, v_cmd, th_cmd, **kw)
+    close(fast[0], plain[0])
+    close(fast[1], plain[1])
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds)
+def test_feed_forward_matches_numpy(seed: int) -> None:
+    kernels.enabled(N)  # (loads them)
+    rng = np.random.default_rng(seed)
+    ok = rng.random(N) < 0.7
+    th, prev, w_ff = rng.uniform(-4, 4, N), rng.uniform(-4, 4, N), rng.uniform(-1, 1, N)
+    close(kernels.feed_forward(ok, th, prev, 0.05, w_ff),
+          np.where(ok, wrap(th - prev) / 0.05, 0.0) + w_ff)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seeds, st.sampled_from([0.3, 1.0, 3.0]))
+def test_contact_grid_finds_the_pairs_the_tree_finds(seed: int, density: float) -> None:
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(0, math.sqrt(N / density), (N, 2))
+    r = rng.uniform(0.1, 0.3, N)
+    fast, plain = both(overlapping_pairs, P, r)
+    assert fast[0].tolist() == plain[0].tolist() and fast[1].tolist() == plain[1].tolist()
+
+
+def test_contact_grid_gives_way_to_the_tree_where_it_would_be_too_large() -> None:
+    rng = np.random.default_rng(3)
+    P = rng.uniform(0, 30, (N, 2))
+    P[0] = (1e6, 1e6)  # a grid of cells 0.6 m wide over a km square: the tree's job
+    r = np.full(N, 0.3)
+    fast, plain = both(overlapping_pairs, P, r)
+    assert fast[0].tolist() == plain[0].tolist() and len(fast[0]) > 0
+    assert kernels.overlapping_pairs(P, r) is None
+
+
+def chain(n: int, laws):
+    """A local column of n, each robot 1 m behind the one before, scattered 0.1 m."""
+    from formation_lib.engine import RobotSpec, Setup
+    from formation_lib.graph import FormationGraph
+    from formation_lib.tracking import TrackerParams
+
+    ids = [f"r{k}" for k in range(n)]
+    g = FormationGraph(ids, {(a, b): (1.0, 0.0) for a, b in zip(ids[:-1], ids[1:], strict=True)})
+    rng = np.random.default_rng(0)
+    robots = tuple(RobotSpec(id=r, pose=(-k + rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1),
+                                         0.0), tracker=TrackerParams(v_max=2.0, a_max=1.0))
+                   for k, r in enumerate(ids))
+    return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=1e9)
+
+
+@pytest.mark.parametrize("keep, motion", [
+    ("pursuit", {"motion": "straight", "speed": 0.5, "heading": 0.0}),
+    ("pursuit", {"motion": "circle", "speed": 0.5, "radius": 5000.0}),
+    ("proportional", {"motion": "circle", "speed": 0.5, "radius": 5000.0}),
+])
+def test_an_engine_run_with_kernels_is_the_numpy_run(keep: str, motion: dict) -> None:
+    from formation_lib.commands import LawConfig
+    from formation_lib.engine import Simulation
+
+    s = chain(N, LawConfig(keep=keep, motion=motion, init="none"))
+    runs = []
+    for on in (True, False):
+        with kernels.use(on):
+            sim = Simulation(s, "vector", record=False)
+            for _ in range(60):
+                sim.step()
+            runs.append((sim.poses().copy(), sim.vel.copy(), sim.result().contacts))
+    close(runs[0][0], runs[1][0])
+    close(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2]
+    assert np.abs(runs[0][1][:, 1]).max() > 0  # (it turned)
+
+
+def test_small_fleets_and_the_switch_keep_numpy() -> None:
+    assert not kernels.enabled(kernels.MIN_ROBOTS - 1)
+    with kernels.use(False):
+        assert not kernels.enabled(10**6) and not kernels.available()
+    assert kernels.enabled(10**6)
