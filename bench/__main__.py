@@ -39,7 +39,11 @@ def main(argv: list[str] | None = None) -> int:
         lines = [head, "", "The demo's story with N robots in H host processes (each robot "
                  "its own component on the wire), lockstep, timed on the clock ticks; the "
                  "floor: the same processes doing no work (a coordinator that ticks once it "
-                 "holds the step's N poses, hosts putting their poses on each tick).", "",
+                 "holds the step's N poses, hosts putting their poses on each tick). With 2 "
+                 "routers the second is linked to the first (two sites), host k behind "
+                 "router k mod 2, the coordinator behind the first. Below: half a round trip "
+                 "of a 90-byte put between a session behind the first router and one behind "
+                 "the last.", "",
                  *hosts.tables(hres)]
         print("\n".join(lines), flush=True)
         if write:

@@ -65,13 +65,24 @@ def _skeleton_host(endpoint: str, h: int, hosts: int, n: int) -> None:
         sub.undeclare()
 
 
-def skeleton(n: int, hosts: int, steps: int) -> float:
-    """Steps/s of the no-work pattern."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    procs = [py("-m", "services.cli", "router", "--listen", endpoint)]
+def routers(count: int) -> tuple[list[str], list[Any]]:
+    """``count`` routers on loopback, each after the first linked to the first (two sites
+    as the README's "Run it across machines" links them): their endpoints and processes."""
+    ends = [f"tcp/127.0.0.1:{free_port()}" for _ in range(count)]
+    procs = [py("-m", "services.cli", "router", "--listen", ends[0])]
+    procs += [py("-m", "services.cli", "router", "--listen", e, "--connect", ends[0])
+              for e in ends[1:]]
+    return ends, procs
+
+
+def skeleton(n: int, hosts: int, steps: int, sites: int = 1) -> float:
+    """Steps/s of the no-work pattern (host h behind router h mod ``sites``; the driver
+    behind the first)."""
+    ends, procs = routers(sites)
+    endpoint = ends[0]
     try:
-        procs += [py("-m", "bench.hosts", "--skeleton-host", endpoint, str(h), str(hosts),
-                     str(n)) for h in range(hosts)]
+        procs += [py("-m", "bench.hosts", "--skeleton-host", ends[h % sites], str(h),
+                     str(hosts), str(n)) for h in range(hosts)]
         with _open(endpoint) as s:
             got = [0]
             full = threading.Event()
@@ -104,16 +115,20 @@ def skeleton(n: int, hosts: int, steps: int) -> float:
         stop(procs)
 
 
-def runtime(n: int, hosts: int, steps: int, tmp: Path, extra: tuple[str, ...] = ()) -> float:
-    """Steps/s of the runtime on the demo story with ``n`` robots in ``hosts`` hosts."""
+def runtime(n: int, hosts: int, steps: int, tmp: Path, extra: tuple[str, ...] = (),
+            sites: int = 1) -> float:
+    """Steps/s of the runtime on the demo story with ``n`` robots in ``hosts`` hosts
+    (host k behind router k mod ``sites``; the coordinator behind the first)."""
     scen = demo_scenario(n, None, tmp / f"story{n}.toml")
     from formation_lib.scenario import load_robot
 
     ids = [r.id for r in load_robot(scen).robots]
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    ends, procs = routers(sites)
+    endpoint = ends[0]
     fleet = "benchhosts"
-    client = ["--mode", "client", "--connect", endpoint, "--fleet", fleet]
-    procs = [py("-m", "services.cli", "router", "--listen", endpoint)]
+
+    def client(k: int) -> list[str]:
+        return ["--mode", "client", "--connect", ends[k % sites], "--fleet", fleet]
     try:
         with _open(endpoint) as s:
             stamps: list[float] = []
@@ -126,10 +141,10 @@ def runtime(n: int, hosts: int, steps: int, tmp: Path, extra: tuple[str, ...] = 
             sub = s.declare_subscriber(keys.clock(fleet), on_tick)
             for k, group in enumerate(host_groups(ids, ids[-1], hosts)):
                 procs.append(py("-m", "services.cli", "robot", "--id", ",".join(group),
-                                "--scenario", str(scen), "--clock", "lockstep", *client,
+                                "--scenario", str(scen), "--clock", "lockstep", *client(k),
                                 log=tmp / f"host{k}.log"))
             procs.append(py("-m", "services.cli", "coordinator", "--scenario", str(scen),
-                            "--clock", "lockstep", "--steps", str(WARM + steps + 5), *client,
+                            "--clock", "lockstep", "--steps", str(WARM + steps + 5), *client(0),
                             *extra, log=tmp / "coordinator.log"))
             if not done.wait(120.0 + steps):
                 raise TimeoutError(f"{len(stamps)} of {WARM + steps} ticks: see "
@@ -140,25 +155,81 @@ def runtime(n: int, hosts: int, steps: int, tmp: Path, extra: tuple[str, ...] = 
         stop(procs)
 
 
+def _echo(endpoint: str) -> None:
+    with _open(endpoint) as s:
+        pub = s.declare_publisher("lat/pong", express=True)
+        sub = s.declare_subscriber("lat/ping", lambda sample: pub.put(sample.payload))
+        token = s.liveliness().declare_token("lat/alive")
+        done = threading.Event()
+        stop_sub = s.declare_subscriber("lat/stop", lambda _: done.set())
+        done.wait(300.0)
+        for d in (stop_sub, token, sub, pub):
+            d.undeclare()
+
+
+def latency(sites: int, count: int = 400) -> tuple[float, float]:
+    """p50 and p99 of half a put -> put round trip (µs), the echo behind the last router
+    and the driver behind the first: one router, or two linked."""
+    ends, procs = routers(sites)
+    procs.append(py("-m", "bench.hosts", "--echo", ends[-1]))
+    try:
+        with _open(ends[0]) as s:
+            got = threading.Event()
+            sub = s.declare_subscriber("lat/pong", lambda _: got.set())
+            ping = s.declare_publisher("lat/ping", express=True)
+            end = time.monotonic() + 60.0
+            while not any(r.ok is not None for r in s.liveliness().get("lat/alive")):
+                if time.monotonic() > end:
+                    raise TimeoutError("echo did not start")
+                time.sleep(0.1)
+            half = []
+            for k in range(count + 20):
+                got.clear()
+                t0 = time.perf_counter()
+                ping.put(bytes(90))
+                if not got.wait(5.0):
+                    raise TimeoutError(f"no echo of ping {k}")
+                if k >= 20:
+                    half.append((time.perf_counter() - t0) / 2 * 1e6)
+            s.put("lat/stop", b"")
+            sub.undeclare()
+        half.sort()
+        return half[len(half) // 2], half[int(len(half) * 0.99)]
+    finally:
+        stop(procs)
+
+
 def run(quick: bool, repeats: int) -> dict[str, Any]:
     sizes = [(40, 2)] if quick else [(100, 2), (1000, 4)]
     steps = 30 if quick else 300
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as d:
         for n, hosts in sizes:
-            floor, _ = median_of(partial(skeleton, n, hosts, steps), repeats)
-            rate, _ = median_of(partial(runtime, n, hosts, steps, Path(d)), repeats)
-            out[f"{n}/{hosts}"] = {"robots": n, "hosts": hosts, "floor": floor, "rate": rate}
-            print(f"N={n} in {hosts} hosts: skeleton {floor:.1f}, runtime {rate:.1f} steps/s",
+            for sites in (1, 2):
+                floor, _ = median_of(partial(skeleton, n, hosts, steps, sites), repeats)
+                rate, _ = median_of(partial(runtime, n, hosts, steps, Path(d), sites=sites),
+                                    repeats)
+                out[f"{n}/{hosts}/{sites}"] = {"robots": n, "hosts": hosts, "routers": sites,
+                                               "floor": floor, "rate": rate}
+                print(f"N={n} in {hosts} hosts, {sites} router(s): skeleton {floor:.1f}, "
+                      f"runtime {rate:.1f} steps/s", flush=True)
+        for sites in (1, 2):
+            p50, p99 = latency(sites)
+            out[f"latency/{sites}"] = {"routers": sites, "p50": p50, "p99": p99}
+            print(f"{sites} router(s): half a round trip p50 {p50:.0f} µs, p99 {p99:.0f} µs",
                   flush=True)
     return out
 
 
 def tables(res: dict[str, Any]) -> list[str]:
-    rows = [(r["robots"], r["hosts"], r["floor"], r["rate"], r["rate"] / r["floor"])
-            for r in res.values()]
-    return table(["robots", "host processes", "skeleton steps/s (floor)", "runtime steps/s",
-                  "× floor"], rows)
+    rows = [(r["robots"], r["hosts"], r["routers"], r["floor"], r["rate"],
+             r["rate"] / r["floor"], 1e3 / r["rate"])
+            for k, r in res.items() if not k.startswith("latency")]
+    lat = [(r["routers"], r["p50"], r["p99"]) for k, r in res.items()
+           if k.startswith("latency")]
+    return [*table(["robots", "host processes", "routers", "skeleton steps/s (floor)",
+                    "runtime steps/s", "× floor", "ms a step"], rows), "",
+            *table(["routers between the two", "p50 µs", "p99 µs"], lat)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -167,7 +238,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skeleton-host", nargs=4, metavar=("ENDPOINT", "H", "HOSTS", "N"),
                     help=argparse.SUPPRESS)
+    ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
+    if a.echo:
+        _echo(a.echo)
+        return 0
     if a.skeleton_host:
         endpoint, h, hosts, n = a.skeleton_host
         _skeleton_host(endpoint, int(h), int(hosts), int(n))
