@@ -38,16 +38,17 @@ Array = NDArray[np.float64]
 ROWS = 1000
 
 
-def slot(k: int) -> tuple[float, float]:
+def slot(k: int, lateral: float = 1.0) -> tuple[float, float]:
     """Robot k's place behind the leader (robot 0), 1 m apart: the leader's column,
-    then columns of :data:`ROWS` to its left, each starting 1 m behind it."""
+    then columns of :data:`ROWS` to its left, ``lateral`` m apart, each starting 1 m
+    behind it."""
     c, r = divmod(k, ROWS)
-    return (-float(r), 0.0) if c == 0 else (-float(r + 1), float(c))
+    return (-float(r), 0.0) if c == 0 else (-float(r + 1), lateral * c)
 
 
-def setup(n: int) -> Setup:
+def setup(n: int, lateral: float = 1.0) -> Setup:
     ids = [f"r{k}" for k in range(n)]
-    at = [slot(k) for k in range(n)]
+    at = [slot(k, lateral) for k in range(n)]
     g = FormationGraph(ids, {(ids[0], r): (float(np.hypot(x, y)), float(np.arctan2(-y, -x)))
                              for r, (x, y) in zip(ids[1:], at[1:], strict=True)})
     rng = np.random.default_rng(0)
@@ -59,31 +60,40 @@ def setup(n: int) -> Setup:
     return Setup(robots=robots, graph=g, laws=laws, dt=0.05, duration=1e9)
 
 
+#: Columns of :func:`field_setup` past :data:`ROWS` robots stand this far apart (m), a
+#: row of discs between each two.
+FIELD_LATERAL = 3.0
+
+
 def field_setup(n: int, avoid: bool) -> Setup:
     """:func:`setup`'s column driving at 0.5 m/s through two rows of discs 3 m apart
-    (r = 0.5 m, every 5 m), with avoidance or without."""
-    base = setup(n)
+    (r = 0.5 m, every 5 m), with avoidance or without; past :data:`ROWS` robots,
+    columns :data:`FIELD_LATERAL` m apart with a row of discs between each two."""
+    cols = -(-n // ROWS)
+    base = setup(n, FIELD_LATERAL if cols > 1 else 1.0)
     xs = np.arange(3.0, 3.0 + 5.0 * 20, 5.0)
-    circles = np.array([(x, y, 0.5) for x in xs for y in (-1.5, 1.5)])
+    rows = [-1.5] + [FIELD_LATERAL * c + 1.5 for c in range(cols)]
+    circles = np.array([(x, y, 0.5) for x in xs for y in rows])
     return Setup(robots=base.robots, graph=base.graph, laws=base.laws, dt=base.dt,
                  duration=base.duration, circles=circles,
                  avoidance=AvoidanceParams() if avoid else None)
 
 
 def measure(n: int, engine: str, steps: int, repeats: int, s: Setup | None = None, *,
-            contacts: bool = False, kernels_on: bool = True) -> tuple[float, float]:
-    """Median steps/s over `repeats` runs of `steps` steps (after 3 warm-up steps)."""
+            contacts: bool = False, kernels_on: bool = True, warm: int = 3
+            ) -> tuple[float, float]:
+    """Median steps/s over `repeats` runs of `steps` steps (after `warm` warm-up steps)."""
     s = setup(n) if s is None else s
     rates = []
     for _ in range(repeats):
         with kernels.use(kernels_on):
             rates.append(_rate(Simulation(s, engine, record=False, track_contacts=contacts),
-                               steps))
+                               steps, warm))
     return statistics.median(rates), min(rates)
 
 
-def _rate(sim: Simulation, steps: int) -> float:
-    for _ in range(3):
+def _rate(sim: Simulation, steps: int, warm: int) -> float:
+    for _ in range(warm):
         sim.step()
     t0 = time.perf_counter()
     for _ in range(steps):
@@ -167,16 +177,30 @@ def run(quick: bool, repeats: int, *, million: bool = True) -> list[Row]:
     return rows
 
 
-def run_avoidance(quick: bool, repeats: int) -> list[tuple[int, str, float, float, float]]:
-    """(N, engine, steps/s with avoidance, without, µs per robot-step with)."""
+ARow = tuple[int, str, float, float, float, float]
+
+#: Steps before an avoidance run is timed: the fleet starts at rest, where every cone
+#: of a column sees the robot ahead closing.
+AVOID_WARM = 40
+
+
+def run_avoidance(quick: bool, repeats: int) -> list[ARow]:
+    """(N, engine, steps/s with avoidance, without, µs per robot-step with, the same on
+    the numpy path where the kernels run at N = 3 000, nan elsewhere)."""
     rows = []
-    for n in ((10, 30) if quick else (10, 30, 100, 300)):
+    for n in ((10, 30) if quick else (10, 30, 100, 300, 1000, 3000, 10000)):
         steps = max(10, min(200, int(4e3 / n)))
-        on = measure(n, "vector", steps, repeats, field_setup(n, True))[0]
-        off = measure(n, "vector", steps, repeats, field_setup(n, False))[0]
-        rows.append((n, "vector", on, off, 1e6 / (on * n)))
+        reps = 1 if n >= 10000 else repeats
+        fs = field_setup(n, True)
+        on = measure(n, "vector", steps, reps, fs, warm=AVOID_WARM)[0]
+        off = measure(n, "vector", steps, reps, field_setup(n, False), warm=AVOID_WARM)[0]
+        plain = float("nan")
+        if n == 3000:
+            plain = 1e6 / (measure(n, "vector", steps, 1, fs, warm=AVOID_WARM,
+                                   kernels_on=False)[0] * n)
+        rows.append((n, "vector", on, off, 1e6 / (on * n), plain))
         print(f"N={n:>6} vector, avoidance: {on:10.1f} steps/s ({off:.1f} without), "
-              f"{1e6 / (on * n):8.1f} µs/robot-step", flush=True)
+              f"{1e6 / (on * n):8.2f} µs/robot-step (numpy path {plain:.1f})", flush=True)
     return rows
 
 
@@ -194,24 +218,25 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def write(rows: list[Row], repeats: int,
-          arows: list[tuple[int, str, float, float, float]]) -> None:
+def write(rows: list[Row], repeats: int, arows: list[ARow]) -> None:
     write_section("Engines (`python -m bench.engines`)", section(rows, repeats))
     write_section("Engines with avoidance (`python -m bench.engines`)",
                   avoidance_section(arows, repeats))
     print(f"wrote {DOC}")
 
 
-def avoidance_section(rows: list[tuple[int, str, float, float, float]], repeats: int
-                      ) -> list[str]:
-    return [f"Measured {machine()}; median of {repeats} repeats.",
+def avoidance_section(rows: list[ARow], repeats: int) -> list[str]:
+    return [f"Measured {machine()}; median of {repeats} repeats (one at N = 10 000).",
             "Scenario: the column above driving at 0.5 m/s between two rows of discs "
-            "(r = 0.5 m, 3 m apart, every 5 m), collision-cone avoidance on (default "
+            "(r = 0.5 m, 3 m apart, every 5 m); past 1 000 robots, columns 3 m apart with "
+            "a row of discs between each two. Collision-cone avoidance on (default "
             "AvoidanceParams: 4 s horizon, a 36-heading ring), against the same run "
-            "without it.", "",
+            f"without it; timed after {AVOID_WARM} steps (the fleet starts at rest). From "
+            "N = 2 048 on the cones run in compiled kernels; \"numpy path\" is the same "
+            "run without them.", "",
             *table(["N", "engine", "steps/s with avoidance", "steps/s without",
-                    "× without", "µs / robot-step with"],
-                   [(n, e, on, off, on / off, us) for n, e, on, off, us in rows])]
+                    "× without", "µs / robot-step with", "numpy path µs / robot-step"],
+                   [(n, e, on, off, on / off, us, pl) for n, e, on, off, us, pl in rows])]
 
 
 def section(rows: list[Row], repeats: int) -> list[str]:

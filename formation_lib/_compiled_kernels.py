@@ -111,6 +111,43 @@ def feed_forward(ok: Any, th_cmd: Any, prev: Any, dt: float, w_ff: Any, out: Any
 
 
 @_jit  # type: ignore[misc]
+def _grid(x: Any, y: Any, cell: float, max_cells: int) -> Any:
+    """Items at ``(x, y)`` on a grid of cells ``cell`` wide over their bounding box:
+    ``(ok, x0, y0, width, height, start, order, cx, cy, cell)``, the items of cell ``c``
+    being ``order[start[c]:start[c + 1]]``; ok is False where the grid would need more
+    than ``max_cells`` cells or a centre is not finite."""
+    n = x.shape[0]
+    x0, y0, x1, y1 = x[0], y[0], x[0], y[0]
+    empty = np.zeros(1, dtype=np.int64)
+    for k in range(n):
+        if not (math.isfinite(x[k]) and math.isfinite(y[k])):
+            return False, 0.0, 0.0, 0, 0, empty, empty, empty, empty, cell
+        x0, x1 = min(x0, x[k]), max(x1, x[k])
+        y0, y1 = min(y0, y[k]), max(y1, y[k])
+    fw, fh = (x1 - x0) / cell + 1.0, (y1 - y0) / cell + 1.0
+    if fw * fh > max_cells:
+        return False, 0.0, 0.0, 0, 0, empty, empty, empty, empty, cell
+    width, height = int(fw), int(fh)
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        cx[k] = min(int((x[k] - x0) / cell), width - 1)
+        cy[k] = min(int((y[k] - y0) / cell), height - 1)
+    start = np.zeros(width * height + 1, dtype=np.int64)
+    for k in range(n):
+        start[cy[k] * width + cx[k] + 1] += 1
+    for c in range(width * height):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, dtype=np.int64)
+    for k in range(n):
+        c = cy[k] * width + cx[k]
+        order[fill[c]] = k
+        fill[c] += 1
+    return True, x0, y0, width, height, start, order, cx, cy, cell
+
+
+@_jit  # type: ignore[misc]
 def overlapping_pairs(x: Any, y: Any, r: Any, cell: float, max_cells: int, out_i: Any,
                       out_j: Any) -> int:
     """Pairs of discs closer than their radii summed, on a grid of cells ``cell`` wide
@@ -119,34 +156,9 @@ def overlapping_pairs(x: Any, y: Any, r: Any, cell: float, max_cells: int, out_i
     first) as far as they go and returns how many pairs there are; -1 where the grid
     would need more than ``max_cells`` cells or a centre is not finite."""
     n = x.shape[0]
-    x0, y0, x1, y1 = x[0], y[0], x[0], y[0]
-    for k in range(n):
-        if not (math.isfinite(x[k]) and math.isfinite(y[k])):
-            return -1
-        x0, x1 = min(x0, x[k]), max(x1, x[k])
-        y0, y1 = min(y0, y[k]), max(y1, y[k])
-    fw, fh = (x1 - x0) / cell + 1.0, (y1 - y0) / cell + 1.0
-    if fw * fh > max_cells:
+    ok, _, _, width, height, start, order, cx, cy, _ = _grid(x, y, cell, max_cells)
+    if not ok:
         return -1
-    width, height = int(fw), int(fh)
-    cx = np.empty(n, dtype=np.int64)
-    cy = np.empty(n, dtype=np.int64)
-    for k in range(n):
-        cx[k] = min(int((x[k] - x0) / cell), width - 1)
-        cy[k] = min(int((y[k] - y0) / cell), height - 1)
-    n = x.shape[0]
-    cells = width * height
-    start = np.zeros(cells + 1, dtype=np.int64)
-    for k in range(n):
-        start[cy[k] * width + cx[k] + 1] += 1
-    for c in range(cells):
-        start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    order = np.empty(n, dtype=np.int64)
-    for k in range(n):
-        c = cy[k] * width + cx[k]
-        order[fill[c]] = k
-        fill[c] += 1
     count = 0
     cap = out_i.shape[0]
     for a in range(n):
@@ -174,4 +186,329 @@ def overlapping_pairs(x: Any, y: Any, r: Any, cell: float, max_cells: int, out_i
                         out_i[count] = min(i, j)
                         out_j[count] = max(i, j)
                     count += 1
+    return count
+
+
+# ---------------------------------------------------------------- collision cones
+# The items a robot's cone may see: the fleet's n robots, then the static discs, with
+# centres X, Y, velocities VX, VY and radii RAD (avoidance.neighbour_table's rows, in
+# the same order). A robot sees those within `far` of it but itself and lost robots.
+
+
+@_jit  # type: ignore[misc]
+def _cells(x: Any, y: Any, cell: float, max_cells: int) -> Any:
+    """:func:`_grid` with cells at least ``cell`` wide, wider where a fleet spread far
+    would need more than ``max_cells`` of them (a wider cell finds a superset)."""
+    n = x.shape[0]
+    x0, y0, x1, y1 = x[0], y[0], x[0], y[0]
+    for k in range(n):
+        x0, x1 = min(x0, x[k]), max(x1, x[k])
+        y0, y1 = min(y0, y[k]), max(y1, y[k])
+    while ((x1 - x0) / cell + 1.0) * ((y1 - y0) / cell + 1.0) > max_cells:
+        cell *= 2.0
+    return _grid(x, y, cell, max_cells)
+
+
+@_jit  # type: ignore[misc]
+def _sees_any(i: int, n: int, X: Any, Y: Any, lost: Any, far: float, grid: Any) -> bool:
+    """Whether robot i sees anything within ``far`` (grid cells at least ``far`` wide)."""
+    _, x0, y0, width, height, start, order, cx, cy, _ = grid
+    ci, cj = cx[i], cy[i]
+    for gy in range(max(cj - 1, 0), min(cj + 2, height)):
+        for gx in range(max(ci - 1, 0), min(ci + 2, width)):
+            c = gy * width + gx
+            for b in range(start[c], start[c + 1]):
+                j = order[b]
+                if j != i and not (j < n and lost[j]) and \
+                        math.hypot(X[j] - X[i], Y[j] - Y[i]) <= far:
+                    return True
+    return False
+
+
+@_jit  # type: ignore[misc]
+def _reached(i: int, n: int, v: float, rho: float, P: Any, X: Any, Y: Any, VX: Any, VY: Any,
+             VN: Any, RAD: Any, lost: Any, far: float, clearance: float, horizon: float,
+             grid: Any, cell: float, cellvn: Any, rmax: float, buf: Any, dx: Any, dy: Any,
+             vbx: Any, vby: Any, R: Any, ordered: bool) -> int:
+    """What robot i sees within ``far`` and could reach within ``horizon`` at speed
+    ``v`` (avoidance._within_reach and avoid's own filter): offsets, velocities and
+    combined radii, packed (in the table's order if ``ordered``); returns how many.
+    ``rho``: a bound on that reach (m); ``VN``: the items' speeds, ``cellvn`` the
+    fastest of each grid cell, ``rmax`` the largest radius."""
+    _, x0, y0, width, height, start, order, cx, cy, _ = grid
+    count = 0
+    ci, cj = cx[i], cy[i]
+    px, py = P[i, 0], P[i, 1]
+    rings = int(math.ceil(rho / cell))
+    rho2 = rho * rho
+    check_far = rho > far
+    # The farthest any item of a cell could be reached from: its fastest item's speed,
+    # the largest radius (a hair over, and the cell's box a micrometre larger).
+    base = (v * horizon + RAD[i] + rmax + clearance) * (1.0 + 1e-9) + 1e-6
+    for gy in range(max(cj - rings, 0), min(cj + rings + 1, height)):
+        by = max(y0 + gy * cell - py, py - (y0 + (gy + 1) * cell), 0.0)
+        for gx in range(max(ci - rings, 0), min(ci + rings + 1, width)):
+            c = gy * width + gx
+            bx = max(x0 + gx * cell - px, px - (x0 + (gx + 1) * cell), 0.0)
+            lim = base + cellvn[c] * horizon * (1.0 + 1e-9)
+            if bx * bx + by * by > lim * lim:
+                continue
+            for b in range(start[c], start[c + 1]):
+                j = order[b]
+                ox = X[j] - px
+                oy = Y[j] - py
+                d2 = ox * ox + oy * oy
+                if d2 > rho2 or j == i or (j < n and lost[j]):
+                    continue  # (out of any reach: the exact tests below would say so)
+                r = RAD[j] + RAD[i] + clearance
+                bound = (v + VN[j]) * horizon + r
+                if d2 > bound * bound * (1.0 + 1e-9) + 1e-12:
+                    continue  # (out of this pair's reach, as above: no hypot needed)
+                s = math.hypot(ox, oy)
+                if (not check_far or s <= far) and s - r <= (v + VN[j]) * horizon:
+                    buf[count] = j
+                    count += 1
+    if ordered:
+        buf[:count].sort()
+    for m in range(count):
+        j = buf[m]
+        dx[m], dy[m] = X[j] - px, Y[j] - py
+        vbx[m], vby[m], R[m] = VX[j], VY[j], RAD[j] + RAD[i] + clearance
+    return count
+
+
+@_jit  # type: ignore[misc]
+def _reach_bounds(n: int, v: Any, cap: Any, VX: Any, VY: Any, RAD: Any, clearance: float,
+                  horizon: float) -> Any:
+    """Each moving robot's widest reach (its speed ``v`` capped at ``cap``, the fastest
+    item's, for ``horizon``, with the largest radius); a grid cell half the mean reach
+    at the items' mean speed; the items' speeds; the largest radius."""
+    VN = np.empty(VX.shape[0])
+    vb = 0.0
+    vmean = 0.0
+    rmax = 0.0
+    for j in range(VX.shape[0]):
+        VN[j] = math.hypot(VX[j], VY[j])
+        vb = max(vb, VN[j])
+        vmean += VN[j] / VX.shape[0]
+        rmax = max(rmax, RAD[j])
+    rho = np.zeros(n)
+    total = 0.0
+    moving = 0
+    for i in range(n):
+        if v[i] > 0:
+            own = _min(v[i], cap[i])
+            # (a hair over: the reach test's own rounding must stay inside)
+            rho[i] = ((own + vb) * horizon + RAD[i] + rmax + clearance) * (1.0 + 1e-9) + 1e-9
+            total += (own + vmean) * horizon + RAD[i] + rmax + clearance
+            moving += 1
+    cell = 0.5 * total / moving if moving else 1.0
+    return rho, max(cell, 1e-3), VN, rmax
+
+
+@_jit  # type: ignore[misc]
+def _cell_speeds(grid: Any, VN: Any) -> Any:
+    _, x0, y0, width, height, start, order, cx, cy, _ = grid
+    out = np.zeros(width * height)
+    for j in range(VN.shape[0]):
+        c = cy[j] * width + cx[j]
+        out[c] = max(out[c], VN[j])
+    return out
+
+
+@_jit  # type: ignore[misc]
+def _threatened(vx: float, vy: float, dx: Any, dy: Any, vbx: Any, vby: Any, R: Any, k: int,
+                horizon: float) -> bool:
+    # avoidance._threat of one candidate velocity over k obstacles.
+    for m in range(k):
+        s2 = dx[m] * dx[m] + dy[m] * dy[m]
+        wx = vx - vbx[m]
+        wy = vy - vby[m]
+        dw = wx * dx[m] + wy * dy[m]
+        ww = wx * wx + wy * wy
+        closing = dw > 0
+        if math.sqrt(s2) <= R[m]:
+            if closing:
+                return True
+            continue
+        disc = dw * dw - ww * (s2 - R[m] * R[m])
+        if closing and disc >= 0 and dw - math.sqrt(_max(disc, 0.0)) <= horizon * ww:
+            return True
+    return False
+
+
+@_jit  # type: ignore[misc]
+def _deflect(v_cmd: float, th_cmd: float, dx: Any, dy: Any, vbx: Any, vby: Any, R: Any,
+             k: int, margin: float, horizon: float, ring: Any) -> Any:
+    """avoidance.avoid past its first threat test, on the reached obstacles: the
+    admissible velocity closest to the command, ``(v, theta, True)``."""
+    wx, wy = v_cmd * math.cos(th_cmd), v_cmd * math.sin(th_cmd)
+    ex = np.empty(2 * k)
+    ey = np.empty(2 * k)
+    bx = np.empty(2 * k)
+    by = np.empty(2 * k)
+    for m in range(k):
+        gamma = math.atan2(dy[m], dx[m])
+        half = math.asin(_min(_max(R[m] / _max(math.hypot(dx[m], dy[m]), 1e-300), 0.0), 1.0))
+        for side in range(2):
+            edge = gamma + half + margin if side == 0 else gamma - half - margin
+            q = side * k + m
+            ex[q], ey[q] = math.cos(edge), math.sin(edge)
+            bx[q], by[q] = vbx[m], vby[m]
+    best_x = best_y = 0.0
+    best = math.inf
+    found = False
+    for speed in (v_cmd, 0.5 * v_cmd):
+        for q in range(2 * k + ring.shape[0]):
+            if q < 2 * k:
+                be = bx[q] * ex[q] + by[q] * ey[q]
+                disc = be * be - (bx[q] * bx[q] + by[q] * by[q]) + speed * speed
+                lam = -be + math.sqrt(_max(disc, 0.0))
+                if not (disc >= 0 and lam >= 0):
+                    continue
+                cx, cy = bx[q] + lam * ex[q], by[q] + lam * ey[q]
+            else:
+                a = ring[q - 2 * k] + th_cmd
+                cx, cy = speed * math.cos(a), speed * math.sin(a)
+            if _threatened(cx, cy, dx, dy, vbx, vby, R, k, horizon):
+                continue
+            turn = math.atan2(cy, cx) - th_cmd
+            turn = (turn + math.pi) % (2 * math.pi) - math.pi
+            cost = (cx - wx) * (cx - wx) + (cy - wy) * (cy - wy) + 1e-9 * (1.0 if turn > 0
+                                                                       else 0.0)
+            if cost < best:
+                best, best_x, best_y, found = cost, cx, cy, True
+    if not found:
+        return 0.0, th_cmd, True
+    return math.hypot(best_x, best_y), math.atan2(best_y, best_x), True
+
+
+@_jit  # type: ignore[misc]
+def _finite(X: Any, Y: Any) -> bool:
+    for k in range(X.shape[0]):
+        if not (math.isfinite(X[k]) and math.isfinite(Y[k])):
+            return False
+    return True
+
+
+@_jit  # type: ignore[misc]
+def _search(n: int, v: Any, cap: Any, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any,
+            clearance: float, horizon: float, max_cells: int) -> Any:
+    """What :func:`_reached` works with: the reach bounds, the items' speeds, the
+    largest radius, the grid, its cell width and its cells' fastest speeds, and
+    scratch buffers as long as the items."""
+    rho, cell, VN, rmax = _reach_bounds(n, v, cap, VX, VY, RAD, clearance, horizon)
+    fine = _cells(X, Y, cell, max_cells)
+    size = X.shape[0]
+    return (rho, VN, rmax, fine, fine[9], _cell_speeds(fine, VN), np.empty(size, dtype=np.int64),
+            np.empty(size), np.empty(size), np.empty(size), np.empty(size), np.empty(size))
+
+
+@_jit  # type: ignore[misc]
+def avoid_commands(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost: Any,
+                   v_cmd: Any, th_cmd: Any, v_max: Any, far: float, horizon: float,
+                   margin: float, clearance: float, ring: Any, max_cells: int, status: Any,
+                   v_out: Any, th_out: Any) -> bool:
+    """The controller's ``_avoid`` over the fleet: per robot ``status`` 0 (not moving),
+    1 (moving, sees nothing), 2 (sees something, clear), 3 (deflected: ``v_out``,
+    ``th_out``); near robots' ``v_out`` is their command capped at ``v_max``. False
+    (nothing done) where a centre is not finite."""
+    if not _finite(X, Y):
+        return False
+    rho, VN, rmax, fine, cell, cellvn, buf, dx, dy, vbx, vby, R = _search(
+        n, v_cmd, v_max, X, Y, VX, VY, RAD, clearance, horizon, max_cells)
+    coarse = _cells(X, Y, far, max_cells)
+    for i in range(n):
+        status[i] = 0
+        if not v_cmd[i] > 0:
+            continue
+        vc = _min(v_cmd[i], v_max[i])
+        v_out[i], th_out[i] = vc, th_cmd[i]
+        k = _reached(i, n, vc, rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
+                     horizon, fine, cell, cellvn, rmax, buf, dx, dy, vbx,
+                     vby, R, False)
+        if k == 0:
+            status[i] = 2 if _sees_any(i, n, X, Y, lost, far, coarse) else 1
+            continue
+        if not (vc > 0 and _threatened(vc * math.cos(th_cmd[i]), vc * math.sin(th_cmd[i]),
+                                       dx, dy, vbx, vby, R, k, horizon)):
+            status[i] = 2
+            continue
+        # The deflection's candidates come in the order of the obstacles: the table's.
+        k = _reached(i, n, vc, rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
+                     horizon, fine, cell, cellvn, rmax, buf, dx, dy, vbx,
+                     vby, R, True)
+        v_out[i], th_out[i], _ = _deflect(vc, th_cmd[i], dx, dy, vbx, vby, R, k, margin,
+                                          horizon, ring)
+        status[i] = 3
+    return True
+
+
+@_jit  # type: ignore[misc]
+def safe_speeds(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost: Any,
+                v: Any, far: float, horizon: float, clearance: float, max_cells: int,
+                out: Any) -> bool:
+    """avoidance.safe_speeds of every moving robot that sees something (the others keep
+    ``v``); False (nothing done) where a centre is not finite."""
+    if not _finite(X, Y):
+        return False
+    rho, VN, rmax, fine, cell, cellvn, buf, dx, dy, vbx, vby, R = _search(
+        n, v, v, X, Y, VX, VY, RAD, clearance, horizon, max_cells)
+    for i in range(n):
+        out[i] = v[i]
+        if not v[i] > 0:
+            continue
+        k = _reached(i, n, v[i], rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
+                     horizon, fine, cell, cellvn, rmax, buf, dx, dy, vbx,
+                     vby, R, False)
+        if k == 0:
+            continue
+        hx, hy = math.cos(P[i, 2]), math.sin(P[i, 2])
+        out[i] = 0.0
+        for speed in (v[i], v[i] / 2, v[i] / 4):
+            if not _threatened(speed * hx, speed * hy, dx, dy, vbx, vby, R, k, horizon):
+                out[i] = speed
+                break
+    return True
+
+
+@_jit  # type: ignore[misc]
+def circle_overlaps(x: Any, y: Any, r: Any, circles: Any, max_cells: int, out_i: Any,
+                    out_k: Any) -> int:
+    """proximity.obstacle_overlaps' circle part: ``(i, k)`` of disc i overlapping circle
+    k (``np.hypot(x - cx, y - cy) < r + cr``), circle by circle, discs in order; fills
+    the outputs as far as they go and returns how many; -1 where a centre is not
+    finite."""
+    n = x.shape[0]
+    rmax = 0.0
+    for i in range(n):
+        rmax = max(rmax, r[i])
+    grid = _cells(x, y, max(2.0 * rmax, 1e-3), max_cells)
+    ok, x0, y0, width, height, start, order, cx, cy, cell = grid
+    if not ok:
+        return -1
+    count = 0
+    cap = out_i.shape[0]
+    buf = np.empty(n, dtype=np.int64)
+    for k in range(circles.shape[0]):
+        ccx, ccy, cr = circles[k, 0], circles[k, 1], circles[k, 2]
+        reach = (cr + rmax) * (1.0 + 1e-9) + 1e-6
+        gx0 = max(int(math.floor((ccx - reach - x0) / cell)), 0)
+        gx1 = min(int(math.floor((ccx + reach - x0) / cell)), width - 1)
+        gy0 = max(int(math.floor((ccy - reach - y0) / cell)), 0)
+        gy1 = min(int(math.floor((ccy + reach - y0) / cell)), height - 1)
+        m = 0
+        for gy in range(gy0, gy1 + 1):
+            for gx in range(gx0, gx1 + 1):
+                c = gy * width + gx
+                for b in range(start[c], start[c + 1]):
+                    i = order[b]
+                    if math.hypot(x[i] - ccx, y[i] - ccy) < r[i] + cr:
+                        buf[m] = i
+                        m += 1
+        buf[:m].sort()
+        for q in range(m):
+            if count < cap:
+                out_i[count], out_k[count] = buf[q], k
+            count += 1
     return count

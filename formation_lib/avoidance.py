@@ -26,7 +26,7 @@ from .errors import ParameterError
 
 __all__ = ["AvoidanceParams", "Neighbours", "collision_cone", "avoid", "safe_speed",
            "make_neighbours", "obstacle_discs", "clear_commands", "safe_speeds",
-           "pack_neighbours", "Packed", "NeighbourTable", "heading_velocities"]
+           "pack_neighbours", "Packed", "NeighbourTable", "ConeField", "heading_velocities"]
 
 Array = NDArray[np.float64]
 
@@ -337,6 +337,29 @@ def pack_neighbours(nbs: Sequence[Neighbours]) -> Packed:
     return C, VB, R, valid
 
 
+@dataclass(frozen=True)
+class ConeField:
+    """What a fleet's collision cones may see at one step, as flat arrays: the input of
+    the compiled pass (:func:`formation_lib.kernels.avoid_commands`).
+
+    ``x, y, vx, vy, radii`` (M,) hold the fleet's N robots (in order, velocities along
+    their headings), then the static discs; robot i sees the items within ``far`` (m)
+    of it, except itself and the robots marked ``lost`` (N,).
+    """
+
+    poses: Array
+    x: Array
+    y: Array
+    vx: Array
+    vy: Array
+    radii: Array
+    lost: NDArray[np.bool_]
+    far: float
+
+    def arrays(self) -> tuple[Array, Array, Array, Array, Array, Array, NDArray[np.bool_]]:
+        return self.poses, self.x, self.y, self.vx, self.vy, self.radii, self.lost
+
+
 class NeighbourTable(Sequence[Neighbours | None]):
     """The neighbours of ``n`` robots at one step, as rows of one table.
 
@@ -346,12 +369,15 @@ class NeighbourTable(Sequence[Neighbours | None]):
     called when first needed, and once. The controller gathers many robots'
     neighbours at once, padded (:meth:`gather`), and takes one robot's
     :class:`Neighbours` (``table[i]``) only for a robot under a threat: a robot that
-    does not move costs nothing.
+    does not move costs nothing. ``field``: the same as a :class:`ConeField`, where the
+    compiled pass may take it.
     """
 
     def __init__(self, n: int, table: Callable[[], tuple[Array, Array, Array]],
-                 rows: Callable[[int], list[int] | None]) -> None:
+                 rows: Callable[[int], list[int] | None], field: ConeField | None = None
+                 ) -> None:
         self._n, self._make, self._rows_of = n, table, rows
+        self.field = field
         self._table: tuple[Array, Array, Array] | None = None
         self._rows: dict[int, list[int] | None] = {}  # (asked twice a step: command, speed)
 

@@ -32,6 +32,7 @@ from .approach import (
 )
 from .avoidance import (
     AvoidanceParams,
+    ConeField,
     Neighbours,
     Packed,
     avoid,
@@ -535,8 +536,14 @@ class FleetController:
         if self.avoidance is not None and neighbours is not None:
             # The body moves along its current heading while it turns to the
             # command: that motion must be clear too.
-            moving = np.flatnonzero(v > 0)
-            if len(moving):
+            field: ConeField | None = getattr(neighbours, "field", None)
+            safe = None if field is None else kernels.safe_speeds(
+                *field.arrays(), v, far=field.far, horizon=self.avoidance.brake_horizon,
+                clearance=self.avoidance.clearance)
+            moving = np.flatnonzero(v > 0) if safe is None else None
+            if safe is not None:
+                v = safe
+            elif moving is not None and len(moving):
                 near, nbs, _ = _gather(moving, neighbours)
                 if len(near):
                     v[near] = safe_speeds(P[near], v[near], self.radius[near], nbs,
@@ -551,6 +558,9 @@ class FleetController:
         """Collision-cone avoidance of the commands (in place): every moving robot with
         neighbours tested at once, :func:`avoid` only for those under a threat."""
         assert self.avoidance is not None
+        field: ConeField | None = getattr(neighbours, "field", None)
+        if field is not None and self._avoid_compiled(field, v_cmd, th_cmd):
+            return
         moving = np.flatnonzero(v_cmd > 0)
         if not len(moving):
             return
@@ -577,6 +587,29 @@ class FleetController:
             if hit or self.avoided[i]:
                 self.ff_ok[i] = False  # a deflection is a jump, not a rate
             self.avoided[i] = hit
+
+    def _avoid_compiled(self, field: ConeField, v_cmd: Array, th_cmd: Array) -> bool:
+        """:meth:`_avoid` by :func:`formation_lib.kernels.avoid_commands` (the same
+        operations per robot, in one compiled pass); False where it does not apply."""
+        assert self.avoidance is not None
+        prm = self.avoidance
+        out = kernels.avoid_commands(*field.arrays(), v_cmd, th_cmd, self.v_max,
+                                     far=field.far, horizon=prm.horizon, margin=prm.margin,
+                                     clearance=prm.clearance, ring=prm.ring)
+        if out is None:
+            return False
+        status, v_out, th_out = out
+        self.avoided[status == 1] = False
+        near = status >= 2
+        v_cmd[near] = v_out[near]
+        calm = np.flatnonzero(status == 2)
+        self.ff_ok[calm[self.avoided[calm]]] = False  # the end of a deflection, a jump too
+        self.avoided[calm] = False
+        hit = np.flatnonzero(status == 3)
+        th_cmd[hit] = th_out[hit]
+        self.ff_ok[hit] = False  # a deflection is a jump, not a rate
+        self.avoided[hit] = True
+        return True
 
     def _step1(self, t: float, poses: ArrayLike, vel: ArrayLike, leader_pose: ArrayLike,
                leader_vel: ArrayLike, leader_ok: ArrayLike) -> tuple[Array, Array] | None:

@@ -16,7 +16,14 @@ kernel                        mirrors
 :func:`track`                 :func:`formation_lib.tracking.track_law`
 :func:`feed_forward`          the controller's commanded-heading rate
 :func:`overlapping_pairs`     :func:`formation_lib.proximity.overlapping_pairs`
-                              (a hashed grid in place of a KD-tree)
+                              (a grid in place of a KD-tree)
+:func:`circle_overlaps`       the circles' part of
+                              :func:`formation_lib.proximity.obstacle_overlaps`
+:func:`avoid_commands`        the controller's collision-cone pass
+                              (:func:`formation_lib.avoidance.clear_commands`,
+                              then :func:`~formation_lib.avoidance.avoid` for
+                              each robot under a threat)
+:func:`safe_speeds`           :func:`formation_lib.avoidance.safe_speeds`
 ============================  ==============================================
 
 The numpy functions call them themselves, past :data:`MIN_ROBOTS` robots, when numba
@@ -44,8 +51,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["GRID_CELLS", "MIN_ROBOTS", "available", "enabled", "feed_forward",
-           "overlapping_pairs", "proportional", "pursuit", "track", "unicycle", "use"]
+__all__ = ["GRID_CELLS", "MIN_ROBOTS", "available", "avoid_commands", "circle_overlaps", "enabled",
+           "feed_forward", "overlapping_pairs", "proportional", "pursuit", "safe_speeds",
+           "track", "unicycle", "use"]
 
 Array = NDArray[np.float64]
 
@@ -188,3 +196,54 @@ def overlapping_pairs(P: Array, r: Array
     oi, oj = oi[:count], oj[:count]
     order = np.lexsort((oj, oi))
     return oi[order], oj[order]
+
+
+def circle_overlaps(P: Array, r: Array, circles: Array
+                    ) -> tuple[NDArray[np.intp], NDArray[np.intp]] | None:
+    """The circles' part of :func:`~formation_lib.proximity.obstacle_overlaps` by a grid:
+    ``(i, k)`` of disc i overlapping circle k, circle by circle, discs in order; None
+    where a centre is not finite."""
+    rr = np.ascontiguousarray(r, dtype=float)
+    C = np.ascontiguousarray(circles, dtype=float).reshape(-1, 3)
+    cap = 64
+    while True:
+        oi, ok = np.empty(cap, dtype=np.intp), np.empty(cap, dtype=np.intp)
+        count = _k().circle_overlaps(P[:, 0], P[:, 1], rr, C, GRID_CELLS * len(P), oi, ok)
+        if count < 0:
+            return None
+        if count <= cap:
+            return oi[:count], ok[:count]
+        cap = count
+
+
+def avoid_commands(P: Array, X: Array, Y: Array, VX: Array, VY: Array, RAD: Array,
+                   lost: NDArray[np.bool_], v_cmd: Array, th_cmd: Array, v_max: Array, *,
+                   far: float, horizon: float, margin: float, clearance: float, ring: int
+                   ) -> tuple[NDArray[np.int8], Array, Array] | None:
+    """The controller's collision-cone pass over a fleet (its ``_avoid``; the items a
+    cone may see: the fleet's robots, then the discs, as ``X, Y, VX, VY, RAD``): per
+    robot a status (0 not moving, 1 sees nothing, 2 clear, 3 deflected), the speed
+    (capped at ``v_max`` where it sees something; avoid's where deflected) and the
+    heading. None where the fleet is too spread for a grid of ``far``-wide cells."""
+    n = len(P)
+    status = np.zeros(n, dtype=np.int8)
+    v_out, th_out = np.empty(n), np.empty(n)
+    offsets = np.linspace(-np.pi, np.pi, ring, endpoint=False)
+    if not _k().avoid_commands(P, n, X, Y, VX, VY, RAD, lost, v_cmd, th_cmd, v_max,
+                               float(far), float(horizon), float(margin), float(clearance),
+                               offsets, GRID_CELLS * len(X), status, v_out, th_out):
+        return None
+    return status, v_out, th_out
+
+
+def safe_speeds(P: Array, X: Array, Y: Array, VX: Array, VY: Array, RAD: Array,
+                lost: NDArray[np.bool_], v: Array, *, far: float, horizon: float,
+                clearance: float) -> Array | None:
+    """:func:`~formation_lib.avoidance.safe_speeds` of every moving robot that sees
+    something (the others keep ``v``); None where the grid does not fit."""
+    out = np.empty(len(P))
+    if not _k().safe_speeds(P, len(P), X, Y, VX, VY, RAD, lost, np.asarray(v, dtype=float),
+                            float(far), float(horizon), float(clearance),
+                            GRID_CELLS * len(X), out):
+        return None
+    return out

@@ -104,7 +104,12 @@ def obstacle_overlaps(centres: ArrayLike, radii: ArrayLike, circles: ArrayLike,
     P = np.asarray(centres, dtype=float).reshape(-1, 2)
     r = np.broadcast_to(np.asarray(radii, dtype=float), (len(P),))
     out: list[tuple[int, str]] = []
-    for k, (cx, cy, cr) in enumerate(np.asarray(circles, dtype=float).reshape(-1, 3)):
+    C = np.asarray(circles, dtype=float).reshape(-1, 3)
+    found = kernels.circle_overlaps(P, r, C) if len(C) and kernels.enabled(len(P)) else None
+    if found is not None:
+        out += [(i, f"circle{k}") for i, k in zip(*(a.tolist() for a in found), strict=True)]
+        C = C[:0]
+    for k, (cx, cy, cr) in enumerate(C):
         hit = np.hypot(P[:, 0] - cx, P[:, 1] - cy) < r + cr
         out += [(int(i), f"circle{k}") for i in np.flatnonzero(hit)]
     for k, seg in enumerate(np.asarray(segments, dtype=float).reshape(-1, 5)):

@@ -23,7 +23,14 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .avoidance import AvoidanceParams, NeighbourTable, heading_velocities, obstacle_discs
+from . import kernels
+from .avoidance import (
+    AvoidanceParams,
+    ConeField,
+    NeighbourTable,
+    heading_velocities,
+    obstacle_discs,
+)
 from .controller import LOST, FleetController
 
 __all__ = ["FleetStepper", "Leaders", "IndexedLeaders", "Outside", "Physics",
@@ -148,10 +155,14 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
     at_d = at_p + n
     far = reach(v_max, avoidance.horizon)
     lost = np.flatnonzero(modes == LOST)
-    if n * (n + nq + nd) <= DENSE_PAIRS:
-        near_q, near_p, near_d = _near_dense(P, Q, discs, far, lost)
-    else:
-        near_q, near_p, near_d = _near_tree(P, Q, discs, far, lost)
+    near: list[tuple[_Near, _Near, _Near]] = []
+
+    def nears() -> tuple[_Near, _Near, _Near]:
+        # On the first row asked for: the compiled pass needs none of them.
+        if not near:
+            near.append(_near_dense(P, Q, discs, far, lost) if n * (n + nq + nd) <= DENSE_PAIRS
+                        else _near_tree(P, Q, discs, far, lost))
+        return near[0]
 
     def table() -> tuple[Array, Array, Array]:
         vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
@@ -160,11 +171,20 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
                 np.concatenate([np.full(nq, r) for r in sizes] + [radius, discs[:, 2]]))
 
     def rows(k: int) -> list[int]:
+        near_q, near_p, near_d = nears()
         b = block.get(float(radius[k]), 0)
         return ([b + q for q in near_q(k)] + [at_p + j for j in near_p(k)]
                 + [at_d + d for d in near_d(k)])
 
-    return NeighbourTable(n, table, rows)
+    field = None
+    if not nq and kernels.enabled(n):
+        vp = heading_velocities(P, v)
+        field = ConeField(P, np.concatenate([P[:, 0], discs[:, 0]]),
+                          np.concatenate([P[:, 1], discs[:, 1]]),
+                          np.concatenate([vp[:, 0], np.zeros(nd)]),
+                          np.concatenate([vp[:, 1], np.zeros(nd)]),
+                          np.concatenate([radius, discs[:, 2]]), modes == LOST, far)
+    return NeighbourTable(n, table, rows, field)
 
 
 _Near = Callable[[int], list[int]]

@@ -116,6 +116,22 @@ def test_contact_grid_finds_the_pairs_the_tree_finds(seed: int, density: float) 
     assert fast[0].tolist() == plain[0].tolist() and fast[1].tolist() == plain[1].tolist()
 
 
+@settings(max_examples=10, deadline=None)
+@given(seeds)
+def test_circle_contacts_by_grid_are_the_plain_ones(seed: int) -> None:
+    from formation_lib.proximity import obstacle_overlaps
+
+    rng = np.random.default_rng(seed)
+    side = math.sqrt(N)
+    P = rng.uniform(0, side, (N, 2))
+    r = rng.uniform(0.1, 0.3, N)
+    circles = np.column_stack([rng.uniform(-5, side + 5, (30, 2)),
+                               rng.choice([0.2, 1.0, 8.0], 30)])
+    segments = np.array([[0.0, 0.0, side, side, 0.2]])
+    fast, plain = both(obstacle_overlaps, P, r, circles, segments)
+    assert fast == plain and len(fast) > 30
+
+
 def test_contact_grid_gives_way_to_the_tree_where_it_would_be_too_large() -> None:
     rng = np.random.default_rng(3)
     P = rng.uniform(0, 30, (N, 2))
@@ -169,3 +185,92 @@ def test_small_fleets_and_the_switch_keep_numpy() -> None:
     with kernels.use(False):
         assert not kernels.enabled(10**6) and not kernels.available()
     assert kernels.enabled(10**6)
+
+
+def field(seed: int, n: int = N):
+    """A crowd of n robots on a 60 m square (0.6 a square metre) among discs, moving at
+    random: the neighbour table both paths read, and the commands."""
+    from formation_lib.avoidance import AvoidanceParams
+    from formation_lib.controller import LOST, MODES
+    from formation_lib.stepper import neighbour_table
+
+    rng = np.random.default_rng(seed)
+    side = math.sqrt(n / 0.6)
+    P = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+    v_prev = rng.uniform(0, 1.5, n) * (rng.random(n) < 0.8)
+    radius = rng.choice([0.2, 0.25, 0.3], n)
+    v_max = np.full(n, 1.5)
+    modes = np.where(rng.random(n) < 0.05, LOST, MODES.index("keep"))
+    discs = np.column_stack([rng.uniform(0, side, (20, 2)), rng.uniform(0.3, 2.0, 20)])
+    prm = AvoidanceParams()
+    with kernels.use(True):
+        table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs)
+    v_cmd = rng.uniform(0, 2.0, n) * (rng.random(n) < 0.9)
+    th_cmd = rng.uniform(-math.pi, math.pi, n)
+    return P, radius, v_max, prm, table, v_cmd, th_cmd
+
+
+@settings(max_examples=6, deadline=None)
+@given(seeds)
+def test_cone_pass_matches_clear_commands_and_avoid(seed: int) -> None:
+    from formation_lib.avoidance import avoid, clear_commands
+
+    P, radius, v_max, prm, table, v_cmd, th_cmd = field(seed)
+    assert table.field is not None
+    status, v_out, th_out = kernels.avoid_commands(
+        *table.field.arrays(), v_cmd, th_cmd, v_max, far=table.field.far, horizon=prm.horizon,
+        margin=prm.margin, clearance=prm.clearance, ring=prm.ring)
+    # The numpy path, as FleetController._avoid runs it.
+    moving = np.flatnonzero(v_cmd > 0)
+    near, nbs, lonely = table.gather(moving)
+    assert sorted(np.flatnonzero(status == 1).tolist()) == sorted(lonely)
+    assert np.flatnonzero(status >= 2).tolist() == near.tolist()
+    vc = np.minimum(v_cmd[near], v_max[near])
+    clear = clear_commands(P[near], vc, th_cmd[near], radius[near], nbs, prm)
+    assert (status[near] == 2).tolist() == clear.tolist()
+    assert 0 < (~clear).sum() < len(near)  # (both kinds met)
+    close(v_out[near[clear]], vc[clear])
+    for r in np.flatnonzero(~clear).tolist():
+        i = int(near[r])
+        nb = table[i]
+        v_i, th_i, hit = avoid(P[i], float(vc[r]), float(th_cmd[i]), float(radius[i]),
+                               obstacles=nb.centres, obstacle_radii=nb.radii,
+                               obstacle_vel=nb.velocities, params=prm)
+        assert hit
+        close(v_out[i], v_i)
+        close(th_out[i], th_i)
+
+
+@settings(max_examples=6, deadline=None)
+@given(seeds)
+def test_safe_speed_pass_matches_safe_speeds(seed: int) -> None:
+    from formation_lib.avoidance import safe_speeds
+
+    P, radius, v_max, prm, table, v_cmd, _ = field(seed)
+    v = np.minimum(v_cmd, v_max)
+    assert table.field is not None
+    fast = kernels.safe_speeds(*table.field.arrays(), v, far=table.field.far,
+                               horizon=prm.brake_horizon, clearance=prm.clearance)
+    plain = v.copy()
+    near, nbs, _ = table.gather(np.flatnonzero(v > 0))
+    plain[near] = safe_speeds(P[near], v[near], radius[near], nbs, prm)
+    close(fast, plain)
+    assert (fast < v).any()  # (some slowed)
+
+
+def test_an_engine_run_with_avoidance_is_the_numpy_run() -> None:
+    from bench.engines import field_setup  # (columns among rows of discs, cones on)
+    from formation_lib.engine import Simulation
+
+    runs = []
+    for on in (True, False):
+        with kernels.use(on):
+            sim = Simulation(field_setup(N, True), "vector", record=False)
+            deflected = 0
+            for _ in range(20):
+                sim.step()
+                deflected += int(sim.ctrl.avoided.sum())
+            runs.append((sim.poses().copy(), sim.vel.copy(), deflected))
+    close(runs[0][0], runs[1][0])
+    close(runs[0][1], runs[1][1])
+    assert runs[0][2] == runs[1][2] > 0
