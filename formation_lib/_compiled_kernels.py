@@ -190,9 +190,11 @@ def overlapping_pairs(x: Any, y: Any, r: Any, cell: float, max_cells: int, out_i
 
 
 # ---------------------------------------------------------------- collision cones
-# The items a robot's cone may see: the fleet's n robots, then the static discs, with
-# centres X, Y, velocities VX, VY and radii RAD (avoidance.neighbour_table's rows, in
-# the same order). A robot sees those within `far` of it but itself and lost robots.
+# The items a robot's cone may see: `off` robots outside the fleet (each as large as the
+# robot that sees it), the fleet's n robots, then the static discs, with centres X, Y,
+# velocities VX, VY and radii RAD (avoidance.neighbour_table's rows, in the same order);
+# fleet robot i is item off + i. A robot sees those within `far` of it but itself and
+# the fleet's lost robots.
 
 
 @_jit  # type: ignore[misc]
@@ -210,26 +212,28 @@ def _cells(x: Any, y: Any, cell: float, max_cells: int) -> Any:
 
 
 @_jit  # type: ignore[misc]
-def _sees_any(i: int, n: int, X: Any, Y: Any, lost: Any, far: float, grid: Any) -> bool:
+def _sees_any(i: int, n: int, off: int, X: Any, Y: Any, lost: Any, far: float, grid: Any
+              ) -> bool:
     """Whether robot i sees anything within ``far`` (grid cells at least ``far`` wide)."""
     _, x0, y0, width, height, start, order, cx, cy, _ = grid
-    ci, cj = cx[i], cy[i]
+    me = off + i
+    ci, cj = cx[me], cy[me]
     for gy in range(max(cj - 1, 0), min(cj + 2, height)):
         for gx in range(max(ci - 1, 0), min(ci + 2, width)):
             c = gy * width + gx
             for b in range(start[c], start[c + 1]):
                 j = order[b]
-                if j != i and not (j < n and lost[j]) and \
-                        math.hypot(X[j] - X[i], Y[j] - Y[i]) <= far:
+                if j != me and not (off <= j < off + n and lost[j - off]) and \
+                        math.hypot(X[j] - X[me], Y[j] - Y[me]) <= far:
                     return True
     return False
 
 
 @_jit  # type: ignore[misc]
-def _reached(i: int, n: int, v: float, rho: float, P: Any, X: Any, Y: Any, VX: Any, VY: Any,
-             VN: Any, RAD: Any, lost: Any, far: float, clearance: float, horizon: float,
-             grid: Any, cell: float, cellvn: Any, rmax: float, buf: Any, dx: Any, dy: Any,
-             vbx: Any, vby: Any, R: Any, ordered: bool) -> int:
+def _reached(i: int, n: int, off: int, v: float, rho: float, P: Any, X: Any, Y: Any,
+             VX: Any, VY: Any, VN: Any, RAD: Any, lost: Any, far: float, clearance: float,
+             horizon: float, grid: Any, cell: float, cellvn: Any, rmax: float, buf: Any,
+             dx: Any, dy: Any, vbx: Any, vby: Any, R: Any, ordered: bool) -> int:
     """What robot i sees within ``far`` and could reach within ``horizon`` at speed
     ``v`` (avoidance._within_reach and avoid's own filter): offsets, velocities and
     combined radii, packed (in the table's order if ``ordered``); returns how many.
@@ -237,14 +241,16 @@ def _reached(i: int, n: int, v: float, rho: float, P: Any, X: Any, Y: Any, VX: A
     fastest of each grid cell, ``rmax`` the largest radius."""
     _, x0, y0, width, height, start, order, cx, cy, _ = grid
     count = 0
-    ci, cj = cx[i], cy[i]
+    me = off + i
+    ri = RAD[me]
+    ci, cj = cx[me], cy[me]
     px, py = P[i, 0], P[i, 1]
     rings = int(math.ceil(rho / cell))
     rho2 = rho * rho
     check_far = rho > far
     # The farthest any item of a cell could be reached from: its fastest item's speed,
     # the largest radius (a hair over, and the cell's box a micrometre larger).
-    base = (v * horizon + RAD[i] + rmax + clearance) * (1.0 + 1e-9) + 1e-6
+    base = (v * horizon + ri + rmax + clearance) * (1.0 + 1e-9) + 1e-6
     for gy in range(max(cj - rings, 0), min(cj + rings + 1, height)):
         by = max(y0 + gy * cell - py, py - (y0 + (gy + 1) * cell), 0.0)
         for gx in range(max(ci - rings, 0), min(ci + rings + 1, width)):
@@ -258,9 +264,9 @@ def _reached(i: int, n: int, v: float, rho: float, P: Any, X: Any, Y: Any, VX: A
                 ox = X[j] - px
                 oy = Y[j] - py
                 d2 = ox * ox + oy * oy
-                if d2 > rho2 or j == i or (j < n and lost[j]):
+                if d2 > rho2 or j == me or (off <= j < off + n and lost[j - off]):
                     continue  # (out of any reach: the exact tests below would say so)
-                r = RAD[j] + RAD[i] + clearance
+                r = (ri if j < off else RAD[j]) + ri + clearance
                 bound = (v + VN[j]) * horizon + r
                 if d2 > bound * bound * (1.0 + 1e-9) + 1e-12:
                     continue  # (out of this pair's reach, as above: no hypot needed)
@@ -273,13 +279,13 @@ def _reached(i: int, n: int, v: float, rho: float, P: Any, X: Any, Y: Any, VX: A
     for m in range(count):
         j = buf[m]
         dx[m], dy[m] = X[j] - px, Y[j] - py
-        vbx[m], vby[m], R[m] = VX[j], VY[j], RAD[j] + RAD[i] + clearance
+        vbx[m], vby[m], R[m] = VX[j], VY[j], (ri if j < off else RAD[j]) + ri + clearance
     return count
 
 
 @_jit  # type: ignore[misc]
-def _reach_bounds(n: int, v: Any, cap: Any, VX: Any, VY: Any, RAD: Any, clearance: float,
-                  horizon: float) -> Any:
+def _reach_bounds(n: int, off: int, v: Any, cap: Any, VX: Any, VY: Any, RAD: Any,
+                  clearance: float, horizon: float) -> Any:
     """Each moving robot's widest reach (its speed ``v`` capped at ``cap``, the fastest
     item's, for ``horizon``, with the largest radius); a grid cell half the mean reach
     at the items' mean speed; the items' speeds; the largest radius."""
@@ -299,8 +305,9 @@ def _reach_bounds(n: int, v: Any, cap: Any, VX: Any, VY: Any, RAD: Any, clearanc
         if v[i] > 0:
             own = _min(v[i], cap[i])
             # (a hair over: the reach test's own rounding must stay inside)
-            rho[i] = ((own + vb) * horizon + RAD[i] + rmax + clearance) * (1.0 + 1e-9) + 1e-9
-            total += (own + vmean) * horizon + RAD[i] + rmax + clearance
+            ri = RAD[off + i]
+            rho[i] = ((own + vb) * horizon + ri + rmax + clearance) * (1.0 + 1e-9) + 1e-9
+            total += (own + vmean) * horizon + ri + rmax + clearance
             moving += 1
     cell = 0.5 * total / moving if moving else 1.0
     return rho, max(cell, 1e-3), VN, rmax
@@ -392,12 +399,12 @@ def _finite(X: Any, Y: Any) -> bool:
 
 
 @_jit  # type: ignore[misc]
-def _search(n: int, v: Any, cap: Any, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any,
+def _search(n: int, off: int, v: Any, cap: Any, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any,
             clearance: float, horizon: float, max_cells: int) -> Any:
     """What :func:`_reached` works with: the reach bounds, the items' speeds, the
     largest radius, the grid, its cell width and its cells' fastest speeds, and
     scratch buffers as long as the items."""
-    rho, cell, VN, rmax = _reach_bounds(n, v, cap, VX, VY, RAD, clearance, horizon)
+    rho, cell, VN, rmax = _reach_bounds(n, off, v, cap, VX, VY, RAD, clearance, horizon)
     fine = _cells(X, Y, cell, max_cells)
     size = X.shape[0]
     return (rho, VN, rmax, fine, fine[9], _cell_speeds(fine, VN), np.empty(size, dtype=np.int64),
@@ -405,7 +412,7 @@ def _search(n: int, v: Any, cap: Any, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any
 
 
 @_jit  # type: ignore[misc]
-def avoid_commands(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost: Any,
+def avoid_commands(P: Any, n: int, off: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost: Any,
                    v_cmd: Any, th_cmd: Any, v_max: Any, far: float, horizon: float,
                    margin: float, clearance: float, ring: Any, max_cells: int, status: Any,
                    v_out: Any, th_out: Any) -> bool:
@@ -416,7 +423,7 @@ def avoid_commands(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, l
     if not _finite(X, Y):
         return False
     rho, VN, rmax, fine, cell, cellvn, buf, dx, dy, vbx, vby, R = _search(
-        n, v_cmd, v_max, X, Y, VX, VY, RAD, clearance, horizon, max_cells)
+        n, off, v_cmd, v_max, X, Y, VX, VY, RAD, clearance, horizon, max_cells)
     coarse = _cells(X, Y, far, max_cells)
     for i in range(n):
         status[i] = 0
@@ -424,18 +431,18 @@ def avoid_commands(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, l
             continue
         vc = _min(v_cmd[i], v_max[i])
         v_out[i], th_out[i] = vc, th_cmd[i]
-        k = _reached(i, n, vc, rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
+        k = _reached(i, n, off, vc, rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
                      horizon, fine, cell, cellvn, rmax, buf, dx, dy, vbx,
                      vby, R, False)
         if k == 0:
-            status[i] = 2 if _sees_any(i, n, X, Y, lost, far, coarse) else 1
+            status[i] = 2 if _sees_any(i, n, off, X, Y, lost, far, coarse) else 1
             continue
         if not (vc > 0 and _threatened(vc * math.cos(th_cmd[i]), vc * math.sin(th_cmd[i]),
                                        dx, dy, vbx, vby, R, k, horizon)):
             status[i] = 2
             continue
         # The deflection's candidates come in the order of the obstacles: the table's.
-        k = _reached(i, n, vc, rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
+        k = _reached(i, n, off, vc, rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
                      horizon, fine, cell, cellvn, rmax, buf, dx, dy, vbx,
                      vby, R, True)
         v_out[i], th_out[i], _ = _deflect(vc, th_cmd[i], dx, dy, vbx, vby, R, k, margin,
@@ -445,7 +452,7 @@ def avoid_commands(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, l
 
 
 @_jit  # type: ignore[misc]
-def safe_speeds(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost: Any,
+def safe_speeds(P: Any, n: int, off: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost: Any,
                 v: Any, far: float, horizon: float, clearance: float, max_cells: int,
                 out: Any) -> bool:
     """avoidance.safe_speeds of every moving robot that sees something (the others keep
@@ -453,12 +460,12 @@ def safe_speeds(P: Any, n: int, X: Any, Y: Any, VX: Any, VY: Any, RAD: Any, lost
     if not _finite(X, Y):
         return False
     rho, VN, rmax, fine, cell, cellvn, buf, dx, dy, vbx, vby, R = _search(
-        n, v, v, X, Y, VX, VY, RAD, clearance, horizon, max_cells)
+        n, off, v, v, X, Y, VX, VY, RAD, clearance, horizon, max_cells)
     for i in range(n):
         out[i] = v[i]
         if not v[i] > 0:
             continue
-        k = _reached(i, n, v[i], rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
+        k = _reached(i, n, off, v[i], rho[i], P, X, Y, VX, VY, VN, RAD, lost, far, clearance,
                      horizon, fine, cell, cellvn, rmax, buf, dx, dy, vbx,
                      vby, R, False)
         if k == 0:

@@ -342,12 +342,14 @@ class ConeField:
     """What a fleet's collision cones may see at one step, as flat arrays: the input of
     the compiled pass (:func:`formation_lib.kernels.avoid_commands`).
 
-    ``x, y, vx, vy, radii`` (M,) hold the fleet's N robots (in order, velocities along
-    their headings), then the static discs; robot i sees the items within ``far`` (m)
-    of it, except itself and the robots marked ``lost`` (N,).
+    ``x, y, vx, vy, radii`` (M,) hold ``outside`` robots not of the fleet (each as large
+    as the robot that sees it: their radii are not read), the fleet's N robots (in
+    order, velocities along their headings), then the static discs; robot i sees the
+    items within ``far`` (m) of it, except itself and the robots marked ``lost`` (N,).
     """
 
     poses: Array
+    outside: int
     x: Array
     y: Array
     vx: Array
@@ -356,8 +358,10 @@ class ConeField:
     lost: NDArray[np.bool_]
     far: float
 
-    def arrays(self) -> tuple[Array, Array, Array, Array, Array, Array, NDArray[np.bool_]]:
-        return self.poses, self.x, self.y, self.vx, self.vy, self.radii, self.lost
+    def arrays(self) -> tuple[Array, int, Array, Array, Array, Array, Array,
+                              NDArray[np.bool_]]:
+        return (self.poses, self.outside, self.x, self.y, self.vx, self.vy, self.radii,
+                self.lost)
 
 
 class NeighbourTable(Sequence[Neighbours | None]):

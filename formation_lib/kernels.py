@@ -51,15 +51,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["GRID_CELLS", "MIN_ROBOTS", "available", "avoid_commands", "circle_overlaps", "enabled",
-           "feed_forward", "overlapping_pairs", "proportional", "pursuit", "safe_speeds",
-           "track", "unicycle", "use"]
+__all__ = ["GRID_CELLS", "MIN_CONES", "MIN_ROBOTS", "available", "avoid_commands",
+           "circle_overlaps", "enabled", "feed_forward", "overlapping_pairs", "proportional",
+           "pursuit", "safe_speeds", "track", "unicycle", "use"]
 
 Array = NDArray[np.float64]
 
 #: Fleets from this size on take the kernels: below it numpy's per-call cost is small
 #: beside the arithmetic, and a host process of a few hundred robots need not load numba.
 MIN_ROBOTS = 2048
+
+#: The collision cones take their kernels from this many robots on: a robot's cone pass
+#: is a few dozen numpy calls on arrays of its neighbours, 20-40x the compiled loop's time
+#: at any fleet size. (A robot process, one robot, never loads numba.)
+MIN_CONES = 16
 
 #: The most grid cells a disc that :func:`overlapping_pairs` allocates (a fleet spread
 #: wider is searched by a KD-tree).
@@ -91,9 +96,9 @@ def available() -> bool:
     return _on and _load() is not None
 
 
-def enabled(n: int) -> bool:
-    """Whether a call over ``n`` robots takes the kernels."""
-    return n >= MIN_ROBOTS and _on and _load() is not None
+def enabled(n: int, at_least: int = MIN_ROBOTS) -> bool:
+    """Whether a call over ``n`` robots takes the kernels (from ``at_least`` on)."""
+    return n >= at_least and _on and _load() is not None
 
 
 @contextlib.contextmanager
@@ -216,12 +221,14 @@ def circle_overlaps(P: Array, r: Array, circles: Array
         cap = count
 
 
-def avoid_commands(P: Array, X: Array, Y: Array, VX: Array, VY: Array, RAD: Array,
-                   lost: NDArray[np.bool_], v_cmd: Array, th_cmd: Array, v_max: Array, *,
-                   far: float, horizon: float, margin: float, clearance: float, ring: int
+def avoid_commands(P: Array, outside: int, X: Array, Y: Array, VX: Array, VY: Array,
+                   RAD: Array, lost: NDArray[np.bool_], v_cmd: Array, th_cmd: Array,
+                   v_max: Array, *, far: float, horizon: float, margin: float,
+                   clearance: float, ring: int
                    ) -> tuple[NDArray[np.int8], Array, Array] | None:
     """The controller's collision-cone pass over a fleet (its ``_avoid``; the items a
-    cone may see: the fleet's robots, then the discs, as ``X, Y, VX, VY, RAD``): per
+    cone may see: ``outside`` robots not of the fleet, each as large as the robot that
+    sees it, the fleet's robots, then the discs, as ``X, Y, VX, VY, RAD``): per
     robot a status (0 not moving, 1 sees nothing, 2 clear, 3 deflected), the speed
     (capped at ``v_max`` where it sees something; avoid's where deflected) and the
     heading. None where the fleet is too spread for a grid of ``far``-wide cells."""
@@ -229,20 +236,21 @@ def avoid_commands(P: Array, X: Array, Y: Array, VX: Array, VY: Array, RAD: Arra
     status = np.zeros(n, dtype=np.int8)
     v_out, th_out = np.empty(n), np.empty(n)
     offsets = np.linspace(-np.pi, np.pi, ring, endpoint=False)
-    if not _k().avoid_commands(P, n, X, Y, VX, VY, RAD, lost, v_cmd, th_cmd, v_max,
+    if not _k().avoid_commands(P, n, outside, X, Y, VX, VY, RAD, lost, v_cmd, th_cmd, v_max,
                                float(far), float(horizon), float(margin), float(clearance),
                                offsets, GRID_CELLS * len(X), status, v_out, th_out):
         return None
     return status, v_out, th_out
 
 
-def safe_speeds(P: Array, X: Array, Y: Array, VX: Array, VY: Array, RAD: Array,
-                lost: NDArray[np.bool_], v: Array, *, far: float, horizon: float,
+def safe_speeds(P: Array, outside: int, X: Array, Y: Array, VX: Array, VY: Array,
+                RAD: Array, lost: NDArray[np.bool_], v: Array, *, far: float, horizon: float,
                 clearance: float) -> Array | None:
     """:func:`~formation_lib.avoidance.safe_speeds` of every moving robot that sees
     something (the others keep ``v``); None where the grid does not fit."""
     out = np.empty(len(P))
-    if not _k().safe_speeds(P, len(P), X, Y, VX, VY, RAD, lost, np.asarray(v, dtype=float),
+    if not _k().safe_speeds(P, len(P), outside, X, Y, VX, VY, RAD, lost,
+                            np.asarray(v, dtype=float),
                             float(far), float(horizon), float(clearance),
                             GRID_CELLS * len(X), out):
         return None

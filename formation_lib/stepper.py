@@ -177,13 +177,14 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
                 + [at_d + d for d in near_d(k)])
 
     field = None
-    if not nq and kernels.enabled(n):
-        vp = heading_velocities(P, v)
-        field = ConeField(P, np.concatenate([P[:, 0], discs[:, 0]]),
-                          np.concatenate([P[:, 1], discs[:, 1]]),
-                          np.concatenate([vp[:, 0], np.zeros(nd)]),
-                          np.concatenate([vp[:, 1], np.zeros(nd)]),
-                          np.concatenate([radius, discs[:, 2]]), modes == LOST, far)
+    if kernels.enabled(n, kernels.MIN_CONES):
+        vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
+        field = ConeField(P, nq, np.concatenate([Q[:, 0], P[:, 0], discs[:, 0]]),
+                          np.concatenate([Q[:, 1], P[:, 1], discs[:, 1]]),
+                          np.concatenate([vq[:, 0], vp[:, 0], np.zeros(nd)]),
+                          np.concatenate([vq[:, 1], vp[:, 1], np.zeros(nd)]),
+                          np.concatenate([np.zeros(nq), radius, discs[:, 2]]), modes == LOST,
+                          far)
     return NeighbourTable(n, table, rows, field)
 
 

@@ -187,35 +187,42 @@ def test_small_fleets_and_the_switch_keep_numpy() -> None:
     assert kernels.enabled(10**6)
 
 
-def field(seed: int, n: int = N):
-    """A crowd of n robots on a 60 m square (0.6 a square metre) among discs, moving at
-    random: the neighbour table both paths read, and the commands."""
+def field(seed: int, n: int = N, outside: int = 0):
+    """A crowd of n robots on a square (0.6 a square metre) among discs, moving at
+    random, with ``outside`` robots of other processes among them: the neighbour table
+    both paths read, and the commands."""
     from formation_lib.avoidance import AvoidanceParams
     from formation_lib.controller import LOST, MODES
-    from formation_lib.stepper import neighbour_table
+    from formation_lib.stepper import Outside, neighbour_table
 
     rng = np.random.default_rng(seed)
-    side = math.sqrt(n / 0.6)
+    side = math.sqrt((n + outside) / 0.6)
     P = np.column_stack([rng.uniform(0, side, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
     v_prev = rng.uniform(0, 1.5, n) * (rng.random(n) < 0.8)
     radius = rng.choice([0.2, 0.25, 0.3], n)
     v_max = np.full(n, 1.5)
     modes = np.where(rng.random(n) < 0.05, LOST, MODES.index("keep"))
     discs = np.column_stack([rng.uniform(0, side, (20, 2)), rng.uniform(0.3, 2.0, 20)])
+    others = Outside(np.column_stack([rng.uniform(0, side, (outside, 2)),
+                                      rng.uniform(-math.pi, math.pi, outside)]),
+                     rng.uniform(0, 1.5, outside))
     prm = AvoidanceParams()
     with kernels.use(True):
-        table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs)
+        table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs, others)
     v_cmd = rng.uniform(0, 2.0, n) * (rng.random(n) < 0.9)
     th_cmd = rng.uniform(-math.pi, math.pi, n)
     return P, radius, v_max, prm, table, v_cmd, th_cmd
 
 
-@settings(max_examples=6, deadline=None)
-@given(seeds)
-def test_cone_pass_matches_clear_commands_and_avoid(seed: int) -> None:
+sizes = st.sampled_from([(N, 0), (60, 0), (200, 80), (kernels.MIN_CONES, 5)])
+
+
+@settings(max_examples=12, deadline=None)
+@given(seeds, sizes)
+def test_cone_pass_matches_clear_commands_and_avoid(seed: int, size: tuple[int, int]) -> None:
     from formation_lib.avoidance import avoid, clear_commands
 
-    P, radius, v_max, prm, table, v_cmd, th_cmd = field(seed)
+    P, radius, v_max, prm, table, v_cmd, th_cmd = field(seed, *size)
     assert table.field is not None
     status, v_out, th_out = kernels.avoid_commands(
         *table.field.arrays(), v_cmd, th_cmd, v_max, far=table.field.far, horizon=prm.horizon,
@@ -228,7 +235,8 @@ def test_cone_pass_matches_clear_commands_and_avoid(seed: int) -> None:
     vc = np.minimum(v_cmd[near], v_max[near])
     clear = clear_commands(P[near], vc, th_cmd[near], radius[near], nbs, prm)
     assert (status[near] == 2).tolist() == clear.tolist()
-    assert 0 < (~clear).sum() < len(near)  # (both kinds met)
+    if size[0] == N:
+        assert 0 < (~clear).sum() < len(near)  # (both kinds met)
     close(v_out[near[clear]], vc[clear])
     for r in np.flatnonzero(~clear).tolist():
         i = int(near[r])
@@ -241,12 +249,12 @@ def test_cone_pass_matches_clear_commands_and_avoid(seed: int) -> None:
         close(th_out[i], th_i)
 
 
-@settings(max_examples=6, deadline=None)
-@given(seeds)
-def test_safe_speed_pass_matches_safe_speeds(seed: int) -> None:
+@settings(max_examples=12, deadline=None)
+@given(seeds, sizes)
+def test_safe_speed_pass_matches_safe_speeds(seed: int, size: tuple[int, int]) -> None:
     from formation_lib.avoidance import safe_speeds
 
-    P, radius, v_max, prm, table, v_cmd, _ = field(seed)
+    P, radius, v_max, prm, table, v_cmd, _ = field(seed, *size)
     v = np.minimum(v_cmd, v_max)
     assert table.field is not None
     fast = kernels.safe_speeds(*table.field.arrays(), v, far=table.field.far,
@@ -255,7 +263,8 @@ def test_safe_speed_pass_matches_safe_speeds(seed: int) -> None:
     near, nbs, _ = table.gather(np.flatnonzero(v > 0))
     plain[near] = safe_speeds(P[near], v[near], radius[near], nbs, prm)
     close(fast, plain)
-    assert (fast < v).any()  # (some slowed)
+    if size[0] == N:
+        assert (fast < v).any()  # (some slowed)
 
 
 def test_an_engine_run_with_avoidance_is_the_numpy_run() -> None:
