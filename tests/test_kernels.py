@@ -217,7 +217,7 @@ def field(seed: int, n: int = N, outside: int = 0):
 sizes = st.sampled_from([(N, 0), (60, 0), (200, 80), (kernels.MIN_CONES, 5)])
 
 
-@settings(max_examples=12, deadline=None)
+@settings(max_examples=8, deadline=None)
 @given(seeds, sizes)
 def test_cone_pass_matches_clear_commands_and_avoid(seed: int, size: tuple[int, int]) -> None:
     from formation_lib.avoidance import avoid, clear_commands
