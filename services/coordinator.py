@@ -631,7 +631,7 @@ class Coordinator:
         """Wait for every scenario robot to be alive and to have published a pose."""
         log.info("coordinator of fleet %r: %s clock, waiting up to %g s for %d robots: %s",
                  self.fleet, self.clock_mode, self.join_timeout, len(self.expected),
-                 ", ".join(self.expected) or "none (an open formation: whoever joins)")
+                 _some(list(self.expected)) or "none (an open formation: whoever joins)")
         end = time.monotonic() + self.join_timeout
         ask_at = time.monotonic() + 0.5
         while not stop.is_set() and time.monotonic() < end:
