@@ -232,8 +232,8 @@ def avoidance_section(rows: list[ARow], repeats: int) -> list[str]:
             "a row of discs between each two. Collision-cone avoidance on (default "
             "AvoidanceParams: 4 s horizon, a 36-heading ring), against the same run "
             f"without it; timed after {AVOID_WARM} steps (the fleet starts at rest). From "
-            "N = 2 048 on the cones run in compiled kernels; \"numpy path\" is the same "
-            "run without them.", "",
+            f"N = {kernels.MIN_CONES} on the cones run in compiled kernels; \"numpy path\" "
+            "is the same run without them.", "",
             *table(["N", "engine", "steps/s with avoidance", "steps/s without",
                     "× without", "µs / robot-step with", "numpy path µs / robot-step"],
                    [(n, e, on, off, on / off, us, pl) for n, e, on, off, us, pl in rows])]

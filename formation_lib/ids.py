@@ -7,10 +7,11 @@ digits, ``_`` and ``-``, 1 to 64 characters (no ``*``, ``/``, ``$``, ``?``, ``#`
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 
 from .errors import FormationError
 
-__all__ = ["ID_PATTERN", "id_problem", "validate_id"]
+__all__ = ["ID_PATTERN", "id_problem", "some_ids", "validate_id"]
 
 ID_PATTERN = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
@@ -47,3 +48,14 @@ def validate_id(value: object) -> str:
         raise FormationError("invalid robot id", [problem])
     assert isinstance(value, str)
     return value
+
+
+def some_ids(ids: Sequence[str], shown: int = 10) -> str:
+    """The first ``shown`` ids and a count of the rest: what a log line or a message
+    says of a fleet of thousands.
+
+    >>> some_ids([f"r{k}" for k in range(12)], 3)
+    'r0, r1, r2 and 9 more'
+    """
+    head = ", ".join(ids[:shown])
+    return head + (f" and {len(ids) - shown} more" if len(ids) > shown else "")

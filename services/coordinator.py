@@ -29,6 +29,7 @@ from formation_lib.changes import Add, Change, Remove, ReplaceGraph
 from formation_lib.controller import goto_arrived
 from formation_lib.director import Changes, Director
 from formation_lib.errors import FormationError, ParameterError
+from formation_lib.ids import some_ids
 from formation_lib.metrics import edge_errors, slot_errors
 from formation_lib.scenario import Scenario, open_formation
 
@@ -631,7 +632,7 @@ class Coordinator:
         """Wait for every scenario robot to be alive and to have published a pose."""
         log.info("coordinator of fleet %r: %s clock, waiting up to %g s for %d robots: %s",
                  self.fleet, self.clock_mode, self.join_timeout, len(self.expected),
-                 _some(list(self.expected)) or "none (an open formation: whoever joins)")
+                 some_ids(self.expected) or "none (an open formation: whoever joins)")
         end = time.monotonic() + self.join_timeout
         ask_at = time.monotonic() + 0.5
         while not stop.is_set() and time.monotonic() < end:
@@ -666,7 +667,7 @@ class Coordinator:
         silent = [r for r in self.expected if self.roster.is_alive(r) and r not in self.poses]
         unsaid = [r for r in self.expected if self.roster.is_alive(r) and r in self.poses
                   and not self.roster.said(r)]
-        parts = [f"{len(group)} {what}: {_some(group)}" for group, what in (
+        parts = [f"{len(group)} {what}: {some_ids(group)}" for group, what in (
             (absent, "never came alive (no liveliness token: not started, another fleet or "
                      "router, or refused at start)"),
             (silent, "alive but no pose yet"),
@@ -1108,9 +1109,3 @@ def main(zconfig: zenoh.Config, *, fleet: str, scenario: Scenario,
 
 #: Longest the coordinator waits for its last messages to be through (s).
 FLUSH_WAIT = 10.0
-
-
-def _some(ids: list[str], shown: int = 10) -> str:
-    """The first ``shown`` ids and a count of the rest (a 10 000-robot fleet's log line)."""
-    head = ", ".join(ids[:shown])
-    return head + (f" and {len(ids) - shown} more" if len(ids) > shown else "")

@@ -40,6 +40,7 @@ from formation_lib.body import BodyParams, World
 from formation_lib.commands import Command, same_task
 from formation_lib.controller import FleetController
 from formation_lib.errors import FormationError, ParameterError
+from formation_lib.ids import some_ids
 from formation_lib.spec import RobotSpec
 from formation_lib.stepper import FleetStepper, LeaderInputs, LeaderState, Outside
 
@@ -676,7 +677,7 @@ class Host:
     # ----------------------------------------------------------------- loops
     def run(self, stop: threading.Event | None = None) -> None:
         stop = stop or self.stopped
-        log.info("robot %s of fleet %r: %s clock, %s", ",".join(m.id for m in self.members),
+        log.info("robot %s of fleet %r: %s clock, %s", some_ids([m.id for m in self.members]),
                  self.fleet, self.clock, "stepping on the coordinator's ticks"
                  if self.clock is Clock.LOCKSTEP else f"stepping at {self.rate:g} Hz")
         try:
