@@ -175,3 +175,61 @@ def test_a_robot_removed_from_the_formation_stops_and_the_rest_equal_the_engine(
         seq, pose, _ = got[rid]
         assert seq == steps
         assert_allclose(pose, ref.poses[steps, k], rtol=0, atol=1e-9, err_msg=rid)
+
+
+THOUSAND = """
+name = "thousand"
+angles = "degrees"
+dt = 0.05
+duration = 30.0
+engine = "pymunk"
+[defaults]
+radius = 0.25
+v_max = 1.5
+[fleet]
+count = 1000
+layout = "grid"
+area = [-100.0, -30.0, 0.0, 30.0]
+spacing = 2.0
+[formation]
+shape = "grid"
+spacing = 2.0
+architecture = "global"
+options = { cols = 25 }
+[leader]
+motion = "straight"
+speed = 0.3
+[init]
+law = "relative"
+[keep]
+law = "direct"
+[avoidance]
+enabled = true
+[[obstacles]]
+circle = [-20.0, 5.0, 1.0]
+[[obstacles]]
+circle = [-60.0, -10.0, 1.5]
+"""
+
+
+@pytest.mark.slow
+def test_a_thousand_robots_in_four_hosts_equal_the_engine() -> None:
+    # Four hosts of 250 (the cones of each see the other hosts' robots as outside ones,
+    # compiled), against the engine's one fleet of 1 000.
+    from formation_lib.scenario import parse_scenario
+
+    sc = parse_scenario(THOUSAND)
+    steps = 120
+    ref = simulate(sc.setup, "pymunk")
+    with hub() as h, fleet(h, sc, "lock-thousand", hosts=4) as (coord, nodes, stop):
+        assert coord.run(stop, steps=steps)
+        got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
+    moved = 0.0
+    for k, rid in enumerate(ref.ids):
+        seq, pose = got[rid]
+        assert seq == steps
+        d = np.abs(pose - ref.poses[steps, k])
+        d[2] = abs(np.angle(np.exp(1j * (pose[2] - ref.poses[steps, k, 2]))))
+        assert d.max() <= 1e-9, (rid, d)
+        moved = max(moved, float(np.hypot(*(pose[:2] - ref.poses[0, k, :2]))))
+    assert moved > 1.0
