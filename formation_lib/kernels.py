@@ -61,10 +61,11 @@ Array = NDArray[np.float64]
 #: beside the arithmetic, and a host process of a few hundred robots need not load numba.
 MIN_ROBOTS = 2048
 
-#: The collision cones take their kernels from this many robots on: a robot's cone pass
-#: is a few dozen numpy calls on arrays of its neighbours, 20-40x the compiled loop's time
-#: at any fleet size. (A robot process, one robot, never loads numba.)
-MIN_CONES = 16
+#: The collision cones take their kernels from this many robots on. A robot's cone pass
+#: is a few dozen numpy calls on arrays of its neighbours, 5-25x the compiled loop's time,
+#: but the cone kernel takes about 12 s to compile the first time on a machine (cached
+#: after): a small fleet's run would pay more for it than it saves.
+MIN_CONES = 256
 
 #: The most grid cells a disc that :func:`overlapping_pairs` allocates (a fleet spread
 #: wider is searched by a KD-tree).

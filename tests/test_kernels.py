@@ -207,14 +207,18 @@ def field(seed: int, n: int = N, outside: int = 0):
                                       rng.uniform(-math.pi, math.pi, outside)]),
                      rng.uniform(0, 1.5, outside))
     prm = AvoidanceParams()
-    with kernels.use(True):
-        table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs, others)
+    least, kernels.MIN_CONES = kernels.MIN_CONES, 1  # (a table with its field at any size)
+    try:
+        with kernels.use(True):
+            table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs, others)
+    finally:
+        kernels.MIN_CONES = least
     v_cmd = rng.uniform(0, 2.0, n) * (rng.random(n) < 0.9)
     th_cmd = rng.uniform(-math.pi, math.pi, n)
     return P, radius, v_max, prm, table, v_cmd, th_cmd
 
 
-sizes = st.sampled_from([(N, 0), (60, 0), (200, 80), (kernels.MIN_CONES, 5)])
+sizes = st.sampled_from([(N, 0), (60, 0), (200, 80), (16, 5)])
 
 
 @settings(max_examples=8, deadline=None)
