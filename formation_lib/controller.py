@@ -540,10 +540,9 @@ class FleetController:
             safe = None if field is None else kernels.safe_speeds(
                 *field.arrays(), v, far=field.far, horizon=self.avoidance.brake_horizon,
                 clearance=self.avoidance.clearance)
-            moving = np.flatnonzero(v > 0) if safe is None else None
             if safe is not None:
                 v = safe
-            elif moving is not None and len(moving):
+            elif len(moving := np.flatnonzero(v > 0)):
                 near, nbs, _ = _gather(moving, neighbours)
                 if len(near):
                     v[near] = safe_speeds(P[near], v[near], self.radius[near], nbs,

@@ -127,7 +127,7 @@ def track_arrays(
     if th.ndim == 1 and kernels.enabled(len(th)):
         return kernels.track(th, v_cmd, theta_cmd, omega_ff, k_theta, omega_max, v_max, vp,
                              dv, v_reverse)
-    return track_law(VECTOR, np.asarray(theta, dtype=float), np.asarray(v_cmd, dtype=float),
+    return track_law(VECTOR, th, np.asarray(v_cmd, dtype=float),
                      np.asarray(theta_cmd, dtype=float), np.asarray(omega_ff, dtype=float),
                      np.asarray(k_theta, dtype=float), np.asarray(omega_max, dtype=float),
                      np.asarray(v_max, dtype=float), vp, dv,

@@ -53,13 +53,19 @@ def test_lockstep_equals_the_engine(name: str, steps: int, hosts: int, relay: bo
         assert remote or name == "ex1_line_init"  # (its robots follow no one)
     # Relayed, the ticks carry the leaders' poses and no one else's.
     assert relayed == (leaders if relay else set()), (relayed, leaders)
+    assert_equals_engine(got, ref, steps)
+    assert all(not d for d in dropped.values()), dropped
+
+
+def assert_equals_engine(got: dict, ref, steps: int) -> None:
+    """Every robot ``got`` (its seq and pose) at step ``steps`` of the engine's ``ref``,
+    to 1e-9 (m, rad)."""
     for k, rid in enumerate(ref.ids):
         seq, pose = got[rid]
         assert seq == steps
         d = np.abs(pose - ref.poses[steps, k])
         d[2] = abs(np.angle(np.exp(1j * (pose[2] - ref.poses[steps, k, 2]))))
         assert d.max() <= 1e-9, (rid, d)
-    assert all(not d for d in dropped.values()), dropped
 
 
 def test_lockstep_paced_to_a_real_time_factor() -> None:
@@ -224,12 +230,7 @@ def test_a_thousand_robots_in_four_hosts_equal_the_engine() -> None:
     with hub() as h, fleet(h, sc, "lock-thousand", hosts=4) as (coord, nodes, stop):
         assert coord.run(stop, steps=steps)
         got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
-    moved = 0.0
-    for k, rid in enumerate(ref.ids):
-        seq, pose = got[rid]
-        assert seq == steps
-        d = np.abs(pose - ref.poses[steps, k])
-        d[2] = abs(np.angle(np.exp(1j * (pose[2] - ref.poses[steps, k, 2]))))
-        assert d.max() <= 1e-9, (rid, d)
-        moved = max(moved, float(np.hypot(*(pose[:2] - ref.poses[0, k, :2]))))
+    assert_equals_engine(got, ref, steps)
+    moved = max(float(np.hypot(*(got[rid][1][:2] - ref.poses[0, k, :2])))
+                for k, rid in enumerate(ref.ids))
     assert moved > 1.0
