@@ -52,8 +52,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = ["GRID_CELLS", "MIN_CONES", "MIN_ROBOTS", "available", "avoid_commands",
-           "circle_overlaps", "enabled", "feed_forward", "overlapping_pairs", "proportional",
-           "pursuit", "safe_speeds", "track", "unicycle", "use"]
+           "circle_overlaps", "compiled_signatures", "enabled", "feed_forward", "forced",
+           "overlapping_pairs", "proportional", "pursuit", "safe_speeds", "track",
+           "unicycle", "use"]
 
 Array = NDArray[np.float64]
 
@@ -62,10 +63,12 @@ Array = NDArray[np.float64]
 MIN_ROBOTS = 2048
 
 #: The collision cones take their kernels from this many robots on. A robot's cone pass
-#: is a few dozen numpy calls on arrays of its neighbours, 5-25x the compiled loop's time,
-#: but the cone kernel takes about 12 s to compile the first time on a machine (cached
-#: after): a small fleet's run would pay more for it than it saves.
-MIN_CONES = 256
+#: is a few dozen numpy calls on arrays of its neighbours, 5-25x the compiled loop's time
+#: (and far more in a crowd), but the cone kernel takes about 12 s to compile the first
+#: time on a machine (cached after): a small fleet's run would pay more for it than it
+#: saves. A process that must answer in time compiles them before it starts
+#: (:func:`formation_lib.warmup.warm_kernels`).
+MIN_CONES = 64
 
 #: The most grid cells a disc that :func:`overlapping_pairs` allocates (a fleet spread
 #: wider is searched by a KD-tree).
@@ -75,6 +78,7 @@ _lock = threading.Lock()
 _compiled: ModuleType | None = None
 _missing = False
 _on = True
+_force = threading.local()  # (this thread's calls take the kernels at any size)
 
 
 def _load() -> ModuleType | None:
@@ -97,9 +101,11 @@ def available() -> bool:
     return _on and _load() is not None
 
 
-def enabled(n: int, at_least: int = MIN_ROBOTS) -> bool:
-    """Whether a call over ``n`` robots takes the kernels (from ``at_least`` on)."""
-    return n >= at_least and _on and _load() is not None
+def enabled(n: int, at_least: int | None = None) -> bool:
+    """Whether a call over ``n`` robots takes the kernels (from ``at_least`` on,
+    :data:`MIN_ROBOTS` if None; at any size inside :func:`forced`)."""
+    big = getattr(_force, "on", False) or n >= (MIN_ROBOTS if at_least is None else at_least)
+    return big and _on and _load() is not None
 
 
 @contextlib.contextmanager
@@ -115,6 +121,29 @@ def use(on: bool) -> Iterator[None]:
         _on = before
 
 
+@contextlib.contextmanager
+def forced() -> Iterator[None]:
+    """Inside a ``with`` block, this thread's calls take the kernels at any size (when
+    they are on and load): a warm-up compiles them on a small case, with the argument
+    types the large ones pass."""
+    before = getattr(_force, "on", False)
+    _force.on = True
+    try:
+        yield
+    finally:
+        _force.on = before
+
+
+def compiled_signatures() -> dict[str, int]:
+    """How many argument-type signatures each kernel has compiled (or loaded) in this
+    process; {} where numba does not load."""
+    ck = _load()
+    if ck is None:
+        return {}
+    return {name: len(f.signatures) for name in dir(ck)
+            if hasattr(f := getattr(ck, name), "signatures")}
+
+
 def _k() -> Any:
     assert _compiled is not None, "kernels.enabled() first"
     return _compiled
@@ -124,6 +153,14 @@ def _f(a: Any, n: int) -> Array:
     """``a`` as n float64s (a scalar broadcast), for a kernel's uniform arguments."""
     out = np.asarray(a, dtype=float)
     return out if out.shape == (n,) else np.broadcast_to(out, (n,))
+
+
+def _w(a: Any, dtype: Any = float) -> Any:
+    """``a`` as a writable C-contiguous array of ``dtype`` (copied only if it is not one):
+    numba compiles a kernel again for each layout and read-only flag it is given, and the
+    warm-up (:mod:`formation_lib.warmup`) compiles the one of these."""
+    a = np.asarray(a, dtype=dtype)
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, dtype=dtype)
 
 
 def unicycle(P: Array, v: Array, omega: Array, dt: float) -> Array:
@@ -188,7 +225,7 @@ def overlapping_pairs(P: Array, r: Array
     cell = 2.0 * float(r.max()) if len(P) else 0.0
     if not cell > 0.0:
         return empty, empty.copy()
-    rr = np.ascontiguousarray(r, dtype=float)
+    rr = _w(r)
     cap = 64
     while True:
         oi, oj = np.empty(cap, dtype=np.intp), np.empty(cap, dtype=np.intp)
@@ -209,8 +246,8 @@ def circle_overlaps(P: Array, r: Array, circles: Array
     """The circles' part of :func:`~formation_lib.proximity.obstacle_overlaps` by a grid:
     ``(i, k)`` of disc i overlapping circle k, circle by circle, discs in order; None
     where a centre is not finite."""
-    rr = np.ascontiguousarray(r, dtype=float)
-    C = np.ascontiguousarray(circles, dtype=float).reshape(-1, 3)
+    rr = _w(r)
+    C = _w(np.reshape(circles, (-1, 3)))
     cap = 64
     while True:
         oi, ok = np.empty(cap, dtype=np.intp), np.empty(cap, dtype=np.intp)
@@ -237,7 +274,8 @@ def avoid_commands(P: Array, outside: int, X: Array, Y: Array, VX: Array, VY: Ar
     status = np.zeros(n, dtype=np.int8)
     v_out, th_out = np.empty(n), np.empty(n)
     offsets = np.linspace(-np.pi, np.pi, ring, endpoint=False)
-    if not _k().avoid_commands(P, n, outside, X, Y, VX, VY, RAD, lost, v_cmd, th_cmd, v_max,
+    if not _k().avoid_commands(_w(P), n, outside, _w(X), _w(Y), _w(VX), _w(VY), _w(RAD),
+                               _w(lost, np.bool_), _w(v_cmd), _w(th_cmd), _w(v_max),
                                float(far), float(horizon), float(margin), float(clearance),
                                offsets, GRID_CELLS * len(X), status, v_out, th_out):
         return None
@@ -250,8 +288,8 @@ def safe_speeds(P: Array, outside: int, X: Array, Y: Array, VX: Array, VY: Array
     """:func:`~formation_lib.avoidance.safe_speeds` of every moving robot that sees
     something (the others keep ``v``); None where the grid does not fit."""
     out = np.empty(len(P))
-    if not _k().safe_speeds(P, len(P), outside, X, Y, VX, VY, RAD, lost,
-                            np.asarray(v, dtype=float),
+    if not _k().safe_speeds(_w(P), len(P), outside, _w(X), _w(Y), _w(VX), _w(VY), _w(RAD),
+                            _w(lost, np.bool_), _w(v),
                             float(far), float(horizon), float(clearance),
                             GRID_CELLS * len(X), out):
         return None

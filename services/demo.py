@@ -35,6 +35,7 @@ from formation_lib.graph import FormationGraph
 from formation_lib.metrics import edge_errors
 from formation_lib.plot import plot_trajectories
 from formation_lib.scenario import load_scenario
+from formation_lib.warmup import needs_warming, warm_kernels
 
 from . import keys
 from .messages import MessageError, decode_clock
@@ -307,7 +308,15 @@ def _run_demo(robots: int, duration: float | None, realtime: bool, out: Path,
             drain = [session.declare_subscriber(keys.events(fleet), on_event)]
             spawn("logger", ["logger", "--out", str(out / "run.mcap"), "--scenario",
                              str(scen_path)] + client)
-            for group in host_groups([r.id for r in sc.setup.robots], victim, hosts):
+            groups = host_groups([r.id for r in sc.setup.robots], victim, hosts)
+            cones, big = needs_warming(max(map(len, groups)),
+                                       avoidance=sc.setup.avoidance is not None)
+            if cones or big:
+                # Once here, so that the hosts load them from the disk cache rather than
+                # each compile them at once (on a fresh machine: ~20 s each).
+                say("demo: compiling the kernels (cached for later runs) ...")
+                warm_kernels(cones=cones, step=big)
+            for group in groups:
                 name = group[0] if len(group) == 1 else f"host{group[0]}"
                 spawn(name, ["robot", "--id", ",".join(group), "--scenario", str(scen_path),
                              "--clock", clock] + client + ros)

@@ -43,6 +43,7 @@ from formation_lib.errors import FormationError, ParameterError
 from formation_lib.ids import some_ids
 from formation_lib.spec import RobotSpec
 from formation_lib.stepper import FleetStepper, LeaderInputs, LeaderState, Outside
+from formation_lib.warmup import needs_warming, warm_kernels
 
 from . import keys
 from .config import Clock, RobotConfig, Ros2Config
@@ -328,6 +329,12 @@ class Host:
             # waits for one.)
             self._decls.append(session.declare_subscriber(keys.all_poses(fleet),
                                                           self._post_other))
+        cones, big = needs_warming(len(specs), avoidance=avoidance is not None)
+        if cones or big:
+            # Before the tokens: a kernel compiled at the first step (~20 s the first time
+            # on a machine) would miss the coordinator's barrier and count as a hang.
+            took = warm_kernels(cones=cones, step=big)
+            log.info("host %s: kernels ready in %.1f s", some_ids(ids), took)
         # Last: declarations travel in order, so once the coordinator sees a token our
         # cmd and clock subscriptions are known too and no tick is sent past us.
         self.tokens = [session.liveliness().declare_token(keys.alive(fleet, m.id))

@@ -187,6 +187,102 @@ def test_small_fleets_and_the_switch_keep_numpy() -> None:
     assert kernels.enabled(10**6)
 
 
+def test_forced_takes_the_kernels_at_any_size_in_its_thread_only() -> None:
+    import threading
+
+    seen: list[bool] = []
+    with kernels.forced():
+        assert kernels.enabled(1) and kernels.enabled(1, kernels.MIN_CONES)
+        other = threading.Thread(target=lambda: seen.append(kernels.enabled(1)))
+        other.start()
+        other.join()
+        with kernels.use(False):
+            assert not kernels.enabled(1)
+    assert seen == [False] and not kernels.enabled(1)
+
+
+def test_what_a_process_warms() -> None:
+    from formation_lib.warmup import needs_warming, warm_kernels
+
+    assert needs_warming(kernels.MIN_CONES - 1, avoidance=True) == (False, False)
+    assert needs_warming(kernels.MIN_CONES, avoidance=True) == (True, False)
+    assert needs_warming(kernels.MIN_CONES, avoidance=False) == (False, False)
+    assert needs_warming(kernels.MIN_ROBOTS, avoidance=False) == (False, True)
+    assert warm_kernels(cones=False, step=False) == 0.0
+
+
+WARM_THEN_RUN = """
+import json, sys
+from formation_lib import kernels
+from formation_lib.engine import simulate
+from formation_lib.scenario import parse_scenario
+from formation_lib.warmup import warm_kernels
+warm_kernels()
+before = kernels.compiled_signatures()
+for text, engine in json.loads(sys.argv[1]):
+    simulate(parse_scenario(text).setup, engine)
+print(json.dumps([before, kernels.compiled_signatures()]))
+"""
+
+BIG = """
+name = "big"
+dt = 0.05
+duration = {duration}
+engine = "{engine}"
+[defaults]
+radius = 0.25
+v_max = 1.5
+[fleet]
+count = {n}
+layout = "grid"
+area = [-100.0, -40.0, 0.0, 40.0]
+spacing = 2.0
+[formation]
+spacing = 2.0
+architecture = "{arch}"
+{shape}
+[leader]
+motion = "straight"
+speed = 0.3
+[init]
+law = "relative"
+[keep]
+law = "{law}"
+[avoidance]
+enabled = {cones}
+[[obstacles]]
+circle = [-20.0, 5.0, 1.0]
+"""
+
+
+GRID = 'shape = "grid"\noptions = { cols = 25 }'
+
+
+@pytest.mark.slow
+def test_a_warmed_process_compiles_nothing_more_on_large_runs() -> None:
+    # What a host relies on: after the warm-up its first large step compiles nothing
+    # (a compile there, ~20 s cold, would miss the coordinator's barrier).
+    import json
+    import subprocess
+    import sys
+
+    runs = [(BIG.format(duration=1.0, engine="pymunk", n=300, arch="global", law="direct",
+                        cones="true", shape=GRID), "pymunk"),
+            (BIG.format(duration=0.5, engine="vector", n=kernels.MIN_ROBOTS + 2,
+                        arch="global", law="pursuit", cones="false",
+                        shape='shape = "column"'), "vector"),
+            (BIG.format(duration=0.5, engine="vector", n=kernels.MIN_ROBOTS + 2,
+                        arch="local", law="proportional", cones="false",
+                        shape='shape = "column"'), "vector")]
+    out = subprocess.run([sys.executable, "-c", WARM_THEN_RUN, json.dumps(runs)],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    before, after = json.loads(out.stdout.strip().splitlines()[-1])
+    public = [k for k in kernels.__all__ if k in before]
+    assert public and all(before[k] >= 1 for k in public), before
+    assert after == before
+
+
 def field(seed: int, n: int = N, outside: int = 0):
     """A crowd of n robots on a square (0.6 a square metre) among discs, moving at
     random, with ``outside`` robots of other processes among them: the neighbour table
@@ -207,12 +303,8 @@ def field(seed: int, n: int = N, outside: int = 0):
                                       rng.uniform(-math.pi, math.pi, outside)]),
                      rng.uniform(0, 1.5, outside))
     prm = AvoidanceParams()
-    least, kernels.MIN_CONES = kernels.MIN_CONES, 1  # (a table with its field at any size)
-    try:
-        with kernels.use(True):
-            table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs, others)
-    finally:
-        kernels.MIN_CONES = least
+    with kernels.use(True), kernels.forced():  # (a table with its field at any size)
+        table = neighbour_table(P, v_prev, radius, v_max, modes, prm, discs, others)
     v_cmd = rng.uniform(0, 2.0, n) * (rng.random(n) < 0.9)
     th_cmd = rng.uniform(-math.pi, math.pi, n)
     return P, radius, v_max, prm, table, v_cmd, th_cmd

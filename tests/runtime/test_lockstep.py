@@ -227,7 +227,10 @@ def test_a_thousand_robots_in_four_hosts_equal_the_engine() -> None:
     sc = parse_scenario(THOUSAND)
     steps = 120
     ref = simulate(sc.setup, "pymunk")
-    with hub() as h, fleet(h, sc, "lock-thousand", hosts=4) as (coord, nodes, stop):
+    # (A generous barrier: four hosts and the coordinator share one interpreter here, and
+    # the first steps plan and add 750 ghosts a host. Equality is the point, not timing.)
+    with hub() as h, fleet(h, sc, "lock-thousand", hosts=4, barrier_timeout=60.0) as (
+            coord, nodes, stop):
         assert coord.run(stop, steps=steps)
         got = {n.id: (n.seq, n.pose().copy()) for n in nodes}
     assert_equals_engine(got, ref, steps)
