@@ -12,7 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from . import coord, dubins, engines, hosts, quality, robotstep, runtime
+from . import coord, dubins, engines, hosts, quality, robotstep, runtime, strings
 from .common import DOC, machine, table, write_section
 
 ONLY = ("runtime", "robot", "coordinator", "engines", "quality", "hosts")
@@ -95,8 +95,11 @@ def main(argv: list[str] | None = None) -> int:
     if "quality" in only:
         cases = quality.matrix(*((6, 1, (4,)) if a.quick else (quality.FULL, quality.SEED)))
         outs = list(quality.run(cases))
+        chains = [strings.run_chain(c) for c in strings.chains((6,) if a.quick else (20, 50))]
         lines = [f"Measured {machine()}; one run of each case (the engines are "
                  "deterministic).", "", quality.ABOUT, "", *quality.report(outs), "",
+                 "String stability (`python -m bench.strings`). " + strings.ABOUT, "",
+                 *strings.report(chains), "",
                  dubins.report(dubins.lnf_against_dubins(100 if a.quick else 1000))]
         print("\n".join(lines), flush=True)
         if write:

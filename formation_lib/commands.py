@@ -229,6 +229,8 @@ def params_problems(law: str, params: Mapping[str, Any]) -> list[str]:
             out.append(f"params.init must be one of {INIT_LAWS}, got {init!r}")
         if keep not in KEEP_LAWS:
             out.append(f"params.keep must be one of {KEEP_LAWS}, got {keep!r}")
+        if not isinstance(params.get("chain", False), bool):
+            out.append(f"params.chain must be true or false, got {params['chain']!r:.64}")
     if law == "path":
         motion = params.get("motion", "stationary")
         if motion not in MOTIONS:
@@ -337,6 +339,9 @@ def commands_for(graph: FormationGraph, config: LawConfig,
     follow = config.follow_params()
     # Every follower's params are these: their problems are found once, not per robot.
     follow_problems = params_problems("follow", follow)
+    # A follower whose leader follows too (a local chain) is told so: it feeds its
+    # leader's turns forward only as far as a circle it can hold (docs/laws.md).
+    chained = {**follow, "chain": True}
     made: dict[str, Command] = {}
     for rid, lead, rng, ang in graph.links():
         if lead is None:
@@ -346,7 +351,8 @@ def commands_for(graph: FormationGraph, config: LawConfig,
             # (One map for every follower, read only: checked once here and once by a
             # controller that takes them all, and one map in memory, not one a robot.)
             made[rid] = Command(version=graph.version, law="follow", leader=lead, range=rng,
-                                angle=ang, params=follow)
+                                angle=ang, params=chained if graph.leader_of(lead) is not None
+                                else follow)
     out = {rid: made[rid] for rid in graph.ids}  # in id order, as they always came
     if follow_problems or not links_ok(list(out.values())):
         for c in out.values():  # (one by one: the first bad one says why)

@@ -67,6 +67,11 @@ C0_LIMIT = math.pi / 2 - 0.05
 #: A leader's turn rate is fed forward smoothed over this many times the time the leader
 #: takes to cover the range (see FleetController._lead_turn).
 TURN_SMOOTHING = 0.5
+#: A follower whose leader follows too (a local chain) feeds its leader's turn forward
+#: only as far as a circle of this many ranges, |omega| <= |v| / (TURN_RADII x range):
+#: a follower's turn holds its own corrections, and fed forward whole they grew down
+#: the chain (see FleetController._lead_turn).
+TURN_RADII = 3.0
 #: A follower plans its approach for a slot moving at most this fraction of its own
 #: ``v_max``: a leader driving faster is itself approaching and slows down; planned for
 #: its speed now, the follower was left a crawl (see docs/laws.md).
@@ -156,11 +161,11 @@ def goto_arrived(pose: Sequence[float] | Array, cmd: Command | None,
 
 def _follow_params(prm: Mapping[str, Any]) -> tuple[float, ...]:
     """A ``follow`` command's parameters as the controller's columns hold them: init,
-    keep (codes), k_s, K, handover, printed m and a."""
+    keep (codes), k_s, K, handover, printed m and a, chain (1.0: the leader follows too)."""
     return (_INIT[prm.get("init", "relative")], _KEEP[prm.get("keep", "pursuit")],
             float(prm.get("k_s", 0.5)), float(prm.get("K", 1.5)),
             float(prm.get("handover", 0.05)), float(prm.get("printed_m", 0.3)),
-            float(prm.get("printed_a", 1.0)))
+            float(prm.get("printed_a", 1.0)), float(bool(prm.get("chain", False))))
 
 
 class FleetController:
@@ -249,6 +254,7 @@ class FleetController:
     pa: Array
     cos_c0: Array
     lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
+    chain: Array  # 1.0 where the leader follows too (a local chain), else 0.0
     stop_r: Array
     law: NDArray[np.int64]
     mode: NDArray[np.int64]
@@ -266,7 +272,8 @@ class FleetController:
 
     _FLOATS = ("v_max", "v_rev", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K",
                "hand", "s0", "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch",
-               "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w")
+               "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w",
+               "chain")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
 
@@ -417,7 +424,7 @@ class FleetController:
         :func:`_follow_params` (one tuple, or one column each)."""
         self.rng[idx], self.ang[idx], self.cos_c0[idx] = rng, ang, cos_c0
         (self.init[idx], self.keep[idx], self.k_s[idx], self.K[idx], self.hand[idx],
-         self.pm[idx], self.pa[idx]) = params
+         self.pm[idx], self.pa[idx], self.chain[idx]) = params
         self.planned[idx] = False
         self.t0[idx] = t
         self.mode[idx] = np.where(self.init[idx] == Init.NONE, KEEP, INIT)
@@ -841,27 +848,53 @@ class FleetController:
         """The leader's turn rate as the keeping laws feed it forward: smoothed over
         ``TURN_SMOOTHING`` times the time the leader takes to cover the range. Fed raw,
         a follower's heading would follow its leader's every correction, scaled by range
-        over speed: down a local chain each link amplified the one before."""
+        over speed: down a local chain each link amplified the one before. Behind a
+        leader that follows too (``chain``), its change held to (v / range)^2 a second
+        (the slot's heading offset then turns by about v / range a second at most) and
+        its value to the turn of a circle of ``TURN_RADII`` ranges: a corner (a turn on
+        a radius of centimetres) swung deviated pursuit's deviation to nearly a right
+        angle while the smoothing lasted, and down a chain each swerve grew
+        (docs/laws.md, "String stability"). A root's turn is its path's and is fed
+        whole: capped, a global column's tail 18 m behind its root on a 30 m circle held
+        its bearing 7 deg off."""
         prev = self.lead_w[grp]
         if not (w.any() or prev.any()):
             return w  # (straight leaders, nothing left of a turn: the usual case)
-        tau = TURN_SMOOTHING * s_des / np.maximum(np.abs(v), REST_SPEED)
-        out = prev + np.minimum(1.0, self.dt / tau) * (w - prev)
+        speed = np.maximum(np.abs(v), REST_SPEED)
+        tau = TURN_SMOOTHING * s_des / speed
+        change = np.minimum(1.0, self.dt / tau) * (w - prev)
+        chain = self.chain[grp] != 0.0
+        if chain.any():
+            step = np.where(chain, self.dt * (speed / s_des) ** 2, np.inf)
+            change = np.clip(change, -step, step)
+        out = prev + change
         out[(w == 0.0) & (np.abs(out) < 1e-9)] = 0.0  # a turn over ends at 0
         self.lead_w[grp] = out
-        return out
+        if not chain.any():
+            return out
+        cap = np.where(chain, np.abs(v) / (TURN_RADII * s_des), np.inf)
+        return np.clip(out, -cap, cap)
 
     def _lead_turn1(self, v: float, w: float, s_des: float) -> float:
         """:meth:`_lead_turn` of robot 0, in floats (the same operations)."""
         prev = self.lead_w.item(0)
         if w == 0.0 and prev == 0.0:
             return 0.0
-        tau = TURN_SMOOTHING * s_des / max(abs(v), REST_SPEED)
-        out = prev + min(1.0, self.dt / tau) * (w - prev)
+        speed = max(abs(v), REST_SPEED)
+        tau = TURN_SMOOTHING * s_des / speed
+        change = min(1.0, self.dt / tau) * (w - prev)
+        chain = self.chain.item(0) != 0.0
+        if chain:
+            step = self.dt * (speed / s_des) ** 2
+            change = min(step, max(-step, change))
+        out = prev + change
         if w == 0.0 and abs(out) < 1e-9:
             out = 0.0
         self.lead_w[0] = out
-        return out
+        if not chain:
+            return out
+        cap = abs(v) / (TURN_RADII * s_des)
+        return min(cap, max(-cap, out))
 
     def _stop_with_leader(self, P: Array, V: Array, LP: Array, LV: Array, live: Index,
                           v_cmd: Array, th_cmd: Array) -> Index:

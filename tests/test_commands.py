@@ -29,13 +29,13 @@ BASE: dict[str, dict[str, Any]] = {
     "goto": {"target": [2.0, 1.0, 0.5]},
     "path": {}, "idle": {}, "hold": {}}
 #: Every params key the controller reads (checked against its source below).
-PARAMS = ("init", "keep", "k_s", "K", "handover", "printed_m", "printed_a", "motion", "speed",
-          "heading", "radius", "waypoints", "loop")
+PARAMS = ("init", "keep", "k_s", "K", "handover", "printed_m", "printed_a", "chain", "motion",
+          "speed", "heading", "radius", "waypoints", "loop")
 GOOD = {"init": list(INIT_LAWS), "keep": list(KEEP_LAWS), "k_s": [0.5],
         "K": [1.5], "handover": [0.05], "printed_m": [0.3], "printed_a": [1.0],
         "motion": ["stationary", "straight", "circle", "waypoints"], "speed": [0.4],
         "heading": [0.2], "radius": [3.0], "waypoints": [[[1.0, 0.0], [2.0, 1.0]]],
-        "loop": [True, False]}
+        "loop": [True, False], "chain": [True, False]}
 
 junk = st.recursive(
     st.none() | st.booleans() | st.floats() | st.integers(-2**64, 2**64) | st.text(max_size=5)

@@ -89,3 +89,18 @@ def test_the_turn_offset_is_the_slots_own_heading() -> None:
     assert math.atan2(d[1], d[0]) == pytest.approx(turn_offset(SCALAR, v, w, D, beta),
                                                    abs=1e-8)
     assert float(turn_offset(VECTOR, np.array([v]), np.array([0.0]), D, beta)[0]) == 0.0
+
+
+@pytest.mark.parametrize("keep", ["pursuit", "proportional"])
+@pytest.mark.parametrize("manoeuvre", ["corner", "weave"])
+def test_a_local_column_does_not_grow_its_roots_manoeuvre(keep: str, manoeuvre: str) -> None:
+    """String stability: a 20-robot local column on its slots, the root turning a 90 deg
+    corner or weaving: no link's peak range error is more than twice the first's (they
+    grew to metres when each follower fed its leader's whole turn forward), and all
+    are within 5 cm again at the end."""
+    from bench.strings import Chain, run_chain
+
+    out = run_chain(Chain(n=20, shape="column", manoeuvre=manoeuvre, keep=keep))
+    assert out.refused is None and len(out.peaks) == 19
+    assert max(out.peaks) <= 2.0 * out.peaks[0], out.peaks
+    assert out.final <= 0.05
