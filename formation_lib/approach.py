@@ -191,7 +191,7 @@ def plan_direct_many(poses: ArrayLike, points: ArrayLike, point_vels: ArrayLike,
             [np.cos(rel_heading[on]), np.sin(rel_heading[on])])
     params = [PlannerParams(v_max=float(b), omega_max=float(w))
               for b, w in zip(budget.tolist(), wm.tolist(), strict=True)]
-    return plan_legs(rel_pose, q, th_f, params)
+    return plan_legs(rel_pose, q, th_f, params, schedule=False)
 
 
 def slot_point(leader_pose: ArrayLike, leader_v: ArrayLike, leader_omega: ArrayLike, *,

@@ -36,6 +36,7 @@ from .errors import ParameterError
 
 __all__ = [
     "lnf_heading",
+    "lnf_clock_rate",
     "lnf_command",
     "lnf_constants",
     "lnf_excursion_c0_zero",
@@ -75,8 +76,8 @@ def _los(pose: Array, target: Array) -> tuple[Array, Array]:
 
 
 def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLike,
-                a: ArrayLike, c0: ArrayLike, c1: ArrayLike, s_stop: ArrayLike = 0.0
-                ) -> tuple[Array, Array]:
+                a: ArrayLike, c0: ArrayLike, c1: ArrayLike, s_stop: ArrayLike = 0.0,
+                v_cap: ArrayLike = math.inf) -> tuple[Array, Array]:
     """Speed and heading commands of the static LNF (eqs. 10-11), vectorised.
 
     Parameters
@@ -96,11 +97,15 @@ def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLik
         final heading ``-c1``. The line of sight is ill-conditioned as
         ``s_p -> 0`` (it is a difference of nearly equal coordinates), so the
         law needs an end; 0 runs the printed law forever.
+    v_cap : array_like
+        The speed schedule's cap, m/s (inf: none). Where ``m s_p`` exceeds it the
+        robot drives at ``v_cap``; ``t`` must then be the leg's clock, which runs at
+        :func:`lnf_clock_rate` (the path stays the law's, see the module notes).
 
     Returns
     -------
     v_cmd, theta_cmd : ndarray
-        ``m * s_p`` (m/s) and eq. 11 (rad).
+        ``min(m s_p, v_cap)`` (m/s) and eq. 11 (rad).
 
     Examples
     --------
@@ -111,9 +116,28 @@ def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLik
     p = np.asarray(pose, dtype=float)
     s, g = _los(p, np.asarray(target, dtype=float))
     stop = s <= np.asarray(s_stop)
-    v = np.where(stop, 0.0, np.asarray(m) * s)
+    v = np.where(stop, 0.0, np.minimum(np.asarray(m) * s, v_cap))
     th = np.where(stop, wrap(-np.asarray(c1, dtype=float)), lnf_heading(g, t, a=a, c0=c0, c1=c1))
     return v, th
+
+
+def lnf_clock_rate(s: ArrayLike, m: ArrayLike, v_cap: ArrayLike) -> Array:
+    """How fast an LNF leg's clock runs under the speed schedule: ``min(1, v_cap/(m s))``.
+
+    The closed loop in ``tau = integral of m dt`` does not depend on ``m`` when the
+    heading's exponential is ``exp(-(a/m) tau)``. So a robot may drive at
+    ``m_eff = min(m, v_cap / s)`` times its range - at its speed cap while far away,
+    by the law near the target - on the very path of the constant-``m`` law, if the
+    law's clock runs at ``m_eff / m``: the heading command turns no faster than with
+    ``m`` (``|theta_dot| <= m_eff (2 + (a/m)|c0|)``), the speed never exceeds ``v_cap``.
+
+    >>> lnf_clock_rate([4.0, 1.0], 0.5, 1.0).tolist()
+    [0.5, 1.0]
+    """
+    ms = np.asarray(m, dtype=float) * np.asarray(s, dtype=float)
+    cap = np.asarray(v_cap, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(ms > cap, cap / np.where(ms > 0, ms, 1.0), 1.0)
 
 
 def lnf_constants(pose: ArrayLike, target: ArrayLike, theta_f: ArrayLike,
@@ -151,8 +175,12 @@ def lnf_excursion_c0_zero(u0: ArrayLike) -> Array:
     return np.where(u <= np.pi / 2, 1.0, 1.0 / np.maximum(np.abs(np.sin(u)), 1e-300))
 
 
+#: The planner's step in dimensionless time (``tau = m t``).
+DTAU = 0.05
+
+
 def predict_unit_path(gamma0: ArrayLike, c0: ArrayLike, c1: ArrayLike, alpha: ArrayLike, *,
-                      tau_max: float = 16.0, dtau: float = 0.05, arrive: float = 1e-3,
+                      tau_max: float = 16.0, dtau: float = DTAU, arrive: float = 1e-3,
                       arrive_heading: float = math.radians(0.25)
                       ) -> tuple[Array, Array, Array]:
     """Ideal LNF path in units of ``s_0`` and dimensionless time ``tau = m t``.
@@ -293,6 +321,9 @@ class LNFLeg:
         The next leg starts once the range is below this, m (0 for the last leg).
     stop_range : float
         Arrival radius of the last leg, m (see :func:`lnf_command`).
+    v_cap : float
+        The speed schedule's cap, m/s: the robot drives at ``min(m s, v_cap)`` on a
+        clock that runs at :func:`lnf_clock_rate` (inf: the constant-``m`` law).
     """
 
     target: tuple[float, float]
@@ -306,6 +337,7 @@ class LNFLeg:
     duration: float
     switch_range: float = 0.0
     stop_range: float = 0.0
+    v_cap: float = math.inf
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -348,8 +380,11 @@ def _limits(p: PlannerParams | Sequence[PlannerParams], n: int) -> dict[str, Arr
 
 def _plan_legs(poses: Array, targets: Array, theta_f: Array,
                p: PlannerParams | Sequence[PlannerParams],
-               switch_fraction: float = 0.0) -> list[LNFLeg]:
-    """Best single leg for each of K (pose, target, theta_f): one vectorised prediction."""
+               switch_fraction: float = 0.0, schedule: bool = True) -> list[LNFLeg]:
+    """Best single leg for each of K (pose, target, theta_f): one vectorised prediction.
+    ``schedule``: with the speed schedule (``m`` from the turn limit alone, the speed
+    capped at ``speed_margin x v_max``, :func:`lnf_clock_rate`); else the constant
+    ``m`` that keeps ``m s_max`` within that cap."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
     lim = _limits(p, len(poses))
     first = p if isinstance(p, PlannerParams) else p[0]
@@ -365,19 +400,29 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
     # Candidate grid (K, len(ks), len(alphas)).
     c0 = base[:, None, None] + 2.0 * np.pi * ks[None, :, None] + 0.0 * al[None, None, :]
     alpha = np.broadcast_to(al[None, None, :], c0.shape)
-    rho, tau = np.empty(c0.shape), np.empty(c0.shape)
+    col = {k: v[:, None, None] for k, v in lim.items()}
+    m_turn = col["turn_margin"] * col["omega_max"] / (2.0 + alpha * np.abs(c0))
+    v_cap = np.broadcast_to(col["speed_margin"] * col["v_max"], c0.shape)
+    rho, tau, slow = np.empty(c0.shape), np.empty(c0.shape), np.empty(c0.shape)
     for lo in range(0, len(poses), _CHUNK):
         # A few thousand candidate paths a pass stay in cache: 1.5 times faster than
         # all at once (the numbers are the same: each path is integrated alone).
         sl = slice(lo, lo + _CHUNK)
-        _, rho[sl], tau[sl] = predict_unit_path(
+        rel, rho[sl], tau[sl] = predict_unit_path(
             np.broadcast_to(g0[sl, None, None], c0[sl].shape), c0[sl],
             np.broadcast_to(c1[sl, None, None], c0[sl].shape), alpha[sl])
-    col = {k: v[:, None, None] for k, v in lim.items()}
-    m_speed = col["speed_margin"] * col["v_max"] / (rho * s0[:, None, None])
-    m_turn = col["turn_margin"] * col["omega_max"] / (2.0 + alpha * np.abs(c0))
-    m = np.minimum(m_speed, m_turn)
-    dur = tau / m
+        if schedule:
+            # tau over the clock's rate, summed to the arrival: the leg's time times m
+            kappa = m_turn[sl] * s0[sl, None, None] / v_cap[sl]
+            unit = np.hypot(rel[..., 0], rel[..., 1])[:-1]
+            ahead = np.arange(len(unit)).reshape((-1, 1, 1, 1)) * DTAU < tau[sl]
+            slow[sl] = DTAU * np.where(ahead, np.maximum(1.0, kappa * unit), 0.0).sum(axis=0)
+    if schedule:
+        m = m_turn
+        dur = np.where(np.isfinite(tau), slow / m, np.inf)
+    else:
+        m = np.minimum(col["speed_margin"] * col["v_max"] / (rho * s0[:, None, None]), m_turn)
+        dur = tau / m
     # The soonest arrival among the loops close to the smallest one (a user wants
     # the tight path; a much wider loop that arrives a little sooner is not it),
     # and always inside the bound when any candidate is.
@@ -392,20 +437,23 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
             m=float(m[i][j]), a=float(alpha[i][j] * m[i][j]), c0=float(c0[i][j]),
             c1=float(c1[i]), s0=float(s0[i]), s_max=float(rho[i][j] * s0[i]),
             duration=float(dur[i][j]), switch_range=float(switch_fraction * s0[i]),
-            stop_range=0.0 if switch_fraction else float(first.stop_fraction * s0[i])))
+            stop_range=0.0 if switch_fraction else float(first.stop_fraction * s0[i]),
+            v_cap=float(v_cap[i][j]) if schedule else math.inf))
     return legs
 
 
 def plan_legs(poses: ArrayLike, targets: ArrayLike, theta_f: ArrayLike,
-              params: PlannerParams | Sequence[PlannerParams]) -> list[LNFLeg]:
+              params: PlannerParams | Sequence[PlannerParams], *,
+              schedule: bool = True) -> list[LNFLeg]:
     """:func:`plan_leg` for K robots at once (``params`` one for all or one each,
     sharing their ``alphas``): one vectorised prediction, each leg as
-    :func:`plan_leg` plans it alone."""
+    :func:`plan_leg` plans it alone. ``schedule`` False: the constant-``m`` law (the
+    direct approach's legs, whose law has no clock of its own)."""
     pz = np.asarray(poses, dtype=float).reshape(-1, 3)
     tg = np.asarray(targets, dtype=float).reshape(-1, 2)
     th = np.broadcast_to(np.asarray(theta_f, dtype=float), (len(pz),)).copy()
     _check_inputs(pz, tg, th)
-    return _plan_legs(pz, tg, th, params)
+    return _plan_legs(pz, tg, th, params, schedule=schedule)
 
 
 def plan_leg(pose: ArrayLike, target: ArrayLike, theta_f: float, params: PlannerParams,
@@ -540,6 +588,8 @@ class LNFExecutor:
         self.leg_index = np.zeros(n, dtype=int)
         self._legs = [pl.legs[0] for pl in self.plans]
         self.t_start = np.full(n, float(t0))
+        # Each leg's clock (lnf_clock_rate): behind t - t_start by ``lag``.
+        self.lag, self.rate, self.t_last = np.zeros(n), np.ones(n), np.full(n, float(t0))
         self._refresh()
 
     def _refresh(self) -> None:
@@ -551,6 +601,7 @@ class LNFExecutor:
         self.c1 = np.array([lg.c1 for lg in legs])
         self.switch = np.array([lg.switch_range for lg in legs])
         self.stop = np.array([lg.stop_range for lg in legs])
+        self.v_cap = np.array([lg.v_cap for lg in legs])
 
     def command(self, poses: ArrayLike, t: float) -> tuple[Array, Array]:
         """Commands ``(v_cmd, theta_cmd)`` for poses ``(N, 3)`` at time ``t``."""
@@ -565,11 +616,16 @@ class LNFExecutor:
             self._legs[i] = plan_leg(p[i], nxt.target, nxt.theta_f, self.plans[i].params,
                                      switch_fraction=frac)
             self.leg_index[i] = k
-            self.t_start[i] = t
+            self.t_start[i] = self.t_last[i] = t
+            self.lag[i], self.rate[i] = 0.0, 1.0
         if len(switching):
             self._refresh()
-        return lnf_command(p, self.target, t - self.t_start, m=self.m, a=self.a, c0=self.c0,
-                           c1=self.c1, s_stop=self.stop)
+            s, _ = _los(p, self.target)
+        self.lag += (t - self.t_last) * (1.0 - self.rate)
+        self.t_last[:] = t
+        self.rate = lnf_clock_rate(s, self.m, self.v_cap)
+        return lnf_command(p, self.target, (t - self.t_start) - self.lag, m=self.m, a=self.a,
+                           c0=self.c0, c1=self.c1, s_stop=self.stop, v_cap=self.v_cap)
 
     @property
     def final_targets(self) -> Array:

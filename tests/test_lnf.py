@@ -108,7 +108,10 @@ def test_regression_speed_clipping_loops_out_planner_comes_straight_in() -> None
 
     plan = plan_lnf(pose, P, thf, PlannerParams(v_max=1.0, omega_max=2.0))
     assert_allclose(plan.excursion, 1.0, atol=1e-9)  # here s_max = s0
-    assert_allclose(plan.legs[0].m, 0.98 / s0, rtol=1e-9)  # m from the condition
+    # The speed from the condition (m s_max < v_max) as the schedule's cap; m from the
+    # turn limit, larger here: the robot drives at the cap while m s would exceed it.
+    assert_allclose(plan.legs[0].v_cap, 0.98, rtol=1e-12)
+    assert plan.legs[0].m > 0.98 / s0
     planned = run(LNFExecutor([plan]).command, pose, TrackerParams(v_max=1.0, omega_max=2.0),
                   1.2 * plan.duration, 0.05)
     s = np.hypot(*(P - planned.poses[:, 0, :2]).T)

@@ -28,7 +28,8 @@ def test_plan_command_prints_the_plan_and_rejects_bad_input() -> None:
                          text=True, check=True)
     plan = json.loads(out.stdout)
     assert_allclose(plan["excursion"], 1.0, atol=1e-9)
-    assert plan["legs"][0]["m"] * plan["legs"][0]["s_max"] < 1.0
+    leg = plan["legs"][0]  # (the speed: m s, capped by the schedule at v_cap < v_max)
+    assert min(leg["m"] * leg["s_max"], leg["v_cap"]) < 1.0 and leg["v_cap"] < 1.0
     bad = subprocess.run([sys.executable, "-m", "services.cli", "plan", "--pose", "nan,0,0",
                           "--target", "1,1"], capture_output=True, text=True)
     assert bad.returncode == 2 and "finite" in bad.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         "duration": plan.duration,
         "legs": [
             {"target": lg.target, "theta_f": lg.theta_f, "m": lg.m, "a": lg.a, "c0": lg.c0,
-             "c1": lg.c1, "s_max": lg.s_max, "duration": lg.duration}
+             "c1": lg.c1, "s_max": lg.s_max, "duration": lg.duration,
+             "v_cap": lg.v_cap if math.isfinite(lg.v_cap) else None}
             for lg in plan.legs
         ],
     }
