@@ -264,6 +264,7 @@ class FleetController:
     lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
     chain: Array  # 1.0 where the leader follows too (a local chain), else 0.0
     vcap: Array  # an LNF leg's speed cap (its speed schedule), m/s
+    boost: Array  # and the most it may raise m by
     lag: Array  # how far the leg's clock is behind the time since it began, s
     rate: Array  # the leg's clock rate since the last step (lnf_clock_rate)
     tlast: Array  # time of that step, s
@@ -285,7 +286,7 @@ class FleetController:
     _FLOATS = ("v_max", "v_rev", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K",
                "hand", "s0", "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch",
                "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w",
-               "chain", "vcap", "lag", "rate", "tlast")
+               "chain", "vcap", "boost", "lag", "rate", "tlast")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
 
@@ -350,7 +351,8 @@ class FleetController:
         self.switch[i] = leg.switch_range
         self.s0[i] = leg.s0
         self.t0[i] = t
-        self.vcap[i], self.lag[i], self.rate[i], self.tlast[i] = leg.v_cap, 0.0, 1.0, t
+        self.vcap[i], self.boost[i] = leg.v_cap, leg.boost
+        self.lag[i], self.rate[i], self.tlast[i] = 0.0, 1.0, t
 
     # ----------------------------------------------------------------- commands
     def set_command(self, i: int, cmd: Command, pose: ArrayLike, t: float) -> None:
@@ -777,11 +779,13 @@ class FleetController:
         # time since it began where the rate stayed 1).
         self.lag[g] += (t - self.tlast[g]) * (1.0 - self.rate[g])
         self.tlast[g] = t
-        sn = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
-        self.rate[g] = lnf_clock_rate(sn, self.m[g], self.vcap[g])
-        v, th = lnf_command(P[g], np.column_stack([self.tx[g], self.ty[g]]),
-                            (t - self.t0[g]) - self.lag[g], m=self.m[g], a=self.a[g],
-                            c0=self.c0[g], c1=self.c1[g], s_stop=stop, v_cap=self.vcap[g])
+        target = np.column_stack([self.tx[g], self.ty[g]])
+        clock = (t - self.t0[g]) - self.lag[g]
+        rate = lnf_clock_rate(P[g], target, clock, m=self.m[g], a=self.a[g], c0=self.c0[g],
+                              c1=self.c1[g], v_cap=self.vcap[g], boost=self.boost[g])
+        self.rate[g] = rate
+        v, th = lnf_command(P[g], target, clock, m=self.m[g], a=self.a[g], c0=self.c0[g],
+                            c1=self.c1[g], s_stop=stop, rate=rate)
         held = np.isinf(self.stop[g])
         v_cmd[g] = np.where(held, 0.0, v)
         th_cmd[g] = np.where(held, self.tth[g], th)

@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -77,7 +78,7 @@ def _los(pose: Array, target: Array) -> tuple[Array, Array]:
 
 def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLike,
                 a: ArrayLike, c0: ArrayLike, c1: ArrayLike, s_stop: ArrayLike = 0.0,
-                v_cap: ArrayLike = math.inf) -> tuple[Array, Array]:
+                rate: ArrayLike = 1.0) -> tuple[Array, Array]:
     """Speed and heading commands of the static LNF (eqs. 10-11), vectorised.
 
     Parameters
@@ -97,15 +98,15 @@ def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLik
         final heading ``-c1``. The line of sight is ill-conditioned as
         ``s_p -> 0`` (it is a difference of nearly equal coordinates), so the
         law needs an end; 0 runs the printed law forever.
-    v_cap : array_like
-        The speed schedule's cap, m/s (inf: none). Where ``m s_p`` exceeds it the
-        robot drives at ``v_cap``; ``t`` must then be the leg's clock, which runs at
-        :func:`lnf_clock_rate` (the path stays the law's, see the module notes).
+    rate : array_like
+        The speed schedule's clock rate, :func:`lnf_clock_rate` (1: the printed law):
+        the robot drives at ``rate m s_p``, and ``t`` must be the leg's clock, which
+        runs at that rate (the path stays the law's).
 
     Returns
     -------
     v_cmd, theta_cmd : ndarray
-        ``min(m s_p, v_cap)`` (m/s) and eq. 11 (rad).
+        ``rate m s_p`` (m/s) and eq. 11 (rad).
 
     Examples
     --------
@@ -116,28 +117,59 @@ def lnf_command(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLik
     p = np.asarray(pose, dtype=float)
     s, g = _los(p, np.asarray(target, dtype=float))
     stop = s <= np.asarray(s_stop)
-    v = np.where(stop, 0.0, np.minimum(np.asarray(m) * s, v_cap))
+    v = np.where(stop, 0.0, np.asarray(rate) * np.asarray(m) * s)
     th = np.where(stop, wrap(-np.asarray(c1, dtype=float)), lnf_heading(g, t, a=a, c0=c0, c1=c1))
     return v, th
 
 
-def lnf_clock_rate(s: ArrayLike, m: ArrayLike, v_cap: ArrayLike) -> Array:
-    """How fast an LNF leg's clock runs under the speed schedule: ``min(1, v_cap/(m s))``.
+def lnf_clock_rate(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: ArrayLike,
+                   a: ArrayLike, c0: ArrayLike, c1: ArrayLike, v_cap: ArrayLike,
+                   boost: ArrayLike = 1.0) -> Array:
+    """How fast an LNF leg's clock runs under the speed schedule, ``m_eff / m``.
 
     The closed loop in ``tau = integral of m dt`` does not depend on ``m`` when the
-    heading's exponential is ``exp(-(a/m) tau)``. So a robot may drive at
-    ``m_eff = min(m, v_cap / s)`` times its range - at its speed cap while far away,
-    by the law near the target - on the very path of the constant-``m`` law, if the
-    law's clock runs at ``m_eff / m``: the heading command turns no faster than with
-    ``m`` (``|theta_dot| <= m_eff (2 + (a/m)|c0|)``), the speed never exceeds ``v_cap``.
+    heading's exponential is ``exp(-(a/m) tau)``: a robot may drive at any
+    ``m_eff`` times its range on the very path of the constant-``m`` law if the law's
+    clock ``t`` runs at ``m_eff / m``. The schedule takes the largest ``m_eff`` that
 
-    >>> lnf_clock_rate([4.0, 1.0], 0.5, 1.0).tolist()
+    * keeps the speed ``m_eff s`` within ``v_cap``;
+    * keeps the commanded heading's rate ``m_eff |d theta_cmd / d tau|`` within the
+      planner's ``m (2 + (a/m)|c0|)``, where ``|d theta_cmd / d tau| <= D = 2|sin(theta -
+      gamma)| + (a/m)|c0| exp(-a t)`` with the robot's heading ``theta`` (the planner's
+      ``m`` bounds ``D`` by its largest value; the schedule uses the value it has now);
+    * is at most ``boost`` times ``m`` (a bound for the step of a discrete controller).
+
+    With ``boost = 1`` only the speed term acts: the robot drives at its cap while far
+    away and by the law (``m s``) near the target.
+
+    >>> r = lnf_clock_rate([[-4.0, 0.0, 0.0], [-1.0, 0.0, 0.0]], [0.0, 0.0], 0.0, m=0.5,
+    ...                    a=0.5, c0=0.0, c1=0.0, v_cap=1.0)
+    >>> r.tolist()
     [0.5, 1.0]
     """
-    ms = np.asarray(m, dtype=float) * np.asarray(s, dtype=float)
+    p = np.asarray(pose, dtype=float)
+    s, g = _los(p, np.asarray(target, dtype=float))
+    mm, aa = np.asarray(m, dtype=float), np.asarray(a, dtype=float)
+    e = np.asarray(c0, dtype=float) * np.exp(-aa * np.asarray(t, dtype=float))
+    alpha = aa / np.where(mm > 0, mm, 1.0)  # (m = 0: a robot with no leg; its rate unused)
+    return _rate(mm * s, v_cap, p[..., 2] - g, e, alpha, c0, boost)
+
+
+def _rate(ms: Any, v_cap: Any, off: Any, e: Any, alpha: Any, c0: Any, boost: Any) -> Array:
+    """:func:`lnf_clock_rate` from ``m s``, the heading off the line of sight, the
+    exponential term ``c0 exp(-a t)`` and ``a/m`` (the planner's predicted paths too)."""
+    d_max = 2.0 + alpha * np.abs(c0)
+    # (The line of sight turns at m_eff sin(theta - gamma) with the robot's own heading:
+    # the command's rate is bounded by what the robot does, not by what it was told.)
+    d_now = 2.0 * np.abs(np.sin(off)) + alpha * np.abs(e)
     cap = np.asarray(v_cap, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(ms > cap, cap / np.where(ms > 0, ms, 1.0), 1.0)
+        speed = np.where(ms > cap, cap / np.where(ms > 0, ms, 1.0), np.inf)
+        turn = np.where(d_now * boost > d_max, d_max / d_now, boost)
+    # Raised only while the robot faces its target: driving away (near the loop's
+    # unstable turn-back) a faster pass in real time let the tracker's lag grow the loop.
+    turn = np.where(np.cos(off) > TOWARDS, turn, np.minimum(turn, 1.0))
+    return np.asarray(np.minimum(speed, turn), dtype=float)
 
 
 def lnf_constants(pose: ArrayLike, target: ArrayLike, theta_f: ArrayLike,
@@ -174,6 +206,10 @@ def lnf_excursion_c0_zero(u0: ArrayLike) -> Array:
     u = np.abs(wrap(u0))
     return np.where(u <= np.pi / 2, 1.0, 1.0 / np.maximum(np.abs(np.sin(u)), 1e-300))
 
+
+#: The speed schedule raises ``m`` only where the robot's heading is within this cosine
+#: of the line of sight (see :func:`lnf_clock_rate`).
+TOWARDS = 0.5
 
 #: The planner's step in dimensionless time (``tau = m t``).
 DTAU = 0.05
@@ -273,6 +309,9 @@ class PlannerParams:
         A waypoint counts as reached at this fraction of its leg's ``s_0``.
     stop_fraction : float
         The last leg stops at this fraction of its ``s_0`` (its arrival radius).
+    boost : float
+        The speed schedule may raise ``m`` up to this many times where the heading turns
+        slower than the turn limit allows (:func:`lnf_clock_rate`; 1: never).
     """
 
     v_max: float = 1.0
@@ -283,6 +322,7 @@ class PlannerParams:
     alphas: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
     waypoint_switch: float = 0.05
     stop_fraction: float = 1e-4
+    boost: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("v_max", "omega_max"):
@@ -293,6 +333,9 @@ class PlannerParams:
             raise ParameterError("PlannerParams.excursion_bound must be >= 1")
         if not (0 < self.speed_margin <= 1 and 0 < self.turn_margin <= 1):
             raise ParameterError("PlannerParams margins must be in (0, 1]")
+        if not (math.isfinite(self.boost) and self.boost >= 1.0):
+            raise ParameterError(f"PlannerParams.boost must be finite and >= 1, got "
+                                 f"{self.boost!r}")
         if not self.alphas or any(not (a > 0 and math.isfinite(a)) for a in self.alphas):
             raise ParameterError("PlannerParams.alphas must be positive and finite")
 
@@ -322,8 +365,11 @@ class LNFLeg:
     stop_range : float
         Arrival radius of the last leg, m (see :func:`lnf_command`).
     v_cap : float
-        The speed schedule's cap, m/s: the robot drives at ``min(m s, v_cap)`` on a
-        clock that runs at :func:`lnf_clock_rate` (inf: the constant-``m`` law).
+        The speed schedule's cap, m/s (inf: the constant-``m`` law).
+    boost : float
+        The most the schedule may raise ``m`` by where the heading turns slowly (1: not
+        at all). The robot drives at ``rate m s`` on a clock that runs at ``rate``
+        (:func:`lnf_clock_rate`).
     """
 
     target: tuple[float, float]
@@ -338,6 +384,7 @@ class LNFLeg:
     switch_range: float = 0.0
     stop_range: float = 0.0
     v_cap: float = math.inf
+    boost: float = 1.0
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -374,7 +421,7 @@ def _limits(p: PlannerParams | Sequence[PlannerParams], n: int) -> dict[str, Arr
         raise ParameterError(f"need one PlannerParams or {n} of them, got {len(ps)}")
     if len({q.alphas for q in ps}) > 1:
         raise ParameterError("PlannerParams in one batch must share their alphas")
-    names = ("v_max", "omega_max", "speed_margin", "turn_margin", "excursion_bound")
+    names = ("v_max", "omega_max", "speed_margin", "turn_margin", "excursion_bound", "boost")
     return {k: np.array([getattr(q, k) for q in ps], dtype=float) for k in names}
 
 
@@ -403,6 +450,7 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
     col = {k: v[:, None, None] for k, v in lim.items()}
     m_turn = col["turn_margin"] * col["omega_max"] / (2.0 + alpha * np.abs(c0))
     v_cap = np.broadcast_to(col["speed_margin"] * col["v_max"], c0.shape)
+    boost = np.broadcast_to(col["boost"], c0.shape)
     rho, tau, slow = np.empty(c0.shape), np.empty(c0.shape), np.empty(c0.shape)
     for lo in range(0, len(poses), _CHUNK):
         # A few thousand candidate paths a pass stay in cache: 1.5 times faster than
@@ -412,11 +460,16 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
             np.broadcast_to(g0[sl, None, None], c0[sl].shape), c0[sl],
             np.broadcast_to(c1[sl, None, None], c0[sl].shape), alpha[sl])
         if schedule:
-            # tau over the clock's rate, summed to the arrival: the leg's time times m
-            kappa = m_turn[sl] * s0[sl, None, None] / v_cap[sl]
-            unit = np.hypot(rel[..., 0], rel[..., 1])[:-1]
-            ahead = np.arange(len(unit)).reshape((-1, 1, 1, 1)) * DTAU < tau[sl]
-            slow[sl] = DTAU * np.where(ahead, np.maximum(1.0, kappa * unit), 0.0).sum(axis=0)
+            # dtau over the clock's rate (lnf_clock_rate on the predicted path, its
+            # heading the command), summed to the arrival: the leg's time, times m
+            z = rel[:-1, ..., 0] + 1j * rel[:-1, ..., 1]
+            taus = np.arange(len(z)).reshape((-1, 1, 1, 1)) * DTAU
+            e = c0[sl] * np.exp(-alpha[sl] * taus)
+            # heading (the command) off the line of sight: 2 gamma + e + c1 - gamma
+            off = np.angle(-z) + e + c1[sl, None, None]
+            rate = _rate(m_turn[sl] * s0[sl, None, None] * np.abs(z), v_cap[sl], off, e,
+                         alpha[sl], c0[sl], boost[sl])
+            slow[sl] = DTAU * np.where(taus < tau[sl], 1.0 / rate, 0.0).sum(axis=0)
     if schedule:
         m = m_turn
         dur = np.where(np.isfinite(tau), slow / m, np.inf)
@@ -438,7 +491,8 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
             c1=float(c1[i]), s0=float(s0[i]), s_max=float(rho[i][j] * s0[i]),
             duration=float(dur[i][j]), switch_range=float(switch_fraction * s0[i]),
             stop_range=0.0 if switch_fraction else float(first.stop_fraction * s0[i]),
-            v_cap=float(v_cap[i][j]) if schedule else math.inf))
+            v_cap=float(v_cap[i][j]) if schedule else math.inf,
+            boost=float(boost[i][j]) if schedule else 1.0))
     return legs
 
 
@@ -602,6 +656,7 @@ class LNFExecutor:
         self.switch = np.array([lg.switch_range for lg in legs])
         self.stop = np.array([lg.stop_range for lg in legs])
         self.v_cap = np.array([lg.v_cap for lg in legs])
+        self.boost = np.array([lg.boost for lg in legs])
 
     def command(self, poses: ArrayLike, t: float) -> tuple[Array, Array]:
         """Commands ``(v_cmd, theta_cmd)`` for poses ``(N, 3)`` at time ``t``."""
@@ -620,12 +675,13 @@ class LNFExecutor:
             self.lag[i], self.rate[i] = 0.0, 1.0
         if len(switching):
             self._refresh()
-            s, _ = _los(p, self.target)
         self.lag += (t - self.t_last) * (1.0 - self.rate)
         self.t_last[:] = t
-        self.rate = lnf_clock_rate(s, self.m, self.v_cap)
-        return lnf_command(p, self.target, (t - self.t_start) - self.lag, m=self.m, a=self.a,
-                           c0=self.c0, c1=self.c1, s_stop=self.stop, v_cap=self.v_cap)
+        clock = (t - self.t_start) - self.lag
+        self.rate = lnf_clock_rate(p, self.target, clock, m=self.m, a=self.a, c0=self.c0,
+                                   c1=self.c1, v_cap=self.v_cap, boost=self.boost)
+        return lnf_command(p, self.target, clock, m=self.m, a=self.a, c0=self.c0, c1=self.c1,
+                           s_stop=self.stop, rate=self.rate)
 
     @property
     def final_targets(self) -> Array:
