@@ -36,3 +36,11 @@ def test_hosts_benchmark_runs_quick() -> None:
                          capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert "skeleton steps/s (floor)" in out.stdout and "| 40 | 2 |" in out.stdout
+
+
+def test_string_stability_benchmark_runs_small() -> None:
+    out = subprocess.run([sys.executable, "-m", "bench.strings", "--sizes", "6"],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "| column/6/corner/pursuit | 5 |" in out.stdout
+    assert "| line/6/weave/direct |" in out.stdout
