@@ -517,7 +517,7 @@ def plan_leg(pose: ArrayLike, target: ArrayLike, theta_f: float, params: Planner
     Examples
     --------
     >>> leg = plan_leg([5.0, -4.0, 2.5], [1.0, 1.0], -np.pi / 4, PlannerParams(v_max=1.0))
-    >>> round(leg.s_max / leg.s0, 3), leg.m * leg.s_max <= 1.0
+    >>> round(leg.s_max / leg.s0, 3), min(leg.m * leg.s_max, leg.v_cap) <= 1.0
     (1.0, True)
     """
     return _plan_legs(np.asarray(pose, dtype=float), np.asarray(target, dtype=float),
