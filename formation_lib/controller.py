@@ -45,8 +45,7 @@ from .errors import ParameterError
 from .lnf import (
     LNFLeg,
     PlannerParams,
-    lnf_clock_rate,
-    lnf_command,
+    lnf_leg_step,
     plan_leg,
     plan_lnf,
     plan_lnf_many,
@@ -774,18 +773,13 @@ class FleetController:
                 # the line of sight would become noise.
                 self.stop[i] = stop_first
         stop = self.stop[g]
-        # The leg's clock (the speed schedule, lnf_clock_rate): behind the time since the
-        # leg began by what ran slow, at the rate set on the step before (exactly the
-        # time since it began where the rate stayed 1).
-        self.lag[g] += (t - self.tlast[g]) * (1.0 - self.rate[g])
+        # (each leg on its own clock: the speed schedule, lnf_leg_step)
+        v, th, self.lag[g], self.rate[g] = lnf_leg_step(
+            P[g], np.column_stack([self.tx[g], self.ty[g]]), t, t_start=self.t0[g],
+            lag=self.lag[g], rate=self.rate[g], t_last=self.tlast[g], m=self.m[g],
+            a=self.a[g], c0=self.c0[g], c1=self.c1[g], v_cap=self.vcap[g],
+            boost=self.boost[g], s_stop=stop)
         self.tlast[g] = t
-        target = np.column_stack([self.tx[g], self.ty[g]])
-        clock = (t - self.t0[g]) - self.lag[g]
-        rate = lnf_clock_rate(P[g], target, clock, m=self.m[g], a=self.a[g], c0=self.c0[g],
-                              c1=self.c1[g], v_cap=self.vcap[g], boost=self.boost[g])
-        self.rate[g] = rate
-        v, th = lnf_command(P[g], target, clock, m=self.m[g], a=self.a[g], c0=self.c0[g],
-                            c1=self.c1[g], s_stop=stop, rate=rate)
         held = np.isinf(self.stop[g])
         v_cmd[g] = np.where(held, 0.0, v)
         th_cmd[g] = np.where(held, self.tth[g], th)
@@ -889,13 +883,14 @@ class FleetController:
         tau = TURN_SMOOTHING * s_des / speed
         change = np.minimum(1.0, self.dt / tau) * (w - prev)
         chain = self.chain[grp] != 0.0
-        if chain.any():
+        chained = bool(chain.any())
+        if chained:
             step = np.where(chain, self.dt * (speed / s_des) ** 2, np.inf)
             change = np.clip(change, -step, step)
         out = prev + change
         out[(w == 0.0) & (np.abs(out) < 1e-9)] = 0.0  # a turn over ends at 0
         self.lead_w[grp] = out
-        if not chain.any():
+        if not chained:
             return out
         cap = np.where(chain, np.abs(v) / (TURN_RADII * s_des), np.inf)
         return np.clip(out, -cap, cap)

@@ -39,6 +39,7 @@ __all__ = [
     "lnf_heading",
     "lnf_clock_rate",
     "lnf_command",
+    "lnf_leg_step",
     "lnf_constants",
     "lnf_excursion_c0_zero",
     "predict_unit_path",
@@ -153,6 +154,37 @@ def lnf_clock_rate(pose: ArrayLike, target: ArrayLike, t: ArrayLike, *, m: Array
     e = np.asarray(c0, dtype=float) * np.exp(-aa * np.asarray(t, dtype=float))
     alpha = aa / np.where(mm > 0, mm, 1.0)  # (m = 0: a robot with no leg; its rate unused)
     return _rate(mm * s, v_cap, p[..., 2] - g, e, alpha, c0, boost)
+
+
+def lnf_leg_step(pose: ArrayLike, target: ArrayLike, t: float, *, t_start: ArrayLike,
+                 lag: ArrayLike, rate: ArrayLike, t_last: ArrayLike, m: ArrayLike,
+                 a: ArrayLike, c0: ArrayLike, c1: ArrayLike, v_cap: ArrayLike,
+                 boost: ArrayLike, s_stop: ArrayLike) -> tuple[Array, Array, Array, Array]:
+    """One step of LNF legs under the speed schedule, at time ``t``.
+
+    Each leg's clock is behind the time since it began (``t_start``) by ``lag``, which
+    grows at ``1 - rate`` over the time since the step before (``t_last``, with the
+    ``rate`` set then): exactly the time since it began where the rate stayed 1.
+    Returns ``(v_cmd, theta_cmd, lag, rate)``: the commands (:func:`lnf_command` on the
+    clock) and the lag and rate to keep for the next step (its ``t_last`` is ``t``).
+
+    A robot 4 m out, its speed capped at 1 m/s (m s = 2): its clock ran at half speed
+    over the last second, and runs so on.
+
+    >>> v, th, lag, rate = lnf_leg_step([[-4.0, 0.0, 0.0]], [[0.0, 0.0]], 1.0,
+    ...     t_start=[0.0], lag=[0.0], rate=[0.5], t_last=[0.0], m=0.5, a=0.5, c0=0.0,
+    ...     c1=0.0, v_cap=1.0, boost=1.0, s_stop=0.0)
+    >>> v.tolist(), lag.tolist(), rate.tolist()
+    ([1.0], [0.5], [0.5])
+    """
+    lag = np.asarray(lag, dtype=float) + (t - np.asarray(t_last, dtype=float)) * (
+        1.0 - np.asarray(rate, dtype=float))
+    clock = (t - np.asarray(t_start, dtype=float)) - lag
+    new = lnf_clock_rate(pose, target, clock, m=m, a=a, c0=c0, c1=c1, v_cap=v_cap,
+                         boost=boost)
+    v, th = lnf_command(pose, target, clock, m=m, a=a, c0=c0, c1=c1, s_stop=s_stop,
+                        rate=new)
+    return v, th, lag, new
 
 
 def _rate(ms: Any, v_cap: Any, off: Any, e: Any, alpha: Any, c0: Any, boost: Any) -> Array:
@@ -675,13 +707,12 @@ class LNFExecutor:
             self.lag[i], self.rate[i] = 0.0, 1.0
         if len(switching):
             self._refresh()
-        self.lag += (t - self.t_last) * (1.0 - self.rate)
+        v, th, self.lag, self.rate = lnf_leg_step(
+            p, self.target, t, t_start=self.t_start, lag=self.lag, rate=self.rate,
+            t_last=self.t_last, m=self.m, a=self.a, c0=self.c0, c1=self.c1,
+            v_cap=self.v_cap, boost=self.boost, s_stop=self.stop)
         self.t_last[:] = t
-        clock = (t - self.t_start) - self.lag
-        self.rate = lnf_clock_rate(p, self.target, clock, m=self.m, a=self.a, c0=self.c0,
-                                   c1=self.c1, v_cap=self.v_cap, boost=self.boost)
-        return lnf_command(p, self.target, clock, m=self.m, a=self.a, c0=self.c0, c1=self.c1,
-                           s_stop=self.stop, rate=self.rate)
+        return v, th
 
     @property
     def final_targets(self) -> Array:

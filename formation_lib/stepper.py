@@ -164,8 +164,16 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
                         else _near_tree(P, Q, discs, far, lost))
         return near[0]
 
+    vel: list[tuple[Array, Array]] = []
+
+    def velocities() -> tuple[Array, Array]:
+        # (Once: the compiled field and the rows' table both take them.)
+        if not vel:
+            vel.append((heading_velocities(Q, qv), heading_velocities(P, v)))
+        return vel[0]
+
     def table() -> tuple[Array, Array, Array]:
-        vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
+        vq, vp = velocities()
         return (np.concatenate([Q[:, :2]] * len(sizes) + [P[:, :2], discs[:, :2]]),
                 np.concatenate([vq] * len(sizes) + [vp, np.zeros((nd, 2))]),
                 np.concatenate([np.full(nq, r) for r in sizes] + [radius, discs[:, 2]]))
@@ -178,7 +186,7 @@ def neighbour_table(P: Array, v: Array, radius: Array, v_max: Array, modes: NDAr
 
     field = None
     if kernels.enabled(n, kernels.MIN_CONES):
-        vq, vp = heading_velocities(Q, qv), heading_velocities(P, v)
+        vq, vp = velocities()
         field = ConeField(P, nq, np.concatenate([Q[:, 0], P[:, 0], discs[:, 0]]),
                           np.concatenate([Q[:, 1], P[:, 1], discs[:, 1]]),
                           np.concatenate([vq[:, 0], vp[:, 0], np.zeros(nd)]),
