@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import shlex
 import subprocess
 import sys
@@ -67,16 +68,17 @@ def test_turn_rates_are_degrees_unless_they_say_rad() -> None:
             _turn_rate(bad)
 
 
-def _run(*argv: str) -> subprocess.CompletedProcess[str]:
+def _run(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "services.cli", *argv], capture_output=True,
-                          text=True, timeout=60)
+                          text=True, timeout=60, env=None if env is None else os.environ | env)
 
 
 def test_commands_with_no_fleet_to_answer_say_what_to_check() -> None:
     """``formation graph`` (or stats, sim, shape) with nothing running: a hint, no
     traceback."""
     where = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{free_port()}"]
-    res = _run("graph", "--timeout", "0.5", *where)
+    # (a client retries a refused connection for 15 s by default: one is enough here)
+    res = _run("graph", "--timeout", "0.5", *where, env={"ZENOH_CONNECT_TIMEOUT_MS": "1000"})
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "is a router listening there?" in res.stderr
     # Through a router, with no coordinator behind it:

@@ -3,6 +3,7 @@ the same numbers, each kernel alone and in a whole engine run."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -22,6 +23,7 @@ pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba does not 
 
 TOL = 1e-12
 N = kernels.MIN_ROBOTS + 5  # (past the threshold: the functions take the kernels)
+CROWD = 400  # robots of the cone tests (they call the kernels whatever the size)
 
 seeds = st.integers(0, 2**32 - 1)
 
@@ -283,7 +285,7 @@ def test_a_warmed_process_compiles_nothing_more_on_large_runs() -> None:
     assert after == before
 
 
-def field(seed: int, n: int = N, outside: int = 0):
+def field(seed: int, n: int = CROWD, outside: int = 0):
     """A crowd of n robots on a square (0.6 a square metre) among discs, moving at
     random, with ``outside`` robots of other processes among them: the neighbour table
     both paths read, and the commands."""
@@ -310,7 +312,7 @@ def field(seed: int, n: int = N, outside: int = 0):
     return P, radius, v_max, prm, table, v_cmd, th_cmd
 
 
-sizes = st.sampled_from([(N, 0), (60, 0), (200, 80), (16, 5)])
+sizes = st.sampled_from([(CROWD, 0), (60, 0), (200, 80), (16, 5)])
 
 
 @settings(max_examples=8, deadline=None)
@@ -331,7 +333,7 @@ def test_cone_pass_matches_clear_commands_and_avoid(seed: int, size: tuple[int, 
     vc = np.minimum(v_cmd[near], v_max[near])
     clear = clear_commands(P[near], vc, th_cmd[near], radius[near], nbs, prm)
     assert (status[near] == 2).tolist() == clear.tolist()
-    if size[0] == N:
+    if size[0] == CROWD:
         assert 0 < (~clear).sum() < len(near)  # (both kinds met)
     close(v_out[near[clear]], vc[clear])
     for r in np.flatnonzero(~clear).tolist():
@@ -359,7 +361,7 @@ def test_safe_speed_pass_matches_safe_speeds(seed: int, size: tuple[int, int]) -
     near, nbs, _ = table.gather(np.flatnonzero(v > 0))
     plain[near] = safe_speeds(P[near], v[near], radius[near], nbs, prm)
     close(fast, plain)
-    if size[0] == N:
+    if size[0] == CROWD:
         assert (fast < v).any()  # (some slowed)
 
 
@@ -369,8 +371,9 @@ def test_an_engine_run_with_avoidance_is_the_numpy_run() -> None:
 
     runs = []
     for on in (True, False):
-        with kernels.use(on):
-            sim = Simulation(field_setup(N, True), "vector", record=False)
+        # (forced: every kernel of the step, the law's too, at a crowd's size)
+        with kernels.use(on), (kernels.forced() if on else contextlib.nullcontext()):
+            sim = Simulation(field_setup(CROWD, True), "vector", record=False)
             deflected = 0
             for _ in range(20):
                 sim.step()
