@@ -25,8 +25,8 @@ from .graph import FormationGraph
 from .ids import id_problem
 from .shapes import make_shape
 
-__all__ = ["PlanStep", "InitPlan", "PlanRunner", "assign_slots", "plan_initialization",
-           "VIA_LINE"]
+__all__ = ["PlanStep", "InitPlan", "PlanRunner", "assign_slots", "bisect_assign",
+           "plan_initialization", "VIA_LINE"]
 
 Array = NDArray[np.float64]
 
@@ -77,11 +77,23 @@ class InitPlan:
         return out
 
 
+#: Up to this many robots slots are assigned exactly (the Hungarian method: its cost
+#: grows with the cube of the count, a second at 1 000); above it by bisection.
+EXACT_ASSIGNMENT = 1000
+#: Blocks of the bisection at most this large are assigned exactly.
+ASSIGNMENT_BLOCK = 64
+
+
 def assign_slots(positions: ArrayLike, slots: ArrayLike, *, squared: bool = False
                  ) -> NDArray[np.intp]:
     """Robot k goes to slot ``result[k]``, minimising the total distance travelled
     (``squared``: the total of the squared distances - several short moves rather
     than one long one, where the plain total ties, as when a column closes up).
+
+    Up to :data:`EXACT_ASSIGNMENT` robots the minimum is exact; a larger fleet is
+    assigned by :func:`bisect_assign` (within a few parts in ten thousand of the
+    minimum on scatters and grids, seconds for 100 000 robots where the exact method
+    would need the square of the count in memory and hours).
 
     Examples
     --------
@@ -95,6 +107,15 @@ def assign_slots(positions: ArrayLike, slots: ArrayLike, *, squared: bool = Fals
                              [f"{len(p)} robots, {len(q)} slots"])
     if not (np.isfinite(p).all() and np.isfinite(q).all()):
         raise FormationError("assignment needs finite positions", ["non-finite input"])
+    if len(p) > EXACT_ASSIGNMENT:
+        return bisect_assign(p, q, squared=squared)
+    out = np.empty(len(p), dtype=np.intp)
+    out[:] = _exact(p, q, squared)
+    return out
+
+
+def _exact(p: Array, q: Array, squared: bool) -> NDArray[np.intp]:
+    """Slot of each robot, the total minimised exactly (``len(p) == len(q)``)."""
     dx = p[:, 0, None] - q[None, :, 0]  # (columns apart: a reduction over a last axis of
     dy = p[:, 1, None] - q[None, :, 1]  # two was most of an attach's cost at 1 000 robots)
     cost = dx * dx + dy * dy if squared else np.hypot(dx, dy)
@@ -104,6 +125,45 @@ def assign_slots(positions: ArrayLike, slots: ArrayLike, *, squared: bool = Fals
     out = np.empty(len(p), dtype=np.intp)
     out[rows] = cols
     return out
+
+
+def bisect_assign(positions: ArrayLike, slots: ArrayLike, *, squared: bool = False,
+                  block: int = ASSIGNMENT_BLOCK) -> NDArray[np.intp]:
+    """:func:`assign_slots` for large fleets: the robots and the slots each centred and
+    scaled to unit spread, both split at their median along the wider axis, each half
+    of the robots given the matching half of the slots, and so on down to blocks of
+    ``block``, assigned exactly. A map that keeps order along each split, as a
+    transport map does: no crossing between blocks; O(n log n).
+
+    Examples
+    --------
+    >>> bisect_assign([[0.0, 0.0], [10.0, 0.0], [20.0, 0.0]],
+    ...               [[21.0, 5.0], [1.0, 5.0], [11.0, 5.0]], block=1).tolist()
+    [1, 2, 0]
+    """
+    p = np.asarray(positions, dtype=float).reshape(-1, 2)
+    q = np.asarray(slots, dtype=float).reshape(-1, 2)
+    out = np.empty(len(p), dtype=np.intp)
+    todo = [(np.arange(len(p)), np.arange(len(q)))]
+    while todo:
+        pi, qi = todo.pop()
+        if len(pi) <= max(block, 1):
+            out[pi] = qi[_exact(p[pi], q[qi], squared)]
+            continue
+        a, b = _unit(p[pi]), _unit(q[qi])
+        axis = int(np.argmax(np.maximum(np.ptp(a, axis=0), np.ptp(b, axis=0))))
+        po = pi[np.argsort(a[:, axis], kind="stable")]
+        qo = qi[np.argsort(b[:, axis], kind="stable")]
+        h = len(pi) // 2
+        todo += [(po[h:], qo[h:]), (po[:h], qo[:h])]
+    return out
+
+
+def _unit(a: Array) -> Array:
+    """``a`` centred, scaled to a root-mean-square distance of 1 from its centre."""
+    c = a - a.mean(axis=0)
+    rms = math.sqrt(float((c * c).sum(axis=1).mean()))
+    return c / rms if rms > 0 else c
 
 
 def _world(anchor: Sequence[float], offsets: Array) -> Array:

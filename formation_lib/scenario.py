@@ -454,7 +454,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     if order_given and via_line is None:
         via_line = False  # the order fixes each robot's slot: straight there by default
     if static and anchor is not None and (not order_given or sequential or via_line):
-        poses = {r.id: r.pose for r in robots if r.id in graph.ids}
+        members = set(graph.ids)
+        poses = {r.id: r.pose for r in robots if r.id in members}
         shape = form.get("shape")
         if shape is None:
             rd.bad(("init", "sequential"), "needs a named [formation].shape")

@@ -395,7 +395,8 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
         # Real time: each robot steps on its own clock, so its last pose is of its own
         # instant (up to a period from the others'): the formation at one instant is
         # each robot interpolated to the last moment all were heard from.
-        at = rec.frame_interpolated(among=[r for r in g.ids if r in rec.ids])
+        known = set(rec.ids)
+        at = rec.frame_interpolated(among=[r for r in g.ids if r in known])
         last = np.where(np.isfinite(at), at, last)
     errs = edge_errors(g, rec.ids, last)
     poses = sum(v for k, v in rec.counts.items() if k.endswith("/pose"))
@@ -406,9 +407,13 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
              "angle_error_deg": math.degrees(e[1])} for (u, v), e in errs.items()]
     max_r = max((abs(e[0]) for e in errs.values()), default=0.0)
     max_a = max((abs(math.degrees(e[1])) for e in errs.values()), default=0.0)
-    P = last[[rec.ids.index(r) for r in g.ids]]
-    d = np.hypot(*(P[:, None, :2] - P[None, :, :2]).transpose(2, 0, 1))
-    np.fill_diagonal(d, np.inf)
+    col = {r: j for j, r in enumerate(rec.ids)}
+    P = last[[col[r] for r in g.ids]]
+    P = P[np.isfinite(P[:, :2]).all(axis=1)]
+    nearest = None
+    if len(P) > 1:  # (by a tree: a matrix of every pair is gigabytes at 10 000 robots)
+        from scipy.spatial import cKDTree
+        nearest = float(cKDTree(P[:, :2]).query(P[:, :2], k=2)[0][:, 1].min())
     lost = [e for e in rec.events if e.get("kind") == "lost"]
     fails = []
     tol_r = sc.expect.get("max_range_error", math.inf)
@@ -427,7 +432,7 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
     if coord_rc != 0:
         fails.append(f"coordinator exited with {coord_rc}")
     summary = {"edges": rows, "max_range_error": max_r, "max_angle_error_deg": max_a,
-               "min_distance_final": float(d.min()) if len(P) > 1 else None,
+               "min_distance_final": nearest,
                "pose_messages": poses, "steps": steps, "wall_seconds": wall,
                "steps_per_second": steps / wall if wall > 0 else None,
                "lost": [e["detail"].get("robot") for e in lost],

@@ -83,14 +83,15 @@ class Recording:
         if unknown:
             raise ValueError(f"no poses of {unknown} in this recording (it has {self.ids})")
         # When each column stops being the robot: its next life's first pose (inf: never).
+        col = {r: j for j, r in enumerate(self.ids)}
         until = np.full(len(self.ids), np.inf)
         for names in self.lives.values():
             for was, then in itertools.pairwise(names):
-                until[self.ids.index(was)] = np.nanmin(self.received[:, self.ids.index(then)])
+                until[col[was]] = np.nanmin(self.received[:, col[then]])
         if t is None:
             if among is None:
-                among = [c for c in self.ids if until[self.ids.index(c)] == np.inf]
-            at = [self.ids.index(r) for r in among]
+                among = [c for c in self.ids if until[col[c]] == np.inf]
+            at = [col[r] for r in among]
             t = min((float(np.nanmax(c)) for c in self.received[:, at].T
                      if np.isfinite(c).any()), default=-np.inf)
         heard = np.where(self.received <= t, self.received, -np.inf)  # NaN <= t is False
@@ -119,7 +120,8 @@ class Recording:
         if t is None:
             live = among if among is not None else [
                 c for c in self.ids if all(c not in names[:-1] for names in self.lives.values())]
-            at = [self.ids.index(r) for r in live]
+            col = {r: j for j, r in enumerate(self.ids)}
+            at = [col[r] for r in live]
             t = min((float(np.nanmax(c)) for c in self.received[:, at].T
                      if np.isfinite(c).any()), default=-np.inf)
         out = np.full((len(self.ids), 3), np.nan)

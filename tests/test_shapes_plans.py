@@ -14,7 +14,12 @@ from numpy.testing import assert_allclose
 
 from formation_lib import FormationError
 from formation_lib.graph import FormationGraph
-from formation_lib.plans import assign_slots, plan_initialization
+from formation_lib.plans import (
+    EXACT_ASSIGNMENT,
+    assign_slots,
+    bisect_assign,
+    plan_initialization,
+)
 from formation_lib.shapes import SHAPES, _tree, make_shape, shape_offsets
 
 
@@ -139,6 +144,60 @@ def test_assignment_minimises_total_travel(n: int, seed: int) -> None:
     best = min(np.hypot(*(p - q[list(s)]).T).sum() for s in itertools.permutations(range(n)))
     assert_allclose(cost, best, rtol=1e-12)
     assert sorted(perm.tolist()) == list(range(n))
+
+
+def _travel(p: np.ndarray, q: np.ndarray, perm: np.ndarray, squared: bool) -> float:
+    d = p - q[perm]
+    return float((d * d).sum() if squared else np.hypot(*d.T).sum())
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(65, 500), seed=st.integers(0, 10_000), layout=st.sampled_from(
+    ["scatter", "grid", "line"]), squared=st.booleans())
+def test_bisection_assigns_each_slot_once_near_the_minimum(n: int, seed: int, layout: str,
+                                                           squared: bool) -> None:
+    # Robots scattered; the slots a scatter, a grid or a line, near or far from them.
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-50, 50, (n, 2))
+    side = math.ceil(math.sqrt(n))
+    q = {"scatter": rng.uniform(-50, 50, (n, 2)),
+         "grid": np.array([(2.0 * i, 2.0 * j) for i in range(side) for j in range(side)])[:n],
+         "line": np.column_stack([2.0 * np.arange(n), np.zeros(n)])}[layout]
+    q = q + rng.uniform(-100, 100, 2)
+    perm = bisect_assign(p, q, squared=squared)
+    assert sorted(perm.tolist()) == list(range(n))
+    exact = _travel(p, q, assign_slots(p, q, squared=squared), squared)
+    assert exact <= _travel(p, q, perm, squared) <= 1.1 * exact
+
+
+def test_a_large_fleet_is_assigned_by_bisection() -> None:
+    rng = np.random.default_rng(3)
+    n = EXACT_ASSIGNMENT + 200
+    p, q = rng.uniform(0, 100, (n, 2)), rng.uniform(200, 300, (n, 2))
+    perm = assign_slots(p, q)
+    assert perm.tolist() == bisect_assign(p, q).tolist()
+    assert sorted(perm.tolist()) == list(range(n))
+
+
+def test_a_static_formation_of_thousands_loads_with_a_slot_each() -> None:
+    # Assigned exactly, 5 000 robots needed 200 MB and minutes; 100 000, 75 GB.
+    from formation_lib.scenario import parse_scenario
+
+    sc = parse_scenario("""
+        dt = 0.05
+        duration = 1.0
+        [fleet]
+        count = 3000
+        [formation]
+        shape = "grid"
+        spacing = 2.0
+        anchor = [200.0, 0.0, 0.0]
+        """)
+    plan = sc.setup.plan
+    assert plan is not None
+    targets = plan.final_targets()
+    assert len(targets) == 3000
+    assert len({(round(x, 6), round(y, 6)) for x, y, _ in targets.values()}) == 3000
 
 
 def test_circle_plan_builds_line_first_one_after_one() -> None:
