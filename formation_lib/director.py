@@ -214,7 +214,7 @@ class Director:
         self.graph, self.laws, self.commands = graph, law_cfg, commands
         self.motions, self.shape = motions, shape
         if self.runner is not None and progress is not None:
-            self.runner.started, self.runner.finished = progress
+            self.runner.restore(*progress)
         # Events up to t were applied before the snapshot was taken.
         self.pending = [e for e in self.pending if e.t > t + EVENT_SLACK]
         self._note(t, "restored", version=graph.version)

@@ -283,46 +283,71 @@ class PlanRunner:
 
     def __init__(self, plan: InitPlan) -> None:
         self.steps = plan.steps
-        self.finished = [False] * len(self.steps)
-        self.started = [False] * len(self.steps)
+        n = len(self.steps)
+        # Each step waits on the last step before it of its robot and of its ``after``
+        # (the ones before those finish first): an index of the steps each step holds
+        # up, so a fleet of 100 000 starts in linear time, not in the square of it.
+        self._deps: list[tuple[int, ...]] = []
+        self._waiters: list[list[int]] = [[] for _ in range(n)]
+        last: dict[str, int] = {}
+        for k, s in enumerate(self.steps):
+            deps = {j for j in (last.get(s.robot),
+                                None if s.after is None else last.get(s.after)) if j is not None}
+            self._deps.append(tuple(sorted(deps)))
+            for j in deps:
+                self._waiters[j].append(k)
+            last[s.robot] = k
+        self._of: dict[str, list[int]] = {}
+        for k, s in enumerate(self.steps):
+            self._of.setdefault(s.robot, []).append(k)
+        self.restore([False] * n, [False] * n)
 
-    def _ready(self, k: int) -> bool:
-        step = self.steps[k]
-        for j in range(k):
-            prev = self.steps[j]
-            if prev.robot == step.robot and not self.finished[j]:
-                return False
-            if step.after is not None and prev.robot == step.after and not self.finished[j]:
-                return False
-        return True
+    def restore(self, started: Sequence[bool], finished: Sequence[bool]) -> None:
+        """Take the progress of :attr:`started` and :attr:`finished` (a snapshot's)."""
+        self.started, self.finished = list(started), list(finished)
+        self._unmet = [sum(not self.finished[j] for j in d) for d in self._deps]
+        self._running = {self.steps[k].robot: k for k in range(len(self.steps))
+                         if self.started[k] and not self.finished[k]}
+        self._ready = {k for k in range(len(self.steps))
+                       if not self.started[k] and self._unmet[k] == 0}
+        self._left = self.finished.count(False)
+
+    def _finish(self, k: int) -> None:
+        if self.finished[k]:
+            return
+        self.started[k] = self.finished[k] = True
+        self._left -= 1
+        self._ready.discard(k)
+        for w in self._waiters[k]:
+            self._unmet[w] -= 1
+            if self._unmet[w] == 0 and not self.started[w]:
+                self._ready.add(w)
 
     def active(self) -> dict[str, PlanStep]:
         """The running step of each robot."""
-        return {s.robot: s for k, s in enumerate(self.steps)
-                if self.started[k] and not self.finished[k]}
+        return {self.steps[k].robot: self.steps[k] for k in sorted(self._running.values())}
 
     def start(self) -> list[PlanStep]:
         """Start every step that may start now; returns them."""
-        out = []
-        for k, s in enumerate(self.steps):
-            if not self.started[k] and self._ready(k):
-                self.started[k] = True
-                out.append(s)
-        return out
+        out = sorted(self._ready)
+        self._ready.clear()
+        for k in out:
+            self.started[k] = True
+            self._running[self.steps[k].robot] = k
+        return [self.steps[k] for k in out]
 
     def update(self, arrived: set[str] | frozenset[str]) -> list[PlanStep]:
         """Mark running steps of arrived robots finished; start what may start."""
-        for k, s in enumerate(self.steps):
-            if self.started[k] and not self.finished[k] and s.robot in arrived:
-                self.finished[k] = True
+        for r in arrived & self._running.keys():
+            self._finish(self._running.pop(r))
         return self.start()
 
     def forget(self, robot: str) -> None:
         """A robot left: its steps count as finished so the others go on."""
-        for k, s in enumerate(self.steps):
-            if s.robot == robot:
-                self.started[k] = self.finished[k] = True
+        self._running.pop(robot, None)
+        for k in self._of.get(robot, ()):
+            self._finish(k)
 
     @property
     def done(self) -> bool:
-        return all(self.finished)
+        return self._left == 0

@@ -16,6 +16,9 @@ from formation_lib import FormationError
 from formation_lib.graph import FormationGraph
 from formation_lib.plans import (
     EXACT_ASSIGNMENT,
+    InitPlan,
+    PlanRunner,
+    PlanStep,
     assign_slots,
     bisect_assign,
     plan_initialization,
@@ -269,3 +272,65 @@ def test_the_sparse_local_tree_is_the_dense_one_for_any_points(n: int, seed: int
     pts = pts - pts[0]
     assume(len(np.unique(np.round(pts, 6), axis=0)) == len(pts))
     assert _tree(pts, "local", sparse_from=0) == _tree(pts, "local", sparse_from=10**9)
+
+
+class _PlainRunner:
+    """PlanRunner's rule read literally (each step against every step before it): the
+    reference the indexed runner is held to."""
+
+    def __init__(self, steps: tuple[PlanStep, ...]) -> None:
+        self.steps = steps
+        self.started = [False] * len(steps)
+        self.finished = [False] * len(steps)
+
+    def _ok(self, k: int) -> bool:
+        s = self.steps[k]
+        return all(self.finished[j] for j in range(k)
+                   if self.steps[j].robot in (s.robot, s.after))
+
+    def start(self) -> list[str]:
+        out = []
+        for k, s in enumerate(self.steps):
+            if not self.started[k] and self._ok(k):
+                self.started[k] = True
+                out.append(s.robot)
+        return out
+
+    def update(self, arrived: set[str]) -> list[str]:
+        for k, s in enumerate(self.steps):
+            if self.started[k] and not self.finished[k] and s.robot in arrived:
+                self.finished[k] = True
+        return self.start()
+
+    def forget(self, robot: str) -> None:
+        for k, s in enumerate(self.steps):
+            if s.robot == robot:
+                self.started[k] = self.finished[k] = True
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 10_000), n=st.integers(1, 12), sequential=st.booleans(),
+       via_line=st.booleans())
+def test_plan_runner_starts_what_the_plain_rule_starts(seed: int, n: int, sequential: bool,
+                                                       via_line: bool) -> None:
+    rng = np.random.default_rng(seed)
+    poses = {f"r{k}": (*rng.uniform(-10, 10, 2), 0.0) for k in range(n)}
+    plan = plan_initialization(poses, "diamond", anchor=(20.0, 0.0, 0.0), spacing=2.0,
+                               sequential=sequential, via_line=via_line)
+    # (and steps of robots waiting on robots that follow them in the list)
+    steps = plan.steps + tuple(PlanStep(robot=s.robot, target=s.target,
+                                        after=str(rng.choice(list(poses))), phase="shape")
+                               for s in plan.steps[: n // 2])
+    fast, plain = PlanRunner(InitPlan(steps=steps, graph=plan.graph)), _PlainRunner(steps)
+    assert [s.robot for s in fast.start()] == plain.start()
+    for _ in range(4 * len(steps)):
+        if rng.random() < 0.1:
+            r = str(rng.choice(list(poses)))
+            fast.forget(r)
+            plain.forget(r)
+        arrived = {str(r) for r in rng.choice(list(poses), int(rng.integers(0, n + 1)))}
+        assert [s.robot for s in fast.update(arrived)] == plain.update(arrived)
+        assert (fast.started, fast.finished) == (plain.started, plain.finished)
+        assert fast.done == all(plain.finished)
+        assert list(fast.active()) == [s.robot for k, s in enumerate(steps)
+                                       if plain.started[k] and not plain.finished[k]]
