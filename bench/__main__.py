@@ -64,9 +64,11 @@ def main(argv: list[str] | None = None) -> int:
                 site.close()
         ch = cres["change"]
         rows = [(n, cres[n]["bare"], cres[n]["graph"], cres[n]["graph"] / cres[n]["bare"],
-                 cres[n]["shape"], cres[n]["shape"] / cres[n]["bare"]) for n in (10, 100)]
+                 cres[n]["shape"], cres[n]["shape"] / cres[n]["bare"], 1e3 / cres[n]["shape"])
+                for n in cres if isinstance(n, int)]
         lines = [head, "", *table(["robots", "bare queryable q/s (floor)", "graph reads q/s",
-                                   "× floor", "shape changes q/s", "× floor"], rows), "",
+                                   "× floor", "shape changes q/s", "× floor",
+                                   "ms a shape change"], rows), "",
                  f"A shape change -> every robot it changes running its new command: "
                  f"{ch['running']:.1f} ms (the querier has the reply after {ch['reply']:.1f} "
                  f"ms, the last robot its command after {ch['received']:.1f} ms; a robot "

@@ -1,5 +1,5 @@
-"""The coordinator: queries/s for ``graph`` reads and ``shape`` changes at 10 and 100
-robots, against a bare queryable's round trip in the same setup (router star, one
+"""The coordinator: queries/s for ``graph`` reads and ``shape`` changes at 10, 100 and
+1 000 robots, against a bare queryable's round trip in the same setup (router star, one
 querier, sequential queries); and the time from a change to every affected robot
 running its new command (10 robot processes, real time); and what robots joining an open
 formation cost the coordinator's director (in-process), against building and checking
@@ -161,7 +161,7 @@ def joins(n: int, repeats: int) -> dict[str, float]:
 
 def run(site: Site, quick: bool, repeats: int) -> dict[int | str, Any]:
     res: dict[int | str, Any] = {}
-    for n in (10, 100):
+    for n in (10, 100) if quick else (10, 100, 1000):
         res[n] = queries(site, n, 0.5 if quick else 2.0, repeats)
     res["joins"] = {n: joins(n, repeats) for n in ((10, 100) if quick else (100, 300, 1000))}
     res["change"] = change_to_robots(site, 4 if quick else 10, max(3, 2 * repeats + 1))
