@@ -179,7 +179,9 @@ def runtime_tables(r: dict[str, Any]) -> list[str]:
                    [(label, x["steps"], x["late"], x["miss_pct"], x["rate_hz"], x["cpu_pct"],
                      x["range_error"], x["range_error_window"], x["deadline_removals"])
                     for label, x in ((f"{rt['n']} processes", rt),
-                                     ("2 host processes", rh))])]
+                                     ("2 host processes", rh),
+                                     *((("1 000 robots, 4 host processes", r["realtime_1000"]),)
+                                       if "realtime_1000" in r else ()))])]
     f = r["footprint"]
     out += ["", "**Footprint** (after 2 s) and spawn → first pose, against a process that "
             "imports zenoh, numpy, pymunk and msgpack, opens a session and publishes:", "",

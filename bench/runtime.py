@@ -479,6 +479,8 @@ def run(quick: bool, repeats: int) -> dict[str, Any]:
             _progress(f"real time, {n_rt} processes: {res['realtime']}")
             res["realtime_hosted"] = realtime_scale(site, n_rt, 3 if quick else 60, hosts=2,
                                                     warm=warm)
+            if not quick:  # the scale issue's case: 1 000 robots in 4 hosts at 20 Hz
+                res["realtime_1000"] = realtime_scale(site, 1000, 30, hosts=4, warm=warm)
             res["footprint"] = footprint(site)
         finally:
             site.close()
