@@ -58,10 +58,19 @@ def _split(value: str | None) -> list[str]:
     return [v for v in (value or "").split(",") if v]
 
 
+#: How long a client retries a router that refuses it, s: a service started beside its
+#: router (compose, the demo) waits for it to listen.
+CONNECT_WAIT = 15.0
+#: The same for a one-shot command (``formation graph``, ``stats``, ...): a user who typed
+#: it with nothing running hears so in seconds.
+COMMAND_CONNECT_WAIT = 3.0
+
+
 def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
                  listen: list[str] | None = None, config: str | None = None,
-                 multicast: bool = False) -> zenoh.Config:
-    """A ``zenoh.Config``: the file (if any), then the flags on top."""
+                 multicast: bool = False, connect_wait: float = CONNECT_WAIT) -> zenoh.Config:
+    """A ``zenoh.Config``: the file (if any), then the flags on top. ``connect_wait``:
+    how long a client retries its router, s (``ZENOH_CONNECT_TIMEOUT_MS`` wins)."""
     cfg = zenoh.Config.from_file(config) if config else zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
@@ -76,7 +85,8 @@ def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
         if mode == "client":
             # A client started beside its router (compose, the demo) retries until the
             # router listens, instead of failing on the first refused connection.
-            wait = int(os.environ.get("ZENOH_CONNECT_TIMEOUT_MS", "15000"))
+            wait = int(os.environ.get("ZENOH_CONNECT_TIMEOUT_MS",
+                                      str(round(connect_wait * 1000))))
             cfg.insert_json5("connect/timeout_ms", json.dumps({"client": wait}))
     if listen:
         cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
@@ -88,13 +98,14 @@ def zenoh_config(mode: str = "peer", connect: list[str] | None = None,
     return cfg
 
 
-def from_args(args: argparse.Namespace) -> zenoh.Config:
+def from_args(args: argparse.Namespace, connect_wait: float = CONNECT_WAIT) -> zenoh.Config:
     """:func:`zenoh_config` of the shared flags; warns (logger ``services.zconf``) when
     the session could reach no one."""
     why = isolated(args)
     if why is not None:
         log.warning("%s", why)
-    return zenoh_config(args.mode, args.connect, args.listen, args.config, args.multicast)
+    return zenoh_config(args.mode, args.connect, args.listen, args.config, args.multicast,
+                        connect_wait=connect_wait)
 
 
 def isolated(args: argparse.Namespace) -> str | None:

@@ -77,8 +77,7 @@ def test_commands_with_no_fleet_to_answer_say_what_to_check() -> None:
     """``formation graph`` (or stats, sim, shape) with nothing running: a hint, no
     traceback."""
     where = ["--mode", "client", "--connect", f"tcp/127.0.0.1:{free_port()}"]
-    # (a client retries a refused connection for 15 s by default: one is enough here)
-    res = _run("graph", "--timeout", "0.5", *where, env={"ZENOH_CONNECT_TIMEOUT_MS": "1000"})
+    res = _run("graph", "--timeout", "0.5", *where)  # (after its 3 s of retries)
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "is a router listening there?" in res.stderr
     # Through a router, with no coordinator behind it:

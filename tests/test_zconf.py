@@ -65,3 +65,16 @@ def test_a_session_that_reaches_no_one_is_warned_about(
         a = p.parse_args(["graph", *flags])
         assert isolated(a) is None, flags
     assert isolated(p.parse_args(["robot", "--id", "r1"])) is not None
+
+
+def test_a_client_retries_its_router_for_the_wait_it_is_given(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    def wait(cfg: zenoh.Config) -> object:
+        return json.loads(cfg.get_json("connect/timeout_ms"))["client"]
+
+    monkeypatch.delenv("ZENOH_CONNECT_TIMEOUT_MS", raising=False)
+    ep = ["tcp/127.0.0.1:7447"]
+    assert wait(zenoh_config("client", connect=ep)) == 15000  # a service beside its router
+    assert wait(zenoh_config("client", connect=ep, connect_wait=3.0)) == 3000  # a command
+    monkeypatch.setenv("ZENOH_CONNECT_TIMEOUT_MS", "500")
+    assert wait(zenoh_config("client", connect=ep, connect_wait=3.0)) == 500  # the user's

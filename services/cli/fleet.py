@@ -31,7 +31,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     import zenoh
 
     from services.client import watch
-    from services.zconf import from_args
+    from services.zconf import COMMAND_CONNECT_WAIT, from_args
 
     topics = [t for t in args.what.split(",") if t]
 
@@ -44,7 +44,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
               + ("; events are sparse: nothing shows while the formation holds (--what "
                  "telemetry for its errors)" if topics == ["events"] else ""),
               file=sys.stderr)
-    with _stop_signals() as stop, zenoh.open(from_args(args)) as session:
+    with _stop_signals() as stop, zenoh.open(from_args(args, COMMAND_CONNECT_WAIT)) as session:
         try:
             watch(session, args.fleet, topics, show, stop=stop, count=args.count,
                   duration=args.duration)
@@ -60,9 +60,9 @@ def _cmd_stats(args: argparse.Namespace) -> int:
     import zenoh
 
     from services.client import alive_robots, robot_stats
-    from services.zconf import from_args
+    from services.zconf import COMMAND_CONNECT_WAIT, from_args
 
-    with zenoh.open(from_args(args)) as session:
+    with zenoh.open(from_args(args, COMMAND_CONNECT_WAIT)) as session:
         alive = alive_robots(session, args.fleet, timeout=args.timeout)
         # A named robot with no liveliness token has no process to answer: say so at
         # once instead of waiting out the timeout for its stats queryable. Only a client
@@ -110,14 +110,14 @@ def _cmd_query(args: argparse.Namespace) -> int:
     import zenoh
 
     from services.client import QueryError, ask
-    from services.zconf import from_args
+    from services.zconf import COMMAND_CONNECT_WAIT, from_args
 
     try:
         payload = query_payload(args)
     except (OSError, ValueError) as exc:  # a graph file that cannot be read
         print(f"formation {args.command}: {exc}", file=sys.stderr)
         return 2
-    with zenoh.open(from_args(args)) as session:
+    with zenoh.open(from_args(args, COMMAND_CONNECT_WAIT)) as session:
         try:
             reply = ask(session, args.fleet, args.queryable, payload, timeout=args.timeout)
         except QueryError as exc:
