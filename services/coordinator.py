@@ -954,8 +954,8 @@ class Coordinator:
                        "others: a cut link")
         if cut:
             return
-        for rid, seen in late.items():
-            self._hang(rid, age=round(now - seen, 3))
+        for rid in self.links.alone(late, now, self.deadline.deadline):
+            self._hang(rid, age=round(now - late[rid], 3))
 
     def _token_lost(self, rid: str) -> None:
         """A robot whose token went, and not with a link: lost."""

@@ -141,6 +141,15 @@ class LinkHold:
             return sorted(late)
         return []
 
+    def alone(self, late: Mapping[str, float], now: float, deadline: float) -> list[str]:
+        """Of the robots past the deadline that :meth:`silent` did not hold (``late``:
+        robot -> when its last pose came), those silent ``together`` longer than the
+        deadline: by then any other robot cut off with one of them is late too, and the
+        next check holds them all (judged at the deadline, the first of a site cut off
+        was hung alone when its pose happened to be a step older than the rest's)."""
+        return sorted(r for r, seen in late.items()
+                      if now - seen > deadline + self.timing.together)
+
     # ------------------------------------------------------------------ decisions
     def pending(self) -> bool:
         return bool(self.downs or self.held)

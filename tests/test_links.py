@@ -88,6 +88,19 @@ def test_several_falling_silent_together_is_a_cut_one_alone_is_a_hang() -> None:
     assert h.settle(44.0, member, ALL) == [("hung", "r4", 31.0)]
 
 
+def test_one_late_robot_waits_for_others_cut_off_with_it_before_it_is_hung() -> None:
+    h = LinkHold(Timing(together=0.5))
+    # r4's last pose came a step before r3's: at the deadline it is late alone.
+    late = {"r4": 10.0}
+    assert h.silent(late, 3, 12.01) == [] and h.alone(late, 12.01, 2.0) == []
+    late = {"r4": 10.0, "r3": 10.05}  # a step on, r3 too: a cut, both held
+    assert h.silent(late, 2, 12.06) == ["r3", "r4"]
+    # One alone, silent past the deadline and the margin: hung.
+    assert LinkHold(Timing(together=0.5)).alone({"r1": 10.0}, 12.6, 2.0) == ["r1"]
+    # Two not together: each hung once its own margin is over.
+    assert h.alone({"r1": 10.0, "r2": 11.0}, 12.6, 2.0) == ["r1"]
+
+
 @given(at=st.floats(0, 1e6), gap=st.floats(0.001, 100))
 def test_set_connected_reports_the_gap_once(at: float, gap: float) -> None:
     h = LinkHold()
