@@ -67,9 +67,10 @@ def test_a_coordinator_that_did_not_run_does_not_count_its_stall() -> None:
             # Charged for the second of the stall the deadline allows, no more.
             assert 0.9 - 0.01 <= time.monotonic() - coord.intake.seen[rid] <= 0.9 + 0.5
         # Back on schedule, r0 speaks and r1 stays silent: r1 is hung once its
-        # counted silence passes the deadline (here, 1.2 s more of it).
+        # counted silence passes the deadline and the margin a robot late alone is
+        # given (2.5 s: here, 1.7 s more of it).
         coord.handle("pose", _pose("r0", 2, time.monotonic()))
-        coord.intake.seen["r1"] -= 1.2
+        coord.intake.seen["r1"] -= 1.7
         coord._check_deadline()
         assert coord.deadline.stalls == 1
         assert coord.roster.hung() == {"r1"}
@@ -79,7 +80,7 @@ def test_a_stopped_robot_under_a_running_coordinator_is_hung() -> None:
     with _coordinator() as coord:
         now = time.monotonic()
         coord.handle("pose", _pose("r0", 1, now))
-        coord.handle("pose", _pose("r1", 1, now - 2.5))
+        coord.handle("pose", _pose("r1", 1, now - 2.7))  # (past the deadline and margin)
         coord.deadline.checked = now - 0.05  # the coordinator ran its checks on time
         coord._check_deadline()
         assert coord.deadline.stalls == 0
