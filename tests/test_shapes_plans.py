@@ -170,7 +170,7 @@ def test_bisection_assigns_each_slot_once_near_the_minimum(n: int, seed: int, la
     perm = bisect_assign(p, q, squared=squared)
     assert sorted(perm.tolist()) == list(range(n))
     exact = _travel(p, q, assign_slots(p, q, squared=squared), squared)
-    # (A few splits are the worst case: 1.18 the least in 800 random draws of 65-200
+    # (A few splits are the worst case: 1.18 the worst of 800 random draws of 65-200
     # robots; large fleets come within a few parts in ten thousand.)
     assert exact <= _travel(p, q, perm, squared) <= 1.5 * exact
 
