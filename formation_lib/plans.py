@@ -109,9 +109,7 @@ def assign_slots(positions: ArrayLike, slots: ArrayLike, *, squared: bool = Fals
         raise FormationError("assignment needs finite positions", ["non-finite input"])
     if len(p) > EXACT_ASSIGNMENT:
         return bisect_assign(p, q, squared=squared)
-    out = np.empty(len(p), dtype=np.intp)
-    out[:] = _exact(p, q, squared)
-    return out
+    return _exact(p, q, squared)
 
 
 def _exact(p: Array, q: Array, squared: bool) -> NDArray[np.intp]:
@@ -289,16 +287,13 @@ class PlanRunner:
         # up, so a fleet of 100 000 starts in linear time, not in the square of it.
         self._deps: list[tuple[int, ...]] = []
         self._waiters: list[list[int]] = [[] for _ in range(n)]
-        last: dict[str, int] = {}
+        self._of: dict[str, list[int]] = {}  # robot -> its steps, in order
         for k, s in enumerate(self.steps):
-            deps = {j for j in (last.get(s.robot),
-                                None if s.after is None else last.get(s.after)) if j is not None}
+            deps = {mine[-1] for mine in (self._of.get(s.robot), self._of.get(s.after or ""))
+                    if mine}
             self._deps.append(tuple(sorted(deps)))
             for j in deps:
                 self._waiters[j].append(k)
-            last[s.robot] = k
-        self._of: dict[str, list[int]] = {}
-        for k, s in enumerate(self.steps):
             self._of.setdefault(s.robot, []).append(k)
         self.restore([False] * n, [False] * n)
 

@@ -395,8 +395,8 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
         # Real time: each robot steps on its own clock, so its last pose is of its own
         # instant (up to a period from the others'): the formation at one instant is
         # each robot interpolated to the last moment all were heard from.
-        known = set(rec.ids)
-        at = rec.frame_interpolated(among=[r for r in g.ids if r in known])
+        col = rec.column()
+        at = rec.frame_interpolated(among=[r for r in g.ids if r in col])
         last = np.where(np.isfinite(at), at, last)
     errs = edge_errors(g, rec.ids, last)
     poses = sum(v for k, v in rec.counts.items() if k.endswith("/pose"))
@@ -407,7 +407,7 @@ def summarise(out: Path, sc: Any, victim: str, coord_rc: int | None, wall: float
              "angle_error_deg": math.degrees(e[1])} for (u, v), e in errs.items()]
     max_r = max((abs(e[0]) for e in errs.values()), default=0.0)
     max_a = max((abs(math.degrees(e[1])) for e in errs.values()), default=0.0)
-    col = {r: j for j, r in enumerate(rec.ids)}
+    col = rec.column()
     P = last[[col[r] for r in g.ids]]
     P = P[np.isfinite(P[:, :2]).all(axis=1)]
     nearest = None

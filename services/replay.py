@@ -60,6 +60,11 @@ class Recording:
     # ``[rid, rid#2, ...]`` for a robot started again that counted its steps anew
     lives: dict[str, list[str]] = field(default_factory=dict)
 
+    def column(self) -> dict[str, int]:
+        """Each id's column in :attr:`poses` (a look-up, not ``ids.index``: linear in
+        the fleet, where a look-up per robot by ``index`` was quadratic)."""
+        return {r: j for j, r in enumerate(self.ids)}
+
     @property
     def steps(self) -> np.ndarray:
         """The step (pose ``seq``) of each row of :attr:`poses`."""
@@ -83,7 +88,7 @@ class Recording:
         if unknown:
             raise ValueError(f"no poses of {unknown} in this recording (it has {self.ids})")
         # When each column stops being the robot: its next life's first pose (inf: never).
-        col = {r: j for j, r in enumerate(self.ids)}
+        col = self.column()
         until = np.full(len(self.ids), np.inf)
         for names in self.lives.values():
             for was, then in itertools.pairwise(names):
@@ -120,7 +125,7 @@ class Recording:
         if t is None:
             live = among if among is not None else [
                 c for c in self.ids if all(c not in names[:-1] for names in self.lives.values())]
-            col = {r: j for j, r in enumerate(self.ids)}
+            col = self.column()
             at = [col[r] for r in live]
             t = min((float(np.nanmax(c)) for c in self.received[:, at].T
                      if np.isfinite(c).any()), default=-np.inf)

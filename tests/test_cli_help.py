@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import shlex
 import subprocess
 import sys
@@ -68,9 +67,9 @@ def test_turn_rates_are_degrees_unless_they_say_rad() -> None:
             _turn_rate(bad)
 
 
-def _run(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+def _run(*argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "services.cli", *argv], capture_output=True,
-                          text=True, timeout=60, env=None if env is None else os.environ | env)
+                          text=True, timeout=60)
 
 
 def test_commands_with_no_fleet_to_answer_say_what_to_check() -> None:
