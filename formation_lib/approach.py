@@ -195,12 +195,15 @@ def plan_direct_many(poses: ArrayLike, points: ArrayLike, point_vels: ArrayLike,
 
 
 def slot_point(leader_pose: ArrayLike, leader_v: ArrayLike, leader_omega: ArrayLike, *,
-               range_: ArrayLike, angle: ArrayLike) -> tuple[Array, Array]:
+               range_: ArrayLike, angle: ArrayLike,
+               frame: ArrayLike | None = None) -> tuple[Array, Array]:
     """A follower's slot and its velocity, from its leader's pose and motion.
 
     The follower at the slot sees its leader at range ``range_`` and visibility
     angle ``gamma_ij = theta_i + angle`` (``angle`` is Gamma, in the leader's
-    frame): the slot is ``x_i - range_ e(theta_i + angle)``.
+    frame): the slot is ``x_i - range_ e(theta_i + angle)``. With ``frame`` the slot
+    is set in a frame of that heading instead of ``theta_i`` (the leader still drives
+    along ``theta_i``) and ``leader_omega`` is the frame's turn rate.
 
     Examples
     --------
@@ -212,7 +215,8 @@ def slot_point(leader_pose: ArrayLike, leader_v: ArrayLike, leader_omega: ArrayL
     """
     lp = np.asarray(leader_pose, dtype=float)
     d = np.asarray(range_, dtype=float)
-    ang = lp[..., 2] + np.asarray(angle, dtype=float)
+    fr = lp[..., 2] if frame is None else np.asarray(frame, dtype=float)
+    ang = fr + np.asarray(angle, dtype=float)
     c, s = np.cos(ang), np.sin(ang)
     P = np.stack([lp[..., 0] - d * c, lp[..., 1] - d * s], axis=-1)
     v = np.asarray(leader_v, dtype=float)

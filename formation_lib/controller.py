@@ -83,6 +83,18 @@ TURN_RADII = 3.0
 #: ``v_max``: a leader driving faster is itself approaching and slows down; planned for
 #: its speed now, the follower was left a crawl (see docs/laws.md).
 POINT_SPEED_CAP = 0.95
+#: A follower whose leader follows too sets its slot in a frame that turns with its
+#: leader's heading at most this fraction of ``(v_max - |v_leader|) / range`` (rad/s): the
+#: slot then moves no faster than the follower can drive. A leader still forming up whirls
+#: at its top speed; its slot, rigid in its frame, ran at v + range x omega, faster than
+#: any follower, which whirled in turn (see FleetController._slot_frame).
+FRAME_RATE = 0.5
+#: ... and follows its leader's heading through a lag of this many times the time the
+#: leader takes to cover the range (at least at FRAME_SPEED x the follower's v_max), its
+#: turn rate fed forward through a lag FRAME_TURN_LAG times that time.
+FRAME_LAG = 1.0
+FRAME_TURN_LAG = 3.0
+FRAME_SPEED = 0.25
 
 #: Default arrival tolerance of a ``goto``: (range m, heading rad).
 ARRIVE = (0.02, math.radians(2.0))
@@ -261,6 +273,8 @@ class FleetController:
     pa: Array
     cos_c0: Array
     lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
+    frame: Array  # the heading of a chained follower's slot frame (_slot_frame), rad
+    frame_w: Array  # and its leader's turn rate, smoothed, rad/s
     chain: Array  # 1.0 where the leader follows too (a local chain), else 0.0
     vcap: Array  # an LNF leg's speed cap (its speed schedule), m/s
     boost: Array  # and the most it may raise m by
@@ -281,13 +295,16 @@ class FleetController:
     held: NDArray[np.bool_]
     moving: NDArray[np.bool_]
     stopped: NDArray[np.bool_]
+    framed: NDArray[np.bool_]  # frame holds a heading (else it starts at the leader's)
+    reached: NDArray[np.bool_]  # the follower has been at its slot since its command
 
     _FLOATS = ("v_max", "v_rev", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K",
                "hand", "s0", "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch",
                "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w",
-               "chain", "vcap", "boost", "lag", "rate", "tlast")
+               "frame", "frame_w", "chain", "vcap", "boost", "lag", "rate", "tlast")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
-    _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped")
+    _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped", "framed",
+               "reached")
 
     def _alloc(self, n: int) -> None:
         for k in self._FLOATS:
@@ -427,7 +444,8 @@ class FleetController:
         self.revision += 1
         self.law[idx] = law
         self.version[idx] = version
-        for flags in (self.ff_ok, self.avoided, self.held, self.moving, self.stopped):
+        for flags in (self.ff_ok, self.avoided, self.held, self.moving, self.stopped,
+                      self.framed, self.reached):
             flags[idx] = False
         self.lead_w[idx] = 0.0
 
@@ -828,6 +846,7 @@ class FleetController:
             # The leader is back: start over from init (its pose may have jumped).
             self.mode[back] = np.where(self.init[back] == Init.NONE, KEEP, INIT)
             self.planned[back] = False
+            self.framed[back] = self.reached[back] = False
             self.t0[back] = t
         live = self._stop_with_leader(P, V, LP, LV, live, v_cmd, th_cmd)
         if not len(live):
@@ -961,17 +980,63 @@ class FleetController:
         th_cmd[s] = LP[s, 2]
         return live[~stop]
 
+    def _slot_frame(self, ini: Array, LP: Array, LV: Array) -> tuple[Array, Array]:
+        """The heading of each slot's frame and its turn rate, for robots ``ini``: their
+        leader's, except behind a leader that follows too (``chain``).
+
+        There the frame turns towards the leader's heading at most
+        :data:`FRAME_RATE` x ``(v_max - |v_leader|) / range``, and once the follower has
+        reached its slot it follows through a lag that holds a steady turn without
+        error: ``theta_f = L_x(theta_leader + x L_x2(omega_leader))``, ``L_x`` a first-order
+        lag of ``x = FRAME_LAG range / |v_leader|`` and ``x2 = FRAME_TURN_LAG range /
+        |v_leader|`` (a steady circle: ``L_x2(omega) = omega``, and the lag cancels).
+        A slot rigid in its leader's frame passes the leader's sideways swing on with
+        a gain of ``|1 - s range / v|``, over one at every frequency, with the leader's
+        turn rate raw: a settled chain of 10 links broke into a period-2 wobble grown
+        from rounding noise, and a leader still forming up, whirling at its top speed,
+        swung the slot faster than any robot drives. Through the lag the gain is at most
+        1.01 a link (docs/laws.md, "String stability"). A root's heading is its path's
+        and is taken whole."""
+        th, w = LP[ini, 2], LV[ini, 1]
+        chain = self.chain[ini] != 0.0
+        if not chain.any():
+            return th, w
+        c = ini[chain]
+        lth, lw = th[chain], w[chain]
+        new = ~self.framed[c]
+        self.frame[c[new]] = lth[new]
+        # A leader at rest turns only to face its last heading: nothing to pass on.
+        reached = self.reached[c] & (np.abs(LV[c, 0]) > REST_SPEED)
+        speed = np.maximum(np.abs(LV[c, 0]), FRAME_SPEED * self.v_max[c])
+        x = FRAME_LAG * self.rng[c] / speed
+        k = np.where(reached, np.minimum(1.0, self.dt / x), 1.0)
+        k2 = np.where(reached, np.minimum(1.0, self.dt * speed / (FRAME_TURN_LAG
+                                                                  * self.rng[c])), 0.0)
+        fw = np.where(reached, self.frame_w[c] + k2 * (lw - self.frame_w[c]), 0.0)
+        room = np.maximum(self.v_max[c] - np.abs(LV[c, 0]), 0.0)
+        cap = FRAME_RATE * room / self.rng[c]
+        rate = np.clip(k * wrap(lth + x * fw - self.frame[c]) / self.dt, -cap, cap)
+        self.frame[c] = wrap(self.frame[c] + rate * self.dt)
+        self.frame_w[c] = fw
+        self.framed[c] = True
+        th, w = th.copy(), w.copy()
+        th[chain], w[chain] = self.frame[c], rate
+        return th, w
+
     def _follow_init(self, t: float, P: Array, V: Array, LP: Array, LV: Array, ini: Array,
                      v_cmd: Array, th_cmd: Array) -> None:
-        Ps, Vs = slot_point(LP[ini], LV[ini, 0], LV[ini, 1], range_=self.rng[ini],
-                            angle=self.ang[ini])
+        frame, frame_rate = self._slot_frame(ini, LP, LV)
+        Ps, Vs = slot_point(LP[ini], LV[ini, 0], frame_rate, range_=self.rng[ini],
+                            angle=self.ang[ini], frame=frame)
         err = np.hypot(Ps[:, 0] - P[ini, 0], Ps[:, 1] - P[ini, 1])
         direct_keep = self.keep[ini] == Keep.DIRECT
         self.mode[ini[direct_keep]] = np.where(err[direct_keep] < self.hand[ini[direct_keep]],
                                                KEEP, INIT)
+        self.reached[ini[direct_keep]] |= self.mode[ini[direct_keep]] == KEEP
         ready = (err < self.hand[ini]) & ~direct_keep
         if ready.any():
             self.mode[ini[ready]] = KEEP
+            self.framed[ini[ready]] = False
             # Those keep their slot from this step on.
             self._follow(t, P, V, LP, LV, np.ones(len(P), dtype=bool), ini[ready], v_cmd,
                          th_cmd)

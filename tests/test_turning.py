@@ -68,7 +68,7 @@ def test_an_echelon_slot_on_a_circle_is_held_by_pursuit() -> None:
     assert angle <= 1.0 and rng <= 0.01, (angle, rng)
 
 
-@pytest.mark.parametrize("keep", ["pursuit", "proportional"])
+@pytest.mark.parametrize("keep", ["pursuit", "proportional", "direct"])
 def test_a_long_local_column_on_a_circle_holds_its_slots(keep: str) -> None:
     # 20 robots, each behind the one before, on a 36 m circle: 3.3 and 2.1 deg off
     # before. Each follower feeds its own leader's turn rate forward, smoothed: fed raw,
@@ -104,3 +104,54 @@ def test_a_local_column_does_not_grow_its_roots_manoeuvre(keep: str, manoeuvre: 
     assert out.refused is None and len(out.peaks) == 19
     assert max(out.peaks) <= 2.0 * out.peaks[0], out.peaks
     assert out.final <= 0.05
+
+
+@pytest.mark.parametrize(("shape", "manoeuvre"), [("column", "corner"), ("column", "weave"),
+                                                  ("line", "corner")])
+def test_a_local_chain_kept_directly_does_not_grow_its_roots_manoeuvre(
+        shape: str, manoeuvre: str) -> None:
+    """The same for ``keep = "direct"``, whose slots are rigid in each leader's frame:
+    through the lagged slot frame no link's peak is over twice the first's (a column
+    of 20 peaked at 28 m by link 12 at the corner before it, and did not settle on the
+    weave). The weave goes on to the end of the run: there the tail follows a slot that
+    keeps moving, within 15 cm."""
+    from bench.strings import Chain, run_chain
+
+    out = run_chain(Chain(n=20, shape=shape, manoeuvre=manoeuvre, keep="direct"))
+    assert out.refused is None
+    assert max(out.peaks) <= 2.0 * out.peaks[0], out.peaks
+    assert out.final <= (0.15 if manoeuvre == "weave" else 0.05), out.final
+
+
+@pytest.mark.parametrize("chain", [False, True])
+def test_a_leaders_wobble_is_not_passed_on_down_a_chain(chain: bool) -> None:
+    """A follower kept directly on its slot, 2 m behind a leader at 0.4 m/s whose heading
+    flips by 1 mrad every step (the period-2 wobble a settled chain of 10 links grew
+    from rounding noise): behind a root (``chain`` false) the slot swings with it and
+    the follower turns with each flip; behind a leader that follows too, through the
+    lagged slot frame, it turns a hundred times less."""
+    from formation_lib.commands import Command
+    from formation_lib.controller import FleetController
+    from formation_lib.tracking import TrackerParams
+
+    dt, v, D = 0.05, 0.4, 2.0
+    ctrl = FleetController(1, TrackerParams(v_max=1.5, omega_max=2.0), dt)
+    cmd = Command(law="follow", leader="L", range=D, angle=0.0,
+                  params={"init": "none", "keep": "direct", "chain": chain})
+    pose = np.array([-D, 0.0, 0.0])
+    ctrl.set_command(0, cmd, pose, 0.0)
+    turns = []
+    for k in range(400):
+        t = k * dt
+        lead = np.array([[v * t, 0.0, 1e-3 * (-1) ** k]])
+        lw = 2e-3 * (-1) ** k / dt
+        u, w = ctrl.step(t, pose[None], np.array([[v, 0.0]]), lead, np.array([[v, lw]]),
+                         np.ones(1, dtype=bool))
+        pose = pose + dt * np.array([u[0] * math.cos(pose[2]), u[0] * math.sin(pose[2]),
+                                     w[0]])
+        turns.append(abs(float(w[0])))
+    peak = max(turns[200:])
+    if chain:
+        assert peak <= 0.05, peak
+    else:
+        assert peak >= 1.0, peak  # (its 2 rad/s limit, for a leader turning 0.04 rad/s)
