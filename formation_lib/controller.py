@@ -43,9 +43,11 @@ from .avoidance import (
 from .commands import Command, links_ok, params_problems
 from .errors import ParameterError
 from .lnf import (
+    TURN_DONE,
     LNFLeg,
     PlannerParams,
     lnf_leg_step,
+    plan_after_turn,
     plan_leg,
     plan_lnf,
     plan_lnf_many,
@@ -274,6 +276,7 @@ class FleetController:
     cos_c0: Array
     lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
     frame: Array  # the heading of a chained follower's slot frame (_slot_frame), rad
+    turn_to: Array  # the heading a goto's leg first turns to in place (turning), rad
     frame_w: Array  # and its leader's turn rate, smoothed, rad/s
     chain: Array  # 1.0 where the leader follows too (a local chain), else 0.0
     vcap: Array  # an LNF leg's speed cap (its speed schedule), m/s
@@ -297,14 +300,15 @@ class FleetController:
     stopped: NDArray[np.bool_]
     framed: NDArray[np.bool_]  # frame holds a heading (else it starts at the leader's)
     reached: NDArray[np.bool_]  # the follower has been at its slot since its command
+    turning: NDArray[np.bool_]  # a goto's leg turns in place before it drives
 
     _FLOATS = ("v_max", "v_rev", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K",
                "hand", "s0", "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch",
                "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w",
-               "frame", "frame_w", "chain", "vcap", "boost", "lag", "rate", "tlast")
+               "frame", "frame_w", "turn_to", "chain", "vcap", "boost", "lag", "rate", "tlast")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped", "framed",
-               "reached")
+               "reached", "turning")
 
     def _alloc(self, n: int) -> None:
         for k in self._FLOATS:
@@ -369,6 +373,8 @@ class FleetController:
         self.t0[i] = t
         self.vcap[i], self.boost[i] = leg.v_cap, leg.boost
         self.lag[i], self.rate[i], self.tlast[i] = 0.0, 1.0, t
+        self.turning[i] = math.isfinite(leg.turn_to)
+        self.turn_to[i] = leg.turn_to if self.turning[i] else 0.0
 
     # ----------------------------------------------------------------- commands
     def set_command(self, i: int, cmd: Command, pose: ArrayLike, t: float) -> None:
@@ -445,7 +451,7 @@ class FleetController:
         self.law[idx] = law
         self.version[idx] = version
         for flags in (self.ff_ok, self.avoided, self.held, self.moving, self.stopped,
-                      self.framed, self.reached):
+                      self.framed, self.reached, self.turning):
             flags[idx] = False
         self.lead_w[idx] = 0.0
 
@@ -767,9 +773,21 @@ class FleetController:
         return out
 
     def _goto(self, t: float, P: Array, g: Index, v_cmd: Array, th_cmd: Array) -> None:
+        turning = self.turning[g]
+        if turning.any():
+            # A leg that begins with a turn in place: planned again once the robot
+            # faces its heading (LNFLeg.turn_to).
+            tg = g[turning]
+            done = tg[np.abs(wrap(P[tg, 2] - self.turn_to[tg])) <= TURN_DONE]
+            for i in done.tolist():
+                leg = self._legs[i][self._leg_i[i]]
+                stop = self.stop[i]
+                self._set_leg(i, plan_after_turn(P[i], leg, self._planner(i)), t)
+                self.stop[i] = stop  # (the first plan's arrival radius, as on a re-plan)
+                self.ff_ok[i] = False  # (the command's heading jumps)
         s = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
         last = self.switch[g] == 0
-        for j in np.flatnonzero(~last & (s <= self.switch[g])):
+        for j in np.flatnonzero(~last & (s <= self.switch[g]) & ~self.turning[g]):
             i = int(g[j])
             self._leg_i[i] += 1
             nxt = self._legs[i][self._leg_i[i]]
@@ -801,6 +819,13 @@ class FleetController:
         held = np.isinf(self.stop[g])
         v_cmd[g] = np.where(held, 0.0, v)
         th_cmd[g] = np.where(held, self.tth[g], th)
+        turning = self.turning[g]
+        if turning.any():
+            tg = g[turning]
+            v_cmd[tg], th_cmd[tg] = 0.0, self.turn_to[tg]
+            self.t0[tg] = self.tlast[tg] = t  # (the leg's clock starts after the turn)
+            self.lag[tg] = 0.0
+            self.ff_ok[tg] = False
         s2 = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
         self.mode[g] = np.where(held | ((self.switch[g] == 0) & (s2 <= stop)), HOLD, INIT)
 

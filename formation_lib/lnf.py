@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -50,6 +50,7 @@ __all__ = [
     "plan_lnf",
     "plan_lnf_many",
     "plan_leg",
+    "plan_after_turn",
     "LNFExecutor",
 ]
 
@@ -344,6 +345,9 @@ class PlannerParams:
     boost : float
         The speed schedule may raise ``m`` up to this many times where the heading turns
         slower than the turn limit allows (:func:`lnf_clock_rate`; 1: never).
+    turn_first : bool
+        The plan may begin by turning in place, where that arrives sooner
+        (:func:`plan_lnf`).
     """
 
     v_max: float = 1.0
@@ -355,6 +359,7 @@ class PlannerParams:
     waypoint_switch: float = 0.05
     stop_fraction: float = 1e-4
     boost: float = 3.0
+    turn_first: bool = True
 
     def __post_init__(self) -> None:
         for name in ("v_max", "omega_max"):
@@ -402,6 +407,9 @@ class LNFLeg:
         The most the schedule may raise ``m`` by where the heading turns slowly (1: not
         at all). The robot drives at ``rate m s`` on a clock that runs at ``rate``
         (:func:`lnf_clock_rate`).
+    turn_to : float
+        The robot first turns in place to this heading (rad), and the leg is planned
+        again from the pose it then has; NaN: it drives at once.
     """
 
     target: tuple[float, float]
@@ -417,6 +425,7 @@ class LNFLeg:
     stop_range: float = 0.0
     v_cap: float = math.inf
     boost: float = 1.0
+    turn_to: float = math.nan
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -459,11 +468,13 @@ def _limits(p: PlannerParams | Sequence[PlannerParams], n: int) -> dict[str, Arr
 
 def _plan_legs(poses: Array, targets: Array, theta_f: Array,
                p: PlannerParams | Sequence[PlannerParams],
-               switch_fraction: float = 0.0, schedule: bool = True) -> list[LNFLeg]:
+               switch_fraction: float = 0.0, schedule: bool = True,
+               ks: tuple[int, ...] = _KS) -> list[LNFLeg]:
     """Best single leg for each of K (pose, target, theta_f): one vectorised prediction.
     ``schedule``: with the speed schedule (``m`` from the turn limit alone, the speed
     capped at ``speed_margin x v_max``, :func:`lnf_clock_rate`); else the constant
-    ``m`` that keeps ``m s_max`` within that cap."""
+    ``m`` that keeps ``m s_max`` within that cap. ``ks``: the representatives of ``c0``
+    tried, ``base + 2 pi k``."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
     lim = _limits(p, len(poses))
     first = p if isinstance(p, PlannerParams) else p[0]
@@ -474,10 +485,10 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
         raise ParameterError("LNF leg needs the robot away from its target (s_0 > 0)")
     c1 = -theta_f
     base = wrap(poses[:, 2] - 2.0 * g0 - c1)
-    ks = np.array(_KS, dtype=float)
+    kk = np.array(ks, dtype=float)
     al = np.array(first.alphas, dtype=float)
     # Candidate grid (K, len(ks), len(alphas)).
-    c0 = base[:, None, None] + 2.0 * np.pi * ks[None, :, None] + 0.0 * al[None, None, :]
+    c0 = base[:, None, None] + 2.0 * np.pi * kk[None, :, None] + 0.0 * al[None, None, :]
     alpha = np.broadcast_to(al[None, None, :], c0.shape)
     col = {k: v[:, None, None] for k, v in lim.items()}
     m_turn = col["turn_margin"] * col["omega_max"] / (2.0 + alpha * np.abs(c0))
@@ -556,6 +567,15 @@ def plan_leg(pose: ArrayLike, target: ArrayLike, theta_f: float, params: Planner
                       np.asarray([theta_f], dtype=float), params, switch_fraction)[0]
 
 
+def plan_after_turn(pose: ArrayLike, leg: LNFLeg, params: PlannerParams) -> LNFLeg:
+    """``leg`` planned again from ``pose``, the robot having turned in place to
+    ``leg.turn_to``: with the small ``c0`` it was chosen for (not a representative
+    ``2 pi`` round, a loop that :func:`plan_leg` might prefer as tighter)."""
+    frac = leg.switch_range / leg.s0 if leg.s0 > 0 else 0.0
+    return _plan_legs(np.asarray(pose, dtype=float), np.asarray(leg.target, dtype=float),
+                      np.asarray([leg.theta_f], dtype=float), params, frac, ks=(0,))[0]
+
+
 def _waypoint_plans(pose: Array, target: Array, theta_f: float, s0: float,
                     p: PlannerParams) -> list[tuple[float, float, tuple[LNFLeg, LNFLeg]]]:
     d = np.array([0.5, 1.0]) * s0
@@ -590,6 +610,30 @@ def _check_inputs(poses: Array, targets: Array, theta_f: Array) -> None:
         raise ParameterError(f"non-finite pose, target or theta_f at index {np.flatnonzero(bad)}")
 
 
+#: A plan may begin by turning in place (``PlannerParams.turn_first``) to the heading that
+#: makes ``c0 = 0`` or one of these offsets from it (rad): a start far off that heading
+#: has a large ``c0``, whose turn-rate bound on ``m`` made the robot creep round a loop
+#: for many seconds; turned first, it drives at once (the Dubins bench: median 2.44 to
+#: 1.8 times the shortest path's time, worst 14.7 to 7.9).
+TURN_OFFSETS = (0.0, math.pi / 4, -math.pi / 4, math.pi / 2, -math.pi / 2)
+#: ... tried only where the plan from the robot's own heading takes longer than this
+#: many times the straight-line time ``s_0 / v_max``,
+TURN_WORTH = 2.0
+#: The turn is over within this of its heading (rad).
+TURN_DONE = 0.02
+#: A turn's time is counted for a tracker of this heading gain (1/s, TrackerParams'
+#: default k_theta): at omega_max, then closing the last ``omega_max / k`` exponentially.
+TURN_GAIN = 4.0
+
+
+def _turn_time(turn: Array, omega_max: Array) -> Array:
+    """Seconds to turn in place by ``|turn|`` rad to within :data:`TURN_DONE`."""
+    lin = omega_max / TURN_GAIN
+    a = np.abs(turn)
+    return (np.maximum(a - lin, 0.0) / omega_max
+            + np.log(np.maximum(np.minimum(a, lin), TURN_DONE) / TURN_DONE) / TURN_GAIN)
+
+
 def plan_lnf_many(poses: ArrayLike, targets: ArrayLike, theta_f: ArrayLike,
                   params: PlannerParams | Sequence[PlannerParams] | None = None
                   ) -> list[LNFPlan]:
@@ -604,13 +648,42 @@ def plan_lnf_many(poses: ArrayLike, targets: ArrayLike, theta_f: ArrayLike,
     _check_inputs(pz, tg, th)
     pp = params or PlannerParams()
     plist = [pp] * len(pz) if isinstance(pp, PlannerParams) else list(pp)
+    plans = _plans(pz, tg, th, plist)
+    v_max = np.array([p.v_max for p in plist])
+    w_max = np.array([p.omega_max for p in plist])
+    slow = np.flatnonzero(np.array([p.turn_first for p in plist], dtype=bool)
+                          & (np.array([pl.duration for pl in plans])
+                             > TURN_WORTH * np.array([pl.s0 for pl in plans]) / v_max))
+    if not len(slow):
+        return plans
+    _, g0 = _los(pz[slow], tg[slow])
+    best = [plans[i].duration for i in slow]
+    for off in TURN_OFFSETS:
+        head = wrap(2.0 * g0 - th[slow] + off)
+        turn = _turn_time(wrap(head - pz[slow, 2]), w_max[slow])
+        # (c0 is the offset there: its other representatives are loops)
+        turned = _plans(np.column_stack([pz[slow, :2], head]), tg[slow], th[slow],
+                        [plist[i] for i in slow], ks=(0,), waypoints=False)
+        for k, (i, plan) in enumerate(zip(slow.tolist(), turned, strict=True)):
+            cost = float(turn[k]) + plan.duration
+            if cost < best[k] and plan.excursion <= plist[i].excursion_bound:
+                best[k] = cost
+                first = replace(plan.legs[0], turn_to=float(head[k]))
+                plans[i] = replace(plan, legs=(first, *plan.legs[1:]), duration=cost)
+    return plans
+
+
+def _plans(pz: Array, tg: Array, th: Array, plist: list[PlannerParams],
+           ks: tuple[int, ...] = _KS, waypoints: bool = True) -> list[LNFPlan]:
+    """Each robot's plan from the heading it has: one leg, or two through a waypoint
+    (``waypoints``) where one leg loops out too far."""
     plans = []
-    for i, leg in enumerate(_plan_legs(pz, tg, th, plist)):
+    for i, leg in enumerate(_plan_legs(pz, tg, th, plist, ks=ks)):
         p = plist[i]
         s0 = leg.s0
         single = LNFPlan(legs=(leg,), s0=s0, excursion=leg.s_max / s0,
                          duration=leg.duration, params=p)
-        if single.excursion <= p.excursion_bound:
+        if single.excursion <= p.excursion_bound or not waypoints:
             plans.append(single)
             continue
         cands = _waypoint_plans(pz[i], tg[i], float(th[i]), s0, p)
@@ -689,12 +762,22 @@ class LNFExecutor:
         self.stop = np.array([lg.stop_range for lg in legs])
         self.v_cap = np.array([lg.v_cap for lg in legs])
         self.boost = np.array([lg.boost for lg in legs])
+        self.turn_to = np.array([lg.turn_to for lg in legs])
 
     def command(self, poses: ArrayLike, t: float) -> tuple[Array, Array]:
         """Commands ``(v_cmd, theta_cmd)`` for poses ``(N, 3)`` at time ``t``."""
         p = np.asarray(poses, dtype=float).reshape(-1, 3)
         s, _ = _los(p, self.target)
-        switching = np.nonzero(s <= self.switch)[0]
+        turning = np.isfinite(self.turn_to)
+        # A leg that begins with a turn in place starts once the robot faces its
+        # heading, planned again from there.
+        turned = np.flatnonzero(turning & (np.abs(wrap(p[:, 2] - np.where(
+            turning, self.turn_to, 0.0))) <= TURN_DONE))
+        switching = np.flatnonzero(~turning & (s <= self.switch))
+        for i in turned:
+            self._legs[i] = plan_after_turn(p[i], self._legs[i], self.plans[i].params)
+            self.t_start[i] = self.t_last[i] = t
+            self.lag[i], self.rate[i] = 0.0, 1.0
         for i in switching:
             k = int(self.leg_index[i]) + 1
             nxt = self.plans[i].legs[k]
@@ -705,13 +788,18 @@ class LNFExecutor:
             self.leg_index[i] = k
             self.t_start[i] = self.t_last[i] = t
             self.lag[i], self.rate[i] = 0.0, 1.0
-        if len(switching):
+        if len(switching) or len(turned):
             self._refresh()
         v, th, self.lag, self.rate = lnf_leg_step(
             p, self.target, t, t_start=self.t_start, lag=self.lag, rate=self.rate,
             t_last=self.t_last, m=self.m, a=self.a, c0=self.c0, c1=self.c1,
             v_cap=self.v_cap, boost=self.boost, s_stop=self.stop)
         self.t_last[:] = t
+        turning = np.isfinite(self.turn_to)
+        if turning.any():
+            v = np.where(turning, 0.0, v)
+            th = np.where(turning, self.turn_to, th)
+            self.t_start[turning] = t  # (the leg's clock starts after the turn)
         return v, th
 
     @property

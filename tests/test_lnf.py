@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from closedloop import run
@@ -197,11 +199,12 @@ def test_proposition_over_random_starts(n: int) -> None:
 
 def test_waypoint_plan_bounds_a_tight_excursion() -> None:
     # Ahead of P facing away, one leg loops out to 1.17 s0; a bound of 1.1 s0 needs
-    # a waypoint.
+    # a waypoint (driving off at once: turned first, the robot has no loop to bound).
     pose = np.array([6.0, 0.0, 0.0])
     P = np.zeros(2)
-    assert plan_lnf(pose, P, 0.0, PlannerParams(v_max=1.0, omega_max=2.0)).excursion > 1.15
-    p = PlannerParams(v_max=1.0, omega_max=2.0, excursion_bound=1.1)
+    assert plan_lnf(pose, P, 0.0, PlannerParams(v_max=1.0, omega_max=2.0,
+                                                turn_first=False)).excursion > 1.15
+    p = PlannerParams(v_max=1.0, omega_max=2.0, excursion_bound=1.1, turn_first=False)
     plan = plan_lnf(pose, P, 0.0, p)
     assert len(plan.legs) == 2
     assert plan.excursion <= 1.1
@@ -221,3 +224,24 @@ def test_planner_rejects_bad_input() -> None:
         plan_lnf([1.0, 1.0, 0.0], [1.0, 1.0], 0.0)
     with pytest.raises(ParameterError, match="v_max"):
         PlannerParams(v_max=0.0)
+
+
+def test_a_robot_facing_away_turns_in_place_first_and_arrives_sooner() -> None:
+    """Ahead of P, facing away: from its own heading the plan's c0 is near pi and its
+    turn-rate bound keeps m small (the robot crept round a loop); the plan turns in
+    place first to the heading that makes c0 = 0 or near it, and arrives sooner, as
+    predicted, driving only once it faces that heading."""
+    pose = np.array([6.0, 0.0, 0.0])
+    P = np.zeros(2)
+    trk = TrackerParams(v_max=1.0, omega_max=2.0)
+    slow = plan_lnf(pose, P, 0.0, PlannerParams(v_max=1.0, omega_max=2.0, turn_first=False))
+    plan = plan_lnf(pose, P, 0.0, PlannerParams(v_max=1.0, omega_max=2.0))
+    head = plan.legs[0].turn_to
+    assert math.isfinite(head) and not math.isfinite(slow.legs[0].turn_to)
+    assert plan.duration < 0.75 * slow.duration, (plan.duration, slow.duration)
+    r = run(LNFExecutor([plan]).command, pose, trk, 1.2 * plan.duration + 1.0, 0.05)
+    s = np.hypot(*(P - r.poses[:, 0, :2]).T)
+    assert s[-1] <= 1e-3 * 6.0 + 1e-3
+    assert abs(np.degrees(wrap(r.poses[-1, 0, 2]))) <= 0.5
+    facing = np.flatnonzero(np.abs(wrap(r.poses[:, 0, 2] - head)) <= 0.02)[0]
+    assert_allclose(r.poses[:facing + 1, 0, :2] - pose[:2], 0.0, atol=1e-12)

@@ -39,7 +39,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         "legs": [
             {"target": lg.target, "theta_f": lg.theta_f, "m": lg.m, "a": lg.a, "c0": lg.c0,
              "c1": lg.c1, "s_max": lg.s_max, "duration": lg.duration,
-             "v_cap": lg.v_cap if math.isfinite(lg.v_cap) else None}
+             "v_cap": lg.v_cap if math.isfinite(lg.v_cap) else None,
+             "turn_to": lg.turn_to if math.isfinite(lg.turn_to) else None}
             for lg in plan.legs
         ],
     }
