@@ -85,6 +85,9 @@ TURN_RADII = 3.0
 #: ``v_max``: a leader driving faster is itself approaching and slows down; planned for
 #: its speed now, the follower was left a crawl (see docs/laws.md).
 POINT_SPEED_CAP = 0.95
+#: A follower kept directly (keep = "direct") that has reached its slot closes its error
+#: at this rate (1/s), straight on (see _follow_init).
+KEEP_GAIN = 0.5
 #: A follower whose leader follows too sets its slot in a frame that turns with its
 #: leader's heading at most this fraction of ``(v_max - |v_leader|) / range`` (rad/s): the
 #: slot then moves no faster than the follower can drive. A leader still forming up whirls
@@ -1103,6 +1106,22 @@ class FleetController:
             d = ini[dj]
             v, th = direct_command(P[d], Ps[dj], Vs[dj], t - self.t0[d], m=self.m[d],
                                    a=self.a[d], c0=self.c0[d], c1=self.c1[d])
+            # Kept directly, once it has reached its slot, a follower closes its error
+            # straight on: V = V_slot + KEEP_GAIN e, the correction at most what its
+            # speed leaves (and a quarter of v_max). The LNF field attracts only from
+            # behind its approach line: a follower a millimetre ahead of its slot was
+            # driven further ahead at the rate m and came back round a loop.
+            near = (self.keep[d] == Keep.DIRECT) & self.reached[d]
+            if near.any():
+                k = d[near]
+                e = (Ps[dj[near]] - P[k, :2]) * KEEP_GAIN
+                vs = Vs[dj[near]]
+                room = np.maximum(self.v_max[k] - np.hypot(vs[:, 0], vs[:, 1]),
+                                  0.25 * self.v_max[k])
+                scale = np.minimum(1.0, room / np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-300))
+                vx, vy = vs[:, 0] + scale * e[:, 0], vs[:, 1] + scale * e[:, 1]
+                v[near] = np.hypot(vx, vy)
+                th[near] = np.where(v[near] > 1e-12, np.arctan2(vy, vx), P[k, 2])
             # At a slot at rest (its leader holding still), within HOLD_FRACTION of the
             # handover radius: hold it, facing as the leader does. The direction of a vanishing
             # error is noise, and a robot that turned with it swung every slot defined
