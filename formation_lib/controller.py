@@ -87,7 +87,7 @@ TURN_RADII = 3.0
 POINT_SPEED_CAP = 0.95
 #: A follower kept directly (keep = "direct") that has reached its slot closes its error
 #: at this rate (1/s), straight on (see _follow_init).
-KEEP_GAIN = 0.5
+KEEP_GAIN = 1.0
 #: A follower whose leader follows too sets its slot in a frame that turns with its
 #: leader's heading at most this fraction of ``(v_max - |v_leader|) / range`` (rad/s): the
 #: slot then moves no faster than the follower can drive. A leader still forming up whirls
