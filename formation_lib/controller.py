@@ -279,8 +279,8 @@ class FleetController:
     cos_c0: Array
     lead_w: Array  # the leader's turn rate, smoothed (_lead_turn), rad/s
     frame: Array  # the heading of a chained follower's slot frame (_slot_frame), rad
-    turn_to: Array  # the heading a goto's leg first turns to in place (turning), rad
     frame_w: Array  # and its leader's turn rate, smoothed, rad/s
+    turn_to: Array  # the heading a goto's leg first turns to in place (turning), rad
     chain: Array  # 1.0 where the leader follows too (a local chain), else 0.0
     vcap: Array  # an LNF leg's speed cap (its speed schedule), m/s
     boost: Array  # and the most it may raise m by
@@ -824,10 +824,9 @@ class FleetController:
         th_cmd[g] = np.where(held, self.tth[g], th)
         turning = self.turning[g]
         if turning.any():
+            # (the leg's clock starts when the turn ends: _set_leg, above)
             tg = g[turning]
             v_cmd[tg], th_cmd[tg] = 0.0, self.turn_to[tg]
-            self.t0[tg] = self.tlast[tg] = t  # (the leg's clock starts after the turn)
-            self.lag[tg] = 0.0
             self.ff_ok[tg] = False
         s2 = np.hypot(self.tx[g] - P[g, 0], self.ty[g] - P[g, 1])
         self.mode[g] = np.where(held | ((self.switch[g] == 0) & (s2 <= stop)), HOLD, INIT)
@@ -1104,14 +1103,19 @@ class FleetController:
         dj = np.flatnonzero(direct)
         if len(dj):
             d = ini[dj]
-            v, th = direct_command(P[d], Ps[dj], Vs[dj], t - self.t0[d], m=self.m[d],
-                                   a=self.a[d], c0=self.c0[d], c1=self.c1[d])
             # Kept directly, once it has reached its slot, a follower closes its error
             # straight on: V = V_slot + KEEP_GAIN e, the correction at most what its
             # speed leaves (and a quarter of v_max). The LNF field attracts only from
             # behind its approach line: a follower a millimetre ahead of its slot was
             # driven further ahead at the rate m and came back round a loop.
             near = (self.keep[d] == Keep.DIRECT) & self.reached[d]
+            v, th = np.empty(len(d)), np.empty(len(d))
+            far = ~near
+            if far.any():
+                f = d[far]
+                v[far], th[far] = direct_command(P[f], Ps[dj[far]], Vs[dj[far]], t - self.t0[f],
+                                                 m=self.m[f], a=self.a[f], c0=self.c0[f],
+                                                 c1=self.c1[f])
             if near.any():
                 k = d[near]
                 e = (Ps[dj[near]] - P[k, :2]) * KEEP_GAIN

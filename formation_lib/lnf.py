@@ -613,8 +613,7 @@ def _check_inputs(poses: Array, targets: Array, theta_f: Array) -> None:
 #: A plan may begin by turning in place (``PlannerParams.turn_first``) to the heading that
 #: makes ``c0 = 0`` or one of these offsets from it (rad): a start far off that heading
 #: has a large ``c0``, whose turn-rate bound on ``m`` made the robot creep round a loop
-#: for many seconds; turned first, it drives at once (the Dubins bench: median 2.44 to
-#: 1.8 times the shortest path's time, worst 14.7 to 7.9).
+#: for many seconds; turned first, it drives at once (docs/laws.md).
 TURN_OFFSETS = (0.0, math.pi / 4, -math.pi / 4, math.pi / 2, -math.pi / 2)
 #: ... tried only where the plan from the robot's own heading takes longer than this
 #: many times the straight-line time ``s_0 / v_max``,
@@ -797,9 +796,9 @@ class LNFExecutor:
         self.t_last[:] = t
         turning = np.isfinite(self.turn_to)
         if turning.any():
+            # (the leg's clock starts when the turn ends, above)
             v = np.where(turning, 0.0, v)
             th = np.where(turning, self.turn_to, th)
-            self.t_start[turning] = t  # (the leg's clock starts after the turn)
         return v, th
 
     @property
