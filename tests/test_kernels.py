@@ -21,6 +21,8 @@ from formation_lib.tracking import track_arrays
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba does not load here")
 
+# Relative to max(1, |value|): where a law divides by a small cosine its numbers reach
+# thousands, and a compiled cos on another CPU (FMA, its own libm) differs in the last bits.
 TOL = 1e-12
 N = kernels.MIN_ROBOTS + 5  # (past the threshold: the functions take the kernels)
 CROWD = 400  # robots of the cone tests (they call the kernels whatever the size)
@@ -42,7 +44,8 @@ def close(a, b) -> None:
     assert a.shape == b.shape
     assert np.array_equal(np.isnan(a), np.isnan(b))
     ok = ~np.isnan(a)
-    assert np.max(np.abs(a[ok] - b[ok]), initial=0.0) <= TOL
+    err = np.abs(a[ok] - b[ok]) / np.maximum(1.0, np.abs(b[ok]))
+    assert np.max(err, initial=0.0) <= TOL
 
 
 def poses(rng: np.random.Generator, n: int, scale: float = 50.0) -> np.ndarray:
