@@ -26,7 +26,7 @@ def test_every_word_drives_to_the_goal(x0: float, y0: float, h0: float, x1: floa
         assert math.hypot(x - x1, y - y1) <= 1e-7 * (1 + radius), word
         assert abs(math.remainder(h - h1, 2 * math.pi)) <= 1e-9, word
     length, _ = shortest(start, goal, radius)
-    assert length >= math.hypot(x1 - x0, y1 - y0) - 1e-9
+    assert length >= math.hypot(x1 - x0, y1 - y0) - 1e-7 * (1 + radius)  # (as the ends)
 
 
 def test_known_paths() -> None:
