@@ -36,6 +36,8 @@ from .lnf import LNFLeg, PlannerParams, lnf_heading, plan_legs
 #: Closer than this (m) to the point, a robot is on it (:func:`plan_direct`): the
 #: direction of the line of sight is rounding noise, or none.
 AT_POINT = 1e-6
+#: Slower than this fraction of its ``v_max``, a robot is at rest (:func:`plan_direct`).
+AT_REST = 0.05
 
 __all__ = [
     "direct_command",
@@ -106,8 +108,10 @@ def plan_direct(pose: ArrayLike, point: ArrayLike, point_vel: ArrayLike, *, v_ma
     The LNF acts on the relative motion, so it is planned like a static leg in
     P's frame, on the speed budget ``v_max - point_speed_max`` (the robot must be
     faster than the point). ``c0`` makes the initial relative velocity
-    ``v0 e(theta_0) - V_P`` continuous; ``theta_f`` (default: the point's heading)
-    is the direction of the final relative approach.
+    ``v0 e(theta_0) - V_P`` continuous, or, from rest (``v0`` at most
+    :data:`AT_REST` ``v_max``), starts it along the line of sight (``c0 = 0``);
+    ``theta_f`` (default: the line of sight) is the direction of the final relative
+    approach.
 
     Raises
     ------
@@ -171,14 +175,22 @@ def plan_direct_many(poses: ArrayLike, points: ArrayLike, point_vels: ArrayLike,
     moving = np.hypot(rel_v[:, 0], rel_v[:, 1]) > 1e-12
     rel_heading = np.where(moving, np.arctan2(rel_v[:, 1], rel_v[:, 0]), p[:, 2])
     dist = np.hypot(q[:, 0] - p[:, 0], q[:, 1] - p[:, 1])
+    los = np.arctan2(q[:, 1] - p[:, 1], q[:, 0] - p[:, 0])
+    # A robot at rest has no velocity to keep continuous: from it, its relative heading
+    # starts on the line of sight (c0 = 0, a straight relative path). Kept continuous,
+    # it started along -V_P: behind a moving slot, c0 near pi, whose turn-rate bound
+    # set a tiny m, and the robot crept round a loop until its re-plan.
+    rest = (v0a <= AT_REST * vm) & (dist >= AT_POINT)
+    rel_heading = np.where(rest, los, rel_heading)
     if theta_f is None:
-        # A point at rest has no direction of its own: arrive along the line of sight,
-        # the shortest way in (arriving as the robot now heads loops round a point
-        # behind or beside it: 84 s to one 0.1 m off, the robot facing away).
-        away = dist >= AT_POINT
-        th_f = np.where(speed > 1e-12, np.arctan2(vp[:, 1], vp[:, 0]),
-                        np.where(away, np.arctan2(q[:, 1] - p[:, 1], q[:, 0] - p[:, 0]),
-                                 p[:, 2]))
+        # Arrive along the line of sight, the shortest way in, whether the point moves
+        # or not: the relative velocity vanishes at the end, so the robot ends up moving
+        # as the point does whatever the relative direction it came in on. (Arriving
+        # along the point's heading, from behind, a robot ahead of its slot was sent
+        # round a loop of the relative field; arriving as the robot now heads loops
+        # round a point at rest behind or beside it: 84 s to one 0.1 m off.)
+        # (On the point: the line of sight of the start it is planned from, below.)
+        th_f = np.where(dist >= AT_POINT, los, rel_heading)
     else:
         th_f = np.broadcast_to(np.asarray(theta_f, dtype=float), (k,))
     rel_pose = np.column_stack([p[:, 0], p[:, 1], rel_heading])

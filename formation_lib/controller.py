@@ -88,6 +88,9 @@ POINT_SPEED_CAP = 0.95
 #: A follower kept directly (keep = "direct") that has reached its slot closes its error
 #: at this rate (1/s), straight on (see _follow_init).
 KEEP_GAIN = 1.0
+#: A direct approach is planned again where its point has slowed so that the speed the
+#: robot has left over it (``v_max - |V_P|``) is this many times what it was planned on.
+BUDGET_REPLAN = 2.0
 #: A follower whose leader follows too sets its slot in a frame that turns with its
 #: leader's heading at most this fraction of ``(v_max - |v_leader|) / range`` (rad/s): the
 #: slot then moves no faster than the follower can drive. A leader still forming up whirls
@@ -287,6 +290,7 @@ class FleetController:
     lag: Array  # how far the leg's clock is behind the time since it began, s
     rate: Array  # the leg's clock rate since the last step (lnf_clock_rate)
     tlast: Array  # time of that step, s
+    budget: Array  # a direct approach's speed budget when it was planned, m/s
     stop_r: Array
     law: NDArray[np.int64]
     mode: NDArray[np.int64]
@@ -308,7 +312,8 @@ class FleetController:
     _FLOATS = ("v_max", "v_rev", "w_max", "k_th", "a_max", "radius", "rng", "ang", "k_s", "K",
                "hand", "s0", "m", "a", "c0", "c1", "t0", "tx", "ty", "tth", "stop", "switch",
                "speed", "heading", "turn", "prev_cmd", "pm", "pa", "cos_c0", "stop_r", "lead_w",
-               "frame", "frame_w", "turn_to", "chain", "vcap", "boost", "lag", "rate", "tlast")
+               "frame", "frame_w", "turn_to", "chain", "vcap", "boost", "lag", "rate", "tlast",
+               "budget")
     _INTS = ("law", "mode", "motion", "init", "keep", "version", "wp")
     _BOOLS = ("planned", "ff_ok", "avoided", "held", "moving", "stopped", "framed",
                "reached", "turning")
@@ -1074,6 +1079,12 @@ class FleetController:
             due = err <= self.replan * self.s0[ini]
             if self.replan_after > 0:
                 due |= t - self.t0[ini] >= self.replan_after
+            # ... or where its point has slowed so that its speed budget has grown
+            # BUDGET_REPLAN-fold (a leader forming up that reached its slot: planned on
+            # the speed it had then, a follower would shadow it for up to replan_after).
+            sp = np.minimum(np.abs(LV[ini, 0]) + self.rng[ini] * np.abs(LV[ini, 1]),
+                            POINT_SPEED_CAP * self.v_max[ini])
+            due |= self.v_max[ini] - sp >= BUDGET_REPLAN * self.budget[ini]
             again = direct & self.planned[ini] & due & (err > 2 * self.hand[ini])
             self.planned[ini[again]] = False
         todo = np.flatnonzero(~self.planned[ini])
@@ -1082,11 +1093,12 @@ class FleetController:
             # One vectorised plan for every robot that needs one this step (a fleet
             # starting its approach plans all of it in the first step).
             i = ini[dn]
-            speed_p = np.abs(LV[i, 0]) + self.rng[i] * np.abs(LV[i, 1])
+            speed_p = np.minimum(np.abs(LV[i, 0]) + self.rng[i] * np.abs(LV[i, 1]),
+                                 POINT_SPEED_CAP * self.v_max[i])
             legs = plan_direct_many(P[i], Ps[dn], Vs[dn], v_max=self.v_max[i],
                                     omega_max=self.w_max[i], v0=V[i, 0],
-                                    point_speed_max=np.minimum(speed_p,
-                                                               POINT_SPEED_CAP * self.v_max[i]))
+                                    point_speed_max=speed_p)
+            self.budget[i] = self.v_max[i] - speed_p
             self.m[i] = [leg.m for leg in legs]
             self.a[i] = [leg.a for leg in legs]
             self.c0[i] = [leg.c0 for leg in legs]
@@ -1116,6 +1128,11 @@ class FleetController:
                 v[far], th[far] = direct_command(P[f], Ps[dj[far]], Vs[dj[far]], t - self.t0[f],
                                                  m=self.m[f], a=self.a[f], c0=self.c0[f],
                                                  c1=self.c1[f])
+                # The part of that velocity along the robot's heading, the nearest a
+                # unicycle that does not reverse gives now: the tracker drives at the
+                # speed it is told along the heading it has, and one facing away drove
+                # off backwards at speed while it turned round.
+                v[far] *= np.maximum(np.cos(P[f, 2] - th[far]), 0.0)
             if near.any():
                 k = d[near]
                 e = (Ps[dj[near]] - P[k, :2]) * KEEP_GAIN

@@ -202,3 +202,34 @@ def test_planning_many_at_once_plans_each_as_alone(rows: list[tuple[float, ...]]
                             v0=R[:, 7])
     for r, leg in zip(rows, legs, strict=True):
         assert leg == plan_direct(r[:3], r[3:5], r[5:7], v_max=2.0, omega_max=1.5, v0=r[7])
+
+
+@pytest.mark.parametrize("start", [[8.0, 3.0, np.pi], [8.0, 3.0, 0.0], [5.0, -6.0, 1.0]])
+def test_a_robot_ahead_of_a_moving_point_comes_straight_back_to_it(start) -> None:  # type: ignore[no-untyped-def]
+    """Ahead of a point moving +x, from rest: planned to arrive along the line of sight
+    (the default) it reaches the point sooner than along the point's heading, which
+    takes the relative field round a loop to come in from behind; and it gets no
+    farther than it started (but for the turn of a robot facing away)."""
+    vp, dt = np.array([0.4, 0.0]), 0.05
+
+    def arrival(theta_f: float | None) -> tuple[float, float]:
+        X = np.array(start)
+        leg = plan_direct(X, [0.0, 0.0], vp, v_max=1.5, omega_max=2.0, theta_f=theta_f)
+        t, th_prev, far = 0.0, None, 0.0
+        while t < 120.0:
+            vc, thc = direct_command(X, vp * t, vp, t, m=leg.m, a=leg.a, c0=leg.c0, c1=leg.c1)
+            ff = 0.0 if th_prev is None else float(np.angle(np.exp(1j * (thc - th_prev)))) / dt
+            th_prev = thc
+            v, w = track(X[2], float(vc), float(thc), TRK, omega_ff=ff)
+            X = unicycle_step(X, v, w, dt)
+            t += dt
+            err = float(np.hypot(*(vp * t - X[:2])))
+            far = max(far, err)
+            if err < 0.05:
+                return t, far
+        return np.inf, far
+
+    t_los, far = arrival(None)
+    t_heading, _ = arrival(0.0)
+    assert t_los < 0.85 * t_heading
+    assert far <= 1.02 * np.hypot(*start[:2])

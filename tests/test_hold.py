@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -153,10 +154,21 @@ def test_close_to_a_slot_at_rest_it_comes_straight_in(lth: float, rng: float, an
     assert err.max() <= off + 0.05  # no loop away from it on the way
 
 
-def test_a_point_at_rest_is_approached_along_the_line_of_sight() -> None:
+def test_a_point_is_approached_along_the_line_of_sight() -> None:
     from formation_lib.approach import plan_direct
 
     leg = plan_direct([1.0, 2.0, 2.5], [-2.0, -2.0], [0.0, 0.0], v_max=1.0, omega_max=2.0)
     assert math.isclose(leg.theta_f, math.atan2(-4.0, -3.0))
+    # A moving point too (not along its heading, from behind): the relative velocity
+    # vanishes at the end, so the robot ends up moving with the point either way.
     moving = plan_direct([1.0, 2.0, 2.5], [-2.0, -2.0], [0.0, 0.3], v_max=1.0, omega_max=2.0)
-    assert math.isclose(moving.theta_f, math.pi / 2)  # a moving point: its own heading
+    assert math.isclose(moving.theta_f, math.atan2(-4.0, -3.0))
+    # From rest the relative path starts on the line of sight (c0 = 0); moving, it
+    # starts along the relative velocity it has.
+    assert moving.c0 == 0.0
+    going = plan_direct([1.0, 2.0, 2.5], [-2.0, -2.0], [0.0, 0.3], v_max=1.0, omega_max=2.0,
+                        v0=0.5)
+    rel = 0.5 * np.array([math.cos(2.5), math.sin(2.5)]) - [0.0, 0.3]
+    start = going.c0 + going.c1 + 2 * math.atan2(-4.0, -3.0)  # theta_lnf at t = 0
+    assert math.remainder(start - math.atan2(rel[1], rel[0]), 2 * math.pi) == pytest.approx(
+        0.0, abs=1e-9)

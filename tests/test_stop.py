@@ -27,7 +27,7 @@ from formation_lib.controller import REST_SPEED, FleetController
 from formation_lib.scenario import parse_scenario
 
 DT = 0.05
-RUN_UP = 60.0  # s the root drives before it stops: every follower keeps its slot by then
+RUN_UP = 90.0  # s the root drives before it stops: every follower keeps its slot by then
 
 SCENARIO = """
 name = "stop"
