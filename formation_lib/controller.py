@@ -1021,7 +1021,8 @@ class FleetController:
         reached its slot it follows through a lag that holds a steady turn without
         error: ``theta_f = L_x(theta_leader + x L_x2(omega_leader))``, ``L_x`` a first-order
         lag of ``x = FRAME_LAG range / |v_leader|`` and ``x2 = FRAME_TURN_LAG range /
-        |v_leader|`` (a steady circle: ``L_x2(omega) = omega``, and the lag cancels).
+        |v_leader|`` (a steady circle: ``L_x2(omega) = omega``, and the lag cancels), the
+        turn rate fed in at most that of a circle of :data:`TURN_RADII` ranges.
         A slot rigid in its leader's frame passes the leader's sideways swing on with
         a gain of ``|1 - s range / v|``, over one at every frequency, with the leader's
         turn rate raw: a settled chain of 10 links broke into a period-2 wobble grown
@@ -1044,7 +1045,13 @@ class FleetController:
         k = np.where(reached, np.minimum(1.0, self.dt / x), 1.0)
         k2 = np.where(reached, np.minimum(1.0, self.dt * speed / (FRAME_TURN_LAG
                                                                   * self.rng[c])), 0.0)
-        fw = np.where(reached, self.frame_w[c] + k2 * (lw - self.frame_w[c]), 0.0)
+        # Only as much turn as a circle of TURN_RADII ranges has is fed forward (the
+        # frame then leads by at most 1/TURN_RADII rad): a leader's sharp turn (forming
+        # up, a corner) held in the slow lag led the frame by a third of the turn for
+        # many lag times after.
+        gate = speed / (TURN_RADII * self.rng[c])
+        fw = np.where(reached, self.frame_w[c] + k2 * (np.clip(lw, -gate, gate)
+                                                        - self.frame_w[c]), 0.0)
         room = np.maximum(self.v_max[c] - np.abs(LV[c, 0]), 0.0)
         cap = FRAME_RATE * room / self.rng[c]
         rate = np.clip(k * wrap(lth + x * fw - self.frame[c]) / self.dt, -cap, cap)

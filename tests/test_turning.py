@@ -155,3 +155,43 @@ def test_a_leaders_wobble_is_not_passed_on_down_a_chain(chain: bool) -> None:
         assert peak <= 0.05, peak
     else:
         assert peak >= 1.0, peak  # (its 2 rad/s limit, for a leader turning 0.04 rad/s)
+
+
+def _chained(turn_rate: float, turn_for: float, t_end: float = 60.0) -> list[tuple[float, float]]:
+    """A chained follower (its leader follows too) kept directly 2 m behind a leader that
+    drives at 0.4 m/s and turns at ``turn_rate`` from t = 10 s for ``turn_for`` s: the
+    follower's bearing error (deg) at each step's end time."""
+    from formation_lib import TrackerParams, unicycle_step, wrap
+    from formation_lib.commands import Command
+    from formation_lib.controller import FleetController
+
+    dt = 0.05
+    ctrl = FleetController(1, TrackerParams(v_max=1.5, omega_max=2.0), dt)
+    P = np.array([[-2.0, 0.0, 0.0]])
+    ctrl.set_command(0, Command(version=1, law="follow", leader="L", range=2.0, angle=0.0,
+                                params={"init": "relative", "keep": "direct", "chain": True}),
+                     P[0], 0.0)
+    L, V, out = np.array([[0.0, 0.0, 0.0]]), np.zeros((1, 2)), []
+    for k in range(int(round(t_end / dt))):
+        t = k * dt
+        lw = turn_rate if 10.0 <= t < 10.0 + turn_for else 0.0
+        v, w = ctrl.step(t, P, V, L, np.array([[0.4, lw]]), np.array([True]))
+        P = unicycle_step(P, v, w, dt)
+        L = unicycle_step(L, np.array([0.4]), np.array([lw]), dt)
+        V = np.column_stack([v, w])
+        g = math.atan2(L[0, 1] - P[0, 1], L[0, 0] - P[0, 0])
+        out.append((t + dt, math.degrees(float(wrap(g - L[0, 2])))))
+    return out
+
+
+def test_a_chained_follower_is_not_led_astray_by_a_sharp_turn() -> None:
+    # Its slot frame feeds its leader's turn rate forward through a slow lag (a steady
+    # circle held exactly); a sharp turn held there led the frame by a third of the turn
+    # for many lag times: 40 s after a 90 deg turn at 1 rad/s the bearing was still
+    # over 3 deg off. Only the turn rate of a circle of 3 ranges or wider is fed forward:
+    # within 3 deg 15 s after the turn, and a circle of radius 3 D is still held.
+    turn = _chained(1.0, math.pi / 2)
+    late = [t for t, a in turn if abs(a) > 3.0]
+    assert late[-1] <= 10.0 + math.pi / 2 + 16.0, late[-1]
+    circle = _chained(0.4 / 6.0, math.inf, t_end=100.0)
+    assert max(abs(a) for t, a in circle if t >= 70.0) <= 1.0
