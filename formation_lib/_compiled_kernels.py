@@ -335,7 +335,7 @@ def _threatened(vx: float, vy: float, dx: Any, dy: Any, vbx: Any, vby: Any, R: A
         ww = wx * wx + wy * wy
         closing = dw > 0
         if math.sqrt(s2) <= R[m]:
-            if closing:
+            if closing or vx * dx[m] + vy * dy[m] > 0:
                 return True
             continue
         disc = dw * dw - ww * (s2 - R[m] * R[m])

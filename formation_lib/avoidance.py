@@ -243,7 +243,7 @@ def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float,
 
     A threat is an obstacle whose cone the relative velocity points into with the
     circles touching within ``horizon`` (:func:`collision_cone`), or, for an obstacle
-    already overlapped, any relative velocity that closes the range. The cone test is
+    already overlapped, any velocity that closes the range, relative or its own. The cone test is
     written out here for (C, K) pairs without the half-angle and the time itself:
     ``t <= horizon`` is ``dw - sqrt(disc) <= horizon * ww``, as ``ww > 0`` wherever
     ``dw > 0``. (Avoidance spends most of its time here: ~20 obstacles times ~200
@@ -260,7 +260,11 @@ def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float,
     disc = dw * dw - ww * (s2 - Rk * Rk)
     closing = dw > 0
     hit = closing & (disc >= 0) & (dw - np.sqrt(np.maximum(disc, 0.0)) <= horizon * ww)
-    out = np.where(over, closing, hit)
+    # Inside an obstacle's clearance a robot does not close on it whatever the obstacle
+    # does: one moving away may stop (its own pass brakes it), and two robots each
+    # counting on the other's motion grazed.
+    toward = vel[..., :, 0:1] * dx + vel[..., :, 1:2] * dy > 0
+    out = np.where(over, closing | toward, hit)
     if mask is not None:
         out &= mask[..., None, :]
     return np.asarray(out.any(axis=-1))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -45,13 +46,15 @@ def test_cone_matches_closest_approach(s: float, R: float, off: float, speed: fl
 
 def _threat_by_cone(d: np.ndarray, vb: np.ndarray, R: np.ndarray, vel: np.ndarray,
                     horizon: float) -> np.ndarray:
-    """The threat test spelled with :func:`collision_cone`, as avoidance first had it."""
+    """The threat test spelled with :func:`collision_cone`, as avoidance first had it;
+    inside an obstacle's clearance, closing on it by the robot's own velocity too."""
     s = np.hypot(d[:, 0], d[:, 1])
     rel = vel[:, None, :] - vb[None, :, :]
     inside, t, _ = collision_cone(d[None], rel, R[None, :])
     closing = np.sum(rel * d[None], axis=-1) > 0
+    toward = np.sum(vel[:, None, :] * d[None], axis=-1) > 0
     over = s[None, :] <= R[None, :]
-    return ((inside & (t <= horizon) & ~over) | (over & closing)).any(axis=1)
+    return ((inside & (t <= horizon) & ~over) | (over & (closing | toward))).any(axis=1)
 
 
 coords = st.floats(-6, 6, allow_nan=False)
@@ -280,3 +283,20 @@ def _goto(target: tuple[float, float, float]) -> Any:
     from formation_lib.commands import Command
 
     return Command(law="goto", target=target)
+
+
+def test_inside_the_clearance_a_robot_does_not_close_on_one_moving_away() -> None:
+    # Two robots 0.52 m apart (radii 0.25, clearance 0.05): the one ahead drives away at
+    # the speed the one behind asks for. Counting on that motion, the one behind closed
+    # in at full speed, and when the one ahead braked for something of its own they
+    # touched (a 50-robot column with avoidance, in pymunk). Inside the clearance it
+    # does not close on it; backing off or driving clear is free.
+    from formation_lib.avoidance import safe_speed
+
+    args = dict(obstacles=[[0.52, 0.0]], obstacle_radii=[0.25], obstacle_vel=[[1.0, 0.0]])
+    assert safe_speed([0.0, 0.0, 0.0], 1.0, 0.25, **args) == 0.0
+    assert safe_speed([0.0, 0.0, math.pi], 1.0, 0.25, **args) == 1.0
+    assert safe_speed([0.0, 0.0, 0.6 * math.pi], 1.0, 0.25, **args) == 1.0
+    # Outside it, a neighbour moving away at that speed is no threat, as before.
+    far = dict(args, obstacles=[[0.6, 0.0]])
+    assert safe_speed([0.0, 0.0, 0.0], 1.0, 0.25, **far) == 1.0
