@@ -10,7 +10,11 @@ before the corner on a waypoint path; kept by proportional angle, which holds ra
 not bearings, the range alone), the settle time over the worst robot's straight-line time
 to its slot (its distance at t = 0 over ``v_max``), the worst error after settling,
 contacts, minimum clearance, and on a local chain behind a cornering root the string
-ratio: the last follower's peak range error after the corner over the first's.
+ratio: the last follower's peak range error after the corner over the first's. The L's
+first leg is 60 m, or longer where a straight case of that start would have longer to
+settle (12 times its straight-line time and 40 s): the corner comes after that window;
+the run goes on 60 m past it and as far again as the longest chain of ranges from the
+root (the time the formation takes to pass the corner), the root driving on to the end.
 """
 
 from __future__ import annotations
@@ -54,8 +58,9 @@ FULL = 80  # cases: each cell shape x motion x architecture once
 SEED = 2026
 
 ABOUT = ("A seeded random matrix: every named shape x motion (static by LNF, straight, "
-         "circle of radius 10-40 m, an L of two 60 m legs) x architecture, robots "
-         "(4-50), keeping law and avoidance (pymunk dynamic mode) drawn at random; robots "
+         "circle of radius 10-40 m, an L: 60 m or more, as long as a straight run's "
+         "window, then a 90 deg corner) x architecture, robots (4-50), keeping law and "
+         "avoidance (pymunk dynamic mode) drawn at random; robots "
          f"scattered at random, v_max {V_MAX} m/s, root at {SPEED} m/s. Settled: every "
          "edge within 5 cm and 3 deg to the end (ranges only under proportional angle), "
          "before the corner on the L; the ratio is the settle time over the worst robot's "
@@ -110,8 +115,10 @@ def scatter(n: int, rng: np.random.Generator) -> list[list[float]]:
                                  round(float(rng.uniform(-180, 180)), 1)] for p in pts[1:]]
 
 
-def document(case: Case) -> tuple[dict[str, Any], float]:
-    """The scenario document of a case and its corner time (s; inf: no corner)."""
+def document(case: Case, first_leg: float = LEG,
+             second_leg: float = 2 * LEG) -> tuple[dict[str, Any], float]:
+    """The scenario document of a case and its corner time (s; inf: no corner);
+    ``first_leg``, ``second_leg``: the L's legs, m."""
     rng = np.random.default_rng(case.seed)
     poses = scatter(case.n, rng)
     robots = [{"id": f"R{k + 1}", "pose": p} for k, p in enumerate(poses)]
@@ -140,8 +147,8 @@ def document(case: Case) -> tuple[dict[str, Any], float]:
             doc["leader"] = {"motion": "circle", "speed": SPEED, "radius": round(radius, 2)}
         else:
             doc["leader"] = {"motion": "waypoints", "speed": SPEED,
-                             "waypoints": [[LEG, 0.0], [LEG, 2 * LEG]]}
-            corner = LEG / SPEED
+                             "waypoints": [[first_leg, 0.0], [first_leg, second_leg]]}
+            corner = first_leg / SPEED
         doc["init"] = {"law": "relative"}
         doc["keep"] = {"law": case.keep}
     return doc, corner
@@ -198,10 +205,26 @@ def run_case(case: Case, duration: float | None = None) -> Outcome:
     anchor = probe.anchor
     slots0 = slot_errors(setup.graph, ids, start, anchor)
     straight = max(e[0] for e in slots0.values()) / V_MAX
+    window_s = max(60.0, 12.0 * straight + 40.0)
+    after_s = LEG / SPEED
+    if math.isfinite(corner):
+        # The root turns its corner after the window a straight run has to settle in (a
+        # far-flung 50-robot column needs longer than the first 60 m take), and the run
+        # goes on 60 m and the time the formation takes to pass the corner (a follower
+        # that keeps to its leader's path turns where the leader did).
+        g = setup.graph
+        reach: dict[str, float] = {}
+        for r in g.order():  # leaders first
+            lead = g.leader_of(r)
+            reach[r] = 0.0 if lead is None else reach[lead] + g.edges[(lead, r)][0]
+        after_s += max(reach.values()) / SPEED
+        doc, corner = document(case, max(LEG, SPEED * (window_s + TURN_AHEAD)),
+                               SPEED * after_s + LEG)  # (the root drives to the end)
+        probe = parse_or_reason({**doc, "duration": 1.0})
+        assert not isinstance(probe, str), probe  # (only the path changed)
+        setup = probe.setup
     if duration is None:
-        duration = max(60.0, 12.0 * straight + 40.0)
-        if math.isfinite(corner):
-            duration = corner + LEG / SPEED
+        duration = window_s if not math.isfinite(corner) else corner + after_s
     # The scenario read once: only its duration changes, as Scenario.run changes it.
     res = simulate(replace(setup, duration=duration), probe.engine,
                    track_contacts=case.avoidance)
