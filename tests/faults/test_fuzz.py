@@ -263,10 +263,12 @@ def _clock_moves(session: Any, coord: Any, steps: int = 10, timeout: float = 30.
                 f"the clock stopped at {k0} (ticks {ticks[-5:]})"
     finally:
         sub.undeclare()
+    # (The clock runs on between the queries: the seqs are read between two steps.)
+    before = _ask(session, "sim", b"")[1]["step"]
     ok, robots = _ask(session, "robots", b"")
     step = _ask(session, "sim", b"")[1]["step"]
-    assert ok and all(step - 2 <= r["seq"] <= step for r in robots.values()
-                      if r["in_graph"]), (step, robots)
+    assert ok and all(before - 2 <= r["seq"] <= step for r in robots.values()
+                      if r["in_graph"]), (before, step, robots)
 
 
 @settings(max_examples=12, deadline=None, derandomize=True,
