@@ -212,11 +212,9 @@ def run_case(case: Case, duration: float | None = None) -> Outcome:
         # far-flung 50-robot column needs longer than the first 60 m take), and the run
         # goes on 60 m and the time the formation takes to pass the corner (a follower
         # that keeps to its leader's path turns where the leader did).
-        g = setup.graph
         reach: dict[str, float] = {}
-        for r in g.order():  # leaders first
-            lead = g.leader_of(r)
-            reach[r] = 0.0 if lead is None else reach[lead] + g.edges[(lead, r)][0]
+        for r, lead, rng_, _ in setup.graph.links():  # leaders first
+            reach[r] = 0.0 if lead is None else reach[lead] + rng_
         after_s += max(reach.values()) / SPEED
         doc, corner = document(case, max(LEG, SPEED * (window_s + TURN_AHEAD)),
                                SPEED * after_s + LEG)  # (the root drives to the end)

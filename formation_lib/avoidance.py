@@ -260,11 +260,14 @@ def _threat(d: Array, vb: Array, R: Array, vel: Array, horizon: float,
     disc = dw * dw - ww * (s2 - Rk * Rk)
     closing = dw > 0
     hit = closing & (disc >= 0) & (dw - np.sqrt(np.maximum(disc, 0.0)) <= horizon * ww)
-    # Inside an obstacle's clearance a robot does not close on it whatever the obstacle
-    # does: one moving away may stop (its own pass brakes it), and two robots each
-    # counting on the other's motion grazed.
-    toward = vel[..., :, 0:1] * dx + vel[..., :, 1:2] * dy > 0
-    out = np.where(over, closing | toward, hit)
+    out = hit
+    if over.any():
+        # Inside an obstacle's clearance a robot does not close on it whatever the
+        # obstacle does: one moving away may stop (its own pass brakes it), and two
+        # robots each counting on the other's motion grazed. (Rarely anything is that
+        # close: the test is made only then.)
+        toward = vel[..., :, 0:1] * dx + vel[..., :, 1:2] * dy > 0
+        out = np.where(over, closing | toward, hit)
     if mask is not None:
         out &= mask[..., None, :]
     return np.asarray(out.any(axis=-1))

@@ -1082,6 +1082,10 @@ class FleetController:
             keep = ~ready
             ini, Ps, Vs, err = ini[keep], Ps[keep], Vs[keep], err[keep]
         direct = (self.init[ini] == Init.APPROACH) | (self.keep[ini] == Keep.DIRECT)
+        # The fastest the slot may move (its leader's speed and turn, capped): what an
+        # approach is planned on, and what a re-plan compares with.
+        speed_p = np.minimum(np.abs(LV[ini, 0]) + self.rng[ini] * np.abs(LV[ini, 1]),
+                             POINT_SPEED_CAP * self.v_max[ini])
         if self.replan > 0:
             due = err <= self.replan * self.s0[ini]
             if self.replan_after > 0:
@@ -1089,9 +1093,7 @@ class FleetController:
             # ... or where its point has slowed so that its speed budget has grown
             # BUDGET_REPLAN-fold (a leader forming up that reached its slot: planned on
             # the speed it had then, a follower would shadow it for up to replan_after).
-            sp = np.minimum(np.abs(LV[ini, 0]) + self.rng[ini] * np.abs(LV[ini, 1]),
-                            POINT_SPEED_CAP * self.v_max[ini])
-            due |= self.v_max[ini] - sp >= BUDGET_REPLAN * self.budget[ini]
+            due |= self.v_max[ini] - speed_p >= BUDGET_REPLAN * self.budget[ini]
             again = direct & self.planned[ini] & due & (err > 2 * self.hand[ini])
             self.planned[ini[again]] = False
         todo = np.flatnonzero(~self.planned[ini])
@@ -1100,12 +1102,10 @@ class FleetController:
             # One vectorised plan for every robot that needs one this step (a fleet
             # starting its approach plans all of it in the first step).
             i = ini[dn]
-            speed_p = np.minimum(np.abs(LV[i, 0]) + self.rng[i] * np.abs(LV[i, 1]),
-                                 POINT_SPEED_CAP * self.v_max[i])
             legs = plan_direct_many(P[i], Ps[dn], Vs[dn], v_max=self.v_max[i],
                                     omega_max=self.w_max[i], v0=V[i, 0],
-                                    point_speed_max=speed_p)
-            self.budget[i] = self.v_max[i] - speed_p
+                                    point_speed_max=speed_p[dn])
+            self.budget[i] = self.v_max[i] - speed_p[dn]
             self.m[i] = [leg.m for leg in legs]
             self.a[i] = [leg.a for leg in legs]
             self.c0[i] = [leg.c0 for leg in legs]
