@@ -207,7 +207,8 @@ def plan_initialization(robot_poses: Mapping[str, ArrayLike], shape: str, *,
         Move robots one after one (the paper's strategy) or all at once.
     via_line : bool, optional
         Build a line abreast first (default: for circle, arc, half circle,
-        polygon and diamond, as the paper does).
+        polygon and diamond, as the paper does; a scenario's ``[init]`` drives
+        straight to the slots unless it asks for the line).
     order : sequence of str, optional
         The robot of each slot, leader first (default: slots assigned to minimise the
         distance driven). The line abreast, if built, is assigned freely.

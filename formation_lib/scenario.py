@@ -275,6 +275,14 @@ class _Reader:
         x, y, th = v
         return x, y, th
 
+    def flag(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...],
+             default: bool) -> bool:
+        v = tbl.get(key, default)
+        if not isinstance(v, bool):
+            self.bad((*path, key), f"must be true or false, got {v!r}")
+            return default
+        return v
+
     def choice(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...],
                options: tuple[str, ...], default: str) -> str:
         v = tbl.get(key, default)
@@ -449,10 +457,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     assert graph is not None
 
     plan = None
-    sequential = bool(init.get("sequential", False))
-    via_line = init.get("via_line")
-    if order_given and via_line is None:
-        via_line = False  # the order fixes each robot's slot: straight there by default
+    sequential = rd.flag(init, "sequential", ("init",), False)
+    # Straight to the slots by default: through a line abreast (the paper's section 4)
+    # the worst robot drives several times as far (docs/scenarios.md).
+    via_line = rd.flag(init, "via_line", ("init",), False)
     if static and anchor is not None and (not order_given or sequential or via_line):
         members = set(graph.ids)
         poses = {r.id: r.pose for r in robots if r.id in members}
@@ -666,7 +674,7 @@ def _motion(rd: _Reader, leader: Mapping[str, Any],
             rd.bad((*path, "waypoints"), "must be a list of [x, y] points")
         else:
             out["waypoints"] = [[float(a), float(b)] for a, b in w]
-        out["loop"] = bool(leader.get("loop", False))
+        out["loop"] = rd.flag(leader, "loop", path, False)
     return out
 
 
@@ -730,7 +738,7 @@ def _formation(rd: _Reader, form: Mapping[str, Any], ids: list[str],
 
 def _avoidance(rd: _Reader, doc: Mapping[str, Any]) -> AvoidanceParams | None:
     a = rd.table(doc, "avoidance", {"enabled", "horizon", "margin", "clearance"})
-    if not a.get("enabled", bool(a)):
+    if not rd.flag(a, "enabled", ("avoidance",), bool(a)):
         return None
     try:
         return AvoidanceParams(horizon=rd.num(a, "horizon", ("avoidance",), 4.0) or 4.0,

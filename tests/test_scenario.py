@@ -364,7 +364,7 @@ def test_the_loader_refuses_exactly_the_events_a_run_would_refuse(
 
 def test_an_order_is_kept_through_a_line_first_and_one_after_another() -> None:
     # Example 2 names each robot's slot ([formation].order): by default each drives
-    # straight to it (no line abreast first, though the diamond's default has one). Asked
+    # straight to it (no line abreast first, as for every shape by default). Asked
     # for, the line first and the sequential strategy keep the order; they used to drop
     # it silently (the planner assigned the slots anew).
     ex2 = (EX / "ex2_diamond_init.toml").read_text()
@@ -452,3 +452,40 @@ def test_robots_entries_override_and_extend_a_fleet_rule() -> None:
 def test_a_bad_fleet_rule_is_refused_saying_why(fleet: str, says: str) -> None:
     with pytest.raises(ScenarioError, match=re.escape(says)):
         parse_scenario(_fleet_doc(fleet))
+
+
+def test_a_shape_is_formed_straight_unless_the_line_is_asked_for() -> None:
+    # A circle's robots drive straight to their slots by default; the paper's way
+    # through a line abreast (section 4) is there when asked for, every robot's second
+    # step starting from its line slot.
+    text = (EX / "circle_from_line.toml").read_text()
+    plain = text.replace("sequential = true\nvia_line = true\n", "")
+    assert plain != text
+    su = parse_scenario(plain).setup
+    assert su.plan is not None
+    assert {s.phase for s in su.plan.steps} == {"shape"}
+    assert all(s.after is None for s in su.plan.steps)  # (all at once)
+    lined = parse_scenario(plain.replace('law = "lnf"', 'law = "lnf"\nvia_line = true')).setup
+    assert lined.plan is not None
+    phases = [s.phase for s in lined.plan.steps]
+    assert phases.count("line") == phases.count("shape") == len(su.robots)
+    # Either way the robots end on the same graph's slots.
+    for a in (su, lined):
+        last = {s.robot: s.target for s in a.plan.steps}
+        slots = a.graph.slots({a.graph.roots[0]: (0.0, 0.0, 0.0)})
+        assert all(math.dist(last[r][:2], slots[r][:2]) < 1e-9 for r in slots)
+
+
+@pytest.mark.parametrize(("old", "new", "where"), [
+    ("via_line = true", 'via_line = "no"', "init.via_line"),
+    ("sequential = true", "sequential = 1", "init.sequential"),
+    ("enabled = true", 'enabled = "off"', "avoidance.enabled"),
+    ("[avoidance]", '[leader]\nmotion = "waypoints"\nspeed = 0.5\nwaypoints = [[1.0, 0.0]]\n'
+     'loop = "yes"\n[avoidance]', "leader.loop"),
+])
+def test_a_switch_that_is_not_true_or_false_is_refused(old: str, new: str, where: str) -> None:
+    # ("no" is a true value to Python: taken as it came, it turned the line on.)
+    text = (EX / "circle_from_line.toml").read_text()
+    assert old in text
+    probs = _problems(text.replace(old, new))
+    assert any(where in p and "must be true or false" in p for p in probs), probs
