@@ -1074,11 +1074,15 @@ class FleetController:
         self.reached[ini[direct_keep]] |= self.mode[ini[direct_keep]] == KEEP
         ready = (err < self.hand[ini]) & ~direct_keep
         if ready.any():
-            self.mode[ini[ready]] = KEEP
-            self.framed[ini[ready]] = False
+            hand = ini[ready]
+            self.mode[hand] = KEEP
+            self.framed[hand] = False
+            # Behind a root the turn fed forward starts at the root's own (its path's): from
+            # 0 the smoothing, slow for a far slot, let a slot on a circle drift for a minute.
+            root_led = hand[self.chain[hand] == 0.0]
+            self.lead_w[root_led] = LV[root_led, 1]
             # Those keep their slot from this step on.
-            self._follow(t, P, V, LP, LV, np.ones(len(P), dtype=bool), ini[ready], v_cmd,
-                         th_cmd)
+            self._follow(t, P, V, LP, LV, np.ones(len(P), dtype=bool), hand, v_cmd, th_cmd)
             keep = ~ready
             ini, Ps, Vs, err = ini[keep], Ps[keep], Vs[keep], err[keep]
         direct = (self.init[ini] == Init.APPROACH) | (self.keep[ini] == Keep.DIRECT)

@@ -17,12 +17,14 @@ from formation_lib.xp import SCALAR, VECTOR
 
 
 def _circle(keep: str, n: int, radius: float, speed: float, shape: str = "column",
-            angle: float | None = None, duration: float = 240.0) -> tuple[float, float]:
-    """Worst angle error (deg) and range error (m) over the last 40 s of a local
-    formation of ``n`` robots, 2 m apart, behind a leader on a circle."""
+            angle: float | None = None, duration: float = 240.0, architecture: str = "local",
+            last: float = 40.0, side: float = 0.0) -> tuple[float, float]:
+    """Worst angle error (deg) and range error (m) over the ``last`` s of a formation
+    of ``n`` robots, 2 m apart, behind a leader on a circle, the followers starting
+    ``side`` m to the left of their slots."""
     options = "" if angle is None else f"options = {{ angle = {angle} }}\n"
-    robots = "".join(f'[[robots]]\nid = "R{k + 1}"\npose = [{-2.0 * k}, 0.0, 0.0]\n'
-                     for k in range(n))
+    robots = "".join(f'[[robots]]\nid = "R{k + 1}"\n'
+                     f'pose = [{-2.0 * k}, {side if k else 0.0}, 0.0]\n' for k in range(n))
     text = f'''name = "turn"
 angles = "degrees"
 dt = 0.05
@@ -35,7 +37,7 @@ omega_max = 2.0
 [formation]
 shape = "{shape}"
 spacing = 2.0
-architecture = "local"
+architecture = "{architecture}"
 {options}
 [leader]
 motion = "circle"
@@ -48,7 +50,7 @@ law = "{keep}"
 '''
     res = simulate(parse_scenario(text).setup, "vector", track_contacts=False)
     worst_a = worst_r = 0.0
-    for k in np.flatnonzero(res.t >= duration - 40.0):
+    for k in np.flatnonzero(res.t >= duration - last):
         for r, a in edge_errors(res.graph, res.ids, res.poses[k]).values():
             worst_a, worst_r = max(worst_a, abs(a)), max(worst_r, abs(r))
     return math.degrees(worst_a), worst_r
@@ -75,6 +77,17 @@ def test_a_long_local_column_on_a_circle_holds_its_slots(keep: str) -> None:
     # every link amplified the corrections of the one before and the column broke up.
     angle, rng = _circle(keep, 20, 36.0, 0.3, duration=300.0)
     assert angle <= 1.0 and rng <= 0.01, (angle, rng)
+
+
+@pytest.mark.parametrize("keep", ["pursuit", "proportional"])
+def test_a_far_slot_behind_a_circling_root_is_held_from_the_hand_over(keep: str) -> None:
+    # A global column of 10 on a 40 m circle, the last slot 18 m behind the root, the
+    # followers taking their slots as it circles. The turn fed forward began at 0 when
+    # a follower took its slot and rose over the smoothing time (tens of seconds that far
+    # back): the last follower drifted 6 deg off and took a minute more to come back.
+    angle, rng = _circle(keep, 10, 40.0, 0.4, architecture="global", duration=80.0,
+                         last=50.0, side=1.0)
+    assert angle <= 0.5 and rng <= 0.01, (angle, rng)
 
 
 def test_the_turn_offset_is_the_slots_own_heading() -> None:
