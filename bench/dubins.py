@@ -3,7 +3,8 @@
 A unicycle at speed ``v_max`` that turns no tighter than ``v_max / omega_max`` reaches a
 pose no sooner than the shortest Dubins path to it takes (Dubins 1957; the six words
 LSL, RSR, LSR, RSL, RLR, LRL in the closed forms of Shkel and Lumelsky 2001). The quality
-bench sets the LNF planner's predicted arrival beside it, over random starts.
+bench sets the LNF planner's predicted arrival, and the plan run by the tracker, beside it,
+over random starts.
 """
 
 from __future__ import annotations
@@ -11,10 +12,15 @@ from __future__ import annotations
 import math
 import statistics
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
-from formation_lib.lnf import PlannerParams, plan_lnf_many
+from formation_lib.angles import wrap
+from formation_lib.kinematics import unicycle_step
+from formation_lib.lnf import LNFExecutor, PlannerParams, plan_lnf_many
+from formation_lib.tracking import TrackerParams, track_arrays
 
 from .common import pct
 
@@ -22,6 +28,8 @@ TWO_PI = 2.0 * math.pi
 
 
 EPS = 1e-9  # rounding at a degenerate word (a segment of length 0)
+#: Arrived, as the planner's prediction counts it: range over s0, heading (rad).
+ARRIVE, ARRIVE_HEADING = 1e-3, math.radians(0.25)
 
 
 def _mod(a: float) -> float:
@@ -113,10 +121,25 @@ def endpoint(start: Sequence[float], word: str, seg: Sequence[float], radius: fl
     return x, y, th
 
 
-def lnf_against_dubins(n: int = 1000, seed: int = 1) -> list[float]:
-    """The LNF planner's predicted arrival time over the shortest Dubins path's time, for
-    ``n`` random starts (range 1-20 m, headings at random, v_max 0.2-3 m/s, omega_max
-    0.3-4 rad/s)."""
+@dataclass(frozen=True)
+class Against:
+    """The LNF planner's arrival over the shortest Dubins path's time, per start:
+    ``predicted`` (the plan's duration), ``tracked`` (the plan run by the tracker)."""
+
+    predicted: list[float]
+    tracked: list[float]
+
+
+#: The tracked run: its step (s), and how long it may take beyond the plan's duration.
+DT, LATE, EXTRA_S = 0.05, 3.0, 5.0
+
+
+def lnf_against_dubins(n: int = 1000, seed: int = 1) -> Against:
+    """The LNF planner's predicted arrival time, and the time it takes run by the
+    tracker (``k_theta = 4/s``, ``dt = 0.05 s``, the inputs limited), over the shortest
+    Dubins path's time, for ``n`` random starts (range 1-20 m, headings at random,
+    v_max 0.2-3 m/s, omega_max 0.3-4 rad/s). Arrived: within ``1e-3 s0`` and 0.25 deg
+    of the goal from then on, as the planner counts it."""
     rng = np.random.default_rng(seed)
     s = rng.uniform(1.0, 20.0, n)
     phi = rng.uniform(-math.pi, math.pi, n)
@@ -129,20 +152,46 @@ def lnf_against_dubins(n: int = 1000, seed: int = 1) -> list[float]:
     params = [PlannerParams(v_max=float(a), omega_max=float(b)) for a, b in zip(v, w,
                                                                                 strict=True)]
     plans = plan_lnf_many(poses, targets, theta_f, params)
-    out = []
-    for k, plan in enumerate(plans):
-        length, _ = shortest(poses[k], (0.0, 0.0, float(theta_f[k])), float(v[k] / w[k]))
-        out.append(plan.duration / (length / float(v[k])))
+    dubins = np.array([shortest(poses[k], (0.0, 0.0, float(theta_f[k])),
+                                float(v[k] / w[k]))[0] / float(v[k]) for k in range(n)])
+    planned = np.array([p.duration for p in plans])
+    arrived = _tracked(LNFExecutor(plans), poses, s, theta_f, v, w, planned)
+    return Against(predicted=(planned / dubins).tolist(), tracked=(arrived / dubins).tolist())
+
+
+def _tracked(ex: LNFExecutor, poses: NDArray[np.float64], s0: NDArray[np.float64],
+             theta_f: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64],
+             planned: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The last time each robot was outside the arrival tolerance (inf: still out at
+    ``LATE`` times its plan and ``EXTRA_S``)."""
+    P = poses.copy()
+    trk = TrackerParams()
+    out = np.zeros(len(P))
+    end = LATE * planned + EXTRA_S
+    t, k = 0.0, 0
+    while t < end.max():
+        v_cmd, th_cmd = ex.command(P, t)
+        vv, ww = track_arrays(P[:, 2], v_cmd, th_cmd, v_max=v, omega_max=w,
+                              k_theta=trk.k_theta)
+        P = unicycle_step(P, vv, ww, DT)
+        k += 1
+        t = k * DT
+        ok = ((np.hypot(P[:, 0], P[:, 1]) <= ARRIVE * s0)
+              & (np.abs(wrap(P[:, 2] - theta_f)) <= ARRIVE_HEADING))
+        out = np.where(ok | (t > end), out, t)
+    out[out >= end - DT] = math.inf
     return out
 
 
-def report(ratios: Sequence[float]) -> str:
-    r = sorted(ratios)
-    return (f"LNF planner against the shortest Dubins path ({len(r)} random starts, v_max "
-            "0.2-3 m/s, omega_max 0.3-4 rad/s, 1-20 m away; the planner's predicted arrival "
-            "within 1e-3 s0 and 0.25 deg over the Dubins time at v_max): median "
-            f"{statistics.median(r):.2f}, 90th percentile {pct(r, 90):.2f}, "
-            f"worst {r[-1]:.1f}.")
+def report(r: Against) -> str:
+    p, t = sorted(r.predicted), sorted(r.tracked)
+    return (f"LNF planner against the shortest Dubins path ({len(p)} random starts, v_max "
+            "0.2-3 m/s, omega_max 0.3-4 rad/s, 1-20 m away; arrived within 1e-3 s0 and "
+            "0.25 deg, over the Dubins time at v_max): the planner's prediction median "
+            f"{statistics.median(p):.2f}, 90th percentile {pct(p, 90):.2f}, worst "
+            f"{p[-1]:.1f}; run by the tracker (k_theta 4/s, dt {DT} s) median "
+            f"{statistics.median(t):.2f}, 90th percentile {pct(t, 90):.2f}, worst "
+            f"{t[-1]:.1f}.")
 
 
 if __name__ == "__main__":

@@ -345,6 +345,12 @@ class PlannerParams:
     boost : float
         The speed schedule may raise ``m`` up to this many times where the heading turns
         slower than the turn limit allows (:func:`lnf_clock_rate`; 1: never).
+    tail_rate : float
+        ... and on a leg with a small ``c0`` up to this, 1/s, where ``boost`` times its
+        ``m`` is less (a robot that turns slowly: its final approach, at that rate, is
+        most of its time); at most ``tail_boost`` times ``m`` (0: ``boost`` alone).
+    tail_boost : float
+        The most ``tail_rate`` may raise ``m`` by.
     turn_first : bool
         The plan may begin by turning in place, where that arrives sooner
         (:func:`plan_lnf`).
@@ -359,6 +365,8 @@ class PlannerParams:
     waypoint_switch: float = 0.05
     stop_fraction: float = 1e-4
     boost: float = 3.0
+    tail_rate: float = 1.5
+    tail_boost: float = 5.0
     turn_first: bool = True
 
     def __post_init__(self) -> None:
@@ -370,9 +378,14 @@ class PlannerParams:
             raise ParameterError("PlannerParams.excursion_bound must be >= 1")
         if not (0 < self.speed_margin <= 1 and 0 < self.turn_margin <= 1):
             raise ParameterError("PlannerParams margins must be in (0, 1]")
-        if not (math.isfinite(self.boost) and self.boost >= 1.0):
-            raise ParameterError(f"PlannerParams.boost must be finite and >= 1, got "
-                                 f"{self.boost!r}")
+        for name in ("boost", "tail_boost"):
+            val = getattr(self, name)
+            if not (math.isfinite(val) and val >= 1.0):
+                raise ParameterError(f"PlannerParams.{name} must be finite and >= 1, got "
+                                     f"{val!r}")
+        if not (math.isfinite(self.tail_rate) and self.tail_rate >= 0.0):
+            raise ParameterError(f"PlannerParams.tail_rate must be finite and >= 0, got "
+                                 f"{self.tail_rate!r}")
         if not self.alphas or any(not (a > 0 and math.isfinite(a)) for a in self.alphas):
             raise ParameterError("PlannerParams.alphas must be positive and finite")
 
@@ -452,6 +465,11 @@ class LNFPlan:
 
 _KS = (-1, 0, 1)
 
+#: The tail rate (``PlannerParams.tail_rate``) applies to legs with ``|c0|`` up to this
+#: (rad): raised more where a large ``c0`` term lasted, the tracker fell behind the
+#: prediction (a leg's clock ran ahead of the heading it had).
+TAIL_C0 = 1.0
+
 
 _CHUNK = 256  # robots a prediction pass (x 12 candidate paths each)
 
@@ -462,7 +480,8 @@ def _limits(p: PlannerParams | Sequence[PlannerParams], n: int) -> dict[str, Arr
         raise ParameterError(f"need one PlannerParams or {n} of them, got {len(ps)}")
     if len({q.alphas for q in ps}) > 1:
         raise ParameterError("PlannerParams in one batch must share their alphas")
-    names = ("v_max", "omega_max", "speed_margin", "turn_margin", "excursion_bound", "boost")
+    names = ("v_max", "omega_max", "speed_margin", "turn_margin", "excursion_bound", "boost",
+             "tail_rate", "tail_boost")
     return {k: np.array([getattr(q, k) for q in ps], dtype=float) for k in names}
 
 
@@ -493,7 +512,11 @@ def _plan_legs(poses: Array, targets: Array, theta_f: Array,
     col = {k: v[:, None, None] for k, v in lim.items()}
     m_turn = col["turn_margin"] * col["omega_max"] / (2.0 + alpha * np.abs(c0))
     v_cap = np.broadcast_to(col["speed_margin"] * col["v_max"], c0.shape)
-    boost = np.broadcast_to(col["boost"], c0.shape)
+    # A slow turner's m is small, and so its final approach (at boost times m) is long:
+    # where c0 is small it may reach tail_rate (its c0-free m times tail_boost at most).
+    m0 = col["turn_margin"] * col["omega_max"] / 2.0
+    tail = np.minimum(col["tail_boost"], col["tail_rate"] / m0)
+    boost = np.where(np.abs(c0) <= TAIL_C0, np.maximum(col["boost"], tail), col["boost"])
     rho, tau, slow = np.empty(c0.shape), np.empty(c0.shape), np.empty(c0.shape)
     for lo in range(0, len(poses), _CHUNK):
         # A few thousand candidate paths a pass stay in cache: 1.5 times faster than
@@ -620,6 +643,10 @@ TURN_OFFSETS = (0.0, math.pi / 4, -math.pi / 4, math.pi / 2, -math.pi / 2)
 TURN_WORTH = 2.0
 #: The turn is over within this of its heading (rad).
 TURN_DONE = 0.02
+#: ... and keeps its loop within this many ``s_0``: it chose its heading, and a wide loop
+#: near the law's unstable turn-back is what the tracker's lag widens (a 0.57 m leg
+#: predicted to loop out to 2.97 ``s_0`` looped to 4.6).
+TURN_EXCURSION = 2.0
 #: A turn's time is counted for a tracker of this heading gain (1/s, TrackerParams'
 #: default k_theta): at omega_max, then closing the last ``omega_max / k`` exponentially.
 TURN_GAIN = 4.0
@@ -665,7 +692,8 @@ def plan_lnf_many(poses: ArrayLike, targets: ArrayLike, theta_f: ArrayLike,
                         [plist[i] for i in slow], ks=(0,), waypoints=False)
         for k, (i, plan) in enumerate(zip(slow.tolist(), turned, strict=True)):
             cost = float(turn[k]) + plan.duration
-            if cost < best[k] and plan.excursion <= plist[i].excursion_bound:
+            if cost < best[k] and plan.excursion <= min(plist[i].excursion_bound,
+                                                        TURN_EXCURSION):
                 best[k] = cost
                 first = replace(plan.legs[0], turn_to=float(head[k]))
                 plans[i] = replace(plan, legs=(first, *plan.legs[1:]), duration=cost)

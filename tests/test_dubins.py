@@ -8,7 +8,7 @@ import math
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench.dubins import endpoint, normalise, shortest, words
+from bench.dubins import endpoint, lnf_against_dubins, normalise, report, shortest, words
 
 coord = st.floats(-20, 20)
 heading = st.floats(-4, 4)
@@ -36,3 +36,14 @@ def test_known_paths() -> None:
     # Facing away from a goal straight behind: a turn round, then straight back.
     length, _ = shortest((0.0, 0.0, 0.0), (-10.0, 0.0, math.pi), 1.0)
     assert length > 10.0
+
+
+def test_the_planner_against_dubins_is_measured_as_planned_and_as_run() -> None:
+    # Nothing arrives sooner than the shortest Dubins path, planned or run (the run
+    # stops within 1e-3 s0, a hair short of the goal: a per cent allowed), and every
+    # run arrives in its window.
+    r = lnf_against_dubins(40, seed=3)
+    assert len(r.predicted) == len(r.tracked) == 40
+    assert min(r.predicted) >= 0.99 and min(r.tracked) >= 0.99
+    assert all(math.isfinite(x) for x in r.tracked)
+    assert "run by the tracker" in report(r)

@@ -245,3 +245,55 @@ def test_a_robot_facing_away_turns_in_place_first_and_arrives_sooner() -> None:
     assert abs(np.degrees(wrap(r.poses[-1, 0, 2]))) <= 0.5
     facing = np.flatnonzero(np.abs(wrap(r.poses[:, 0, 2] - head)) <= 0.02)[0]
     assert_allclose(r.poses[:facing + 1, 0, :2] - pose[:2], 0.0, atol=1e-12)
+
+
+def test_a_slow_turner_closes_its_final_approach_at_the_tail_rate() -> None:
+    """A robot that turns at 0.53 rad/s, 3 m from a pose nearly ahead (the shortest
+    Dubins path takes 2.9 s): its ``m`` from the turn limit is 0.13/s, and at ``boost``
+    times that its final approach to 1e-3 s0 took 20 s. The tail rate lets the schedule
+    raise it to 0.66/s on that small-``c0`` leg: the same path (the schedule changes
+    only the clock), arriving as predicted in 14 s."""
+    pose = np.array([-3.0, 0.0, math.radians(14.0)])
+    P, thf = np.zeros(2), math.radians(-41.0)
+    trk = TrackerParams(v_max=1.09, omega_max=0.53)
+    times, paths = [], []
+    for tail in (0.0, 1.5):
+        prm = PlannerParams(v_max=1.09, omega_max=0.53, tail_rate=tail)
+        plan = plan_lnf(pose, P, thf, prm)
+        r = run(LNFExecutor([plan]).command, pose, trk, 1.2 * plan.duration, 0.05)
+        s = np.hypot(*(P - r.poses[:, 0, :2]).T)
+        assert s[-1] <= 1e-3 * 3.0 + 1e-3
+        assert abs(math.degrees(wrap(r.poses[-1, 0, 2] - thf))) <= 0.5
+        assert r.v.max() <= 1.09
+        times.append(plan.duration)
+        paths.append(r.poses[:, 0, :2])
+    assert times[1] < 0.75 * times[0], times
+    # The same path: each point of the faster run lies on the slower one's (to 2 cm).
+    gaps = np.min(np.hypot(*(paths[1][:, None, :] - paths[0][None, :, :]).transpose(2, 0, 1)),
+                  axis=1)
+    assert gaps.max() <= 0.02, gaps.max()
+
+
+def test_planner_params_refuse_a_bad_tail() -> None:
+    with pytest.raises(ParameterError, match="tail_rate"):
+        PlannerParams(tail_rate=-1.0)
+    with pytest.raises(ParameterError, match="tail_boost"):
+        PlannerParams(tail_boost=0.5)
+
+
+def test_a_short_leg_turned_first_keeps_a_tight_loop() -> None:
+    # 0.57 m from its goal, turning radius 0.72 m: the soonest plan from the headings it
+    # may turn to first looped out to 2.97 s0 (inside the bound of 3), and run by the
+    # tracker, whose heading lags the law's, to 4.6 s0. A plan that turns first keeps
+    # its loop within 2 s0; this one arrives 14 % later.
+    pose = np.array([-9.691350460989934, 9.167000579905821, 3.1060104116920453])
+    P = np.array([-9.94584510305524, 8.658761789531042])
+    thf, v, w = 1.4505284602064208, 1.5453405172903285, 2.1394721761583666
+    plan = plan_lnf(pose, P, thf, PlannerParams(v_max=v, omega_max=w))
+    assert math.isfinite(plan.legs[0].turn_to) and plan.excursion <= 2.0
+    r = run(LNFExecutor([plan]).command, pose, TrackerParams(v_max=v, omega_max=w),
+            1.2 * plan.duration + 1.0, 0.05)
+    s = np.hypot(*(P - r.poses[:, 0, :2]).T)
+    assert s.max() <= 2.0 * s[0], s.max() / s[0]
+    assert s[-1] <= 1e-3 * s[0] + 1e-3
+    assert abs(math.degrees(wrap(r.poses[-1, 0, 2] - thf))) <= 0.5
