@@ -47,6 +47,7 @@ from .lnf import (
     LNFLeg,
     PlannerParams,
     lnf_leg_step,
+    next_leg,
     plan_after_turn,
     plan_leg,
     plan_lnf,
@@ -798,11 +799,8 @@ class FleetController:
         for j in np.flatnonzero(~last & (s <= self.switch[g]) & ~self.turning[g]):
             i = int(g[j])
             self._leg_i[i] += 1
-            nxt = self._legs[i][self._leg_i[i]]
-            last = self._leg_i[i] == len(self._legs[i]) - 1
-            leg = plan_leg(P[i], nxt.target, nxt.theta_f, self._planner(i),
-                           switch_fraction=0.0 if last else self._planner(i).waypoint_switch)
-            self._set_leg(i, leg, t)
+            self._set_leg(i, next_leg(P[i], self._legs[i], self._leg_i[i], self._planner(i)),
+                          t)
         if self.replan > 0:
             # Only a last leg, and not inside the arrival zone.
             again = (last & np.isfinite(self.stop[g]) & (s > 100 * self.stop[g])

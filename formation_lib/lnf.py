@@ -51,6 +51,7 @@ __all__ = [
     "plan_lnf_many",
     "plan_leg",
     "plan_after_turn",
+    "next_leg",
     "LNFExecutor",
 ]
 
@@ -599,6 +600,16 @@ def plan_after_turn(pose: ArrayLike, leg: LNFLeg, params: PlannerParams) -> LNFL
                       np.asarray([leg.theta_f], dtype=float), params, frac, ks=(0,))[0]
 
 
+def next_leg(pose: ArrayLike, legs: Sequence[LNFLeg], k: int,
+             params: PlannerParams) -> LNFLeg:
+    """Leg ``k`` of a plan's ``legs``, planned again from ``pose``, the one the robot has
+    as it switches to it (so ``c0`` keeps its heading continuous, eq. 12): the planned
+    target and heading, switching on at ``waypoint_switch`` unless it is the last."""
+    nxt = legs[k]
+    frac = 0.0 if k == len(legs) - 1 else params.waypoint_switch
+    return plan_leg(pose, nxt.target, nxt.theta_f, params, switch_fraction=frac)
+
+
 def _waypoint_plans(pose: Array, target: Array, theta_f: float, s0: float,
                     p: PlannerParams) -> list[tuple[float, float, tuple[LNFLeg, LNFLeg]]]:
     d = np.array([0.5, 1.0]) * s0
@@ -807,11 +818,7 @@ class LNFExecutor:
             self.lag[i], self.rate[i] = 0.0, 1.0
         for i in switching:
             k = int(self.leg_index[i]) + 1
-            nxt = self.plans[i].legs[k]
-            last = k == len(self.plans[i].legs) - 1
-            frac = 0.0 if last else self.plans[i].params.waypoint_switch
-            self._legs[i] = plan_leg(p[i], nxt.target, nxt.theta_f, self.plans[i].params,
-                                     switch_fraction=frac)
+            self._legs[i] = next_leg(p[i], self.plans[i].legs, k, self.plans[i].params)
             self.leg_index[i] = k
             self.t_start[i] = self.t_last[i] = t
             self.lag[i], self.rate[i] = 0.0, 1.0

@@ -20,7 +20,7 @@ from formation_lib import (
     plan_lnf_many,
     wrap,
 )
-from formation_lib.lnf import lnf_excursion_c0_zero, predict_unit_path
+from formation_lib.lnf import lnf_excursion_c0_zero, next_leg, plan_leg, predict_unit_path
 
 
 def test_constants_satisfy_continuity_eq12() -> None:
@@ -297,3 +297,20 @@ def test_a_short_leg_turned_first_keeps_a_tight_loop() -> None:
     assert s.max() <= 2.0 * s[0], s.max() / s[0]
     assert s[-1] <= 1e-3 * s[0] + 1e-3
     assert abs(math.degrees(wrap(r.poses[-1, 0, 2] - thf))) <= 0.5
+
+
+def test_the_next_leg_is_planned_from_the_pose_at_the_switch() -> None:
+    # Both executors (LNFExecutor and the controller's approach) switch legs through
+    # next_leg: the planned waypoint and heading from the pose reached, switching on at
+    # waypoint_switch but on the last leg, which runs to its arrival.
+    pose = np.array([6.0, 0.0, 0.0])
+    p = PlannerParams(v_max=1.0, omega_max=2.0, excursion_bound=1.1, turn_first=False)
+    plan = plan_lnf(pose, np.zeros(2), 0.0, p)
+    assert len(plan.legs) == 2
+    at = np.array([4.0, 1.5, 2.0])
+    nxt = next_leg(at, plan.legs, 1, p)
+    assert nxt == plan_leg(at, plan.legs[1].target, plan.legs[1].theta_f, p)
+    assert nxt.switch_range == 0.0
+    first = next_leg(pose, plan.legs, 0, p)
+    assert first.switch_range == pytest.approx(p.waypoint_switch * first.s0)
+    assert_allclose(first.target, plan.legs[0].target)
