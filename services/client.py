@@ -58,8 +58,16 @@ def _decode(data: bytes) -> Any:
         return {"raw": data.hex()}
 
 
+def _matching(querier: zenoh.Querier) -> bool:
+    """Whether a queryable matches: ``matching_status`` is a ``MatchingStatus``, always
+    true as a bool (zenoh's stub says it is the bool), so read its ``matching``."""
+    status: Any = querier.matching_status
+    return bool(getattr(status, "matching", status))
+
+
 def _replies(session: zenoh.Session, key: str, timeout: float, **kw: Any) -> list[Any]:
     """The replies to one get on ``key``, sent once a queryable is known to match."""
+    deadline = time.monotonic() + timeout
     querier = session.declare_querier(key, timeout=timeout)
     try:
         # A fresh session learns about a queryable a moment after it connects: wait for
@@ -67,7 +75,7 @@ def _replies(session: zenoh.Session, key: str, timeout: float, **kw: Any) -> lis
         matched = threading.Event()
         listener = querier.declare_matching_listener(
             lambda st: matched.set() if st.matching else None)
-        if not querier.matching_status:
+        if not _matching(querier):
             matched.wait(timeout)
         listener.undeclare()
     finally:
@@ -75,7 +83,6 @@ def _replies(session: zenoh.Session, key: str, timeout: float, **kw: Any) -> lis
     # A query sent before the route is complete comes back with no reply at all (not an
     # error): ask again until the deadline. Use expect_version to make a change safe
     # against the rare repeat whose first reply was lost.
-    deadline = time.monotonic() + timeout
     replies: list[Any] = []
     while not replies:
         replies = list(session.get(key, **{**kw, "timeout": max(0.1, deadline

@@ -19,7 +19,7 @@ import pytest
 from formation_lib.graph import FormationGraph
 from formation_lib.scenario import load_scenario
 from services import keys
-from services.client import QueryError, ask
+from services.client import QueryError, _matching, ask
 from services.config import Clock, CoordinatorConfig, RobotConfig
 
 from .zfix import fleet, hub
@@ -39,12 +39,14 @@ def live() -> Iterator[tuple[Any, Any, list[Any]]]:
         th.start()
         client = h.open()
         # Wait on replies (not sleeps): the coordinator answers once the link is up,
-        # and reports every robot once they have all joined.
+        # and reports every robot once they have all joined (and said their clock, an
+        # answer to the coordinator's own query that may come after the first pose).
         deadline = time.monotonic() + 20
         while True:
             try:
                 robots = ask(client, FLEET, "robots", timeout=1.0)
                 if len(robots) == 4 and all(r["alive"] and r["pose"] is not None
+                                            and r["clock"] is not None
                                             for r in robots.values()):
                     break
             except QueryError:
@@ -507,3 +509,27 @@ def test_robots_waiting_for_the_first_tick_say_so_less_and_less_often(
                 th.join(timeout=5)
             for n in nodes:
                 n.close()
+
+
+def test_a_querier_matches_only_once_a_queryable_is_there() -> None:
+    # The client waits for a coordinator's queryable before it asks. Read as a bool, the
+    # querier's matching status (a MatchingStatus object) was always true, and that wait
+    # never happened: the first query went out before the route did.
+    with hub() as h:
+        a, b = h.open(), h.open()
+        key = keys.coordinator("mtest", "graph")
+        querier = a.declare_querier(key)
+        matched = threading.Event()
+        listener = querier.declare_matching_listener(
+            lambda st: matched.set() if st.matching else None)
+        try:
+            assert not _matching(querier)
+            queryable = b.declare_queryable(key, lambda q: q.reply_err(b"no"))
+            assert matched.wait(10), "the querier never matched"
+            assert _matching(querier)
+            queryable.undeclare()
+        finally:
+            listener.undeclare()
+            querier.undeclare()
+        with pytest.raises(QueryError, match="no coordinator answered"):
+            ask(a, "nobody", "graph", timeout=0.5)
