@@ -37,7 +37,7 @@ def run(law: Law, poses0: np.ndarray, tracker: TrackerParams | list[TrackerParam
     th_prev = None
     for k in range(steps):
         v_cmd, th_cmd = law(P, ts[k])
-        ff = 0.0
+        ff: float | np.ndarray = 0.0
         if feedforward and th_prev is not None:
             ff = wrap(th_cmd - th_prev) / dt
         th_prev = th_cmd

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from closedloop import run
@@ -65,7 +67,7 @@ def test_direct_approach_with_still_point_is_static_lnf() -> None:
     pose = np.array([1.0, 2.0, 0.3])
     v1, t1 = direct_command(pose, [4.0, -1.0], [0.0, 0.0], 0.7, m=0.2, a=1.0, c0=0.4, c1=-0.2)
     v2, t2 = lnf_command(pose, [4.0, -1.0], 0.7, m=0.2, a=1.0, c0=0.4, c1=-0.2)
-    np.testing.assert_allclose([v1, np.cos(t1 - t2)], [v2, 1.0], atol=1e-12)
+    np.testing.assert_allclose(np.array([v1, np.cos(t1 - t2)]), [float(v2), 1.0], atol=1e-12)
 
 
 def _leader_straight(t: float) -> tuple[np.ndarray, float, float]:
@@ -182,10 +184,11 @@ def test_direct_approach_planned_on_the_point(x: float, y: float, th: float, vx:
 @pytest.mark.parametrize("bad", [
     {"pose": [np.nan, 0.0, 0.0]}, {"point": [1.0, np.inf]}, {"point_vel": [np.nan, 0.0]},
     {"pose": [0.0, 0.0]}])
-def test_direct_approach_refuses_what_is_not_finite(bad: dict[str, object]) -> None:
+def test_direct_approach_refuses_what_is_not_finite(bad: dict[str, Any]) -> None:
     # A NaN pose was reported as a robot on its target ("needs the robot away from its
     # target").
-    kw = {"pose": [0.0, 0.0, 0.0], "point": [1.0, 1.0], "point_vel": [0.0, 0.0], **bad}
+    kw: dict[str, Any] = {"pose": [0.0, 0.0, 0.0], "point": [1.0, 1.0], "point_vel": [0.0, 0.0],
+                          **bad}
     with pytest.raises(ParameterError, match="must be finite"):
         plan_direct(kw["pose"], kw["point"], kw["point_vel"], v_max=1.0, omega_max=1.0)
 

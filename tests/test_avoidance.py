@@ -106,7 +106,7 @@ def test_many_robots_at_once_decide_as_each_alone(robots: list[Any], horizon: fl
     clear = clear_commands(P, v, th, rad, packed, prm)
     speeds = safe_speeds(P, v, rad, packed, prm)
     for i, nb in enumerate(nbs):
-        kw = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
+        kw: dict[str, Any] = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
               "obstacle_vel": nb.velocities, "params": prm}
         v_i, th_i, hit = avoid(P[i], float(v[i]), float(th[i]), float(rad[i]), **kw)
         assert bool(clear[i]) == (not hit and (v_i, th_i) == (float(v[i]), float(th[i])))
@@ -138,7 +138,7 @@ def test_a_crowd_at_once_decides_as_each_alone(horizon: float, brake: float) -> 
     speeds = safe_speeds(P, v, rad, packed, prm)
     hits, slow = [], []
     for i, nb in enumerate(nbs):
-        kw = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
+        kw: dict[str, Any] = {"obstacles": nb.centres, "obstacle_radii": nb.radii,
               "obstacle_vel": nb.velocities, "params": prm}
         hits.append(avoid(P[i], float(v[i]), float(th[i]), float(rad[i]), **kw)[2])
         slow.append(safe_speed(P[i], float(v[i]), float(rad[i]), **kw))
@@ -293,7 +293,8 @@ def test_inside_the_clearance_a_robot_does_not_close_on_one_moving_away() -> Non
     # does not close on it; backing off or driving clear is free.
     from formation_lib.avoidance import safe_speed
 
-    args = dict(obstacles=[[0.52, 0.0]], obstacle_radii=[0.25], obstacle_vel=[[1.0, 0.0]])
+    args: dict[str, Any] = dict(obstacles=[[0.52, 0.0]], obstacle_radii=[0.25],
+                                obstacle_vel=[[1.0, 0.0]])
     assert safe_speed([0.0, 0.0, 0.0], 1.0, 0.25, **args) == 0.0
     assert safe_speed([0.0, 0.0, math.pi], 1.0, 0.25, **args) == 1.0
     assert safe_speed([0.0, 0.0, 0.6 * math.pi], 1.0, 0.25, **args) == 1.0

@@ -31,7 +31,7 @@ BASE: dict[str, dict[str, Any]] = {
 #: Every params key the controller reads (checked against its source below).
 PARAMS = ("init", "keep", "k_s", "K", "handover", "printed_m", "printed_a", "chain", "motion",
           "speed", "heading", "radius", "waypoints", "loop")
-GOOD = {"init": list(INIT_LAWS), "keep": list(KEEP_LAWS), "k_s": [0.5],
+GOOD: dict[str, list[Any]] = {"init": list(INIT_LAWS), "keep": list(KEEP_LAWS), "k_s": [0.5],
         "K": [1.5], "handover": [0.05], "printed_m": [0.3], "printed_a": [1.0],
         "motion": ["stationary", "straight", "circle", "waypoints"], "speed": [0.4],
         "heading": [0.2], "radius": [3.0], "waypoints": [[[1.0, 0.0], [2.0, 1.0]]],
@@ -174,8 +174,8 @@ def test_set_commands_is_set_command_for_each(rows: list[tuple[str, str, str, fl
     many.set_commands(cmds, P, 1.5)
     a, b = _state(one), _state(many)
     assert a.keys() == b.keys()
-    for k in a:
-        _same(a[k], b[k], k)
+    for key in a:
+        _same(a[key], b[key], key)
 
 
 def _same(a: Any, b: Any, what: str) -> None:

@@ -108,9 +108,10 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
         for fh in logs.values():
             fh.close()
     mcap_path = data / "compose.mcap"
-    with mcap_path.open("rb") as fh:
-        summary = make_reader(fh, validate_crcs=True).get_summary()
-        assert summary is not None and summary.statistics.message_count > 0
+    with mcap_path.open("rb") as mf:
+        summary = make_reader(mf, validate_crcs=True).get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count > 0
     rec = read_recording(mcap_path)
     assert rec.ids == ROBOTS
     done = [e for e in rec.events if e["kind"] == "done"]
@@ -118,6 +119,7 @@ def test_compose_services_run_as_local_processes(tmp_path: Path) -> None:
     sc = load_scenario(ROOT / "examples" / "compose.toml")
     steps = sc.setup.steps
     assert all(np.isfinite(rec.poses[steps, j, 0]) for j in range(len(ROBOTS)))
+    assert rec.graph is not None
     errs = edge_errors(rec.graph, rec.ids, rec.poses[steps])
     assert max(abs(e[0]) for e in errs.values()) <= sc.expect["max_range_error"]
     assert max(abs(e[1]) for e in errs.values()) <= sc.expect["max_angle_error"] + 1e-12

@@ -6,7 +6,9 @@ import json
 import math
 import subprocess
 import sys
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -113,7 +115,8 @@ def test_the_story_for_any_robot_count_rejoins_the_robot_split_off_where_it_left
         t_kill = KILL_AT * su.duration if kill_at is None else kill_at
         kill = Event(t=t_kill, kind="remove", args={"id": story_victim(su, t_kill)})
         # (the coordinator removes a robot it lost)
-        g, laws, motions = su.graph, su.laws, {}
+        motions: dict[str, Mapping[str, Any]] = {}
+        g, laws = su.graph, su.laws
         before = None
         for ev in sorted([*su.events, kill], key=lambda e: e.t):
             if ev.kind == "split":

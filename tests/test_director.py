@@ -52,6 +52,7 @@ def test_snapshot_round_trip_through_json(example: str) -> None:
         r: c.to_dict() for r, c in d.commands.items()}
     assert e.laws == d.laws and e.shape == d.shape
     if d.runner is not None:
+        assert e.runner is not None
         assert e.runner.started == d.runner.started and e.runner.finished == d.runner.finished
     # The next change gives both the same commands and the same version.
     a = d.change("remove", {"id": ids[-1]}, 2.0, pose_of)

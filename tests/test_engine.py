@@ -223,6 +223,7 @@ def test_neighbours_are_every_robot_and_disc_within_reach_and_pack_as_they_are()
     P[3] = (1e4, 1e4, 0.0)  # far off: it sees nothing and no one sees it
     nb = sim.stepper.neighbours(P)
     assert len(nb) == len(P) and nb.rows(3) == []
+    assert sc.setup.avoidance is not None
     reach = float(sim.ctrl.v_max.max()) * 2 * sc.setup.avoidance.horizon + 2
     for i in range(len(P)):
         if i == 3:
@@ -245,8 +246,10 @@ def test_neighbours_are_every_robot_and_disc_within_reach_and_pack_as_they_are()
         assert_allclose(got.radii[order[0]],
                         np.concatenate([sim.radii[mates], sim.stepper.discs[discs, 2]])[order[1]])
     last, some = nb[-1], nb[1:3]
-    assert last is not None and np.array_equal(last.centres, nb[len(P) - 1].centres)
-    assert len(some) == 2 and np.array_equal(some[1].radii, nb[2].radii)
+    by_index, second = nb[len(P) - 1], nb[2]
+    assert last is not None and by_index is not None and second is not None
+    assert np.array_equal(last.centres, by_index.centres)
+    assert len(some) == 2 and some[1] is not None and np.array_equal(some[1].radii, second.radii)
     with pytest.raises(IndexError):
         nb[len(P)]
     # Gathered for many robots at once: the same rows as each robot's, padded.

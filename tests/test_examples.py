@@ -7,18 +7,19 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from formation_lib.engine import simulate
+from formation_lib.engine import Result, simulate
 from formation_lib.metrics import summary
-from formation_lib.scenario import load_scenario
+from formation_lib.scenario import Scenario, load_scenario
 
 EX = Path(__file__).resolve().parent.parent / "examples"
 
 
-def _run(name: str) -> tuple[dict, object, object]:  # type: ignore[type-arg]
+def _run(name: str) -> tuple[dict[str, Any], Result, Scenario]:
     sc = load_scenario(EX / f"{name}.toml")
     r = simulate(sc.setup, sc.engine)
     s = summary(r, sc.anchor)
@@ -167,8 +168,8 @@ def test_a_summary_says_when_the_run_met_its_range_and_angle_criteria() -> None:
     assert at is not None and 0 < at < res.t[-1]
     k = int(round(at / sc.setup.dt))
     _, re, ae = edge_error_series(res)
-    within = ((np.abs(re) <= sc.expect["max_range_error"])
-              & (np.abs(ae) <= sc.expect["max_angle_error"])).all(axis=1)
+    within = np.asarray(((np.abs(re) <= sc.expect["max_range_error"])
+                         & (np.abs(ae) <= sc.expect["max_angle_error"])).all(axis=1))
     assert within[k:].all() and not within[k - 1]
     assert json.loads(json.dumps(s))["settled_at"] == at
     # No range criterion, no claim.

@@ -120,13 +120,13 @@ def test_diamond_of_four_matches_the_paper_entry_by_entry() -> None:
     assert ids == ["R1", "R2", "R3", "R4"]
     assert_allclose(A, [[0, 1, 1, 1], [0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0]])
     # s1 = s2 = side, s3 = diagonal; gamma seen from each follower towards R1.
-    assert_allclose(D, [[0, 2, 2, 2 * math.sqrt(2)], [0] * 4, [0] * 4, [0] * 4], atol=1e-12)
-    assert_allclose(G, [[0, -math.pi / 4, math.pi / 4, 0], [0] * 4, [0] * 4, [0] * 4],
-                    atol=1e-12)
+    zero = [0.0] * 4
+    assert_allclose(D, [[0.0, 2.0, 2.0, 2 * math.sqrt(2)], zero, zero, zero], atol=1e-12)
+    assert_allclose(G, [[0.0, -math.pi / 4, math.pi / 4, 0.0], zero, zero, zero], atol=1e-12)
     slots = g.slots({"R1": (0.0, 0.0, 0.0)})
     a = math.sqrt(2)
-    assert_allclose([slots[r][:2] for r in ids], [[0, 0], [-a, a], [-a, -a], [-2 * a, 0]],
-                    atol=1e-12)
+    assert_allclose(np.array([slots[r][:2] for r in ids]),
+                    [[0.0, 0.0], [-a, a], [-a, -a], [-2 * a, 0.0]], atol=1e-12)
     assert g.architecture == "global"
     loc = FormationGraph.from_shape(["R1", "R2", "R3", "R4"], "diamond", spacing=2.0,
                                     architecture="local")
@@ -480,8 +480,8 @@ def test_ranges_and_spacings_past_the_limit_are_refused_with_the_limit() -> None
         with pytest.raises(FormationError, match=f"at most {MAX_RANGE:g} m"):
             FormationGraph(["a", "b"], {("a", "b"): (bad, 0.0)})
         with pytest.raises(FormationError, match=f"at most {MAX_RANGE:g} m"):
-            FormationGraph.from_matrices(["a", "b"], [[0, 1], [0, 0]], [[0, bad], [0, 0]],
-                                         [[0, 0], [0, 0]])
+            FormationGraph.from_matrices(["a", "b"], [[0, 1], [0, 0]],
+                                         [[0.0, bad], [0.0, 0.0]], [[0, 0], [0, 0]])
         with pytest.raises(FormationError, match=re.escape(f"spacing is {bad:g} m: at most")):
             make_shape("line", 3, spacing=bad)
 

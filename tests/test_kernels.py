@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pytest
@@ -19,6 +21,15 @@ from formation_lib.proximity import overlapping_pairs
 from formation_lib.pursuit import deviated_pursuit
 from formation_lib.tracking import track_arrays
 
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+    from formation_lib.avoidance import AvoidanceParams, NeighbourTable
+    from formation_lib.commands import LawConfig
+    from formation_lib.engine import Setup
+
+    Array = NDArray[np.float64]
+
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba does not load here")
 
 # Relative to max(1, |value|): where a law divides by a small cosine its numbers reach
@@ -30,7 +41,7 @@ CROWD = 400  # robots of the cone tests (they call the kernels whatever the size
 seeds = st.integers(0, 2**32 - 1)
 
 
-def both(fn, *args, **kw):
+def both(fn: Callable[..., Any], *args: Any, **kw: Any) -> tuple[Any, Any]:
     """fn's result with the kernels and without."""
     with kernels.use(True):
         fast = fn(*args, **kw)
@@ -39,7 +50,7 @@ def both(fn, *args, **kw):
     return fast, plain
 
 
-def close(a, b) -> None:
+def close(a: Any, b: Any) -> None:
     a, b = np.asarray(a), np.asarray(b)
     assert a.shape == b.shape
     assert np.array_equal(np.isnan(a), np.isnan(b))
@@ -90,7 +101,7 @@ def test_tracker_matches_numpy(seed: int, limit: bool) -> None:
     th_cmd = rng.uniform(-7, 7, N)
     v_cmd[rng.random(N) < 0.05] = np.nan  # no command: brake, hold the heading
     th_cmd[rng.random(N) < 0.05] = np.inf
-    kw = dict(v_max=rng.uniform(0.2, 3, N), omega_max=rng.uniform(0.3, 4, N),
+    kw: dict[str, Any] = dict(v_max=rng.uniform(0.2, 3, N), omega_max=rng.uniform(0.3, 4, N),
               k_theta=rng.uniform(0.5, 5, N), omega_ff=rng.uniform(-1, 1, N),
               v_reverse=rng.choice([0.0, 0.5], N))
     if limit:
@@ -147,7 +158,7 @@ def test_contact_grid_gives_way_to_the_tree_where_it_would_be_too_large() -> Non
     assert kernels.overlapping_pairs(P, r) is None
 
 
-def chain(n: int, laws):
+def chain(n: int, laws: LawConfig) -> Setup:
     """A local column of n, each robot 1 m behind the one before, scattered 0.1 m."""
     from formation_lib.engine import RobotSpec, Setup
     from formation_lib.graph import FormationGraph
@@ -288,7 +299,8 @@ def test_a_warmed_process_compiles_nothing_more_on_large_runs() -> None:
     assert after == before
 
 
-def field(seed: int, n: int = CROWD, outside: int = 0):
+def field(seed: int, n: int = CROWD, outside: int = 0
+          ) -> tuple[Array, Array, Array, AvoidanceParams, NeighbourTable, Array, Array]:
     """A crowd of n robots on a square (0.6 a square metre) among discs, moving at
     random, with ``outside`` robots of other processes among them: the neighbour table
     both paths read, and the commands."""
@@ -325,9 +337,11 @@ def test_cone_pass_matches_clear_commands_and_avoid(seed: int, size: tuple[int, 
 
     P, radius, v_max, prm, table, v_cmd, th_cmd = field(seed, *size)
     assert table.field is not None
-    status, v_out, th_out = kernels.avoid_commands(
+    out = kernels.avoid_commands(
         *table.field.arrays(), v_cmd, th_cmd, v_max, far=table.field.far, horizon=prm.horizon,
         margin=prm.margin, clearance=prm.clearance, ring=prm.ring)
+    assert out is not None
+    status, v_out, th_out = out
     # The numpy path, as FleetController._avoid runs it.
     moving = np.flatnonzero(v_cmd > 0)
     near, nbs, lonely = table.gather(moving)
@@ -342,6 +356,7 @@ def test_cone_pass_matches_clear_commands_and_avoid(seed: int, size: tuple[int, 
     for r in np.flatnonzero(~clear).tolist():
         i = int(near[r])
         nb = table[i]
+        assert nb is not None
         v_i, th_i, hit = avoid(P[i], float(vc[r]), float(th_cmd[i]), float(radius[i]),
                                obstacles=nb.centres, obstacle_radii=nb.radii,
                                obstacle_vel=nb.velocities, params=prm)

@@ -5,6 +5,7 @@ exponential, docs/laws.md)."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -82,7 +83,7 @@ def test_an_absent_robot_is_not_settled() -> None:
 
 @pytest.mark.parametrize("kw", [{"range_tol": -1.0}, {"range_tol": math.nan},
                                 {"range_tol": 0.1, "angle_tol": -0.1}])
-def test_a_tolerance_that_is_no_tolerance_is_refused(kw: dict[str, float]) -> None:
+def test_a_tolerance_that_is_no_tolerance_is_refused(kw: dict[str, Any]) -> None:
     sc = parse_scenario(column(duration=1.0, x=-2.0, k_s=0.5))
     with pytest.raises(ParameterError, match="_tol must be a finite number >= 0"):
         settle_time(sc.run("vector"), **kw)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -36,6 +38,7 @@ def _write(path: Path, runs: dict[str, tuple[float, int]], speed: float = 0.5) -
 def test_receive_times_are_the_logger_clock_in_seconds(tmp_path: Path) -> None:
     _write(tmp_path / "r.mcap", {"a": (0.0, 4), "b": (0.12, 2)})
     rec = read_recording(tmp_path / "r.mcap")
+    assert rec.received is not None
     assert rec.ids == ["a", "b"] and rec.received.shape == (4, 2)
     assert_allclose(rec.received[:, 0], T0 + PERIOD * np.arange(4), atol=1e-6)
     assert_allclose(rec.received[:2, 1], T0 + 0.12 + PERIOD * np.arange(2), atol=1e-6)
@@ -178,8 +181,8 @@ def test_formation_plot_says_why_it_cannot_plot(tmp_path: Path) -> None:
     assert not (tmp_path / "p.png").exists()
 
 
-def _log_poses(path: Path, rows: list[tuple[str, int, list[float]]]
-               | list[tuple[str, int, list[float]] | tuple[str, bool]]) -> None:
+def _log_poses(path: Path, rows: Sequence[tuple[str, int, list[float]] | tuple[str, bool]]
+               | Sequence[tuple[Any, ...]]) -> None:
     """Poses ``(robot, seq, (x, y, theta))`` and liveliness ``(robot, alive)`` logged in
     the given order, 1 ms apart, as the logger writes them."""
     log = McapLog(path)

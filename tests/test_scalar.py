@@ -11,6 +11,7 @@ same robot inside a fleet.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from hypothesis import given, settings
@@ -32,7 +33,7 @@ from formation_lib.pursuit import pursuit_law
 from formation_lib.tracking import TrackerParams, track_law
 from formation_lib.xp import SCALAR, VECTOR
 
-TOL = {"rtol": 1e-12, "atol": 1e-12}
+TOL: dict[str, Any] = {"rtol": 1e-12, "atol": 1e-12}
 coord = st.floats(-20.0, 20.0)
 angle = st.floats(-math.pi, math.pi)
 speed = st.floats(0.0, 2.0)
@@ -69,7 +70,8 @@ def test_proportional_law_scalar_equals_vector(xi, yi, ti, xj, yj, vi, K, ks, sd
 def test_tracker_scalar_equals_vector(th, vc, tc, ff, k, wmax, vmax, vp, dv, vr) -> None:  # type: ignore[no-untyped-def]
     s = track_law(SCALAR, th, vc, tc, ff, k, wmax, vmax, vp, dv, v_rev=vr)
     a = [np.array([x]) for x in (th, vc, tc, ff, k, wmax, vmax, vp)]
-    v = track_law(VECTOR, *a, None if dv is None else np.array([dv]), v_rev=np.array([vr]))
+    v = track_law(VECTOR, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7],
+                  None if dv is None else np.array([dv]), v_rev=np.array([vr]))
     assert np.isfinite(s).all()  # a non-finite command brakes, it never leaks a NaN
     assert_allclose(s, [float(v[0][0]), float(v[1][0])], **TOL)
 
@@ -144,7 +146,7 @@ def test_lone_controller_equals_fleet(kind, x, y, th, rng, ang, K, a_max, k_th, 
         P2 = unicycle_step(P2, v2, w2, dt)
         P2[1] = P1[0]  # the fleet's copy follows the same trajectory
         V1, V2 = np.column_stack([v1, w1]), np.column_stack([v2, w2])
-        leader = unicycle_step(leader, *LV[0], dt)
+        leader = unicycle_step(leader, LV[0, 0], LV[0, 1], dt)
 
 
 def test_lone_body_equals_bodies_in_a_fleet() -> None:

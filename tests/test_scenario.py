@@ -252,6 +252,7 @@ def test_a_static_slot_on_an_obstacle_is_refused_at_load() -> None:
     # a step of the plan is checked as well as the slot it ends on.
     seq = ex2.replace('law = "lnf"', 'law = "lnf"\nsequential = true\nvia_line = true')
     sc = parse_scenario(seq)
+    assert sc.setup.plan is not None
     line = [s for s in sc.setup.plan.steps if s.phase == "line"]
     x, y = line[-1].target[:2]
     probs = _problems(seq + f'\n[[obstacles]]\ncircle = [{x}, {y}, 0.1]\n')
@@ -471,6 +472,7 @@ def test_a_shape_is_formed_straight_unless_the_line_is_asked_for() -> None:
     assert phases.count("line") == phases.count("shape") == len(su.robots)
     # Either way the robots end on the same graph's slots.
     for a in (su, lined):
+        assert a.plan is not None
         last = {s.robot: s.target for s in a.plan.steps}
         slots = a.graph.slots({a.graph.roots[0]: (0.0, 0.0, 0.0)})
         assert all(math.dist(last[r][:2], slots[r][:2]) < 1e-9 for r in slots)

@@ -1,7 +1,7 @@
 """The code is ruff-clean and mypy-clean under the project's configuration.
 
 Marked ``static`` (``python -m pytest -m static``; ``.ci/run`` runs it after the default
-suite): mypy takes about 20 s from a cold cache, a sixth of the default suite's budget.
+suite): mypy takes about 25 s from a cold cache, the tests with the code.
 """
 
 import subprocess
@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ["formation_lib", "services", "bench", "examples"]
+PACKAGES = ["formation_lib", "services", "bench", "examples", "tests"]
 
 pytestmark = pytest.mark.static
 

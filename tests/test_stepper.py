@@ -144,7 +144,7 @@ def test_the_neighbour_table_is_what_each_robot_sees_alone() -> None:
     rng = np.random.default_rng(3)
     n = 6
     P = np.c_[rng.uniform(-8, 8, (n, 2)), rng.uniform(-3, 3, n)]
-    radius = 0.25 + 0.1 * (np.arange(n) % 2)
+    radius = 0.25 + 0.1 * (np.arange(n) % 2).astype(float)
     v_max = np.ones(n)
     v = rng.uniform(0, 1.5, n)
     modes = np.full(n, 2)
@@ -200,7 +200,7 @@ def test_a_failed_law_holds_the_robots_still_or_raises() -> None:
         if broken[0]:
             raise RuntimeError("a bug")
         return real(*args)  # type: ignore[arg-type]
-    ctrl.step = flaky  # type: ignore[method-assign]
+    ctrl.step = flaky  # type: ignore[method-assign,assignment]
     failures: list[Exception] = []
     world = World([[0.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
     held = FleetStepper(ctrl, world, on_failure=failures.append)

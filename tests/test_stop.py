@@ -194,7 +194,7 @@ def test_a_follower_stops_within_its_last_step_wherever_its_slot(
         V = np.column_stack([v, w])
         if k >= run_up:
             LV = np.zeros((1, 2))  # stopped from here on
-        leader = unicycle_step(leader, *LV[0], DT)
+        leader = unicycle_step(leader, LV[0, 0], LV[0, 1], DT)
         if k > run_up:
             after.append(float(v[0]))
     # (Keeping, that is, near the slot as the leader stops: the laws that keep a range

@@ -85,11 +85,13 @@ def test_join_and_leave_storm(tmp_path: Path, report: dict, architecture: str) -
                        "every running robot in its slot")
         except AssertionError:
             rob = c.ask("robots")
+            tel = c.telemetry or {"edges": []}
             errs = {e["follower"]: (round(e["range_error"], 3), round(e["angle_error"], 3))
-                    for e in c.telemetry["edges"]}
+                    for e in tel["edges"]}
             modes = {k: (v["mode"], v["leader"]) for k, v in rob.items()}
             raise AssertionError(f"edge errors: {errs}; robots: {modes}") from None
         settle_s = time.monotonic() - t_end
+        assert c.telemetry is not None
         worst = max(abs(e["range_error"]) for e in c.telemetry["edges"])
         for rid, p in list(c.procs.items()) + [(f"dead{i}", p) for i, p in enumerate(c.dead)]:
             code = p.poll()

@@ -53,7 +53,9 @@ def test_sigstop_then_sigcont_realtime(tmp_path: Path, report: dict) -> None:
         assert c.wait_exit("coordinator", 60) == 0, c.log("coordinator")[-3000:]
         for r in ROBOTS:
             assert c.wait_exit(r, 20) == 0, c.log(r)[-2000:]
-        final = c.event("done")[1]["detail"]["graph"]
+        done = c.event("done")
+        assert done is not None
+        final = done[1]["detail"]["graph"]
         assert sorted(final["ids"]) == ROBOTS
     report["sigstop_realtime"] = {
         "stopped": mid, "deadline_removals_before": removed_before,

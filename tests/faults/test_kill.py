@@ -3,6 +3,7 @@ ticks) and in real time."""
 
 from __future__ import annotations
 
+import functools
 import math
 import signal
 import time
@@ -88,6 +89,7 @@ def test_sigkill_leader(tmp_path: Path, how: str, report: dict) -> None:
     assert rec.complete
     kinds = [(e["kind"], e["detail"].get("robot")) for e in rec.events]
     assert ("lost", "r2") in kinds
+    assert rec.graph is not None
     assert "r2" not in rec.graph.ids and sorted(rec.graph.ids) == ["r1", "r3", "r4"]
     rng, ang = _final_errors(rec, ["r1", "r3", "r4"], clock)
     # In real time each robot's newest pose at the final instant is up to a period old:
@@ -117,7 +119,8 @@ def test_sigkill_a_host_of_two_robots(tmp_path: Path, report: dict) -> None:
         c.wait_for(lambda: c.seq.get("r3", 0) >= 120, 60, "r3 at step 120")
         killed = c.signal("hostB", signal.SIGKILL)
         for r in ("r2", "r4"):
-            c.wait_for(lambda r=r: c.event("lost", after=killed, robot=r), 10, f"lost {r}")
+            c.wait_for(functools.partial(c.event, "lost", after=killed, robot=r), 10,
+                       f"lost {r}")
         cmd = c.wait_for(lambda: c.cmd_for("r3", after=killed), 10, "a new command for r3")
         assert cmd[1]["leader"] == "r1", cmd
         rc = c.wait_exit("coordinator", 120)
@@ -126,7 +129,7 @@ def test_sigkill_a_host_of_two_robots(tmp_path: Path, report: dict) -> None:
         c.signal("logger", signal.SIGTERM)
         assert c.wait_exit("logger", 20) == 0
     rec = read_recording(mcap)
-    assert sorted(rec.graph.ids) == ["r1", "r3"]
+    assert rec.graph is not None and sorted(rec.graph.ids) == ["r1", "r3"]
     rng, ang = _final_errors(rec, ["r1", "r3"], "lockstep")
     assert rng < 0.05 and ang < math.radians(3), (rng, ang)
     gaps = {r: seq_gaps([k for k in range(len(rec.t))

@@ -65,7 +65,7 @@ def test_a_router_restart_changes_nothing(tmp_path: Path, clock: str, report: di
     rec = read_recording(mcap)
     kinds = [e["kind"] for e in rec.events]
     assert "disconnected" in kinds and "reconnected" in kinds
-    assert rec.graph.version == g0.version
+    assert rec.graph is not None and rec.graph.version == g0.version
     rng, ang = _final_errors(rec, ROBOTS, clock)
     tol = 0.05 if clock == "lockstep" else 0.075
     assert rng < tol, (rng, ang)

@@ -91,7 +91,7 @@ def test_coordinator_restart_from_snapshot(tmp_path: Path, clock: str, report: d
         c.signal("logger", signal.SIGTERM)
         c.wait_exit("logger", 20)
     rec = read_recording(mcap)
-    assert rec.graph.version == g0["version"]
+    assert rec.graph is not None and rec.graph.version == g0["version"]
     assert FormationGraph.from_dict(json.loads(state.read_text())["director"]["graph"])
     rng, ang = _final_errors(rec, ROBOTS, clock)
     # Real time: each robot's newest pose at the final instant is up to a period old

@@ -153,7 +153,9 @@ def test_realtime_robots_keep_their_rate_under_a_storm(tmp_path: Path, report: d
         assert c.wait_exit("coordinator", 60) == 0
         for r in ROBOTS:
             assert c.wait_exit(r, 20) == 0, c.log(r)[-2000:]
-        final = c.event("done")[1]["detail"]["graph"]
+        done = c.event("done")
+        assert done is not None
+        final = done[1]["detail"]["graph"]
     assert sorted(final["ids"]) == ROBOTS  # the storm removed nobody
     assert st_fol["dropped"].get("lpose", 0) > 0 and st_fol["dropped"].get("cmd", 0) > 0
     assert status["dropped"].get("pose", 0) > 0

@@ -65,7 +65,7 @@ def test_hosted_real_time_chain_keeps_its_slots_and_each_robot_answers_for_itsel
     sc = _column(6)
     seen: dict[str, dict[str, Any]] = {}
     lock = threading.Lock()
-    rt = {"clock": "realtime", "rate": 20.0}
+    rt: dict[str, Any] = {"clock": "realtime", "rate": 20.0}
     with hub() as h, fleet(h, sc, "hrt", hosts=2, robot_kw=rt, **rt) as (coord, nodes, stop):
         obs = h.open()
 
@@ -176,7 +176,7 @@ def test_reading_the_mail_stops_at_what_was_there() -> None:
                 if len(handled) <= 1000:  # a storm: one more comes in meanwhile
                     host.mail.append(("lpose", "L", b"late", None))
                 return real(*item)
-            host._handle = arriving  # type: ignore[method-assign]
+            host._handle = arriving  # type: ignore[method-assign,assignment]
             host.mail.extend(("lpose", "L", b"early", None) for _ in range(100))
             host._read_mail()
             assert len(handled) == 100 and all(x[2] == b"early" for x in handled)

@@ -48,6 +48,7 @@ def test_a_burst_of_joins_is_one_change_and_every_robot_gets_its_command() -> No
 
         def on(s: Any) -> None:
             rid = keys.robot_of(str(s.key_expr))
+            assert rid is not None
             if rid == "probe":
                 heard.set()
                 return
@@ -89,7 +90,7 @@ def test_one_robot_that_cannot_be_attached_keeps_no_one_out() -> None:
             if kind == "attach" and "rx" in args.get("ids", []):
                 raise FormationError("cannot attach", ["rx: refused by the test"])
             return change(kind, args, *a, **k)
-        coord.director.change = refuse_rx  # type: ignore[method-assign]
+        coord.director.change = refuse_rx  # type: ignore[method-assign,assignment]
         errors: list[str] = []
         coord.event = lambda kind, **d: errors.append(d.get("message", ""))  # type: ignore
         try:
@@ -122,7 +123,8 @@ def _events(h: Any, coord: Coordinator) -> tuple[Any, list[dict[str, Any]], Any]
     sub = watcher.declare_subscriber(keys.events(coord.fleet),
                                      lambda s: seen.append(unpack(s.payload.to_bytes())))
     deadline = time.monotonic() + 10
-    while not coord.pub_events.matching_status.matching:
+    # (the stub says matching_status is a bool; it is a MatchingStatus)
+    while not coord.pub_events.matching_status.matching:  # type: ignore[attr-defined]
         assert time.monotonic() < deadline, "the events subscription never matched"
         threading.Event().wait(0.01)
     return watcher, seen, sub

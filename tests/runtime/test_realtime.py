@@ -209,7 +209,7 @@ def test_a_leader_started_again_counting_from_0_is_followed_at_once() -> None:
                           params={"init": "none", "keep": "pursuit", "k_s": 0.5})
             lead = test.declare_publisher(keys.pose(fleet_name, "L"))
             pace = threading.Event()
-            life = {"k": 0, "t0": time.monotonic(), "y": 0.0}
+            life: dict[str, Any] = {"k": 0, "t0": time.monotonic(), "y": 0.0}
 
             def publish() -> None:
                 t = time.monotonic() - life["t0"]
@@ -258,7 +258,7 @@ def test_a_neighbour_started_again_is_seen_where_its_new_life_is() -> None:
             test = h.open()
             pub = test.declare_publisher(keys.pose(fleet_name, "B"))
             pace = threading.Event()
-            life = {"k": 0, "x": 5.0}
+            life: dict[str, Any] = {"k": 0, "x": 5.0}
 
             def publish() -> None:
                 pub.put(encode_pose("B", life["k"], 0.05 * life["k"], (life["x"], 0.0, 0.0), 0.0,
@@ -288,7 +288,7 @@ def test_a_robot_removed_from_the_formation_stops_where_it_is() -> None:
     """Out of the formation (``remove``), a robot in real time stops at once and stays
     put, its follower re-attached to its leader; before, it ran its last command on and
     chased its old slot behind a leader still moving."""
-    rt = {"clock": "realtime", "rate": 20.0}
+    rt: dict[str, Any] = {"clock": "realtime", "rate": 20.0}
     with hub() as h, fleet(h, _column(3), "rtrm", robot_kw=rt, **rt) as (coord, nodes, stop):
         runner = threading.Thread(target=coord.run, args=(stop,), daemon=True)
         runner.start()

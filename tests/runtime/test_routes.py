@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from typing import Any
 
 import pytest
 
@@ -91,5 +92,6 @@ def test_samples_reach_wildcard_and_exact_subscribers_however_keys_are_declared(
         assert sorted(got) == sorted(sent)  # each once, none lost, none twice
         assert exact.wait_for(3) == [(k, d) for k, d in sent if k.endswith("/r1/pose")]
         dk.close()
-        for s in (*subs, lsub, *pubs.values(), *tokens):
+        declared: list[Any] = [*subs, lsub, *pubs.values(), *tokens]
+        for s in declared:
             s.undeclare()

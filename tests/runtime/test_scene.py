@@ -77,8 +77,11 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, 
         lt.start()
         with fleet(h, sc, name) as (coord, nodes, stop):
             done = threading.Event()
-            th = threading.Thread(target=lambda: (coord.run(stop, 120), done.set()),
-                                  daemon=True)
+            def run() -> None:
+                coord.run(stop, 120)
+                done.set()
+
+            th = threading.Thread(target=run, daemon=True)
             th.start()
             client = h.open()
             r1 = next(n for n in nodes if n.id == "R1")
@@ -184,7 +187,7 @@ def test_the_recording_animates(recording: Any, tmp_path: Path) -> None:
     assert frames[-1].caption.startswith("reshape") and len(frames[-1].edges) == 3
     gif = animate(path, tmp_path / "run.gif", count=4)
     with Image.open(gif) as im:
-        assert im.format == "GIF" and im.n_frames >= 4
+        assert im.format == "GIF" and getattr(im, "n_frames", 1) >= 4
 
 
 def test_a_run_in_process_writes_the_same_scene(tmp_path: Path) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import json
 from pathlib import Path
+from typing import Any, cast
 
 import pytest
 
@@ -52,7 +53,8 @@ def _good(tmp_path: Path) -> dict[str, object]:
     {"director": {"graph": {"ids": [], "A": [], "D": [], "Gamma": []}}},
     {"director": "motions", "value": 7}, {"director": "t", "value": float("nan")},
     '{"fleet": "sf", "step": ' + "[" * 10_000 + "]" * 10_000 + "}",
-    {"director": "motions", "value": {"r1": functools.reduce(lambda v, _: [v], range(35), 1)}},
+    {"director": "motions", "value": {"r1": functools.reduce(lambda v, _: [v], range(35),
+                                                              cast(Any, 1))}},
 ], ids=["list", "string", "cut", "empty", "director", "step", "wall0", "removed",
         "removed-ids", "asked-out", "asked-out-ids",
         "director-partial", "motions", "t", "nested-10000", "nested-35"])

@@ -23,7 +23,7 @@ EX = Path(__file__).resolve().parents[2] / "examples"
 
 #: (R1's step to ask at, query, payload): while the line still closes up and turns, so
 #: that a change made on the poses of two steps would show.
-STEERING = [
+STEERING: list[tuple[int, str, dict[str, Any]]] = [
     (30, "split", {"at": "R3"}),
     (60, "rejoin", {"sub_leader": "R3", "leader": "R2", "range": 2.0, "angle": 0.5}),
     (90, "shape", {"shape": "column", "spacing": 1.5}),
@@ -76,9 +76,9 @@ def test_a_run_steered_by_hand_equals_the_engine_given_the_same_changes(
     # Every step of every robot, R4's while it was out too (it stood where it stopped).
     assert {r: d["steps_compared"] for r, d in got["robots"].items()} == {
         r: steps + 1 for r in ("R1", "R2", "R3", "R4")}
-    at = {e["detail"]["change"]: e["detail"]["step"] for e in read_recording(out).events
-          if e["kind"] == "change"}
-    assert at["add"] - at["remove"] >= 20  # (it was out a while)
+    step_of = {e["detail"]["change"]: e["detail"]["step"]
+               for e in read_recording(out).events if e["kind"] == "change"}
+    assert step_of["add"] - step_of["remove"] >= 20  # (it was out a while)
     # Without them the engine runs the scenario as written, and the run is not that.
     assert main(["compare", str(out), str(EX / "ex3_mobile_line_dp.toml"),
                  "--no-changes"]) == 1

@@ -17,6 +17,7 @@ from typing import Any
 import websockets
 from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
+from websockets.typing import Subprotocol
 
 from formation_lib.scenario import load_scenario
 from services import keys
@@ -27,7 +28,7 @@ from services.view import View
 from .zfix import fleet, hub
 
 EX = Path(__file__).resolve().parents[2] / "examples"
-PROTOCOL = "foxglove.sdk.v1"
+PROTOCOL = Subprotocol("foxglove.sdk.v1")
 
 
 async def _client(port: int, topic: str, want: int) -> list[Any]:
@@ -47,7 +48,7 @@ async def _client(port: int, topic: str, want: int) -> list[Any]:
         assert decode is not None
         await ws.send(json.dumps({"op": "subscribe",
                                   "subscriptions": [{"id": 3, "channelId": ch["id"]}]}))
-        got = []
+        got: list[Any] = []
         while len(got) < want:
             data = await asyncio.wait_for(ws.recv(), 20)
             if isinstance(data, bytes) and data[0] == 1:
