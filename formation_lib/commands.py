@@ -19,6 +19,7 @@ import numpy as np
 
 from .errors import ParameterError, finite_number
 from .ids import id_problem
+from .limits import MAX_COORD, MAX_SPEED
 
 if TYPE_CHECKING:  # the graph module pulls in networkx; commands are needed without it
     from .graph import FormationGraph
@@ -131,6 +132,9 @@ class Command:
             t = self.target
             if t is None or len(t) != 3 or not all(finite_number(v) for v in t):
                 out.append(f"law 'goto' needs a finite target (x, y, theta), got {t!r}")
+            elif any(abs(v) > MAX_COORD for v in t[:2]):
+                out.append(f"law 'goto' needs a target within {MAX_COORD:g} m of the origin, "
+                           f"got {t!r}")
         return out
 
     def check(self, known: list[str] | None = None) -> Command:
@@ -245,9 +249,10 @@ def params_problems(law: str, params: Mapping[str, Any]) -> list[str]:
             wps = params.get("waypoints")
             if not (isinstance(wps, (list, tuple)) and wps
                     and all(isinstance(w, (list, tuple)) and len(w) == 2
-                            and all(finite_number(c) for c in w) for w in wps)):
-                out.append("motion 'waypoints' needs a list of finite [x, y] points, "
-                           f"got {wps!r:.64}")
+                            and all(finite_number(c) and abs(c) <= MAX_COORD for c in w)
+                            for w in wps)):
+                out.append("motion 'waypoints' needs a list of finite [x, y] points within "
+                           f"{MAX_COORD:g} m of the origin, got {wps!r:.64}")
         if not isinstance(params.get("loop", False), bool):
             out.append(f"params.loop must be true or false, got {params['loop']!r:.64}")
     for k in ("k_s", "K", "handover", "printed_m", "printed_a"):
@@ -260,6 +265,8 @@ def params_problems(law: str, params: Mapping[str, Any]) -> list[str]:
         # The tracker would clip it to 0: the robot would stand still, not reverse.
         out.append(f"params.speed must be >= 0 (m/s; a unicycle drives forward), "
                    f"got {speed!r}")
+    elif finite_number(speed) and speed > MAX_SPEED:
+        out.append(f"params.speed must be at most {MAX_SPEED:g} m/s, got {speed!r}")
     return out
 
 

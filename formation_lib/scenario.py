@@ -39,6 +39,7 @@ from .commands import (
 )
 from .errors import FormationError, ParameterError, ScenarioError
 from .ids import id_problem
+from .limits import MAX_COORD, MAX_RANGE, MAX_SIM_STEPS, MAX_SPEED, MAX_TURN_RATE
 from .shapes import SHAPES, is_shape
 from .spec import DT, EVENT_KINDS, SUBSTEPS, BodyMode, Event, RobotSpec, added_spec
 from .tracking import TrackerParams
@@ -63,6 +64,10 @@ _TOP = {"name", "description", "dt", "duration", "angles", "engine", "mode", "su
 _ROS2_KEYS = {"enabled": bool, "domain": int, "namespace": str, "distro": str, "keys": str,
               "frame": str}
 _ROBOT_KEYS = {"radius", "mass", "v_max", "omega_max", "k_theta", "a_max", "v_reverse"}
+#: The robot keys with a largest value (limits.py), and its unit.
+_ROBOT_LIMITS: dict[str, tuple[float | None, str]] = {
+    "radius": (MAX_RANGE, " m"), "v_max": (MAX_SPEED, " m/s"), "v_reverse": (MAX_SPEED, " m/s"),
+    "omega_max": (MAX_TURN_RATE, " rad/s")}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -234,8 +239,8 @@ class _Reader:
         self.problems.append(f"{self.where(path)}: {msg}")
 
     def num(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...], default: Any = None,
-            *, positive: bool = False, angle: bool = False, required: bool = False
-            ) -> float | None:
+            *, positive: bool = False, angle: bool = False, required: bool = False,
+            at_most: float | None = None, unit: str = "") -> float | None:
         if key not in tbl:
             if required:
                 self.bad((*path, key), "is required")
@@ -247,10 +252,15 @@ class _Reader:
         if positive and not v > 0:
             self.bad((*path, key), f"must be > 0, got {v!r}")
             return default
+        if at_most is not None and abs(v) > at_most:
+            self.bad((*path, key), f"must be at most {at_most:g}{unit} in size, got {v!r}")
+            return default
         return float(v) * (self.k if angle else 1.0)
 
     def vec(self, tbl: Mapping[str, Any], key: str, path: tuple[Any, ...], n: int,
             angle_last: bool = False, required: bool = True) -> tuple[float, ...] | None:
+        """``n`` finite numbers, each but a last angle a length (a coordinate, a
+        radius) of at most ``MAX_COORD``."""
         if key not in tbl:
             if required:
                 self.bad((*path, key), "is required")
@@ -260,6 +270,10 @@ class _Reader:
                 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
                            and math.isfinite(x) for x in v)):
             self.bad((*path, key), f"must be a list of {n} finite numbers, got {v!r}")
+            return None
+        if any(abs(x) > MAX_COORD for x in (v[:-1] if angle_last else v)):
+            self.bad((*path, key), f"must lie within {MAX_COORD:g} m of the origin along "
+                                   f"each axis, got {v!r}")
             return None
         out = [float(x) for x in v]
         if angle_last:
@@ -414,6 +428,10 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     name = str(doc.get("name", Path(source).stem))
     dt, mode, substeps = _physics(rd, doc)
     duration = rd.num(doc, "duration", (), None, positive=True, required=True) or 1.0
+    if duration / dt > MAX_SIM_STEPS:
+        rd.bad(("duration",), f"{duration:g} s at dt = {dt:g} s is {duration / dt:.3g} steps: "
+                              f"at most {MAX_SIM_STEPS:g} are run (a longer dt or a shorter "
+                              "duration)")
     engine = rd.choice(doc, "engine", (), ("pymunk", "vector"), "pymunk")
 
     robots = _robots(rd, doc)
@@ -576,7 +594,9 @@ def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
 
 def _spec(rd: _Reader, path: tuple[Any, ...], rid: str,
           pose: tuple[float, float, float] | None, vals: Mapping[str, Any]) -> RobotSpec | None:
-    num = {kk: rd.num(vals, kk, path, None, positive=True) for kk in _ROBOT_KEYS}
+    num = {kk: rd.num(vals, kk, path, None, positive=True,
+                      at_most=_ROBOT_LIMITS.get(kk, (None, ""))[0],
+                      unit=_ROBOT_LIMITS.get(kk, (None, ""))[1]) for kk in _ROBOT_KEYS}
     try:
         trk = TrackerParams(v_max=num["v_max"] or 1.0, omega_max=num["omega_max"] or 2.0,
                             k_theta=num["k_theta"] or 4.0, a_max=num["a_max"],
@@ -658,11 +678,12 @@ def _motion(rd: _Reader, leader: Mapping[str, Any],
     m = rd.choice(leader, "motion", path, MOTIONS, "stationary")
     out: dict[str, Any] = {"motion": m}
     if m != "stationary":
-        out["speed"] = rd.num(leader, "speed", path, 0.5, positive=True)
+        out["speed"] = rd.num(leader, "speed", path, 0.5, positive=True, at_most=MAX_SPEED,
+                              unit=" m/s")
     if "heading" in leader:
         out["heading"] = rd.num(leader, "heading", path, 0.0, angle=True)
     if m == "circle":
-        r = rd.num(leader, "radius", path, None, required=True)
+        r = rd.num(leader, "radius", path, None, required=True, at_most=MAX_COORD, unit=" m")
         if r == 0:
             rd.bad((*path, "radius"), "must be non-zero (> 0 turns left)")
         out["radius"] = r
@@ -670,8 +691,10 @@ def _motion(rd: _Reader, leader: Mapping[str, Any],
         w = leader.get("waypoints")
         if (not isinstance(w, list) or not w or not all(
                 isinstance(p, list) and len(p) == 2
-                and all(isinstance(c, (int, float)) and math.isfinite(c) for c in p) for p in w)):
-            rd.bad((*path, "waypoints"), "must be a list of [x, y] points")
+                and all(isinstance(c, (int, float)) and not isinstance(c, bool)
+                        and math.isfinite(c) and abs(c) <= MAX_COORD for c in p) for p in w)):
+            rd.bad((*path, "waypoints"), "must be a list of [x, y] points, each coordinate "
+                                         f"finite and at most {MAX_COORD:g} m in size")
         else:
             out["waypoints"] = [[float(a), float(b)] for a, b in w]
         out["loop"] = rd.flag(leader, "loop", path, False)

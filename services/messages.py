@@ -20,6 +20,7 @@ from formation_lib.commands import Command
 from formation_lib.controller import MODES
 from formation_lib.errors import ParameterError, finite_number
 from formation_lib.ids import id_problem
+from formation_lib.limits import MAX_COORD, MAX_RANGE, MAX_SPEED, MAX_TURN_RATE
 
 __all__ = ["MessageError", "pack", "unpack", "encode_pose", "decode_pose", "encode_cmd",
            "decode_cmd", "encode_clock", "decode_clock", "encode_event", "encode_telemetry",
@@ -96,10 +97,18 @@ def robot_body(stats: Any) -> tuple[float, float] | None:
     radius, v_max = _num(st, "radius", "stats"), _num(st, "v_max", "stats")
     if radius <= 0 or v_max <= 0:
         raise MessageError(f"stats: radius and v_max must be > 0, got {radius:g} and {v_max:g}")
+    if radius > MAX_RANGE or v_max > MAX_SPEED:
+        raise MessageError(f"stats: radius and v_max must be at most {MAX_RANGE:g} m and "
+                           f"{MAX_SPEED:g} m/s, got {radius:g} and {v_max:g}")
     return radius, v_max
 
 
 _FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+# (limits.py: what no robot of a run can have; past them the arithmetic of a pose loses
+# its centimetres, or overflows)
+_COORD = Annotated[float, msgspec.Meta(ge=-MAX_COORD, le=MAX_COORD)]
+_SPEED = Annotated[float, msgspec.Meta(ge=-MAX_SPEED, le=MAX_SPEED)]
+_TURN = Annotated[float, msgspec.Meta(ge=-MAX_TURN_RATE, le=MAX_TURN_RATE)]
 
 
 class _Pose(msgspec.Struct, frozen=True):
@@ -110,11 +119,11 @@ class _Pose(msgspec.Struct, frozen=True):
     id: str
     seq: Annotated[int, msgspec.Meta(ge=0)]
     t: _FINITE
-    x: _FINITE
-    y: _FINITE
+    x: _COORD
+    y: _COORD
     theta: _FINITE
-    v: _FINITE
-    omega: _FINITE
+    v: _SPEED
+    omega: _TURN
     mode: Literal[MODES]  # type: ignore[valid-type]
 
 
@@ -135,11 +144,17 @@ def _finite(v: Any) -> str:
     return f" must be a finite number, got {v!r:.64}"
 
 
+def _within(limit: float, unit: str) -> Callable[[Any], str]:
+    return lambda v: f" must be a finite number of at most {limit:g} {unit} in size, got {v!r:.64}"
+
+
 #: What each pose field must be, as a refusal says it (given the value it got).
 _POSE_RULES: dict[str, Callable[[Any], str]] = {
     "id": lambda v: f": {id_problem(v)}",
     "seq": lambda v: f" must be an integer >= 0, got {v!r:.64}",
-    **{k: _finite for k in ("t", "x", "y", "theta", "v", "omega")},
+    **{k: _finite for k in ("t", "theta")},
+    **{k: _within(MAX_COORD, "m") for k in ("x", "y")},
+    "v": _within(MAX_SPEED, "m/s"), "omega": _within(MAX_TURN_RATE, "rad/s"),
     "mode": lambda v: f" must be one of {MODES}, got {v!r:.64}",
 }
 

@@ -78,6 +78,9 @@ def test_junk_params_are_refused_or_run(law: str, params: dict[str, Any],
 @pytest.mark.parametrize(("params", "why"), [
     ({"motion": "waypoints", "waypoints": 5}, "motion 'waypoints' needs a list of finite"),
     ({"motion": "straight", "waypoints": "ab"}, "motion 'waypoints' needs a list of finite"),
+    ({"motion": "waypoints", "waypoints": [[1e9, 0.0]]}, "points within 1e+07 m of the origin"),
+    ({"motion": "straight", "speed": 1e9},
+     "params.speed must be at most 1000 m/s, got 1000000000.0"),
     ({"motion": "waypoints", "waypoints": [[1.0, 2.0]], "loop": "yes"},
      "params.loop must be true or false"),
     ({"printed_m": "x"}, "params.printed_m must be a finite number"),
@@ -221,3 +224,9 @@ def test_links_ok_is_every_command_passing_its_own_checks(rows: list[dict[str, A
                     angle=r["angle"], params={"keep": r["keep"]},
                     target=(1.0, 2.0, 0.0) if r["law"] == "goto" else None) for r in rows]
     assert links_ok(cmds) == all(not c._link_problems() for c in cmds)
+
+
+def test_a_goto_target_past_the_coordinate_limit_is_refused() -> None:
+    with pytest.raises(ParameterError, match=re.escape("a target within 1e+07 m of the origin")):
+        Command.from_dict({"law": "goto", "target": [0.0, -1e300, 0.0]})
+    assert Command.from_dict({"law": "goto", "target": [1e7, -1e7, 0.0]}).target is not None

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from formation_lib.controller import MODES
 from formation_lib.ids import id_problem
+from formation_lib.limits import MAX_COORD, MAX_SPEED, MAX_TURN_RATE
 from services import messages
 from services.messages import (
     MessageError,
@@ -30,6 +31,8 @@ from services.messages import (
 )
 
 NUMS = ("t", "x", "y", "theta", "v", "omega")
+#: The numbers with a largest size (formation_lib.limits).
+LIMITS = {"x": MAX_COORD, "y": MAX_COORD, "v": MAX_SPEED, "omega": MAX_TURN_RATE}
 
 
 def _good() -> dict[str, Any]:
@@ -53,6 +56,8 @@ def _reference(d: Any, expect_id: str | None) -> str | None:
     for k in NUMS:
         v = d[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            return k
+        if abs(v) > LIMITS.get(k, math.inf):
             return k
     if not isinstance(d["mode"], str) or d["mode"] not in MODES:
         return "mode"
@@ -95,12 +100,25 @@ def test_missing_fields_and_a_foreign_id_are_refused() -> None:
         decode_pose(pack(_good() | {"id": "*"}), expect_id="r1")
 
 
-def test_integers_and_huge_sums_are_numbers() -> None:
-    """Integers are numbers (made floats); six finite floats whose sum overflows pass."""
+def test_integers_and_numbers_up_to_their_limits_are_numbers() -> None:
+    """Integers are numbers (made floats); each number up to its limit passes, a time and
+    a heading of any finite size."""
     d = decode_pose(pack(_good() | {"x": 3, "seq": 2**40}))
     assert d["x"] == 3.0 and type(d["x"]) is float
-    big = _good() | {k: 1e308 for k in NUMS}
-    assert decode_pose(pack(big))["x"] == 1e308
+    big = _good() | {"t": 1e308, "theta": -1e308} | {k: -lim for k, lim in LIMITS.items()}
+    assert decode_pose(pack(big)) == big
+
+
+@pytest.mark.parametrize(("field", "value", "said"), [
+    ("x", 1.0000001e7, "pose.x must be a finite number of at most 1e+07 m in size"),
+    ("y", -1e308, "pose.y must be a finite number of at most 1e+07 m in size"),
+    ("v", 1001.0, "pose.v must be a finite number of at most 1000 m/s in size"),
+    ("omega", -2e3, "pose.omega must be a finite number of at most 1000 rad/s in size"),
+])
+def test_a_number_past_its_limit_is_refused_by_name(field: str, value: float, said: str) -> None:
+    # A pose 1e308 m out passed and overflowed every distance taken from it.
+    with pytest.raises(MessageError, match=re.escape(said)):
+        decode_pose(pack(_good() | {field: value}))
 
 
 @settings(max_examples=200, deadline=None)
@@ -321,6 +339,7 @@ def test_a_robots_body_is_read_from_its_stats_or_refused_by_name() -> None:
                      ({"radius": True, "v_max": 1.0}, "stats.radius must be a finite"),
                      ({"radius": 0.3, "v_max": 0.0}, "must be > 0, got 0.3 and 0"),
                      ({"radius": -0.3, "v_max": 1.0}, "must be > 0, got -0.3 and 1"),
+                     ({"radius": 0.3, "v_max": 1e308}, "at most 10000 m and 1000 m/s"),
                      ([0.3, 1.0], "stats must be a map, got list")]:
         with pytest.raises(MessageError, match=re.escape(said)):
             robot_body(stats)

@@ -491,3 +491,39 @@ def test_a_switch_that_is_not_true_or_false_is_refused(old: str, new: str, where
     assert old in text
     probs = _problems(text.replace(old, new))
     assert any(where in p and "must be true or false" in p for p in probs), probs
+
+
+@pytest.mark.parametrize(("old", "new", "where", "says"), [
+    ("pose = [-2.0, 0.0, 0.0]", "pose = [-1e308, 0.0, 0.0]", "robots[1].pose",
+     "must lie within 1e+07 m of the origin along each axis"),
+    ('id = "b"\n', 'id = "b"\nv_max = 1e308\n', "robots[1].v_max",
+     "must be at most 1000 m/s in size"),
+    ('id = "b"\n', 'id = "b"\nomega_max = 1e9\n', "robots[1].omega_max",
+     "must be at most 1000 rad/s in size"),
+    ('id = "b"\n', 'id = "b"\nradius = 1e300\n', "robots[1].radius",
+     "must be at most 10000 m in size"),
+    ("speed = 0.5", "speed = 1e5", "leader.speed", "must be at most 1000 m/s in size"),
+    ('motion = "straight"\nspeed = 0.5', 'motion = "waypoints"\nspeed = 0.5\n'
+     'waypoints = [[1e9, 0.0]]', "leader.waypoints", "at most 1e+07 m in size"),
+    ('motion = "straight"', 'motion = "circle"\nradius = 1e12', "leader.radius",
+     "must be at most 1e+07 m in size"),
+    ("dt = 0.05", "dt = 1e-300", "duration", "at most 1e+08 are run"),
+    ("duration = 10.0", "duration = 1e308", "duration", "at most 1e+08 are run"),
+    ("[keep]", "[[obstacles]]\ncircle = [1e300, 0.0, 1.0]\n[keep]", "obstacles[0].circle",
+     "must lie within 1e+07 m"),
+])
+def test_an_absurd_number_is_refused_saying_the_limit(old: str, new: str, where: str,
+                                                      says: str) -> None:
+    # Past these the arithmetic overflowed or lost its centimetres: a pose of -1e308 m
+    # reached the slot assignment as an infinite distance ("cost matrix is infeasible",
+    # a ValueError of scipy's), a dt of 1e-300 s asked for 2e301 steps.
+    assert old in GOOD
+    probs = _problems(GOOD.replace(old, new, 1))
+    assert any(p.startswith(where) and says in p for p in probs), probs
+
+
+def test_numbers_at_their_limits_load() -> None:
+    text = (GOOD.replace("pose = [-2.0, 0.0, 0.0]", "pose = [-1e7, 0.0, 0.0]")
+            .replace('id = "b"\n', 'id = "b"\nv_max = 1000.0\nomega_max = 1000.0\n'))
+    sc = parse_scenario(text)
+    assert sc.setup.robots[1].pose[0] == -1e7 and sc.setup.robots[1].tracker.v_max == 1e3

@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from typing import Any
 
 from formation_lib.ids import id_problem
+from formation_lib.limits import MAX_COORD, MAX_SPEED, MAX_TURN_RATE
 
 
 def _floats(text: str, n: int) -> list[float]:
@@ -24,6 +25,9 @@ def _floats(text: str, n: int) -> list[float]:
     if len(vals) != n or not all(math.isfinite(v) for v in vals):
         raise argparse.ArgumentTypeError(
             f"expected {n} finite comma-separated numbers, got {text!r}")
+    if any(abs(v) > MAX_COORD for v in vals):
+        raise argparse.ArgumentTypeError(
+            f"expected coordinates within {MAX_COORD:g} m of the origin, got {text!r}")
     return vals
 
 
@@ -57,8 +61,10 @@ def _turn_rate(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"expected a number > 0 (deg/s, or rad/s ending in rad: 2rad), got {text!r}"
         ) from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0 (a turn rate), got {text!r}")
+    if not 0 < v <= MAX_TURN_RATE:
+        raise argparse.ArgumentTypeError(
+            f"expected a number > 0 and at most {MAX_TURN_RATE:g} rad/s (a turn rate), got "
+            f"{text!r}")
     return v
 
 
@@ -101,6 +107,15 @@ def _number(text: str, *, zero: bool) -> float:
 def _positive(text: str) -> float:
     """An argparse type: a finite number > 0 (a rate, a period, a size)."""
     return _number(text, zero=False)
+
+
+def _speed(text: str, *, zero: bool = False) -> float:
+    """An argparse type: a speed, m/s, > 0 (``zero``: >= 0) and at most ``MAX_SPEED``."""
+    v = _number(text, zero=zero)
+    if v > MAX_SPEED:
+        raise argparse.ArgumentTypeError(f"expected a speed of at most {MAX_SPEED:g} m/s, got "
+                                         f"{text!r}")
+    return v
 
 
 def _non_negative(text: str) -> float:

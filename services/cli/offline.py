@@ -19,6 +19,7 @@ from .common import (
     _pose,
     _progress,
     _say_outliers,
+    _speed,
     _turn_rate,
     examples,
 )
@@ -223,7 +224,7 @@ def add_parsers(sub: Any) -> None:
                    help="the slot X,Y, m")
     p.add_argument("--heading", type=_degrees, default=0.0,
                    help="final heading, degrees (or ending in rad)")
-    p.add_argument("--v-max", type=float, default=1.0, help="speed limit, m/s")
+    p.add_argument("--v-max", type=_speed, default=1.0, help="speed limit, m/s")
     p.add_argument("--omega-max", type=_turn_rate, default="2rad",
                    help="turn-rate limit, deg/s, or rad/s ending in rad")
     p.add_argument("--bound", type=float, default=3.0,

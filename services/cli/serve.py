@@ -17,6 +17,7 @@ from .common import (
     _non_negative,
     _pose,
     _positive,
+    _speed,
     _stop_signals,
     _turn_rate,
     add_log_args,
@@ -273,11 +274,11 @@ def add_parsers(sub: Any) -> None:
                         "(recv) and used (use), command received (cmd) and taken (take)")
     p.add_argument("--radius", type=_positive, default=0.25,
                    help="body radius, m (without --scenario)")
-    p.add_argument("--v-max", type=_positive, default=1.0,
+    p.add_argument("--v-max", type=_speed, default=1.0,
                    help="speed limit, m/s (without --scenario)")
     p.add_argument("--omega-max", type=_turn_rate, default="2rad",
                    help="turn-rate limit, deg/s, or rad/s ending in rad (without --scenario)")
-    p.add_argument("--v-reverse", type=_non_negative, default=0.0,
+    p.add_argument("--v-reverse", type=lambda s: _speed(s, zero=True), default=0.0,
                    help="fastest it may back up, m/s (without --scenario; default 0: it "
                    "stops where its law asks it to back up)")
     add_ros2_args(p, external=True)

@@ -31,6 +31,7 @@ import numpy as np
 import zenoh
 
 from formation_lib.angles import wrap1
+from formation_lib.limits import MAX_COORD
 from formation_lib.spec import RobotSpec
 from services.config import Ros2Config
 
@@ -87,6 +88,18 @@ class OdometryWatch:
         self._c, self._s, self._o = math.cos(oth), math.sin(oth), (ox, oy, oth)
         self.heard: float | None = None  # when the last odometry came (monotonic s)
         self.samples = 0
+
+    @staticmethod
+    def refuses(x: float, y: float) -> str | None:
+        """Why an odometry position cannot be a robot's (past ``limits.MAX_COORD``, where
+        every distance from it overflows), or None.
+
+        >>> OdometryWatch.refuses(1.0, -2.0), OdometryWatch.refuses(0.0, 1e300)
+        (None, 'odometry (0, 1e+300) is more than 1e+07 m out')
+        """
+        if abs(x) > MAX_COORD or abs(y) > MAX_COORD:
+            return f"odometry ({x:g}, {y:g}) is more than {MAX_COORD:g} m out"
+        return None
 
     def take(self, x: float, y: float, theta: float, *, now: float) -> None:
         """One odometry pose (in the odometry frame), heard at ``now`` (s)."""
@@ -163,6 +176,9 @@ class ExternalBody:
                 odo = self.read(data)
             except cdr.CdrError as exc:
                 self.drop("odom", exc)
+                continue
+            if (why := self.watch.refuses(odo.x, odo.y)) is not None:
+                self.drop("odom", why)
                 continue
             self.watch.take(odo.x, odo.y, odo.theta, now=seen)
 
