@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import re
+import tomllib
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+import tomli_w
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -527,3 +531,47 @@ def test_numbers_at_their_limits_load() -> None:
             .replace('id = "b"\n', 'id = "b"\nv_max = 1000.0\nomega_max = 1000.0\n'))
     sc = parse_scenario(text)
     assert sc.setup.robots[1].pose[0] == -1e7 and sc.setup.robots[1].tracker.v_max == 1e3
+
+
+_ODD = [math.nan, math.inf, -1e308, 1e308, 2**70, 1e-300, -0.0, 0, -1, True, "", "**", "a/b",
+        [], [1.0], [1.0, 2.0, 3.0], [[1.0, 2.0]], {}, {"a": 1}]
+
+
+def _places(d: Any, at: tuple[Any, ...] = ()) -> list[tuple[Any, ...]]:
+    """Every key path of a parsed TOML document."""
+    out: list[tuple[Any, ...]] = []
+    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, list) else ()
+    for k, v in items:
+        out.append((*at, k))
+        out.extend(_places(v, (*at, k)))
+    return out
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(st.data())
+def test_a_mangled_example_loads_or_is_refused_as_a_scenario(data: st.DataObject) -> None:
+    # One to three values of an example file replaced by odd ones (NaN, 1e308, strings,
+    # lists) or deleted: the loader loads it or raises a ScenarioError, nothing else.
+    # (A pose of -1e308 m came out as scipy's ValueError from the slot assignment.)
+    path = data.draw(st.sampled_from(sorted(EX.glob("*.toml"))), label="file")
+    doc = tomllib.loads(path.read_text())
+    for _ in range(data.draw(st.integers(1, 3), label="edits")):
+        places = _places(doc)
+        if not places:
+            break
+        *head, last = data.draw(st.sampled_from(places), label="where")
+        box: Any = doc
+        for k in head:
+            box = box[k]
+        if data.draw(st.booleans(), label="delete"):
+            del box[last]
+        else:
+            box[last] = copy.deepcopy(data.draw(st.sampled_from(_ODD), label="value"))
+    try:
+        text = tomli_w.dumps(doc)
+    except (TypeError, ValueError):
+        return  # (no TOML holds it: None in a list, a NaN key)
+    try:
+        parse_scenario(text)
+    except ScenarioError:
+        pass
