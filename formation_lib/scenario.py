@@ -37,7 +37,7 @@ from .commands import (
     obstacle_problems,
     speed_problems,
 )
-from .errors import FormationError, ParameterError, ScenarioError
+from .errors import FormationError, ParameterError, ScenarioError, finite_number
 from .ids import id_problem
 from .limits import MAX_COORD, MAX_RANGE, MAX_SIM_STEPS, MAX_SPEED, MAX_TURN_RATE
 from .shapes import SHAPES, is_shape
@@ -594,9 +594,10 @@ def _robots(rd: _Reader, doc: Mapping[str, Any]) -> list[RobotSpec]:
 
 def _spec(rd: _Reader, path: tuple[Any, ...], rid: str,
           pose: tuple[float, float, float] | None, vals: Mapping[str, Any]) -> RobotSpec | None:
-    num = {kk: rd.num(vals, kk, path, None, positive=True,
-                      at_most=_ROBOT_LIMITS.get(kk, (None, ""))[0],
-                      unit=_ROBOT_LIMITS.get(kk, (None, ""))[1]) for kk in _ROBOT_KEYS}
+    num: dict[str, float | None] = {}
+    for kk in _ROBOT_KEYS:
+        limit, unit = _ROBOT_LIMITS.get(kk, (None, ""))
+        num[kk] = rd.num(vals, kk, path, None, positive=True, at_most=limit, unit=unit)
     try:
         trk = TrackerParams(v_max=num["v_max"] or 1.0, omega_max=num["omega_max"] or 2.0,
                             k_theta=num["k_theta"] or 4.0, a_max=num["a_max"],
@@ -691,8 +692,7 @@ def _motion(rd: _Reader, leader: Mapping[str, Any],
         w = leader.get("waypoints")
         if (not isinstance(w, list) or not w or not all(
                 isinstance(p, list) and len(p) == 2
-                and all(isinstance(c, (int, float)) and not isinstance(c, bool)
-                        and math.isfinite(c) and abs(c) <= MAX_COORD for c in p) for p in w)):
+                and all(finite_number(c) and abs(c) <= MAX_COORD for c in p) for p in w)):
             rd.bad((*path, "waypoints"), "must be a list of [x, y] points, each coordinate "
                                          f"finite and at most {MAX_COORD:g} m in size")
         else:
